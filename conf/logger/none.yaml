@@ -1,0 +1,2 @@
+# No loggers (metrics.json and the progress bar remain).
+{}

@@ -1,0 +1,34 @@
+# @package _global_
+# The default: a few minutes on 2 CPU cores. 64 x 64 x 4 volume of 1 m voxels over +-32 m,
+# 0.25 x 0.25 x 0.375 m input voxels, 2048 rays x (48 + 16) samples, small cameras.
+grid:
+  pc_range: [-32.0, -32.0, -3.0, 32.0, 32.0, 3.0]
+  voxel_size: [1.0, 1.0, 1.5]
+budget:
+  rays_per_view: 256
+  rays_per_frame: 2048
+encoder:
+  input_stride: [4, 4, 4]
+  channels: [16, 32, 64]
+  out_channels: 64
+renderer:
+  n_samples: 48
+  n_importance: 16
+data:
+  world:
+    image_size: [96, 176]
+    lidar_azimuth_steps: 512
+  train_scenes: 4
+  val_scenes: 1
+  frames_per_scene: 8
+  val_frames_per_scene: 4
+  batch_size: 2
+  num_workers: 1
+task:
+  optimizer:
+    lr: 2.0e-4
+  scheduler:
+    max_lr: 2.0e-3
+trainer:
+  max_epochs: 10
+  log_every_n_steps: 4

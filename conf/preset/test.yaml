@@ -1,0 +1,36 @@
+# @package _global_
+# Tiny and fast, for tests: 16 x 16 x 4 volume, 2 training steps, no worker processes.
+grid:
+  pc_range: [-16.0, -16.0, -3.0, 16.0, 16.0, 3.0]
+  voxel_size: [2.0, 2.0, 1.5]
+budget:
+  rays_per_view: 32
+  rays_per_frame: 256
+encoder:
+  input_stride: [2, 2, 2]
+  channels: [8, 16]
+  out_channels: 16
+neck:
+  out_channels: 8
+renderer:
+  n_samples: 16
+  n_importance: 8
+data:
+  world:
+    image_size: [32, 56]
+    lidar_azimuth_steps: 128
+  train_scenes: 1
+  val_scenes: 1
+  frames_per_scene: 2
+  val_frames_per_scene: 1
+  batch_size: 1
+  num_workers: 0
+  cache_dir: null
+trainer:
+  max_epochs: 1
+  max_steps: 2
+  log_every_n_steps: 1
+  enable_model_summary: false
+callbacks:
+  render_maps:
+    every_n_epochs: 1

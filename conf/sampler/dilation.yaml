@@ -1,0 +1,3 @@
+# Every I-th pixel of every view (the paper's dilation sampling; I = 16 in its ablation).
+_target_: unipad.samplers.rays.DilationRays
+interval: 16

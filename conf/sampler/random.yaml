@@ -1,0 +1,3 @@
+# K random pixels per view (the paper's random sampling).
+_target_: unipad.samplers.rays.RandomRays
+rays_per_view: ${budget.rays_per_view}

@@ -1,0 +1,45 @@
+# One run = this file + one option per group. `python train.py --help` lists the options,
+# `python train.py --cfg job` prints the composed config. Group values override the keys below.
+defaults:
+  - _self_
+  - paths: default
+  - data: synthetic
+  - encoder: voxelnet
+  - mask: point_blocks
+  - neck: projection
+  - renderer: neus
+  - sampler: lidar_origin
+  - task: pretrain
+  - trainer: default
+  - callbacks: default
+  - logger: tensorboard
+  - modality: lidar
+  - preset: cpu
+  - debug: null
+  - decoder_depth: null   # (D_SDF, D_RGB) pairs of the ablation, e.g. decoder_depth=sdf4_rgb3
+  - experiment: null
+  - override hydra/job_logging: unipad
+
+seed: 0
+# The unified volume every stage shares (paper: 180 x 180 x 5 over [-54,-54,-5, 54,54,3]).
+grid:
+  _target_: unipad.geometry.VolumeGrid
+  pc_range: [-54.0, -54.0, -5.0, 54.0, 54.0, 3.0]
+  voxel_size: [0.6, 0.6, 1.6]
+# Ray budget, read by every ray sampler.
+budget:
+  rays_per_view: 512      # camera samplers
+  rays_per_frame: 3072    # LiDAR-origin sampler (= 6 views x 512)
+validate_before_fit: true  # one validation pass before training: the "start" numbers in summary.json
+ckpt_path: null            # a checkpoint to resume from ("last" = the run's latest)
+optimized_metric: val/loss_depth
+threads: null              # torch intra-op threads (null = torch default)
+
+hydra:
+  run:
+    dir: ${paths.output_dir}/runs/${now:%Y-%m-%d_%H-%M-%S}
+  sweep:
+    dir: ${paths.output_dir}/multirun/${now:%Y-%m-%d_%H-%M-%S}
+    subdir: ${hydra.job.num}
+  job:
+    chdir: false

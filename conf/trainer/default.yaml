@@ -1,0 +1,13 @@
+_target_: lightning.Trainer
+accelerator: auto
+devices: 1
+max_epochs: 12
+gradient_clip_val: 35.0
+log_every_n_steps: 10
+check_val_every_n_epoch: 1
+num_sanity_val_steps: 0
+enable_progress_bar: true
+enable_model_summary: true
+deterministic: false
+precision: 32-true
+default_root_dir: ${paths.run_dir}

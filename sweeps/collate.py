@@ -1,0 +1,105 @@
+"""Collate a Hydra multirun folder into a markdown table (and optionally a plot).
+
+    python sweeps/collate.py outputs/multirun/mask_ratio_<time> --metric val/depth_l1 [--out table.md] [--plot plot.png]
+
+Each job folder must hold ``.hydra/overrides.yaml`` (written by Hydra) and ``metrics.json``
+(written by callbacks.metrics_file.MetricsFile). Rows are grouped by the overrides that
+differ between jobs, excluding ``seed``; with several seeds per group the table shows
+mean ± std and the seed count. Jobs without metrics are listed as failed, never dropped.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+from pathlib import Path
+
+import yaml
+
+
+def read_jobs(sweep_dir: Path, metric: str, which: str = "last") -> list[dict]:
+    """One dict per job folder: {"dir", "overrides": {key: value}, "value": float | None}."""
+    jobs = []
+    for hydra_dir in sorted(sweep_dir.glob("*/.hydra"), key=lambda p: (len(p.parent.name), p.parent.name)):
+        job_dir = hydra_dir.parent
+        overrides = {}
+        for item in yaml.safe_load((hydra_dir / "overrides.yaml").read_text()) or []:
+            key, _, value = item.partition("=")
+            overrides[key.lstrip("+~")] = value
+        value = None
+        metrics_file = job_dir / "metrics.json"
+        if metrics_file.is_file():
+            value = json.loads(metrics_file.read_text()).get(which, {}).get(metric)
+        jobs.append({"dir": job_dir, "overrides": overrides, "value": value})
+    if not jobs:
+        raise SystemExit(f"error: {sweep_dir}: no job folders with .hydra/overrides.yaml found")
+    return jobs
+
+
+def swept_keys(jobs: list[dict]) -> list[str]:
+    keys = sorted({k for j in jobs for k in j["overrides"]})
+    return [k for k in keys if k != "seed" and len({j["overrides"].get(k) for j in jobs}) > 1] or [
+        k for k in keys if k != "seed"
+    ]
+
+
+def table(jobs: list[dict], metric: str) -> tuple[str, list[tuple[str, float, float, int]]]:
+    """Markdown table text and rows (label, mean, std, n) in sweep order."""
+    keys = swept_keys(jobs)
+    groups: dict[tuple, list] = {}
+    for j in jobs:
+        groups.setdefault(tuple(j["overrides"].get(k, "") for k in keys), []).append(j)
+    lines = ["| " + " | ".join(keys + [metric, "seeds", "failed"]) + " |", "|" + "---|" * (len(keys) + 3)]
+    rows = []
+    for combo, members in groups.items():
+        vals = [m["value"] for m in members if m["value"] is not None]
+        failed = [m["dir"].name for m in members if m["value"] is None]
+        if vals:
+            mean = statistics.fmean(vals)
+            std = statistics.stdev(vals) if len(vals) > 1 else 0.0
+            cell = f"{mean:.4f} ± {std:.4f}" if len(vals) > 1 else f"{mean:.4f}"
+            rows.append((", ".join(combo), mean, std, len(vals)))
+        else:
+            cell = "n/a"
+        lines.append("| " + " | ".join(list(combo) + [cell, str(len(vals)), ", ".join(failed) or "-"]) + " |")
+    return "\n".join(lines) + "\n", rows
+
+
+def plot(rows: list[tuple[str, float, float, int]], metric: str, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(max(4, 1.2 * len(rows)), 3.2))
+    ax.bar(range(len(rows)), [r[1] for r in rows], yerr=[r[2] for r in rows], capsize=4, color="#4C72B0")
+    ax.set_xticks(range(len(rows)), [r[0] for r in rows], rotation=20)
+    ax.set_ylabel(metric)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("sweep_dir", type=Path)
+    p.add_argument("--metric", default="val/depth_l1")
+    p.add_argument("--which", default="last", choices=["first", "last"], help="validation pass to report")
+    p.add_argument("--out", type=Path, help="write the markdown table here too")
+    p.add_argument("--plot", type=Path, help="write a bar plot (PNG) of the metric per value")
+    args = p.parse_args(argv)
+    if not args.sweep_dir.is_dir():
+        print(f"error: {args.sweep_dir}: not a folder", file=sys.stderr)
+        return 2
+    text, rows = table(read_jobs(args.sweep_dir, args.metric, args.which), args.metric)
+    print(text, end="")
+    if args.out:
+        args.out.write_text(text)
+    if args.plot and rows:
+        plot(rows, args.metric, args.plot)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

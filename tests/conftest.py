@@ -1,0 +1,33 @@
+"""Shared fixtures: compose the real Hydra config with ``preset=test`` into a temp folder."""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+from hydra.core.global_hydra import GlobalHydra
+
+ROOT = Path(__file__).resolve().parents[1]
+CONF = ROOT / "conf"
+
+torch.set_num_threads(min(2, os.cpu_count() or 1))
+
+
+def compose_config(overrides: list[str], run_dir: Path | None = None, config_name: str = "train", config_dir: Path = CONF):
+    """The composed run config, as ``python train.py <overrides>`` would see it (without the hydra node)."""
+    GlobalHydra.instance().clear()
+    extra = [f"paths.run_dir={run_dir}", f"paths.output_dir={run_dir}"] if run_dir is not None else []
+    with initialize_config_dir(config_dir=str(config_dir), version_base="1.3"):
+        return compose(config_name=config_name, overrides=list(overrides) + extra)
+
+
+@pytest.fixture
+def test_cfg(tmp_path):
+    """``preset=test`` config writing into ``tmp_path``; call with extra overrides."""
+
+    def make(*overrides: str):
+        return compose_config(["preset=test", *overrides], run_dir=tmp_path / "run")
+
+    return make

@@ -1,0 +1,98 @@
+"""Real runs of the pre-training job on the synthetic test preset."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+import torch
+from hydra.utils import instantiate
+
+from tests.conftest import ROOT
+from unipad.checkpoint import load_pretrained, read_pretrained
+from unipad.run import train
+
+pytestmark = pytest.mark.slow
+
+
+def test_train_end_to_end_and_export_loads(test_cfg, tmp_path):
+    cfg = test_cfg()
+    metrics = train(cfg)
+    run = tmp_path / "run"
+    for key in ("val/loss_depth", "val/depth_l1", "val/depth_abs_rel", "val/depth_l1_masked", "val/depth_l1_visible"):
+        assert key in metrics and torch.isfinite(torch.tensor(metrics[key])), key
+    assert (run / "checkpoints" / "last.ckpt").is_file()
+    ckpt = torch.load(run / "checkpoints" / "last.ckpt", weights_only=False)
+    assert ckpt["unipad_config"]["grid"]["voxel_size"] == list(cfg.grid.voxel_size)
+    assert list((run / "renders").glob("depth_epoch*.png"))
+    assert list((run / "tb").rglob("events.out.tfevents.*"))
+    history = json.loads((run / "metrics.json").read_text())["history"]
+    assert len(history) >= 1 and "val/loss_depth" in history[-1]
+    summary = json.loads((run / "summary.json").read_text())
+    assert "val/loss_depth" in summary["start"] and "val/loss_depth" in summary["end"]
+
+    # the export loads into a freshly built encoder with no missing keys, and equals the trained weights
+    payload = read_pretrained(run / "pretrained.pt")
+    assert set(payload["parts"]) == {"lidar_encoder", "projection"}
+    fresh = {"lidar_encoder": instantiate(cfg.encoder), "projection": instantiate(cfg.neck)}
+    report = load_pretrained(run / "pretrained.pt", fresh)
+    assert report.missing == {"lidar_encoder": [], "projection": []}
+    assert report.unexpected == {"lidar_encoder": [], "projection": []}
+    trained = {k[len("branches.lidar.encoder."):]: v for k, v in ckpt["state_dict"].items() if k.startswith("branches.lidar.encoder.")}
+    for k, v in fresh["lidar_encoder"].state_dict().items():
+        assert torch.equal(v, trained[k]), k
+
+
+def test_validation_depth_loss_drops(test_cfg, tmp_path):
+    """A short run must cut the validation depth loss (held-out scene) well below its start."""
+    cfg = test_cfg(
+        "trainer.max_steps=60",
+        "trainer.max_epochs=60",
+        "callbacks.render_maps=null",
+        "logger=none",
+        "task.scheduler.max_lr=5e-3",
+    )
+    train(cfg)
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    start, end = summary["start"]["val/loss_depth"], summary["end"]["val/loss_depth"]
+    assert end < 0.6 * start, (start, end)
+
+
+def _cli(*args: str, cwd=ROOT) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "train.py", *args], cwd=cwd, capture_output=True, text=True, timeout=600)
+
+
+def test_cli_help_cfg_and_bad_value(tmp_path):
+    out = _cli("--help")
+    assert out.returncode == 0 and "renderer: neus" in out.stdout and "preset: cpu, paper, test" in out.stdout
+    out = _cli("modality=lidar", "renderer=neus", "--cfg", "job")
+    assert out.returncode == 0 and "NeuSRenderer" in out.stdout and "LidarVoxelEncoder" in out.stdout
+    out = _cli("preset=test", "mask.ratio=1.5", f"hydra.run.dir={tmp_path / 'bad'}")
+    assert out.returncode == 2
+    assert out.stderr.strip() == "error: mask.ratio=1.5: expected a value in (0, 1)"
+    assert not (tmp_path / "bad" / "pretrained.pt").exists()
+
+
+def test_multirun_two_jobs_and_collate(tmp_path):
+    sweep_dir = tmp_path / "sweep"
+    out = _cli(
+        "-m", "preset=test", "mask.ratio=0.5,0.8", "logger=none", "callbacks.render_maps=null",
+        f"hydra.sweep.dir={sweep_dir}",
+    )
+    assert out.returncode == 0, out.stderr[-2000:]
+    jobs = sorted(p.name for p in sweep_dir.iterdir() if p.is_dir() and not p.name.startswith("."))
+    assert jobs == ["0", "1"]
+    for j in jobs:
+        assert (sweep_dir / j / "pretrained.pt").is_file() and (sweep_dir / j / "metrics.json").is_file()
+    col = subprocess.run(
+        [sys.executable, "sweeps/collate.py", str(sweep_dir), "--metric", "val/depth_l1", "--out", str(tmp_path / "t.md"),
+         "--plot", str(tmp_path / "p.png")],
+        cwd=ROOT, capture_output=True, text=True, timeout=120,
+    )
+    assert col.returncode == 0, col.stderr
+    lines = (tmp_path / "t.md").read_text().strip().splitlines()
+    assert lines[0].startswith("| mask.ratio | val/depth_l1")
+    assert [row.split("|")[1].strip() for row in lines[2:]] == ["0.5", "0.8"]
+    assert all("n/a" not in row for row in lines[2:])
+    assert (tmp_path / "p.png").stat().st_size > 0

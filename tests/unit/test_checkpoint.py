@@ -1,0 +1,79 @@
+import os
+
+import pytest
+import torch
+from torch import nn
+
+from unipad.checkpoint import atomic_torch_save, export_pretrained, load_pretrained, read_pretrained
+
+
+def _net(seed=0):
+    torch.manual_seed(seed)
+    return nn.Sequential(nn.Linear(3, 4), nn.BatchNorm1d(4), nn.Linear(4, 2))
+
+
+def test_export_and_load_roundtrip(tmp_path):
+    src = {"lidar_encoder": _net(0), "projection": nn.Conv3d(2, 2, 3)}
+    path = export_pretrained(tmp_path / "pretrained.pt", src, {"grid": {"voxel_size": [1, 1, 1]}}, {"val/loss": 1.0})
+    dst = {"lidar_encoder": _net(1), "projection": nn.Conv3d(2, 2, 3)}
+    report = load_pretrained(path, dst, parts=["lidar_encoder"])
+    assert report.loaded == ["lidar_encoder"] and report.missing["lidar_encoder"] == []
+    for k, v in src["lidar_encoder"].state_dict().items():
+        assert torch.equal(v, dst["lidar_encoder"].state_dict()[k])
+    assert not torch.equal(src["projection"].weight, dst["projection"].weight)  # not selected
+    assert read_pretrained(path)["config"]["grid"]["voxel_size"] == [1, 1, 1]
+
+
+def test_missing_keys_fail_unless_not_strict(tmp_path):
+    path = export_pretrained(tmp_path / "p.pt", {"lidar_encoder": nn.Linear(3, 4)}, None)
+    bigger = {"lidar_encoder": nn.Sequential(nn.Linear(3, 4))}  # keys "0.weight" vs "weight"
+    with pytest.raises(ValueError, match="missing"):
+        load_pretrained(path, bigger)
+    report = load_pretrained(path, bigger, strict=False)
+    assert report.missing["lidar_encoder"] == ["0.bias", "0.weight"]
+    assert report.unexpected["lidar_encoder"] == ["bias", "weight"]
+    assert "missing" in report.summary()
+
+
+def test_bad_files(tmp_path):
+    with pytest.raises(FileNotFoundError, match="nope.pt"):
+        load_pretrained(tmp_path / "nope.pt", {})
+    bad = tmp_path / "trunc.pt"
+    export_pretrained(bad, {"a": nn.Linear(2, 2)}, None)
+    bad.write_bytes(bad.read_bytes()[:50])
+    with pytest.raises(ValueError, match="trunc.pt: cannot read"):
+        read_pretrained(bad)
+    other = tmp_path / "other.pt"
+    torch.save({"state_dict": {}}, other)
+    with pytest.raises(ValueError, match="not a unipad export"):
+        read_pretrained(other)
+    with pytest.raises(ValueError, match="has no part 'camera_encoder'"):
+        load_pretrained(_good(tmp_path), {"camera_encoder": nn.Linear(2, 2)})
+
+
+def _good(tmp_path):
+    return export_pretrained(tmp_path / "good.pt", {"lidar_encoder": nn.Linear(2, 2)}, None)
+
+
+def test_non_finite_weights_never_exported(tmp_path):
+    net = nn.Linear(2, 2)
+    with torch.no_grad():
+        net.weight[0, 0] = float("nan")
+    with pytest.raises(ValueError, match="non-finite"):
+        export_pretrained(tmp_path / "p.pt", {"lidar_encoder": net}, None)
+    assert not (tmp_path / "p.pt").exists()
+
+
+def test_atomic_save_keeps_old_file_on_failure(tmp_path):
+    path = tmp_path / "x.pt"
+    atomic_torch_save({"v": 1}, path)
+
+    class Boom:
+        def __reduce__(self):
+            raise RuntimeError("boom")
+
+    with pytest.raises(RuntimeError):
+        atomic_torch_save({"v": Boom()}, path)
+    assert torch.load(path)["v"] == 1
+    assert [p.name for p in tmp_path.iterdir()] == ["x.pt"]  # no temp file left behind
+    assert os.path.getsize(path) > 0

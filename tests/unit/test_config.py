@@ -1,0 +1,95 @@
+"""Every option of every group composes; bad values fail at start naming the key."""
+from pathlib import Path
+
+import pytest
+from omegaconf import OmegaConf, open_dict
+
+from tests.conftest import CONF, ROOT, compose_config
+from unipad.config_checks import check_config
+
+GROUPS = sorted(p.name for p in CONF.iterdir() if p.is_dir() and p.name != "hydra")
+OPTIONS = [(g, f.stem) for g in GROUPS for f in sorted((CONF / g).glob("*.yaml"))]
+
+
+@pytest.mark.parametrize("group,option", OPTIONS, ids=[f"{g}={o}" for g, o in OPTIONS])
+def test_every_option_composes_and_resolves(group, option, tmp_path):
+    cfg = compose_config([f"{group}={option}"], run_dir=tmp_path)
+    OmegaConf.resolve(cfg)  # every interpolation resolves
+    check_config(cfg)
+
+
+def test_swapping_renderer_changes_only_renderer(tmp_path):
+    a = OmegaConf.to_container(compose_config([], run_dir=tmp_path), resolve=True)
+    b = OmegaConf.to_container(compose_config(["renderer.sdf_layers=4"], run_dir=tmp_path), resolve=True)
+    changed = {k for k in a if a[k] != b[k]}
+    assert changed == {"renderer", "task"}  # the task holds the renderer by interpolation
+    assert a["task"]["renderer"] == a["renderer"] and b["task"]["renderer"]["sdf_layers"] == 4
+
+
+@pytest.mark.parametrize(
+    "override,match",
+    [
+        ("mask.ratio=1.2", r"mask.ratio=1.2: expected a value in \(0, 1\)"),
+        ("mask.ratio=0", r"mask.ratio=0"),
+        ("grid.voxel_size=[0.7,1.0,1.5]", r"grid.voxel_size.x=0.7 does not divide"),
+        ("budget.rays_per_frame=0", r"budget.rays_per_frame=0"),
+        ("encoder.input_stride=[3,4,4]", r"encoder.input_stride"),
+        ("renderer.n_samples=0", r"renderer.n_samples=0"),
+        ("task.loss_weights.depth=-1", r"task.loss_weights.depth=-1"),
+    ],
+)
+def test_bad_values_fail_naming_the_key(override, match, tmp_path):
+    cfg = compose_config([override], run_dir=tmp_path)
+    with pytest.raises(ValueError, match=match):
+        check_config(cfg)
+
+
+def test_paper_preset_matches_the_paper(tmp_path):
+    cfg = compose_config(["preset=paper"], run_dir=tmp_path)
+    assert list(cfg.grid.pc_range) == [-54, -54, -5, 54, 54, 3]
+    assert list(cfg.grid.voxel_size) == [0.6, 0.6, 1.6]
+    assert cfg.renderer.n_samples + cfg.renderer.n_importance == 96
+    assert cfg.renderer.sdf_layers == 6 and cfg.renderer.sdf_width == 16 and cfg.renderer.rgb_layers == 4
+    assert cfg.mask.ratio == 0.8 and list(cfg.mask.block_size) == [8, 8, 8]
+    assert cfg.budget.rays_per_view == 512 and cfg.neck.out_channels == 32
+    assert cfg.task.loss_weights.depth == 10 and cfg.task.optimizer.weight_decay == 0.01
+    assert cfg.trainer.gradient_clip_val == 35
+
+
+SWEEPS = sorted((ROOT / "sweeps").glob("*.yaml"))
+
+
+def compose_sweep(sweep: Path, overrides: list[str], run_dir: Path):
+    from hydra import compose, initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(config_dir=str(sweep.parent), version_base="1.3"):
+        return compose(
+            config_name=sweep.stem,
+            overrides=[f"hydra.searchpath=[file://{CONF}]", f"paths.run_dir={run_dir}", *overrides],
+            return_hydra_config=True,
+        )
+
+
+@pytest.mark.parametrize("sweep", SWEEPS, ids=[p.stem for p in SWEEPS])
+def test_every_sweep_composes_and_sweeps_existing_keys(sweep, tmp_path):
+    """A renamed parameter must fail here: every swept key exists in the composed config."""
+    cfg = compose_sweep(sweep, [], tmp_path)
+    params = cfg.hydra.sweeper.params
+    assert params, f"{sweep.name} sweeps nothing"
+    for key, values in params.items():
+        is_group = (CONF / key).is_dir()
+        if not is_group:
+            assert OmegaConf.select(cfg, key, default="__absent__") != "__absent__", (
+                f"{sweep.name}: swept key {key} is not in the composed config"
+            )
+        for value in str(values).split(","):
+            job = compose_sweep(sweep, [f"{key}={value}"], tmp_path)
+            if is_group:
+                assert job.hydra.runtime.choices[key] == value
+            else:
+                assert str(OmegaConf.select(job, key)) == value
+            with open_dict(job):
+                del job["hydra"]
+            check_config(job)

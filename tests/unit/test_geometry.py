@@ -1,0 +1,77 @@
+import math
+
+import pytest
+import torch
+
+from unipad.geometry import VolumeGrid, make_lidar2img, project_points, voxelize
+
+
+def test_grid_shape_and_centres():
+    g = VolumeGrid([-54, -54, -5, 54, 54, 3], [0.6, 0.6, 1.6])
+    assert g.shape_xyz == (180, 180, 5)
+    assert g.shape_zyx == (5, 180, 180)
+    c = g.voxel_centres()
+    assert c.shape == (5, 180, 180, 3)
+    assert torch.allclose(c[0, 0, 0], torch.tensor([-53.7, -53.7, -4.2]))
+    assert torch.allclose(c[4, 179, 179], torch.tensor([53.7, 53.7, 2.2]))
+    # the centre of voxel (z, y, x) has continuous index (x, y, z)
+    idx = g.to_index(c[2, 7, 11])
+    assert torch.allclose(idx, torch.tensor([11.0, 7.0, 2.0]), atol=1e-4)
+    assert g.scene_scale == pytest.approx(1 / 54)
+
+
+@pytest.mark.parametrize(
+    "rng,size,match",
+    [
+        ([-54, -54, -5, 54, 54, 3], [0.7, 0.6, 1.6], "voxel_size.x=0.7 does not divide"),
+        ([-54, -54, -5, 54, 54, 3], [0.6, 0.6, 0], "voxel_size.z=0.0"),
+        ([-54, -54, 5, 54, 54, 3], [0.6, 0.6, 1.6], "pc_range.z"),
+        ([-54, -54, 54, 54, 3], [0.6, 0.6, 1.6], "pc_range: expected 6"),
+    ],
+)
+def test_grid_rejects_bad_values(rng, size, match):
+    with pytest.raises(ValueError, match=match):
+        VolumeGrid(rng, size)
+
+
+def test_voxel_coords_and_voxelize_mean():
+    g = VolumeGrid([0, 0, 0, 4, 4, 2], [1, 1, 1])
+    pts = torch.tensor(
+        [[0.5, 0.5, 0.5, 1.0], [0.7, 0.2, 0.1, 3.0], [3.5, 2.5, 1.5, 5.0], [9.0, 0.0, 0.0, 7.0], [1.5, 1.5, 0.5, 2.0]]
+    )
+    batch = torch.tensor([0, 0, 0, 0, 1])
+    zyx, inside = g.voxel_coords(pts[:, :3])
+    assert inside.tolist() == [True, True, True, False, True]
+    assert zyx[2].tolist() == [1, 2, 3]
+    v = voxelize(pts, batch, g, batch_size=2)
+    assert v.coords.tolist() == [[0, 0, 0, 0], [0, 1, 2, 3], [1, 0, 1, 1]]
+    assert torch.allclose(v.features[0], torch.tensor([0.6, 0.35, 0.3, 2.0]))
+    assert v.spatial_shape == (2, 4, 4)
+
+
+def test_ray_clip_slab():
+    g = VolumeGrid([-10, -10, -2, 10, 10, 2], [1, 1, 1])
+    o = torch.tensor([[0.0, 0, 0], [-20, 0, 0], [0, 0, 5]])
+    d = torch.tensor([[1.0, 0, 0], [1, 0, 0], [1, 0, 0]])
+    tn, tf = g.ray_clip(o, d)
+    assert tn.tolist()[:2] == [0.0, 10.0]
+    assert tf.tolist()[:2] == [10.0, 30.0]
+    assert tf[2] < tn[2]  # misses: above the box
+    diag = torch.tensor([[1.0, 1.0, 0.0]]) / math.sqrt(2)
+    tn, tf = g.ray_clip(torch.zeros(1, 3), diag)
+    assert tf.item() == pytest.approx(10 * math.sqrt(2), rel=1e-5)
+
+
+def test_projection_lands_on_pixel():
+    # camera 2 m behind the LiDAR looking along +x (OpenCV: z forward = +x, x right = -y, y down = -z)
+    cam2lidar = torch.eye(4)
+    cam2lidar[:3, :3] = torch.tensor([[0.0, 0, 1], [-1, 0, 0], [0, -1, 0]])
+    cam2lidar[:3, 3] = torch.tensor([-2.0, 0, 0])
+    K = torch.tensor([[100.0, 0, 64], [0, 100.0, 48], [0, 0, 1]])
+    l2i = make_lidar2img(K, cam2lidar)
+    pts = torch.tensor([[8.0, 0.0, 0.0], [8.0, -1.0, 0.5]])
+    uv, z = project_points(pts, l2i)
+    assert torch.allclose(z, torch.tensor([10.0, 10.0]))
+    assert torch.allclose(uv[0], torch.tensor([64.0, 48.0]))
+    # 1 m to the right (-y) at 10 m -> +10 px in u; 0.5 m up -> -5 px in v
+    assert torch.allclose(uv[1], torch.tensor([74.0, 43.0]), atol=1e-4)

@@ -1,0 +1,132 @@
+"""Atomic writes and the pre-training -> fine-tuning hand-off file (``pretrained.pt``).
+
+Format (``format_version`` 1)::
+
+    {"format_version": 1, "parts": {name: state_dict}, "config": resolved run config (dict),
+     "metrics": {...}, "unipad_version": str}
+
+Part names: ``lidar_encoder`` (sparse backbone + multi-scale neck), ``projection`` (the
+pre-training projection convs), later ``camera_encoder`` / ``fpn`` / ``view_transform``.
+"""
+from __future__ import annotations
+
+import os
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import nn
+
+import unipad
+
+FORMAT_VERSION = 1
+
+
+def atomic_torch_save(obj: Any, path: str | os.PathLike) -> None:
+    """``torch.save`` to a temp file in the same folder, fsync, then rename over ``path``.
+
+    A crash at any moment leaves either the old file or the new one, never a partial one.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            torch.save(obj, f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def non_finite_tensors(state: dict[str, torch.Tensor]) -> list[str]:
+    """Names of floating tensors in a state dict that hold NaN or Inf."""
+    return [k for k, v in state.items() if torch.is_tensor(v) and v.is_floating_point() and not torch.isfinite(v).all()]
+
+
+def export_pretrained(path: str | os.PathLike, modules: dict[str, nn.Module], config: dict | None, metrics: dict | None = None) -> Path:
+    """Write the hand-off file atomically; refuses weights with NaN/Inf."""
+    parts = {name: {k: v.detach().cpu() for k, v in m.state_dict().items()} for name, m in modules.items()}
+    for name, sd in parts.items():
+        bad = non_finite_tensors(sd)
+        if bad:
+            raise ValueError(f"export {path}: part '{name}' has non-finite weights in {bad[:3]}; refusing to export")
+    payload = {
+        "format_version": FORMAT_VERSION,
+        "unipad_version": unipad.__version__,
+        "parts": parts,
+        "config": config,
+        "metrics": metrics or {},
+    }
+    atomic_torch_save(payload, path)
+    return Path(path)
+
+
+@dataclass
+class LoadReport:
+    """What a hand-off load did, per part: missing and unexpected keys and shape mismatches."""
+
+    loaded: list[str] = field(default_factory=list)
+    missing: dict[str, list[str]] = field(default_factory=dict)
+    unexpected: dict[str, list[str]] = field(default_factory=dict)
+    mismatched: dict[str, list[str]] = field(default_factory=dict)
+
+    def summary(self) -> str:
+        lines = [f"loaded parts: {', '.join(self.loaded) or 'none'}"]
+        for title, d in (("missing", self.missing), ("unexpected", self.unexpected), ("shape mismatch", self.mismatched)):
+            for part, keys in d.items():
+                if keys:
+                    lines.append(f"  {part}: {len(keys)} {title} key(s), e.g. {keys[:3]}")
+        return "\n".join(lines)
+
+
+def read_pretrained(path: str | os.PathLike) -> dict:
+    """Load and validate a hand-off file (one-line errors naming the file)."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"pretrained={path}: file not found")
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as e:  # truncated / not a torch file
+        raise ValueError(f"pretrained={path}: cannot read ({type(e).__name__}: {str(e).splitlines()[0][:120]})") from e
+    if not isinstance(payload, dict) or payload.get("format_version") != FORMAT_VERSION or "parts" not in payload:
+        raise ValueError(f"pretrained={path}: not a unipad export (expected format_version {FORMAT_VERSION} with 'parts')")
+    return payload
+
+
+def load_pretrained(
+    path: str | os.PathLike, modules: dict[str, nn.Module], parts: list[str] | None = None, strict: bool = True
+) -> LoadReport:
+    """Load selected parts of a hand-off file into ``modules`` (name -> module).
+
+    Args:
+        parts: part names to load (default: every name in ``modules``).
+        strict: fail on missing keys or shape mismatches (unexpected keys are reported only).
+    """
+    payload = read_pretrained(path)
+    report = LoadReport()
+    for name in parts if parts is not None else list(modules):
+        if name not in modules:
+            raise ValueError(f"pretrained.parts: unknown part '{name}'; this model has {sorted(modules)}")
+        if name not in payload["parts"]:
+            raise ValueError(f"pretrained={path}: has no part '{name}' (it has {sorted(payload['parts'])})")
+        src, module = payload["parts"][name], modules[name]
+        own = module.state_dict()
+        report.missing[name] = sorted(set(own) - set(src))
+        report.unexpected[name] = sorted(set(src) - set(own))
+        report.mismatched[name] = sorted(k for k in set(own) & set(src) if own[k].shape != src[k].shape)
+        if strict and (report.missing[name] or report.mismatched[name]):
+            raise ValueError(
+                f"pretrained={path}: part '{name}' has {len(report.missing[name])} missing and "
+                f"{len(report.mismatched[name])} shape-mismatched keys (e.g. "
+                f"{(report.missing[name] + report.mismatched[name])[:3]}); set pretrained_strict=false to load anyway"
+            )
+        usable = {k: v for k, v in src.items() if k in own and own[k].shape == v.shape}
+        module.load_state_dict(usable, strict=False)
+        report.loaded.append(name)
+    return report

@@ -1,0 +1,98 @@
+"""The LiDAR modality branch: points -> input voxels -> block mask -> sparse encoder -> volume.
+
+Masked voxels are dropped before the encoder (the paper's "visible areas are obtained by
+removing the information within the masked regions"); after the encoder the masked
+blocks are set to zero in the dense volume, so only the projection layer and the field
+can fill them in from context.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+from unipad.geometry import VolumeGrid, voxelize
+from unipad.masking.point_blocks import BlockPointMask
+from unipad.types import SensorBatch, VoxelVolume
+
+
+@dataclass
+class BranchOutput:
+    """A modality branch's volume plus what it masked.
+
+    Attributes:
+        volume: features [B, C, Z, Y, X] on the unified grid.
+        masked: [B, Z, Y, X] bool on the unified grid (True = masked input), or None when unmasked.
+    """
+
+    volume: VoxelVolume
+    masked: torch.Tensor | None
+
+    def points_masked(self, xyz: torch.Tensor) -> torch.Tensor | None:
+        """Whether metric points xyz [B, R, 3] fall in masked unified voxels; [B, R] bool (None if unmasked)."""
+        if self.masked is None:
+            return None
+        zyx, inside = self.volume.grid.voxel_coords(xyz)
+        Z, Y, X = self.volume.grid.shape_zyx
+        z, y, x = (zyx[..., i].clamp(0, n - 1) for i, n in enumerate((Z, Y, X)))
+        b = torch.arange(xyz.shape[0], device=xyz.device)[:, None].expand_as(z)
+        return self.masked[b, z, y, x] & inside
+
+
+class LidarBranch(nn.Module):
+    """Masked LiDAR points to a dense volume on the unified grid.
+
+    Args:
+        grid: the unified output grid (``VolumeGrid``).
+        encoder: sparse backbone + neck mapping ``Voxels`` on the input grid to [B, C, Z, Y, X].
+        input_stride: input voxels per unified voxel along (x, y, z).
+        mask: block mask applied in training and validation, or None for fine-tuning.
+        point_features: number of point columns fed to the encoder (x, y, z, intensity = 4).
+    """
+
+    def __init__(
+        self,
+        grid: VolumeGrid,
+        encoder: nn.Module,
+        input_stride: list[int],
+        mask: BlockPointMask | None = None,
+        point_features: int = 4,
+    ):
+        super().__init__()
+        self.grid = grid
+        self.input_grid = grid.scaled(input_stride)
+        self.encoder = encoder
+        self.mask = mask
+        self.point_features = int(point_features)
+        if mask is not None:
+            for axis, b, s in zip("xyz", mask.block_size, input_stride):
+                if b % s:
+                    raise ValueError(
+                        f"mask.block_size.{axis}={b}: expected a multiple of encoder.input_stride.{axis}={s} "
+                        "(a block must cover whole unified voxels)"
+                    )
+            self.block_factor = [b // s for b, s in zip(mask.block_size, input_stride)]
+
+    @property
+    def out_channels(self) -> int:
+        return self.encoder.out_channels
+
+    def forward(self, batch: SensorBatch, generator: torch.Generator | None = None) -> BranchOutput:
+        if batch.points.shape[1] < self.point_features:
+            raise ValueError(
+                f"points have {batch.points.shape[1]} columns; encoder expects point_features={self.point_features}"
+            )
+        voxels = voxelize(batch.points[:, : self.point_features], batch.points_batch, self.input_grid, batch.batch_size)
+        masked = None
+        if self.mask is not None:
+            if generator is None:
+                raise ValueError("LidarBranch: a torch.Generator is required when masking is enabled")
+            res = self.mask(voxels, generator)
+            voxels = res.visible
+            fx, fy, fz = self.block_factor
+            masked = res.masked_blocks.repeat_interleave(fz, 1).repeat_interleave(fy, 2).repeat_interleave(fx, 3)
+        features = self.encoder(voxels)
+        if masked is not None:
+            features = features * (~masked)[:, None].to(features.dtype)
+        return BranchOutput(VoxelVolume(features, self.grid), masked)

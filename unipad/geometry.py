@@ -1,0 +1,168 @@
+"""Geometry in one place: the voxel grid, voxelisation, ray/box clipping, projection.
+
+Axis order: volumes are indexed [Z, Y, X] (height first, as ``conv3d`` expects
+[B, C, D=Z, H=Y, W=X]); integer voxel coordinates are stored as (b, z, y, x).
+Metric points are (x, y, z) in the LiDAR frame, metres.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence
+
+import torch
+
+
+@dataclass(frozen=True)
+class VolumeGrid:
+    """Axis-aligned voxel grid over ``pc_range`` with cells of ``voxel_size``.
+
+    Args:
+        pc_range: (x0, y0, z0, x1, y1, z1) in metres, LiDAR frame.
+        voxel_size: (dx, dy, dz) in metres; must divide the range exactly.
+    """
+
+    pc_range: tuple[float, float, float, float, float, float]
+    voxel_size: tuple[float, float, float]
+
+    def __init__(self, pc_range: Sequence[float], voxel_size: Sequence[float]):
+        pc_range = tuple(float(v) for v in pc_range)
+        voxel_size = tuple(float(v) for v in voxel_size)
+        if len(pc_range) != 6:
+            raise ValueError(f"pc_range: expected 6 numbers (x0, y0, z0, x1, y1, z1), got {list(pc_range)}")
+        if len(voxel_size) != 3:
+            raise ValueError(f"voxel_size: expected 3 numbers (dx, dy, dz), got {list(voxel_size)}")
+        for axis, lo, hi, size in zip("xyz", pc_range[:3], pc_range[3:], voxel_size):
+            if size <= 0:
+                raise ValueError(f"voxel_size.{axis}={size}: expected a positive size in metres")
+            if hi <= lo:
+                raise ValueError(f"pc_range.{axis}: expected {axis}0 < {axis}1, got {lo} >= {hi}")
+            n = (hi - lo) / size
+            if abs(n - round(n)) > 1e-4:
+                raise ValueError(
+                    f"voxel_size.{axis}={size} does not divide pc_range {axis} extent {hi - lo:g} m "
+                    f"({n:.4f} cells); expected an integer number of voxels"
+                )
+        object.__setattr__(self, "pc_range", pc_range)
+        object.__setattr__(self, "voxel_size", voxel_size)
+
+    @property
+    def shape_xyz(self) -> tuple[int, int, int]:
+        return tuple(int(round((hi - lo) / s)) for lo, hi, s in zip(self.pc_range[:3], self.pc_range[3:], self.voxel_size))
+
+    @property
+    def shape_zyx(self) -> tuple[int, int, int]:
+        x, y, z = self.shape_xyz
+        return (z, y, x)
+
+    @property
+    def lower(self) -> torch.Tensor:
+        return torch.tensor(self.pc_range[:3])
+
+    @property
+    def upper(self) -> torch.Tensor:
+        return torch.tensor(self.pc_range[3:])
+
+    @property
+    def scene_scale(self) -> float:
+        """Isotropic factor mapping metres to the normalised frame: 1 / max |pc_range|."""
+        return 1.0 / max(abs(v) for v in self.pc_range)
+
+    def scaled(self, factor: Sequence[int]) -> "VolumeGrid":
+        """Same range, voxels divided by integer ``factor`` (fx, fy, fz): the finer input grid."""
+        return VolumeGrid(self.pc_range, [s / f for s, f in zip(self.voxel_size, factor)])
+
+    def coarsened(self, factor: Sequence[int]) -> "VolumeGrid":
+        """Same range, voxels multiplied by integer ``factor`` (fx, fy, fz)."""
+        return VolumeGrid(self.pc_range, [s * f for s, f in zip(self.voxel_size, factor)])
+
+    def to_index(self, xyz: torch.Tensor) -> torch.Tensor:
+        """Metric points [..., 3] -> continuous voxel index (ix, iy, iz) [..., 3].
+
+        Voxel centres sit at integer indices: index = (x - x0) / dx - 0.5.
+        """
+        lower = xyz.new_tensor(self.pc_range[:3])
+        size = xyz.new_tensor(self.voxel_size)
+        return (xyz - lower) / size - 0.5
+
+    def voxel_coords(self, xyz: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Integer voxel (z, y, x) [..., 3] of metric points and a [...] bool inside-range mask."""
+        idx = torch.floor((xyz - xyz.new_tensor(self.pc_range[:3])) / xyz.new_tensor(self.voxel_size)).long()
+        x, y, z = self.shape_xyz
+        inside = (idx >= 0).all(-1) & (idx[..., 0] < x) & (idx[..., 1] < y) & (idx[..., 2] < z)
+        return idx.flip(-1), inside
+
+    def voxel_centres(self, dtype=torch.float32, device=None) -> torch.Tensor:
+        """Metric centres of all voxels, [Z, Y, X, 3] (x, y, z)."""
+        axes = [
+            lo + (torch.arange(n, dtype=dtype, device=device) + 0.5) * s
+            for lo, n, s in zip(self.pc_range[:3], self.shape_xyz, self.voxel_size)
+        ]
+        zz, yy, xx = torch.meshgrid(axes[2], axes[1], axes[0], indexing="ij")
+        return torch.stack([xx, yy, zz], dim=-1)
+
+    def ray_clip(self, origins: torch.Tensor, directions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Entry and exit distances of rays [..., 3] through the grid box (slab method).
+
+        Returns (t_near, t_far), each [...]; t_near is clamped at 0 (origins inside
+        the box) and t_far < t_near marks rays that miss the box.
+        """
+        lower = origins.new_tensor(self.pc_range[:3])
+        upper = origins.new_tensor(self.pc_range[3:])
+        safe = torch.where(directions.abs() < 1e-12, torch.full_like(directions, 1e-12), directions)
+        inv = 1.0 / safe
+        t0 = (lower - origins) * inv
+        t1 = (upper - origins) * inv
+        t_near = torch.minimum(t0, t1).amax(-1).clamp_min(0.0)
+        t_far = torch.maximum(t0, t1).amin(-1)
+        return t_near, t_far
+
+
+@dataclass
+class Voxels:
+    """Sparse voxels of a batch: features [V, F] and coords [V, 4] long (b, z, y, x)."""
+
+    features: torch.Tensor
+    coords: torch.Tensor
+    spatial_shape: tuple[int, int, int]
+    batch_size: int
+
+
+def voxelize(points: torch.Tensor, points_batch: torch.Tensor, grid: VolumeGrid, batch_size: int) -> Voxels:
+    """Average packed points [P, 3+F] into the voxels of ``grid`` (points outside are dropped).
+
+    Returns one voxel per occupied cell with the mean of its points' features (all 3+F
+    columns, like HardSimpleVFE), coords sorted by (b, z, y, x).
+    """
+    zyx, inside = grid.voxel_coords(points[:, :3])
+    points, zyx, b = points[inside], zyx[inside], points_batch[inside]
+    Z, Y, X = grid.shape_zyx
+    key = ((b * Z + zyx[:, 0]) * Y + zyx[:, 1]) * X + zyx[:, 2]
+    uniq, inverse = torch.unique(key, sorted=True, return_inverse=True)
+    sums = points.new_zeros(len(uniq), points.shape[1]).index_add_(0, inverse, points)
+    counts = points.new_zeros(len(uniq)).index_add_(0, inverse, torch.ones_like(key, dtype=points.dtype))
+    x = uniq % X
+    y = (uniq // X) % Y
+    z = (uniq // (X * Y)) % Z
+    bb = uniq // (X * Y * Z)
+    coords = torch.stack([bb, z, y, x], dim=1)
+    return Voxels(sums / counts[:, None], coords, (Z, Y, X), batch_size)
+
+
+def project_points(points: torch.Tensor, lidar2img: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Project LiDAR-frame points [..., M, 3] with lidar2img [..., 4, 4].
+
+    Returns (uv [..., M, 2] pixel coordinates with (0, 0) the top-left pixel's corner
+    so pixel (r, c) covers [c, c+1) x [r, r+1), and z [..., M] camera depth in metres).
+    """
+    homo = torch.cat([points, torch.ones_like(points[..., :1])], dim=-1)
+    cam = homo @ lidar2img.transpose(-1, -2)
+    z = cam[..., 2]
+    uv = cam[..., :2] / z.clamp_min(1e-6)[..., None]
+    return uv, z
+
+
+def make_lidar2img(intrinsics: torch.Tensor, cam2lidar: torch.Tensor) -> torch.Tensor:
+    """lidar2img [..., 4, 4] from pinhole intrinsics [..., 3, 3] and cam2lidar [..., 4, 4]."""
+    k = torch.eye(4, dtype=intrinsics.dtype, device=intrinsics.device).expand(*intrinsics.shape[:-2], 4, 4).clone()
+    k[..., :3, :3] = intrinsics
+    return k @ torch.linalg.inv(cam2lidar)

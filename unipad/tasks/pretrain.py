@@ -1,0 +1,171 @@
+"""Masked volumetric-rendering pre-training (the UniPAD objective) as a LightningModule.
+
+One step: sample rays -> encode the masked input of each modality branch into the unified
+volume (branches are summed) -> projection convs -> render depth (and RGB) along the rays
+-> L1 losses weighted by ``loss_weights``.
+"""
+from __future__ import annotations
+
+from typing import Any, Callable
+
+import lightning as L
+import torch
+from torch import nn
+
+from unipad.encoders.lidar_branch import BranchOutput
+from unipad.geometry import VolumeGrid
+from unipad.losses.render import depth_metrics, render_losses
+from unipad.tasks.seeding import step_generator
+from unipad.types import RayBundle, RenderOutput, SensorBatch, VoxelVolume
+
+
+class PretrainTask(L.LightningModule):
+    """Pre-training task.
+
+    Args:
+        grid: the unified volume grid.
+        branches: modality branches (``lidar``, later ``camera``) each mapping
+            (SensorBatch, generator) -> BranchOutput on ``grid``; their volumes are summed.
+        projection: projection convs on the fused volume (``neck`` group).
+        renderer: volume renderer (``renderer`` group) with forward(volume, rays, need_rgb, generator).
+        sampler: ray selection (``sampler`` group), called as sampler(batch, generator) -> RayBundle.
+        optimizer: partial optimizer ``f(params) -> Optimizer``.
+        scheduler: partial ``f(optimizer, total_steps) -> LRScheduler`` stepped per batch, or None.
+        loss_weights: weight per loss term, e.g. {"depth": 10, "rgb": 0}.
+        seed: base seed of the mask/ray streams.
+        run_config: resolved run config, stored in checkpoints and exports.
+    """
+
+    def __init__(
+        self,
+        grid: VolumeGrid,
+        branches: dict[str, nn.Module],
+        projection: nn.Module,
+        renderer: nn.Module,
+        sampler: Callable[[SensorBatch, torch.Generator], RayBundle],
+        optimizer: Callable[..., torch.optim.Optimizer],
+        scheduler: Callable[..., Any] | None = None,
+        loss_weights: dict[str, float] | None = None,
+        seed: int = 0,
+        run_config: dict | None = None,
+    ):
+        super().__init__()
+        branches = {k: v for k, v in dict(branches).items() if v is not None}
+        if not branches:
+            raise ValueError("task.branches: expected at least one modality branch (lidar or camera)")
+        self.grid = grid
+        self.branches = nn.ModuleDict(branches)
+        self.projection = projection
+        self.renderer = renderer
+        self.sampler = sampler
+        self.optimizer_factory = optimizer
+        self.scheduler_factory = scheduler
+        self.loss_weights = {k: float(v) for k, v in (loss_weights or {"depth": 10.0}).items()}
+        unknown = set(self.loss_weights) - {"depth", "rgb"}
+        if unknown:
+            raise ValueError(f"task.loss_weights: unknown term(s) {sorted(unknown)}; expected depth, rgb")
+        self.seed = int(seed)
+        self.run_config = run_config
+        self._val_sums: dict[str, torch.Tensor] = {}
+
+    # ----- model -------------------------------------------------------------------------
+    @property
+    def need_rgb(self) -> bool:
+        return self.loss_weights.get("rgb", 0.0) > 0
+
+    def encode(self, batch: SensorBatch, generator: torch.Generator | None) -> tuple[VoxelVolume, list[BranchOutput]]:
+        """Masked input -> projected unified volume [B, C_proj, Z, Y, X] and each branch's output."""
+        outs = [branch(batch, generator) for branch in self.branches.values()]
+        fused = outs[0].volume.features
+        for o in outs[1:]:
+            fused = fused + o.volume.features
+        return self.projection(VoxelVolume(fused, self.grid)), outs
+
+    @staticmethod
+    def ray_masked(rays: RayBundle, outs: list[BranchOutput]) -> torch.Tensor | None:
+        """[B, R] bool: the ray's target point lies in a region masked in any branch."""
+        target = rays.origins + rays.directions * rays.depth[..., None]
+        flags = [m for m in (o.points_masked(target) for o in outs) if m is not None]
+        if not flags:
+            return None
+        res = flags[0]
+        for f in flags[1:]:
+            res = res | f
+        return res
+
+    def shared_step(self, batch: SensorBatch, stage: str, step: int):
+        gen = lambda stream: step_generator(self.seed, stage, step, self.global_rank, stream)  # noqa: E731
+        rays = self.sampler(batch, gen("rays"))
+        volume, outs = self.encode(batch, gen("mask"))
+        need_rgb = self.need_rgb and rays.rgb is not None
+        render = self.renderer(volume, rays, need_rgb=need_rgb, generator=gen("render") if self.training else None)
+        terms = render_losses(render, rays, self.grid.scene_scale)
+        total = sum(self.loss_weights.get(k, 0.0) * v for k, v in terms.items())
+        return total, terms, rays, render, outs
+
+    def export_modules(self) -> dict[str, nn.Module]:
+        """The parts handed to fine-tuning, by name (written by the stage-export callback)."""
+        parts = {f"{name}_encoder": b.encoder for name, b in self.branches.items()}
+        parts["projection"] = self.projection
+        return parts
+
+    # ----- Lightning hooks ----------------------------------------------------------------
+    def transfer_batch_to_device(self, batch, device, dataloader_idx):
+        return batch.to(device) if isinstance(batch, SensorBatch) else super().transfer_batch_to_device(batch, device, dataloader_idx)
+
+    def training_step(self, batch: SensorBatch, batch_idx: int):
+        total, terms, rays, _, _ = self.shared_step(batch, "train", self.global_step)
+        bs = batch.batch_size
+        self.log("train/loss", total, prog_bar=True, batch_size=bs)
+        for k, v in terms.items():
+            self.log(f"train/loss_{k}", v, batch_size=bs)
+        self.log("train/rays", rays.valid.sum().float() / bs, batch_size=bs)
+        return total
+
+    def on_validation_epoch_start(self):
+        self._val_sums = {}
+
+    def validation_step(self, batch: SensorBatch, batch_idx: int):
+        # fixed masks and rays per validation batch, so epochs are comparable
+        total, terms, rays, render, outs = self.shared_step(batch, "val", batch_idx)
+        masked = self.ray_masked(rays, outs)
+        sums = {"loss": total.detach(), "batches": torch.ones((), device=total.device)}
+        sums.update({f"loss_{k}": v.detach() for k, v in terms.items()})
+        regions = {"": None}
+        if masked is not None:
+            regions.update({"_masked": masked, "_visible": ~masked})
+        for suffix, region in regions.items():
+            for k, v in depth_metrics(render, rays, region).items():
+                sums[f"{k}{suffix}"] = v.detach().double()
+        for k, v in sums.items():
+            self._val_sums[k] = self._val_sums.get(k, 0) + v.double()
+
+    def on_validation_epoch_end(self):
+        if not self._val_sums:
+            return
+        keys = sorted(self._val_sums)
+        vec = torch.stack([torch.as_tensor(self._val_sums[k], device=self.device, dtype=torch.float64) for k in keys])
+        if self.trainer.world_size > 1:
+            vec = self.all_gather(vec).sum(0)
+        s = dict(zip(keys, vec))
+        n = s["batches"].clamp_min(1)
+        metrics = {"val/loss": s["loss"] / n}
+        metrics.update({f"val/{k}": s[k] / n for k in keys if k.startswith("loss_")})
+        for suffix in ("", "_masked", "_visible"):
+            if f"count{suffix}" in s:
+                c = s[f"count{suffix}"].clamp_min(1)
+                metrics[f"val/depth_l1{suffix}"] = s[f"l1_sum{suffix}"] / c
+                metrics[f"val/depth_abs_rel{suffix}"] = s[f"absrel_sum{suffix}"] / c
+        for k, v in metrics.items():
+            self.log(k, v.float(), prog_bar=k in ("val/loss_depth", "val/depth_l1"), sync_dist=False, rank_zero_only=False)
+
+    def configure_optimizers(self):
+        optimizer = self.optimizer_factory(params=[p for p in self.parameters() if p.requires_grad])
+        if self.scheduler_factory is None:
+            return optimizer
+        total = int(self.trainer.estimated_stepping_batches)
+        scheduler = self.scheduler_factory(optimizer, total_steps=total)
+        return {"optimizer": optimizer, "lr_scheduler": {"scheduler": scheduler, "interval": "step"}}
+
+    def on_save_checkpoint(self, checkpoint: dict) -> None:
+        checkpoint["unipad_config"] = self.run_config

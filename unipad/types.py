@@ -1,0 +1,155 @@
+"""Data contracts passed between components.
+
+Dimension letters used in shape comments throughout the package:
+    B batch, N cameras, C channels, Z/Y/X volume (height, width-y, length-x),
+    H/W image rows/columns, R rays, S samples (intervals) per ray, P packed points,
+    V voxels, M boxes.
+
+Frames: every 3D coordinate is in the LiDAR (ego-sensor) frame, metres, x forward,
+y left, z up for the synthetic world (nuScenes keeps its own LIDAR_TOP axes; nothing
+here depends on the axis meaning). Ray directions are unit length and the "depth"
+of a ray is the distance t along it, never camera z.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields, replace
+from typing import Any
+
+import torch
+
+from unipad.geometry import VolumeGrid
+
+
+def _move(obj: Any, device: torch.device | str) -> Any:
+    if isinstance(obj, torch.Tensor):
+        return obj.to(device, non_blocking=True)
+    if isinstance(obj, list):
+        return [_move(o, device) for o in obj]
+    if isinstance(obj, dict):
+        return {k: _move(v, device) for k, v in obj.items()}
+    return obj
+
+
+class _ToDevice:
+    def to(self, device: torch.device | str):
+        """Return a copy with every tensor moved to ``device``."""
+        return replace(self, **{f.name: _move(getattr(self, f.name), device) for f in fields(self)})
+
+
+@dataclass
+class SensorBatch(_ToDevice):
+    """One collated batch of sensor frames (no masking applied yet).
+
+    Attributes:
+        points: [P, 3+F] packed LiDAR points (x, y, z, intensity, ...), LiDAR frame, metres.
+        points_batch: [P] long, frame index of each point in 0..B-1 (sorted ascending).
+        images: [B, N, 3, H, W] float in [0, 1], or None for LiDAR-only data.
+        lidar2img: [B, N, 4, 4] LiDAR frame -> homogeneous pixel (u*z, v*z, z, 1).
+        cam2lidar: [B, N, 4, 4] camera (OpenCV: x right, y down, z forward) -> LiDAR frame.
+        depth_maps: [B, N, H, W] exact camera z-depth in metres (0 = no surface), or None
+            (real data has none; samplers then use projected LiDAR points).
+        point_labels: [P] long lidarseg class in 0..16 (0 = ignore/noise), or None.
+        boxes: list of B tensors [M_b, 9] (x, y, z, l, w, h, yaw, vx, vy); centre of the box,
+            LiDAR frame, yaw about +z from +x.
+        box_labels: list of B long tensors [M_b], detection class in 0..9.
+        meta: list of B dicts (scene name, frame index, sample token, ...).
+    """
+
+    points: torch.Tensor
+    points_batch: torch.Tensor
+    images: torch.Tensor | None = None
+    lidar2img: torch.Tensor | None = None
+    cam2lidar: torch.Tensor | None = None
+    depth_maps: torch.Tensor | None = None
+    point_labels: torch.Tensor | None = None
+    boxes: list[torch.Tensor] = field(default_factory=list)
+    box_labels: list[torch.Tensor] = field(default_factory=list)
+    meta: list[dict] = field(default_factory=list)
+
+    @property
+    def batch_size(self) -> int:
+        return len(self.meta) if self.meta else int(self.points_batch.max()) + 1
+
+    @property
+    def image_hw(self) -> tuple[int, int] | None:
+        return None if self.images is None else tuple(self.images.shape[-2:])
+
+
+@dataclass
+class RayBundle(_ToDevice):
+    """Rays to render, with their supervision.
+
+    Attributes:
+        origins: [B, R, 3] LiDAR frame, metres.
+        directions: [B, R, 3] unit vectors.
+        depth: [B, R] ground-truth distance along the ray in metres (undefined where
+            ``has_depth`` is False).
+        has_depth: [B, R] bool, the ray has a depth target (the paper's K+).
+        rgb: [B, R, 3] ground-truth colour in [0, 1], or None.
+        valid: [B, R] bool, the ray exists (False = padding when frames have fewer rays).
+        masked: [B, R] bool or None, the ray's target point lies in a masked input region
+            (used to report metrics separately for masked and visible regions).
+    """
+
+    origins: torch.Tensor
+    directions: torch.Tensor
+    depth: torch.Tensor
+    has_depth: torch.Tensor
+    valid: torch.Tensor
+    rgb: torch.Tensor | None = None
+    masked: torch.Tensor | None = None
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return tuple(self.origins.shape[:2])
+
+
+@dataclass
+class VoxelVolume:
+    """Dense feature volume on a ``VolumeGrid``: features [B, C, Z, Y, X]."""
+
+    features: torch.Tensor
+    grid: VolumeGrid
+
+    def __post_init__(self):
+        if tuple(self.features.shape[-3:]) != self.grid.shape_zyx:
+            raise ValueError(
+                f"VoxelVolume: features spatial shape {tuple(self.features.shape[-3:])} "
+                f"does not match grid shape (Z, Y, X) = {self.grid.shape_zyx}"
+            )
+
+
+@dataclass
+class FieldOutput:
+    """SDF field queried at sample points.
+
+    Attributes:
+        sdf: [B, R, S] signed distance in normalised scene units (metres * grid.scene_scale).
+        rgb: [B, R, S, 3] colour in [0, 1], or None.
+        gradients: [B, R, S, 3] d sdf / d x in the normalised frame, or None.
+    """
+
+    sdf: torch.Tensor
+    rgb: torch.Tensor | None = None
+    gradients: torch.Tensor | None = None
+
+
+@dataclass
+class RenderOutput:
+    """Volume-rendering result per ray.
+
+    Attributes:
+        depth: [B, R] expected distance along the ray, metres.
+        rgb: [B, R, 3] rendered colour, or None when colour was not requested.
+        weights: [B, R, S] compositing weights w = T * alpha of the S intervals.
+        accumulation: [B, R] sum of weights (opacity), <= 1.
+        t_mid: [B, R, S] interval midpoints along the ray, metres.
+        gradients: [B, R, S, 3] SDF gradients (for an eikonal term), or None.
+    """
+
+    depth: torch.Tensor
+    weights: torch.Tensor
+    accumulation: torch.Tensor
+    t_mid: torch.Tensor
+    rgb: torch.Tensor | None = None
+    gradients: torch.Tensor | None = None

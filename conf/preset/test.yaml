@@ -9,6 +9,8 @@ budget:
 encoder:
   input_stride: [2, 2, 2]
   channels: [8, 16]
+  blocks_per_stage: 1
+  neck_scales: 2
   out_channels: 16
 neck:
   out_channels: 8

@@ -15,3 +15,5 @@ near: 1.0
 init_variance: 0.3
 alpha: sdf_diff     # the paper's consecutive-sample formula (no normals needed); "cos" = official NeuS estimator
 lookup: fast        # "reference" = plain autograd trilinear lookup (slow; for checks)
+single_jitter: true # one stratified jitter per ray (official) instead of one per sample
+rgb_min_weight: 0.0 # > 0: evaluate colour only where the weight exceeds it (approximate, faster)

@@ -1,0 +1,135 @@
+"""LightningDataModule over the synthetic world.
+
+Train scenes are 0..train_scenes-1; validation scenes start at ``VAL_SCENE_OFFSET`` so they
+never overlap. Frames are generated from indices only (no global RNG), so workers need
+no seeding; shuffling is the train DataLoader's (replaced by a distributed sampler under DDP).
+"""
+from __future__ import annotations
+
+from typing import Any
+
+import lightning.pytorch as pl
+import numpy as np
+from torch.utils.data import DataLoader
+
+from unipad.data.classes import DETECTION_CLASSES, LIDARSEG_CLASSES
+from unipad.data.collate import collate_frames
+from unipad.data.synthetic.dataset import SyntheticDataset
+from unipad.data.synthetic.world import SyntheticWorld
+
+VAL_SCENE_OFFSET = 10_000
+
+
+def _check_int(name: str, value: Any, lo: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < lo:
+        raise ValueError(f"{name}={value!r}: expected an integer >= {lo}")
+    return int(value)
+
+
+class SyntheticDataModule(pl.LightningDataModule):
+    """Synthetic train / val splits.
+
+    Args:
+        world: the generator (sensor rig, image size, ...).
+        seed: world seed.
+        train_scenes: number of training scenes (indices 0..train_scenes-1).
+        val_scenes: number of validation scenes (indices VAL_SCENE_OFFSET + 0..val_scenes-1).
+        frames_per_scene: frames per training scene.
+        batch_size: frames per batch.
+        num_workers: DataLoader workers.
+        cache_dir: on-disk frame cache folder, or None.
+        val_frames_per_scene: frames per validation scene (default: ``frames_per_scene``).
+    """
+
+    def __init__(
+        self,
+        world: SyntheticWorld,
+        seed: int = 0,
+        train_scenes: int = 4,
+        val_scenes: int = 1,
+        frames_per_scene: int = 8,
+        batch_size: int = 1,
+        num_workers: int = 0,
+        cache_dir: str | None = None,
+        val_frames_per_scene: int | None = None,
+    ) -> None:
+        super().__init__()
+        if not isinstance(world, SyntheticWorld):
+            raise ValueError(f"world: expected a SyntheticWorld, got {type(world).__name__}")
+        self.world = world
+        self.seed = _check_int("seed", seed, 0)
+        self.train_scenes = _check_int("train_scenes", train_scenes, 1)
+        if self.train_scenes > VAL_SCENE_OFFSET:
+            raise ValueError(
+                f"train_scenes={train_scenes}: expected at most {VAL_SCENE_OFFSET} (val scenes start there)"
+            )
+        self.val_scenes = _check_int("val_scenes", val_scenes, 0)
+        self.frames_per_scene = _check_int("frames_per_scene", frames_per_scene, 1)
+        self.batch_size = _check_int("batch_size", batch_size, 1)
+        self.num_workers = _check_int("num_workers", num_workers, 0)
+        self.val_frames_per_scene = (self.frames_per_scene if val_frames_per_scene is None
+                                     else _check_int("val_frames_per_scene", val_frames_per_scene, 1))
+        self.cache_dir = cache_dir
+        self.train_set: SyntheticDataset | None = None
+        self.val_set: SyntheticDataset | None = None
+
+    # data-set facts (nothing about the model)
+    @property
+    def train_scene_ids(self) -> list[int]:
+        return list(range(self.train_scenes))
+
+    @property
+    def val_scene_ids(self) -> list[int]:
+        return [VAL_SCENE_OFFSET + i for i in range(self.val_scenes)]
+
+    @property
+    def camera_names(self) -> tuple[str, ...]:
+        return self.world.camera_names
+
+    @property
+    def num_cameras(self) -> int:
+        return len(self.world.camera_names)
+
+    @property
+    def image_size(self) -> tuple[int, int]:
+        return self.world.image_size
+
+    @property
+    def detection_classes(self) -> tuple[str, ...]:
+        return DETECTION_CLASSES
+
+    @property
+    def lidarseg_classes(self) -> tuple[str, ...]:
+        return LIDARSEG_CLASSES
+
+    def setup(self, stage: str | None = None) -> None:
+        if self.train_set is None:
+            self.train_set = SyntheticDataset(self.world, self.seed, self.train_scene_ids, self.frames_per_scene,
+                                              self.cache_dir)
+        if self.val_set is None and self.val_scenes > 0:
+            self.val_set = SyntheticDataset(self.world, self.seed, self.val_scene_ids, self.val_frames_per_scene,
+                                            self.cache_dir)
+
+    def _loader(self, dataset: SyntheticDataset | None, shuffle: bool, name: str) -> DataLoader:
+        if dataset is None:
+            if name == "val" and self.val_scenes == 0:
+                raise ValueError("val_scenes=0: no validation data; set val_scenes >= 1")
+            self.setup()
+            dataset = self.train_set if name == "train" else self.val_set
+        return DataLoader(
+            dataset,
+            batch_size=self.batch_size,
+            shuffle=shuffle,
+            num_workers=self.num_workers,
+            collate_fn=collate_frames,
+            persistent_workers=self.num_workers > 0,
+        )
+
+    def train_dataloader(self) -> DataLoader:
+        return self._loader(self.train_set, True, "train")
+
+    def val_dataloader(self) -> DataLoader:
+        return self._loader(self.val_set, False, "val")
+
+    def test_dataloader(self) -> DataLoader:
+        return self._loader(self.val_set, False, "val")

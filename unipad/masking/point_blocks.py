@@ -1,0 +1,116 @@
+"""Block-wise point mask (UniPAD / GD-MAE style): drop the voxels of random blocks.
+
+The mask lives on the block grid (one block = ``block_size`` input voxels per axis, i.e.
+the encoder's output stride, one unified voxel in the paper: 8 x 8 x 8 voxels of
+0.075 x 0.075 x 0.2 m = 0.6 x 0.6 x 1.6 m). Per frame, among the blocks that contain at
+least one voxel, exactly ``round(ratio * n_nonempty)`` are masked; their voxels are
+removed before the encoder. Empty blocks are never marked masked.
+"""
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import torch
+
+from unipad.geometry import VolumeGrid, Voxels
+
+
+@dataclass
+class PointMaskResult:
+    """Output of ``BlockPointMask``.
+
+    Attributes:
+        visible: the voxels outside masked blocks (same spatial_shape / batch_size as the input).
+        masked_blocks: [B, Zb, Yb, Xb] bool on the block grid, True = masked (only non-empty blocks).
+        block_shape: (Zb, Yb, Xb), the block grid size.
+        voxel_keep: [V] bool over the input voxels, True = kept in ``visible``.
+    """
+
+    visible: Voxels
+    masked_blocks: torch.Tensor
+    block_shape: tuple[int, int, int]
+    voxel_keep: torch.Tensor
+
+
+class BlockPointMask:
+    """Mask random blocks of input voxels.
+
+    Args:
+        ratio: fraction of non-empty blocks to mask per frame, in (0, 1).
+        block_size: block edge in input voxels per axis (x, y, z); must divide the input grid.
+    """
+
+    def __init__(self, ratio: float = 0.8, block_size: Sequence[int] = (8, 8, 8)):
+        ratio = float(ratio)
+        if not 0.0 < ratio < 1.0:
+            raise ValueError(f"mask.ratio={ratio}: expected a value in (0, 1)")
+        block_size = [int(b) for b in block_size]
+        if len(block_size) != 3 or min(block_size) <= 0:
+            raise ValueError(f"mask.block_size={block_size}: expected 3 positive ints (x, y, z)")
+        self.ratio = ratio
+        self.block_size = tuple(block_size)
+
+    def block_shape(self, spatial_shape: Sequence[int]) -> tuple[int, int, int]:
+        """Block grid (Zb, Yb, Xb) of an input grid (Z, Y, X)."""
+        bzyx = self.block_size[::-1]
+        if any(s % b for s, b in zip(spatial_shape, bzyx)):
+            raise ValueError(
+                f"mask.block_size={list(self.block_size)} (x, y, z): must divide the input grid "
+                f"(X, Y, Z) = {list(spatial_shape[::-1])}"
+            )
+        return tuple(s // b for s, b in zip(spatial_shape, bzyx))
+
+    def __call__(self, voxels: Voxels, generator: torch.Generator) -> PointMaskResult:
+        """Mask ``voxels`` (coords [V, 4] (b, z, y, x)) with randomness from ``generator``."""
+        Zb, Yb, Xb = self.block_shape(voxels.spatial_shape)
+        B = int(voxels.batch_size)
+        coords = voxels.coords.long()
+        device = coords.device
+        bzyx = torch.tensor(self.block_size[::-1], device=device)
+        blk = coords[:, 1:] // bzyx
+        key = ((coords[:, 0] * Zb + blk[:, 0]) * Yb + blk[:, 1]) * Xb + blk[:, 2]
+        blocks, inverse = torch.unique(key, sorted=True, return_inverse=True)  # non-empty, frame-major
+        frame = blocks // (Zb * Yb * Xb)
+        n_nonempty = torch.bincount(frame, minlength=B)
+        n_mask = torch.round(n_nonempty.double() * self.ratio).long()
+        # a uniformly random subset per frame: rank the blocks of each frame by a random score
+        score = torch.rand(blocks.numel(), generator=generator, device=generator.device, dtype=torch.float64)
+        order = torch.argsort(frame.to(score.device).double() * 2.0 + score).to(device)  # frame-major, shuffled
+        start = torch.cumsum(n_nonempty, 0) - n_nonempty
+        rank = torch.empty_like(order)
+        rank[order] = torch.arange(order.numel(), device=device) - start[frame[order]]
+        block_masked = rank < n_mask[frame]
+        keep = ~block_masked[inverse]
+        masked = torch.zeros(B * Zb * Yb * Xb, dtype=torch.bool, device=device)
+        masked[blocks[block_masked]] = True
+        visible = Voxels(voxels.features[keep], voxels.coords[keep], tuple(voxels.spatial_shape), B)
+        return PointMaskResult(visible, masked.view(B, Zb, Yb, Xb), (Zb, Yb, Xb), keep)
+
+
+def points_in_masked_blocks(
+    points: torch.Tensor, points_batch: torch.Tensor, masked_blocks: torch.Tensor, block_grid: VolumeGrid
+) -> torch.Tensor:
+    """Whether metric points fall in masked blocks.
+
+    Args:
+        points: [P, >=3] (x, y, z, ...) LiDAR frame, metres.
+        points_batch: [P] long frame index.
+        masked_blocks: [B, Zb, Yb, Xb] bool from ``PointMaskResult``.
+        block_grid: the block grid as a ``VolumeGrid`` (input grid coarsened by the block size),
+            its shape_zyx must equal (Zb, Yb, Xb).
+
+    Returns:
+        [P] bool, True where the point's block is masked (False outside the grid).
+    """
+    if tuple(masked_blocks.shape[1:]) != block_grid.shape_zyx:
+        raise ValueError(
+            f"block_grid: shape (Z, Y, X) = {block_grid.shape_zyx} does not match masked_blocks "
+            f"{tuple(masked_blocks.shape[1:])}"
+        )
+    zyx, inside = block_grid.voxel_coords(points[:, :3])
+    zyx = zyx.clamp_min(0)
+    Zb, Yb, Xb = block_grid.shape_zyx
+    zyx = torch.minimum(zyx, torch.tensor([Zb - 1, Yb - 1, Xb - 1], device=zyx.device))
+    hit = masked_blocks[points_batch.long(), zyx[:, 0], zyx[:, 1], zyx[:, 2]]
+    return hit & inside

@@ -1,0 +1,370 @@
+"""NeuS volume rendering of an SDF field on the unified volume (the UniPAD decoder).
+
+Per ray: [near, far] = [max(near, box entry), box exit]; ``n_samples`` stratified intervals;
+NeuS importance upsampling adds ``n_importance`` edges near the surface (fixed variance
+64 * 2**step); opacities from the SDF with the learnable sharpness s = exp(10 v); weights
+w = T * alpha; depth = sum w t_mid (metres), colour = sum w c, accumulation = sum w.
+
+Two opacity estimators (``alpha``):
+
+* ``"sdf_diff"`` (default): the paper's alpha_j = max((sig(s f_j) - sig(s f_{j+1})) / sig(s f_j), 0)
+  from SDF values at the interval edges. Needs no SDF gradient, so depth-only pre-training skips
+  normals entirely; the edges evaluated for upsampling are reused for rendering (each sample is
+  evaluated once, with gradients tracked). Colour of an interval = mean of its two edge colours.
+* ``"cos"``: the official NeuS estimator from the SDF and the cosine between ray and SDF gradient
+  at interval midpoints (cos_anneal_ratio = 1); always needs normals. The upsampler's SDF
+  evaluations then run without gradient and the midpoints are evaluated afterwards.
+
+Colour (sdf_diff) is by default evaluated at every edge, with the SDF. Opt-in
+``rgb_min_weight > 0`` evaluates it (and the normals it needs) only at the edges of intervals
+whose detached weight exceeds that value, after the SDF-only pass: an approximation that drops
+at most S * rgb_min_weight of the colour's weight mass (and the colour gradient of those
+near-transparent intervals), for a large saving once the weights are concentrated.
+
+:func:`render_neus` is the pure function behind the module: it takes any ``field_fn`` (the neural
+field or an analytic SDF), so its sampling and compositing can be tested against known answers.
+"""
+from __future__ import annotations
+
+import math
+from typing import Callable
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from unipad.fields.sdf_field import PreparedVolume, SDFField
+from unipad.geometry import VolumeGrid
+from unipad.renderers.compositing import (
+    composite,
+    interval_midpoints,
+    neus_cos_log_one_minus_alpha,
+    neus_log_one_minus_alpha,
+    weights_from_log_one_minus_alpha,
+)
+from unipad.samplers.along_ray import neus_upsample, ray_interval, stratified_edges
+from unipad.types import FieldOutput, RayBundle, RenderOutput, VoxelVolume
+
+__all__ = ["NeuSRenderer", "render_neus", "ALPHA_MODES"]
+
+ALPHA_MODES = ("sdf_diff", "cos")
+
+# field_fn(points [B, R', K, 3] metres, view dirs [B, R', 3], need_gradients, need_rgb) -> FieldOutput
+FieldFn = Callable[[torch.Tensor, torch.Tensor, bool, bool], FieldOutput]
+
+
+def render_neus(
+    field_fn: FieldFn,
+    grid: VolumeGrid,
+    origins: torch.Tensor,
+    directions: torch.Tensor,
+    inv_s: torch.Tensor | float,
+    valid: torch.Tensor | None = None,
+    n_samples: int = 72,
+    n_importance: int = 24,
+    up_sample_steps: int = 1,
+    base_variance: float = 64.0,
+    near: float = 1.0,
+    alpha: str = "sdf_diff",
+    need_rgb: bool = False,
+    need_gradients: bool = False,
+    jitter: bool = False,
+    generator: torch.Generator | None = None,
+    single_jitter: bool = True,
+    rgb_min_weight: float = 0.0,
+) -> RenderOutput:
+    """Render rays through an SDF field with NeuS sampling and compositing.
+
+    Args:
+        field_fn: (points [B, R', K, 3] metres, view directions [B, R', 3], need_gradients, need_rgb)
+            -> FieldOutput with sdf [B, R', K] (normalised units), gradients [B, R', K, 3]
+            (d sdf / d x_n) and rgb [B, R', K, 3] when requested (R' = R, or packed samples).
+        grid: the volume grid (rays are clipped to its box; its scene_scale normalises lengths).
+        origins: [B, R, 3] metres; directions: [B, R, 3] unit vectors.
+        inv_s: NeuS sharpness s.
+        valid: [B, R] bool, False rays render zero weights (padding); None = all valid.
+        n_samples, n_importance, up_sample_steps, base_variance, near: sampling (see module doc).
+        alpha: "sdf_diff" or "cos".
+        need_rgb: composite colour.
+        need_gradients: also return SDF gradients at the samples (for an eikonal term).
+        jitter, generator, single_jitter: stratified sampling (training).
+        rgb_min_weight: 0 = colour at every sample (exact); > 0 = only where the interval weight
+            exceeds it (sdf_diff only, see module doc).
+
+    Returns:
+        RenderOutput: depth [B, R] (metres), weights [B, R, S], accumulation [B, R], t_mid [B, R, S],
+        rgb [B, R, 3] or None, gradients [B, R, S, 3] or None, with S = n_samples + n_importance.
+        Rays that miss the grid box (or are not valid) have all weights 0.
+    """
+    if alpha not in ALPHA_MODES:
+        raise ValueError(f"alpha={alpha!r}: expected one of {ALPHA_MODES}")
+    scale = grid.scene_scale
+    t_near, t_far, hit = ray_interval(grid, origins, directions, near)
+    mask = hit if valid is None else hit & valid
+    edges0 = stratified_edges(t_near, t_far, n_samples, jitter=jitter, generator=generator, single_jitter=single_jitter)
+    o, d = origins[..., None, :], directions[..., None, :]
+
+    def points(t: torch.Tensor) -> torch.Tensor:
+        return o + t[..., None] * d
+
+    up = dict(
+        n_importance=n_importance,
+        up_sample_steps=up_sample_steps,
+        base_variance=base_variance,
+        scene_scale=scale,
+        jitter=jitter,
+        generator=generator,
+        single_jitter=single_jitter,
+    )
+    if alpha == "sdf_diff":
+        inline_rgb = need_rgb and rgb_min_weight <= 0
+        track = need_gradients or inline_rgb
+
+        def evaluate(t: torch.Tensor) -> dict[str, torch.Tensor]:
+            out = field_fn(points(t), directions, track, inline_rgb)
+            res = {"sdf": out.sdf}
+            if inline_rgb:
+                res["rgb"] = out.rgb
+            if track:
+                res["grad"] = out.gradients
+            return res
+
+        edges, values = neus_upsample(edges0, evaluate(edges0), evaluate, **up)
+        t_mid, _ = interval_midpoints(edges)
+        sdf = values["sdf"]
+        log1m = neus_log_one_minus_alpha(sdf[..., :-1], sdf[..., 1:], inv_s)
+        grads = values["grad"][..., :-1, :] if need_gradients else None
+    else:
+
+        def evaluate_sdf(t: torch.Tensor) -> dict[str, torch.Tensor]:
+            with torch.no_grad():
+                return {"sdf": field_fn(points(t), directions, False, False).sdf}
+
+        edges, _ = neus_upsample(edges0, evaluate_sdf(edges0), evaluate_sdf, evaluate_last=False, **up)
+        t_mid, deltas = interval_midpoints(edges)
+        out = field_fn(points(t_mid), directions, True, need_rgb)
+        cos = (out.gradients * d).sum(-1)
+        log1m = neus_cos_log_one_minus_alpha(out.sdf, cos, deltas * scale, inv_s)
+        rgb_samples = out.rgb if need_rgb else None
+        grads = out.gradients if need_gradients else None
+    weights, _ = weights_from_log_one_minus_alpha(log1m)
+    weights = weights * mask[..., None].to(weights.dtype)
+    if alpha == "sdf_diff" and need_rgb:
+        if inline_rgb:
+            rgb_edges = values["rgb"]
+        else:
+            keep = weights.detach() > rgb_min_weight  # [B, R, S] intervals whose colour counts
+            keep = F.pad(keep, (0, 1)) | F.pad(keep, (1, 0))  # -> their edges [B, R, S+1]
+            rgb_edges = _colour_at(field_fn, origins, directions, edges, keep)
+        rgb_samples = 0.5 * (rgb_edges[..., :-1, :] + rgb_edges[..., 1:, :])
+    return RenderOutput(
+        depth=composite(weights, t_mid),
+        weights=weights,
+        accumulation=weights.sum(-1),
+        t_mid=t_mid,
+        rgb=composite(weights, rgb_samples) if need_rgb else None,
+        gradients=grads,
+    )
+
+
+def _colour_at(
+    field_fn: FieldFn, origins: torch.Tensor, directions: torch.Tensor, t: torch.Tensor, keep: torch.Tensor
+) -> torch.Tensor:
+    """Colour [B, R, K, 3] at the samples t [B, R, K] where keep [B, R, K] (zero elsewhere).
+
+    The kept samples are packed per frame into [B, M, 1] (M = most kept in a frame; padding
+    slots evaluate the ray origin and are discarded) and evaluated in one field call.
+    """
+    B, R, K = t.shape
+    out = t.new_zeros(B, R, K, 3)
+    nz = keep.nonzero()  # [M_total, 3] (b, r, k), sorted by frame
+    if nz.numel() == 0:
+        return out
+    b, r, k = nz.unbind(1)
+    counts = torch.bincount(b, minlength=B)
+    slot = torch.arange(b.numel(), device=t.device) - (torch.cumsum(counts, 0) - counts)[b]
+    m = int(counts.max())
+    pts = origins.new_zeros(B, m, 3)
+    dirs = directions.new_zeros(B, m, 3)
+    dirs[..., 0] = 1.0
+    d = directions[b, r]
+    pts[b, slot] = origins[b, r] + t[b, r, k, None] * d
+    dirs[b, slot] = d
+    rgb = field_fn(pts[:, :, None, :], dirs, True, True).rgb[:, :, 0]
+    return out.index_put((b, r, k), rgb[b, slot])
+
+
+class NeuSRenderer(nn.Module):
+    """NeuS renderer with its own :class:`SDFField` and learnable variance.
+
+    Args:
+        in_channels, sdf_layers, sdf_width, geo_feat_dim, rgb_layers, rgb_width, softplus_beta,
+            lookup: the field (see :class:`unipad.fields.sdf_field.SDFField`).
+        n_samples: stratified intervals per ray.
+        n_importance: edges added by NeuS upsampling.
+        up_sample_steps: upsampling steps.
+        base_variance: fixed sharpness of the first upsampling step (normalised units).
+        near: minimum ray distance, metres.
+        init_variance: initial v; s = exp(10 v) clipped to [1e-6, 1e6].
+        alpha: "sdf_diff" (paper formula, default) or "cos" (official NeuS estimator).
+        single_jitter: one stratified jitter per ray (the official setting).
+        rgb_min_weight: 0 (default) = colour at every sample; > 0 = colour (and its normals)
+            only for intervals heavier than this (opt-in approximation, sdf_diff only).
+    """
+
+    def __init__(
+        self,
+        in_channels: int = 32,
+        sdf_layers: int = 6,
+        sdf_width: int = 16,
+        geo_feat_dim: int = 16,
+        rgb_layers: int = 4,
+        rgb_width: int = 16,
+        softplus_beta: float = 100.0,
+        n_samples: int = 72,
+        n_importance: int = 24,
+        up_sample_steps: int = 1,
+        base_variance: float = 64.0,
+        near: float = 1.0,
+        init_variance: float = 0.3,
+        alpha: str = "sdf_diff",
+        lookup: str = "fast",
+        single_jitter: bool = True,
+        rgb_min_weight: float = 0.0,
+    ):
+        super().__init__()
+        if not 0.0 <= rgb_min_weight < 1.0:
+            raise ValueError(f"rgb_min_weight={rgb_min_weight}: expected a weight in [0, 1)")
+        if alpha not in ALPHA_MODES:
+            raise ValueError(f"alpha={alpha!r}: expected one of {ALPHA_MODES}")
+        if n_samples < 1:
+            raise ValueError(f"n_samples={n_samples}: expected >= 1")
+        if n_importance < 0:
+            raise ValueError(f"n_importance={n_importance}: expected >= 0")
+        if n_importance > 0 and up_sample_steps < 1:
+            raise ValueError(f"up_sample_steps={up_sample_steps}: expected >= 1 when n_importance > 0")
+        if near < 0 or not math.isfinite(near):
+            raise ValueError(f"near={near}: expected a finite distance >= 0 (metres)")
+        self.field = SDFField(
+            in_channels=in_channels,
+            sdf_layers=sdf_layers,
+            sdf_width=sdf_width,
+            geo_feat_dim=geo_feat_dim,
+            rgb_layers=rgb_layers,
+            rgb_width=rgb_width,
+            softplus_beta=softplus_beta,
+            lookup=lookup,
+        )
+        self.variance = nn.Parameter(torch.tensor(float(init_variance)))
+        self.n_samples, self.n_importance, self.up_sample_steps = n_samples, n_importance, up_sample_steps
+        self.base_variance, self.near = float(base_variance), float(near)
+        self.alpha, self.single_jitter = alpha, single_jitter
+        self.rgb_min_weight = float(rgb_min_weight)
+
+    def inv_s(self) -> torch.Tensor:
+        """NeuS sharpness s = exp(10 v), clipped to [1e-6, 1e6] (scalar tensor)."""
+        return torch.exp(self.variance * 10.0).clamp(1e-6, 1e6)
+
+    def _render(
+        self,
+        prepared: PreparedVolume,
+        origins: torch.Tensor,
+        directions: torch.Tensor,
+        valid: torch.Tensor | None,
+        need_rgb: bool,
+        need_gradients: bool,
+        generator: torch.Generator | None,
+    ) -> RenderOutput:
+        def field_fn(pts: torch.Tensor, dirs: torch.Tensor, grads: bool, rgb: bool) -> FieldOutput:
+            return self.field.query(prepared, pts, dirs if rgb else None, grads, rgb)
+
+        return render_neus(
+            field_fn,
+            prepared.grid,
+            origins,
+            directions,
+            self.inv_s(),
+            valid=valid,
+            n_samples=self.n_samples,
+            n_importance=self.n_importance,
+            up_sample_steps=self.up_sample_steps,
+            base_variance=self.base_variance,
+            near=self.near,
+            alpha=self.alpha,
+            need_rgb=need_rgb,
+            need_gradients=need_gradients,
+            jitter=self.training,
+            generator=generator,
+            single_jitter=self.single_jitter,
+            rgb_min_weight=self.rgb_min_weight,
+        )
+
+    def forward(
+        self,
+        volume: VoxelVolume,
+        rays: RayBundle,
+        need_rgb: bool = False,
+        generator: torch.Generator | None = None,
+        need_gradients: bool = False,
+    ) -> RenderOutput:
+        """Render ``rays`` through ``volume``.
+
+        Args:
+            volume: features [B, C, Z, Y, X] on its grid.
+            rays: origins/directions [B, R, 3] (LiDAR frame, metres, unit directions), valid [B, R].
+            need_rgb: composite colour (needs SDF gradients for the RGB MLP).
+            generator: random stream of the stratified jitter (used in training mode; evaluation
+                mode samples deterministically).
+            need_gradients: also return SDF gradients at the samples (eikonal term).
+
+        Returns:
+            RenderOutput with depth [B, R] metres, weights/t_mid [B, R, S], accumulation [B, R],
+            rgb [B, R, 3] when requested.
+        """
+        _check_rays(volume, rays)
+        prepared = self.field.prepare(volume)
+        return self._render(prepared, rays.origins, rays.directions, rays.valid, need_rgb, need_gradients, generator)
+
+    @torch.no_grad()
+    def render_chunked(
+        self, volume: VoxelVolume, rays: RayBundle, chunk_rays: int = 8192, need_rgb: bool = False
+    ) -> RenderOutput:
+        """Deterministic rendering of many rays in chunks of ``chunk_rays`` (no autograd graph).
+
+        Used for full-image visualisation; returns the same fields as :meth:`forward`
+        (``gradients`` None).
+        """
+        if chunk_rays < 1:
+            raise ValueError(f"chunk_rays={chunk_rays}: expected >= 1")
+        _check_rays(volume, rays)
+        prepared = self.field.prepare(volume)
+        was_training = self.training
+        self.eval()
+        try:
+            outs = []
+            n = rays.origins.shape[1]
+            for start in range(0, n, chunk_rays):
+                sl = slice(start, min(n, start + chunk_rays))
+                outs.append(
+                    self._render(
+                        prepared, rays.origins[:, sl], rays.directions[:, sl], rays.valid[:, sl], need_rgb, False, None
+                    )
+                )
+        finally:
+            self.train(was_training)
+        cat = lambda name: torch.cat([getattr(o, name) for o in outs], 1)  # noqa: E731
+        return RenderOutput(
+            depth=cat("depth"),
+            weights=cat("weights"),
+            accumulation=cat("accumulation"),
+            t_mid=cat("t_mid"),
+            rgb=cat("rgb") if need_rgb else None,
+        )
+
+
+def _check_rays(volume: VoxelVolume, rays: RayBundle) -> None:
+    b = volume.features.shape[0]
+    if rays.origins.dim() != 3 or rays.origins.shape[0] != b or rays.origins.shape[-1] != 3:
+        raise ValueError(f"rays.origins: expected [B={b}, R, 3], got {tuple(rays.origins.shape)}")
+    if rays.directions.shape != rays.origins.shape:
+        raise ValueError(f"rays.directions: expected {tuple(rays.origins.shape)}, got {tuple(rays.directions.shape)}")

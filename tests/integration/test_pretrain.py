@@ -72,6 +72,9 @@ def test_cli_help_cfg_and_bad_value(tmp_path):
     assert out.returncode == 2
     assert out.stderr.strip() == "error: mask.ratio=1.5: expected a value in (0, 1)"
     assert not (tmp_path / "bad" / "pretrained.pt").exists()
+    out = _cli("renderer=foo", "--cfg", "job")
+    assert out.returncode != 0
+    assert out.stderr.splitlines()[0] == "In 'train': Could not find 'renderer/foo'"
 
 
 def test_multirun_two_jobs_and_collate(tmp_path):

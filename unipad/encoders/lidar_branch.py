@@ -13,7 +13,7 @@ import torch
 from torch import nn
 
 from unipad.geometry import VolumeGrid, voxelize
-from unipad.masking.point_blocks import BlockPointMask
+from unipad.masking.point_blocks import BlockPointMask, points_in_masked_blocks
 from unipad.types import SensorBatch, VoxelVolume
 
 
@@ -33,11 +33,9 @@ class BranchOutput:
         """Whether metric points xyz [B, R, 3] fall in masked unified voxels; [B, R] bool (None if unmasked)."""
         if self.masked is None:
             return None
-        zyx, inside = self.volume.grid.voxel_coords(xyz)
-        Z, Y, X = self.volume.grid.shape_zyx
-        z, y, x = (zyx[..., i].clamp(0, n - 1) for i, n in enumerate((Z, Y, X)))
-        b = torch.arange(xyz.shape[0], device=xyz.device)[:, None].expand_as(z)
-        return self.masked[b, z, y, x] & inside
+        B, R, _ = xyz.shape
+        batch = torch.arange(B, device=xyz.device).repeat_interleave(R)
+        return points_in_masked_blocks(xyz.reshape(-1, 3), batch, self.masked, self.volume.grid).view(B, R)
 
 
 class LidarBranch(nn.Module):

@@ -1,0 +1,67 @@
+"""The LiDAR branch: masked unified voxels are exactly zero; ray targets are labelled masked/visible."""
+import pytest
+import torch
+
+from unipad.encoders.lidar_branch import LidarBranch
+from unipad.encoders.lidar_voxelnet import LidarVoxelEncoder
+from unipad.geometry import VolumeGrid
+from unipad.masking.point_blocks import BlockPointMask, points_in_masked_blocks
+from unipad.necks.projection import VolumeProjection
+from unipad.types import SensorBatch, VoxelVolume
+
+RANGE = [-8.0, -8.0, -2.0, 8.0, 8.0, 2.0]
+UNIFIED = [2.0, 2.0, 2.0]
+
+
+def _batch(n=4000, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    pts = torch.rand(n, 3, generator=g) * 15.8 - torch.tensor([7.9, 7.9, 1.9])
+    pts[:, 2] = pts[:, 2] * 0.9  # keep inside the z range
+    points = torch.cat([pts, torch.rand(n, 1, generator=g)], 1)
+    return SensorBatch(points=points, points_batch=(torch.arange(n) >= n // 2).long(), meta=[{}, {}])
+
+
+def _branch(ratio=0.5):
+    grid = VolumeGrid(RANGE, UNIFIED)
+    enc = LidarVoxelEncoder(RANGE, UNIFIED, input_stride=[2, 2, 2], in_channels=4, channels=[8, 16], out_channels=8,
+                            blocks_per_stage=1, neck_scales=2, backend="torch")
+    return LidarBranch(grid, enc, input_stride=[2, 2, 2], mask=BlockPointMask(ratio, [2, 2, 2]), point_features=4)
+
+
+def test_masked_voxels_are_zero_and_visible_ones_not():
+    torch.manual_seed(0)
+    branch = _branch()
+    out = branch(_batch(), torch.Generator().manual_seed(1))
+    assert out.volume.features.shape == (2, 8, 2, 8, 8)
+    assert out.masked.shape == (2, 2, 8, 8)
+    assert 0.3 < out.masked.float().mean() < 0.7  # every unified voxel holds points here
+    feats = out.volume.features.abs().sum(1)  # [B, Z, Y, X]
+    assert (feats[out.masked] == 0).all()
+    assert (feats[~out.masked] > 0).float().mean() > 0.9
+
+
+def test_masked_input_points_do_not_change_the_volume():
+    """Changing the points inside masked blocks changes nothing: they are dropped before the encoder."""
+    branch = _branch().eval()
+    batch = _batch()
+    a = branch(batch, torch.Generator().manual_seed(3))
+    own = points_in_masked_blocks(batch.points, batch.points_batch, a.masked, branch.grid)
+    assert own.any() and (~own).any()
+    moved = batch.points.clone()
+    moved[own, 3] = 7.0  # the intensity of masked points only (occupancy, hence the mask, is unchanged)
+    b = branch(SensorBatch(points=moved, points_batch=batch.points_batch, meta=batch.meta), torch.Generator().manual_seed(3))
+    assert torch.equal(a.masked, b.masked)
+    assert torch.equal(a.volume.features, b.volume.features)
+    # ray targets are labelled with the same lookup
+    xyz = batch.points[:, :3].view(2, -1, 3)
+    assert torch.equal(a.points_masked(xyz).view(-1), own)
+
+
+def test_projection_keeps_grid_and_rejects_bad_layers():
+    grid = VolumeGrid(RANGE, UNIFIED)
+    proj = VolumeProjection(8, 32, num_layers=2)
+    out = proj(VoxelVolume(torch.randn(2, 8, 2, 8, 8), grid))
+    assert out.features.shape == (2, 32, 2, 8, 8) and out.grid == grid
+    assert (out.features >= 0).all()  # ends in ReLU
+    with pytest.raises(ValueError, match="neck.num_layers=0"):
+        VolumeProjection(8, 32, num_layers=0)

@@ -15,6 +15,7 @@ defaults:
   - logger: tensorboard
   - modality: lidar
   - preset: cpu
+  - preset_modality: ${preset}_${modality}   # sizes of the modality's encoders for this preset
   - debug: null
   - decoder_depth: null   # (D_SDF, D_RGB) pairs of the ablation, e.g. decoder_depth=sdf4_rgb3
   - experiment: null

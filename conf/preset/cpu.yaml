@@ -7,10 +7,6 @@ grid:
 budget:
   rays_per_view: 256
   rays_per_frame: 2048
-encoder:
-  input_stride: [4, 4, 4]
-  channels: [16, 32, 64]
-  out_channels: 64
 renderer:
   n_samples: 48
   n_importance: 16

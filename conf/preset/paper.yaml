@@ -7,10 +7,6 @@ grid:
 budget:
   rays_per_view: 512
   rays_per_frame: 3072
-encoder:
-  input_stride: [8, 8, 8]
-  channels: [16, 32, 64, 128]
-  out_channels: 256
 renderer:
   n_samples: 72
   n_importance: 24

@@ -6,12 +6,6 @@ grid:
 budget:
   rays_per_view: 32
   rays_per_frame: 256
-encoder:
-  input_stride: [2, 2, 2]
-  channels: [8, 16]
-  blocks_per_stage: 1
-  neck_scales: 2
-  out_channels: 16
 neck:
   out_channels: 8
 renderer:

@@ -1,0 +1,8 @@
+# @package _global_
+# preset=test, modality=lidar: the LiDAR encoder's sizes for this preset.
+encoder:
+  input_stride: [2, 2, 2]
+  channels: [8, 16]
+  blocks_per_stage: 1
+  neck_scales: 2
+  out_channels: 16

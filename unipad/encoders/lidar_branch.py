@@ -76,6 +76,10 @@ class LidarBranch(nn.Module):
     def out_channels(self) -> int:
         return self.encoder.out_channels
 
+    def export_parts(self) -> dict[str, nn.Module]:
+        """Parts for fine-tuning: the sparse backbone with its multi-scale neck."""
+        return {"lidar_encoder": self.encoder}
+
     def forward(self, batch: SensorBatch, generator: torch.Generator | None = None) -> BranchOutput:
         if batch.points.shape[1] < self.point_features:
             raise ValueError(

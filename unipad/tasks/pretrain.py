@@ -105,7 +105,9 @@ class PretrainTask(L.LightningModule):
 
     def export_modules(self) -> dict[str, nn.Module]:
         """The parts handed to fine-tuning, by name (written by the stage-export callback)."""
-        parts = {f"{name}_encoder": b.encoder for name, b in self.branches.items()}
+        parts: dict[str, nn.Module] = {}
+        for branch in self.branches.values():
+            parts.update(branch.export_parts())
         parts["projection"] = self.projection
         return parts
 

@@ -10,6 +10,7 @@ defaults:
   - renderer: neus
   - sampler: lidar_origin
   - task: pretrain
+  - scheduler: one_cycle
   - trainer: default
   - callbacks: default
   - logger: tensorboard

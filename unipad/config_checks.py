@@ -20,17 +20,19 @@ def check_config(cfg: DictConfig) -> None:
         grid = VolumeGrid(cfg.grid.pc_range, cfg.grid.voxel_size)
     except ValueError as e:
         _fail(f"grid.{e}")
-    enc = cfg.get("encoder") or {}
-    if "input_stride" in enc:
-        try:
-            grid.scaled(enc.input_stride)
-        except ValueError as e:
-            _fail(f"encoder.input_stride={list(enc.input_stride)} gives an invalid input grid: {e}")
-        if any(int(s) < 1 or (int(s) & (int(s) - 1)) for s in enc.input_stride):
-            _fail(f"encoder.input_stride={list(enc.input_stride)}: expected powers of two")
-    mask = cfg.get("mask")
-    if mask is not None and "ratio" in mask and not 0.0 < float(mask.ratio) < 1.0:
-        _fail(f"mask.ratio={mask.ratio}: expected a value in (0, 1)")
+    for name in ("encoder", "lidar_encoder"):  # lidar_encoder: the LiDAR backbone of modality=fusion
+        enc = cfg.get(name) or {}
+        if "input_stride" in enc:
+            try:
+                grid.scaled(enc.input_stride)
+            except ValueError as e:
+                _fail(f"{name}.input_stride={list(enc.input_stride)} gives an invalid input grid: {e}")
+            if any(int(s) < 1 or (int(s) & (int(s) - 1)) for s in enc.input_stride):
+                _fail(f"{name}.input_stride={list(enc.input_stride)}: expected powers of two")
+    for name in ("mask", "lidar_mask"):
+        mask = cfg.get(name)
+        if mask is not None and "ratio" in mask and not 0.0 < float(mask.ratio) < 1.0:
+            _fail(f"{name}.ratio={mask.ratio}: expected a value in (0, 1)")
     for key in ("rays_per_frame", "rays_per_view"):
         if key in (cfg.get("budget") or {}) and int(cfg.budget[key]) <= 0:
             _fail(f"budget.{key}={cfg.budget[key]}: expected a positive number of rays")

@@ -4,6 +4,7 @@ defaults:
   - override /encoder: voxelnet
   - override /mask: point_blocks
   - override /sampler: lidar_origin
+  - override /scheduler: one_cycle
 
 task:
   branches:

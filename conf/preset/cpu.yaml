@@ -20,11 +20,6 @@ data:
   val_frames_per_scene: 4
   batch_size: 2
   num_workers: 1
-task:
-  optimizer:
-    lr: 2.0e-4
-  scheduler:
-    max_lr: 2.0e-3
 trainer:
   max_epochs: 10
   log_every_n_steps: 4

@@ -4,3 +4,9 @@ encoder:
   input_stride: [4, 4, 4]
   channels: [16, 32, 64]
   out_channels: 64
+# few steps on CPU: 10x the paper's learning rates
+task:
+  optimizer:
+    lr: 2.0e-4
+scheduler:
+  max_lr: 2.0e-3

@@ -10,13 +10,7 @@ optimizer:
   _partial_: true
   lr: 2.0e-5
   weight_decay: 0.01
-scheduler:
-  _target_: unipad.tasks.schedules.one_cycle
-  _partial_: true
-  max_lr: 2.0e-4
-  pct_start: 0.4
-  div_factor: 10.0
-  final_div_factor: 1.0e4
+scheduler: ${scheduler}   # the scheduler group
 loss_weights:
   depth: 10.0
   rgb: 0.0

@@ -51,7 +51,7 @@ def test_validation_depth_loss_drops(test_cfg, tmp_path):
         "trainer.max_epochs=60",
         "callbacks.render_maps=null",
         "logger=none",
-        "task.scheduler.max_lr=5e-3",
+        "scheduler.max_lr=5e-3",
     )
     train(cfg)
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())

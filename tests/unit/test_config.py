@@ -9,13 +9,34 @@ from unipad.config_checks import check_config
 
 GROUPS = sorted(p.name for p in CONF.iterdir() if p.is_dir() and p.name != "hydra")
 OPTIONS = [(g, f.stem) for g in GROUPS for f in sorted((CONF / g).glob("*.yaml"))]
+CAMERA_ONLY = {"fpn", "view_transform"}  # groups the camera/fusion modalities bring in
+
+
+def _modality_for(group: str, option: str) -> str:
+    if group in CAMERA_ONLY or option.startswith("convnext") or option == "image_patches":
+        return "camera"
+    if group == "preset_modality":
+        return option.rsplit("_", 1)[1]
+    return "lidar"
 
 
 @pytest.mark.parametrize("group,option", OPTIONS, ids=[f"{g}={o}" for g, o in OPTIONS])
 def test_every_option_composes_and_resolves(group, option, tmp_path):
-    cfg = compose_config([f"{group}={option}"], run_dir=tmp_path)
+    extra = [f"modality={_modality_for(group, option)}"] if group != "modality" else []
+    if group == "preset_modality":
+        extra.append(f"preset={option.rsplit('_', 1)[0]}")
+    cfg = compose_config([f"{group}={option}", *extra], run_dir=tmp_path)
     OmegaConf.resolve(cfg)  # every interpolation resolves
     check_config(cfg)
+
+
+@pytest.mark.parametrize("preset", ["test", "cpu", "paper"])
+@pytest.mark.parametrize("modality", ["lidar", "camera", "fusion"])
+def test_every_modality_composes_with_every_preset(modality, preset, tmp_path):
+    cfg = compose_config([f"modality={modality}", f"preset={preset}"], run_dir=tmp_path)
+    OmegaConf.resolve(cfg)
+    check_config(cfg)
+    assert set(cfg.task.branches) == {"lidar": {"lidar"}, "camera": {"camera"}, "fusion": {"lidar", "camera"}}[modality]
 
 
 def test_swapping_renderer_changes_only_renderer(tmp_path):
@@ -31,6 +52,8 @@ def test_swapping_renderer_changes_only_renderer(tmp_path):
     [
         ("mask.ratio=1.2", r"mask.ratio=1.2: expected a value in \(0, 1\)"),
         ("mask.ratio=0", r"mask.ratio=0"),
+        ("modality=fusion lidar_mask.ratio=1.0", r"lidar_mask.ratio=1.0: expected a value in \(0, 1\)"),
+        ("modality=camera mask.ratio=-0.1", r"mask.ratio=-0.1"),
         ("grid.voxel_size=[0.7,1.0,1.5]", r"grid.voxel_size.x=0.7 does not divide"),
         ("budget.rays_per_frame=0", r"budget.rays_per_frame=0"),
         ("encoder.input_stride=[3,4,4]", r"encoder.input_stride"),
@@ -39,7 +62,7 @@ def test_swapping_renderer_changes_only_renderer(tmp_path):
     ],
 )
 def test_bad_values_fail_naming_the_key(override, match, tmp_path):
-    cfg = compose_config([override], run_dir=tmp_path)
+    cfg = compose_config(override.split(), run_dir=tmp_path)
     with pytest.raises(ValueError, match=match):
         check_config(cfg)
 

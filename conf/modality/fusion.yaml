@@ -1,0 +1,42 @@
+# @package _global_
+# Joint LiDAR + camera pre-training into one fused volume (summed), RGB + depth loss.
+# `encoder` is the image backbone here; the LiDAR backbone is `lidar_encoder`, its mask `lidar_mask`.
+defaults:
+  - /encoder@lidar_encoder: voxelnet
+  - /mask@lidar_mask: point_blocks
+  - /fpn: default
+  - /view_transform: uvtr
+  - override /encoder: convnext_s
+  - override /mask: image_patches
+  - override /sampler: depth_aware
+  - override /scheduler: warmup_cosine
+
+sampler:
+  fill_pixels: true
+lidar_encoder:
+  out_channels: ${view_transform.out_channels}   # the volumes are summed
+lidar_mask:
+  block_size: ${lidar_encoder.input_stride}
+neck:
+  in_channels: ${view_transform.out_channels}
+task:
+  branches:
+    lidar:
+      _target_: unipad.encoders.lidar_branch.LidarBranch
+      grid: ${grid}
+      encoder: ${lidar_encoder}
+      input_stride: ${lidar_encoder.input_stride}
+      mask: ${lidar_mask}
+      point_features: ${lidar_encoder.in_channels}
+    camera:
+      _target_: unipad.encoders.camera_branch.CameraBranch
+      grid: ${grid}
+      backbone: ${encoder}
+      fpn: ${fpn}
+      view_transform: ${view_transform}
+      mask: ${mask}
+  loss_weights:
+    depth: 10.0
+    rgb: 10.0
+  optimizer:
+    lr: 2.0e-4

@@ -1,0 +1,7 @@
+# @package _global_
+# preset=cpu, modality=fusion: LiDAR encoder sizes (see cpu_lidar) and FPN width.
+lidar_encoder:
+  input_stride: [4, 4, 4]
+  channels: [16, 32, 64]
+fpn:
+  out_channels: 32

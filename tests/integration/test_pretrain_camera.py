@@ -1,0 +1,74 @@
+"""Real camera and fusion pre-training runs on the synthetic test preset."""
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+from hydra.utils import instantiate
+
+from unipad.checkpoint import load_pretrained, read_pretrained
+from tests.conftest import compose_config
+from unipad.merge_exports import main as merge_main
+from unipad.run import train
+
+pytestmark = pytest.mark.slow
+QUICK = ["logger=none", "callbacks.render_maps=null", "validate_before_fit=false", "data.frames_per_scene=1"]
+
+
+def _fresh_parts(cfg, modality: str) -> dict:
+    parts = {"projection": instantiate(cfg.neck)}
+    if modality in ("camera", "fusion"):
+        parts.update(camera_encoder=instantiate(cfg.encoder), fpn=instantiate(cfg.fpn),
+                     view_transform=instantiate(cfg.view_transform))
+    if modality == "lidar":
+        parts["lidar_encoder"] = instantiate(cfg.encoder)
+    if modality == "fusion":
+        parts["lidar_encoder"] = instantiate(cfg.lidar_encoder)
+    return parts
+
+
+def test_camera_pretraining_end_to_end(test_cfg, tmp_path):
+    cfg = test_cfg("modality=camera", "encoder=convnext_pico")
+    metrics = train(cfg)
+    run = tmp_path / "run"
+    for key in ("val/loss_depth", "val/loss_rgb", "val/depth_l1", "val/depth_l1_masked", "val/depth_l1_visible"):
+        assert key in metrics and torch.isfinite(torch.tensor(metrics[key])), key
+    assert list((run / "renders").glob("rgb_epoch*.png")) and list((run / "renders").glob("depth_epoch*.png"))
+    payload = read_pretrained(run / "pretrained.pt")
+    assert set(payload["parts"]) == {"camera_encoder", "fpn", "view_transform", "projection"}
+    fresh = _fresh_parts(cfg, "camera")
+    report = load_pretrained(run / "pretrained.pt", fresh, parts=["camera_encoder", "fpn"])  # parts are selectable
+    assert report.loaded == ["camera_encoder", "fpn"] and not any(report.missing.values())
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["start"]["val/loss_rgb"] > 0
+
+
+@pytest.mark.parametrize("view_transform", ["uvtr", "bevdet", "bevdepth", "bevformer"])
+def test_every_view_transform_trains_a_step(view_transform, test_cfg):
+    cfg = test_cfg("modality=camera", "encoder=convnext_pico", f"view_transform={view_transform}", *QUICK)
+    metrics = train(cfg)
+    assert torch.isfinite(torch.tensor(metrics["val/loss_depth"]))
+
+
+def test_fusion_joint_and_separate_then_merged(test_cfg, tmp_path):
+    cfg = test_cfg("modality=fusion", "encoder=convnext_pico", *QUICK)
+    train(cfg)
+    joint = read_pretrained(tmp_path / "run" / "pretrained.pt")
+    assert set(joint["parts"]) == {"camera_encoder", "fpn", "view_transform", "lidar_encoder", "projection"}
+    fresh = _fresh_parts(cfg, "fusion")
+    assert not any(load_pretrained(tmp_path / "run" / "pretrained.pt", fresh).missing.values())
+
+    # the official route: camera and LiDAR pre-trained separately, then merged for the fused model
+    cam_cfg = compose_config(["preset=test", "modality=camera", "encoder=convnext_pico", *QUICK], tmp_path / "cam")
+    lid_cfg = compose_config(["preset=test", "modality=lidar", "encoder.out_channels=8", *QUICK], tmp_path / "lid")
+    train(cam_cfg)
+    train(lid_cfg)
+    merged = tmp_path / "merged.pt"
+    assert merge_main([str(tmp_path / "cam" / "pretrained.pt"), str(tmp_path / "lid" / "pretrained.pt"),
+                       "--out", str(merged), "--prefer", "first"]) == 0
+    fresh = _fresh_parts(cfg, "fusion")
+    report = load_pretrained(merged, fresh)  # strict: every part of the fused model is there with matching shapes
+    assert sorted(report.loaded) == sorted(fresh)
+    lid = read_pretrained(tmp_path / "lid" / "pretrained.pt")["parts"]["lidar_encoder"]
+    assert all(torch.equal(v, fresh["lidar_encoder"].state_dict()[k]) for k, v in lid.items())

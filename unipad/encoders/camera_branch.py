@@ -1,0 +1,112 @@
+"""The camera modality branch: masked images -> ConvNeXt -> FPN -> view transform -> volume.
+
+Masking is SparK-style: a patch mask is drawn at the deepest stride, masked pixels are
+zeroed and every conv/norm of the backbone keeps masked positions at zero. The view
+transform then lifts the FPN features of all N views into the unified volume.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+from unipad.encoders.lidar_branch import BranchOutput
+from unipad.geometry import VolumeGrid, project_points
+from unipad.masking.image_patches import ImagePatchMask
+from unipad.types import SensorBatch, VoxelVolume
+
+
+@dataclass
+class CameraBranchOutput(BranchOutput):
+    """Camera volume plus the patch mask it used.
+
+    Attributes:
+        visible: [B, N, 1, h, w] bool patch visibility at the mask stride, or None when unmasked.
+        lidar2img: [B, N, 4, 4] of the batch (to label ray targets).
+        image_hw: (H, W) of the padded images the view transform saw.
+        depth_logits: [B, N, D, h, w] of depth-predicting view transforms, or None.
+    """
+
+    visible: torch.Tensor | None = None
+    lidar2img: torch.Tensor | None = None
+    image_hw: tuple[int, int] | None = None
+    depth_logits: torch.Tensor | None = None
+
+    def points_masked(self, xyz: torch.Tensor) -> torch.Tensor | None:
+        """[B, R] bool: the point projects into a masked patch of at least one camera that sees it."""
+        if self.visible is None:
+            return None
+        B, N = self.lidar2img.shape[:2]
+        H, W = self.image_hw
+        h, w = self.visible.shape[-2:]
+        uv, z = project_points(xyz[:, None].expand(B, N, *xyz.shape[1:]), self.lidar2img)
+        inside = (z > 0) & (uv[..., 0] >= 0) & (uv[..., 0] < W) & (uv[..., 1] >= 0) & (uv[..., 1] < H)
+        col = (uv[..., 0] * w / W).floor().long().clamp(0, w - 1)
+        row = (uv[..., 1] * h / H).floor().long().clamp(0, h - 1)
+        vis = self.visible[:, :, 0].flatten(2)  # [B, N, h*w]
+        patch_visible = vis.gather(2, row * w + col)
+        return (inside & ~patch_visible).any(1)
+
+
+class CameraBranch(nn.Module):
+    """Multi-view images to a dense volume on the unified grid.
+
+    Args:
+        grid: the unified output grid.
+        backbone: image backbone, forward(images [BN, 3, H, W], visible [BN, 1, h, w] | None) -> list of levels.
+        fpn: neck on the backbone levels -> list of [BN, C, h_l, w_l].
+        view_transform: forward(levels as [B, N, C, h_l, w_l], lidar2img, image_hw) -> output with .volume [B, C, Z, Y, X].
+        mask: image patch mask, or None (fine-tuning).
+        image_mean, image_std: per-channel normalisation applied to [0, 1] images (ImageNet by default).
+        pad_divisor: images are zero-padded at the bottom/right to a multiple of this (the backbone's
+            deepest stride), which keeps lidar2img valid; the view transform sees the padded size.
+    """
+
+    def __init__(
+        self,
+        grid: VolumeGrid,
+        backbone: nn.Module,
+        fpn: nn.Module,
+        view_transform: nn.Module,
+        mask: ImagePatchMask | None = None,
+        image_mean: list[float] = (0.485, 0.456, 0.406),
+        image_std: list[float] = (0.229, 0.224, 0.225),
+        pad_divisor: int = 32,
+    ):
+        super().__init__()
+        self.grid = grid
+        self.backbone, self.fpn, self.view_transform = backbone, fpn, view_transform
+        self.mask = mask
+        self.pad_divisor = int(pad_divisor)
+        self.register_buffer("mean", torch.tensor(image_mean).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("std", torch.tensor(image_std).view(1, 3, 1, 1), persistent=False)
+
+    def export_parts(self) -> dict[str, nn.Module]:
+        """Separately loadable parts for fine-tuning (the paper's Table 16 ablates them)."""
+        return {"camera_encoder": self.backbone, "fpn": self.fpn, "view_transform": self.view_transform}
+
+    def forward(self, batch: SensorBatch, generator: torch.Generator | None = None) -> CameraBranchOutput:
+        if batch.images is None or batch.lidar2img is None:
+            raise ValueError("modality=camera needs images and lidar2img in the batch (data without cameras?)")
+        B, N, _, H, W = batch.images.shape
+        images = (batch.images.flatten(0, 1) - self.mean) / self.std
+        d = self.pad_divisor
+        Hp, Wp = -(-H // d) * d, -(-W // d) * d
+        images = nn.functional.pad(images, (0, Wp - W, 0, Hp - H))
+        visible = None
+        if self.mask is not None:
+            if generator is None:
+                raise ValueError("CameraBranch: a torch.Generator is required when masking is enabled")
+            visible = self.mask(B * N, (Hp, Wp), generator, device=images.device)
+        levels = self.fpn(self.backbone(images, visible))
+        levels = [lv.view(B, N, *lv.shape[1:]) for lv in levels]
+        out = self.view_transform(levels, batch.lidar2img, (Hp, Wp))
+        return CameraBranchOutput(
+            volume=VoxelVolume(out.volume, self.grid),
+            masked=None,
+            visible=None if visible is None else visible.view(B, N, *visible.shape[1:]),
+            lidar2img=batch.lidar2img,
+            image_hw=(Hp, Wp),
+            depth_logits=getattr(out, "depth_logits", None),
+        )

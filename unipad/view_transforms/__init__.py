@@ -1,0 +1,1 @@
+"""Camera view transforms: multi-view FPN features -> unified voxel volume [B, C, Z, Y, X]."""

@@ -1,0 +1,138 @@
+"""BEVDet-style Lift-Splat view transform onto the unified voxel volume.
+
+Lift: a depth net predicts, per pixel of one FPN level, D depth logits and C context channels;
+the frustum feature at (pixel, bin k) is softmax(depth)_k * context. Splat: every frustum
+point (pixel centre u, v at camera depth d_k) is un-projected with the inverse of lidar2img
+to the LiDAR frame and its feature is summed into the voxel that contains it (a torch-native
+``voxel_pool`` with ``index_add_``; points outside the grid are dropped). Sum pooling conserves
+mass: the volume's total equals the total of the in-grid frustum features.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from torch import nn
+
+from unipad.geometry import VolumeGrid
+from unipad.view_transforms.common import (
+    ViewTransformOutput,
+    check_inputs,
+    check_levels,
+    conv3d_stack,
+    depth_bin_values,
+    make_frustum,
+    unproject_frustum,
+)
+
+
+def voxel_pool(points: torch.Tensor, feats: torch.Tensor, grid: VolumeGrid) -> torch.Tensor:
+    """Sum-splat point features into the voxels of ``grid``.
+
+    Args:
+        points: [B, ..., 3] LiDAR-frame positions, metres (any number of middle dims).
+        feats: [B, ..., C] features of those points (same middle dims).
+        grid: target grid.
+
+    Returns:
+        [B, C, Z, Y, X] sums of the features of the points inside each voxel (outside: dropped).
+    """
+    if points.shape[:-1] != feats.shape[:-1] or points.shape[-1] != 3:
+        raise ValueError(
+            f"voxel_pool: expected points [B, ..., 3] and feats [B, ..., C] with equal leading dims, "
+            f"got {list(points.shape)} and {list(feats.shape)}"
+        )
+    B, C = points.shape[0], feats.shape[-1]
+    Z, Y, X = grid.shape_zyx
+    pts = points.reshape(B, -1, 3)
+    f = feats.reshape(-1, C)
+    zyx, inside = grid.voxel_coords(pts)  # [B, P, 3], [B, P]
+    b = torch.arange(B, device=pts.device)[:, None].expand_as(inside)
+    lin = ((b * Z + zyx[..., 0]) * Y + zyx[..., 1]) * X + zyx[..., 2]
+    keep = inside.reshape(-1)
+    out = f.new_zeros(B * Z * Y * X, C).index_add_(0, lin.reshape(-1)[keep], f[keep])
+    return out.view(B, Z, Y, X, C).permute(0, 4, 1, 2, 3).contiguous()
+
+
+class LSSViewTransform(nn.Module):
+    """Lift (softmax depth x context) at frustum points, splat-sum into the unified volume.
+
+    Args:
+        grid: unified voxel grid.
+        in_channels: channels of the chosen FPN level.
+        out_channels: context channels C = output volume channels.
+        depth_bins: [min, max, step] camera z-depth bins in metres (frustum depths min + k * step).
+        level: index of the FPN level that is lifted.
+        mid_channels: width of the depth net's 3x3 conv block (default: in_channels).
+        num_convs: Conv3d k3 + BN + ReLU layers applied to the volume (0 in pre-training).
+    """
+
+    def __init__(
+        self,
+        grid: VolumeGrid,
+        in_channels: int,
+        out_channels: int,
+        depth_bins: Sequence[float] = (1.0, 60.0, 0.5),
+        level: int = 0,
+        mid_channels: int | None = None,
+        num_convs: int = 0,
+    ):
+        super().__init__()
+        self.grid = grid
+        self.level = int(level)
+        self.out_channels = int(out_channels)
+        self.register_buffer("bins", depth_bin_values(depth_bins), persistent=False)
+        self.mid_channels = int(mid_channels or in_channels)
+        self.depth_net = self._make_depth_net(in_channels, self.mid_channels, self.bins.numel() + self.out_channels)
+        self.convs = conv3d_stack(self.out_channels, num_convs)
+
+    @staticmethod
+    def _make_depth_net(in_channels: int, mid: int, out: int) -> nn.Module:
+        return nn.Sequential(
+            nn.Conv2d(in_channels, mid, 3, padding=1, bias=False),
+            nn.BatchNorm2d(mid),
+            nn.ReLU(inplace=True),
+            nn.Conv2d(mid, out, 1),
+        )
+
+    def predict(
+        self, feature: torch.Tensor, lidar2img: torch.Tensor, image_hw: tuple[int, int]
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Depth logits [B, N, D, h, w] and context [B, N, C, h, w] from one level [B, N, C_in, h, w]."""
+        B, N, Ci, h, w = feature.shape
+        out = self.depth_net(feature.reshape(B * N, Ci, h, w))
+        D = self.bins.numel()
+        return out[:, :D].reshape(B, N, D, h, w), out[:, D:].reshape(B, N, -1, h, w)
+
+    def lift_splat(
+        self, depth_logits: torch.Tensor, context: torch.Tensor, lidar2img: torch.Tensor, image_hw: tuple[int, int]
+    ) -> torch.Tensor:
+        """Softmax depth x context at the frustum points, sum-pooled into [B, C, Z, Y, X]."""
+        h, w = depth_logits.shape[-2:]
+        prob = depth_logits.softmax(dim=2)
+        lifted = prob[:, :, :, None] * context[:, :, None]  # [B, N, D, C, h, w]
+        lifted = lifted.permute(0, 1, 2, 4, 5, 3)  # [B, N, D, h, w, C]
+        frustum = make_frustum((h, w), image_hw, self.bins.to(device=depth_logits.device, dtype=lidar2img.dtype))
+        points = unproject_frustum(frustum, lidar2img)  # [B, N, D, h, w, 3]
+        return voxel_pool(points, lifted, self.grid)
+
+    def forward(
+        self, features: list[torch.Tensor], lidar2img: torch.Tensor, image_hw: tuple[int, int]
+    ) -> ViewTransformOutput:
+        """Lift one FPN level into the volume.
+
+        Args:
+            features: FPN levels, each [B, N, C_in, h_l, w_l]; ``features[level]`` is used.
+            lidar2img: [B, N, 4, 4] LiDAR frame -> homogeneous original-image pixels.
+            image_hw: (H, W) of the original image.
+
+        Returns:
+            ViewTransformOutput(volume [B, C, Z, Y, X], depth_logits [B, N, D, h, w], depth_bins [D] metres).
+        """
+        check_inputs(features, lidar2img, image_hw)
+        check_levels([self.level], len(features))
+        feature = features[self.level]
+        depth_logits, context = self.predict(feature, lidar2img, image_hw)
+        vol = self.lift_splat(depth_logits, context, lidar2img.to(feature.dtype), image_hw)
+        return ViewTransformOutput(self.convs(vol), depth_logits, self.bins.to(feature.dtype))

@@ -27,3 +27,5 @@ task:
     rgb: 10.0
   optimizer:
     lr: 2.0e-4
+  lr_mult:
+    branches.camera.backbone: 0.1   # official: image backbone at 0.1 x lr

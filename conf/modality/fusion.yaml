@@ -6,6 +6,7 @@ defaults:
   - /mask@lidar_mask: point_blocks
   - /fpn: default
   - /view_transform: uvtr
+  - /fuser: sum          # or fuser=concat
   - override /encoder: convnext_s
   - override /mask: image_patches
   - override /sampler: depth_aware
@@ -20,6 +21,7 @@ lidar_mask:
 neck:
   in_channels: ${view_transform.out_channels}
 task:
+  fuser: ${fuser}
   branches:
     lidar:
       _target_: unipad.encoders.lidar_branch.LidarBranch
@@ -40,3 +42,5 @@ task:
     rgb: 10.0
   optimizer:
     lr: 2.0e-4
+  lr_mult:
+    branches.camera.backbone: 0.1   # official: image backbone at 0.1 x lr

@@ -2,3 +2,5 @@
 # preset=test, modality=camera: FPN width (the backbone is the encoder= choice).
 fpn:
   out_channels: 8
+scheduler:
+  warmup_steps: 1

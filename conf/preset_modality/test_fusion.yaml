@@ -7,3 +7,5 @@ lidar_encoder:
   neck_scales: 2
 fpn:
   out_channels: 8
+scheduler:
+  warmup_steps: 1

@@ -3,6 +3,7 @@ _target_: unipad.tasks.pretrain.PretrainTask
 grid: ${grid}
 branches: {}
 projection: ${neck}
+fuser: null             # modality=fusion sets it (fuser group); null = sum
 renderer: ${renderer}
 sampler: ${sampler}
 optimizer:
@@ -14,4 +15,6 @@ scheduler: ${scheduler}   # the scheduler group
 loss_weights:
   depth: 10.0
   rgb: 0.0
+  depth_net: 0.0       # BEVDepth-style depth supervision of the view transform (off in pre-training)
 seed: ${seed}
+lr_mult: {}            # lr multiplier per parameter-name prefix

@@ -72,3 +72,10 @@ def test_fusion_joint_and_separate_then_merged(test_cfg, tmp_path):
     assert sorted(report.loaded) == sorted(fresh)
     lid = read_pretrained(tmp_path / "lid" / "pretrained.pt")["parts"]["lidar_encoder"]
     assert all(torch.equal(v, fresh["lidar_encoder"].state_dict()[k]) for k, v in lid.items())
+
+
+def test_fusion_concat_and_depth_supervision_train(test_cfg):
+    cfg = test_cfg("modality=fusion", "encoder=convnext_pico", "fuser=concat", "view_transform=bevdepth",
+                   "task.loss_weights.depth_net=1.0", *QUICK)
+    metrics = train(cfg)
+    assert torch.isfinite(torch.tensor(metrics["val/loss_depth_net"])) and metrics["val/loss_depth_net"] > 0

@@ -9,10 +9,13 @@ from unipad.config_checks import check_config
 
 GROUPS = sorted(p.name for p in CONF.iterdir() if p.is_dir() and p.name != "hydra")
 OPTIONS = [(g, f.stem) for g in GROUPS for f in sorted((CONF / g).glob("*.yaml"))]
-CAMERA_ONLY = {"fpn", "view_transform"}  # groups the camera/fusion modalities bring in
+CAMERA_ONLY = {"fpn", "view_transform"}
+FUSION_ONLY = {"fuser"}  # groups the camera/fusion modalities bring in
 
 
 def _modality_for(group: str, option: str) -> str:
+    if group in FUSION_ONLY:
+        return "fusion"
     if group in CAMERA_ONLY or option.startswith("convnext") or option == "image_patches":
         return "camera"
     if group == "preset_modality":

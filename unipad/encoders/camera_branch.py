@@ -26,12 +26,14 @@ class CameraBranchOutput(BranchOutput):
         lidar2img: [B, N, 4, 4] of the batch (to label ray targets).
         image_hw: (H, W) of the padded images the view transform saw.
         depth_logits: [B, N, D, h, w] of depth-predicting view transforms, or None.
+        depth_bins: [D] metres of those logits, or None.
     """
 
     visible: torch.Tensor | None = None
     lidar2img: torch.Tensor | None = None
     image_hw: tuple[int, int] | None = None
     depth_logits: torch.Tensor | None = None
+    depth_bins: torch.Tensor | None = None
 
     def points_masked(self, xyz: torch.Tensor) -> torch.Tensor | None:
         """[B, R] bool: the point projects into a masked patch of at least one camera that sees it."""
@@ -108,5 +110,6 @@ class CameraBranch(nn.Module):
             visible=None if visible is None else visible.view(B, N, *visible.shape[1:]),
             lidar2img=batch.lidar2img,
             image_hw=(Hp, Wp),
-            depth_logits=getattr(out, "depth_logits", None),
+            depth_logits=out.depth_logits,
+            depth_bins=out.depth_bins,
         )

@@ -15,6 +15,9 @@ from torch import nn
 from unipad.encoders.lidar_branch import BranchOutput
 from unipad.geometry import VolumeGrid
 from unipad.losses.render import depth_metrics, render_losses
+from unipad.necks.fusion import SumFusion
+from unipad.samplers.rays import lidar_depth_image
+from unipad.view_transforms.bevdepth import depth_loss
 from unipad.tasks.seeding import step_generator
 from unipad.types import RayBundle, RenderOutput, SensorBatch, VoxelVolume
 
@@ -27,12 +30,15 @@ class PretrainTask(L.LightningModule):
         branches: modality branches (``lidar``, later ``camera``) each mapping
             (SensorBatch, generator) -> BranchOutput on ``grid``; their volumes are summed.
         projection: projection convs on the fused volume (``neck`` group).
+        fuser: combines the branch volumes (``necks.fusion``: SumFusion or ConcatFusion); default sum.
         renderer: volume renderer (``renderer`` group) with forward(volume, rays, need_rgb, generator).
         sampler: ray selection (``sampler`` group), called as sampler(batch, generator) -> RayBundle.
         optimizer: partial optimizer ``f(params) -> Optimizer``.
         scheduler: partial ``f(optimizer, total_steps) -> LRScheduler`` stepped per batch, or None.
         loss_weights: weight per loss term, e.g. {"depth": 10, "rgb": 0}.
         seed: base seed of the mask/ray streams.
+        lr_mult: learning-rate multiplier per parameter-name prefix, e.g.
+            {"branches.camera.backbone": 0.1} (the official camera recipe); longest prefix wins.
         run_config: resolved run config, stored in checkpoints and exports.
     """
 
@@ -47,6 +53,8 @@ class PretrainTask(L.LightningModule):
         scheduler: Callable[..., Any] | None = None,
         loss_weights: dict[str, float] | None = None,
         seed: int = 0,
+        fuser: nn.Module | None = None,
+        lr_mult: dict[str, float] | None = None,
         run_config: dict | None = None,
     ):
         super().__init__()
@@ -56,15 +64,21 @@ class PretrainTask(L.LightningModule):
         self.grid = grid
         self.branches = nn.ModuleDict(branches)
         self.projection = projection
+        self.fuser = fuser if fuser is not None else SumFusion()
         self.renderer = renderer
         self.sampler = sampler
         self.optimizer_factory = optimizer
         self.scheduler_factory = scheduler
         self.loss_weights = {k: float(v) for k, v in (loss_weights or {"depth": 10.0}).items()}
-        unknown = set(self.loss_weights) - {"depth", "rgb"}
+        unknown = set(self.loss_weights) - {"depth", "rgb", "depth_net"}
         if unknown:
-            raise ValueError(f"task.loss_weights: unknown term(s) {sorted(unknown)}; expected depth, rgb")
+            raise ValueError(f"task.loss_weights: unknown term(s) {sorted(unknown)}; expected depth, rgb, depth_net")
         self.seed = int(seed)
+        self.lr_mult = {k: float(v) for k, v in (lr_mult or {}).items()}
+        names = [n for n, _ in self.named_parameters()]
+        for prefix in self.lr_mult:
+            if not any(n.startswith(prefix) for n in names):
+                raise ValueError(f"task.lr_mult: prefix '{prefix}' matches no parameter of the model")
         self.run_config = run_config
         self._val_sums: dict[str, torch.Tensor] = {}
 
@@ -76,9 +90,7 @@ class PretrainTask(L.LightningModule):
     def encode(self, batch: SensorBatch, generator: torch.Generator | None) -> tuple[VoxelVolume, list[BranchOutput]]:
         """Masked input -> projected unified volume [B, C_proj, Z, Y, X] and each branch's output."""
         outs = [branch(batch, generator) for branch in self.branches.values()]
-        fused = outs[0].volume.features
-        for o in outs[1:]:
-            fused = fused + o.volume.features
+        fused = self.fuser([o.volume.features for o in outs])
         return self.projection(VoxelVolume(fused, self.grid)), outs
 
     @staticmethod
@@ -100,8 +112,28 @@ class PretrainTask(L.LightningModule):
         need_rgb = self.need_rgb and rays.rgb is not None
         render = self.renderer(volume, rays, need_rgb=need_rgb, generator=gen("render") if self.training else None)
         terms = render_losses(render, rays, self.grid.scene_scale)
+        if self.loss_weights.get("depth_net", 0.0) > 0:
+            terms["depth_net"] = self.depth_net_loss(batch, outs)
         total = sum(self.loss_weights.get(k, 0.0) * v for k, v in terms.items())
         return total, terms, rays, render, outs
+
+    @staticmethod
+    def depth_net_loss(batch: SensorBatch, outs: list[BranchOutput]) -> torch.Tensor:
+        """BEVDepth-style supervision of predicted depth distributions by projected LiDAR depth.
+
+        Off in pre-training by default (``task.loss_weights.depth_net: 0``, as the official code);
+        applies to every branch whose view transform returns depth logits.
+        """
+        logits = [o for o in outs if getattr(o, "depth_logits", None) is not None]
+        if not logits:
+            raise ValueError("task.loss_weights.depth_net > 0 but no view transform predicts depth (use bevdepth/bevdet/uvtr)")
+        gt = lidar_depth_image(batch)  # [B, N, H, W] camera z-depth, 0 = no point
+        losses = []
+        for o in logits:
+            Hp, Wp = o.image_hw
+            padded = nn.functional.pad(gt, (0, Wp - gt.shape[-1], 0, Hp - gt.shape[-2]))
+            losses.append(depth_loss(o.depth_logits, o.depth_bins, padded))
+        return sum(losses) / len(losses)
 
     def export_modules(self) -> dict[str, nn.Module]:
         """The parts handed to fine-tuning, by name (written by the stage-export callback)."""
@@ -161,8 +193,21 @@ class PretrainTask(L.LightningModule):
         for k, v in metrics.items():
             self.log(k, v.float(), prog_bar=k in ("val/loss_depth", "val/depth_l1"), sync_dist=False, rank_zero_only=False)
 
+    def param_groups(self) -> list[dict]:
+        """Trainable parameters grouped by learning-rate multiplier (``lr_mult``)."""
+        groups: dict[float, list] = {}
+        for name, p in self.named_parameters():
+            if not p.requires_grad:
+                continue
+            match = max((k for k in self.lr_mult if name.startswith(k)), key=len, default=None)
+            groups.setdefault(self.lr_mult.get(match, 1.0), []).append(p)
+        base = self.optimizer_factory.keywords.get("lr") if hasattr(self.optimizer_factory, "keywords") else None
+        if base is None and len(groups) > 1:
+            raise ValueError("task.lr_mult needs task.optimizer.lr to be set")
+        return [{"params": ps, **({"lr": base * m} if m != 1.0 else {})} for m, ps in groups.items()]
+
     def configure_optimizers(self):
-        optimizer = self.optimizer_factory(params=[p for p in self.parameters() if p.requires_grad])
+        optimizer = self.optimizer_factory(params=self.param_groups())
         if self.scheduler_factory is None:
             return optimizer
         total = int(self.trainer.estimated_stepping_batches)

@@ -1,0 +1,30 @@
+import pytest
+from hydra.utils import instantiate
+
+from tests.conftest import compose_config
+
+
+def _task(tmp_path, *overrides):
+    cfg = compose_config(["preset=test", *overrides], run_dir=tmp_path)
+    return instantiate(cfg.task, run_config=None)
+
+
+def test_backbone_lr_multiplier_groups(tmp_path):
+    task = _task(tmp_path, "modality=camera", "encoder=convnext_pico", "task.optimizer.lr=1e-3")
+    groups = task.param_groups()
+    backbone = {id(p) for p in task.branches["camera"].backbone.parameters()}
+    slow = [g for g in groups if g.get("lr") == pytest.approx(1e-4)]
+    assert len(slow) == 1 and {id(p) for p in slow[0]["params"]} == backbone
+    rest = [p for g in groups if "lr" not in g for p in g["params"]]
+    assert rest and not ({id(p) for p in rest} & backbone)
+
+
+def test_unknown_lr_mult_prefix_fails(tmp_path):
+    with pytest.raises(Exception, match="prefix 'branches.nope' matches no parameter"):
+        _task(tmp_path, "++task.lr_mult={branches.nope:0.5}")
+
+
+def test_export_parts_per_modality(tmp_path):
+    assert set(_task(tmp_path).export_modules()) == {"lidar_encoder", "projection"}
+    fusion = _task(tmp_path, "modality=fusion", "encoder=convnext_pico")
+    assert set(fusion.export_modules()) == {"lidar_encoder", "camera_encoder", "fpn", "view_transform", "projection"}

@@ -1,0 +1,77 @@
+"""Pre-training step time per modality at a preset (forward + backward of the whole task, one batch).
+
+    python benchmarks/step.py [--preset cpu] [--repeats 3]
+
+Prints a table last and writes benchmarks/results/step.json. Uses the real composed config
+(`conf/`) and one real batch of the synthetic world; the data loading itself is not timed
+(see benchmarks/data.py).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import sys
+import time
+from pathlib import Path
+
+import torch
+from hydra import compose, initialize_config_dir
+from hydra.core.global_hydra import GlobalHydra
+from hydra.utils import instantiate
+
+ROOT = Path(__file__).resolve().parents[1]
+CASES = {
+    "lidar": ["modality=lidar"],
+    "camera (convnext_nano, uvtr)": ["modality=camera", "encoder=convnext_nano"],
+    "camera (convnext_s, uvtr)": ["modality=camera", "encoder=convnext_s"],
+    "camera (convnext_nano, bevdet)": ["modality=camera", "encoder=convnext_nano", "view_transform=bevdet"],
+    "fusion (convnext_nano)": ["modality=fusion", "encoder=convnext_nano"],
+}
+
+
+def measure(overrides: list[str], preset: str, repeats: int) -> dict:
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        cfg = compose("train", overrides=[f"preset={preset}", "paths.run_dir=/tmp/unipad-bench", "data.cache_dir=null",
+                                          "data.num_workers=0", *overrides])
+    dm = instantiate(cfg.data)
+    dm.setup("fit")
+    batch = next(iter(dm.train_dataloader()))
+    task = instantiate(cfg.task, run_config=None).train()
+    times = []
+    for i in range(repeats + 1):  # first step warms up
+        t0 = time.perf_counter()
+        total, *_ = task.shared_step(batch, "train", i)
+        total.backward()
+        times.append(time.perf_counter() - t0)
+        task.zero_grad(set_to_none=True)
+    params = sum(p.numel() for p in task.parameters())
+    return {"overrides": overrides, "batch_size": batch.batch_size, "step_s": min(times[1:]), "params_m": params / 1e6,
+            "peak_rss_gib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20}
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--preset", default="cpu")
+    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--only", nargs="*", help="case names to run (default: all)")
+    args = p.parse_args(argv)
+    rows = {}
+    for name, overrides in CASES.items():
+        if args.only and name not in args.only:
+            continue
+        rows[name] = measure(overrides, args.preset, args.repeats)
+        print(f"done {name}: {rows[name]['step_s']:.2f} s", file=sys.stderr)
+    out = ROOT / "benchmarks" / "results" / "step.json"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps({"preset": args.preset, "threads": torch.get_num_threads(), "rows": rows}, indent=2))
+    print(f"\npre-training step (forward + backward), preset={args.preset}, {torch.get_num_threads()} threads")
+    print(f"{'case':34s} {'batch':>5s} {'step s':>8s} {'params M':>9s} {'peak RSS GiB':>13s}")
+    for name, r in rows.items():
+        print(f"{name:34s} {r['batch_size']:5d} {r['step_s']:8.2f} {r['params_m']:9.2f} {r['peak_rss_gib']:13.2f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -20,7 +20,7 @@ log = logging.getLogger("unipad")
 
 
 def _scalar_metrics(metrics: dict) -> dict[str, float]:
-    return {k: float(v) for k, v in metrics.items() if torch.is_tensor(v) and v.numel() == 1 or isinstance(v, (int, float))}
+    return {k: float(v) for k, v in metrics.items() if (torch.is_tensor(v) and v.numel() == 1) or isinstance(v, (int, float))}
 
 
 def train(cfg: DictConfig) -> dict[str, float]:

@@ -12,33 +12,18 @@ of a ray is the distance t along it, never camera z.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field, fields, replace
-from typing import Any
+from dataclasses import dataclass, field
 
 import torch
 
 from unipad.geometry import VolumeGrid
 
 
-def _move(obj: Any, device: torch.device | str) -> Any:
-    if isinstance(obj, torch.Tensor):
-        return obj.to(device, non_blocking=True)
-    if isinstance(obj, list):
-        return [_move(o, device) for o in obj]
-    if isinstance(obj, dict):
-        return {k: _move(v, device) for k, v in obj.items()}
-    return obj
-
-
-class _ToDevice:
-    def to(self, device: torch.device | str):
-        """Return a copy with every tensor moved to ``device``."""
-        return replace(self, **{f.name: _move(getattr(self, f.name), device) for f in fields(self)})
-
-
 @dataclass
-class SensorBatch(_ToDevice):
+class SensorBatch:
     """One collated batch of sensor frames (no masking applied yet).
+
+    Lightning moves it to the device like any dataclass (every tensor field, nested lists/dicts too).
 
     Attributes:
         points: [P, 3+F] packed LiDAR points (x, y, z, intensity, ...), LiDAR frame, metres.
@@ -76,7 +61,7 @@ class SensorBatch(_ToDevice):
 
 
 @dataclass
-class RayBundle(_ToDevice):
+class RayBundle:
     """Rays to render, with their supervision.
 
     Attributes:

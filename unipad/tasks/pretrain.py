@@ -144,9 +144,6 @@ class PretrainTask(L.LightningModule):
         return parts
 
     # ----- Lightning hooks ----------------------------------------------------------------
-    def transfer_batch_to_device(self, batch, device, dataloader_idx):
-        return batch.to(device) if isinstance(batch, SensorBatch) else super().transfer_batch_to_device(batch, device, dataloader_idx)
-
     def training_step(self, batch: SensorBatch, batch_idx: int):
         total, terms, rays, _, _ = self.shared_step(batch, "train", self.global_step)
         bs = batch.batch_size

@@ -8,7 +8,9 @@ further out. Volumes are [B, C, Z, Y, X], points [B, M, 3] (x, y, z) in metres, 
 Two implementations with identical values:
 
 * **fast** (:func:`trilinear`, :class:`TrilinearLookup`): custom autograd Functions on a
-  zero-padded channels-last copy of the volume. Values, the spatial Jacobian d f / d x and the
+  zero-padded channels-last copy of the volume. The corner gathers and the splat run in compiled
+  C kernels (:mod:`unipad.fields.native`) where a C compiler is available; the torch kernels
+  described next are the fallback. Values, the spatial Jacobian d f / d x and the
   contraction J^T g needed for analytic SDF normals all come from the same 8 corner indices and
   weights with ``F.embedding_bag`` (a fused gather-weighted-sum: no [N, 8, C] intermediate).
   The volume gradient is a "splat" done as two fused gathers instead of a scatter (torch's CPU
@@ -30,6 +32,7 @@ import torch
 import torch.nn.functional as F
 from torch.autograd.function import once_differentiable
 
+from unipad.fields import native
 from unipad.geometry import VolumeGrid
 
 __all__ = [
@@ -204,6 +207,8 @@ class _Corners:
 
     def blend_rows(self, table: torch.Tensor, sl: slice, weights: torch.Tensor) -> torch.Tensor:
         """Like :meth:`blend` for the rows ``sl``: weights [k, G, 8] -> [k, G, C]."""
+        if native.usable(table, weights):
+            return native.blend(table, self.idx[sl], weights)
         k, g, _ = weights.shape
         idx = self.idx[sl][:, None, :].expand(k, g, 8).reshape(k * g, 8)
         out = F.embedding_bag(idx, table, mode="sum", per_sample_weights=weights.reshape(k * g, 8))
@@ -223,6 +228,8 @@ class _Corners:
 
     def blend(self, table: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
         """sum_k weights[..., k] * table[idx_k] for weights [N, G, 8] -> [N, G, C] (one fused call)."""
+        if native.usable(table, weights):
+            return native.blend(table, self.idx, weights)
         n, g, _ = weights.shape
         idx = self.idx if g == 1 else self.idx[:, None, :].expand(n, g, 8).reshape(n * g, 8)
         out = F.embedding_bag(idx, table, mode="sum", per_sample_weights=weights.reshape(n * g, 8).contiguous())
@@ -244,8 +251,11 @@ class _Corners:
         base voxel, G[s, k] = sum_{n in segment s} weights[n, k] * values[n] is one embedding_bag
         over the sorted points (bags k-major, plus one empty bag per k that reads as zero), and
         every table row r then sums G[segment of base r - offset_k, k] over k with a second one.
+        The compiled kernel (:mod:`unipad.fields.native`), where available, scatters directly.
         """
         vol = self.volume
+        if native.usable(sources[0][0]):
+            return native.splat(vol.table.shape[0], self.idx, sources)
         n, dev = self.n, self.base.device
         if self._sorted is None:
             sorted_base, perm = torch.sort(self.base)

@@ -1,0 +1,169 @@
+"""Compiled CPU kernels for the trilinear lookup's corner gather (blend) and volume-gradient splat.
+
+``trilinear_kernels.c`` is plain C (no torch headers, so it compiles in about a second) built on
+first use with the system C compiler (``$CC``, else ``cc`` / ``gcc``) into a per-user cache
+(``$UNIPAD_CACHE_DIR`` or ``~/.cache/unipad``), keyed by the source, the flags and the CPU's
+instruction-set flags, and written atomically (a temporary file renamed into place). Calls go
+through ctypes, which releases the GIL, so the work is split over ``torch.get_num_threads()``
+Python threads: rows for the blend, channels for the splat (no two threads write one cell).
+
+Where no compiler is found or the build fails, :func:`available` is False after one warning and
+the lookup uses its pure-torch kernels (the same values up to summation order).
+``UNIPAD_NATIVE=0`` disables the kernels. CPU tensors of float32 / float64 only.
+"""
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import logging
+import os
+import platform
+import shutil
+import subprocess
+import tempfile
+import threading
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import torch
+
+__all__ = ["available", "blend", "splat", "usable"]
+
+log = logging.getLogger(__name__)
+
+SOURCE = Path(__file__).with_name("trilinear_kernels.c")
+FLAGS = ["-O3", "-std=c99", "-fPIC", "-shared", "-fno-math-errno"]
+_SUFFIX = {torch.float32: "_f32", torch.float64: "_f64"}
+
+_lock = threading.Lock()
+_state: dict = {"tried": False, "lib": None}
+_pool: dict = {"n": 0, "pool": None}
+
+
+def _cache_dir() -> Path:
+    root = os.environ.get("UNIPAD_CACHE_DIR") or os.path.join(
+        os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache"), "unipad"
+    )
+    return Path(root) / "kernels"
+
+
+def _cpu_flags() -> str:
+    """The CPU's instruction-set flags (``-march=native`` output depends on them)."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith(("flags", "Features")):
+                return line
+    except OSError:
+        pass
+    return platform.processor()
+
+
+def _build(cc: str, out: Path) -> None:
+    """Compile SOURCE into ``out`` atomically; tries ``-march=native`` first."""
+    out.parent.mkdir(parents=True, exist_ok=True)
+    errors = []
+    for arch in (["-march=native"], []):
+        fd, tmp = tempfile.mkstemp(dir=out.parent, suffix=".so.tmp")
+        os.close(fd)
+        try:
+            res = subprocess.run([cc, *FLAGS, *arch, str(SOURCE), "-o", tmp], capture_output=True, text=True,
+                                 check=False, timeout=120)
+            if res.returncode == 0:
+                os.replace(tmp, out)
+                return
+            errors.append(res.stderr.strip().splitlines()[-1:] or [f"exit {res.returncode}"])
+        finally:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+    raise RuntimeError(f"{cc} could not compile {SOURCE}: {errors}")
+
+
+def _load() -> ctypes.CDLL | None:
+    cc = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
+    if cc is None:
+        raise RuntimeError("no C compiler (set $CC or install gcc)")
+    key = hashlib.sha256(
+        SOURCE.read_bytes() + " ".join([cc, *FLAGS, platform.machine(), _cpu_flags()]).encode()
+    ).hexdigest()[:16]
+    so = _cache_dir() / f"trilinear_kernels-{key}.so"
+    if not so.is_file():
+        _build(cc, so)
+    lib = ctypes.CDLL(str(so))
+    p, i64 = ctypes.c_void_p, ctypes.c_int64
+    for sfx in _SUFFIX.values():
+        getattr(lib, "blend" + sfx).argtypes = [p, p, p, p, i64, i64, i64, i64]
+        getattr(lib, "splat" + sfx).argtypes = [p, p, p, p, i64, i64, i64, i64, i64]
+    return lib
+
+
+def available() -> bool:
+    """True when the compiled kernels are loaded (builds them on the first call)."""
+    if os.environ.get("UNIPAD_NATIVE", "1") == "0":
+        return False
+    with _lock:
+        if not _state["tried"]:
+            _state["tried"] = True
+            try:
+                _state["lib"] = _load()
+            except (OSError, RuntimeError, subprocess.SubprocessError) as err:
+                log.warning("compiled trilinear kernels unavailable, using the torch kernels: %s", err)
+    return _state["lib"] is not None
+
+
+def usable(*tensors: torch.Tensor) -> bool:
+    """Whether the kernels apply to these tensors (CPU, float32/float64) and are loaded."""
+    return all(t.device.type == "cpu" and t.dtype in _SUFFIX for t in tensors) and available()
+
+
+def _run(fn, ranges: list[tuple[int, int]]) -> None:
+    """fn(lo, hi) for every range, on up to torch.get_num_threads() threads."""
+    ranges = [r for r in ranges if r[1] > r[0]]
+    if len(ranges) <= 1:
+        for lo, hi in ranges:
+            fn(lo, hi)
+        return
+    with _lock:
+        if _pool["n"] < len(ranges):
+            if _pool["pool"] is not None:
+                _pool["pool"].shutdown(wait=False)
+            _pool["pool"] = ThreadPoolExecutor(max_workers=len(ranges), thread_name_prefix="unipad-trilinear")
+            _pool["n"] = len(ranges)
+        pool = _pool["pool"]
+    for fut in [pool.submit(fn, lo, hi) for lo, hi in ranges]:
+        fut.result()
+
+
+def _split(n: int, parts: int, align: int = 1) -> list[tuple[int, int]]:
+    step = -(-n // max(parts, 1))
+    step = -(-step // align) * align
+    return [(lo, min(n, lo + step)) for lo in range(0, n, step)] if n else []
+
+
+def blend(table: torch.Tensor, idx: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
+    """out[p, g] = sum_k weights[p, g, k] * table[idx[p, k]]: table [R, C], idx [N, 8] int64,
+    weights [N, G, 8] -> [N, G, C]."""
+    n, g, _ = weights.shape
+    c = table.shape[1]
+    table, idx, weights = table.contiguous(), idx.contiguous(), weights.contiguous()
+    out = table.new_empty(n, g, c)
+    fn = getattr(_state["lib"], "blend" + _SUFFIX[table.dtype])
+    args = (out.data_ptr(), table.data_ptr(), idx.data_ptr(), weights.data_ptr())
+    _run(lambda lo, hi: fn(*args, lo, hi, g, c), _split(n, torch.get_num_threads(), 64))
+    return out
+
+
+def splat(n_rows: int, idx: torch.Tensor, sources: list[tuple[torch.Tensor, torch.Tensor]]) -> torch.Tensor:
+    """grad[idx[p, k]] += sum_s w_s[p, k] * v_s[p] for sources (v_s [N, C], w_s [N, 8]) -> [n_rows, C]."""
+    vals = [v.contiguous() for v, _ in sources]
+    wts = [w.to(vals[0].dtype).contiguous() for _, w in sources]
+    n, c = vals[0].shape
+    idx = idx.contiguous()
+    grad = vals[0].new_zeros(n_rows, c)
+    vp = (ctypes.c_void_p * len(vals))(*[v.data_ptr() for v in vals])
+    wp = (ctypes.c_void_p * len(wts))(*[w.data_ptr() for w in wts])
+    fn = getattr(_state["lib"], "splat" + _SUFFIX[grad.dtype])
+    # channel blocks of 16 floats / 8 doubles: one 64-byte cache line per thread and table row
+    align = 64 // grad.element_size()
+    _run(lambda lo, hi: fn(grad.data_ptr(), idx.data_ptr(), vp, wp, len(vals), n, c, lo, hi),
+         _split(c, torch.get_num_threads(), align))
+    return grad

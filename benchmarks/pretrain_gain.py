@@ -24,10 +24,13 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import subprocess
 import sys
 import time
+from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
+from dataclasses import dataclass
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -72,20 +75,67 @@ STUDIES = {  # name -> (pre-training job, metric, label)
 }
 
 
-def run_job(name: str, overrides: list[str], run_dir: Path, log) -> dict:
-    """``python train.py overrides`` into ``run_dir``; returns its last validation metrics."""
+def run_job(name: str, overrides: list[str], run_dir: Path, log) -> tuple[dict, float]:
+    """``python train.py overrides`` into ``run_dir``; returns its last validation metrics and its wall seconds
+    (``None`` when it had finished in an earlier invocation and is reused)."""
     metrics_file = run_dir / "metrics.json"
     if (run_dir / "summary.json").is_file():  # finished earlier (written at the end): re-running resumes
-        return json.loads(metrics_file.read_text()).get("last", {})
+        return json.loads(metrics_file.read_text()).get("last", {}), None
     cmd = [sys.executable, "train.py", *overrides, f"paths.run_dir={run_dir}", f"hydra.run.dir={run_dir}"]
     t0 = time.perf_counter()
-    out = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
+    out = subprocess.run(cmd, check=False, cwd=ROOT, capture_output=True, text=True)
     (run_dir.parent / f"{run_dir.name}.log").write_text(out.stdout + out.stderr)
     if out.returncode != 0:
         raise SystemExit(f"error: job {name} failed (exit {out.returncode}); log: {run_dir.parent / run_dir.name}.log\n"
                          + (out.stderr.strip().splitlines() or [""])[-1])
-    log(f"  {name}: {time.perf_counter() - t0:.0f} s")
-    return json.loads(metrics_file.read_text()).get("last", {})
+    wall = time.perf_counter() - t0
+    log(f"  done {name}: {wall:.0f} s")
+    return json.loads(metrics_file.read_text()).get("last", {}), wall
+
+
+@dataclass
+class Job:
+    name: str
+    overrides: list[str]
+    run_dir: Path
+    after: str | None = None  # name of the job whose export this one loads
+
+
+def plan(preset: dict, seeds: list[int], studies: list[str], work: Path, extra: list[str]) -> list[Job]:
+    """Every job of the protocol, pre-training first (they gate the pre-trained arms)."""
+    pre_jobs, fine_jobs = [], []
+    for seed in seeds:
+        common = [*preset["common"], f"seed={seed}", *extra]
+        for pre in sorted({STUDIES[s][0] for s in studies}):
+            pre_jobs.append(Job(f"{pre}_s{seed}", common + preset[pre], work / f"{pre}_s{seed}"))
+        for study in studies:
+            pre = STUDIES[study][0]
+            export = work / f"{pre}_s{seed}" / "pretrained.pt"
+            for arm, init, after in (("scratch", "pretrained=null", None),
+                                     ("pretrained", f"pretrained={export}", f"{pre}_s{seed}")):
+                name = f"{study}_{arm}_s{seed}"
+                fine_jobs.append(Job(name, common + preset[study] + [init], work / name, after))
+    return pre_jobs + fine_jobs
+
+
+def run_all(jobs: list[Job], n_parallel: int, log) -> dict[str, tuple[dict, float]]:
+    """Runs ``jobs`` with up to ``n_parallel`` at once, each after the job it loads; first failure stops all."""
+    done: dict[str, tuple[dict, float]] = {}
+    pending = list(jobs)
+    running = {}
+    with ThreadPoolExecutor(max_workers=n_parallel) as pool:
+        while pending or running:
+            for job in [j for j in pending if j.after is None or j.after in done]:
+                if len(running) >= n_parallel:
+                    break
+                pending.remove(job)
+                log(f"start {job.name}")
+                running[pool.submit(run_job, job.name, job.overrides, job.run_dir, log)] = job
+            finished, _ = wait(running, return_when=FIRST_COMPLETED)
+            for fut in finished:
+                job = running.pop(fut)
+                done[job.name] = fut.result()  # re-raises the job's SystemExit
+    return done
 
 
 def summarise(values: list[float]) -> tuple[float, float]:
@@ -117,6 +167,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--only", nargs="+", choices=sorted(STUDIES), help="studies to run (default: all)")
     p.add_argument("--work-dir", type=Path, default=None, help="job folders (default: outputs/pretrain_gain/<preset>)")
     p.add_argument("--out", type=Path, default=None, help="results folder (default: benchmarks/results/pretrain_gain/<preset>)")
+    p.add_argument("--jobs", type=int, default=None,
+                   help="jobs run at once, sharing the cores (default: 2 on CPU presets, 1 for gpu)")
     p.add_argument("--extra", nargs="*", default=[], help="overrides appended to every job")
     args = p.parse_args(argv)
     preset = PRESETS[args.preset]
@@ -126,22 +178,20 @@ def main(argv: list[str] | None = None) -> int:
     out_dir = args.out or ROOT / "benchmarks" / "results" / "pretrain_gain" / args.preset
     work.mkdir(parents=True, exist_ok=True)
     out_dir.mkdir(parents=True, exist_ok=True)
-    log = lambda msg: print(msg, file=sys.stderr, flush=True)  # noqa: E731
+    log = lambda msg: print(f"[{time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
+    # n jobs at once, each with cores // n intra-op threads: small CPU jobs scale badly past one thread
+    n_jobs = args.jobs or (1 if args.preset == "gpu" else 2)
+    threads = max(1, (os.cpu_count() or 1) // n_jobs)
+    extra = ([f"threads={threads}"] if n_jobs > 1 else []) + args.extra
+    jobs = plan(preset, seeds, studies, work, extra)
     t_start = time.perf_counter()
+    done = run_all(jobs, n_jobs, log)
     results: dict[str, dict[str, list[float]]] = {s: {"scratch": [], "pretrained": []} for s in studies}
     for seed in seeds:
-        common = [*preset["common"], f"seed={seed}", *args.extra]
-        exports = {}
-        for pre in sorted({STUDIES[s][0] for s in studies}):
-            run_dir = work / f"{pre}_s{seed}"
-            log(f"seed {seed}: {pre}")
-            run_job(pre, common + preset[pre], run_dir, log)
-            exports[pre] = run_dir / "pretrained.pt"
         for study in studies:
-            pre, metric, _ = STUDIES[study]
-            for arm, init in (("scratch", "pretrained=null"), ("pretrained", f"pretrained={exports[pre]}")):
-                log(f"seed {seed}: {study} {arm}")
-                last = run_job(f"{study}/{arm}", common + preset[study] + [init], work / f"{study}_{arm}_s{seed}", log)
+            metric = STUDIES[study][1]
+            for arm in ("scratch", "pretrained"):
+                last = done[f"{study}_{arm}_s{seed}"][0]
                 if metric not in last:
                     raise SystemExit(f"error: {study} {arm} seed {seed}: {metric} missing from metrics.json "
                                      f"(has {sorted(last)[:8]}...)")
@@ -155,10 +205,12 @@ def main(argv: list[str] | None = None) -> int:
                      "pretrained": results[study]["pretrained"], "scratch_mean": sm, "scratch_std": ss,
                      "pretrained_mean": pm, "pretrained_std": ps, "gain": pm - sm})
     wall = time.perf_counter() - t_start
-    (out_dir / "results.json").write_text(json.dumps({"preset": args.preset, "overrides": preset, "extra": args.extra,
-                                                      "wall_s": wall, "rows": rows}, indent=2))
+    job_walls = {name: w for name, (_, w) in done.items()}
+    (out_dir / "results.json").write_text(json.dumps({"preset": args.preset, "overrides": preset, "extra": extra,
+                                                      "parallel_jobs": n_jobs, "wall_s": wall,
+                                                      "job_wall_s": job_walls, "rows": rows}, indent=2))
     plot(rows, out_dir / "pretrain_gain.png")
-    print(f"\npre-training gain, preset={args.preset}, seeds {seeds}, {wall / 60:.1f} min")
+    print(f"\npre-training gain, preset={args.preset}, seeds {seeds}, {n_jobs} jobs at once, {wall / 60:.1f} min")
     print("| study | metric | scratch | UniPAD | gain |\n|---|---|---|---|---|")
     for r in rows:
         print(f"| {r['label']} | {r['metric']} | {r['scratch_mean']:.4f} ± {r['scratch_std']:.4f} | "

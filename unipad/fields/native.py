@@ -38,6 +38,7 @@ _SUFFIX = {torch.float32: "_f32", torch.float64: "_f64"}
 _lock = threading.Lock()
 _state: dict = {"tried": False, "lib": None}
 _pool: dict = {"n": 0, "pool": None}
+os.register_at_fork(after_in_child=lambda: _pool.update(n=0, pool=None))  # the parent's threads are gone
 
 
 def _cache_dir() -> Path:

@@ -144,3 +144,25 @@ def test_bad_arguments_raise():
         fast(VoxelVolume(feat, GRID), pts[..., :2])
     with pytest.raises(ValueError, match="channels|features"):
         fast(VoxelVolume(feat[:, :3], GRID), pts)
+
+
+@pytest.mark.parametrize("mode", ["sdf", "rgb"])
+def test_blocks_on_worker_threads_equal_one_thread(mode, monkeypatch):
+    """With 2 intra-op threads the blocks run on 2 worker threads; results equal the serial run."""
+    monkeypatch.setattr(sdf_field, "CHUNK_ROWS", 5)
+    fast, _ = _pair()
+    feat, pts, dirs = _inputs()
+    res = []
+    old = torch.get_num_threads()
+    try:
+        for threads in (1, 2):
+            torch.set_num_threads(threads)
+            sdf_field._BLOCK_POOL.update(threads=0, pool=None)
+            out = fast(VoxelVolume(feat, GRID), pts, dirs, need_gradients=True, need_rgb=mode == "rgb")
+            g = torch.autograd.grad(_loss(out, pts.shape[2]), [feat, *fast.parameters()], allow_unused=True)
+            res.append([out.sdf, out.gradients, *(x for x in g if x is not None)])
+            assert sdf_field._BLOCK_POOL["threads"] == (0 if threads == 1 else 2)
+    finally:
+        torch.set_num_threads(old)
+    for a, b in zip(*res):
+        torch.testing.assert_close(a, b, rtol=1e-12, atol=1e-12)

@@ -1,6 +1,6 @@
 """Pre-training step time per modality at a preset (forward + backward of the whole task, one batch).
 
-    python benchmarks/step.py [--preset cpu] [--repeats 3]
+    python benchmarks/step.py [--preset cpu] [--repeats 3] [--device cpu|cuda]
 
 Prints a table last and writes benchmarks/results/step.json. Uses the real composed config
 (`conf/`) and one real batch of the synthetic world; the data loading itself is not timed
@@ -34,28 +34,37 @@ CASES = {
 }
 
 
-def measure(overrides: list[str], preset: str, repeats: int) -> dict:
+def _sync(device: str) -> float:
+    if device.startswith("cuda"):
+        torch.cuda.synchronize()
+    return time.perf_counter()
+
+
+def measure(overrides: list[str], preset: str, repeats: int, device: str = "cpu") -> dict:
+    """Best-of-``repeats`` step time of the composed task on one real batch (and its breakdown)."""
+    from lightning.fabric.utilities.apply_func import move_data_to_device
+
     GlobalHydra.instance().clear()
     with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
         cfg = compose("train", overrides=[f"preset={preset}", "paths.run_dir=/tmp/unipad-bench", "data.cache_dir=null",
                                           "data.num_workers=0", *overrides])
     dm = instantiate(cfg.data)
     dm.setup("fit")
-    batch = next(iter(dm.train_dataloader()))
-    task = instantiate(cfg.task, run_config=None).train()
+    batch = move_data_to_device(next(iter(dm.train_dataloader())), device)
+    task = instantiate(cfg.task, run_config=None).train().to(device)
     parts = {"sampler": 0.0}
     for bname, branch in task.branches.items():
         for attr in ("encoder", "backbone", "fpn", "view_transform"):
             if isinstance(getattr(branch, attr, None), torch.nn.Module):
-                _time_forward(getattr(branch, attr), f"{bname}.{attr}", parts)
-    _time_forward(task.projection, "projection", parts)
-    _time_forward(task.renderer, "render", parts)
+                _time_forward(getattr(branch, attr), f"{bname}.{attr}", parts, device)
+    _time_forward(task.projection, "projection", parts, device)
+    _time_forward(task.renderer, "render", parts, device)
     sampler = task.sampler
 
     def timed_sampler(*a, **k):
-        t0 = time.perf_counter()
+        t0 = _sync(device)
         out = sampler(*a, **k)
-        parts["sampler"] += time.perf_counter() - t0
+        parts["sampler"] += _sync(device) - t0
         return out
 
     task.sampler = timed_sampler
@@ -63,29 +72,34 @@ def measure(overrides: list[str], preset: str, repeats: int) -> dict:
     for i in range(repeats + 1):  # first step warms up
         for k in parts:
             parts[k] = 0.0
-        t0 = time.perf_counter()
+        if device.startswith("cuda"):
+            torch.cuda.reset_peak_memory_stats()
+        t0 = _sync(device)
         total, *_ = task.shared_step(batch, "train", i)
-        t1 = time.perf_counter()
+        t1 = _sync(device)
         total.backward()
-        t2 = time.perf_counter()
+        t2 = _sync(device)
         times.append(t2 - t0)
         breakdowns.append({**parts, "other forward": (t1 - t0) - sum(parts.values()), "backward": t2 - t1})
         task.zero_grad(set_to_none=True)
     best = min(range(1, repeats + 1), key=lambda j: times[j])
     params = sum(p.numel() for p in task.parameters())
-    return {"overrides": overrides, "batch_size": batch.batch_size, "step_s": times[best], "params_m": params / 1e6,
-            "breakdown_s": breakdowns[best],
-            "peak_rss_gib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20}
+    res = {"overrides": overrides, "batch_size": batch.batch_size, "step_s": times[best], "params_m": params / 1e6,
+           "breakdown_s": breakdowns[best], "device": device,
+           "peak_rss_gib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20}
+    if device.startswith("cuda"):
+        res["peak_cuda_gib"] = torch.cuda.max_memory_allocated() / 2**30
+    return res
 
 
-def _time_forward(module: torch.nn.Module, name: str, acc: dict[str, float]) -> None:
+def _time_forward(module: torch.nn.Module, name: str, acc: dict[str, float], device: str = "cpu") -> None:
     """Accumulate the wall time of ``module``'s forward calls into ``acc[name]``."""
     acc[name] = 0.0
     start: list[float] = []
-    module.register_forward_pre_hook(lambda *_: start.append(time.perf_counter()))
+    module.register_forward_pre_hook(lambda *_: start.append(_sync(device)))
 
     def post(*_):
-        acc[name] += time.perf_counter() - start.pop()
+        acc[name] += _sync(device) - start.pop()
 
     module.register_forward_hook(post)
 
@@ -95,12 +109,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--preset", default="cpu")
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--only", nargs="*", help="case names to run (default: all)")
+    p.add_argument("--device", default="cpu", help="cpu or cuda[:i]")
     args = p.parse_args(argv)
     rows = {}
     for name, overrides in CASES.items():
         if args.only and name not in args.only:
             continue
-        rows[name] = measure(overrides, args.preset, args.repeats)
+        rows[name] = measure(overrides, args.preset, args.repeats, args.device)
         print(f"done {name}: {rows[name]['step_s']:.2f} s", file=sys.stderr)
     out = ROOT / "benchmarks" / "results" / "step.json"
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -1,0 +1,194 @@
+"""One prepared script for a GPU machine: checks the CUDA paths and times the paper-sized config.
+
+    python benchmarks/gpu_check.py [--out DIR] [--sections render sparse step] [--quick] [--device cuda]
+
+Sections (each runs on its own; a failure is recorded with its error and the others go on):
+  render  the NeuS render head at the paper shape (3072 rays x (72 + 24) samples, 32-ch 180 x 180 x 5
+          volume): fast vs reference lookup, sdf_diff vs cos alpha, depth vs depth+RGB; forward +
+          backward time (CUDA-synchronised, min of repeats) and peak CUDA memory; plus fast ==
+          reference in float64 on the device (max relative difference, must be <= 1e-6).
+  sparse  the torch-native sparse convs on the device against dense conv3d (float64, small grid),
+          the spconv backend against the torch-native one where spconv is installed, and the
+          SubM -> stride-2 -> inverse chain at 50k voxels (DESIGN.md section 4) for both.
+  step    a whole pre-training step (benchmarks/step.py's measure) at preset=paper for LiDAR and camera
+          (ConvNeXt-S), in float32 and (on CUDA) under bf16 autocast.
+
+Prints a table last and writes gpu_check.json into --out (default: $OUT if set, else
+benchmarks/results/). ``--device cpu --quick`` runs the same code at small sizes (a smoke test).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+import traceback
+from pathlib import Path
+
+import torch
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+sys.path.insert(0, str(HERE.parent))
+
+
+def _sync(device: str) -> float:
+    if device.startswith("cuda"):
+        torch.cuda.synchronize()
+    return time.perf_counter()
+
+
+def _peak_reset(device: str) -> None:
+    if device.startswith("cuda"):
+        torch.cuda.reset_peak_memory_stats()
+
+
+def _peak_mib(device: str) -> float | None:
+    return torch.cuda.max_memory_allocated() / 2**20 if device.startswith("cuda") else None
+
+
+def _to(volume, rays, device):
+    from lightning.fabric.utilities.apply_func import move_data_to_device
+
+    feat = volume.features.detach().to(device).requires_grad_()
+    return volume.__class__(feat, volume.grid), move_data_to_device(rays, device)
+
+
+def render_section(device: str, quick: bool) -> list[dict]:
+    from render import agreement, make_inputs, make_renderer, step_fn
+
+    shape, repeats = ("cpu", 1) if quick else ("paper", 5)
+    rows = []
+    for lookup in ("fast", "reference"):
+        for alpha in ("sdf_diff", "cos"):
+            for rgb in (False, True):
+                volume, rays = _to(*make_inputs(shape), device)
+                step = step_fn(make_renderer(shape, lookup, alpha).to(device).train(), volume, rays, rgb)
+                step()
+                _peak_reset(device)
+                times = []
+                for _ in range(repeats):
+                    t0 = _sync(device)
+                    step()
+                    times.append(_sync(device) - t0)
+                rows.append({"section": "render", "shape": shape, "lookup": lookup, "alpha": alpha,
+                             "loss": "depth+rgb" if rgb else "depth", "time_s": min(times),
+                             "peak_mib": _peak_mib(device)})
+    # float64 agreement on the device: agreement() builds CPU inputs; run it with the device as default
+    prev = torch.get_default_device()
+    torch.set_default_device(device)
+    try:
+        for r in agreement(rays=32 if quick else 96):
+            rows.append({"section": "render-agreement", **r})
+    finally:
+        torch.set_default_device(prev)
+    return rows
+
+
+def _chain(backend):
+    """SubM -> stride-2 conv -> inverse conv, 16 channels, built by a backend's layer factory."""
+    return torch.nn.ModuleList([backend.subm(16, 16, 3, indice_key="s1"), backend.conv(16, 16, 3, 2, 1, indice_key="d1"),
+                                backend.inverse(16, 16, 3, indice_key="d1")])
+
+
+def _run_chain(backend, chain, feats, coords, shape):
+    from unipad.geometry import Voxels
+
+    x = backend.from_voxels(Voxels(feats, coords, shape, 1))
+    return backend.to_dense(chain[2](chain[1](chain[0](x))))
+
+
+def sparse_section(device: str, quick: bool) -> list[dict]:
+    """torch-native on the device == torch-native on the CPU (which the suite tests against dense conv3d),
+    spconv == torch-native with the same weights, and the chain's speed per backend."""
+    from sparse_conv import SHAPE, uniform_sites
+
+    from unipad.sparse.spconv_backend import get_sparse_backend, resolve_backend
+
+    rows = []
+    torch_b = get_sparse_backend("torch")
+    names = ["torch"] + (["spconv"] if device.startswith("cuda") and resolve_backend("auto") == "spconv" else [])
+    torch.manual_seed(0)
+    ref_chain = _chain(torch_b)
+    small = uniform_sites(2000, shape=(10, 40, 40))
+    feats = torch.randn(len(small), 16)
+    ref = _run_chain(torch_b, ref_chain, feats, small, (10, 40, 40))
+    for name in names:
+        backend = get_sparse_backend(name)
+        chain = _chain(backend).to(device)
+        chain.load_state_dict(ref_chain.state_dict())
+        out = _run_chain(backend, chain, feats.to(device), small.to(device), (10, 40, 40)).float().cpu()
+        rows.append({"section": "sparse", "check": f"{name} on {device} == torch on cpu (dense output)",
+                     "max_abs_diff": float((out - ref).abs().max()), "ref_max": float(ref.abs().max())})
+    n_sites = 5_000 if quick else 50_000
+    sites = uniform_sites(n_sites).to(device)
+    for name in names:
+        backend = get_sparse_backend(name)
+        chain = _chain(backend).to(device)
+        times = []
+        for _ in range(3 if quick else 5):
+            x = torch.randn(len(sites), 16, device=device, requires_grad=True)
+            t0 = _sync(device)
+            _run_chain(backend, chain, x, sites, SHAPE).square().sum().backward()
+            times.append(_sync(device) - t0)
+        rows.append({"section": "sparse", "check": f"{name}: SubM -> s2 -> inverse fwd+bwd (incl. dense out)",
+                     "sites": n_sites, "time_s": min(times[1:])})
+    return rows
+
+
+def step_section(device: str, quick: bool) -> list[dict]:
+    from step import measure
+
+    preset = "test" if quick else "paper"
+    cases = {"lidar": ["modality=lidar"], "camera (convnext_s)": ["modality=camera", "encoder=convnext_s"]}
+    rows = []
+    for name, overrides in cases.items():
+        for precision in ("32", "bf16") if device.startswith("cuda") else ("32",):  # CPU bf16: slow, not the point
+            ctx = (torch.autocast(device_type=device.split(":")[0], dtype=torch.bfloat16) if precision == "bf16"
+                   else torch.autocast(device_type="cpu", enabled=False))
+            with ctx:
+                r = measure(overrides, preset, 1 if quick else 3, device)
+            rows.append({"section": "step", "case": name, "precision": precision, "preset": preset,
+                         "step_s": r["step_s"], "peak_cuda_gib": r.get("peak_cuda_gib"),
+                         "breakdown_s": r["breakdown_s"]})
+    return rows
+
+
+SECTIONS = {"render": render_section, "sparse": sparse_section, "step": step_section}
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
+    p.add_argument("--sections", nargs="+", default=list(SECTIONS), choices=list(SECTIONS))
+    p.add_argument("--quick", action="store_true", help="small sizes (smoke test)")
+    p.add_argument("--out", type=Path, default=Path(os.environ["OUT"]) if os.environ.get("OUT") else HERE / "results")
+    args = p.parse_args(argv)
+    info = {"torch": torch.__version__, "device": args.device, "python": platform.python_version(),
+            "cuda": torch.version.cuda, "threads": torch.get_num_threads()}
+    if args.device.startswith("cuda"):
+        info["gpu"] = torch.cuda.get_device_name()
+    rows, errors = [], {}
+    for name in args.sections:
+        t0 = time.perf_counter()
+        try:
+            rows += SECTIONS[name](args.device, args.quick)
+        except Exception as err:  # noqa: BLE001 -- record and go on: one broken path must not hide the others
+            errors[name] = f"{type(err).__name__}: {err}"
+            print(f"section {name} failed:\n{traceback.format_exc()}", file=sys.stderr)
+        print(f"section {name}: {time.perf_counter() - t0:.0f} s", file=sys.stderr)
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "gpu_check.json").write_text(json.dumps({"info": info, "rows": rows, "errors": errors}, indent=2))
+    print(f"\n{info}")
+    for r in rows:
+        print(" | ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in r.items()
+                         if k != "breakdown_s"))
+    for name, err in errors.items():
+        print(f"FAILED {name}: {err}")
+    return 1 if errors else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

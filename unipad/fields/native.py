@@ -116,6 +116,12 @@ def usable(*tensors: torch.Tensor) -> bool:
     return all(t.device.type == "cpu" and t.dtype in _SUFFIX for t in tensors) and available()
 
 
+def _kernel(name: str, dtype: torch.dtype):
+    if not available():
+        raise RuntimeError("unipad.fields.native: the compiled kernels are not available (see the log warning)")
+    return getattr(_state["lib"], name + _SUFFIX[dtype])
+
+
 def _run(fn, ranges: list[tuple[int, int]]) -> None:
     """fn(lo, hi) for every range, on up to torch.get_num_threads() threads."""
     ranges = [r for r in ranges if r[1] > r[0]]
@@ -147,7 +153,7 @@ def blend(table: torch.Tensor, idx: torch.Tensor, weights: torch.Tensor) -> torc
     c = table.shape[1]
     table, idx, weights = table.contiguous(), idx.contiguous(), weights.contiguous()
     out = table.new_empty(n, g, c)
-    fn = getattr(_state["lib"], "blend" + _SUFFIX[table.dtype])
+    fn = _kernel("blend", table.dtype)
     args = (out.data_ptr(), table.data_ptr(), idx.data_ptr(), weights.data_ptr())
     _run(lambda lo, hi: fn(*args, lo, hi, g, c), _split(n, torch.get_num_threads(), 64))
     return out
@@ -162,7 +168,7 @@ def splat(n_rows: int, idx: torch.Tensor, sources: list[tuple[torch.Tensor, torc
     grad = vals[0].new_zeros(n_rows, c)
     vp = (ctypes.c_void_p * len(vals))(*[v.data_ptr() for v in vals])
     wp = (ctypes.c_void_p * len(wts))(*[w.data_ptr() for w in wts])
-    fn = getattr(_state["lib"], "splat" + _SUFFIX[grad.dtype])
+    fn = _kernel("splat", grad.dtype)
     # channel blocks of 16 floats / 8 doubles: one 64-byte cache line per thread and table row
     align = 64 // grad.element_size()
     _run(lambda lo, hi: fn(grad.data_ptr(), idx.data_ptr(), vp, wp, len(vals), n, c, lo, hi),

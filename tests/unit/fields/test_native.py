@@ -43,10 +43,13 @@ def test_blend_equals_weighted_gather(dtype, c, g, threads):
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
 @pytest.mark.parametrize("c,n_src", [(32, 1), (32, 4), (7, 2), (300, 3)])
 @pytest.mark.parametrize("threads", [1, 2])
-def test_splat_equals_index_add(dtype, c, n_src, threads):
+@pytest.mark.parametrize("runs", [False, True])
+def test_splat_equals_index_add(dtype, c, n_src, threads, runs):
     rows, n = 40, 500
     gen = torch.Generator().manual_seed(1)
     idx = torch.randint(0, rows, (n, 8), generator=gen)
+    if runs:  # sorted points: runs of equal corner rows (summed locally, written once per run)
+        idx = idx[:25][torch.randint(0, 25, (n,), generator=gen).sort().values]
     sources = [(torch.randn(n, c, dtype=dtype, generator=gen), torch.randn(n, 8, dtype=dtype, generator=gen))
                for _ in range(n_src)]
     old = torch.get_num_threads()

@@ -35,7 +35,9 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 
-# data: the synthetic world exported as nuScenes (mini split names), identical for every job of a preset
+# data: the synthetic world exported as nuScenes (mini split names), identical for every job of a preset.
+# Fine-tunes validate (and run the devkit) once, after the last epoch: only that score is reported, and a
+# devkit evaluation per epoch would cost more than the training itself at these sizes.
 PRESETS: dict[str, dict[str, list[str]]] = {
     "quick": {
         "common": ["preset=test", "data=synthetic_nuscenes", "data.train_scenes=1", "data.val_scenes=2",
@@ -52,20 +54,24 @@ PRESETS: dict[str, dict[str, list[str]]] = {
                    "data.frames_per_scene=6", "logger=none", "validate_before_fit=false"],
         "pretrain_lidar": ["trainer.max_epochs=12"],
         "pretrain_camera": ["modality=camera", "encoder=convnext_nano", "trainer.max_epochs=6"],
-        "seg": ["task=segmentation", "data.label_fraction=0.2", "trainer.max_epochs=30"],
-        "lidar_det": ["task=detection", "data.label_fraction=0.2", "trainer.max_epochs=30"],
+        "seg": ["task=segmentation", "data.label_fraction=0.2", "trainer.max_epochs=30",
+                "trainer.check_val_every_n_epoch=30"],
+        "lidar_det": ["task=detection", "data.label_fraction=0.2", "trainer.max_epochs=30",
+                "trainer.check_val_every_n_epoch=30"],
         "cam_det": ["task=detection", "modality=camera", "encoder=convnext_nano", "data.label_fraction=0.5",
-                    "trainer.max_epochs=10"],
+                    "trainer.max_epochs=10", "trainer.check_val_every_n_epoch=10"],
     },
     "gpu": {
         "common": ["preset=paper", "data=synthetic_nuscenes", "data.train_scenes=8", "data.val_scenes=2",
                    "data.frames_per_scene=20", "logger=none", "validate_before_fit=false"],
         "pretrain_lidar": ["trainer.max_epochs=12"],
         "pretrain_camera": ["modality=camera", "encoder=convnext_s", "trainer.max_epochs=12"],
-        "seg": ["task=segmentation", "data.label_fraction=0.2", "trainer.max_epochs=20"],
-        "lidar_det": ["task=detection", "data.label_fraction=0.2", "trainer.max_epochs=20"],
+        "seg": ["task=segmentation", "data.label_fraction=0.2", "trainer.max_epochs=20",
+                "trainer.check_val_every_n_epoch=20"],
+        "lidar_det": ["task=detection", "data.label_fraction=0.2", "trainer.max_epochs=20",
+                "trainer.check_val_every_n_epoch=20"],
         "cam_det": ["task=detection", "modality=camera", "encoder=convnext_s", "data.label_fraction=0.5",
-                    "trainer.max_epochs=12"],
+                    "trainer.max_epochs=12", "trainer.check_val_every_n_epoch=12"],
     },
 }
 STUDIES = {  # name -> (pre-training job, metric, label)

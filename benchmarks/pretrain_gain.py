@@ -74,11 +74,15 @@ PRESETS: dict[str, dict[str, list[str]]] = {
                     "trainer.max_epochs=12", "trainer.check_val_every_n_epoch=12"],
     },
 }
-STUDIES = {  # name -> (pre-training job, metric, label)
-    "seg": ("pretrain_lidar", "val/miou_devkit", "LiDAR segmentation mIoU (LidarSegEval)"),
-    "lidar_det": ("pretrain_lidar", "val/NDS", "LiDAR detection NDS (DetectionEval)"),
-    "cam_det": ("pretrain_camera", "val/NDS", "camera detection NDS (DetectionEval)"),
+# name -> (pre-training job, label, [(metric, higher is better)]): the first metric is the study's score
+# (from the devkit); the others are reported beside it (val/loss: the task's loss on the held-out frames)
+STUDIES = {
+    "seg": ("pretrain_lidar", "LiDAR segmentation", [("val/miou_devkit", True), ("val/loss", False)]),
+    "lidar_det": ("pretrain_lidar", "LiDAR detection", [("val/NDS", True), ("val/mAP", True), ("val/loss", False)]),
+    "cam_det": ("pretrain_camera", "camera detection", [("val/NDS", True), ("val/mAP", True), ("val/loss", False)]),
 }
+METRIC_NAMES = {"val/miou_devkit": "mIoU (LidarSegEval)", "val/NDS": "NDS (DetectionEval)",
+                "val/mAP": "mAP (DetectionEval)", "val/loss": "val loss"}
 
 
 def run_job(name: str, overrides: list[str], run_dir: Path, log) -> tuple[dict, float]:
@@ -107,20 +111,27 @@ class Job:
     after: str | None = None  # name of the job whose export this one loads
 
 
-def plan(preset: dict, seeds: list[int], studies: list[str], work: Path, extra: list[str]) -> list[Job]:
-    """Every job of the protocol, pre-training first (they gate the pre-trained arms)."""
+def plan(preset: dict, seeds: list[int], studies: list[str], work: Path, extra: list[str],
+         per_kind: dict[str, list[str]] | None = None) -> list[Job]:
+    """Every job of the protocol, pre-training first (they gate the pre-trained arms).
+
+    ``per_kind`` maps a job kind of the preset (pretrain_lidar, seg, ...) to overrides appended to its jobs.
+    """
+    per_kind = per_kind or {}
     pre_jobs, fine_jobs = [], []
     for seed in seeds:
         common = [*preset["common"], f"seed={seed}", *extra]
         for pre in sorted({STUDIES[s][0] for s in studies}):
-            pre_jobs.append(Job(f"{pre}_s{seed}", common + preset[pre], work / f"{pre}_s{seed}"))
+            name = f"{pre}_s{seed}"
+            pre_jobs.append(Job(name, common + preset[pre] + per_kind.get(pre, []), work / name))
         for study in studies:
             pre = STUDIES[study][0]
             export = work / f"{pre}_s{seed}" / "pretrained.pt"
             for arm, init, after in (("scratch", "pretrained=null", None),
                                      ("pretrained", f"pretrained={export}", f"{pre}_s{seed}")):
                 name = f"{study}_{arm}_s{seed}"
-                fine_jobs.append(Job(name, common + preset[study] + [init], work / name, after))
+                overrides = common + preset[study] + per_kind.get(study, []) + [init]
+                fine_jobs.append(Job(name, overrides, work / name, after))
     return pre_jobs + fine_jobs
 
 
@@ -160,7 +171,7 @@ def plot(rows: list[dict], path: Path) -> None:
         stds = [r["scratch_std"], r["pretrained_std"]]
         ax.bar([0, 1], means, yerr=stds, capsize=4, color=["#999999", "#4C72B0"])
         ax.set_xticks([0, 1], ["scratch", "UniPAD"])
-        ax.set_title(r["label"], fontsize=8)
+        ax.set_title(f"{r['label']}\n{METRIC_NAMES[r['metric']]}", fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
@@ -172,11 +183,22 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seeds", type=int, nargs="+", default=None, help="default: 0 1 2 (quick: 0)")
     p.add_argument("--only", nargs="+", choices=sorted(STUDIES), help="studies to run (default: all)")
     p.add_argument("--work-dir", type=Path, default=None, help="job folders (default: outputs/pretrain_gain/<preset>)")
-    p.add_argument("--out", type=Path, default=None, help="results folder (default: benchmarks/results/pretrain_gain/<preset>)")
+    p.add_argument("--out", type=Path, default=None,
+                   help="results folder (default: benchmarks/results/pretrain_gain/<preset>)")
     p.add_argument("--jobs", type=int, default=None,
                    help="jobs run at once, sharing the cores (default: 2 on CPU presets, 1 for gpu)")
     p.add_argument("--extra", nargs="*", default=[], help="overrides appended to every job")
+    p.add_argument("--set", nargs="*", default=[], metavar="KIND:OVERRIDE",
+                   help="an override for one job kind, e.g. pretrain_camera:trainer.max_epochs=12 "
+                        "cam_det:data.label_fraction=1")
     args = p.parse_args(argv)
+    per_kind: dict[str, list[str]] = {}
+    for item in args.set:
+        kind, _, override = item.partition(":")
+        if kind not in PRESETS[args.preset] or kind == "common" or "=" not in override:
+            raise SystemExit(f"error: --set {item!r}: expected KIND:KEY=VALUE with KIND one of "
+                             f"{sorted(k for k in PRESETS[args.preset] if k != 'common')}")
+        per_kind.setdefault(kind, []).append(override)
     preset = PRESETS[args.preset]
     seeds = args.seeds if args.seeds is not None else ([0] if args.preset == "quick" else [0, 1, 2])
     studies = args.only or list(STUDIES)
@@ -184,43 +206,49 @@ def main(argv: list[str] | None = None) -> int:
     out_dir = args.out or ROOT / "benchmarks" / "results" / "pretrain_gain" / args.preset
     work.mkdir(parents=True, exist_ok=True)
     out_dir.mkdir(parents=True, exist_ok=True)
-    log = lambda msg: print(f"[{time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
+
+    def log(msg: str) -> None:
+        print(f"[{time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
+
     # n jobs at once, each with cores // n intra-op threads: small CPU jobs scale badly past one thread
     n_jobs = args.jobs or (1 if args.preset == "gpu" else 2)
     threads = max(1, (os.cpu_count() or 1) // n_jobs)
     extra = ([f"threads={threads}"] if n_jobs > 1 else []) + args.extra
-    jobs = plan(preset, seeds, studies, work, extra)
+    jobs = plan(preset, seeds, studies, work, extra, per_kind)
     t_start = time.perf_counter()
     done = run_all(jobs, n_jobs, log)
-    results: dict[str, dict[str, list[float]]] = {s: {"scratch": [], "pretrained": []} for s in studies}
-    for seed in seeds:
-        for study in studies:
-            metric = STUDIES[study][1]
-            for arm in ("scratch", "pretrained"):
-                last = done[f"{study}_{arm}_s{seed}"][0]
-                if metric not in last:
-                    raise SystemExit(f"error: {study} {arm} seed {seed}: {metric} missing from metrics.json "
-                                     f"(has {sorted(last)[:8]}...)")
-                results[study][arm].append(float(last[metric]))
     rows = []
     for study in studies:
-        _, metric, label = STUDIES[study]
-        sm, ss = summarise(results[study]["scratch"])
-        pm, ps = summarise(results[study]["pretrained"])
-        rows.append({"study": study, "metric": metric, "label": label, "seeds": seeds, "scratch": results[study]["scratch"],
-                     "pretrained": results[study]["pretrained"], "scratch_mean": sm, "scratch_std": ss,
-                     "pretrained_mean": pm, "pretrained_std": ps, "gain": pm - sm})
+        _, label, metrics = STUDIES[study]
+        for metric, higher in metrics:
+            vals = {"scratch": [], "pretrained": []}
+            for seed in seeds:
+                for arm in vals:
+                    last = done[f"{study}_{arm}_s{seed}"][0]
+                    if metric not in last:
+                        raise SystemExit(f"error: {study} {arm} seed {seed}: {metric} missing from metrics.json "
+                                         f"(has {sorted(last)[:8]}...)")
+                    vals[arm].append(float(last[metric]))
+            sm, ss = summarise(vals["scratch"])
+            pm, ps = summarise(vals["pretrained"])
+            wins = sum((q > r) == higher and q != r for q, r in zip(vals["pretrained"], vals["scratch"]))
+            rows.append({"study": study, "metric": metric, "label": label, "higher_is_better": higher, "seeds": seeds,
+                         "scratch": vals["scratch"], "pretrained": vals["pretrained"], "scratch_mean": sm,
+                         "scratch_std": ss, "pretrained_mean": pm, "pretrained_std": ps, "gain": pm - sm,
+                         "pretrained_better_seeds": wins})
     wall = time.perf_counter() - t_start
     job_walls = {name: w for name, (_, w) in done.items()}
     (out_dir / "results.json").write_text(json.dumps({"preset": args.preset, "overrides": preset, "extra": extra,
+                                                      "per_kind": per_kind,
                                                       "parallel_jobs": n_jobs, "wall_s": wall,
                                                       "job_wall_s": job_walls, "rows": rows}, indent=2))
-    plot(rows, out_dir / "pretrain_gain.png")
+    plot([r for r in rows if r["metric"] == STUDIES[r["study"]][2][0][0]], out_dir / "pretrain_gain.png")
     print(f"\npre-training gain, preset={args.preset}, seeds {seeds}, {n_jobs} jobs at once, {wall / 60:.1f} min")
-    print("| study | metric | scratch | UniPAD | gain |\n|---|---|---|---|---|")
+    print("| study | metric | scratch | UniPAD | gain | seeds where UniPAD is better |\n|---|---|---|---|---|---|")
     for r in rows:
-        print(f"| {r['label']} | {r['metric']} | {r['scratch_mean']:.4f} ± {r['scratch_std']:.4f} | "
-              f"{r['pretrained_mean']:.4f} ± {r['pretrained_std']:.4f} | {r['gain']:+.4f} |")
+        print(f"| {r['label']} | {METRIC_NAMES[r['metric']]} | {r['scratch_mean']:.4f} ± {r['scratch_std']:.4f} | "
+              f"{r['pretrained_mean']:.4f} ± {r['pretrained_std']:.4f} | {r['gain']:+.4f} | "
+              f"{r['pretrained_better_seeds']}/{len(seeds)} |")
     return 0
 
 

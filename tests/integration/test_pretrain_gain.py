@@ -12,11 +12,12 @@ def test_quick_pretrain_gain_runs_and_reports_devkit_metrics(tmp_path):
                          cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr[-3000:]
     res = json.loads((tmp_path / "res" / "results.json").read_text())
-    (row,) = res["rows"]
-    assert row["metric"] == "val/NDS" and len(row["scratch"]) == len(row["pretrained"]) == 1
+    row = res["rows"][0]  # the study's score first, then mAP and the validation loss
+    assert [r["metric"] for r in res["rows"]] == ["val/NDS", "val/mAP", "val/loss"]
+    assert len(row["scratch"]) == len(row["pretrained"]) == 1 and row["pretrained_better_seeds"] in (0, 1)
     assert 0.0 <= row["scratch_mean"] <= 1.0 and 0.0 <= row["pretrained_mean"] <= 1.0
     assert (tmp_path / "res" / "pretrain_gain.png").stat().st_size > 0
-    assert "| LiDAR detection NDS (DetectionEval) | val/NDS |" in out.stdout
+    assert "| LiDAR detection | NDS (DetectionEval) |" in out.stdout
     # the pre-trained arm really loaded the export
     log = (tmp_path / "jobs" / "lidar_det_pretrained_s0.log").read_text()
     assert "loaded parts: lidar_encoder" in log

@@ -98,7 +98,8 @@ def _run_blocks(n_blocks: int, run) -> list:
     On CPU with T > 1 intra-op threads the blocks are split into T contiguous groups, each run by
     its own worker thread with one intra-op thread: the MLP's many small ops scale poorly inside
     one op, whole blocks scale well (torch ops release the GIL). Workers run without autograd,
-    like the Function's own forward / backward.
+    like the Function's own forward / backward, and in the caller's inference mode (tensors made
+    under ``torch.inference_mode`` can only be written there).
     """
     threads = min(torch.get_num_threads(), n_blocks)
     if threads < 2:
@@ -111,8 +112,10 @@ def _run_blocks(n_blocks: int, run) -> list:
         )
         _BLOCK_POOL["threads"] = threads
 
+    inference = torch.is_inference_mode_enabled()  # thread-local like grad mode: carry the caller's over
+
     def work(ids):
-        with torch.no_grad():
+        with torch.inference_mode(inference), torch.no_grad():
             return run(ids)
 
     groups = [range(i * n_blocks // threads, (i + 1) * n_blocks // threads) for i in range(threads)]

@@ -166,3 +166,21 @@ def test_blocks_on_worker_threads_equal_one_thread(mode, monkeypatch):
         torch.set_num_threads(old)
     for a, b in zip(*res):
         torch.testing.assert_close(a, b, rtol=1e-12, atol=1e-12)
+
+
+def test_blocks_on_worker_threads_under_inference_mode(monkeypatch):
+    """Lightning validates under torch.inference_mode (thread-local): the workers must inherit it."""
+    monkeypatch.setattr(sdf_field, "CHUNK_ROWS", 5)
+    fast, _ = _pair()
+    feat, pts, dirs = _inputs()
+    ref = fast(VoxelVolume(feat.detach(), GRID), pts, dirs, need_gradients=True, need_rgb=True)
+    old = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        with torch.inference_mode():
+            out = fast(VoxelVolume(feat.detach().clone(), GRID), pts.clone(), dirs.clone(), need_gradients=True,
+                       need_rgb=True)
+    finally:
+        torch.set_num_threads(old)
+    torch.testing.assert_close(out.sdf, ref.sdf.detach(), rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(out.rgb, ref.rgb.detach(), rtol=1e-12, atol=1e-12)

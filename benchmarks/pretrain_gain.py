@@ -170,6 +170,8 @@ def plot(rows: list[dict], path: Path) -> None:
         means = [r["scratch_mean"], r["pretrained_mean"]]
         stds = [r["scratch_std"], r["pretrained_std"]]
         ax.bar([0, 1], means, yerr=stds, capsize=4, color=["#999999", "#4C72B0"])
+        for a, b in zip(r["scratch"], r["pretrained"]):  # one line per seed: the paired comparison
+            ax.plot([0, 1], [a, b], color="black", marker="o", markersize=3, linewidth=0.8, alpha=0.7)
         ax.set_xticks([0, 1], ["scratch", "UniPAD"])
         ax.set_title(f"{r['label']}\n{METRIC_NAMES[r['metric']]}", fontsize=8)
     fig.tight_layout()

@@ -100,6 +100,9 @@ def run_job(name: str, overrides: list[str], run_dir: Path, log) -> tuple[dict, 
                          + (out.stderr.strip().splitlines() or [""])[-1])
     wall = time.perf_counter() - t0
     log(f"  done {name}: {wall:.0f} s")
+    if not metrics_file.is_file():
+        raise SystemExit(f"error: job {name} finished without validating (no {metrics_file}): its schedule must "
+                         "reach trainer.check_val_every_n_epoch")
     return json.loads(metrics_file.read_text()).get("last", {}), wall
 
 

@@ -1,9 +1,9 @@
-"""A/B of the fast render head's two CPU speed-ups at the paper shape: the compiled trilinear kernels
-(``unipad.fields.native``) and the SDF-field blocks on worker threads (``sdf_field._run_blocks``).
+"""A/B of the fast render head with and without the compiled trilinear kernels (``unipad.fields.native``)
+at the paper shape.
 
     python benchmarks/render_ab.py [--threads 1 2] [--repeats 5]
 
-Each case (threads x kernels on/off x worker blocks on/off) runs in a fresh process: NeuS, fast lookup,
+Each case (threads x kernels on/off) runs in a fresh process: NeuS, fast lookup,
 ``alpha=sdf_diff``, forward + backward, depth-only and depth+RGB, min of ``--repeats`` steps after a warm-up.
 Prints a table last and writes benchmarks/results/render_ab.json.
 """
@@ -20,7 +20,7 @@ HERE = Path(__file__).resolve().parent
 RESULTS = HERE / "results" / "render_ab.json"
 
 
-def case(threads: int, use_native: bool, use_blocks: bool, repeats: int) -> dict:
+def case(threads: int, use_native: bool, repeats: int) -> dict:
     """One case in this process (called through ``--case``)."""
     import torch
 
@@ -28,15 +28,12 @@ def case(threads: int, use_native: bool, use_blocks: bool, repeats: int) -> dict
     sys.path.insert(0, str(HERE.parent))
     from render import make_inputs, make_renderer, step_fn
 
-    import unipad.fields.sdf_field as sf
     from unipad.fields import native
 
     torch.set_num_threads(threads)
     if not use_native:
         native.usable = lambda *t: False
-    if not use_blocks:
-        sf._run_blocks = lambda n, run: [run(range(n))]
-    res = {"threads": threads, "native": use_native and native.available(), "worker_blocks": use_blocks}
+    res = {"threads": threads, "native": use_native and native.available()}
     for rgb in (False, True):
         volume, rays = make_inputs("paper")
         step = step_fn(make_renderer("paper", "fast", "sdf_diff").train(), volume, rays, rgb)
@@ -54,27 +51,23 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--threads", type=int, nargs="+", default=[1, 2])
     p.add_argument("--repeats", type=int, default=5)
-    p.add_argument("--case", nargs=3, type=int, metavar=("THREADS", "NATIVE", "BLOCKS"), help=argparse.SUPPRESS)
+    p.add_argument("--case", nargs=2, type=int, metavar=("THREADS", "NATIVE"), help=argparse.SUPPRESS)
     args = p.parse_args(argv)
     if args.case:
-        print(json.dumps(case(args.case[0], bool(args.case[1]), bool(args.case[2]), args.repeats)))
+        print(json.dumps(case(args.case[0], bool(args.case[1]), args.repeats)))
         return 0
     rows = []
     for t in args.threads:
         for nat in (0, 1):
-            for blk in (0, 1):
-                if t == 1 and blk:  # one thread: the blocks run inline either way
-                    continue
-                out = subprocess.run([sys.executable, __file__, "--case", str(t), str(nat), str(blk),
-                                      "--repeats", str(args.repeats)], capture_output=True, text=True, check=True)
-                rows.append(json.loads(out.stdout.strip().splitlines()[-1]))
-                print(f"done {rows[-1]}", file=sys.stderr)
+            out = subprocess.run([sys.executable, __file__, "--case", str(t), str(nat), "--repeats", str(args.repeats)],
+                                 capture_output=True, text=True, check=True)
+            rows.append(json.loads(out.stdout.strip().splitlines()[-1]))
+            print(f"done {rows[-1]}", file=sys.stderr)
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     RESULTS.write_text(json.dumps(rows, indent=2))
-    print("| threads | compiled kernels | worker blocks | depth s | depth+RGB s |\n|---|---|---|---|---|")
+    print("| threads | compiled kernels | depth s | depth+RGB s |\n|---|---|---|---|")
     for r in rows:
-        print(f"| {r['threads']} | {'yes' if r['native'] else 'no'} | {'yes' if r['worker_blocks'] else 'no'} | "
-              f"{r['depth_s']:.3f} | {r['depth_rgb_s']:.3f} |")
+        print(f"| {r['threads']} | {'yes' if r['native'] else 'no'} | {r['depth_s']:.3f} | {r['depth_rgb_s']:.3f} |")
     return 0
 
 

@@ -5,7 +5,8 @@ first use with the system C compiler (``$CC``, else ``cc`` / ``gcc``) into a per
 (``$UNIPAD_CACHE_DIR`` or ``~/.cache/unipad``), keyed by the source, the flags and the CPU's
 instruction-set flags, and written atomically (a temporary file renamed into place). Calls go
 through ctypes, which releases the GIL, so the work is split over ``torch.get_num_threads()``
-Python threads: rows for the blend, channels for the splat (no two threads write one cell).
+worker threads (:mod:`unipad.fields.workers`): rows for the blend, channels for the splat (no two
+threads write one cell).
 
 Where no compiler is found or the build fails, :func:`available` is False after one warning and
 the lookup uses its pure-torch kernels (the same values up to summation order).
@@ -22,10 +23,11 @@ import shutil
 import subprocess
 import tempfile
 import threading
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import torch
+
+from unipad.fields.workers import map_on_workers
 
 __all__ = ["available", "blend", "splat", "usable"]
 
@@ -37,8 +39,6 @@ _SUFFIX = {torch.float32: "_f32", torch.float64: "_f64"}
 
 _lock = threading.Lock()
 _state: dict = {"tried": False, "lib": None}
-_pool: dict = {"n": 0, "pool": None}
-os.register_at_fork(after_in_child=lambda: _pool.update(n=0, pool=None))  # the parent's threads are gone
 
 
 def _cache_dir() -> Path:
@@ -79,7 +79,7 @@ def _build(cc: str, out: Path) -> None:
     raise RuntimeError(f"{cc} could not compile {SOURCE}: {errors}")
 
 
-def _load() -> ctypes.CDLL | None:
+def _load() -> ctypes.CDLL:
     cc = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
     if cc is None:
         raise RuntimeError("no C compiler (set $CC or install gcc)")
@@ -123,21 +123,8 @@ def _kernel(name: str, dtype: torch.dtype):
 
 
 def _run(fn, ranges: list[tuple[int, int]]) -> None:
-    """fn(lo, hi) for every range, on up to torch.get_num_threads() threads."""
-    ranges = [r for r in ranges if r[1] > r[0]]
-    if len(ranges) <= 1:
-        for lo, hi in ranges:
-            fn(lo, hi)
-        return
-    with _lock:
-        if _pool["n"] < len(ranges):
-            if _pool["pool"] is not None:
-                _pool["pool"].shutdown(wait=False)
-            _pool["pool"] = ThreadPoolExecutor(max_workers=len(ranges), thread_name_prefix="unipad-trilinear")
-            _pool["n"] = len(ranges)
-        pool = _pool["pool"]
-    for fut in [pool.submit(fn, lo, hi) for lo, hi in ranges]:
-        fut.result()
+    """fn(lo, hi) for every non-empty range, one range per worker thread."""
+    map_on_workers(lambda r: fn(*r), [r for r in ranges if r[1] > r[0]])
 
 
 def _split(n: int, parts: int, align: int = 1) -> list[tuple[int, int]]:

@@ -24,16 +24,13 @@ Two execution paths with the same parameters and (up to rounding) the same outpu
   the same 8 corners; the backward contains the second-order terms, so training never runs a
   double backward, and the normal's volume gradient is merged into the lookup's single splat.
   Rows are processed in blocks of ``CHUNK_ROWS`` with preallocated scratch: the only large
-  allocations are outputs and the tensors saved for backward. On CPU the blocks are shared out
-  to one worker thread per intra-op thread, each running its ops single-threaded.
+  allocations are outputs and the tensors saved for backward.
 * ``lookup="reference"``: the plain official-style modules, the gather-based lookup and
   ``torch.autograd.grad(create_graph=True)`` for the gradient (the baseline and the test oracle).
 """
 from __future__ import annotations
 
 import contextlib
-import os
-from concurrent.futures import ThreadPoolExecutor
 from typing import NamedTuple
 
 import torch
@@ -85,41 +82,6 @@ def _block_rows(f: torch.Tensor) -> int:
     """Rows per block: CHUNK_ROWS on CPU (cache-sized); everything at once on accelerators."""
     n = max(f.shape[0], 1)
     return n if f.device.type != "cpu" else min(CHUNK_ROWS, n)
-
-
-_BLOCK_POOL: dict = {"threads": 0, "pool": None}
-# a forked child (a DataLoader worker) has none of the parent's threads: start a fresh pool there
-os.register_at_fork(after_in_child=lambda: _BLOCK_POOL.update(threads=0, pool=None))
-
-
-def _run_blocks(n_blocks: int, run) -> list:
-    """``run(block_ids)`` over blocks 0..n_blocks-1; returns the list of its results.
-
-    On CPU with T > 1 intra-op threads the blocks are split into T contiguous groups, each run by
-    its own worker thread with one intra-op thread: the MLP's many small ops scale poorly inside
-    one op, whole blocks scale well (torch ops release the GIL). Workers run without autograd,
-    like the Function's own forward / backward, and in the caller's inference mode (tensors made
-    under ``torch.inference_mode`` can only be written there).
-    """
-    threads = min(torch.get_num_threads(), n_blocks)
-    if threads < 2:
-        return [run(range(n_blocks))]
-    if _BLOCK_POOL["threads"] != threads:
-        if _BLOCK_POOL["pool"] is not None:
-            _BLOCK_POOL["pool"].shutdown(wait=False)
-        _BLOCK_POOL["pool"] = ThreadPoolExecutor(
-            max_workers=threads, thread_name_prefix="unipad-field", initializer=torch.set_num_threads, initargs=(1,)
-        )
-        _BLOCK_POOL["threads"] = threads
-
-    inference = torch.is_inference_mode_enabled()  # thread-local like grad mode: carry the caller's over
-
-    def work(ids):
-        with torch.inference_mode(inference), torch.no_grad():
-            return run(ids)
-
-    groups = [range(i * n_blocks // threads, (i + 1) * n_blocks // threads) for i in range(threads)]
-    return [fut.result() for fut in [_BLOCK_POOL["pool"].submit(work, g) for g in groups]]
 
 
 def _blocks(n_hidden: int, width: int, out_dim: int) -> list[slice]:
@@ -174,27 +136,20 @@ class _FieldFn(torch.autograd.Function):
         ds = f.new_empty(n, nh * W) if normals and nh else None
         g = f.new_empty(n, C) if normals else None
         normal = f.new_empty(n, 3) if normals else None
-        ch = _block_rows(f)
-        n_blocks = -(-n // ch)
-        jac = [None] * n_blocks if normals else None  # per-block Jacobians [k, 3, C] (kept for backward)
-        dws = [None] * n_blocks if normals else None  # per-block corner-weight derivatives [k, 3, 8]
+        jac = [] if normals else None  # per-block Jacobians [k, 3, C] (kept for backward)
+        dws = [] if normals else None  # per-block corner-weight derivatives [k, 3, 8]
         if rgb_on:
             Mf, Mu, c, Pr = params[3 + nh : 7 + nh]
             Hr = params[7 + nh :]
             rb = _blocks(nr, Wr, 3)
             hr = f.new_empty(nr, n, Wr)
             rgb = f.new_empty(n, 3)
-
-        def run(block_ids):
-            qbuf, tbuf = f.new_empty(ch, M.shape[0]), f.new_empty(ch, W)
-            mbuf = f.new_empty(ch, 3)
-            if rgb_on:
-                ubuf, abuf = f.new_empty(ch, Mu.shape[1]), f.new_empty(ch, Mf.shape[0])
-            for block in block_ids:
-                fwd_block(block, qbuf, tbuf, mbuf, *((ubuf, abuf) if rgb_on else (None, None)))
-
-        def fwd_block(block, qbuf, tbuf, mbuf, ubuf, abuf):
-            c0 = block * ch
+            ubuf = f.new_empty(_block_rows(f), Mu.shape[1])
+            abuf = f.new_empty(_block_rows(f), Mf.shape[0])
+        ch = _block_rows(f)
+        qbuf, tbuf = f.new_empty(ch, M.shape[0]), f.new_empty(ch, W)
+        mbuf = f.new_empty(ch, 3)
+        for c0 in range(0, n, ch):
             sl = slice(c0, min(n, c0 + ch))
             k = sl.stop - c0
             fc = f[sl]
@@ -213,7 +168,7 @@ class _FieldFn(torch.autograd.Function):
             if nh == 0:
                 out[sl] = z
             if not normals:
-                return
+                continue
             # analytic normal
             gc, m = g[sl], mbuf[:k]
             if nh == 0:
@@ -230,12 +185,13 @@ class _FieldFn(torch.autograd.Function):
                 torch.mm(dloc[:, sb[0]], P, out=m)
             dwb = corners.dw_rows(sl)
             jc = corners.blend_rows(table, sl, dwb)
-            jac[block], dws[block] = jc, dwb
+            jac.append(jc)
+            dws.append(dwb)
             nc = normal[sl]
             torch.bmm(jc, gc[:, :, None], out=nc[:, :, None])
             nc.mul_(1.0 / scale).add_(m)
             if not rgb_on:
-                return
+                continue
             # RGB MLP
             u = ubuf[:k]
             u[:, 0:3] = dirs[sl]
@@ -251,8 +207,6 @@ class _FieldFn(torch.autograd.Function):
                 z = a[:, rb[l + 1]]
                 z.addmm_(h, Hr[l].t())
             torch.sigmoid(z, out=rgb[sl])
-
-        _run_blocks(n_blocks, run)
         ctx.cfg, ctx.corners, ctx.jac, ctx.dws, ctx.ch = cfg, corners, jac, dws, ch
         saved = [f, x, dirs, hs, ss, out]
         if normals:
@@ -297,148 +251,138 @@ class _FieldFn(torch.autograd.Function):
         g_rgb = grads[-1] if rgb_on else None
         n, C = f.shape
         sb = _blocks(nh, W, O)
+        dM, db = torch.zeros_like(M), torch.zeros_like(b)
+        dPt = P.new_zeros(P.shape[1], P.shape[0])  # d loss / d P, transposed ([3, W0] GEMMs are faster)
+        dH = [torch.zeros_like(h) for h in H]
         grad_f = f.new_empty(n, C)
         ch = ctx.ch  # same blocks as the forward (per-block Jacobians)
-        n_blocks = -(-n // ch)
+        dqbuf = f.new_empty(ch, M.shape[0])
+        hbuf, ebuf, cbuf = f.new_empty(ch, W), f.new_empty(ch, W), f.new_empty(ch, W)
+        gnbuf = f.new_empty(ch, 3)
         rgb_grad = rgb_on and g_rgb is not None
         if rgb_on:
             Mf, Mu, c, Pr = params[3 + nh : 7 + nh]
             Hr = params[7 + nh :]
             rb = _blocks(nr, Wr, 3)
+            dMf, dMu, dc = (torch.zeros_like(t) for t in (Mf, Mu, c))
+            dPrt = Pr.new_zeros(Pr.shape[1], Pr.shape[0])
+            dHr = [torch.zeros_like(h) for h in Hr]
+            dabuf, rhbuf = f.new_empty(ch, Mf.shape[0]), f.new_empty(ch, Wr)
+            ubuf, dubuf = f.new_empty(ch, Mu.shape[1]), f.new_empty(ch, Mu.shape[1])
         has_normal_grad = normals and (g_n is not None or rgb_grad)
         want_stash = has_normal_grad and ctx.needs_input_grad[2]
+        if has_normal_grad and nh:
+            Dbuf, secbuf = f.new_empty(ch, nh * W), f.new_empty(nh, ch, W)
         if want_stash:
             u_all = f.new_empty(n, 8)
-
-        def run(block_ids):
-            """Backward of the blocks ``block_ids``; returns their parameter gradients (summed by the caller)."""
-            dM, db = torch.zeros_like(M), torch.zeros_like(b)
-            dPt = P.new_zeros(P.shape[1], P.shape[0])  # d loss / d P, transposed ([3, W0] GEMMs are faster)
-            dH = [torch.zeros_like(h) for h in H]
-            dqbuf = f.new_empty(ch, M.shape[0])
-            hbuf, ebuf, cbuf = f.new_empty(ch, W), f.new_empty(ch, W), f.new_empty(ch, W)
-            gnbuf = f.new_empty(ch, 3)
-            if rgb_on:
-                dMf, dMu, dc = (torch.zeros_like(t) for t in (Mf, Mu, c))
-                dPrt = Pr.new_zeros(Pr.shape[1], Pr.shape[0])
-                dHr = [torch.zeros_like(h) for h in Hr]
-                dabuf, rhbuf = f.new_empty(ch, Mf.shape[0]), f.new_empty(ch, Wr)
-                ubuf, dubuf = f.new_empty(ch, Mu.shape[1]), f.new_empty(ch, Mu.shape[1])
-            if has_normal_grad and nh:
-                Dbuf, secbuf = f.new_empty(ch, nh * W), f.new_empty(nh, ch, W)
-            for block in block_ids:
-                c0 = block * ch
-                sl = slice(c0, min(n, c0 + ch))
-                k = sl.stop - c0
-                fc, gf = f[sl], grad_f[sl]
-                geo_grad = None
-                gn = None
-                # ---- RGB backward
-                if rgb_grad:
-                    da = dabuf[:k]
-                    rc = rgb[sl]
-                    z = da[:, rb[-1]]
-                    torch.mul(rc, 1.0 - rc, out=z)
-                    z.mul_(g_rgb[sl])
-                    for l in range(nr, 0, -1):
-                        h = hr[l - 1, sl]
-                        dHr[l - 1].addmm_(z.t(), h)
-                        hh = torch.mm(z, Hr[l - 1], out=rhbuf[:k])
-                        zp = da[:, rb[l - 1]]
-                        torch.ops.aten.threshold_backward.grad_input(hh, h, 0.0, grad_input=zp)
-                        z = zp
-                    dPrt.addmm_(x[sl].t(), z)
-                    dc += da.sum(0)
-                    u = ubuf[:k]
-                    u[:, 0:3] = dirs[sl]
-                    u[:, 3:6] = normal[sl]
-                    u[:, 6:] = out[sl, 1:]
-                    dMf.addmm_(da.t(), fc)
-                    dMu.addmm_(da.t(), u)
-                    torch.mm(da, Mf, out=gf)
-                    du = torch.mm(da, Mu, out=dubuf[:k])
-                    gn = du[:, 3:6]
-                    geo_grad = du[:, 6:]
-                    if g_n is not None:
-                        gn = torch.add(gn, g_n[sl], out=gnbuf[:k])
-                elif g_n is not None:
-                    gn = g_n[sl]
-                # ---- normal backward: n = d_0 P + (J^T g) / scale
-                second = [None] * nh
-                g_g = None
-                if gn is not None:
-                    jc = jac[block]
-                    g_g = torch.mul(jc[:, 0], gn[:, 0:1])  # d loss / d g = J gn / scale
-                    g_g.addcmul_(jc[:, 1], gn[:, 1:2]).addcmul_(jc[:, 2], gn[:, 2:3]).mul_(1.0 / scale)
-                    if want_stash:
-                        torch.sum(ctx.dws[block] * gn[:, :, None], dim=1, out=u_all[sl])
-                        u_all[sl].mul_(1.0 / scale)
-                    if nh == 0:
-                        dM[0] += g_g.sum(0)
-                        dPt[:, 0] += gn.sum(0)
-                    else:
-                        D = Dbuf[:k]
-                        dloc = ds[sl]
-                        torch.mm(g_g, M[: nh * W].t(), out=D)
-                        dM[: nh * W].addmm_(dloc.t(), g_g)
-                        dM[sb[-1].start] += g_g.sum(0)
-                        D[:, sb[0]].addmm_(gn, P.t())
-                        dPt.addmm_(gn.t(), dloc[:, sb[0]])
-                        for l in range(1, nh + 1):
-                            Dp = D[:, sb[l - 1]]  # final d loss / d d_{l-1}
-                            s = ss[l - 1, sl]
-                            e, curv = ebuf[:k], cbuf[:k]
-                            torch.mul(s, Dp, out=e)
-                            torch.mul(s, s, out=curv)
-                            torch.sub(s, curv, out=curv)  # s (1 - s); times beta below
-                            sec = secbuf[l - 1, :k]
-                            if l < nh:
-                                dl = dloc[:, sb[l]]
-                                D[:, sb[l]].addmm_(e, H[l - 1].t())
-                                dH[l - 1].addmm_(dl.t(), e)
-                                torch.mm(dl, H[l - 1], out=sec)
-                                sec.mul_(Dp)
-                            else:
-                                dH[-1][0] += e.sum(0)
-                                torch.mul(Dp, H[-1][0], out=sec)
-                            sec.mul_(curv).mul_(beta)
-                            second[l - 1] = sec
-                # ---- SDF backward
-                dq = dqbuf[:k]
-                zhat = dq[:, sb[-1]]
-                if g_sdf is not None:
-                    zhat[:, 0] = g_sdf[sl]
+        for block, c0 in enumerate(range(0, n, ch)):
+            sl = slice(c0, min(n, c0 + ch))
+            k = sl.stop - c0
+            fc, gf = f[sl], grad_f[sl]
+            geo_grad = None
+            gn = None
+            # ---- RGB backward
+            if rgb_grad:
+                da = dabuf[:k]
+                rc = rgb[sl]
+                z = da[:, rb[-1]]
+                torch.mul(rc, 1.0 - rc, out=z)
+                z.mul_(g_rgb[sl])
+                for l in range(nr, 0, -1):
+                    h = hr[l - 1, sl]
+                    dHr[l - 1].addmm_(z.t(), h)
+                    hh = torch.mm(z, Hr[l - 1], out=rhbuf[:k])
+                    zp = da[:, rb[l - 1]]
+                    torch.ops.aten.threshold_backward.grad_input(hh, h, 0.0, grad_input=zp)
+                    z = zp
+                dPrt.addmm_(x[sl].t(), z)
+                dc += da.sum(0)
+                u = ubuf[:k]
+                u[:, 0:3] = dirs[sl]
+                u[:, 3:6] = normal[sl]
+                u[:, 6:] = out[sl, 1:]
+                dMf.addmm_(da.t(), fc)
+                dMu.addmm_(da.t(), u)
+                torch.mm(da, Mf, out=gf)
+                du = torch.mm(da, Mu, out=dubuf[:k])
+                gn = du[:, 3:6]
+                geo_grad = du[:, 6:]
+                if g_n is not None:
+                    gn = torch.add(gn, g_n[sl], out=gnbuf[:k])
+            elif g_n is not None:
+                gn = g_n[sl]
+            # ---- normal backward: n = d_0 P + (J^T g) / scale
+            second = [None] * nh
+            g_g = None
+            if gn is not None:
+                jc = jac[block]
+                g_g = torch.mul(jc[:, 0], gn[:, 0:1])  # d loss / d g = J gn / scale
+                g_g.addcmul_(jc[:, 1], gn[:, 1:2]).addcmul_(jc[:, 2], gn[:, 2:3]).mul_(1.0 / scale)
+                if want_stash:
+                    torch.sum(ctx.dws[block] * gn[:, :, None], dim=1, out=u_all[sl])
+                    u_all[sl].mul_(1.0 / scale)
+                if nh == 0:
+                    dM[0] += g_g.sum(0)
+                    dPt[:, 0] += gn.sum(0)
                 else:
-                    zhat[:, 0] = 0.0
-                if O > 1:
-                    if geo_grad is not None:
-                        zhat[:, 1:] = geo_grad
-                    else:
-                        zhat[:, 1:] = 0.0
-                for l in range(nh, 0, -1):
-                    dH[l - 1].addmm_(zhat.t(), hs[l - 1, sl])
-                    hh = torch.mm(zhat, H[l - 1], out=hbuf[:k])
-                    zp = dq[:, sb[l - 1]]
-                    torch.mul(hh, ss[l - 1, sl], out=zp)
-                    if second[l - 1] is not None:
-                        zp.add_(second[l - 1])
-                    zhat = zp
-                dPt.addmm_(x[sl].t(), zhat)
-                dM.addmm_(dq.t(), fc)
-                db += dq.sum(0)
-                if rgb_grad:
-                    gf.addmm_(dq, M)
+                    D = Dbuf[:k]
+                    dloc = ds[sl]
+                    torch.mm(g_g, M[: nh * W].t(), out=D)
+                    dM[: nh * W].addmm_(dloc.t(), g_g)
+                    dM[sb[-1].start] += g_g.sum(0)
+                    D[:, sb[0]].addmm_(gn, P.t())
+                    dPt.addmm_(gn.t(), dloc[:, sb[0]])
+                    for l in range(1, nh + 1):
+                        Dp = D[:, sb[l - 1]]  # final d loss / d d_{l-1}
+                        s = ss[l - 1, sl]
+                        e, curv = ebuf[:k], cbuf[:k]
+                        torch.mul(s, Dp, out=e)
+                        torch.mul(s, s, out=curv)
+                        torch.sub(s, curv, out=curv)  # s (1 - s); times beta below
+                        sec = secbuf[l - 1, :k]
+                        if l < nh:
+                            dl = dloc[:, sb[l]]
+                            D[:, sb[l]].addmm_(e, H[l - 1].t())
+                            dH[l - 1].addmm_(dl.t(), e)
+                            torch.mm(dl, H[l - 1], out=sec)
+                            sec.mul_(Dp)
+                        else:
+                            dH[-1][0] += e.sum(0)
+                            torch.mul(Dp, H[-1][0], out=sec)
+                        sec.mul_(curv).mul_(beta)
+                        second[l - 1] = sec
+            # ---- SDF backward
+            dq = dqbuf[:k]
+            zhat = dq[:, sb[-1]]
+            if g_sdf is not None:
+                zhat[:, 0] = g_sdf[sl]
+            else:
+                zhat[:, 0] = 0.0
+            if O > 1:
+                if geo_grad is not None:
+                    zhat[:, 1:] = geo_grad
                 else:
-                    torch.mm(dq, M, out=gf)
-            grads_params = [dM, db, dPt.t(), *dH]
-            if rgb_on:
-                grads_params += [dMf, dMu, dc, dPrt.t(), *dHr]
-            return grads_params
-
-        parts = _run_blocks(n_blocks, run)
-        grads_params = [sum(gs[1:], gs[0]) for gs in zip(*parts)]
+                    zhat[:, 1:] = 0.0
+            for l in range(nh, 0, -1):
+                dH[l - 1].addmm_(zhat.t(), hs[l - 1, sl])
+                hh = torch.mm(zhat, H[l - 1], out=hbuf[:k])
+                zp = dq[:, sb[l - 1]]
+                torch.mul(hh, ss[l - 1, sl], out=zp)
+                if second[l - 1] is not None:
+                    zp.add_(second[l - 1])
+                zhat = zp
+            dPt.addmm_(x[sl].t(), zhat)
+            dM.addmm_(dq.t(), fc)
+            db += dq.sum(0)
+            if rgb_grad:
+                gf.addmm_(dq, M)
+            else:
+                torch.mm(dq, M, out=gf)
         if want_stash:
             corners.stash.append((g, u_all))
+        grads_params = [dM, db, dPt.t(), *dH]
+        if rgb_on:
+            grads_params += [dMf, dMu, dc, dPrt.t(), *dHr]
         return (None, None, None, grad_f, None, None, *grads_params)
 
 

@@ -7,7 +7,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from tests.conftest import ROOT
+from tests.conftest import ROOT, torch_threads
 from unipad.fields import native
 from unipad.fields.sdf_field import SDFField
 from unipad.geometry import VolumeGrid
@@ -29,12 +29,8 @@ def _case(n=300, rows=50, c=32, g=1, dtype=torch.float64, seed=0):
 @pytest.mark.parametrize("threads", [1, 2])
 def test_blend_equals_weighted_gather(dtype, c, g, threads):
     table, idx, w = _case(c=c, g=g, dtype=dtype)
-    old = torch.get_num_threads()
-    torch.set_num_threads(threads)
-    try:
+    with torch_threads(threads):
         out = native.blend(table, idx, w)
-    finally:
-        torch.set_num_threads(old)
     expect = (table[idx][:, None] * w[..., None]).sum(2)  # [N, G, 8, C] -> [N, G, C]
     tol = 1e-12 if dtype == torch.float64 else 1e-5
     torch.testing.assert_close(out, expect, rtol=tol, atol=tol)
@@ -48,16 +44,12 @@ def test_splat_equals_index_add(dtype, c, n_src, threads, runs):
     rows, n = 40, 500
     gen = torch.Generator().manual_seed(1)
     idx = torch.randint(0, rows, (n, 8), generator=gen)
-    if runs:  # sorted points: runs of equal corner rows (summed locally, written once per run)
+    if runs:  # sorted points, as the lookup passes them: runs of equal corner rows
         idx = idx[:25][torch.randint(0, 25, (n,), generator=gen).sort().values]
     sources = [(torch.randn(n, c, dtype=dtype, generator=gen), torch.randn(n, 8, dtype=dtype, generator=gen))
                for _ in range(n_src)]
-    old = torch.get_num_threads()
-    torch.set_num_threads(threads)
-    try:
+    with torch_threads(threads):
         out = native.splat(rows, idx, sources)
-    finally:
-        torch.set_num_threads(old)
     expect = torch.zeros(rows, c, dtype=dtype)
     for v, w in sources:
         expect.index_add_(0, idx.reshape(-1), (w[:, :, None] * v[:, None, :]).reshape(-1, c))

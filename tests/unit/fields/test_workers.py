@@ -4,17 +4,20 @@ import threading
 import torch
 
 from tests.conftest import torch_threads
+from unipad.fields import workers
 from unipad.fields.workers import map_on_workers
 
 
-def test_items_run_on_worker_threads_with_one_intra_op_thread():
+def test_items_run_on_worker_threads_and_nested_calls_inline():
     def probe(i):
-        return i, threading.current_thread().name, torch.get_num_threads()
+        nested = map_on_workers(lambda _: threading.current_thread().name, [0, 1])
+        return i, threading.current_thread().name, nested
 
     with torch_threads(2):
         out = map_on_workers(probe, [0, 1])
     assert [o[0] for o in out] == [0, 1]  # results in item order
-    assert all(name.startswith("unipad-field") for _, name, _ in out) and {n for *_, n in out} == {1}
+    for _, name, nested in out:
+        assert name.startswith(workers.PREFIX) and nested == [name, name]
 
 
 def test_inline_when_single_threaded():

@@ -17,3 +17,4 @@ alpha: sdf_diff     # the paper's consecutive-sample formula (no normals needed)
 lookup: fast        # "reference" = plain autograd trilinear lookup (slow; for checks)
 single_jitter: true # one stratified jitter per ray (official) instead of one per sample
 rgb_min_weight: 0.0 # > 0: evaluate colour only where the weight exceeds it (approximate, faster)
+depth_mode: normalized  # sum(w t) / sum(w) clipped to the samples (official); sum = the paper's plain sum(w t)

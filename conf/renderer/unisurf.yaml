@@ -20,3 +20,4 @@ delta_min: 0.05
 delta_decay: 1.5e-5
 lookup: fast            # "reference" = plain autograd trilinear lookup (slow; for checks)
 single_jitter: true     # one stratified jitter per ray instead of one per sample
+depth_mode: normalized  # sum(w t) / sum(w) clipped to the samples (official); sum = the paper's plain sum(w t)

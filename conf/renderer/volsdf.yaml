@@ -20,3 +20,4 @@ upsample_iters: 3       # upsampling rounds (error_bound only)
 beta_iters: 10          # bisection steps for the per-ray sampling beta
 lookup: fast            # "reference" = plain autograd trilinear lookup (slow; for checks)
 single_jitter: true     # one stratified jitter per ray instead of one per sample
+depth_mode: normalized  # sum(w t) / sum(w) clipped to the samples (official); sum = the paper's plain sum(w t)

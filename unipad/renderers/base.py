@@ -14,6 +14,7 @@ import torch
 from torch import nn
 
 from unipad.fields.sdf_field import PreparedVolume, SDFField
+from unipad.renderers.compositing import DEPTH_MODES
 from unipad.types import FieldOutput, RayBundle, RenderOutput, VoxelVolume
 
 __all__ = ["FieldFn", "FieldRenderer", "check_rays"]
@@ -50,6 +51,7 @@ class FieldRenderer(nn.Module):
         n_importance: int,
         near: float,
         single_jitter: bool,
+        depth_mode: str = "normalized",
     ) -> None:
         """Check the arguments every renderer shares, build its :class:`SDFField` and store them."""
         if n_samples < 1:
@@ -58,11 +60,14 @@ class FieldRenderer(nn.Module):
             raise ValueError(f"n_importance={n_importance}: expected >= 0")
         if near < 0 or not math.isfinite(near):
             raise ValueError(f"near={near}: expected a finite distance >= 0 (metres)")
+        if depth_mode not in DEPTH_MODES:
+            raise ValueError(f"depth_mode={depth_mode!r}: expected one of {DEPTH_MODES}")
         self.field = SDFField(in_channels=in_channels, sdf_layers=sdf_layers, sdf_width=sdf_width,
                               geo_feat_dim=geo_feat_dim, rgb_layers=rgb_layers, rgb_width=rgb_width,
                               softplus_beta=softplus_beta, lookup=lookup)
         self.n_samples, self.n_importance, self.near = int(n_samples), int(n_importance), float(near)
         self.single_jitter = bool(single_jitter)
+        self.depth_mode = depth_mode
 
     def field_fn(self, prepared: PreparedVolume) -> FieldFn:
         """The field as a pure function of sample points (what the ``render_*`` functions take)."""
@@ -73,7 +78,7 @@ class FieldRenderer(nn.Module):
         return fn
 
     # the module's pure render function: render_fn(field_fn, grid, origins, directions, valid=, need_rgb=,
-    # need_gradients=, jitter=, generator=, **render_args()) -> RenderOutput
+    # need_gradients=, jitter=, generator=, depth_mode=, **render_args()) -> RenderOutput
     render_fn: Callable[..., RenderOutput]
 
     def render_args(self) -> dict:
@@ -93,7 +98,8 @@ class FieldRenderer(nn.Module):
         """Render origins/directions [B, R, 3] (valid [B, R]) through the prepared volume."""
         return type(self).render_fn(
             self.field_fn(prepared), prepared.grid, origins, directions, valid=valid, need_rgb=need_rgb,
-            need_gradients=need_gradients, jitter=self.training, generator=generator, **self.render_args(),
+            need_gradients=need_gradients, jitter=self.training, generator=generator, depth_mode=self.depth_mode,
+            **self.render_args(),
         )
 
     def forward(

@@ -21,8 +21,14 @@ __all__ = [
     "weights_from_log_one_minus_alpha",
     "weights_from_alpha",
     "composite",
+    "DEPTH_MODES",
+    "expected_depth",
     "interval_midpoints",
 ]
+
+# "normalized": sum(w t) / sum(w), clipped to the ray's sampled range (the official renderer);
+# "sum": the paper's plain sum(w t), which pulls rays whose weights sum below 1 towards t = 0.
+DEPTH_MODES = ("normalized", "sum")
 
 
 def neus_log_one_minus_alpha(
@@ -118,6 +124,24 @@ def composite(weights: torch.Tensor, values: torch.Tensor) -> torch.Tensor:
     if values.dim() == weights.dim():
         return (weights * values).sum(-1)
     return torch.einsum("...s,...sk->...k", weights, values)
+
+
+def expected_depth(weights: torch.Tensor, t: torch.Tensor, mode: str = "normalized") -> torch.Tensor:
+    """Rendered depth [...] from weights [..., S] and sample distances t [..., S] (metres).
+
+    ``mode="normalized"``: sum(w t) / (sum(w) + 1e-10), clipped to [min t, max t] of each ray, so a
+    ray whose weights sum below 1 still renders a depth inside its samples; a ray with no weight at
+    all (padding, or missing the volume) renders 0. ``mode="sum"``: sum(w t) (Eq. 4 of the paper, read
+    literally).
+    """
+    if mode not in DEPTH_MODES:
+        raise ValueError(f"depth_mode={mode!r}: expected one of {DEPTH_MODES}")
+    raw = composite(weights, t)
+    if mode == "sum":
+        return raw
+    acc = weights.sum(-1)
+    depth = torch.maximum(torch.minimum(raw / (acc + 1e-10), t.amax(-1)), t.amin(-1))
+    return torch.where(acc > 0, depth, torch.zeros_like(depth))
 
 
 def interval_midpoints(edges: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

@@ -34,6 +34,7 @@ from unipad.geometry import VolumeGrid
 from unipad.renderers.base import FieldFn, FieldRenderer
 from unipad.renderers.compositing import (
     composite,
+    expected_depth,
     interval_midpoints,
     neus_cos_log_one_minus_alpha,
     neus_log_one_minus_alpha,
@@ -66,6 +67,7 @@ def render_neus(
     jitter: bool = False,
     generator: torch.Generator | None = None,
     single_jitter: bool = True,
+    depth_mode: str = "normalized",
     rgb_min_weight: float = 0.0,
 ) -> RenderOutput:
     """Render rays through an SDF field with NeuS sampling and compositing.
@@ -83,6 +85,8 @@ def render_neus(
         need_rgb: composite colour.
         need_gradients: also return SDF gradients at the samples (for an eikonal term).
         jitter, generator, single_jitter: stratified sampling (training).
+        depth_mode: "normalized" (official: sum(w t) / sum(w), clipped to the ray's samples) or "sum"
+            (see :func:`unipad.renderers.compositing.expected_depth`).
         rgb_min_weight: 0 = colour at every sample (exact); > 0 = only where the interval weight
             exceeds it (sdf_diff only, see module doc).
 
@@ -153,7 +157,7 @@ def render_neus(
             rgb_edges = _colour_at(field_fn, origins, directions, edges, keep)
         rgb_samples = 0.5 * (rgb_edges[..., :-1, :] + rgb_edges[..., 1:, :])
     return RenderOutput(
-        depth=composite(weights, t_mid),
+        depth=expected_depth(weights, t_mid, depth_mode),
         weights=weights,
         accumulation=weights.sum(-1),
         t_mid=t_mid,
@@ -203,6 +207,7 @@ class NeuSRenderer(FieldRenderer):
         init_variance: initial v; s = exp(10 v) clipped to [1e-6, 1e6].
         alpha: "sdf_diff" (paper formula, default) or "cos" (official NeuS estimator).
         single_jitter: one stratified jitter per ray (the official setting).
+        depth_mode: "normalized" (default, official) or "sum" (the paper's plain sum of w t).
         rgb_min_weight: 0 (default) = colour at every sample; > 0 = colour (and its normals)
             only for intervals heavier than this (opt-in approximation, sdf_diff only).
     """
@@ -225,6 +230,7 @@ class NeuSRenderer(FieldRenderer):
         alpha: str = "sdf_diff",
         lookup: str = "fast",
         single_jitter: bool = True,
+        depth_mode: str = "normalized",
         rgb_min_weight: float = 0.0,
     ):
         super().__init__()
@@ -235,7 +241,7 @@ class NeuSRenderer(FieldRenderer):
         if n_importance > 0 and up_sample_steps < 1:
             raise ValueError(f"up_sample_steps={up_sample_steps}: expected >= 1 when n_importance > 0")
         self.setup_field(in_channels, sdf_layers, sdf_width, geo_feat_dim, rgb_layers, rgb_width, softplus_beta, lookup,
-                         n_samples, n_importance, near, single_jitter)
+                         n_samples, n_importance, near, single_jitter, depth_mode)
         self.variance = nn.Parameter(torch.tensor(float(init_variance)))
         self.up_sample_steps, self.base_variance, self.alpha = up_sample_steps, float(base_variance), alpha
         self.rgb_min_weight = float(rgb_min_weight)

@@ -33,7 +33,7 @@ import torch.nn.functional as F
 
 from unipad.geometry import VolumeGrid
 from unipad.renderers.base import FieldFn, FieldRenderer
-from unipad.renderers.compositing import composite, weights_from_log_one_minus_alpha
+from unipad.renderers.compositing import composite, expected_depth, weights_from_log_one_minus_alpha
 from unipad.samplers.along_ray import merge_sorted, ray_interval
 from unipad.samplers.surface_sampling import first_crossing, stratified_points, unisurf_delta
 from unipad.types import RayBundle, RenderOutput, VoxelVolume
@@ -58,6 +58,7 @@ def render_unisurf(
     jitter: bool = False,
     generator: torch.Generator | None = None,
     single_jitter: bool = True,
+    depth_mode: str = "normalized",
 ) -> RenderOutput:
     """Render rays through an occupancy field with UniSurf sampling and compositing.
 
@@ -76,6 +77,8 @@ def render_unisurf(
         need_rgb: composite colour (queries normals for the RGB MLP).
         need_gradients: also return logit gradients at the samples.
         jitter, generator, single_jitter: stratified jitter (training).
+        depth_mode: "normalized" (official: sum(w t) / sum(w), clipped to the ray's samples) or "sum"
+            (see :func:`unipad.renderers.compositing.expected_depth`).
 
     Returns:
         RenderOutput: depth [B, R] (metres), weights [B, R, S], accumulation [B, R], t_mid [B, R, S]
@@ -125,7 +128,7 @@ def render_unisurf(
     weights, _ = weights_from_log_one_minus_alpha(F.logsigmoid(-logit))  # log(1 - sigmoid(l)) = logsigmoid(-l)
     weights = weights * mask[..., None].to(weights.dtype)
     return RenderOutput(
-        depth=composite(weights, t),
+        depth=expected_depth(weights, t, depth_mode),
         weights=weights,
         accumulation=weights.sum(-1),
         t_mid=t,
@@ -148,6 +151,7 @@ class UniSurfRenderer(FieldRenderer):
         near: minimum ray distance, metres.
         delta_max, delta_min, delta_decay: interval half-width schedule (normalised units, per step).
         single_jitter: one stratified jitter per ray.
+        depth_mode: "normalized" (default, official) or "sum" (the paper's plain sum of w t).
     """
 
     def __init__(
@@ -169,6 +173,7 @@ class UniSurfRenderer(FieldRenderer):
         delta_decay: float = 1.5e-5,
         lookup: str = "fast",
         single_jitter: bool = True,
+        depth_mode: str = "normalized",
     ):
         super().__init__()
         for name, v in {"n_march": n_march, "n_secant": n_secant}.items():
@@ -179,7 +184,7 @@ class UniSurfRenderer(FieldRenderer):
         if delta_decay < 0:
             raise ValueError(f"delta_decay={delta_decay}: expected >= 0")
         self.setup_field(in_channels, sdf_layers, sdf_width, geo_feat_dim, rgb_layers, rgb_width, softplus_beta, lookup,
-                         n_samples, n_importance, near, single_jitter)
+                         n_samples, n_importance, near, single_jitter, depth_mode)
         self.n_march, self.n_secant = n_march, n_secant
         self.delta_max, self.delta_min, self.delta_decay = float(delta_max), float(delta_min), float(delta_decay)
         # training forwards so far: the schedule's step k (saved and restored with the state_dict)

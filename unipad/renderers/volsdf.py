@@ -41,7 +41,7 @@ from torch import nn
 
 from unipad.geometry import VolumeGrid
 from unipad.renderers.base import FieldFn, FieldRenderer
-from unipad.renderers.compositing import composite, interval_midpoints, weights_from_log_one_minus_alpha
+from unipad.renderers.compositing import composite, expected_depth, interval_midpoints, weights_from_log_one_minus_alpha
 from unipad.samplers.along_ray import ray_interval, stratified_edges
 from unipad.samplers.surface_sampling import error_bounded_samples, laplace_density
 from unipad.types import RenderOutput
@@ -71,6 +71,7 @@ def render_volsdf(
     jitter: bool = False,
     generator: torch.Generator | None = None,
     single_jitter: bool = True,
+    depth_mode: str = "normalized",
 ) -> RenderOutput:
     """Render rays through an SDF field with VolSDF density, sampling and compositing.
 
@@ -89,6 +90,8 @@ def render_volsdf(
         need_rgb: composite colour (queries normals for the RGB MLP).
         need_gradients: also return SDF gradients at the interval midpoints (eikonal term).
         jitter, generator, single_jitter: stratified / inverse-CDF jitter (training).
+        depth_mode: "normalized" (official: sum(w t) / sum(w), clipped to the ray's samples) or "sum"
+            (see :func:`unipad.renderers.compositing.expected_depth`).
 
     Returns:
         RenderOutput: depth [B, R] (metres), weights [B, R, S], accumulation [B, R], t_mid [B, R, S],
@@ -123,7 +126,7 @@ def render_volsdf(
     weights, _ = weights_from_log_one_minus_alpha(-sigma * (deltas * scale))
     weights = weights * mask[..., None].to(weights.dtype)
     return RenderOutput(
-        depth=composite(weights, t_mid),
+        depth=expected_depth(weights, t_mid, depth_mode),
         weights=weights,
         accumulation=weights.sum(-1),
         t_mid=t_mid,
@@ -149,6 +152,7 @@ class VolSDFRenderer(FieldRenderer):
         upsample_iters: upsampling rounds ("error_bound" only; every ray runs all of them).
         beta_iters: bisection steps for the sampling beta.
         single_jitter: one stratified jitter per ray.
+        depth_mode: "normalized" (default, official) or "sum" (the paper's plain sum of w t).
     """
 
     def __init__(
@@ -172,6 +176,7 @@ class VolSDFRenderer(FieldRenderer):
         beta_iters: int = 10,
         lookup: str = "fast",
         single_jitter: bool = True,
+        depth_mode: str = "normalized",
     ):
         super().__init__()
         if sampling not in SAMPLING_MODES:
@@ -188,7 +193,7 @@ class VolSDFRenderer(FieldRenderer):
         if upsample_iters < 0:
             raise ValueError(f"upsample_iters={upsample_iters}: expected >= 0")
         self.setup_field(in_channels, sdf_layers, sdf_width, geo_feat_dim, rgb_layers, rgb_width, softplus_beta, lookup,
-                         n_samples, n_importance, near, single_jitter)
+                         n_samples, n_importance, near, single_jitter, depth_mode)
         self.beta_min = float(beta_min)
         self.beta_offset = nn.Parameter(torch.tensor(float(init_beta) - self.beta_min))  # b of beta_min + |b|
         self.sampling, self.n_eval_samples, self.eps = sampling, n_eval_samples, float(eps)

@@ -160,11 +160,12 @@ def test_perpendicular_plane_depth_closed_form():
 def test_plane_depth_matches_the_continuous_integral(sampling, tol):
     """48 intervals reproduce the continuous integral (100k intervals) over two decades of beta:
     within 8 mm with error-bound upsampling, within a third of a stratified interval (~0.28 m here)
-    with one bisection on the stratified samples only."""
+    with one bisection on the stratified samples only. The reference is the plain integral of w t, so
+    the renderer composites with depth_mode="sum" here (at beta = 0.1 the weights sum below 1)."""
     o, d = _rays()
     field = plane_field(6.0)
     for beta in (0.1, 0.02, 1e-3):
-        out = _render(field, o, d, beta, sampling=sampling, need_rgb=True)
+        out = _render(field, o, d, beta, sampling=sampling, need_rgb=True, depth_mode="sum")
         ref_depth, ref_acc = _dense_reference(field, o, d, beta)
         assert float((out.depth - ref_depth).abs().max()) < tol, (beta, sampling)
         torch.testing.assert_close(out.accumulation, ref_acc, rtol=0, atol=1e-4)

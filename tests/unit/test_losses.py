@@ -1,6 +1,6 @@
 import torch
 
-from unipad.losses.render import depth_metrics, render_losses
+from unipad.losses.render import depth_metrics, render_losses, rgb_metrics
 from unipad.types import RayBundle, RenderOutput
 
 
@@ -43,3 +43,14 @@ def test_depth_metrics_sums_by_region():
     m = depth_metrics(out, _rays(), region=torch.tensor([[True, False, True, True]]))
     assert m["count"] == 1 and torch.isclose(m["l1_sum"], torch.tensor(2.0))
     assert torch.isclose(m["absrel_sum"], torch.tensor(0.2))
+
+
+def test_rgb_metrics_squared_error_over_valid_rays():
+    rgb = torch.full((1, 4, 3), 0.5)
+    rgb[0, 0] = 0.6  # error 0.1 on every channel of ray 0; ray 3 (padding) is ignored whatever it renders
+    rgb[0, 3] = 0.0
+    m = rgb_metrics(_out(torch.zeros(1, 4), rgb=rgb), _rays())
+    assert torch.isclose(m["rgb_se_sum"], torch.tensor(0.03)) and m["rgb_count"] == 9
+    mse = m["rgb_se_sum"] / m["rgb_count"]
+    assert torch.isclose(-10 * torch.log10(mse), torch.tensor(10 * 2.0 + 10 * torch.log10(torch.tensor(3.0)).item()))
+    assert rgb_metrics(_out(torch.zeros(1, 4)), _rays()) == {}

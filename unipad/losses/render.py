@@ -40,3 +40,15 @@ def depth_metrics(out: RenderOutput, rays: RayBundle, region: torch.Tensor | Non
         "absrel_sum": (err / rays.depth.clamp_min(1e-6) * m).sum(),
         "count": m.sum(),
     }
+
+
+def rgb_metrics(out: RenderOutput, rays: RayBundle) -> dict[str, torch.Tensor]:
+    """Sums for the colour error over valid rays: squared error (for PSNR = -10 log10 MSE) and a count.
+
+    Returns {} when colour was not rendered or has no target. The count is of colour channels
+    (3 per ray), so ``se_sum / count`` is the MSE of [0, 1] colours.
+    """
+    if out.rgb is None or rays.rgb is None:
+        return {}
+    v = rays.valid[..., None].to(out.rgb.dtype)
+    return {"rgb_se_sum": ((out.rgb - rays.rgb) ** 2 * v).sum(), "rgb_count": v.sum() * 3}

@@ -13,7 +13,7 @@ from torch import nn
 
 from unipad.encoders.lidar_branch import BranchOutput
 from unipad.geometry import VolumeGrid
-from unipad.losses.render import depth_metrics, render_losses
+from unipad.losses.render import depth_metrics, render_losses, rgb_metrics
 from unipad.necks.fusion import SumFusion
 from unipad.samplers.rays import lidar_depth_image
 from unipad.tasks.base import TaskBase
@@ -168,6 +168,7 @@ class PretrainTask(TaskBase):
         for suffix, region in regions.items():
             for k, v in depth_metrics(render, rays, region).items():
                 sums[f"{k}{suffix}"] = v.detach().double()
+        sums.update({k: v.detach().double() for k, v in rgb_metrics(render, rays).items()})
         for k, v in sums.items():
             self._val_sums[k] = self._val_sums.get(k, 0) + v.double()
 
@@ -183,6 +184,9 @@ class PretrainTask(TaskBase):
                 c = s[f"count{suffix}"].clamp_min(1)
                 metrics[f"val/depth_l1{suffix}"] = s[f"l1_sum{suffix}"] / c
                 metrics[f"val/depth_abs_rel{suffix}"] = s[f"absrel_sum{suffix}"] / c
+        if "rgb_count" in s:  # PSNR of the pooled MSE over all validation rays ([0, 1] colours)
+            mse = s["rgb_se_sum"] / s["rgb_count"].clamp_min(1)
+            metrics["val/rgb_psnr"] = -10.0 * torch.log10(mse.clamp_min(1e-10))
         for k, v in metrics.items():
             self.log(k, v.float(), prog_bar=k in ("val/loss_depth", "val/depth_l1"), sync_dist=False, rank_zero_only=False)
 

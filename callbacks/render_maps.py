@@ -1,10 +1,23 @@
-"""Log rendered depth (and RGB) maps of a fixed validation frame and camera.
+"""Log rendered depth (and RGB) panels of a fixed validation frame and camera.
 
-Panels are ground truth | rendered | absolute error, written as PNG under
-``<run>/renders/`` and to TensorBoard when a TensorBoardLogger is attached.
+Each validation epoch (every ``every_n_epochs``, and the last) the pre-training model
+renders one whole camera view of the first validation batch with that batch's validation
+mask, and writes one PNG per row under ``<run>/renders/`` (and to TensorBoard as
+``render/depth`` / ``render/rgb`` when a TensorBoardLogger is attached):
+
+- ``depth_epochXXX_stepYYYYYY.png``: ground truth | rendered | |error|, metres, with a shared
+  depth colour bar and the error's own bar; grey = no ground truth.
+- ``rgb_...png`` (runs that render colour): input with mask | rendered | target.
+
+Pixels whose 3D point (ground-truth depth where known -- for sparse LiDAR ground truth the
+nearest point's within ``sparse_fill`` pixels -- else the rendered depth) falls in a masked input
+region are outlined on every panel. Drawing lives in :mod:`callbacks.panels`.
 """
 from __future__ import annotations
 
+import dataclasses
+import logging
+import time
 from pathlib import Path
 
 import cv2
@@ -14,49 +27,34 @@ import torch
 from lightning.pytorch.loggers import TensorBoardLogger
 from lightning.pytorch.utilities import rank_zero_only
 
+from callbacks.panels import depth_row, nearest_fill, rgb_row
+from unipad.masking.image_patches import upsample_mask
 from unipad.samplers.rays import full_image_rays
 from unipad.tasks.seeding import step_generator
-from unipad.types import SensorBatch
+from unipad.types import RayBundle, SensorBatch
 
-
-def colorize(values: np.ndarray, vmax: float, valid: np.ndarray | None = None) -> np.ndarray:
-    """[H, W] float -> [H, W, 3] uint8 RGB (turbo colormap over [0, vmax]; invalid pixels black)."""
-    scaled = np.clip(values / max(vmax, 1e-6), 0.0, 1.0)
-    bgr = cv2.applyColorMap((scaled * 255).astype(np.uint8), cv2.COLORMAP_TURBO)
-    rgb = bgr[..., ::-1].copy()
-    if valid is not None:
-        rgb[~valid] = 0
-    return rgb
-
-
-def depth_panel(gt: np.ndarray, pred: np.ndarray, max_depth: float | None = None) -> np.ndarray:
-    """GT depth | rendered depth | |error| side by side, [H, 3W + 2*gap, 3] uint8 (pixels without GT are black)."""
-    valid = gt > 0
-    vmax = float(max_depth or (np.percentile(gt[valid], 98) if valid.any() else pred.max()))
-    err = np.abs(pred - gt)
-    gap = np.full((gt.shape[0], 4, 3), 255, np.uint8)
-    return np.concatenate(
-        [colorize(gt, vmax, valid), gap, colorize(pred, vmax), gap, colorize(err, 0.25 * vmax, valid)], axis=1
-    )
-
-
-def rgb_panel(gt: np.ndarray, pred: np.ndarray) -> np.ndarray:
-    """GT | rendered | |error| for [H, W, 3] float images in [0, 1]."""
-    to8 = lambda a: (np.clip(a, 0, 1) * 255).astype(np.uint8)  # noqa: E731
-    gap = np.full((gt.shape[0], 4, 3), 255, np.uint8)
-    return np.concatenate([to8(gt), gap, to8(pred), gap, to8(np.abs(pred - gt) * 2)], axis=1)
+log = logging.getLogger(__name__)
 
 
 class RenderMaps(L.Callback):
     """Render a whole view of the first validation batch every ``every_n_epochs`` epochs.
 
     Args:
-        every_n_epochs: logging period in epochs.
+        every_n_epochs: logging period in epochs (the last epoch is always rendered).
         frame: frame index inside the first validation batch.
         camera: camera index (0 = CAM_FRONT in the synthetic world).
         downsample: render every k-th pixel (the official code uses 2).
         chunk_rays: rays per chunk (bounded memory).
-        max_depth: colour-scale maximum in metres (default: 98th percentile of GT).
+        max_depth: depth colour-scale maximum in metres (default: the 98th percentile of the GT,
+            capped at the farthest exit of the view's rays from the volume box, beyond which
+            nothing is rendered).
+        max_error: error colour-scale maximum in metres (default: max_depth / 4).
+        panel_width: minimum width of each panel in pixels (nearest-neighbour upsampling by an
+            integer factor).
+        dot_size: diameter in output pixels of a sparse ground-truth point (projected LiDAR).
+        sparse_fill: with sparse GT, a pixel without a point takes the depth of the nearest point
+            within this many rendered pixels when deciding whether it is masked (else the rendered
+            depth), so the outline follows the scene rather than single points.
         dirname: PNG folder inside the run folder.
     """
 
@@ -68,15 +66,26 @@ class RenderMaps(L.Callback):
         downsample: int = 1,
         chunk_rays: int = 8192,
         max_depth: float | None = None,
+        max_error: float | None = None,
+        panel_width: int = 352,
+        dot_size: int = 5,
+        sparse_fill: float = 4.0,
         dirname: str = "renders",
     ):
+        for key, value in (("downsample", downsample), ("chunk_rays", chunk_rays), ("panel_width", panel_width),
+                           ("dot_size", dot_size)):
+            if int(value) < 1:
+                raise ValueError(f"callbacks.render_maps.{key}={value}: expected a positive integer")
         self.every_n_epochs = max(1, int(every_n_epochs))
         self.frame, self.camera, self.downsample = int(frame), int(camera), int(downsample)
         self.chunk_rays = int(chunk_rays)
-        self.max_depth = max_depth
+        self.max_depth, self.max_error = max_depth, max_error
+        self.panel_width, self.dot_size = int(panel_width), int(dot_size)
+        self.sparse_fill = float(sparse_fill)
         self.dirname = dirname
         self._batch: SensorBatch | None = None
         self.written: list[Path] = []
+        self.seconds: list[float] = []  # wall time of each call (render + drawing + writing)
 
     def on_validation_batch_end(self, trainer, pl_module, outputs, batch, batch_idx, dataloader_idx=0):
         if batch_idx == 0 and dataloader_idx == 0:
@@ -89,7 +98,9 @@ class RenderMaps(L.Callback):
         last = trainer.max_epochs is not None and trainer.current_epoch >= trainer.max_epochs - 1
         if trainer.current_epoch % self.every_n_epochs and not last:
             return
-        panels = self.render(pl_module, self._batch)
+        start = time.perf_counter()
+        caption = f"validation frame {self.frame}, camera {self.camera}, epoch {trainer.current_epoch}, step {trainer.global_step}"
+        panels = self.render(pl_module, self._batch, caption)
         out_dir = Path(trainer.default_root_dir) / self.dirname
         out_dir.mkdir(parents=True, exist_ok=True)
         tb = next((lg for lg in trainer.loggers if isinstance(lg, TensorBoardLogger)), None)
@@ -99,25 +110,73 @@ class RenderMaps(L.Callback):
             self.written.append(path)
             if tb is not None:
                 tb.experiment.add_image(f"render/{name}", img, trainer.global_step, dataformats="HWC")
+        self.seconds.append(time.perf_counter() - start)
+        log.debug("render_maps: %s in %.2f s", ", ".join(panels), self.seconds[-1])
         self._batch = None
 
     @torch.no_grad()
-    def render(self, pl_module: L.LightningModule, batch: SensorBatch) -> dict[str, np.ndarray]:
-        """Depth (and RGB) panels for one view, using the validation mask of batch 0."""
+    def render(self, pl_module: L.LightningModule, batch: SensorBatch, caption: str = "") -> dict[str, np.ndarray]:
+        """Depth (and RGB) panel rows, RGB uint8, for one view, using the validation mask of batch 0."""
         was_training = pl_module.training
         pl_module.eval()
         try:
             gen = step_generator(pl_module.seed, "val", 0, pl_module.global_rank, "mask")
-            volume, _ = pl_module.encode(batch, gen)
+            volume, outs = pl_module.encode(batch, gen)
             f = min(self.frame, volume.features.shape[0] - 1)
-            volume = type(volume)(volume.features[f : f + 1], volume.grid)
+            frame_volume = type(volume)(volume.features[f : f + 1], volume.grid)
             rays, (h, w) = full_image_rays(batch, f, self.camera, self.downsample)
             need_rgb = pl_module.need_rgb and rays.rgb is not None
-            out = pl_module.renderer.render_chunked(volume, rays, chunk_rays=self.chunk_rays, need_rgb=need_rgb)
+            out = pl_module.renderer.render_chunked(frame_volume, rays, chunk_rays=self.chunk_rays, need_rgb=need_rgb)
+            pred = out.depth.float()
+            sparse = batch.depth_maps is None  # then the depth targets are projected LiDAR points
+            has_gt = rays.has_depth.view(h, w).cpu().numpy()
+            gt = torch.where(rays.has_depth, rays.depth, torch.zeros_like(rays.depth)).view(h, w).cpu().numpy()
+            surface, known = nearest_fill(gt, has_gt, self.sparse_fill) if sparse else (gt, has_gt)
+            probe = torch.where(torch.from_numpy(known).to(pred.device).view(1, -1),
+                                torch.from_numpy(surface).to(pred).view(1, -1), pred)
+            masked = self.pixel_masked(pl_module, rays, probe, outs, f, volume.features.shape[0])
+            far = volume.grid.ray_clip(rays.origins, rays.directions)[1].max().item()
         finally:
             pl_module.train(was_training)
-        gt = torch.where(rays.has_depth, rays.depth, torch.zeros_like(rays.depth)).view(h, w).cpu().numpy()
-        panels = {"depth": depth_panel(gt, out.depth.view(h, w).float().cpu().numpy(), self.max_depth)}
+        masked = None if masked is None else masked.view(h, w).cpu().numpy()
+        max_depth = self.max_depth
+        if max_depth is None and has_gt.any():
+            max_depth = min(float(np.percentile(gt[has_gt], 98)), far) if far > 0 else None
+        panels = {
+            "depth": depth_row(
+                gt, has_gt, pred.view(h, w).cpu().numpy(), masked, sparse=sparse,
+                min_width=self.panel_width, max_depth=max_depth, max_error=self.max_error, dot=self.dot_size,
+                caption=f"depth: {caption}" if caption else "",
+            )
+        }
         if need_rgb and out.rgb is not None:
-            panels["rgb"] = rgb_panel(rays.rgb.view(h, w, 3).cpu().numpy(), out.rgb.view(h, w, 3).float().cpu().numpy())
+            panels["rgb"] = rgb_row(
+                rays.rgb.view(h, w, 3).float().cpu().numpy(), out.rgb.view(h, w, 3).float().cpu().numpy(),
+                self.camera_visible(outs, f, (h, w)), masked, min_width=self.panel_width,
+                caption=f"colour: {caption}" if caption else "",
+            )
         return panels
+
+    @staticmethod
+    def pixel_masked(pl_module, rays: RayBundle, depth: torch.Tensor, outs: list, frame: int, batch_size: int):
+        """[1, R] bool: the point at ``depth`` [1, R] metres along each pixel ray is in a masked input region.
+
+        The branch outputs cover the whole batch, so the frame's rays are repeated over it and row
+        ``frame`` is read back; None when no branch masks its input.
+        """
+        rep = lambda t: t.expand(batch_size, *t.shape[1:])  # noqa: E731
+        probe = dataclasses.replace(rays, origins=rep(rays.origins), directions=rep(rays.directions), depth=rep(depth),
+                                    has_depth=rep(rays.has_depth), valid=rep(rays.valid), rgb=None)
+        flags = pl_module.ray_masked(probe, outs)
+        return None if flags is None else flags[frame : frame + 1]
+
+    def camera_visible(self, outs: list, frame: int, hw: tuple[int, int]) -> np.ndarray | None:
+        """[h, w] bool: the rendered view's pixels the image encoder saw (None without a camera mask)."""
+        cam = next((o for o in outs if getattr(o, "visible", None) is not None), None)
+        if cam is None:
+            return None
+        vis = cam.visible[frame, self.camera]  # [1, hp, wp] at the mask stride of the padded image
+        stride = cam.image_hw[0] // vis.shape[-2]
+        h, w = hw
+        full = upsample_mask(vis[None], (h * self.downsample, w * self.downsample), stride)[0, 0]
+        return full[:: self.downsample, :: self.downsample][:h, :w].cpu().numpy()

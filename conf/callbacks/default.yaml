@@ -11,13 +11,18 @@ export:
   _target_: callbacks.export_stage.StageExport
   filename: pretrained.pt
   dirpath: ${paths.run_dir}
-render_maps:
+render_maps:   # renders/depth_*.png (GT | rendered | |error|) and rgb_*.png (input with mask | rendered | target)
   _target_: callbacks.render_maps.RenderMaps
   every_n_epochs: 2
   frame: 0
   camera: 0
   downsample: 1
   chunk_rays: 8192
+  max_depth: null     # depth colour-bar top in metres (null: 98th percentile of GT, capped at the volume's far exit)
+  max_error: null     # |error| colour-bar top in metres (null: a quarter of the depth scale)
+  panel_width: 352    # each panel upsampled (nearest, integer factor) to at least this many pixels
+  dot_size: 5         # sparse GT (projected LiDAR points) drawn as dots this many output pixels wide
+  sparse_fill: 4.0    # sparse GT: pixels within this many rendered pixels of a point use its depth for the mask outline
 metrics:
   _target_: callbacks.metrics_file.MetricsFile
 lr_monitor:

@@ -174,7 +174,7 @@ def nice_ticks(vmax: float, vmin: float = 0.0, max_ticks: int = 6) -> np.ndarray
 def bar_x(value: float, vmax: float, width: int, vmin: float = 0.0) -> int:
     """Column of ``value`` in a colour bar ``width`` px wide (column 0 = vmin, width-1 = vmax)."""
     t = (float(value) - vmin) / max(float(vmax) - vmin, 1e-9)
-    return int(round(min(max(t, 0.0), 1.0) * (width - 1)))
+    return round(min(max(t, 0.0), 1.0) * (width - 1))
 
 
 def colour_bar(width: int, vmax: float, label: str, vmin: float = 0.0, bar_height: int = 12) -> np.ndarray:
@@ -199,7 +199,7 @@ def colour_bar(width: int, vmax: float, label: str, vmin: float = 0.0, bar_heigh
         if tx >= right:  # skip a label that would overlap the previous one
             cv2.putText(out, s, (tx, bar_height + 6 + th), FONT, 0.4, TEXT, 1, cv2.LINE_AA)
             right = tx + tw + 6
-    (lw, lh), _ = cv2.getTextSize(label, FONT, 0.4, 1)
+    lw = cv2.getTextSize(label, FONT, 0.4, 1)[0][0]
     cv2.putText(out, label, (max(0, width - lw), bar_height + 26), FONT, 0.4, TEXT, 1, cv2.LINE_AA)
     return out
 
@@ -325,8 +325,7 @@ def rgb_row(
         masked: [h, w] bool, outlined on every panel (as in the depth row), or None.
         min_width, caption: as in :func:`depth_row`.
     """
-    h, w = image.shape[:2]
-    k = upscale_factor(w, min_width)
+    k = upscale_factor(image.shape[1], min_width)
     to8 = lambda a: upsample((np.clip(a, 0.0, 1.0) * 255 + 0.5).astype(np.uint8), k)  # noqa: E731
     target, rendered = to8(image), to8(pred)
     seen = target.copy()

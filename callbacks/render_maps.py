@@ -76,6 +76,10 @@ class RenderMaps(L.Callback):
                            ("dot_size", dot_size)):
             if int(value) < 1:
                 raise ValueError(f"callbacks.render_maps.{key}={value}: expected a positive integer")
+        for key, value, what in (("max_depth", max_depth, "metres or null"), ("max_error", max_error, "metres or null"),
+                                 ("sparse_fill", sparse_fill, "pixels")):
+            if value is not None and not float(value) > 0:
+                raise ValueError(f"callbacks.render_maps.{key}={value}: expected a positive number of {what}")
         self.every_n_epochs = max(1, int(every_n_epochs))
         self.frame, self.camera, self.downsample = int(frame), int(camera), int(downsample)
         self.chunk_rays = int(chunk_rays)
@@ -106,7 +110,7 @@ class RenderMaps(L.Callback):
         tb = next((lg for lg in trainer.loggers if isinstance(lg, TensorBoardLogger)), None)
         for name, img in panels.items():
             path = out_dir / f"{name}_epoch{trainer.current_epoch:03d}_step{trainer.global_step:06d}.png"
-            cv2.imwrite(str(path), img[..., ::-1])
+            cv2.imwrite(str(path), img[..., ::-1], [cv2.IMWRITE_PNG_COMPRESSION, 3])
             self.written.append(path)
             if tb is not None:
                 tb.experiment.add_image(f"render/{name}", img, trainer.global_step, dataformats="HWC")

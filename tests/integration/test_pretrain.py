@@ -9,6 +9,7 @@ import cv2
 import pytest
 import torch
 from hydra.utils import instantiate
+from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 from callbacks.panels import OUTLINE
 from tests.conftest import ROOT
@@ -28,9 +29,11 @@ def test_train_end_to_end_and_export_loads(test_cfg, tmp_path):
     ckpt = torch.load(run / "checkpoints" / "last.ckpt", weights_only=False)
     assert ckpt["unipad_config"]["grid"]["voxel_size"] == list(cfg.grid.voxel_size)
     assert list((run / "renders").glob("depth_epoch*.png"))
-    panel = cv2.imread(str(sorted((run / "renders").glob("depth_epoch*.png"))[-1]))[..., ::-1]
+    panel = cv2.imread(str(max((run / "renders").glob("depth_epoch*.png"))))[..., ::-1]
     assert panel.shape[1] >= 3 * 352 and (panel == OUTLINE).all(-1).any()  # readable size, masked input outlined
     assert list((run / "tb").rglob("events.out.tfevents.*"))
+    tb = EventAccumulator(str(next((run / "tb").rglob("events.out.tfevents.*")).parent))
+    assert tb.Reload().Images("render/depth")[-1].width == panel.shape[1]  # the same panel in TensorBoard
     history = json.loads((run / "metrics.json").read_text())["history"]
     assert len(history) >= 1 and "val/loss_depth" in history[-1]
     summary = json.loads((run / "summary.json").read_text())

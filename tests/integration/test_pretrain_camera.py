@@ -37,7 +37,7 @@ def test_camera_pretraining_end_to_end(test_cfg, tmp_path):
     for key in ("val/loss_depth", "val/loss_rgb", "val/depth_l1", "val/depth_l1_masked", "val/depth_l1_visible"):
         assert key in metrics and torch.isfinite(torch.tensor(metrics[key])), key
     assert list((run / "renders").glob("rgb_epoch*.png")) and list((run / "renders").glob("depth_epoch*.png"))
-    rgb = cv2.imread(str(sorted((run / "renders").glob("rgb_epoch*.png"))[-1]))[..., ::-1]
+    rgb = cv2.imread(str(max((run / "renders").glob("rgb_epoch*.png"))))[..., ::-1]
     assert rgb.shape[1] >= 3 * 352 and (rgb == HATCH[0]).all(-1).sum() > 1000  # masked patch hatched
     payload = read_pretrained(run / "pretrained.pt")
     assert set(payload["parts"]) == {"camera_encoder", "fpn", "view_transform", "projection"}

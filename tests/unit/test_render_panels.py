@@ -239,3 +239,14 @@ def test_callback_renders_camera_rgb_row_with_the_encoders_mask(test_cfg):
     # the camera mask (ratio 0.3, 32-px patches of the padded 32 x 64 test image) hides one of the two patches
     # (many more hatched pixels than the legend's 13 x 13 swatch)
     assert (rgb == P.HATCH[0]).all(-1).sum() > 1000 and (rgb == P.HATCH[1]).all(-1).sum() > 500
+
+
+@pytest.mark.parametrize("key, value, expected", [
+    ("panel_width", 0, "callbacks.render_maps.panel_width=0: expected a positive integer"),
+    ("max_depth", -5.0, "callbacks.render_maps.max_depth=-5.0: expected a positive number of metres or null"),
+    ("dot_size", 0, "callbacks.render_maps.dot_size=0: expected a positive integer"),
+])
+def test_callback_rejects_bad_settings(key, value, expected):
+    with pytest.raises(ValueError) as err:
+        RenderMaps(**{key: value})
+    assert str(err.value) == expected

@@ -1,9 +1,11 @@
 # @package _global_
-# LiDAR-only pre-training: masked points -> sparse encoder -> volume; depth loss only.
+# LiDAR-only pre-training: masked points -> sparse encoder -> dense 3D stage -> volume; depth loss only.
 defaults:
+  - _self_                  # the groups below override this file (dense3d=none replaces the dense stage)
+  - /dense3d: second3d      # dense3d=none: the sparse encoder's volume alone (ablation)
   - override /encoder: voxelnet
   - override /mask: point_blocks
-  - override /sampler: lidar_origin
+  - override /sampler: camera_or_lidar
   - override /scheduler: one_cycle
 
 # the modality's encoder branches; every task builds its model from them (masks are null when fine-tuning)
@@ -15,3 +17,8 @@ branches:
     input_stride: ${encoder.input_stride}
     mask: ${mask}
     point_features: ${encoder.in_channels}
+    dense: ${dense3d}
+    zero_masked: false       # true: masked blocks set to zero in the branch output (ablation)
+# the projection reads the branch's volume: the dense stage's output
+neck:
+  in_channels: ${dense3d.out_channels}

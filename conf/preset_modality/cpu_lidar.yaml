@@ -4,6 +4,10 @@ encoder:
   input_stride: [4, 4, 4]
   channels: [16, 32, 64]
   out_channels: 64
+dense3d:
+  channels: [32, 64, 128]
+  layers: [2, 2, 2]
+  out_channels: 64
 # few steps on CPU: 10x the paper's learning rates
 task:
   optimizer:

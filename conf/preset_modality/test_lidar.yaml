@@ -6,3 +6,8 @@ encoder:
   blocks_per_stage: 1
   neck_scales: 2
   out_channels: 16
+dense3d:
+  channels: [8, 16]
+  layers: [1, 1]
+  strides: [1, 2]
+  out_channels: 16

@@ -5,3 +5,4 @@ close_radius: 3.0
 far_radius: 100.0
 max_depth: 60.0       # tau: keep projected points with camera depth <= tau (metres)
 fill_pixels: false    # top up sparse views with colour-only pixel rays (camera pre-training)
+grid: ${grid}         # points outside the volume's box are never targets

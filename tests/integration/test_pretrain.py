@@ -34,14 +34,19 @@ def test_train_end_to_end_and_export_loads(test_cfg, tmp_path):
 
     # the export loads into a freshly built encoder with no missing keys, and equals the trained weights
     payload = read_pretrained(run / "pretrained.pt")
-    assert set(payload["parts"]) == {"lidar_encoder", "projection"}
-    fresh = {"lidar_encoder": instantiate(cfg.encoder), "projection": instantiate(cfg.neck)}
+    parts = {"lidar_encoder": "encoder", "lidar_dense_encoder": "dense", "projection": None}
+    assert set(payload["parts"]) == set(parts)
+    fresh = {"lidar_encoder": instantiate(cfg.encoder), "lidar_dense_encoder": instantiate(cfg.dense3d),
+             "projection": instantiate(cfg.neck)}
     report = load_pretrained(run / "pretrained.pt", fresh)
-    assert report.missing == {"lidar_encoder": [], "projection": []}
-    assert report.unexpected == {"lidar_encoder": [], "projection": []}
-    trained = {k[len("branches.lidar.encoder."):]: v for k, v in ckpt["state_dict"].items() if k.startswith("branches.lidar.encoder.")}
-    for k, v in fresh["lidar_encoder"].state_dict().items():
-        assert torch.equal(v, trained[k]), k
+    assert report.missing == {p: [] for p in parts} and report.unexpected == {p: [] for p in parts}
+    for part, attr in parts.items():
+        if attr is None:
+            continue
+        prefix = f"branches.lidar.{attr}."
+        trained = {k[len(prefix):]: v for k, v in ckpt["state_dict"].items() if k.startswith(prefix)}
+        for k, v in fresh[part].state_dict().items():
+            assert torch.equal(v, trained[k]), (part, k)
 
 
 def test_validation_depth_loss_drops(test_cfg, tmp_path):

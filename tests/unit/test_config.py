@@ -143,7 +143,7 @@ def test_every_sweep_composes_and_sweeps_existing_keys(sweep, tmp_path):
 
 
 @pytest.mark.parametrize("modality", ["camera", "fusion"])
-@pytest.mark.parametrize("sampler", sorted(p.stem for p in (CONF / "sampler").glob("*.yaml") if p.stem != "lidar_origin"))
+@pytest.mark.parametrize("sampler", sorted(p.stem for p in (CONF / "sampler").glob("*.yaml") if p.stem not in ("lidar_origin", "camera_or_lidar")))
 def test_every_pixel_sampler_builds_under_camera_modalities(modality, sampler, tmp_path):
     """A modality must not set keys that only one sampler takes (sampler=random under modality=camera)."""
     from hydra.utils import instantiate

@@ -1,9 +1,11 @@
-"""The LiDAR modality branch: points -> input voxels -> block mask -> sparse encoder -> volume.
+"""The LiDAR modality branch: points -> input voxels -> block mask -> sparse encoder -> dense 3D stage -> volume.
 
-Masked voxels are dropped before the encoder (the paper's "visible areas are obtained by
-removing the information within the masked regions"); after the encoder the masked
-blocks are set to zero in the dense volume, so only the projection layer and the field
-can fill them in from context.
+Masked voxels are dropped before the sparse encoder (the paper's "visible areas are obtained by
+removing the information within the masked regions"). The dense 3D stage (``dense``; the official
+model's SECOND3D + 3D FPN) then runs over the whole unified volume, so masked regions are filled from
+their context by the encoder itself, which is what fine-tuning inherits. ``zero_masked=True`` (an
+ablation; off by default, as in the official code) sets the masked blocks to zero in the branch's
+output, so only the projection and the field can fill them.
 """
 from __future__ import annotations
 
@@ -46,7 +48,11 @@ class LidarBranch(nn.Module):
         encoder: sparse backbone + neck mapping ``Voxels`` on the input grid to [B, C, Z, Y, X].
         input_stride: input voxels per unified voxel along (x, y, z).
         mask: block mask applied in training and validation, or None for fine-tuning.
-        point_features: number of point columns fed to the encoder (x, y, z, intensity = 4).
+        point_features: number of point columns fed to the encoder (the first columns of ``points``:
+            x, y, z, intensity = 4; + time lag = 5).
+        dense: dense 3D stage on the encoder's volume ([B, C, Z, Y, X] -> [B, C', Z, Y, X], e.g.
+            :class:`unipad.encoders.dense3d.DenseStage3D`), or None (the sparse encoder's volume as is).
+        zero_masked: set the masked unified voxels to zero in the output (ablation; default off).
     """
 
     def __init__(
@@ -56,13 +62,29 @@ class LidarBranch(nn.Module):
         input_stride: list[int],
         mask: BlockPointMask | None = None,
         point_features: int = 4,
+        dense: nn.Module | None = None,
+        zero_masked: bool = False,
     ):
         super().__init__()
         self.grid = grid
         self.input_grid = grid.scaled(input_stride)
         self.encoder = encoder
+        self.dense = dense
+        self.zero_masked = bool(zero_masked)
         self.mask = mask
         self.point_features = int(point_features)
+        if dense is not None:
+            if getattr(dense, "in_channels", encoder.out_channels) != encoder.out_channels:
+                raise ValueError(
+                    f"dense.in_channels={dense.in_channels}: expected the encoder's out_channels={encoder.out_channels}"
+                )
+            _, Y, X = grid.shape_zyx
+            bad = [f for f in getattr(dense, "total_strides", [1]) if Y % f or X % f]
+            if bad:
+                raise ValueError(
+                    f"dense.strides: total stride {bad[0]} does not divide the unified grid (Y, X) = ({Y}, {X}); "
+                    "choose strides that divide it"
+                )
         if mask is not None:
             for axis, b, s in zip("xyz", mask.block_size, input_stride):
                 if b % s:
@@ -74,11 +96,14 @@ class LidarBranch(nn.Module):
 
     @property
     def out_channels(self) -> int:
-        return self.encoder.out_channels
+        return self.encoder.out_channels if self.dense is None else self.dense.out_channels
 
     def export_parts(self) -> dict[str, nn.Module]:
-        """Parts for fine-tuning: the sparse backbone with its multi-scale neck."""
-        return {"lidar_encoder": self.encoder}
+        """Parts for fine-tuning: the sparse backbone with its multi-scale neck, and the dense 3D stage."""
+        parts = {"lidar_encoder": self.encoder}
+        if self.dense is not None:
+            parts["lidar_dense_encoder"] = self.dense
+        return parts
 
     def forward(self, batch: SensorBatch, generator: torch.Generator | None = None) -> BranchOutput:
         if batch.points.shape[1] < self.point_features:
@@ -95,6 +120,8 @@ class LidarBranch(nn.Module):
             fx, fy, fz = self.block_factor
             masked = res.masked_blocks.repeat_interleave(fz, 1).repeat_interleave(fy, 2).repeat_interleave(fx, 3)
         features = self.encoder(voxels)
-        if masked is not None:
+        if self.dense is not None:
+            features = self.dense(features)
+        if masked is not None and self.zero_masked:
             features = features * (~masked)[:, None].to(features.dtype)
         return BranchOutput(VoxelVolume(features, self.grid), masked)

@@ -8,9 +8,16 @@ reproducible and resumable (the task seeds it from the global step).
 Paper / official-code facts behind the defaults: 512 rays per camera view; depth-aware
 rays go from the camera centre through projected LiDAR points, dropping points closer
 than 3 m (xy) to the sensor; dilation takes every I-th pixel; random takes K pixels.
-LiDAR-only pre-training may instead cast rays from the LiDAR origin to its own points.
+LiDAR pre-training uses the same camera rays (depth loss only); rays from the LiDAR origin
+are for data without cameras (:class:`CameraOrLidarRays` picks per batch).
+
+Depth targets never lie outside the volume: with a ``grid`` every sampler drops (LiDAR
+points) or un-supervises (pixel rays: ``has_depth`` False, colour kept) targets outside the
+grid box, because rendering stops at the box exit and such a target is unreachable.
 """
 from __future__ import annotations
+
+import logging
 
 import torch
 
@@ -39,6 +46,14 @@ def _choose(candidates: torch.Tensor, k: int, generator: torch.Generator) -> tup
     return out, valid
 
 
+def inside_box(grid: VolumeGrid | None, xyz: torch.Tensor) -> torch.Tensor:
+    """[...] bool: metric points xyz [..., 3] strictly inside the grid's box (all True when grid is None)."""
+    if grid is None:
+        return torch.ones(xyz.shape[:-1], dtype=torch.bool, device=xyz.device)
+    lo, hi = xyz.new_tensor(grid.pc_range[:3]), xyz.new_tensor(grid.pc_range[3:])
+    return ((xyz > lo) & (xyz < hi)).all(-1)
+
+
 def _bundle(origins, directions, depth, has_depth, valid, rgb=None) -> RayBundle:
     directions = torch.where(valid[..., None], directions, torch.tensor([1.0, 0.0, 0.0], device=directions.device))
     return RayBundle(origins, directions, depth, has_depth & valid, valid, rgb)
@@ -59,8 +74,7 @@ class LidarOriginRays:
     def __call__(self, batch: SensorBatch, generator: torch.Generator) -> RayBundle:
         pts = batch.points[:, :3]
         rng = pts.norm(dim=-1)
-        lo, hi = pts.new_tensor(self.grid.pc_range[:3]), pts.new_tensor(self.grid.pc_range[3:])
-        usable = (rng > self.min_range) & ((pts > lo) & (pts < hi)).all(-1)
+        usable = (rng > self.min_range) & inside_box(self.grid, pts)
         B, K = batch.batch_size, self.rays_per_frame
         idx, valid = [], []
         for b in range(B):  # B is small; the per-ray work is vectorised
@@ -110,7 +124,12 @@ def _gather_pixels(maps: torch.Tensor, rows: torch.Tensor, cols: torch.Tensor) -
 
 
 class _PixelRays:
-    """Shared tail of the pixel samplers: rays through chosen pixel centres."""
+    """Shared tail of the pixel samplers: rays through chosen pixel centres.
+
+    ``grid``: depth targets outside its box are not supervised (None: no check).
+    """
+
+    grid: VolumeGrid | None = None
 
     def _rays_at(self, batch: SensorBatch, rows: torch.Tensor, cols: torch.Tensor, valid: torch.Tensor) -> RayBundle:
         B, N, M = rows.shape
@@ -120,7 +139,7 @@ class _PixelRays:
             z = _gather_pixels(batch.depth_maps[:, :, None], rows, cols)[..., 0]
         else:
             z = _gather_pixels(lidar_depth_image(batch)[:, :, None], rows, cols)[..., 0]
-        has_depth = valid & (z > 0)
+        has_depth = valid & (z > 0) & inside_box(self.grid, origins + dirs * (z * z2t)[..., None])
         rgb = None if batch.images is None else _gather_pixels(batch.images, rows, cols)
         flat = lambda t: t.reshape(B, N * M, *t.shape[3:])  # noqa: E731
         return _bundle(
@@ -148,8 +167,9 @@ def lidar_depth_image(batch: SensorBatch) -> torch.Tensor:
 class DilationRays(_PixelRays):
     """Every ``interval``-th pixel of every view (rows and columns), the paper's dilation sampling."""
 
-    def __init__(self, interval: int = 16):
+    def __init__(self, interval: int = 16, grid: VolumeGrid | None = None):
         self.interval = _check_positive("interval", interval)
+        self.grid = grid
 
     def __call__(self, batch: SensorBatch, generator: torch.Generator) -> RayBundle:
         B, N = batch.lidar2img.shape[:2]
@@ -168,8 +188,9 @@ class DilationRays(_PixelRays):
 class RandomRays(_PixelRays):
     """``rays_per_view`` pixels drawn uniformly without replacement from each view."""
 
-    def __init__(self, rays_per_view: int = 512):
+    def __init__(self, rays_per_view: int = 512, grid: VolumeGrid | None = None):
         self.rays_per_view = _check_positive("rays_per_view", rays_per_view)
+        self.grid = grid
 
     def __call__(self, batch: SensorBatch, generator: torch.Generator) -> RayBundle:
         B, N = batch.lidar2img.shape[:2]
@@ -185,7 +206,8 @@ class DepthAwareRays:
 
     Per view, ``rays_per_view`` points are drawn among those with xy distance in
     (``close_radius``, ``far_radius``), positive camera depth not above ``max_depth``
-    (the paper's tau) and inside the image. Depth target: camera-to-point distance; colour:
+    (the paper's tau), inside the image and (with ``grid``) inside the volume's box. Depth
+    target: camera-to-point distance; colour:
     the pixel the point falls in. Views with too few points are topped up with pixel
     rays (colour only, no depth) when ``fill_pixels`` is set, else padded as invalid.
     """
@@ -197,8 +219,10 @@ class DepthAwareRays:
         far_radius: float = 100.0,
         max_depth: float = 60.0,
         fill_pixels: bool = False,
+        grid: VolumeGrid | None = None,
     ):
         self.rays_per_view = _check_positive("rays_per_view", rays_per_view)
+        self.grid = grid
         if max_depth <= 0:
             raise ValueError(f"sampler.max_depth={max_depth}: expected a positive depth threshold in metres")
         self.close_radius, self.far_radius, self.max_depth = float(close_radius), float(far_radius), float(max_depth)
@@ -219,7 +243,7 @@ class DepthAwareRays:
         for b in range(B):
             pts = batch.points[batch.points_batch == b, :3]
             xy = pts[:, :2].norm(dim=-1)
-            near_ok = (xy > self.close_radius) & (xy < self.far_radius)
+            near_ok = (xy > self.close_radius) & (xy < self.far_radius) & inside_box(self.grid, pts)
             uv, z = project_points(pts[None].expand(N, -1, -1), batch.lidar2img[b])
             ok = near_ok[None] & (z > 0) & (z <= self.max_depth)
             ok &= (uv[..., 0] >= 0) & (uv[..., 0] < W) & (uv[..., 1] >= 0) & (uv[..., 1] < H)
@@ -256,10 +280,45 @@ class DepthAwareRays:
         return rows, cols, origins, dirs, torch.ones_like(valid)
 
 
-def full_image_rays(batch: SensorBatch, frame: int, camera: int, downsample: int = 1) -> tuple[RayBundle, tuple[int, int]]:
+log = logging.getLogger("unipad")
+
+
+class CameraOrLidarRays:
+    """LiDAR pre-training rays: camera rays when the batch has camera calibrations, else LiDAR-origin rays.
+
+    The paper (and the official LiDAR config) renders along camera rays through the projected
+    LiDAR points, depth loss only; data without cameras falls back to rays from the LiDAR origin.
+    The choice is made per batch and logged whenever it changes (once per run for one data set).
+
+    Args:
+        camera: the camera-ray sampler (e.g. :class:`DepthAwareRays` without colour fill).
+        lidar: the LiDAR-origin sampler.
+    """
+
+    def __init__(self, camera, lidar: LidarOriginRays):
+        self.camera, self.lidar = camera, lidar
+        self.last_choice: str | None = None
+
+    def __call__(self, batch: SensorBatch, generator: torch.Generator) -> RayBundle:
+        has_cameras = batch.lidar2img is not None and batch.cam2lidar is not None and batch.image_hw is not None
+        choice = "camera" if has_cameras else "lidar_origin"
+        if choice != self.last_choice:
+            if has_cameras:
+                log.info("ray sampler: camera rays through projected LiDAR points (%s, %d cameras)",
+                         type(self.camera).__name__, batch.lidar2img.shape[1])
+            else:
+                log.info("ray sampler: rays from the LiDAR origin (the data has no camera calibration)")
+            self.last_choice = choice
+        return (self.camera if has_cameras else self.lidar)(batch, generator)
+
+
+def full_image_rays(
+    batch: SensorBatch, frame: int, camera: int, downsample: int = 1, grid: VolumeGrid | None = None
+) -> tuple[RayBundle, tuple[int, int]]:
     """All pixel rays of one view (every ``downsample``-th pixel) for visualisation.
 
-    Returns a RayBundle with B = 1 and R = h * w in row-major order, and (h, w).
+    Returns a RayBundle with B = 1 and R = h * w in row-major order, and (h, w). With ``grid``,
+    pixels whose depth target lies outside the volume's box have ``has_depth`` False.
     """
     H, W = batch.image_hw
     rows = torch.arange(0, H, downsample, device=batch.lidar2img.device)
@@ -275,5 +334,7 @@ def full_image_rays(batch: SensorBatch, frame: int, camera: int, downsample: int
         meta=batch.meta[frame : frame + 1],
     )
     shape = (1, 1, -1)
-    bundle = _PixelRays()._rays_at(sub, rr.reshape(shape), cc.reshape(shape), torch.ones_like(rr, dtype=torch.bool).reshape(shape))
+    pixels = _PixelRays()
+    pixels.grid = grid
+    bundle = pixels._rays_at(sub, rr.reshape(shape), cc.reshape(shape), torch.ones_like(rr, dtype=torch.bool).reshape(shape))
     return bundle, (len(rows), len(cols))

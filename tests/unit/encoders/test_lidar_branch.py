@@ -1,7 +1,8 @@
-"""The LiDAR branch: masked unified voxels are exactly zero; ray targets are labelled masked/visible."""
+"""The LiDAR branch: masked input is dropped; the dense stage fills masked voxels (zeroing is an ablation)."""
 import pytest
 import torch
 
+from unipad.encoders.dense3d import DenseStage3D
 from unipad.encoders.lidar_branch import LidarBranch
 from unipad.encoders.lidar_voxelnet import LidarVoxelEncoder
 from unipad.geometry import VolumeGrid
@@ -21,16 +22,19 @@ def _batch(n=4000, seed=0):
     return SensorBatch(points=points, points_batch=(torch.arange(n) >= n // 2).long(), meta=[{}, {}])
 
 
-def _branch(ratio=0.5):
+def _branch(ratio=0.5, dense=False, zero_masked=False):
     grid = VolumeGrid(RANGE, UNIFIED)
     enc = LidarVoxelEncoder(RANGE, UNIFIED, input_stride=[2, 2, 2], in_channels=4, channels=[8, 16], out_channels=8,
                             blocks_per_stage=1, neck_scales=2, backend="torch")
-    return LidarBranch(grid, enc, input_stride=[2, 2, 2], mask=BlockPointMask(ratio, [2, 2, 2]), point_features=4)
+    stage = DenseStage3D(8, channels=[8, 16], layers=[1, 1], strides=[1, 2], out_channels=8) if dense else None
+    return LidarBranch(grid, enc, input_stride=[2, 2, 2], mask=BlockPointMask(ratio, [2, 2, 2]), point_features=4,
+                       dense=stage, zero_masked=zero_masked)
 
 
-def test_masked_voxels_are_zero_and_visible_ones_not():
+@pytest.mark.parametrize("dense", [False, True])
+def test_zero_masked_ablation_zeroes_masked_voxels_only(dense):
     torch.manual_seed(0)
-    branch = _branch()
+    branch = _branch(dense=dense, zero_masked=True)
     out = branch(_batch(), torch.Generator().manual_seed(1))
     assert out.volume.features.shape == (2, 8, 2, 8, 8)
     assert out.masked.shape == (2, 2, 8, 8)
@@ -38,6 +42,28 @@ def test_masked_voxels_are_zero_and_visible_ones_not():
     feats = out.volume.features.abs().sum(1)  # [B, Z, Y, X]
     assert (feats[out.masked] == 0).all()
     assert (feats[~out.masked] > 0).float().mean() > 0.9
+
+
+def test_dense_stage_fills_masked_voxels_and_exports_its_part():
+    torch.manual_seed(0)
+    branch = _branch(dense=True)
+    out = branch(_batch(), torch.Generator().manual_seed(1))
+    feats = out.volume.features.abs().sum(1)
+    # without zeroing the dense convs spread context into (almost) every masked unified voxel
+    assert (feats[out.masked] > 0).float().mean() > 0.9
+    assert set(branch.export_parts()) == {"lidar_encoder", "lidar_dense_encoder"}
+    assert set(_branch().export_parts()) == {"lidar_encoder"}
+    assert branch.out_channels == 8
+
+
+def test_dense_stage_must_fit_the_encoder_and_the_grid():
+    grid = VolumeGrid(RANGE, UNIFIED)  # 8 x 8 unified voxels in y, x
+    enc = LidarVoxelEncoder(RANGE, UNIFIED, input_stride=[2, 2, 2], in_channels=4, channels=[8], out_channels=8,
+                            neck_scales=1, backend="torch")
+    with pytest.raises(ValueError, match="dense.in_channels=16: expected the encoder's out_channels=8"):
+        LidarBranch(grid, enc, [2, 2, 2], dense=DenseStage3D(16, [8], [0], [1], 8))
+    with pytest.raises(ValueError, match="total stride 16 does not divide"):
+        LidarBranch(grid, enc, [2, 2, 2], dense=DenseStage3D(8, [8, 8], [0, 0], [1, 16], 8))
 
 
 def test_masked_input_points_do_not_change_the_volume():

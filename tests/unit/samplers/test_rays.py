@@ -5,6 +5,7 @@ import torch
 
 from unipad.geometry import VolumeGrid, make_lidar2img, project_points
 from unipad.samplers.rays import (
+    CameraOrLidarRays,
     DepthAwareRays,
     DilationRays,
     LidarOriginRays,
@@ -150,3 +151,51 @@ def test_full_image_rays_order():
 def test_bad_budget(cls, kw):
     with pytest.raises(ValueError, match="expected a positive"):
         cls(**kw)
+
+
+# the front wall is at x = 10 m, the back wall at x = -6 m; this box ends at x = 8 in front and holds the back
+SHORT = VolumeGrid([-8, -8, -3, 8, 8, 3], [2, 2, 1.5])
+
+
+def _ends(rays):
+    return rays.origins + rays.directions * rays.depth[..., None]
+
+
+def test_no_sampler_emits_a_depth_target_outside_the_volume():
+    batch = make_batch()
+    assert not DepthAwareRays(rays_per_view=50, grid=SHORT)(batch, gen()).valid.any()  # every LiDAR point is at x = 10
+    lid = LidarOriginRays(SHORT, rays_per_frame=50)(batch, gen())
+    assert int(lid.valid.sum()) == 1 and torch.allclose(_ends(lid)[lid.valid], torch.tensor([[2.0, 0.0, 0.0]]))
+    for sampler in (RandomRays(rays_per_view=64, grid=SHORT), DilationRays(interval=4, grid=SHORT)):
+        rays = sampler(batch, gen())
+        n = rays.shape[1] // 2
+        # front camera: the wall is beyond the box -> no depth target (colour kept); back camera: supervised
+        # exactly where the wall point lies inside the box (the image corners reach beyond z = +-3)
+        ends = _ends(rays)
+        inside = (ends.abs() < torch.tensor([8.0, 8.0, 3.0])).all(-1)
+        assert rays.valid.all() and rays.rgb is not None
+        assert not rays.has_depth[0, :n].any() and rays.has_depth[0, n:].sum() > n // 3
+        assert torch.equal(rays.has_depth, inside)
+    # the same samplers without a grid keep the far targets (the check is the grid's doing)
+    assert DepthAwareRays(rays_per_view=50)(batch, gen()).valid.any()
+    # full-image visualisation rays mark targets beyond the box as having no depth
+    rays, _ = full_image_rays(batch, frame=0, camera=0, grid=SHORT)
+    assert not rays.has_depth.any()
+
+
+def test_camera_or_lidar_rays_picks_by_calibration_and_logs_the_choice(caplog):
+    grid = VolumeGrid([-16, -16, -3, 16, 16, 3], [2, 2, 1.5])
+    sampler = CameraOrLidarRays(DepthAwareRays(rays_per_view=20, grid=grid), LidarOriginRays(grid, rays_per_frame=30))
+    batch = make_batch()
+    with caplog.at_level("INFO", logger="unipad"):
+        cam = sampler(batch, gen())
+        sampler(batch, gen())
+    assert cam.shape == (1, 40)  # 2 cameras x 20 rays, from the camera centres
+    assert torch.allclose(cam.origins[0, 0], torch.tensor([0.0, 0.0, 0.5]))
+    assert [r.getMessage() for r in caplog.records].count(
+        "ray sampler: camera rays through projected LiDAR points (DepthAwareRays, 2 cameras)") == 1
+    lidar_only = SensorBatch(points=batch.points, points_batch=batch.points_batch, meta=[{}])
+    with caplog.at_level("INFO", logger="unipad"):
+        lid = sampler(lidar_only, gen())
+    assert lid.shape == (1, 30) and torch.equal(lid.origins, torch.zeros(1, 30, 3))
+    assert "ray sampler: rays from the LiDAR origin (the data has no camera calibration)" in caplog.text

@@ -6,8 +6,9 @@ neighbour, so one rendered pixel stays one solid block. Depths and errors are me
 
 A depth row is ``ground truth | rendered | |error|`` with one shared turbo colour bar
 (metres) under the first two panels and the error's own labelled bar under the third;
-pixels without ground truth are ``NO_DATA`` grey, sparse ground truth (projected LiDAR
-points) is drawn as dots, and the masked input region is outlined on every panel.
+pixels without ground truth are ``NO_DATA`` grey, ground truth beyond the volume (never a
+target) ``OUTSIDE`` light grey, sparse ground truth (projected LiDAR points) is drawn as dots,
+and the masked input region is outlined (and dotted inside) on every panel.
 An RGB row is ``input with mask | rendered | target``.
 """
 from __future__ import annotations
@@ -18,6 +19,7 @@ import cv2
 import numpy as np
 
 NO_DATA = (80, 80, 80)  # pixels without ground truth
+OUTSIDE = (185, 185, 185)  # ground truth beyond the volume's box: rendering stops there, so it is no target
 OUTLINE = (255, 0, 255)  # masked-input outline: magenta reads on every turbo colour and on grey
 BACKGROUND = (255, 255, 255)
 TEXT = (20, 20, 20)
@@ -226,8 +228,8 @@ def vstack(images: list[np.ndarray]) -> np.ndarray:
 def legend(width: int, items: list[tuple[str, str]], note: str = "") -> np.ndarray:
     """One line of swatches, then ``note``; [22, width, 3].
 
-    Items are (text, style) with style ``"no_data"`` (filled grey), ``"outline"`` (hollow
-    ``OUTLINE`` square) or ``"hatch"`` (a hatched square).
+    Items are (text, style) with style ``"no_data"`` / ``"outside"`` (filled ``NO_DATA`` /
+    ``OUTSIDE``), ``"outline"`` (hollow ``OUTLINE`` square, one dot inside) or ``"hatch"``.
     """
     strip = np.full((22, width, 3), BACKGROUND, np.uint8)
     x = 4
@@ -237,8 +239,8 @@ def legend(width: int, items: list[tuple[str, str]], note: str = "") -> np.ndarr
             region[5:18, x : x + 13] = True
             hatch(strip, region, spacing=5)
         else:
-            cv2.rectangle(strip, (x, 5), (x + 12, 17), OUTLINE if style == "outline" else NO_DATA,
-                          2 if style == "outline" else -1)
+            colour = {"outline": OUTLINE, "no_data": NO_DATA, "outside": OUTSIDE}[style]
+            cv2.rectangle(strip, (x, 5), (x + 12, 17), colour, 2 if style == "outline" else -1)
             if style == "outline":
                 strip[10:13, x + 5 : x + 8] = OUTLINE  # the inside dot
         cv2.putText(strip, text, (x + 18, 15), FONT, 0.4, TEXT, 1, cv2.LINE_AA)
@@ -258,6 +260,7 @@ def depth_row(
     has_gt: np.ndarray,
     pred: np.ndarray,
     masked: np.ndarray | None = None,
+    in_volume: np.ndarray | None = None,
     *,
     sparse: bool = False,
     min_width: int = 352,
@@ -273,23 +276,29 @@ def depth_row(
         has_gt: [h, w] bool.
         pred: [h, w] rendered distance, metres.
         masked: [h, w] bool, the pixel's 3D point lies in a masked input region (outlined), or None.
+        in_volume: [h, w] bool, the ground-truth point lies inside the volume's box (a training
+            target); other ground truth is drawn ``OUTSIDE`` on the ground-truth and error panels.
+            None: all inside.
         sparse: ground truth is projected LiDAR points (drawn as dots of ``dot`` px).
         min_width: each panel is upsampled (nearest, integer factor) to at least this width.
-        max_depth: top of the shared depth scale; default the 98th percentile of the ground truth.
+        max_depth: top of the shared depth scale; default the 98th percentile of the ground truth
+            inside the volume.
         max_error: top of the error scale; default a quarter of the depth scale.
         caption: a line above the row (e.g. which frame, camera and epoch).
     """
     h, w = gt.shape
-    if has_gt.shape != (h, w) or pred.shape != (h, w) or (masked is not None and masked.shape != (h, w)):
-        raise ValueError(f"depth_row: gt, has_gt, pred and masked must share shape {(h, w)}")
+    if any(a is not None and a.shape != (h, w) for a in (has_gt, pred, masked, in_volume)):
+        raise ValueError(f"depth_row: gt, has_gt, pred, masked and in_volume must share shape {(h, w)}")
     k = upscale_factor(w, min_width)
-    known = gt[has_gt]
+    outside = np.zeros((h, w), bool) if in_volume is None else has_gt & ~in_volume
+    known = gt[has_gt & ~outside]
     vmax = float(max_depth or (np.percentile(known, 98) if known.size else max(float(pred.max()), 1.0)))
     emax = float(max_error or 0.25 * vmax)
     foot = gt_footprint(has_gt, k, sparse, np.where(has_gt, gt, np.inf), dot)
-    gt_panel = paint(turbo(gt, vmax), foot)
+    gt_col, err_col = turbo(gt, vmax), turbo(np.abs(pred - gt), emax)
+    gt_col[outside] = err_col[outside] = OUTSIDE
+    gt_panel, err_panel = paint(gt_col, foot), paint(err_col, foot)
     pred_panel = upsample(turbo(pred, vmax), k)
-    err_panel = paint(turbo(np.abs(pred - gt), emax), foot)
     mask_up = None if masked is None else upsample(masked, k)
     for p in (gt_panel, pred_panel, err_panel):
         draw_outline(p, mask_up, dots=MASK_DOTS)
@@ -299,6 +308,8 @@ def depth_row(
     bars = hstack([colour_bar(2 * pw + GAP, vmax, f"depth [m], 0-{vmax:.3g}"),
                    colour_bar(pw, emax, f"|error| [m], 0-{emax:.3g}")])
     items = [("no ground truth", "no_data")]
+    if outside.any():
+        items.append(("ground truth outside the volume (no target)", "outside"))
     if masked is not None:
         items.insert(0, ("outlined, dotted inside: masked input", "outline"))
     rows = [panels, bars, legend(panels.shape[1], items)]

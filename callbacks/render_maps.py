@@ -6,7 +6,8 @@ mask, and writes one PNG per row under ``<run>/renders/`` (and to TensorBoard as
 ``render/depth`` / ``render/rgb`` when a TensorBoardLogger is attached):
 
 - ``depth_epochXXX_stepYYYYYY.png``: ground truth | rendered | |error|, metres, with a shared
-  depth colour bar and the error's own bar; grey = no ground truth.
+  depth colour bar and the error's own bar; grey = no ground truth, light grey = ground truth
+  beyond the volume's box (rendering stops at the box, so it is never a target).
 - ``rgb_...png`` (runs that render colour): input with mask | rendered | target.
 
 Pixels whose 3D point (ground-truth depth where known -- for sparse LiDAR ground truth the
@@ -29,7 +30,7 @@ from lightning.pytorch.utilities import rank_zero_only
 
 from callbacks.panels import depth_row, nearest_fill, rgb_row
 from unipad.masking.image_patches import upsample_mask
-from unipad.samplers.rays import full_image_rays
+from unipad.samplers.rays import full_image_rays, inside_box
 from unipad.tasks.seeding import step_generator
 from unipad.types import RayBundle, SensorBatch
 
@@ -45,9 +46,8 @@ class RenderMaps(L.Callback):
         camera: camera index (0 = CAM_FRONT in the synthetic world).
         downsample: render every k-th pixel (the official code uses 2).
         chunk_rays: rays per chunk (bounded memory).
-        max_depth: depth colour-scale maximum in metres (default: the 98th percentile of the GT,
-            capped at the farthest exit of the view's rays from the volume box, beyond which
-            nothing is rendered).
+        max_depth: depth colour-scale maximum in metres (default: the 98th percentile of the GT
+            inside the volume's box; GT beyond it is drawn light grey, as it is never a target).
         max_error: error colour-scale maximum in metres (default: max_depth / 4).
         panel_width: minimum width of each panel in pixels (nearest-neighbour upsampling by an
             integer factor).
@@ -139,17 +139,15 @@ class RenderMaps(L.Callback):
             probe = torch.where(torch.from_numpy(known).to(pred.device).view(1, -1),
                                 torch.from_numpy(surface).to(pred).view(1, -1), pred)
             masked = self.pixel_masked(pl_module, rays, probe, outs, f, volume.features.shape[0])
-            far = volume.grid.ray_clip(rays.origins, rays.directions)[1].max().item()
+            # rendering stops at the box exit: ground truth beyond it is no target (the samplers drop it)
+            in_volume = inside_box(volume.grid, rays.origins + rays.directions * rays.depth[..., None])
         finally:
             pl_module.train(was_training)
         masked = None if masked is None else masked.view(h, w).cpu().numpy()
-        max_depth = self.max_depth
-        if max_depth is None and has_gt.any():
-            max_depth = min(float(np.percentile(gt[has_gt], 98)), far) if far > 0 else None
         panels = {
             "depth": depth_row(
-                gt, has_gt, pred.view(h, w).cpu().numpy(), masked, sparse=sparse,
-                min_width=self.panel_width, max_depth=max_depth, max_error=self.max_error, dot=self.dot_size,
+                gt, has_gt, pred.view(h, w).cpu().numpy(), masked, in_volume.view(h, w).cpu().numpy(), sparse=sparse,
+                min_width=self.panel_width, max_depth=self.max_depth, max_error=self.max_error, dot=self.dot_size,
                 caption=f"depth: {caption}" if caption else "",
             )
         }

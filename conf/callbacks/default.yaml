@@ -18,7 +18,7 @@ render_maps:   # renders/depth_*.png (GT | rendered | |error|) and rgb_*.png (in
   camera: 0
   downsample: 1
   chunk_rays: 8192
-  max_depth: null     # depth colour-bar top in metres (null: 98th percentile of GT, capped at the volume's far exit)
+  max_depth: null     # depth colour-bar top in metres (null: 98th percentile of the GT inside the volume)
   max_error: null     # |error| colour-bar top in metres (null: a quarter of the depth scale)
   panel_width: 352    # each panel upsampled (nearest, integer factor) to at least this many pixels
   dot_size: 5         # sparse GT (projected LiDAR points) drawn as dots this many output pixels wide

@@ -250,3 +250,19 @@ def test_callback_rejects_bad_settings(key, value, expected):
     with pytest.raises(ValueError) as err:
         RenderMaps(**{key: value})
     assert str(err.value) == expected
+
+
+def test_ground_truth_outside_the_volume_is_marked_and_left_out_of_the_scale():
+    h, w = 8, 44
+    gt = np.full((h, w), 10.0)
+    gt[:, 40:] = 90.0  # far wall beyond the box
+    inside = gt < 50
+    row = P.depth_row(gt, np.ones((h, w), bool), np.full((h, w), 10.0), None, inside, min_width=352)
+    k = P.upscale_factor(w, 352)
+    top = next(y for y in range(row.shape[0]) if tuple(row[y, 0]) != P.BACKGROUND)
+    panels = [row[top : top + h * k, n * (w * k + P.GAP) : n * (w * k + P.GAP) + w * k] for n in range(3)]
+    for n in (0, 2):  # ground truth and error panels
+        assert (panels[n][:, 40 * k :] == P.OUTSIDE).all() and not (panels[n][:, : 40 * k] == P.OUTSIDE).all(-1).any()
+    assert not (panels[1] == P.OUTSIDE).all(-1).any()  # the rendered panel shows what was rendered
+    # the depth scale comes from the ground truth inside the volume: 10 m is the top colour
+    assert tuple(panels[0][0, 0]) == tuple(P.turbo(np.array(1.0), 1.0))

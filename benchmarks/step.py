@@ -6,7 +6,7 @@ Prints a table last and writes benchmarks/results/step.json. Uses the real compo
 (`conf/`) and one real batch of the synthetic world; the data loading itself is not timed
 (see benchmarks/data.py).
 
-Breakdown: forward time of each component (LiDAR encoder, image backbone, FPN, view transform,
+Breakdown: forward time of each component (LiDAR sparse encoder and dense 3D stage, image backbone, FPN, view transform,
 projection, render head incl. the field, ray sampler) from forward hooks / wrappers, and the
 backward pass as a whole (autograd does not attribute it to modules), on the best of the repeats.
 """
@@ -27,6 +27,7 @@ from hydra.utils import instantiate
 ROOT = Path(__file__).resolve().parents[1]
 CASES = {
     "lidar": ["modality=lidar"],
+    "lidar (dense3d=none)": ["modality=lidar", "dense3d=none"],
     "camera (convnext_nano, uvtr)": ["modality=camera", "encoder=convnext_nano"],
     "camera (convnext_s, uvtr)": ["modality=camera", "encoder=convnext_s"],
     "camera (convnext_nano, bevdet)": ["modality=camera", "encoder=convnext_nano", "view_transform=bevdet"],
@@ -54,7 +55,7 @@ def measure(overrides: list[str], preset: str, repeats: int, device: str = "cpu"
     task = instantiate(cfg.task, run_config=None).train().to(device)
     parts = {"sampler": 0.0}
     for bname, branch in task.branches.items():
-        for attr in ("encoder", "backbone", "fpn", "view_transform"):
+        for attr in ("encoder", "dense", "backbone", "fpn", "view_transform"):
             if isinstance(getattr(branch, attr, None), torch.nn.Module):
                 _time_forward(getattr(branch, attr), f"{bname}.{attr}", parts, device)
     _time_forward(task.projection, "projection", parts, device)

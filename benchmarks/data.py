@@ -84,7 +84,7 @@ def bench_nuscenes(name: str, image_size: tuple[int, int], azimuth_steps: int, r
     rows = []
     for cams in ([], None):
         kw = {} if cams is None else {"cameras": cams}
-        dm = NuScenesDataModule(root, sweeps=1, time_lag=False, cache_dir=None, progress=False, **kw)
+        dm = NuScenesDataModule(root, sweeps=1, cache_dir=None, progress=False, **kw)
         dm.setup()
         ds = dm.train_set
         ds[0]  # warm-up

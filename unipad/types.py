@@ -26,11 +26,16 @@ class SensorBatch:
     Lightning moves it to the device like any dataclass (every tensor field, nested lists/dicts too).
 
     Attributes:
-        points: [P, 3+F] packed LiDAR points (x, y, z, intensity, ...), LiDAR frame, metres.
+        points: [P, 3+F] packed LiDAR points, LiDAR frame, metres; the data sources give 6
+            columns x, y, z, intensity, time_lag (s, 0 = keyframe point), ring
+            (``unipad.data.points``), and an encoder with F input channels reads the first F.
         points_batch: [P] long, frame index of each point in 0..B-1 (sorted ascending).
-        images: [B, N, 3, H, W] float in [0, 1], or None for LiDAR-only data.
-        lidar2img: [B, N, 4, 4] LiDAR frame -> homogeneous pixel (u*z, v*z, z, 1).
+        images: [B, N, 3, H, W] float in [0, 1], or None for LiDAR-only or calibration-only data.
+        lidar2img: [B, N, 4, 4] LiDAR frame -> homogeneous pixel (u*z, v*z, z, 1), or None.
         cam2lidar: [B, N, 4, 4] camera (OpenCV: x right, y down, z forward) -> LiDAR frame.
+        image_size: (H, W) in pixels of the images the calibrations belong to, with or without
+            ``images`` (calibration-only data: the cameras exist, their images were not loaded);
+            None without cameras.
         depth_maps: [B, N, H, W] exact camera z-depth in metres (0 = no surface), or None
             (real data has none; samplers then use projected LiDAR points).
         point_labels: [P] long lidarseg class in 0..16 (0 = ignore/noise), or None.
@@ -46,6 +51,7 @@ class SensorBatch:
     lidar2img: torch.Tensor | None = None
     cam2lidar: torch.Tensor | None = None
     depth_maps: torch.Tensor | None = None
+    image_size: tuple[int, int] | None = None
     point_labels: torch.Tensor | None = None
     boxes: list[torch.Tensor] = field(default_factory=list)
     box_labels: list[torch.Tensor] = field(default_factory=list)
@@ -57,7 +63,10 @@ class SensorBatch:
 
     @property
     def image_hw(self) -> tuple[int, int] | None:
-        return None if self.images is None else tuple(self.images.shape[-2:])
+        """(H, W) of the images when loaded, else ``image_size`` (None without cameras)."""
+        if self.images is not None:
+            return tuple(self.images.shape[-2:])
+        return None if self.image_size is None else tuple(self.image_size)
 
 
 @dataclass

@@ -5,10 +5,12 @@ _target_: unipad.data.nuscenes.datamodule.NuScenesDataModule
 root: ???                      # the data root holding <version>/, samples/, sweeps/, lidarseg/
 version: v1.0-mini             # v1.0-mini | v1.0-trainval
 sweeps: 10                     # LiDAR sweeps per sample incl. the keyframe (1 = keyframe only)
-time_lag: true                 # points = x, y, z, intensity, ring, time_lag (s); false drops the 6th column
+                               # points = x, y, z, intensity, time_lag (s, 0 = keyframe), ring (docs/data.md)
 sweep_min_distance: 1.0        # m: sweep points with |x|, |y| below it (the ego's own returns) are dropped
+point_range: ${grid.pc_range}  # keep the points inside the volume (train and val, after augmentation); null = all
 cameras: [CAM_FRONT, CAM_FRONT_RIGHT, CAM_FRONT_LEFT, CAM_BACK, CAM_BACK_LEFT, CAM_BACK_RIGHT]  # [] = LiDAR only
-image_size: null               # [H, W] resize (intrinsics follow), null = native 900 x 1600
+load_images: true              # false = camera calibrations only (no JPEG is read): LiDAR pre-training
+image_size: null               # [H, W] resize (intrinsics follow, also without images), null = native 900 x 1600
 splits:                        # default train / val split per version (devkit names)
   v1.0-mini: {train: mini_train, val: mini_val}
   v1.0-trainval: {train: train, val: val}

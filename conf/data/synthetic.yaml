@@ -6,12 +6,16 @@ world:
   lidar_azimuth_steps: 1088
   lidar_beams: 32
   max_range: 70.0
+  sweeps: 1              # LiDAR sweeps per frame incl. the keyframe (paper preset: 10), sweep_dt apart
+  sweep_dt: 0.05         # s between sweeps (nuScenes' LiDAR: 20 Hz)
 seed: ${seed}
 train_scenes: 8
 val_scenes: 2
 frames_per_scene: 8
 val_frames_per_scene: null
 label_fraction: 1.0      # fine-tuning: fixed seeded subset of the training frames (0, 1]
+point_range: ${grid.pc_range}  # keep the points inside the volume (train and val); null = all
+load_images: true        # false = camera calibrations only (no camera rendering): LiDAR pre-training
 batch_size: 1
 num_workers: 2
 cache_dir: ${paths.cache_dir}/synthetic

@@ -17,6 +17,5 @@ train_scenes: 4                # exported as the mini_train scene names (at most
 val_scenes: 2                  # the mini_val scene names (both: the devkit scores a split only when all its scenes exist)
 frames_per_scene: 8
 export_dir: ${paths.cache_dir}/synthetic_nuscenes
-sweeps: 1                      # the export has keyframes only
-time_lag: false
+sweeps: 1                      # the export has keyframes only (world.sweeps must stay 1)
 train_transforms: []           # no augmentation: frames equal data=synthetic's

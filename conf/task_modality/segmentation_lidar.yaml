@@ -3,6 +3,8 @@
 branches:
   lidar:
     mask: null
+data:
+  point_range: null              # the devkit's LidarSegEval needs one prediction per keyframe point (the U-Net clamps)
 scheduler:
   max_lr: 2.0e-3
   pct_start: 0.1

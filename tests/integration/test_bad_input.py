@@ -30,7 +30,7 @@ pytestmark = pytest.mark.slow
 
 QUICK = ["logger=none", "callbacks.render_maps=null", "validate_before_fit=false", "trainer.enable_progress_bar=false",
          "threads=1"]
-NUSCENES = ["data=nuscenes", "data.time_lag=false", "data.train_transforms=[]"]  # + preset_data/test_nuscenes
+NUSCENES = ["data=nuscenes", "data.train_transforms=[]"]  # + preset_data/test_nuscenes
 
 
 @dataclass

@@ -26,6 +26,7 @@ from pyquaternion import Quaternion  # noqa: E402
 
 from unipad.data.classes import DETECTION_CLASSES, LIDARSEG_CLASSES  # noqa: E402
 from unipad.data.nuscenes import categories as C  # noqa: E402
+from unipad.data.points import RING, TIME_LAG  # noqa: E402
 from unipad.data.synthetic import export_nuscenes as E  # noqa: E402
 from unipad.data.synthetic.datamodule import VAL_SCENE_OFFSET  # noqa: E402
 from unipad.data.synthetic.world import SyntheticWorld  # noqa: E402
@@ -198,8 +199,11 @@ def test_points_and_lidarseg_round_trip(export):
         assert sd["filename"].startswith("samples/LIDAR_TOP/") and sd["filename"].endswith(".pcd.bin")
         pc = LidarPointCloud.from_file(str(root / sd["filename"]))
         np.testing.assert_array_equal(pc.points.T, f["points"][:, :4])
+        # nuScenes' own file columns x, y, z, intensity, ring = the world's columns 0-3 and ring
         raw = np.fromfile(root / sd["filename"], dtype=np.float32).reshape(-1, 5)
-        np.testing.assert_array_equal(raw, f["points"])  # ring column too
+        assert f["points"].shape[1] == 6 and np.all(f["points"][:, TIME_LAG] == 0)
+        np.testing.assert_array_equal(raw, f["points"][:, [0, 1, 2, 3, RING]])
+        assert len(np.unique(raw[:, 4])) > 10  # the ring index, not the zero time lag
         seg = nusc.get("lidarseg", sd_token)
         fine = np.fromfile(root / seg["filename"], dtype=np.uint8)
         assert len(fine) == len(f["points"])
@@ -340,6 +344,8 @@ def test_bad_arguments_raise(tmp_path):
         E.export_nuscenes(tmp_path / "a", world, frames_per_scene=0)
     with pytest.raises(ValueError, match="at least one scene"):
         E.export_nuscenes(tmp_path / "a", world, train_scenes=0, val_scenes=0)
+    with pytest.raises(ValueError, match="world.sweeps=3: the nuScenes export writes keyframes only"):
+        E.export_nuscenes(tmp_path / "a", SyntheticWorld(image_size=(16, 24), lidar_azimuth_steps=32, sweeps=3))
     other = tmp_path / "other"
     other.mkdir()
     (other / "precious.txt").write_text("keep me")

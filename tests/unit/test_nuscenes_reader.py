@@ -21,6 +21,7 @@ from unipad.data.nuscenes import prepare, reader
 from unipad.data.nuscenes.categories import ATTRIBUTE_NAMES
 from unipad.data.nuscenes.datamodule import NuScenesDataModule
 from unipad.data.nuscenes.validate import BadSampleError
+from unipad.data.points import POINT_COLUMNS, RING, TIME_LAG
 from unipad.data.synthetic import export_nuscenes as exporter
 from unipad.data.synthetic.datamodule import SyntheticDataModule
 from unipad.data.synthetic.world import SyntheticWorld
@@ -55,7 +56,7 @@ def synthetic(world) -> SyntheticDataModule:
 
 
 def make_dm(root, cache_dir, **kw) -> NuScenesDataModule:
-    args = dict(sweeps=1, time_lag=False, cache_dir=str(cache_dir), progress=False, train_transforms=[])
+    args = dict(sweeps=1, cache_dir=str(cache_dir), progress=False, train_transforms=[])
     args.update(kw)
     return NuScenesDataModule(str(root), **args)
 
@@ -124,7 +125,8 @@ def test_reads_back_the_synthetic_frames(dm, synthetic):
             torch.testing.assert_close(a["ego2global"] @ a["lidar2ego"], a["lidar2global"], rtol=0, atol=1e-9)
             assert isinstance(a["sample_token"], str) and len(a["sample_token"]) == 32
             assert a["cam_names"] == list(synthetic.camera_names)
-            assert a["point_features"] == ("x", "y", "z", "intensity", "ring")
+            assert a["point_features"] == POINT_COLUMNS == ("x", "y", "z", "intensity", "time_lag", "ring")
+            assert a["image_size"] == (H, W)
             assert set(a["box_attributes"].tolist()) <= set(range(-1, len(ATTRIBUTE_NAMES)))
 
 
@@ -143,22 +145,24 @@ def test_collates_into_the_same_batch_layout(dm, synthetic):
 
 
 def test_sweeps_are_motion_compensated(export_root, cache_dir, synthetic):
-    d = make_dm(export_root, cache_dir, sweeps=3, time_lag=True, sweep_min_distance=0.0)
+    d = make_dm(export_root, cache_dir, sweeps=3, sweep_min_distance=0.0)
     d.setup()
-    assert d.point_features == ("x", "y", "z", "intensity", "ring", "time_lag")
+    assert d.point_features == ("x", "y", "z", "intensity", "time_lag", "ring")
     first, second = d.train_set[0], d.train_set[1]  # frames 0 and 1 of scene-0061
     f0, f1 = synthetic.train_set[0], synthetic.train_set[1]
     assert first["points"].shape == (len(f0["points"]), 6)  # no earlier sweep before frame 0
     n1 = len(f1["points"])
     assert second["points"].shape == (n1 + len(f0["points"]), 6)
-    torch.testing.assert_close(second["points"][:n1, :5], f1["points"], rtol=0, atol=0)
-    assert torch.all(second["points"][:n1, 5] == 0)
-    torch.testing.assert_close(second["points"][n1:, 5], torch.full((len(f0["points"]),), 0.5), rtol=0, atol=1e-6)
+    torch.testing.assert_close(second["points"][:n1], f1["points"], rtol=0, atol=0)
+    assert torch.all(second["points"][:n1, TIME_LAG] == 0)
+    torch.testing.assert_close(second["points"][n1:, TIME_LAG], torch.full((len(f0["points"]),), 0.5), rtol=0,
+                               atol=1e-6)
     # the frame-0 sweep lands where the world puts it in frame 1's LiDAR frame
     rel = torch.linalg.inv(f1["lidar2world"]) @ f0["lidar2world"]
     want = f0["points"][:, :3].double() @ rel[:3, :3].T + rel[:3, 3]
     torch.testing.assert_close(second["points"][n1:, :3].double(), want, rtol=0, atol=1e-4)
-    torch.testing.assert_close(second["points"][n1:, 3:5], f0["points"][:, 3:5], rtol=0, atol=0)
+    torch.testing.assert_close(second["points"][n1:, 3], f0["points"][:, 3], rtol=0, atol=0)  # intensity
+    torch.testing.assert_close(second["points"][n1:, RING], f0["points"][:, RING], rtol=0, atol=0)
     # the devkit's own accumulation agrees (points and time lags)
     from nuscenes.utils.data_classes import LidarPointCloud
 
@@ -167,15 +171,16 @@ def test_sweeps_are_motion_compensated(export_root, cache_dir, synthetic):
     pc, times = LidarPointCloud.from_file_multisweep(nusc, sample, "LIDAR_TOP", "LIDAR_TOP", nsweeps=3,
                                                      min_distance=0.0)
     np.testing.assert_allclose(pc.points[:3].T, second["points"][:, :3].numpy(), atol=1e-4)
-    np.testing.assert_allclose(times[0], second["points"][:, 5].numpy(), atol=1e-6)
+    np.testing.assert_allclose(times[0], second["points"][:, TIME_LAG].numpy(), atol=1e-6)
+    np.testing.assert_allclose(pc.points[3], second["points"][:, 3].numpy())
     # sweep points are unlabelled
     assert torch.equal(second["point_labels"][:n1], f1["point_labels"])
     assert torch.all(second["point_labels"][n1:] == 0)
     # close sweep points are dropped
-    d2 = make_dm(export_root, cache_dir, sweeps=2, time_lag=False, sweep_min_distance=15.0)
+    d2 = make_dm(export_root, cache_dir, sweeps=2, sweep_min_distance=15.0)
     d2.setup()
     p = d2.train_set[1]["points"][n1:]
-    assert len(p) < len(f0["points"]) and p.shape[1] == 5
+    assert len(p) < len(f0["points"]) and p.shape[1] == 6
 
 
 # ----------------------------------------------------------------------------- splits / subsets / augmentation
@@ -241,6 +246,59 @@ def test_image_resize_option(export_root, cache_dir):
     full = make_dm(export_root, cache_dir).train_dataloader().dataset[0]
     assert d.image_size == (16, 28) and s["images"].shape == (6, 3, 16, 28)
     torch.testing.assert_close(s["intrinsics"][:, :2], full["intrinsics"][:, :2] / 2)
+
+
+@pytest.mark.parametrize("size", [None, (16, 28)])
+def test_calibration_only_reads_no_jpeg(export_root, cache_dir, dm, monkeypatch, size):
+    from PIL import Image
+
+    from unipad.data.nuscenes import dataset as ds_mod
+
+    full = make_dm(export_root, cache_dir, image_size=size)
+    calib = make_dm(export_root, cache_dir, image_size=size, load_images=False)
+    full.setup()
+    calib.setup()  # the info cache exists: setup reads no image header either
+    want = [full.train_set[i] for i in range(2)]
+
+    def no_decode(*a, **k):
+        raise AssertionError("no camera image may be opened with load_images=False")
+
+    monkeypatch.setattr(ds_mod, "read_image", no_decode)
+    monkeypatch.setattr(Image, "open", no_decode)
+    got = [calib.train_set[i] for i in range(2)]
+    hw = size or (H, W)
+    for a, b in zip(got, want):
+        assert "images" not in a and "depth_maps" not in a and a["image_size"] == b["image_size"] == hw
+        for k in ("intrinsics", "cam2lidar", "lidar2img"):
+            assert torch.equal(a[k], b[k]), k  # exactly the full mode's calibration (and resize)
+        assert torch.equal(a["points"], b["points"]) and a["cam_names"] == b["cam_names"]
+    batch = next(iter(calib.val_dataloader()))
+    assert batch.images is None and batch.depth_maps is None and batch.image_hw == batch.image_size == hw
+    assert batch.lidar2img.shape == batch.cam2lidar.shape == (1, 6, 4, 4)
+    assert calib.image_size == hw
+
+
+def test_point_range_filter_after_augmentation(export_root, cache_dir):
+    from unipad.data.transforms import GlobalRotScaleFlip, PointRangeFilter
+
+    box = [-15.0, -10.0, -1.6, 25.0, 10.0, 2.0]
+    aug = [GlobalRotScaleFlip()]
+    cut = make_dm(export_root, cache_dir, sweeps=2, point_range=box, train_transforms=aug, cameras=[])
+    raw = make_dm(export_root, cache_dir, sweeps=2, train_transforms=aug, cameras=[])
+    for d in (cut, raw):
+        d.setup()
+    lo, hi = torch.tensor(box[:3]), torch.tensor(box[3:])
+    for ours, theirs in ((cut.train_set, raw.train_set), (cut.val_set, raw.val_set)):
+        for i in range(len(ours)):
+            a, b = ours[(i, 1)], theirs[(i, 1)]  # same (index, epoch): the same augmentation
+            assert bool(((a["points"][:, :3] >= lo) & (a["points"][:, :3] < hi)).all())
+            keep = PointRangeFilter(box)({"points": b["points"].numpy()})["points"]
+            assert 0 < len(a["points"]) < len(b["points"]) and torch.equal(a["points"], torch.from_numpy(keep))
+            inside = ((b["points"][:, :3] >= lo) & (b["points"][:, :3] < hi)).all(1)
+            assert torch.equal(a["point_labels"], b["point_labels"][inside])  # labels stay with their points
+            assert torch.equal(a["num_lidar_pts"], b["num_lidar_pts"])  # the devkit's counts are kept
+    batch = next(iter(cut.train_dataloader()))
+    assert bool(((batch.points[:, :3] >= lo) & (batch.points[:, :3] < hi)).all())
 
 
 # ----------------------------------------------------------------------------- info cache

@@ -160,14 +160,42 @@ def test_crop_shifts_principal_point():
 
 
 def test_point_range_filter_half_open_and_labels_follow():
-    pts = np.array([[0.0, 0.0, 0.0, 1.0], [1.0, 0.0, 0.0, 2.0], [-1.0, -1.0, -1.0, 3.0], [0.5, 0.99, 0.5, 4.0]])
-    s = {"points": pts, "point_labels": np.array([1, 2, 3, 4]), "boxes": np.zeros((1, 9))}
+    pts = np.array([[0.0, 0.0, 0.0, 1.0], [1.0, 0.0, 0.0, 2.0], [-1.0, -1.0, -1.0, 3.0], [0.5, 0.99, 0.5, 4.0],
+                    [0.0, 0.0, 1.0, 5.0], [0.2, -1.01, 0.3, 6.0]])
+    s = {"points": pts, "point_labels": np.array([1, 2, 3, 4, 5, 6]), "point_instances": np.array([0, 7, 8, 0, 9, 3]),
+         "boxes": np.zeros((1, 9)), "num_lidar_pts": np.array([4])}
     out = PointRangeFilter([-1, -1, -1, 1, 1, 1])(s)
     np.testing.assert_array_equal(out["points"][:, 3], [1.0, 3.0, 4.0])
     np.testing.assert_array_equal(out["point_labels"], [1, 3, 4])
-    assert out["boxes"] is s["boxes"]
+    np.testing.assert_array_equal(out["point_instances"], [0, 8, 0])
+    assert out["boxes"] is s["boxes"] and out["num_lidar_pts"] is s["num_lidar_pts"]
+    assert len(s["points"]) == 6  # the input is untouched
     with pytest.raises(ValueError, match="pc_range"):
         PointRangeFilter([0, 0, 0, 0, 1, 1])
+
+
+def calibration_only(sample: dict) -> dict:
+    out = {k: v for k, v in sample.items() if k not in ("images", "depth_maps")}
+    out["image_size"] = tuple(sample["images"].shape[-2:])
+    return out
+
+
+def test_resize_and_crop_without_images_move_the_calibration_the_same_way():
+    s = rig_sample()
+    for t, hw in ((ImageResize((H // 2, W // 2)), (H // 2, W // 2)), (ImageCrop(4, 10, 20, 30), (20, 30)),
+                  (Compose([ImageResize((48, 84)), ImageCrop(2, 3, 40, 70)]), (40, 70))):
+        full, calib = t(s), t(calibration_only(s))
+        assert "images" not in calib and "depth_maps" not in calib
+        assert full["image_size"] == calib["image_size"] == hw == full["images"].shape[-2:]
+        for k in ("intrinsics", "lidar2img", "cam2lidar"):
+            np.testing.assert_array_equal(calib[k], full[k])
+    assert ImageResize((H, W))(calibration_only(s))["image_size"] == (H, W)
+    with pytest.raises(ValueError, match="exceeds the image size 32x56"):
+        ImageCrop(20, 0, 20, 10)(calibration_only(s))
+    with pytest.raises(ValueError, match=r"'image_size'=\[16, 16\] differs from the images' \[32, 56\]"):
+        ImageResize((8, 8))(dict(s, image_size=(16, 16)))
+    lidar_only = {"points": s["points"]}  # no camera: nothing to do
+    assert ImageResize((8, 8))(lidar_only) == lidar_only and ImageCrop(0, 0, 4, 4)(lidar_only) == lidar_only
 
 
 def test_compose_order_and_errors():

@@ -3,9 +3,10 @@
 A transform is a small object with ``__call__(sample, rng=None) -> sample``; ``sample`` is the
 per-frame dict of ``unipad.data.collate`` with numpy arrays (LiDAR frame, metres):
 
-    points [P, 3+F], point_labels / point_instances [P];
+    points [P, 3+F] (``unipad.data.points`` layout), point_labels / point_instances [P];
     images [N, 3, H, W] (uint8 or float), depth_maps [N, H, W] camera z-depth (0 = none),
-    intrinsics [N, 3, 3], lidar2img [N, 4, 4], cam2lidar [N, 4, 4] (OpenCV camera -> LiDAR);
+    intrinsics [N, 3, 3], lidar2img [N, 4, 4], cam2lidar [N, 4, 4] (OpenCV camera -> LiDAR),
+    image_size (H, W) of the images, also present without them (calibration-only samples);
     boxes [M, 9] (x, y, z, l, w, h, yaw, vx, vy).
 
 Missing keys are skipped, so the same transform serves LiDAR-only and camera samples. The
@@ -88,6 +89,20 @@ class Compose:
         return f"Compose({self.transforms!r})"
 
 
+def _image_size(sample: Sample, who: str) -> tuple[int, int] | None:
+    """(H, W) of the sample's images, else its ``image_size`` (calibration only), else None (no cameras)."""
+    size = None if sample.get("image_size") is None else tuple(int(v) for v in sample["image_size"])
+    if sample.get("images") is None:
+        return size
+    images = _numpy(sample, "images")
+    if images.ndim != 4 or images.shape[1] != 3:
+        raise ValueError(f"{who}: sample key 'images': expected [N, 3, H, W], got {list(images.shape)}")
+    hw = tuple(int(v) for v in images.shape[2:])
+    if size is not None and size != hw:
+        raise ValueError(f"{who}: sample key 'image_size'={list(size)} differs from the images' {list(hw)}")
+    return hw
+
+
 def _apply_pixel_map(sample: Sample, a3: np.ndarray) -> None:
     """Left-multiply the pixel side of the camera model by the affine pixel map ``a3`` [3, 3]."""
     if "intrinsics" in sample:
@@ -106,7 +121,8 @@ class ImageResize:
     The pixel map is u' = u * W'/W, v' = v * H'/H (exact for the pixel-area convention), so
     ``intrinsics`` rows 0/1 and ``lidar2img`` rows 0/1 are scaled; ``cam2lidar`` is unchanged.
     Images use area interpolation when shrinking and bilinear when enlarging; depth maps use
-    nearest neighbour (their values, camera z in metres, are unchanged).
+    nearest neighbour (their values, camera z in metres, are unchanged). A calibration-only
+    sample (``image_size`` without images) gets the same camera matrices and ``image_size``.
 
     Args:
         size: target (height, width) in pixels.
@@ -120,20 +136,20 @@ class ImageResize:
 
     def __call__(self, sample: Sample, rng: np.random.Generator | None = None) -> Sample:
         sample = _copy(sample)
-        if "images" not in sample:
+        hw = _image_size(sample, "ImageResize")
+        if hw is None:
             return sample
-        images = _numpy(sample, "images")
-        if images.ndim != 4 or images.shape[1] != 3:
-            raise ValueError(f"ImageResize: sample key 'images': expected [N, 3, H, W], got {list(images.shape)}")
-        h0, w0 = images.shape[2:]
-        h1, w1 = self.size
+        (h0, w0), (h1, w1) = hw, self.size
         if (h0, w0) == (h1, w1):
             return sample
-        interp = cv2.INTER_AREA if h1 * w1 < h0 * w0 else cv2.INTER_LINEAR
-        # cv2 works on [H, W, C]; one call per camera (N = 6)
-        out = np.stack([cv2.resize(np.ascontiguousarray(im.transpose(1, 2, 0)), (w1, h1), interpolation=interp)
-                        .transpose(2, 0, 1) for im in images])
-        sample["images"] = out.astype(images.dtype, copy=False)
+        sample["image_size"] = (h1, w1)
+        if sample.get("images") is not None:
+            images = sample["images"]
+            interp = cv2.INTER_AREA if h1 * w1 < h0 * w0 else cv2.INTER_LINEAR
+            # cv2 works on [H, W, C]; one call per camera (N = 6)
+            out = np.stack([cv2.resize(np.ascontiguousarray(im.transpose(1, 2, 0)), (w1, h1), interpolation=interp)
+                            .transpose(2, 0, 1) for im in images])
+            sample["images"] = out.astype(images.dtype, copy=False)
         if sample.get("depth_maps") is not None:
             d = _numpy(sample, "depth_maps")
             sample["depth_maps"] = np.stack([cv2.resize(x, (w1, h1), interpolation=cv2.INTER_NEAREST) for x in d])
@@ -147,7 +163,8 @@ class ImageResize:
 class ImageCrop:
     """Crop every camera image (and depth map) to rows [top, top+height), cols [left, left+width).
 
-    The principal point shifts by (-left, -top); ``intrinsics`` and ``lidar2img`` follow.
+    The principal point shifts by (-left, -top); ``intrinsics`` and ``lidar2img`` follow (also for a
+    calibration-only sample, whose ``image_size`` becomes (height, width)).
 
     Args:
         top: first kept row.
@@ -164,16 +181,18 @@ class ImageCrop:
 
     def __call__(self, sample: Sample, rng: np.random.Generator | None = None) -> Sample:
         sample = _copy(sample)
-        if "images" not in sample:
+        hw = _image_size(sample, "ImageCrop")
+        if hw is None:
             return sample
-        images = _numpy(sample, "images")
-        h0, w0 = images.shape[-2:]
+        h0, w0 = hw
         if self.top + self.height > h0 or self.left + self.width > w0:
             raise ValueError(f"ImageCrop: window rows {self.top}..{self.top + self.height}, cols {self.left}.."
                              f"{self.left + self.width} exceeds the image size {h0}x{w0}")
         rows = slice(self.top, self.top + self.height)
         cols = slice(self.left, self.left + self.width)
-        sample["images"] = np.ascontiguousarray(images[..., rows, cols])
+        sample["image_size"] = (self.height, self.width)
+        if sample.get("images") is not None:
+            sample["images"] = np.ascontiguousarray(sample["images"][..., rows, cols])
         if sample.get("depth_maps") is not None:
             sample["depth_maps"] = np.ascontiguousarray(_numpy(sample, "depth_maps")[..., rows, cols])
         a3 = np.eye(3)

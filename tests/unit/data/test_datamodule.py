@@ -40,7 +40,7 @@ def test_dataset_indexing_and_types(world, samples):
     assert s["scene"] == "syn-0-00005" and s["frame"] == 1 and s["timestamp"] == pytest.approx(0.5)
     assert s["images"].dtype == torch.float32 and s["images"].shape == (6, 3, H, W)
     assert 0.0 <= float(s["images"].min()) and float(s["images"].max()) <= 1.0
-    assert s["points"].dtype == torch.float32 and s["points"].shape[1] == 5
+    assert s["points"].dtype == torch.float32 and s["points"].shape[1] == 6
     assert s["point_labels"].dtype == torch.long and s["boxes"].dtype == torch.float32
     assert s["lidar2world"].dtype == torch.float64
     fresh = world.frame(0, 5, 1)
@@ -52,17 +52,17 @@ def test_collate_shapes(samples):
     b = collate_frames(samples)
     assert isinstance(b, SensorBatch) and b.batch_size == 2
     n0, n1 = len(samples[0]["points"]), len(samples[1]["points"])
-    assert b.points.shape == (n0 + n1, 5) and b.points_batch.shape == (n0 + n1,)
+    assert b.points.shape == (n0 + n1, 6) and b.points_batch.shape == (n0 + n1,)
     assert (b.points_batch[:n0] == 0).all() and (b.points_batch[n0:] == 1).all()
     assert torch.equal(b.points[n0:], samples[1]["points"])
     assert b.point_labels.shape == (n0 + n1,)
-    assert b.images.shape == (2, 6, 3, H, W) and b.image_hw == (H, W)
+    assert b.images.shape == (2, 6, 3, H, W) and b.image_hw == b.image_size == (H, W)
     assert b.lidar2img.shape == b.cam2lidar.shape == (2, 6, 4, 4) and b.depth_maps.shape == (2, 6, H, W)
     assert [x.shape[1] for x in b.boxes] == [9, 9] and [len(x) for x in b.box_labels] == [len(x) for x in b.boxes]
     m = b.meta[1]
     assert m["scene"] == "syn-0-00005" and m["frame"] == 1 and m["lidar2world"].shape == (4, 4)
     assert m["cam_names"][0] == "CAM_FRONT" and "num_lidar_pts" in m and "intrinsics" in m
-    assert "points" not in m and "images" not in m
+    assert "points" not in m and "images" not in m and "image_size" not in m
 
 
 def test_collate_accepts_numpy_and_lidar_only():
@@ -81,7 +81,7 @@ def test_collate_rejects_bad_input(samples):
     with pytest.raises(ValueError, match="sample 1 key 'points'.*NaN"):
         collate_frames([good, bad])
     with pytest.raises(ValueError, match="key 'points'.*empty"):
-        collate_frames([dict(good, points=torch.zeros(0, 5), point_labels=torch.zeros(0, dtype=torch.long))])
+        collate_frames([dict(good, points=torch.zeros(0, 6), point_labels=torch.zeros(0, dtype=torch.long))])
     with pytest.raises(ValueError, match="key 'images'"):
         collate_frames([good, dict(good, images=good["images"][:, :, :-1])])
     with pytest.raises(ValueError, match="key 'point_labels'"):

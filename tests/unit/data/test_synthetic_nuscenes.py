@@ -19,7 +19,7 @@ def test_export_is_cached_by_key_and_read_back(world, tmp_path):
     assert export_key(world, 1, 1, 1, 2, "v1.0-mini") != export_key(world, 0, 1, 1, 2, "v1.0-mini")
 
     dm = SyntheticNuScenesDataModule(world, str(tmp_path), seed=0, train_scenes=1, val_scenes=1, frames_per_scene=2,
-                                     sweeps=1, time_lag=False, cache_dir=None, progress=False)
+                                     sweeps=1, cache_dir=None, progress=False)
     dm.setup()
     assert dm.root == root and len(dm.train_set) == 2 and len(dm.val_set) == 2
     sample = dm.val_set[0]

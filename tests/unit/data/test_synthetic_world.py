@@ -10,6 +10,7 @@ import torch
 
 from unipad.data import classes as C
 from unipad.data import open3d_import as oi
+from unipad.data.points import POINT_COLUMNS, RING, TIME_LAG
 from unipad.data.synthetic import sensors as S
 from unipad.data.synthetic.world import MEAN_SIZES, SyntheticWorld
 from unipad.geometry import project_points
@@ -89,7 +90,8 @@ def test_open3d_import_falls_back_to_libusb_package(monkeypatch):
 def test_frame_keys_shapes_dtypes(frames):
     f = frames[(0, 0)]
     P, M = len(f["points"]), len(f["boxes"])
-    assert f["points"].dtype == np.float32 and f["points"].shape == (P, 5) and P > 5000
+    assert f["points"].dtype == np.float32 and f["points"].shape == (P, 6) and P > 5000
+    assert POINT_COLUMNS == ("x", "y", "z", "intensity", "time_lag", "ring")
     assert f["point_labels"].dtype == np.int64 and f["point_labels"].shape == (P,)
     assert f["point_labels"].min() >= 1 and f["point_labels"].max() <= 16
     assert f["images"].shape == (6, 3, H, W) and f["images"].dtype == np.uint8
@@ -100,11 +102,14 @@ def test_frame_keys_shapes_dtypes(frames):
     assert f["box_labels"].shape == f["box_instance_ids"].shape == f["num_lidar_pts"].shape == (M,)
     assert f["lidar2world"].dtype == np.float64 and f["lidar2world"].shape == (4, 4)
     assert f["cam_names"] == list(S.CAMERA_NAMES) and f["scene"] == "syn-0-00000" and f["frame"] == 0
+    assert f["image_size"] == (H, W)
     # points within max range, rings valid, intensities in 0..255
     r = np.linalg.norm(f["points"][:, :3], axis=1)
     assert r.max() <= 70.0 + 1e-3
-    assert set(np.unique(f["points"][:, 4]).astype(int)) <= set(range(32))
+    rings = set(np.unique(f["points"][:, RING]).astype(int))
+    assert rings <= set(range(32)) and len(rings) >= 20
     assert f["points"][:, 3].min() >= 0 and f["points"][:, 3].max() <= 255
+    assert (f["points"][:, TIME_LAG] == 0).all()  # one sweep: every point is a keyframe point
     # boxes within range, num_lidar_pts equals the points of each instance
     assert np.hypot(f["boxes"][:, 0], f["boxes"][:, 1]).max() <= 60.0
     counts = np.bincount(f["point_instances"], minlength=f["box_instance_ids"].max() + 1)
@@ -131,7 +136,7 @@ def test_lidar_ground_range_is_the_analytic_plane_intersection(world, frames):
         road = f["point_labels"] == SEG["driveable_surface"]
         assert road.sum() > 1000
         rng = np.linalg.norm(p[road, :3].astype(np.float64), axis=1)
-        elev = world.lidar.elevations[p[road, 4].astype(int)]
+        elev = world.lidar.elevations[p[road, RING].astype(int)]
         assert (elev < 0).all()
         expected = world.lidar_height / np.sin(-elev)
         assert np.abs(rng - expected).max() < 1e-3, (scene, frame)
@@ -305,11 +310,22 @@ def test_bad_inputs(world):
         world.frame(-1, 0, 0)
     with pytest.raises(ValueError, match="frame"):
         world.frame(0, 0, 1.5)
-    with pytest.raises(ValueError, match="left the road"):
+    with pytest.raises(ValueError, match="frame=10000: the ego .* would be off the road"):
         world.frame(0, 0, 10_000, cameras=False)
+    with pytest.raises(ValueError, match="sweeps"):
+        SyntheticWorld(sweeps=0)
+    with pytest.raises(ValueError, match="sweep_dt"):
+        SyntheticWorld(sweep_dt=0.0)
+    # sweeps reach back before the road's start: named in one line
+    early = SyntheticWorld(image_size=(H, W), lidar_azimuth_steps=16, n_objects=0, ego_start=0.0, sweeps=2,
+                           ego_speed_range=(5.0, 5.0))
+    with pytest.raises(ValueError, match=r"frame=0, sweep 1: the ego \(at s=-0.2 m\) would be off the road"):
+        early.frame(0, 0, 0, cameras=False)
 
 
 def test_config_hash_tracks_config():
     a = SyntheticWorld(image_size=(H, W))
     assert a.config_hash() == SyntheticWorld(image_size=[H, W]).config_hash()
     assert a.config_hash() != SyntheticWorld(image_size=(H, W), max_range=50.0).config_hash()
+    assert a.config_hash() != SyntheticWorld(image_size=(H, W), sweeps=2).config_hash()
+    assert a.config_hash() != SyntheticWorld(image_size=(H, W), sweep_dt=0.1).config_hash()

@@ -18,10 +18,11 @@ from torch.utils.data import DataLoader
 from unipad.data.classes import DETECTION_CLASSES, LIDARSEG_CLASSES
 from unipad.data.collate import collate_frames
 from unipad.data.nuscenes import prepare, reader
-from unipad.data.nuscenes.dataset import BASE_FEATURES, NuScenesDataset
+from unipad.data.nuscenes.dataset import NuScenesDataset
+from unipad.data.points import POINT_COLUMNS
 from unipad.data.samplers import ResumableDataLoader
 from unipad.data.subsets import check_label_fraction, label_subset
-from unipad.data.transforms import Compose, ImageResize
+from unipad.data.transforms import Compose, ImageResize, PointRangeFilter
 
 log = logging.getLogger("unipad")
 
@@ -58,10 +59,13 @@ class NuScenesDataModule(pl.LightningDataModule):
         root: data root (holds ``<version>/`` tables, ``samples/``, ``sweeps/``, ``lidarseg/``).
         version: table folder, "v1.0-mini" or "v1.0-trainval".
         sweeps: LiDAR sweeps per sample including the keyframe (1 = keyframe only; 10 = the paper's input).
-        time_lag: append the sweep time lag (s) as point column 5 (columns: x, y, z, intensity, ring, time_lag).
+            Points are x, y, z, intensity, time_lag (s, 0 for the keyframe), ring (``unipad.data.points``).
         sweep_min_distance: drop sweep points within this |x|, |y| box around the sensor (m).
-        cameras: channels to load in this order ([] = LiDAR only: no image keys, faster).
-        image_size: (H, W) to resize every image to (intrinsics and lidar2img follow), or None = native.
+        cameras: channels to load in this order ([] = LiDAR only: no camera keys, faster).
+        load_images: decode the camera JPEGs; False = calibrations only (intrinsics, cam2lidar, lidar2img,
+            image_size; no images, no JPEG read), for LiDAR pre-training that casts rays from the cameras.
+        image_size: (H, W) to resize every image to (intrinsics and lidar2img follow, also without images),
+            or None = native.
         train_split / val_split: devkit split name (``mini_train``, ``train``, ...), a custom split of
             ``<root>/<version>/splits.json``, or a list of scene names; None = ``splits[version]``.
         splits: default split names per version, ``{version: {train: name, val: name}}``.
@@ -78,6 +82,9 @@ class NuScenesDataModule(pl.LightningDataModule):
         train_transforms / val_transforms: transforms applied after loading (and after the resize), e.g.
             ``unipad.data.transforms.GlobalRotScaleFlip`` for training.
         progress: show a progress bar while building the cache.
+        point_range: (x0, y0, z0, x1, y1, z1) metres, LiDAR frame: every train and val sample keeps only the
+            points inside it, after the transforms (``transforms.PointRangeFilter``, labels with them); the
+            official pipelines filter to the grid's ``pc_range``. None = no filter.
     """
 
     def __init__(
@@ -85,9 +92,9 @@ class NuScenesDataModule(pl.LightningDataModule):
         root: str,
         version: str = "v1.0-mini",
         sweeps: int = 10,
-        time_lag: bool = True,
         sweep_min_distance: float = 1.0,
         cameras: Sequence[str] | None = reader.CAMERA_NAMES,
+        load_images: bool = True,
         image_size: Sequence[int] | None = None,
         train_split: str | Sequence[str] | None = None,
         val_split: str | Sequence[str] | None = None,
@@ -103,12 +110,12 @@ class NuScenesDataModule(pl.LightningDataModule):
         train_transforms: Sequence[Callable[..., dict]] | None = None,
         val_transforms: Sequence[Callable[..., dict]] | None = None,
         progress: bool = True,
+        point_range: Sequence[float] | None = None,
     ) -> None:
         super().__init__()
         self.root = reader.check_root(root, version)
         self.version = version
         self.sweeps = _check_int("sweeps", sweeps, 1)
-        self.time_lag = bool(time_lag)
         if not float(sweep_min_distance) >= 0:
             raise ValueError(f"data.sweep_min_distance={sweep_min_distance!r}: expected a distance >= 0 m")
         self.sweep_min_distance = float(sweep_min_distance)
@@ -117,6 +124,7 @@ class NuScenesDataModule(pl.LightningDataModule):
         if unknown or len(set(cams)) != len(cams):
             raise ValueError(f"data.cameras={cams}: expected distinct names from {list(reader.CAMERA_NAMES)}")
         self.cameras = cams
+        self.load_images = bool(load_images)
         if image_size is not None:
             image_size = tuple(int(v) for v in image_size)
             if len(image_size) != 2 or min(image_size) < 8:
@@ -143,6 +151,8 @@ class NuScenesDataModule(pl.LightningDataModule):
         self.train_transforms = list(train_transforms or [])
         self.val_transforms = list(val_transforms or [])
         self.progress = bool(progress)
+        self.point_range = None if point_range is None else [float(v) for v in point_range]
+        self._filter = None if point_range is None else PointRangeFilter(point_range)
         self.infos: prepare.InfoCache | None = None
         self.skipped: list[dict[str, Any]] = []
         self.train_set: NuScenesDataset | None = None
@@ -177,8 +187,8 @@ class NuScenesDataModule(pl.LightningDataModule):
 
     @property
     def point_features(self) -> tuple[str, ...]:
-        """Column names of ``points``: x, y, z, intensity, ring[, time_lag]."""
-        return BASE_FEATURES + (("time_lag",) if self.time_lag else ())
+        """Column names of ``points`` (``unipad.data.points``): x, y, z, intensity, time_lag, ring."""
+        return POINT_COLUMNS
 
     # -- cache / splits -------------------------------------------------------
 
@@ -223,13 +233,15 @@ class NuScenesDataModule(pl.LightningDataModule):
         return records
 
     def _transform(self, extra: list) -> Compose | None:
+        """Resize (when set), the given transforms, then the point-range filter (when set)."""
         steps = ([ImageResize(self._image_size)] if self._image_size is not None and self.cameras else []) + extra
+        steps += [self._filter] if self._filter is not None else []
         return Compose(steps) if steps else None
 
     def _dataset(self, records: list[dict[str, Any]], transforms: list) -> NuScenesDataset:
-        return NuScenesDataset(self.root, records, self.cameras, self.sweeps, self.time_lag, self.sweep_min_distance,
+        return NuScenesDataset(self.root, records, self.cameras, self.sweeps, self.sweep_min_distance,
                                self._load_infos().lidarseg_lut, self._transform(transforms), self.on_bad_sample,
-                               self.aug_seed)
+                               self.aug_seed, self.load_images)
 
     def setup(self, stage: str | None = None) -> None:
         if self.train_set is None:

@@ -2,13 +2,15 @@
 
 ``__getitem__`` returns (LiDAR frame of the keyframe, metres; torch tensors unless noted):
 
-    points [P, 5 or 6] float32: x, y, z, intensity (0..255), ring, [time_lag in s, when enabled];
-        the keyframe's points first, then each earlier sweep motion-compensated into the keyframe
-        LiDAR frame (see ``reader``); ``point_features`` (tuple of column names) documents it;
+    points [P, 6] float32 in the ``unipad.data.points`` layout: x, y, z, intensity (0..255),
+        time_lag (s; 0 for the keyframe), ring (the file's 5th column); the keyframe's points first,
+        in file order, then each earlier sweep motion-compensated into the keyframe LiDAR frame
+        (see ``reader``); ``point_features`` (tuple of column names) documents it;
     point_labels [P] long: lidarseg labels 0..16 (0 = ignore) for keyframe points, 0 for sweep
         points (sweeps are unlabelled); present when every record has lidarseg;
-    images [N, 3, H, W] float32 in [0, 1]; intrinsics [N, 3, 3], cam2lidar [N, 4, 4],
-        lidar2img [N, 4, 4] float32 (OpenCV camera = nuScenes camera frame);
+    images [N, 3, H, W] float32 in [0, 1] (absent with ``load_images=False``: no JPEG is read);
+        intrinsics [N, 3, 3], cam2lidar [N, 4, 4], lidar2img [N, 4, 4] float32 (OpenCV camera =
+        nuScenes camera frame); image_size (H, W) tuple (the calibrated size, after any resize);
     boxes [M, 9] float32 (x, y, z, l, w, h, yaw, vx, vy); box_labels [M] long 0..9;
         box_attributes [M] long (index in ``categories.ATTRIBUTE_NAMES``, -1 = none);
         box_instance_ids, num_lidar_pts, num_radar_pts [M] long; box_velocity_valid [M] bool
@@ -33,10 +35,20 @@ import torch
 
 from unipad.data.nuscenes.reader import POINT_DIM
 from unipad.data.nuscenes.validate import POINT_BYTES, BadSampleError
+from unipad.data.points import INTENSITY, NUM_POINT_COLUMNS, POINT_COLUMNS, RING, TIME_LAG
 
 log = logging.getLogger("unipad")
 
-BASE_FEATURES = ("x", "y", "z", "intensity", "ring")
+FILE_COLUMNS = ("x", "y", "z", "intensity", "ring")  # a nuScenes .pcd.bin row (POINT_DIM float32)
+
+
+def to_point_layout(raw: np.ndarray, time_lag: float = 0.0) -> np.ndarray:
+    """float32 [P, 6] ``unipad.data.points`` rows of .pcd.bin rows [P, 5] (x, y, z, intensity, ring)."""
+    out = np.empty((len(raw), NUM_POINT_COLUMNS), dtype=np.float32)
+    out[:, :INTENSITY + 1] = raw[:, :4]
+    out[:, TIME_LAG] = time_lag
+    out[:, RING] = raw[:, 4]
+    return out
 
 
 def read_points(path: Path) -> np.ndarray:
@@ -79,15 +91,16 @@ class NuScenesDataset(torch.utils.data.Dataset):
     Args:
         root: data root the record paths are relative to.
         records: ``reader.sample_record`` dicts (from ``prepare.InfoCache.records``).
-        cameras: camera channels to load, in this order ([] = LiDAR only, no image keys).
+        cameras: camera channels to load, in this order ([] = LiDAR only, no camera keys).
         sweeps: LiDAR sweeps per sample including the keyframe (1 = keyframe only).
-        time_lag: append the time lag (keyframe time - sweep time, seconds, >= 0) as a 6th column.
         sweep_min_distance: drop sweep points with |x| and |y| below this (metres; the ego vehicle's
             own returns); keyframe points are kept as they are.
         lidarseg_lut: uint8 [256] fine index -> label 0..16, or None (no point labels).
         transform: ``(sample, rng) -> sample`` on the numpy sample (e.g. ``transforms.Compose``), or None.
         on_bad_sample: "error" = raise the one-line problem; "skip" = log it and return the next good sample.
         aug_seed: seed of the per-sample transform generator.
+        load_images: decode the camera JPEGs; False = calibrations only (intrinsics, cam2lidar,
+            lidar2img, image_size from the calibrated width x height), no image file is opened.
     """
 
     def __init__(
@@ -96,12 +109,12 @@ class NuScenesDataset(torch.utils.data.Dataset):
         records: Sequence[dict[str, Any]],
         cameras: Sequence[str] = (),
         sweeps: int = 1,
-        time_lag: bool = False,
         sweep_min_distance: float = 1.0,
         lidarseg_lut: np.ndarray | None = None,
         transform: Callable[..., dict[str, Any]] | None = None,
         on_bad_sample: str = "error",
         aug_seed: int = 0,
+        load_images: bool = True,
     ) -> None:
         if on_bad_sample not in ("error", "skip"):
             raise ValueError(f"on_bad_sample={on_bad_sample!r}: expected 'error' or 'skip'")
@@ -113,7 +126,6 @@ class NuScenesDataset(torch.utils.data.Dataset):
             raise ValueError("records=[]: expected at least one keyframe")
         self.cameras = list(cameras)
         self.sweeps = int(sweeps)
-        self.time_lag = bool(time_lag)
         self.sweep_min_distance = float(sweep_min_distance)
         with_seg = lidarseg_lut is not None and all(r.get("lidarseg_path") for r in self.records)
         if lidarseg_lut is not None and not with_seg:
@@ -122,11 +134,12 @@ class NuScenesDataset(torch.utils.data.Dataset):
         self.transform = transform
         self.on_bad_sample = on_bad_sample
         self.aug_seed = int(aug_seed)
+        self.load_images = bool(load_images)
         self.skipped: dict[int, str] = {}  # index -> problem (this process's view)
 
     @property
     def point_features(self) -> tuple[str, ...]:
-        return BASE_FEATURES + (("time_lag",) if self.time_lag else ())
+        return POINT_COLUMNS
 
     def __len__(self) -> int:
         return len(self.records)
@@ -143,17 +156,13 @@ class NuScenesDataset(torch.utils.data.Dataset):
                 got = "missing" if raw is None else f"{len(raw)} labels"
                 raise BadSampleError(f"{seg_path}: {got}, expected one uint8 label per LiDAR point ({len(key)})")
             labels = [self.lidarseg_lut[raw]]
-        clouds = [np.c_[key, np.zeros(len(key), np.float32)] if self.time_lag else key]
+        clouds = [to_point_layout(key)]
         for sw in rec["sweeps"][: self.sweeps - 1]:
             p = read_points(self.root / sw["path"])
             far = ~((np.abs(p[:, 0]) < self.sweep_min_distance) & (np.abs(p[:, 1]) < self.sweep_min_distance))
-            p = p[far]
+            p = to_point_layout(p[far], (rec["timestamp"] - sw["timestamp"]) * 1e-6)
             t = np.asarray(sw["sensor2lidar"], dtype=np.float64)
-            p = p.copy()
             p[:, :3] = (p[:, :3].astype(np.float64) @ t[:3, :3].T + t[:3, 3]).astype(np.float32)
-            if self.time_lag:
-                lag = (rec["timestamp"] - sw["timestamp"]) * 1e-6
-                p = np.c_[p, np.full(len(p), lag, np.float32)]
             clouds.append(p)
             if labels is not None:
                 labels.append(np.zeros(len(p), np.int64))
@@ -175,7 +184,13 @@ class NuScenesDataset(torch.utils.data.Dataset):
                     raise BadSampleError(f"{self.root / rec['lidar_path']}: sample {rec['sample_token']} has no "
                                          f"{name} image")
                 cams.append(cam)
-            out["images"] = np.stack([read_image(self.root / c["path"], c["width"], c["height"]) for c in cams])
+            sizes = {(int(c["height"]), int(c["width"])) for c in cams}
+            if len(sizes) != 1:
+                raise BadSampleError(f"{self.root / rec['lidar_path']}: sample {rec['sample_token']} has cameras of "
+                                     f"different sizes {sorted(sizes)} (H, W), expected one size")
+            out["image_size"] = sizes.pop()
+            if self.load_images:
+                out["images"] = np.stack([read_image(self.root / c["path"], c["width"], c["height"]) for c in cams])
             k = np.stack([c["intrinsic"] for c in cams]).astype(np.float64)
             c2l = np.stack([c["cam2lidar"] for c in cams]).astype(np.float64)
             k4 = np.tile(np.eye(4), (len(cams), 1, 1))
@@ -237,4 +252,4 @@ class NuScenesDataset(torch.utils.data.Dataset):
                          f"{next(iter(self.skipped.values()))})")
 
 
-__all__ = ["NuScenesDataset", "read_points", "read_image", "BASE_FEATURES"]
+__all__ = ["NuScenesDataset", "read_points", "read_image", "to_point_layout", "FILE_COLUMNS"]

@@ -7,6 +7,7 @@ no seeding; shuffling is the train loader's seeded, resumable sampler
 """
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 import lightning.pytorch as pl
@@ -15,10 +16,12 @@ from torch.utils.data import DataLoader, Dataset, Subset
 
 from unipad.data.classes import DETECTION_CLASSES, LIDARSEG_CLASSES
 from unipad.data.collate import collate_frames
+from unipad.data.points import POINT_COLUMNS
 from unipad.data.samplers import ResumableDataLoader
 from unipad.data.subsets import check_label_fraction, label_subset
 from unipad.data.synthetic.dataset import SyntheticDataset
 from unipad.data.synthetic.world import SyntheticWorld
+from unipad.data.transforms import PointRangeFilter
 
 VAL_SCENE_OFFSET = 10_000
 
@@ -44,6 +47,11 @@ class SyntheticDataModule(pl.LightningDataModule):
         val_frames_per_scene: frames per validation scene (default: ``frames_per_scene``).
         label_fraction: fine-tuning on a fixed seeded subset of the training frames (the paper's
             low-label protocol, see :mod:`unipad.data.subsets`); 1.0 = every frame.
+        point_range: (x0, y0, z0, x1, y1, z1) metres, LiDAR frame: every train and val sample keeps
+            only the points inside it (``transforms.PointRangeFilter``, with their labels); the
+            official pipelines filter to the grid's ``pc_range``. None = no filter.
+        load_images: render the cameras; False = calibrations only (lidar2img, cam2lidar,
+            intrinsics, image_size, cam_names), no images or depth maps, no camera raycasting.
     """
 
     def __init__(
@@ -58,6 +66,8 @@ class SyntheticDataModule(pl.LightningDataModule):
         cache_dir: str | None = None,
         val_frames_per_scene: int | None = None,
         label_fraction: float = 1.0,
+        point_range: Sequence[float] | None = None,
+        load_images: bool = True,
     ) -> None:
         super().__init__()
         if not isinstance(world, SyntheticWorld):
@@ -77,6 +87,9 @@ class SyntheticDataModule(pl.LightningDataModule):
                                      else _check_int("val_frames_per_scene", val_frames_per_scene, 1))
         self.cache_dir = cache_dir
         self.label_fraction = check_label_fraction(label_fraction)
+        self.point_range = None if point_range is None else [float(v) for v in point_range]
+        self._filter = None if point_range is None else PointRangeFilter(point_range)
+        self.load_images = bool(load_images)
         self.train_set: Dataset | None = None
         self.val_set: SyntheticDataset | None = None
 
@@ -102,6 +115,11 @@ class SyntheticDataModule(pl.LightningDataModule):
         return self.world.image_size
 
     @property
+    def point_features(self) -> tuple[str, ...]:
+        """Column names of ``points`` (``unipad.data.points``)."""
+        return POINT_COLUMNS
+
+    @property
     def detection_classes(self) -> tuple[str, ...]:
         return DETECTION_CLASSES
 
@@ -109,14 +127,16 @@ class SyntheticDataModule(pl.LightningDataModule):
     def lidarseg_classes(self) -> tuple[str, ...]:
         return LIDARSEG_CLASSES
 
+    def _dataset(self, scenes: list[int], frames: int) -> SyntheticDataset:
+        return SyntheticDataset(self.world, self.seed, scenes, frames, self.cache_dir, self.load_images, self._filter)
+
     def setup(self, stage: str | None = None) -> None:
         if self.train_set is None:
-            full = SyntheticDataset(self.world, self.seed, self.train_scene_ids, self.frames_per_scene, self.cache_dir)
+            full = self._dataset(self.train_scene_ids, self.frames_per_scene)
             self.train_set = full if self.label_fraction == 1.0 else Subset(
                 full, label_subset(len(full), self.label_fraction, self.seed))
         if self.val_set is None and self.val_scenes > 0:
-            self.val_set = SyntheticDataset(self.world, self.seed, self.val_scene_ids, self.val_frames_per_scene,
-                                            self.cache_dir)
+            self.val_set = self._dataset(self.val_scene_ids, self.val_frames_per_scene)
 
     def _loader(self, dataset: Dataset | None, shuffle: bool, name: str) -> DataLoader:
         if dataset is None:

@@ -2,7 +2,8 @@
 
 Index i maps to (scene = scenes[i // frames_per_scene], frame = i % frames_per_scene).
 Generation is a pure function of (world config, seed, scene, frame), so the dataset is
-safe with any number of DataLoader workers and any shuffling.
+safe with any number of DataLoader workers and any shuffling. The cache holds the generated
+frames; the per-sample ``transform`` (e.g. the point-range filter) runs after it, on every read.
 """
 from __future__ import annotations
 
@@ -11,16 +12,17 @@ import json
 import os
 import tempfile
 import zipfile
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 import torch
 
 from unipad.data.synthetic.world import SyntheticWorld
 
-CACHE_FORMAT = 1
+CACHE_FORMAT = 2  # 2: image_size key; calibration-only frames (load_images=False) keyed apart
 _STR_KEYS = ("scene",)
 _LIST_KEYS = ("cam_names",)
+_TUPLE_KEYS = ("image_size",)
 _FLOAT_KEYS = ("timestamp",)
 _INT_KEYS = ("scene_index", "frame", "seed")
 
@@ -34,14 +36,20 @@ class SyntheticDataset(torch.utils.data.Dataset):
         scenes: scene indices (distinct, non-negative).
         frames_per_scene: consecutive frames 0..frames_per_scene-1 of each scene.
         cache_dir: folder for one ``.npz`` per frame (None = no cache). File names hold a
-            hash of the world config, seed, scene and frame, so a config change never reads
-            stale data; files are written atomically (temp file + ``os.replace``).
+            hash of the world config, seed, scene, frame and ``load_images``, so a config change
+            never reads stale data; files are written atomically (temp file + ``os.replace``).
+        load_images: render the cameras (False = calibrations only: no images, no depth maps,
+            and no camera raycasting).
+        transform: ``(sample, rng) -> sample`` on the numpy frame after loading (rng = None: the
+            synthetic data has no random augmentation), e.g. ``transforms.PointRangeFilter``.
 
-    ``__getitem__`` returns torch tensors: points [P, 5] float32, point_labels [P] long,
-    point_instances [P] long, images [6, 3, H, W] float32 in [0, 1], depth_maps [6, H, W],
-    intrinsics [6, 3, 3], cam2lidar / lidar2img [6, 4, 4] float32, boxes [M, 9] float32,
-    box_labels / box_instance_ids / num_lidar_pts [M] long, lidar2world [4, 4] float64, and
-    timestamp (float s), scene (str), scene_index / frame / seed (int), cam_names (list).
+    ``__getitem__`` returns torch tensors: points [P, 6] float32 (``unipad.data.points`` layout),
+    point_labels [P] long, point_instances [P] long, images [6, 3, H, W] float32 in [0, 1],
+    depth_maps [6, H, W] (both absent with ``load_images=False``), intrinsics [6, 3, 3],
+    cam2lidar / lidar2img [6, 4, 4] float32, boxes [M, 9] float32, box_labels /
+    box_instance_ids / num_lidar_pts [M] long, lidar2world [4, 4] float64, and image_size
+    ((H, W) tuple), timestamp (float s), scene (str), scene_index / frame / seed (int),
+    cam_names (list).
     """
 
     def __init__(
@@ -51,6 +59,8 @@ class SyntheticDataset(torch.utils.data.Dataset):
         scenes: Sequence[int],
         frames_per_scene: int,
         cache_dir: str | None = None,
+        load_images: bool = True,
+        transform: Callable[..., dict[str, Any]] | None = None,
     ) -> None:
         if not hasattr(world, "frame") or not hasattr(world, "config"):
             raise ValueError(f"world: expected a SyntheticWorld, got {type(world).__name__}")
@@ -72,6 +82,10 @@ class SyntheticDataset(torch.utils.data.Dataset):
         self.scenes = [int(s) for s in scenes]
         self.frames_per_scene = int(frames_per_scene)
         self.cache_dir = None if cache_dir is None else str(cache_dir)
+        self.load_images = bool(load_images)
+        if transform is not None and not callable(transform):
+            raise ValueError(f"transform: expected a callable (sample, rng) -> sample, got {type(transform).__name__}")
+        self.transform = transform
         self._config_json = json.dumps(world.config(), sort_keys=True)
 
     def __len__(self) -> int:
@@ -88,13 +102,14 @@ class SyntheticDataset(torch.utils.data.Dataset):
 
     def cache_key(self, scene: int, frame: int) -> str:
         blob = json.dumps({"world": self._config_json, "seed": self.seed, "scene": scene, "frame": frame,
-                           "format": CACHE_FORMAT}, sort_keys=True)
+                           "images": self.load_images, "format": CACHE_FORMAT}, sort_keys=True)
         return hashlib.sha256(blob.encode()).hexdigest()[:24]
 
     def cache_path(self, scene: int, frame: int) -> str | None:
         if self.cache_dir is None:
             return None
-        name = f"{self.world.scene_name(self.seed, scene)}-f{frame:04d}-{self.cache_key(scene, frame)}.npz"
+        mode = "" if self.load_images else "-calib"
+        name = f"{self.world.scene_name(self.seed, scene)}-f{frame:04d}{mode}-{self.cache_key(scene, frame)}.npz"
         return os.path.join(self.cache_dir, name)
 
     @staticmethod
@@ -121,6 +136,9 @@ class SyntheticDataset(torch.utils.data.Dataset):
         for k in _LIST_KEYS:
             if k in out:
                 out[k] = [str(v) for v in out[k]]
+        for k in _TUPLE_KEYS:
+            if k in out:
+                out[k] = tuple(int(v) for v in out[k])
         for k in _FLOAT_KEYS:
             out[k] = float(out[k])
         for k in _INT_KEYS:
@@ -128,7 +146,7 @@ class SyntheticDataset(torch.utils.data.Dataset):
         return out
 
     def load_frame(self, index: int) -> dict[str, Any]:
-        """The numpy frame dict of ``index`` (from the cache when present and readable)."""
+        """The numpy frame dict of ``index`` (from the cache when present and readable), before ``transform``."""
         scene, frame = self.locate(index)
         path = self.cache_path(scene, frame)
         if path is not None and os.path.exists(path):
@@ -136,7 +154,7 @@ class SyntheticDataset(torch.utils.data.Dataset):
                 return self._read(path)
             except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):
                 pass  # unreadable file: regenerate and overwrite it
-        out = self.world.frame(self.seed, scene, frame)
+        out = self.world.frame(self.seed, scene, frame, images=self.load_images)
         if path is not None:
             self._write(path, out)
         return out
@@ -157,4 +175,7 @@ class SyntheticDataset(torch.utils.data.Dataset):
         return out
 
     def __getitem__(self, index: int) -> dict[str, Any]:
-        return self.to_torch(self.load_frame(index))
+        frame = self.load_frame(index)
+        if self.transform is not None:
+            frame = self.transform(frame, None)
+        return self.to_torch(frame)

@@ -8,7 +8,8 @@ Layout written under DIR (the devkit's ``dataroot``)::
     <version>/{attribute,calibrated_sensor,category,ego_pose,instance,log,map,sample,
                sample_annotation,sample_data,scene,sensor,visibility,lidarseg}.json
     maps/<map token>.png                              driveable surface, 0.1 m/px (one map per scene)
-    samples/LIDAR_TOP/<log>__LIDAR_TOP__<ts>.pcd.bin  float32 [P, 5] x, y, z, intensity, ring (LiDAR frame)
+    samples/LIDAR_TOP/<log>__LIDAR_TOP__<ts>.pcd.bin  float32 [P, 5] x, y, z, intensity, ring (LiDAR frame;
+                                                      nuScenes' own columns, the world's columns 0-3 and 5)
     samples/CAM_*/<log>__CAM_*__<ts>.jpg              RGB images (cv2.imwrite)
     lidarseg/<version>/<lidar sample_data token>_lidarseg.bin   uint8 fine category index per point
     export_info.json                                  what was exported (world config, seed, scenes)
@@ -17,7 +18,8 @@ Frames. Scene ``i`` of the train split is synthetic scene ``i``, scene ``i`` of 
 synthetic scene ``VAL_SCENE_OFFSET + i`` (the ``SyntheticDataModule``'s indices), frame ``k`` is
 ``world.frame(seed, scene, k)``: the exported frames are exactly the data module's frames. Every
 frame is a keyframe (sample) with one LIDAR_TOP and six camera sample_data; there are no sweeps
-and no radar. Timestamps are integer microseconds, ``dt`` apart (2 Hz with the world's default).
+between keyframes and no radar, so the world must have ``sweeps=1`` (the reader's ``sweeps``
+then accumulates earlier keyframes, ``dt`` apart). Timestamps are integer microseconds, ``dt`` apart (2 Hz with the world's default).
 
 Coordinate frames (all rigid, metres; quaternions are nuScenes' (w, x, y, z)):
 
@@ -81,6 +83,7 @@ from unipad.data.nuscenes.categories import (
     VISIBILITY_LEVELS,
     attribute_for,
 )
+from unipad.data.points import RING
 from unipad.data.synthetic.datamodule import VAL_SCENE_OFFSET
 from unipad.data.synthetic.world import ROAD_HALF_WIDTH, SyntheticWorld
 
@@ -334,8 +337,9 @@ class _Writer:
                 sd = sd_tokens[ch][k]
                 ext = "pcd.bin" if ch == LIDAR_CHANNEL else "jpg"
                 filename = f"samples/{ch}/{logfile}__{ch}__{ts}.{ext}"
-                if ch == LIDAR_CHANNEL:
-                    np.ascontiguousarray(f["points"], dtype=np.float32).tofile(self.root / filename)
+                if ch == LIDAR_CHANNEL:  # nuScenes' file layout: x, y, z, intensity, ring
+                    rows = np.ascontiguousarray(f["points"][:, [0, 1, 2, 3, RING]], dtype=np.float32)
+                    rows.tofile(self.root / filename)
                     fine = np.asarray(LIDARSEG16_TO_FINE_INDEX, dtype=np.uint8)[f["point_labels"]]
                     seg_name = f"lidarseg/{self.version}/{sd}_lidarseg.bin"
                     fine.tofile(self.root / seg_name)
@@ -457,6 +461,9 @@ def export_nuscenes(
     """
     if not isinstance(world, SyntheticWorld):
         raise ValueError(f"world: expected a SyntheticWorld, got {type(world).__name__}")
+    if world.sweeps != 1:
+        raise ValueError(f"world.sweeps={world.sweeps}: the nuScenes export writes keyframes only; set world.sweeps=1 "
+                         f"(the reader's data.sweeps accumulates earlier keyframes)")
     seed = _check_int("seed", seed, 0)
     train_scenes = _check_int("train_scenes", train_scenes, 0)
     val_scenes = _check_int("val_scenes", val_scenes, 0)

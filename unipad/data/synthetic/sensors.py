@@ -21,6 +21,7 @@ import torch
 
 from unipad.data.classes import SEG_INDEX
 from unipad.data.open3d_import import import_open3d
+from unipad.data.points import INTENSITY, NUM_POINT_COLUMNS, RING, TIME_LAG
 from unipad.geometry import make_lidar2img
 
 CAMERA_NAMES: tuple[str, ...] = (
@@ -189,11 +190,12 @@ def lane_markings(s: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]
 
 
 def cast_lidar(scene: MeshScene, spec: LidarSpec) -> dict[str, np.ndarray]:
-    """One LiDAR sweep (instantaneous, no rolling shutter, no noise).
+    """One LiDAR sweep from the origin of the scene's frame (instantaneous, no rolling shutter, no noise).
 
     Returns:
-        points [P, 5] float32 (x, y, z, intensity 0..255, ring), labels [P] int64 lidarseg,
-        instances [P] int64 (0 = stuff). Rays that miss or exceed ``max_range`` give no point.
+        points [P, 6] float32 in the ``unipad.data.points`` layout (x, y, z, intensity 0..255,
+        time_lag = 0, ring), labels [P] int64 lidarseg, instances [P] int64 (0 = stuff). Rays that
+        miss or exceed ``max_range`` give no point.
     """
     hit = scene.cast(np.zeros(3, np.float32), spec.directions)
     t = hit["t_hit"]
@@ -210,7 +212,11 @@ def cast_lidar(scene: MeshScene, spec: LidarSpec) -> dict[str, np.ndarray]:
         white, yellow = lane_markings(q[:, 0], q[:, 1])
         refl[road] = np.where(white | yellow, LANE_MARKING_REFLECTIVITY, refl[road])
     intensity = np.clip(255.0 * refl * cos_inc, 0.0, 255.0)
-    points = np.concatenate([xyz, intensity[:, None], spec.ring[keep, None]], axis=1).astype(np.float32)
+    points = np.zeros((len(xyz), NUM_POINT_COLUMNS), dtype=np.float32)
+    points[:, :3] = xyz
+    points[:, INTENSITY] = intensity
+    points[:, TIME_LAG] = 0.0
+    points[:, RING] = spec.ring[keep]
     return {"points": points, "labels": a.label[prim].astype(np.int64), "instances": a.instance[prim].astype(np.int64)}
 
 

@@ -16,7 +16,9 @@ direction +s, metres):
 Moving objects share one speed per lane / walking band, so nothing ever collides; they
 follow the road at constant speed (their velocity is tangent to the road; exactly
 constant on straight roads). The layout of a scene is a pure function of
-(config, seed, scene); a frame adds the time t = frame * dt.
+(config, seed, scene); a frame adds the time t = frame * dt. With ``sweeps`` > 1 a frame
+also holds the LiDAR's earlier sweeps at t - k * sweep_dt (k = 1..sweeps-1; ego and objects
+at that time), motion-compensated into the frame's LiDAR frame (see ``SyntheticWorld.frame``).
 """
 from __future__ import annotations
 
@@ -30,9 +32,13 @@ from typing import Any, Sequence
 import numpy as np
 
 from unipad.data.classes import DET_INDEX, DETECTION_CLASSES, DETECTION_TO_LIDARSEG, SEG_INDEX
+from unipad.data.points import TIME_LAG
 from unipad.data.synthetic import sensors as S
 
-GENERATOR_VERSION = 1  # bump when the generated data changes (invalidates on-disk caches)
+# bump when the generated data changes (invalidates on-disk caches and exports)
+# 2: points in the unipad.data.points layout (x, y, z, intensity, time_lag, ring); LiDAR sweeps
+GENERATOR_VERSION = 2
+SWEEP_MIN_DISTANCE = 1.0  # m: sweep points with |x| and |y| below it (sweep's own sensor frame) are dropped
 
 ROAD_HALF_WIDTH = 7.0
 SIDEWALK_OUTER = 10.0
@@ -644,7 +650,7 @@ def _wrap(a: np.ndarray) -> np.ndarray:
 
 @dataclass
 class FrameState:
-    """One frame's geometry in its LiDAR frame, before any sensor is simulated."""
+    """The scene at one time, in the LiDAR frame of that time, before any sensor is simulated."""
 
     scene: S.MeshScene
     lidar2world: np.ndarray  # [4, 4] float64
@@ -676,6 +682,8 @@ class SyntheticWorld:
         ego_start: arc length of the ego at frame 0, metres.
         ego_speed_range: (min, max) ego speed in m/s, drawn per scene.
         dt: time between frames in seconds.
+        sweeps: LiDAR sweeps per frame including the keyframe (1 = keyframe only; the paper: 10).
+        sweep_dt: time between LiDAR sweeps in seconds (nuScenes' LiDAR spins at 20 Hz: 0.05).
         box_range: boxes whose centre is within this xy distance of the LiDAR are returned.
         shadows: cast shadow rays towards the sun for camera shading.
         raycast_threads: Open3D threads per cast (0 = all cores; 1 suits DataLoader workers).
@@ -699,6 +707,8 @@ class SyntheticWorld:
         ego_start: float = 100.0,
         ego_speed_range: Sequence[float] = (3.0, 8.0),
         dt: float = 0.5,
+        sweeps: int = 1,
+        sweep_dt: float = 0.05,
         box_range: float = 60.0,
         shadows: bool = True,
         raycast_threads: int = 1,
@@ -709,11 +719,11 @@ class SyntheticWorld:
             raise ValueError(f"image_size={list(image_size)}: expected (H, W) with both >= 8 pixels")
         for name, val, lo in (("lidar_azimuth_steps", lidar_azimuth_steps, 8), ("lidar_beams", lidar_beams, 2),
                               ("n_objects", n_objects, 0), ("layout_cache_size", layout_cache_size, 1),
-                              ("raycast_threads", raycast_threads, 0)):
+                              ("raycast_threads", raycast_threads, 0), ("sweeps", sweeps, 1)):
             if int(val) != val or val < lo:
                 raise ValueError(f"{name}={val}: expected an integer >= {lo}")
         for name, val in (("lidar_height", lidar_height), ("max_range", max_range), ("road_length", road_length),
-                          ("dt", dt), ("box_range", box_range)):
+                          ("dt", dt), ("sweep_dt", sweep_dt), ("box_range", box_range)):
             if not (val > 0 and math.isfinite(val)):
                 raise ValueError(f"{name}={val}: expected a positive finite number")
         elev = tuple(float(v) for v in lidar_elevation_deg)
@@ -747,6 +757,8 @@ class SyntheticWorld:
         self.ego_start = float(ego_start)
         self.ego_speed_range = speeds
         self.dt = float(dt)
+        self.sweeps = int(sweeps)
+        self.sweep_dt = float(sweep_dt)
         self.box_range = float(box_range)
         self.shadows = bool(shadows)
         self.raycast_threads = int(raycast_threads)
@@ -767,7 +779,7 @@ class SyntheticWorld:
             "back_camera_hfov_deg": self.back_camera_hfov_deg, "road_length": self.road_length,
             "curvature_max": self.curvature_max, "straight_prob": self.straight_prob, "n_objects": self.n_objects,
             "ego_start": self.ego_start, "ego_speed_range": list(self.ego_speed_range), "dt": self.dt,
-            "box_range": self.box_range, "shadows": self.shadows, "generator_version": GENERATOR_VERSION,
+            "sweeps": self.sweeps, "sweep_dt": self.sweep_dt, "box_range": self.box_range, "shadows": self.shadows, "generator_version": GENERATOR_VERSION,
         }
 
     def config_hash(self) -> str:
@@ -808,13 +820,19 @@ class SyntheticWorld:
     def frame_state(self, seed: int, scene: int, frame: int) -> FrameState:
         """Place the ego and every object at t = frame * dt and build the raycasting scene."""
         seed, scene, frame = (self._check_index(n, v) for n, v in (("seed", seed), ("scene", scene), ("frame", frame)))
+        return self.state_at(seed, scene, frame * self.dt, f"frame={frame}")
+
+    def state_at(self, seed: int, scene: int, t: float, what: str | None = None) -> FrameState:
+        """Place the ego and every object at time ``t`` (s, any sign; frame k is t = k * dt) and build the
+        raycasting scene in the LiDAR frame of that time. ``what`` names the request in errors."""
+        seed, scene = (self._check_index(n, v) for n, v in (("seed", seed), ("scene", scene)))
         lay = self.layout(seed, scene)
-        t = frame * self.dt
         ego_s = lay.ego_s0 + lay.ego_speed * t
-        if ego_s > lay.road.length:
+        if not 0.0 <= ego_s <= lay.road.length:
             raise ValueError(
-                f"frame={frame}: the ego (at s={ego_s:.1f} m) would have left the road "
-                f"(road_length={lay.road.length:g} m); use fewer frames or a longer road"
+                f"{what or f't={t:g} s'}: the ego (at s={ego_s:.1f} m) would be off the road "
+                f"(road_length={lay.road.length:g} m, ego_start={lay.ego_s0:g} m); use fewer frames or sweeps, "
+                f"or a longer road"
             )
         road = lay.road
         ego_yaw = float(road.heading(ego_s))
@@ -847,28 +865,61 @@ class SyntheticWorld:
         return FrameState(scene_obj, lidar2world, lay.sun_world @ rot, boxes, lay.obj_class.copy(),
                           np.arange(1, len(boxes) + 1, dtype=np.int64))
 
-    def frame(self, seed: int, scene: int, frame: int, cameras: bool = True) -> dict[str, Any]:
+    def sweep_points(self, seed: int, scene: int, frame: int, lidar2world: np.ndarray) -> list[np.ndarray]:
+        """The earlier sweeps of a frame: for k = 1..sweeps-1, the LiDAR at t = frame * dt - k * sweep_dt.
+
+        Each sweep is cast in its own LiDAR frame, loses its returns within ``SWEEP_MIN_DISTANCE``
+        (|x| and |y|, like the nuScenes reader and mmdet3d), and is moved into the keyframe's LiDAR
+        frame (``lidar2world`` of the keyframe) with time_lag = k * sweep_dt.
+
+        Returns:
+            sweeps-1 float32 arrays [P_k, 6] in the ``unipad.data.points`` layout, k = 1 first.
+        """
+        world2key = np.linalg.inv(lidar2world)
+        out = []
+        for k in range(1, self.sweeps):
+            st = self.state_at(seed, scene, frame * self.dt - k * self.sweep_dt, f"frame={frame}, sweep {k}")
+            p = S.cast_lidar(st.scene, self.lidar)["points"]
+            p = p[~((np.abs(p[:, 0]) < SWEEP_MIN_DISTANCE) & (np.abs(p[:, 1]) < SWEEP_MIN_DISTANCE))]
+            rel = world2key @ st.lidar2world
+            p[:, :3] = (p[:, :3].astype(np.float64) @ rel[:3, :3].T + rel[:3, 3]).astype(np.float32)
+            p[:, TIME_LAG] = np.float32(k * self.sweep_dt)
+            out.append(p)
+        return out
+
+    def frame(self, seed: int, scene: int, frame: int, cameras: bool = True, images: bool = True) -> dict[str, Any]:
         """Simulate all sensors for one frame.
 
         Returns a dict of numpy arrays (LiDAR frame of this frame, metres):
-            points [P, 5] float32 (x, y, z, intensity 0..255, ring 0 = top beam);
-            point_labels [P] int64 lidarseg 1..16; point_instances [P] int64 (0 = stuff);
+            points [P, 6] float32 in the ``unipad.data.points`` layout (x, y, z, intensity 0..255,
+            time_lag s, ring 0 = top beam): the keyframe's points, then the earlier sweeps (k = 1
+            first) when ``sweeps`` > 1;
+            point_labels [P] int64 lidarseg 1..16 for keyframe points, 0 for sweep points (as
+            nuScenes: only keyframes are labelled); point_instances [P] int64 (0 = stuff or sweep);
             images [6, 3, H, W] uint8; depth_maps [6, H, W] float32 camera z (0 = sky);
             intrinsics [6, 3, 3], cam2lidar [6, 4, 4], lidar2img [6, 4, 4] float32;
+            image_size (H, W) tuple of int; cam_names (list of 6 str);
             boxes [M, 9] float32 (x, y, z, l, w, h, yaw, vx, vy) with absolute velocity
             rotated into the LiDAR frame; box_labels [M] int64 0..9; box_instance_ids [M];
-            num_lidar_pts [M] int64; lidar2world [4, 4] float64; timestamp (s, float);
-            scene (str); scene_index, frame, seed (int); cam_names (list of 6 str).
-            With ``cameras=False`` the camera keys are omitted (LiDAR-only benchmark).
+            num_lidar_pts [M] int64 (keyframe points only); lidar2world [4, 4] float64;
+            timestamp (s, float); scene (str); scene_index, frame, seed (int).
+            With ``images=False`` the cameras are not rendered: the calibrations, image_size and
+            cam_names are returned, images and depth_maps are not. With ``cameras=False`` every
+            camera key is omitted (LiDAR-only benchmark).
         """
         st = self.frame_state(seed, scene, frame)
         lid = S.cast_lidar(st.scene, self.lidar)
         keep = np.hypot(st.boxes[:, 0], st.boxes[:, 1]) <= self.box_range
         counts = np.bincount(lid["instances"], minlength=len(st.boxes) + 1)[1:]
+        points, labels, instances = [lid["points"]], [lid["labels"]], [lid["instances"]]
+        for p in self.sweep_points(seed, scene, frame, st.lidar2world):
+            points.append(p)
+            labels.append(np.zeros(len(p), np.int64))
+            instances.append(np.zeros(len(p), np.int64))
         out: dict[str, Any] = {
-            "points": lid["points"],
-            "point_labels": lid["labels"],
-            "point_instances": lid["instances"],
+            "points": np.concatenate(points),
+            "point_labels": np.concatenate(labels),
+            "point_instances": np.concatenate(instances),
             "boxes": st.boxes[keep].astype(np.float32),
             "box_labels": st.box_labels[keep],
             "box_instance_ids": st.instance_ids[keep],
@@ -881,14 +932,13 @@ class SyntheticWorld:
             "seed": int(seed),
         }
         if cameras:
-            img, depth = S.render_cameras(st.scene, self.rig, st.sun, self.shadows)
-            out.update(
-                images=img, depth_maps=depth, intrinsics=self.rig.intrinsics.astype(np.float32),
-                cam2lidar=self.rig.cam2lidar.astype(np.float32), lidar2img=self.rig.lidar2img.astype(np.float32),
-                cam_names=list(S.CAMERA_NAMES),
-            )
+            out.update(intrinsics=self.rig.intrinsics.astype(np.float32), cam2lidar=self.rig.cam2lidar.astype(np.float32),
+                       lidar2img=self.rig.lidar2img.astype(np.float32), cam_names=list(S.CAMERA_NAMES),
+                       image_size=tuple(self.image_size))
+            if images:
+                out["images"], out["depth_maps"] = S.render_cameras(st.scene, self.rig, st.sun, self.shadows)
         return out
 
 
 __all__ = ["SyntheticWorld", "SceneLayout", "FrameState", "Road", "Mesh", "generate_layout", "MEAN_SIZES",
-           "GENERATOR_VERSION"]
+           "GENERATOR_VERSION", "SWEEP_MIN_DISTANCE"]

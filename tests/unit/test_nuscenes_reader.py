@@ -440,6 +440,8 @@ def test_bad_files_give_one_line_errors(export_root, tmp_path):
                    r"no table folder 'v1.0-trainval' for data.version=v1.0-trainval \(found: v1.0-mini\)")
     one_line_error(lambda: make_dm(tmp_path / "nowhere", tmp_path / "c9"), "not a folder")
     one_line_error(lambda: make_dm(root, tmp_path / "c9", on_bad_sample="ignore"), "on_bad_sample")
+    one_line_error(lambda: make_dm(root, tmp_path / "c9", point_range=[0, 0, 0, 1, 1]),
+                   r"^data.point_range=\[0, 0, 0, 1, 1\]: expected \(x0, y0, z0, x1, y1, z1\)")
 
 
 def test_skip_mode_logs_and_lists_bad_samples(export_root, tmp_path, caplog):

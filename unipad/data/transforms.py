@@ -232,6 +232,20 @@ class PointRangeFilter:
         return f"PointRangeFilter(pc_range={self.pc_range.tolist()})"
 
 
+def point_range_filter(point_range: Sequence[float] | None, key: str = "point_range") -> PointRangeFilter | None:
+    """The filter of a DataModule's ``point_range`` option (None = no filter), or a one-line ValueError naming ``key``."""
+    if point_range is None:
+        return None
+    try:
+        return PointRangeFilter(point_range)
+    except (TypeError, ValueError):
+        try:
+            shown = list(point_range)  # a Hydra ListConfig prints as a plain list
+        except TypeError:
+            shown = point_range
+        raise ValueError(f"{key}={shown}: expected (x0, y0, z0, x1, y1, z1) in metres with min < max, or null") from None
+
+
 class GlobalRotScaleFlip:
     """The paper's global augmentation: rotate about +z, scale, then mirror x and/or y.
 
@@ -337,4 +351,4 @@ class GlobalRotScaleFlip:
 
 
 __all__ = ["Compose", "ImageResize", "ImageCrop", "PointRangeFilter", "GlobalRotScaleFlip", "box_corners",
-           "POINT_KEYS"]
+           "point_range_filter", "POINT_KEYS"]

@@ -91,3 +91,16 @@ def test_collate_checks_the_image_size(world):
         collate_frames([dict(full, image_size=(16, 28))])
     with pytest.raises(ValueError, match="key 'lidar2img' is missing in sample 1"):
         collate_frames([s, {k: v for k, v in s.items() if k != "lidar2img"}])
+
+
+@pytest.mark.slow
+def test_lidar_pretraining_with_camera_rays_runs_without_images(tmp_path, no_rendering):
+    """preset=test pre-training with rays from the camera centres (sampler=depth_aware) on calibration-only data."""
+    from tests.conftest import compose_config
+    from unipad.run import train
+
+    cfg = compose_config(["preset=test", "data.load_images=false", "sampler=depth_aware", "logger=none",
+                          "callbacks.render_maps=null", "trainer.max_steps=2"], run_dir=tmp_path / "run")
+    metrics = train(cfg)
+    assert np.isfinite(metrics["train/loss_depth"]) and np.isfinite(metrics["val/loss_depth"])
+    assert (tmp_path / "run" / "pretrained.pt").is_file()

@@ -84,3 +84,9 @@ def test_segmentation_model_scores_points_outside_the_grid():
     voxels, row = voxelize_with_point_index(pts, torch.zeros(3, dtype=torch.long), grid, 1)
     assert row.shape == (3,) and bool((row >= 0).all()) and len(voxels.coords) == 3
     np.testing.assert_array_equal(voxels.coords[row[1]].tolist(), [0, 3, 0, 7])  # (b, z, y, x) at the corner
+
+
+@pytest.mark.parametrize("bad", [[0, 0, 0, 0, 1, 1], [1, 2, 3], "range", 5.0])
+def test_bad_point_range_is_one_line_naming_the_key(world, bad):
+    with pytest.raises(ValueError, match=r"^point_range=.*: expected \(x0, y0, z0, x1, y1, z1\) in metres with min < max"):
+        SyntheticDataModule(world, point_range=bad)

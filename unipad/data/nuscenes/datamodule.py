@@ -22,7 +22,7 @@ from unipad.data.nuscenes.dataset import NuScenesDataset
 from unipad.data.points import POINT_COLUMNS
 from unipad.data.samplers import ResumableDataLoader
 from unipad.data.subsets import check_label_fraction, label_subset
-from unipad.data.transforms import Compose, ImageResize, PointRangeFilter
+from unipad.data.transforms import Compose, ImageResize, point_range_filter
 
 log = logging.getLogger("unipad")
 
@@ -151,8 +151,8 @@ class NuScenesDataModule(pl.LightningDataModule):
         self.train_transforms = list(train_transforms or [])
         self.val_transforms = list(val_transforms or [])
         self.progress = bool(progress)
-        self.point_range = None if point_range is None else [float(v) for v in point_range]
-        self._filter = None if point_range is None else PointRangeFilter(point_range)
+        self._filter = point_range_filter(point_range, "data.point_range")
+        self.point_range = None if self._filter is None else self._filter.pc_range.tolist()
         self.infos: prepare.InfoCache | None = None
         self.skipped: list[dict[str, Any]] = []
         self.train_set: NuScenesDataset | None = None

@@ -21,7 +21,7 @@ from unipad.data.samplers import ResumableDataLoader
 from unipad.data.subsets import check_label_fraction, label_subset
 from unipad.data.synthetic.dataset import SyntheticDataset
 from unipad.data.synthetic.world import SyntheticWorld
-from unipad.data.transforms import PointRangeFilter
+from unipad.data.transforms import point_range_filter
 
 VAL_SCENE_OFFSET = 10_000
 
@@ -87,8 +87,8 @@ class SyntheticDataModule(pl.LightningDataModule):
                                      else _check_int("val_frames_per_scene", val_frames_per_scene, 1))
         self.cache_dir = cache_dir
         self.label_fraction = check_label_fraction(label_fraction)
-        self.point_range = None if point_range is None else [float(v) for v in point_range]
-        self._filter = None if point_range is None else PointRangeFilter(point_range)
+        self._filter = point_range_filter(point_range, "point_range")
+        self.point_range = None if self._filter is None else self._filter.pc_range.tolist()
         self.load_images = bool(load_images)
         self.train_set: Dataset | None = None
         self.val_set: SyntheticDataset | None = None

@@ -272,6 +272,7 @@ def full_image_rays(batch: SensorBatch, frame: int, camera: int, downsample: int
         lidar2img=batch.lidar2img[frame : frame + 1, camera : camera + 1],
         cam2lidar=batch.cam2lidar[frame : frame + 1, camera : camera + 1],
         depth_maps=None if batch.depth_maps is None else batch.depth_maps[frame : frame + 1, camera : camera + 1],
+        image_size=batch.image_hw,
         meta=batch.meta[frame : frame + 1],
     )
     shape = (1, 1, -1)

@@ -64,6 +64,20 @@ def test_calibration_only_lidar2img_equals_the_full_mode(world):
     assert torch.equal(calib.points, full.points)
 
 
+def test_full_image_rays_of_a_calibration_only_batch(world):
+    """The render panels cast every pixel of a view: the calibration-only batch gives the same rays and depths."""
+    from unipad.samplers.rays import full_image_rays
+
+    full = collate_frames([SyntheticDataset(world, 0, [3], 1)[0]])
+    calib = collate_frames([SyntheticDataset(world, 0, [3], 1, load_images=False)[0]])
+    full.depth_maps = None  # depth from projected LiDAR points in both
+    a, hw_a = full_image_rays(full, 0, 2, downsample=4)
+    b, hw_b = full_image_rays(calib, 0, 2, downsample=4)
+    assert hw_a == hw_b == (H // 4, W // 4) and b.rgb is None and a.rgb is not None
+    for k in ("origins", "directions", "depth", "has_depth", "valid"):
+        assert torch.equal(getattr(a, k), getattr(b, k)), k
+
+
 def test_frame_cache_keys_the_two_modes_apart(world, tmp_path, monkeypatch):
     full = SyntheticDataset(world, 0, [4], 1, cache_dir=str(tmp_path))
     calib = SyntheticDataset(world, 0, [4], 1, cache_dir=str(tmp_path), load_images=False)

@@ -15,9 +15,7 @@ DT = 0.05
 
 
 def make(**kw) -> SyntheticWorld:
-    args = dict(image_size=(H, W), lidar_azimuth_steps=256, sweeps=3, sweep_dt=DT)
-    args.update(kw)
-    return SyntheticWorld(**args)
+    return SyntheticWorld(**{"image_size": (H, W), "lidar_azimuth_steps": 256, "sweeps": 3, "sweep_dt": DT, **kw})
 
 
 def blocks(points: np.ndarray, sweeps: int, dt: float) -> list[np.ndarray]:
@@ -54,7 +52,7 @@ def test_moving_ego_sweeps_land_on_the_road_plane_and_the_walls():
     w = make(n_objects=0, ego_speed_range=(speed, speed), straight_prob=1.0)
     f = w.frame(0, 0, 1, cameras=False)
     st = w.frame_state(0, 0, 1)
-    key, *sweeps = blocks(f["points"], 3, DT)
+    _, *sweeps = blocks(f["points"], 3, DT)
     for k, s in enumerate(sweeps, start=1):
         xyz = s[:, :3].astype(np.float64)
         dist, label = closest(st.scene, xyz)

@@ -10,3 +10,4 @@ strides: [1, 2, 4]          # absolute y/x strides of the stages (official: para
 out_channels: 256           # the fused volume (official)
 kernel: [1, 3, 3]           # (z, y, x)
 cascade: false
+bn_momentum: 0.01             # official; short CPU presets use 0.1 (running statistics must catch up in ~10^2 steps)

@@ -9,3 +9,4 @@ blocks_per_stage: 2              # residual SubM blocks per level
 neck_scales: 3                   # the last n levels are brought to the unified grid and summed
 out_channels: 256
 backend: auto                    # auto = spconv on CUDA when installed, else torch-native
+bn_momentum: 0.01                # official (SECOND); short CPU presets use 0.1 (running statistics must catch up in ~10^2 steps)

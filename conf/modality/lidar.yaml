@@ -19,6 +19,9 @@ branches:
     point_features: ${encoder.in_channels}
     dense: ${dense3d}
     zero_masked: false       # true: masked blocks set to zero in the branch output (ablation)
+# LiDAR pre-training renders camera rays but never looks at the images: load calibrations only
+data:
+  load_images: false
 # the projection reads the branch's volume: the dense stage's output
 neck:
   in_channels: ${dense3d.out_channels}

@@ -6,8 +6,10 @@ encoder:
   blocks_per_stage: 1
   neck_scales: 2
   out_channels: 16
+  bn_momentum: 0.1
 dense3d:
   channels: [8, 16]
   layers: [1, 1]
   strides: [1, 2]
   out_channels: 16
+  bn_momentum: 0.1

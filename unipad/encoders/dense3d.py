@@ -24,6 +24,8 @@ from collections.abc import Sequence
 import torch
 from torch import nn
 
+from unipad.encoders.lidar_voxelnet import set_bn_momentum
+
 __all__ = ["DenseStage3D"]
 
 
@@ -48,6 +50,8 @@ class DenseStage3D(nn.Module):
         out_channels: channels of the fused output volume (official: 256).
         kernel: conv kernel (z, y, x), odd sizes (official: (1, 3, 3)).
         cascade: stages in sequence (strides relative) instead of in parallel on the input (official: False).
+        bn_momentum: momentum of every BatchNorm (official 0.01; short CPU runs need ~0.1, see
+            :mod:`unipad.encoders.lidar_voxelnet`).
     """
 
     def __init__(
@@ -59,6 +63,7 @@ class DenseStage3D(nn.Module):
         out_channels: int = 256,
         kernel: Sequence[int] = (1, 3, 3),
         cascade: bool = False,
+        bn_momentum: float = 0.01,
     ):
         super().__init__()
         channels, layers, strides = [int(c) for c in channels], [int(n) for n in layers], [int(s) for s in strides]
@@ -92,6 +97,7 @@ class DenseStage3D(nn.Module):
             up = (nn.Conv3d(c, self.out_channels, 1, bias=False) if f == 1 else
                   nn.ConvTranspose3d(c, self.out_channels, (1, f, f), stride=(1, f, f), bias=False))
             self.lateral.append(nn.Sequential(up, _bn3d(self.out_channels), nn.ReLU(inplace=True)))
+        set_bn_momentum(self, bn_momentum)
 
     def forward(self, volume: torch.Tensor) -> torch.Tensor:
         """[B, in_channels, Z, Y, X] -> [B, out_channels, Z, Y, X] (same grid)."""

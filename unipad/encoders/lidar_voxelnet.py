@@ -17,7 +17,9 @@ Input: the (masked) voxels of the fine input grid = unified grid with each voxel
    of their sites, then BN + ReLU on those sites, then scattered into the dense volume.
 
 Masked / empty regions stay exactly zero in the output: every norm and activation acts on
-active sites only. BatchNorm uses SECOND's eps=1e-3, momentum=0.01.
+active sites only. BatchNorm uses SECOND's eps=1e-3 and momentum 0.01 (``bn_momentum``: the official
+value suits ~10^5 steps; runs of a few hundred steps need ~0.1, or the evaluation-mode running statistics
+still hold much of their initial values).
 """
 from __future__ import annotations
 
@@ -34,6 +36,15 @@ from unipad.sparse.tensor import linear_keys, scatter_to_dense, unique_keys
 
 def _bn(channels: int) -> nn.BatchNorm1d:
     return nn.BatchNorm1d(channels, eps=1e-3, momentum=0.01)
+
+
+def set_bn_momentum(module: nn.Module, momentum: float) -> None:
+    """Set the running-statistics momentum of every BatchNorm in ``module`` (in (0, 1])."""
+    if not 0.0 < float(momentum) <= 1.0:
+        raise ValueError(f"bn_momentum={momentum}: expected a value in (0, 1]")
+    for m in module.modules():
+        if isinstance(m, nn.modules.batchnorm._BatchNorm):
+            m.momentum = float(momentum)
 
 
 class SparseBasicBlock(nn.Module):
@@ -69,6 +80,7 @@ class LidarVoxelEncoder(nn.Module):
         blocks_per_stage: residual SubM blocks per level.
         neck_scales: how many of the last levels the neck sums (1..len(channels)).
         backend: sparse conv backend, "auto" | "torch" | "spconv" (see unipad.sparse).
+        bn_momentum: momentum of every BatchNorm (official 0.01; see the module doc).
     """
 
     def __init__(
@@ -82,6 +94,7 @@ class LidarVoxelEncoder(nn.Module):
         blocks_per_stage: int = 2,
         neck_scales: int = 3,
         backend: str = "auto",
+        bn_momentum: float = 0.01,
     ):
         super().__init__()
         input_stride = [int(s) for s in input_stride]
@@ -136,6 +149,7 @@ class LidarVoxelEncoder(nn.Module):
             else:
                 self.neck.append(ops.conv(channels[level], out_channels, remain, remain, 0))
         self.neck_bn = _bn(out_channels)
+        set_bn_momentum(self, bn_momentum)
 
     def forward_stages(self, voxels: Voxels) -> list:
         """The down path: the sparse tensor after each level (the U-Net's skips).

@@ -26,6 +26,7 @@ import torch
 from torch import nn
 
 from unipad.data.classes import LIDARSEG_CLASSES, NUM_LIDARSEG_CLASSES
+from unipad.data.points import keyframe_mask
 from unipad.encoders.spunet import SparseUNet, voxelize_with_point_index
 from unipad.eval.lidarseg import (
     LidarsegResultsWriter,
@@ -299,19 +300,21 @@ class SegmentationTask(TaskBase):
         return {"writer": LidarsegResultsWriter(results, split), "results": results, "eval_set": split}
 
     def _write_predictions(self, batch: SensorBatch, labels: torch.Tensor) -> None:
-        """Each frame's keyframe points (the first n points, n = its lidarseg label count) -> a .bin file."""
+        """Each frame's keyframe points (time lag 0; their count must equal its lidarseg label count) -> a .bin file."""
         if not batch.meta or not all(("lidar_token" in m) or ("sample_token" in m) for m in batch.meta):
             self._devkit = None  # not nuScenes-format batches
             return
         nusc, writer = self._nusc, self._devkit["writer"]
-        counts = torch.bincount(batch.points_batch, minlength=batch.batch_size).tolist()
-        for m, frame_labels in zip(batch.meta, torch.split(labels, counts)):
+        key = keyframe_mask(batch.points)  # sweep points carry no lidarseg label
+        counts = torch.bincount(batch.points_batch[key], minlength=batch.batch_size).tolist()
+        for m, frame_labels in zip(batch.meta, torch.split(labels[key], counts)):
             token = m.get("lidar_token") or lidar_token_of(nusc, m["sample_token"])
             n_key = os.path.getsize(Path(nusc.dataroot) / nusc.get("lidarseg", token)["filename"])
-            if n_key > frame_labels.numel():
-                raise ValueError(f"sample {m.get('sample_token')}: {frame_labels.numel()} points in the batch, but its "
-                                 f"lidarseg file has {n_key} labels (the reader must keep every keyframe point)")
-            writer.write(token, frame_labels[:n_key])
+            if n_key != frame_labels.numel():
+                raise ValueError(f"sample {m.get('sample_token')}: {frame_labels.numel()} keyframe points in the batch, "
+                                 f"but its lidarseg file has {n_key} labels (the devkit needs every keyframe point: "
+                                 "keep data.point_range=null for segmentation)")
+            writer.write(token, frame_labels)
 
     def _devkit_metrics(self) -> dict[str, torch.Tensor]:
         """Run LidarSegEval on rank 0 once every sample of the split has predictions; {} otherwise."""

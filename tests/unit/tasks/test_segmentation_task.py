@@ -123,3 +123,27 @@ def test_label_fraction_subset_is_the_same_for_scratch_and_pretrained(test_cfg, 
     dm = instantiate(test_cfg(*common[:-3], "data.label_fraction=0.2", *common[2:]).data)
     dm.setup()
     assert set(dm.train_set.indices) < set(subsets[0])  # nested: the 0.2 frames are among the 0.5 frames
+
+
+def test_devkit_predictions_are_the_keyframe_points_and_their_count_is_checked(test_cfg, tmp_path):
+    """Sweep points (time lag > 0) carry no lidarseg label: only keyframe points are written, and a frame whose
+    keyframe count differs from its label file (e.g. a point-range filter dropped some) stops with one line."""
+    from types import SimpleNamespace
+
+    from unipad.types import SensorBatch
+
+    task = _task(test_cfg)
+    (tmp_path / "lidarseg").mkdir()
+    (tmp_path / "lidarseg" / "a.bin").write_bytes(b"\0" * 3)  # 3 labels, one byte each
+    written = {}
+    task._nusc = SimpleNamespace(dataroot=str(tmp_path), get=lambda table, tok: {"filename": "lidarseg/a.bin"})
+    task._devkit = {"writer": SimpleNamespace(write=lambda tok, lab: written.__setitem__(tok, lab.tolist()))}
+    pts = torch.zeros(5, 6)
+    pts[[1, 3], 4] = 0.05  # rows 1 and 3 are sweep points
+    batch = SensorBatch(points=pts, points_batch=torch.zeros(5, dtype=torch.long),
+                        meta=[{"lidar_token": "tok", "sample_token": "s0"}])
+    task._write_predictions(batch, torch.tensor([7, 8, 9, 10, 11]))
+    assert written == {"tok": [7, 9, 11]}
+    pts[4, 4] = 0.05  # now only 2 keyframe points for 3 labels
+    with pytest.raises(ValueError, match="sample s0: 2 keyframe points in the batch, but its lidarseg file has 3"):
+        task._write_predictions(batch, torch.tensor([7, 8, 9, 10, 11]))

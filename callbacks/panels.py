@@ -96,20 +96,24 @@ def gt_footprint(valid: np.ndarray, k: int, sparse: bool, depth: np.ndarray | No
     return out
 
 
-def nearest_fill(values: np.ndarray, valid: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:
-    """Fill invalid pixels of ``values`` [h, w] with the nearest valid pixel's value within ``radius`` px.
+def smooth_fill(values: np.ndarray, valid: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:
+    """Interpolate sparse ``values`` [h, w] (read where ``valid``) over pixels within ``radius`` px of a valid one.
 
-    Returns (filled [h, w], filled_valid [h, w] bool); pixels farther than ``radius`` from any
-    valid pixel stay as they were and invalid. Used to read sparse ground truth as a surface.
+    Normalised convolution: a Gaussian (sigma = radius / 2) average of the valid values around
+    each pixel, so the gaps between LiDAR scan lines get a smooth surface instead of a staircase.
+    Valid pixels keep their own value. Returns (filled [h, w], filled_valid [h, w] bool); pixels
+    farther than ``radius`` from every valid pixel stay as they were and invalid.
     """
-    if not valid.any():
+    if not valid.any() or radius <= 0:
         return values.copy(), valid.copy()
-    dist, label = cv2.distanceTransformWithLabels((~valid).astype(np.uint8), cv2.DIST_L2, 5,
-                                                  labelType=cv2.DIST_LABEL_PIXEL)
-    # labels number the valid (zero) pixels in row-major order, from 1
-    src = np.flatnonzero(valid.ravel())[np.clip(label.ravel() - 1, 0, None)].reshape(valid.shape)
-    near = valid | (dist <= radius)
-    return np.where(near, values.ravel()[src], values), near
+    w = valid.astype(np.float64)
+    sigma = max(float(radius) / 2, 0.5)
+    num = cv2.GaussianBlur(np.where(valid, values, 0.0).astype(np.float64), (0, 0), sigma)
+    den = cv2.GaussianBlur(w, (0, 0), sigma)
+    dist = cv2.distanceTransform((~valid).astype(np.uint8), cv2.DIST_L2, 5)
+    near = valid | ((dist <= radius) & (den > 1e-6))
+    filled = np.where(valid, values, np.where(near, num / np.maximum(den, 1e-12), values))
+    return filled, near
 
 
 def paint(colours: np.ndarray, footprint: np.ndarray) -> np.ndarray:

@@ -11,7 +11,7 @@ mask, and writes one PNG per row under ``<run>/renders/`` (and to TensorBoard as
 - ``rgb_...png`` (runs that render colour): input with mask | rendered | target.
 
 Pixels whose 3D point (ground-truth depth where known -- for sparse LiDAR ground truth the
-nearest point's within ``sparse_fill`` pixels -- else the rendered depth) falls in a masked input
+points' depth interpolated within ``sparse_fill`` pixels -- else the rendered depth) falls in a masked input
 region are outlined on every panel. Drawing lives in :mod:`callbacks.panels`.
 """
 from __future__ import annotations
@@ -28,7 +28,7 @@ import torch
 from lightning.pytorch.loggers import TensorBoardLogger
 from lightning.pytorch.utilities import rank_zero_only
 
-from callbacks.panels import depth_row, nearest_fill, rgb_row
+from callbacks.panels import depth_row, smooth_fill, rgb_row
 from unipad.masking.image_patches import upsample_mask
 from unipad.samplers.rays import full_image_rays, inside_box
 from unipad.tasks.seeding import step_generator
@@ -52,9 +52,9 @@ class RenderMaps(L.Callback):
         panel_width: minimum width of each panel in pixels (nearest-neighbour upsampling by an
             integer factor).
         dot_size: diameter in output pixels of a sparse ground-truth point (projected LiDAR).
-        sparse_fill: with sparse GT, a pixel without a point takes the depth of the nearest point
-            within this many rendered pixels when deciding whether it is masked (else the rendered
-            depth), so the outline follows the scene rather than single points.
+        sparse_fill: with sparse GT, a pixel without a point within this many rendered pixels of
+            points takes their interpolated depth when deciding whether it is masked (else the
+            rendered depth), so the outline follows the scene rather than single scan lines.
         dirname: PNG folder inside the run folder.
     """
 
@@ -135,7 +135,7 @@ class RenderMaps(L.Callback):
             sparse = batch.depth_maps is None  # then the depth targets are projected LiDAR points
             has_gt = rays.has_depth.view(h, w).cpu().numpy()
             gt = torch.where(rays.has_depth, rays.depth, torch.zeros_like(rays.depth)).view(h, w).cpu().numpy()
-            surface, known = nearest_fill(gt, has_gt, self.sparse_fill) if sparse else (gt, has_gt)
+            surface, known = smooth_fill(gt, has_gt, self.sparse_fill) if sparse else (gt, has_gt)
             probe = torch.where(torch.from_numpy(known).to(pred.device).view(1, -1),
                                 torch.from_numpy(surface).to(pred).view(1, -1), pred)
             masked = self.pixel_masked(pl_module, rays, probe, outs, f, volume.features.shape[0])

@@ -178,27 +178,19 @@ def test_depth_row_rejects_mismatched_shapes():
         P.depth_row(np.zeros((4, 4)), np.ones((4, 5), bool), np.zeros((4, 4)))
 
 
-def test_nearest_fill_within_radius():
-    values = np.zeros((5, 9))
-    valid = np.zeros((5, 9), bool)
-    values[2, 1], values[2, 7] = 4.0, 9.0
-    valid[2, 1] = valid[2, 7] = True
-    filled, ok = P.nearest_fill(values, valid, radius=2.0)
-    assert filled[2, 3] == 4.0 and filled[2, 5] == 9.0 and filled[0, 1] == 4.0 and ok[0, 1]
-    assert not ok[2, 4] and filled[2, 4] == 0.0  # 3 px from both points: left alone
-    assert filled[2, 1] == 4.0 and filled[2, 7] == 9.0
-
-
-def test_nearest_fill_matches_brute_force():
-    rng = np.random.default_rng(0)
-    valid = rng.random((20, 30)) < 0.05
-    values = rng.random((20, 30)) * 50
-    filled, ok = P.nearest_fill(values, valid, radius=100.0)
-    pts = np.argwhere(valid)
-    for y, x in [(0, 0), (19, 29), (7, 13), (12, 3)]:
-        d = ((pts - (y, x)) ** 2).sum(1)
-        nearest = pts[d == d.min()]
-        assert ok[y, x] and filled[y, x] in values[nearest[:, 0], nearest[:, 1]]
+def test_smooth_fill_interpolates_within_radius():
+    values = np.zeros((9, 15))
+    valid = np.zeros((9, 15), bool)
+    values[4, 4], values[4, 10] = 4.0, 8.0
+    valid[4, 4] = valid[4, 10] = True
+    filled, ok = P.smooth_fill(values, valid, radius=3.0)
+    assert filled[4, 4] == 4.0 and filled[4, 10] == 8.0  # points keep their own depth
+    assert ok[4, 7] and filled[4, 7] == pytest.approx(6.0)  # halfway between the two: their mean
+    assert ok[2, 4] and filled[2, 4] == pytest.approx(4.0, abs=0.01)  # near one point only: (almost) its depth
+    assert not ok[4, 14] and filled[4, 14] == 0.0  # 4 px from the nearest point: left alone
+    assert not ok[0, 0] and not ok[8, 7]
+    same, same_ok = P.smooth_fill(values, np.zeros_like(valid), 3.0)
+    assert np.array_equal(same, values) and not same_ok.any()
 
 
 # ----- the callback on the preset=test model (untrained), one validation batch ---------------------------------
@@ -213,20 +205,26 @@ def _outlined(img: np.ndarray) -> int:
     return int((img == P.OUTLINE).all(-1).sum())
 
 
-def test_callback_renders_lidar_panels_dense_and_sparse(test_cfg):
+def _no_data(img: np.ndarray) -> int:
+    return int((img == P.NO_DATA).all(-1).sum())
+
+
+@pytest.mark.parametrize("load_images", [False, True])
+def test_callback_renders_lidar_panels_sparse_and_dense(test_cfg, load_images):
     with torch_threads(1):
-        task, batch = _task_and_batch(test_cfg)
+        task, batch = _task_and_batch(test_cfg, f"data.load_images={str(load_images).lower()}")
+        assert (batch.images is None) == (batch.depth_maps is None) == (not load_images)
         cb = RenderMaps(panel_width=352)
-        dense = cb.render(task, batch, "caption")
-        sparse = cb.render(task, dataclasses.replace(batch, depth_maps=None), "caption")  # GT from projected LiDAR
+        panels = cb.render(task, batch, "caption")  # calibration-only data: GT from projected LiDAR points
+        if load_images:
+            sparse = cb.render(task, dataclasses.replace(batch, depth_maps=None))
     assert task.training  # the train flag is restored
-    for panels in (dense, sparse):
-        assert set(panels) == {"depth"}  # LiDAR pre-training renders no colour
-        img = panels["depth"]
-        assert img.dtype == np.uint8 and img.shape[1] >= 3 * 352 + 2 * P.GAP
-        assert _outlined(img) > 0  # point-block mask ratio 0.8: masked regions are outlined
-    no_data = lambda im: int((im == P.NO_DATA).all(-1).sum())  # noqa: E731
-    assert no_data(sparse["depth"]) > 2 * no_data(dense["depth"])  # sparse GT leaves most pixels without data
+    assert set(panels) == {"depth"}  # LiDAR pre-training renders no colour
+    img = panels["depth"]
+    assert img.dtype == np.uint8 and img.shape[1] >= 3 * 352 + 2 * P.GAP
+    assert _outlined(img) > 0  # point-block mask ratio 0.8: masked regions are outlined
+    if load_images:  # the exact depth maps cover far more pixels than the projected points
+        assert _no_data(sparse["depth"]) > 2 * _no_data(img)
 
 
 def test_callback_renders_camera_rgb_row_with_the_encoders_mask(test_cfg):

@@ -22,7 +22,7 @@ render_maps:   # renders/depth_*.png (GT | rendered | |error|) and rgb_*.png (in
   max_error: null     # |error| colour-bar top in metres (null: a quarter of the depth scale)
   panel_width: 352    # each panel upsampled (nearest, integer factor) to at least this many pixels
   dot_size: 5         # sparse GT (projected LiDAR points) drawn as dots this many output pixels wide
-  sparse_fill: 4.0    # sparse GT: pixels within this many rendered pixels of a point use its depth for the mask outline
+  sparse_fill: 4.0    # sparse GT: pixels within this many rendered pixels of points use their interpolated depth for the mask outline
 metrics:
   _target_: callbacks.metrics_file.MetricsFile
 lr_monitor:

@@ -29,14 +29,9 @@ def _cfg(tmp_path, modality: str, *extra: str):
 
 
 def _export(cfg, tmp_path, modality: str):
-    """A pre-training export with weights unlike any fresh init (every parameter shifted)."""
-    parts = {"projection": instantiate(cfg.neck)}
-    if modality in ("camera", "fusion"):
-        parts.update(camera_encoder=instantiate(cfg.encoder), fpn=instantiate(cfg.fpn),
-                     view_transform=instantiate(cfg.view_transform))
-    parts["lidar_encoder"] = instantiate(cfg.lidar_encoder if modality == "fusion" else cfg.encoder) \
-        if modality != "camera" else None
-    parts = {k: v for k, v in parts.items() if v is not None}
+    """A pre-training export of every hand-off part, with weights unlike any fresh init (every parameter
+    shifted). The parts come from a fresh task of the same config, so they follow the branch's own parts."""
+    parts = {k: v for k, v in instantiate(cfg.task).handoff_modules().items()}
     g = torch.Generator().manual_seed(1)
     with torch.no_grad():
         for m in parts.values():
@@ -78,11 +73,12 @@ def test_lidar_handoff_own_vs_shared_projection(tmp_path):
     path, _ = _export(cfg, tmp_path, "lidar")
     saved = read_pretrained(path)["parts"]
     own = instantiate(cfg.task, pretrained=str(path))  # default: every part but the projection
-    assert own.loaded_parts == ["lidar_encoder"]
+    assert own.loaded_parts == ["lidar_encoder", "lidar_dense_encoder"]
     assert _same(own.branches["lidar"].encoder, saved["lidar_encoder"])
+    assert _same(own.branches["lidar"].dense, saved["lidar_dense_encoder"])
     assert _params_differ(own.projection, saved["projection"])
     shared = instantiate(cfg.task, pretrained=str(path), pretrained_parts=["encoder"], share_projection=True)
-    assert shared.loaded_parts == ["lidar_encoder", "projection"]
+    assert shared.loaded_parts == ["lidar_encoder", "lidar_dense_encoder", "projection"]
     assert _same(shared.projection, saved["projection"])
     scratch = instantiate(cfg.task, pretrained=None)
     assert scratch.loaded_parts == [] and _params_differ(scratch.branches["lidar"].encoder, saved["lidar_encoder"])
@@ -119,7 +115,7 @@ def test_task_refuses_masked_branches_and_exports_its_parts(tmp_path):
         instantiate(cfg.task)
     cfg = _cfg(tmp_path, "lidar")
     task = instantiate(cfg.task)
-    assert set(task.export_modules()) == {"lidar_encoder", "projection", "bev_neck", "head"}
+    assert set(task.export_modules()) == {"lidar_encoder", "lidar_dense_encoder", "projection", "bev_neck", "head"}
     with pytest.raises(BAD, match="unknown term"):
         instantiate(cfg.task, loss_weights={"heatmap": 1.0, "iou": 1.0})
 

@@ -61,11 +61,11 @@ def test_filter_is_not_part_of_the_cached_frame(world, tmp_path):
 
 
 def test_configs_filter_to_the_grid_except_segmentation():
-    cfg = compose_config(["preset=test"])
-    assert list(cfg.data.point_range) == list(cfg.grid.pc_range) and cfg.data.load_images is True
-    for data in ("nuscenes", "synthetic_nuscenes"):
-        c = compose_config(["preset=test", f"data={data}"])
-        assert list(c.data.point_range) == list(c.grid.pc_range) and c.data.load_images is True
+    for data in ("synthetic", "nuscenes", "synthetic_nuscenes"):
+        for modality, images in (("lidar", False), ("camera", True), ("fusion", True)):
+            c = compose_config(["preset=test", f"data={data}", f"modality={modality}"])
+            assert list(c.data.point_range) == list(c.grid.pc_range), (data, modality)
+            assert c.data.load_images is images, (data, modality)  # LiDAR runs read calibrations only
     for data in ("synthetic", "nuscenes", "synthetic_nuscenes"):
         c = compose_config(["preset=test", "task=segmentation", f"data={data}"])
         assert c.data.point_range is None, data

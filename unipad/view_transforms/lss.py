@@ -6,11 +6,17 @@ point (pixel centre u, v at camera depth d_k) is un-projected with the inverse o
 to the LiDAR frame and its feature is summed into the voxel that contains it (a torch-native
 ``voxel_pool`` with ``index_add_``; points outside the grid are dropped). Sum pooling conserves
 mass: the volume's total equals the total of the in-grid frustum features.
+
+The frustum has one point column per cell of the lifted feature map (cell = image size /
+feature size, e.g. 32 px for stride-32 stage-4 features) and one point per depth bin. The depth
+net is replaceable: by default a small conv-BN-ReLU-conv head; ``depth_net`` takes a builder,
+e.g. ``unipad.view_transforms.aspp_depth.ASPPDepthNet`` (the paper's lifting:
+``view_transform=lss_aspp``).
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import torch
 from torch import nn
@@ -64,9 +70,15 @@ class LSSViewTransform(nn.Module):
         out_channels: context channels C = output volume channels.
         depth_bins: [min, max, step] camera z-depth bins in metres (frustum depths min + k * step).
         level: index of the FPN level that is lifted.
-        mid_channels: width of the depth net's 3x3 conv block (default: in_channels).
+        mid_channels: width of the default depth net's 3x3 conv block (default: in_channels).
         num_convs: Conv3d k3 + BN + ReLU layers applied to the volume (0 in pre-training).
+        depth_net: optional builder of the depth net, called as ``depth_net(in_channels=C_in,
+            depth_channels=D, context_channels=C)``; the module maps [BN, C_in, h, w] to
+            [BN, D + C, h, w] (depth logits first, then context). None: the default head.
     """
+
+    # keys a pre-training hand-off may lack: the volume convs are new at fine-tuning (pre-training has none)
+    handoff_optional_prefixes: tuple[str, ...] = ("convs.",)
 
     def __init__(
         self,
@@ -77,6 +89,7 @@ class LSSViewTransform(nn.Module):
         level: int = 0,
         mid_channels: int | None = None,
         num_convs: int = 0,
+        depth_net: Callable[..., nn.Module] | None = None,
     ):
         super().__init__()
         self.grid = grid
@@ -84,7 +97,11 @@ class LSSViewTransform(nn.Module):
         self.out_channels = int(out_channels)
         self.register_buffer("bins", depth_bin_values(depth_bins), persistent=False)
         self.mid_channels = int(mid_channels or in_channels)
-        self.depth_net = self._make_depth_net(in_channels, self.mid_channels, self.bins.numel() + self.out_channels)
+        D = self.bins.numel()
+        if depth_net is None:
+            self.depth_net = self._make_depth_net(in_channels, self.mid_channels, D + self.out_channels)
+        else:
+            self.depth_net = depth_net(in_channels=int(in_channels), depth_channels=D, context_channels=self.out_channels)
         self.convs = conv3d_stack(self.out_channels, num_convs)
 
     @staticmethod
@@ -103,6 +120,10 @@ class LSSViewTransform(nn.Module):
         B, N, Ci, h, w = feature.shape
         out = self.depth_net(feature.reshape(B * N, Ci, h, w))
         D = self.bins.numel()
+        if out.shape[1] != D + self.out_channels:
+            raise ValueError(
+                f"depth_net: expected {D} depth + {self.out_channels} context channels, got {out.shape[1]}"
+            )
         return out[:, :D].reshape(B, N, D, h, w), out[:, D:].reshape(B, N, -1, h, w)
 
     def lift_splat(

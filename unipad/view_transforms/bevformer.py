@@ -31,7 +31,7 @@ from torch import nn
 from torch.utils.checkpoint import checkpoint
 
 from unipad.geometry import VolumeGrid, project_points
-from unipad.view_transforms.common import ViewTransformOutput, check_inputs
+from unipad.view_transforms.common import ViewTransformOutput, check_inputs, conv3d_stack
 
 
 class SpatialCrossAttention(nn.Module):
@@ -224,7 +224,12 @@ class BEVFormerViewTransform(nn.Module):
         depth_eps: minimum camera depth in metres for a reference point to count as visible.
         chunk_size: visible voxel slots per camera sampled at once, with activation
             checkpointing under autograd (None = all at once).
+        num_convs: Conv3d k3 + BN + ReLU layers applied to the volume (0 in pre-training; the
+            camera fine-tune sets 3 for every view transform, as the official recipe).
     """
+
+    # keys a pre-training hand-off may lack: the volume convs are new at fine-tuning (pre-training has none)
+    handoff_optional_prefixes: tuple[str, ...] = ("convs.",)
 
     def __init__(
         self,
@@ -240,6 +245,7 @@ class BEVFormerViewTransform(nn.Module):
         dropout: float = 0.0,
         depth_eps: float = 1e-5,
         chunk_size: int | None = None,
+        num_convs: int = 0,
     ):
         super().__init__()
         for name, val in (("in_channels", in_channels), ("embed_dims", embed_dims), ("num_heads", num_heads),
@@ -274,6 +280,7 @@ class BEVFormerViewTransform(nn.Module):
             for _ in range(num_layers)
         )
         self.out_proj = nn.Linear(embed_dims, self.out_channels)
+        self.convs = conv3d_stack(self.out_channels, num_convs)
 
     def reference_points(self, lidar2img: torch.Tensor, image_hw: tuple[int, int]) -> tuple[torch.Tensor, torch.Tensor]:
         """Project the voxel centres into every camera.
@@ -326,5 +333,5 @@ class BEVFormerViewTransform(nn.Module):
             query = layer(query, query_pos, features, ref, visible)
         out = self.out_proj(query)  # [B, V, C_out]
         Z, Y, X = self.grid.shape_zyx
-        volume = out.transpose(1, 2).reshape(B, self.out_channels, Z, Y, X)
+        volume = self.convs(out.transpose(1, 2).reshape(B, self.out_channels, Z, Y, X))
         return ViewTransformOutput(volume=volume, depth_logits=None, depth_bins=None)

@@ -37,7 +37,7 @@ class UVTRViewTransform(nn.Module):
         in_channels: channels of the FPN levels (all levels must share it).
         out_channels: channels of the output volume; a 1x1 Conv2d projects the image features
             when it differs from ``in_channels`` (identity otherwise).
-        levels: indices of the FPN levels to sample and sum.
+        levels: indices of the FPN levels to sample and sum; None = every level given.
         depth_bins: [min, max, step] camera z-depth bins in metres.
         depth_kernel: kernel size of the depth conv (1 or 3), shared by all levels.
         num_convs: Conv3d k3 + BN + ReLU layers applied to the volume (0 in pre-training).
@@ -45,12 +45,15 @@ class UVTRViewTransform(nn.Module):
         near: minimum camera depth (metres) for a voxel to count as seen.
     """
 
+    # keys a pre-training hand-off may lack: the volume convs are new at fine-tuning (pre-training has none)
+    handoff_optional_prefixes: tuple[str, ...] = ("convs.",)
+
     def __init__(
         self,
         grid: VolumeGrid,
         in_channels: int,
         out_channels: int,
-        levels: Sequence[int] = (0,),
+        levels: Sequence[int] | None = (0,),
         depth_bins: Sequence[float] = (1.0, 60.0, 1.0),
         depth_kernel: int = 1,
         num_convs: int = 0,
@@ -62,10 +65,10 @@ class UVTRViewTransform(nn.Module):
             raise ValueError(f"depth_kernel={depth_kernel}: expected 1 or 3")
         if camera_reduce not in ("sum", "mean"):
             raise ValueError(f"camera_reduce={camera_reduce!r}: expected 'sum' or 'mean'")
-        if len(levels) == 0:
-            raise ValueError("levels: expected at least one FPN level index")
+        if levels is not None and len(levels) == 0:
+            raise ValueError("levels: expected at least one FPN level index (or null for all)")
         self.grid = grid
-        self.levels = [int(lv) for lv in levels]
+        self.levels = None if levels is None else [int(lv) for lv in levels]
         self.camera_reduce = camera_reduce
         self.near = float(near)
         self.register_buffer("bins", depth_bin_values(depth_bins), persistent=False)
@@ -90,10 +93,10 @@ class UVTRViewTransform(nn.Module):
             of the first level in ``levels`` and depth_bins [D] metres.
         """
         check_inputs(features, lidar2img, image_hw)
-        check_levels(self.levels, len(features))
+        levels = check_levels(range(len(features)) if self.levels is None else self.levels, len(features))
         B, N = lidar2img.shape[:2]
         Z, Y, X = self.grid.shape_zyx
-        dtype = features[self.levels[0]].dtype
+        dtype = features[levels[0]].dtype
         centres = self.grid.voxel_centres(dtype=dtype, device=lidar2img.device).reshape(-1, 3)  # [M, 3]
         M = centres.shape[0]
         grid2d, z, valid = project_to_sampling_grid(centres, lidar2img.to(dtype), image_hw, self.near)
@@ -109,7 +112,7 @@ class UVTRViewTransform(nn.Module):
 
         first_logits = None
         acc = None
-        for lv in self.levels:
+        for lv in levels:
             feat = features[lv]
             _, _, C, h, w = feat.shape
             flat = feat.reshape(B * N, C, h, w)

@@ -96,6 +96,15 @@ def test_output_shape_and_fields(out_channels):
     assert out.depth_logits is None and out.depth_bins is None
 
 
+def test_volume_convs_follow_the_attention_and_are_optional_at_hand_off():
+    plain, convs = _vt(), _vt(num_convs=2)
+    assert isinstance(plain.convs, torch.nn.Identity) and len(convs.convs) == 6  # 2 x (Conv3d, BN, ReLU)
+    out = convs(_features(((6, 8),)), _lidar2img(), (H, W)).volume
+    assert out.shape == (2, 8, 2, 4, 4) and (out >= 0).all()  # ends in a ReLU
+    fresh = [k for k in convs.state_dict() if k.startswith(convs.handoff_optional_prefixes)]
+    assert sorted(set(convs.state_dict()) - set(plain.state_dict())) == sorted(fresh)
+
+
 def test_bad_inputs_raise():
     vt = _vt(num_levels=2)
     with pytest.raises(ValueError, match="num_levels"):

@@ -118,6 +118,19 @@ def test_levels_are_summed_and_mean_over_cameras():
     assert torch.allclose(vol[nz], torch.full_like(vol[nz], 7.0 / 5))  # mean of identical cameras
 
 
+def test_levels_none_samples_every_level_given():
+    l2i, _, _ = rig([(-3.0, True), (3.0, False)])
+    torch.manual_seed(0)
+    every = UVTRViewTransform(tiny_grid(), 4, 3, levels=None, depth_bins=BINS).double()
+    two = UVTRViewTransform(tiny_grid(), 4, 3, levels=[0, 1], depth_bins=BINS).double()
+    one = UVTRViewTransform(tiny_grid(), 4, 3, levels=[0], depth_bins=BINS).double()
+    two.load_state_dict(every.state_dict())
+    one.load_state_dict(every.state_dict())
+    f = [torch.randn(1, 2, 4, H, W, dtype=torch.float64), torch.randn(1, 2, 4, H // 2, W // 2, dtype=torch.float64)]
+    assert torch.equal(every(f, l2i, (H, W)).volume, two(f, l2i, (H, W)).volume)
+    assert torch.equal(every(f[1:], l2i, (H, W)).volume, one(f[1:], l2i, (H, W)).volume)  # a one-output FPN
+
+
 def test_gradients_reach_features_and_depth_net_and_convs():
     l2i, _, _ = rig([(-3.0, True), (3.0, False)], batch=2)
     vt = UVTRViewTransform(tiny_grid(), 4, 3, levels=[0, 1], depth_bins=BINS, depth_kernel=3, num_convs=1)

@@ -134,8 +134,11 @@ class LSSViewTransform(nn.Module):
         prob = depth_logits.softmax(dim=2)
         lifted = prob[:, :, :, None] * context[:, :, None]  # [B, N, D, C, h, w]
         lifted = lifted.permute(0, 1, 2, 4, 5, 3)  # [B, N, D, h, w, C]
-        frustum = make_frustum((h, w), image_hw, self.bins.to(device=depth_logits.device, dtype=lidar2img.dtype))
-        points = unproject_frustum(frustum, lidar2img)  # [B, N, D, h, w, 3]
+        # geometry in at least float32 with autocast off: bf16 would misplace points by decimetres
+        geo = torch.promote_types(lidar2img.dtype, torch.float32)
+        with torch.autocast(depth_logits.device.type, enabled=False):
+            frustum = make_frustum((h, w), image_hw, self.bins.to(device=depth_logits.device, dtype=geo))
+            points = unproject_frustum(frustum, lidar2img.to(geo))  # [B, N, D, h, w, 3]
         return voxel_pool(points, lifted, self.grid)
 
     def forward(
@@ -155,5 +158,5 @@ class LSSViewTransform(nn.Module):
         check_levels([self.level], len(features))
         feature = features[self.level]
         depth_logits, context = self.predict(feature, lidar2img, image_hw)
-        vol = self.lift_splat(depth_logits, context, lidar2img.to(feature.dtype), image_hw)
+        vol = self.lift_splat(depth_logits, context, lidar2img.to(torch.promote_types(feature.dtype, torch.float32)), image_hw)
         return ViewTransformOutput(self.convs(vol), depth_logits, self.bins.to(feature.dtype))

@@ -121,3 +121,17 @@ def test_frustum_points_lie_on_the_samplers_pixel_rays():
     origins, dirs, z2t = pixel_rays(batch, uv)
     t = fr[..., 2].reshape(1, 1, -1) * z2t  # camera z-depth -> distance along the ray
     assert torch.allclose(origins + dirs * t[..., None], pts)
+
+
+def test_geometry_stays_float32_under_bf16_autocast():
+    """Frustum points 35-42 m out: bf16 (8-bit mantissa, 0.25 m steps there) would move some across voxel faces."""
+    grid = VolumeGrid([36.0, -2.0, -1.0, 42.0, 2.0, 1.0], [1.0, 1.0, 1.0])
+    l2i, _, _ = rig([(35.9, True)])  # frustum x = 36.9, 37.4, ...: 36.9 rounds to 37.0 in bf16
+    vt = LSSViewTransform(grid, 4, 1, depth_bins=BINS)
+    logits = torch.zeros(1, 1, D, 4, 4)  # uniform depth: every frustum point carries 1 / D
+    ctx = torch.ones(1, 1, 1, 4, 4)
+    ref = vt.lift_splat(logits, ctx, l2i.float(), (H, W))
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        amp = vt.lift_splat(logits.bfloat16(), ctx.bfloat16(), l2i.float(), (H, W))
+    assert torch.equal((amp > 0), (ref > 0))  # the same voxels receive mass
+    assert torch.allclose(amp.float(), ref, rtol=1e-2, atol=1e-3)

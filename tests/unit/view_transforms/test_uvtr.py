@@ -152,3 +152,15 @@ def test_bad_inputs_raise():
         vt([torch.zeros(1, 1, 1, H, W)], l2i[0], (H, W))
     with pytest.raises(ValueError, match="camera_reduce"):
         UVTRViewTransform(tiny_grid(), 1, 1, camera_reduce="max")
+
+
+def test_projection_stays_in_lidar2img_dtype_under_bf16_autocast():
+    from unipad.view_transforms.common import project_to_sampling_grid
+
+    l2i, _, _ = rig([(-40.3, True)])  # points ~45-50 m from the camera: bf16 would move them by pixels
+    pts = torch.tensor([[5.7, 1.3, 0.4], [10.1, -0.9, 0.2], [8.3, 0.1, -0.7]])
+    ref = project_to_sampling_grid(pts, l2i.float(), (H, W), 0.1)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        amp = project_to_sampling_grid(pts, l2i.float(), (H, W), 0.1)
+    for a, r in zip(amp, ref):
+        assert a.dtype == r.dtype and torch.equal(a, r)

@@ -2,8 +2,8 @@
 # Camera pre-training: 6 masked views -> ConvNeXt + FPN -> view transform -> volume; RGB + depth loss.
 # For a quick CPU run pick a small backbone: modality=camera encoder=convnext_nano.
 defaults:
-  - /fpn: default
-  - /view_transform: uvtr
+  - /fpn: preset_${preset}             # the preset's default (paper: stage4; see conf/fpn/preset_*.yaml)
+  - /view_transform: preset_${preset}  # the preset's default (paper: lss_aspp)
   - override /encoder: convnext_s
   - override /mask: image_patches
   - override /sampler: depth_aware_rgb

@@ -4,8 +4,8 @@
 defaults:
   - /encoder@lidar_encoder: voxelnet
   - /mask@lidar_mask: point_blocks
-  - /fpn: default
-  - /view_transform: uvtr
+  - /fpn: preset_${preset}             # the preset's default (paper: stage4; see conf/fpn/preset_*.yaml)
+  - /view_transform: preset_${preset}  # the preset's default (paper: lss_aspp)
   - /fuser: sum          # or fuser=concat
   - override /encoder: convnext_s
   - override /mask: image_patches

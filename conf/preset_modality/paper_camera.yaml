@@ -1,4 +1,7 @@
 # @package _global_
-# preset=paper, modality=camera: FPN width (the backbone is the encoder= choice).
+# preset=paper, modality=camera: the official camera recipe's sizes (the backbone is the encoder= choice;
+# fpn and view_transform default to stage4 / lss_aspp at this preset, see conf/modality/camera.yaml).
+encoder:
+  frozen_stages: 1        # stem + stages 0-1 frozen (official; meant with encoder.weights=ImageNet-1k)
 fpn:
-  out_channels: 128
+  out_channels: 256       # 768 -> 256 (official)

@@ -5,6 +5,8 @@ branches:
     mask: null
   camera:
     mask: null
+view_transform:
+  num_convs: 3                 # 3 Conv3d after the camera view transform, new at fine-tuning (official)
 callbacks:
   render_maps: null
   export:

@@ -32,8 +32,12 @@ def test_camera_pretraining_end_to_end(test_cfg, tmp_path):
     cfg = test_cfg("modality=camera", "encoder=convnext_pico")
     metrics = train(cfg)
     run = tmp_path / "run"
-    for key in ("val/loss_depth", "val/loss_rgb", "val/depth_l1", "val/depth_l1_masked", "val/depth_l1_visible"):
+    for key in ("val/loss_depth", "val/loss_rgb", "val/depth_l1", "val/depth_l1_masked", "val/depth_l1_visible",
+                "val/depth_abs_rel", "val/rgb_psnr"):
         assert key in metrics and torch.isfinite(torch.tensor(metrics[key])), key
+    assert 0.0 < metrics["val/rgb_psnr"] < 60.0  # dB of [0, 1] colours
+    history = json.loads((run / "metrics.json").read_text())["history"]  # one row per validation
+    assert history and all("val/rgb_psnr" in row for row in history)
     assert list((run / "renders").glob("rgb_epoch*.png")) and list((run / "renders").glob("depth_epoch*.png"))
     payload = read_pretrained(run / "pretrained.pt")
     assert set(payload["parts"]) == {"camera_encoder", "fpn", "view_transform", "projection"}
@@ -44,9 +48,9 @@ def test_camera_pretraining_end_to_end(test_cfg, tmp_path):
     assert summary["start"]["val/loss_rgb"] > 0
 
 
-@pytest.mark.parametrize("view_transform", ["uvtr", "bevdet", "bevdepth", "bevformer"])
+@pytest.mark.parametrize("view_transform", ["uvtr", "bevdet", "bevdepth", "bevformer", "lss_aspp fpn=stage4"])
 def test_every_view_transform_trains_a_step(view_transform, test_cfg):
-    cfg = test_cfg("modality=camera", "encoder=convnext_pico", f"view_transform={view_transform}", *QUICK)
+    cfg = test_cfg("modality=camera", "encoder=convnext_pico", *f"view_transform={view_transform}".split(), *QUICK)
     metrics = train(cfg)
     assert torch.isfinite(torch.tensor(metrics["val/loss_depth"]))
 

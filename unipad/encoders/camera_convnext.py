@@ -170,6 +170,13 @@ class ConvNeXt(nn.Module):
         if weights is not None:
             report = load_convnext_weights(self, weights, strict=weights_strict)
             log.info("ConvNeXt weights %s:\n%s", weights, report.summary())
+        elif self.frozen_stages >= 0:
+            # freezing random weights is almost never wanted (a fine-tune's hand-off may still load them)
+            log.warning(
+                "ConvNeXt: frozen_stages=%d but no encoder.weights loaded: the stem and stages 0..%d are frozen "
+                "at their random initialisation unless a pre-trained hand-off loads them",
+                self.frozen_stages, self.frozen_stages,
+            )
         self._freeze()
 
     def _frozen_modules(self) -> list[nn.Module]:

@@ -160,6 +160,35 @@ def test_frozen_stages():
     assert ConvNeXt(**MICRO).stem[0].weight.requires_grad
 
 
+def test_freezing_without_weights_warns_once(tmp_path, caplog):
+    with caplog.at_level(logging.WARNING, logger="unipad"):
+        ConvNeXt(**MICRO, frozen_stages=1)
+    warnings = [r for r in caplog.records if r.levelno == logging.WARNING]
+    assert len(warnings) == 1 and "frozen_stages=1 but no encoder.weights" in warnings[0].getMessage()
+    assert "\n" not in warnings[0].getMessage()  # one line
+    caplog.clear()
+    path = tmp_path / "w.pth"
+    torch.save(ConvNeXt(**MICRO).state_dict(), path)
+    with caplog.at_level(logging.WARNING, logger="unipad"):
+        ConvNeXt(**MICRO, frozen_stages=1, weights=str(path))  # weights loaded: frozen on purpose
+        ConvNeXt(**MICRO)  # nothing frozen
+    assert not [r for r in caplog.records if r.levelno == logging.WARNING]
+
+
+def test_stage4_only_returns_one_stride32_map_and_keeps_the_mask():
+    """The official camera pre-training: out_indices=(3), one [BN, C3, H/32, W/32] map (one output norm)."""
+    m = make(out_indices=[3])
+    img, vis = images_and_mask()
+    outs = m(img, vis)
+    H, W = img.shape[-2:]
+    assert len(outs) == 1 and tuple(outs[0].shape) == (img.shape[0], 128, H // 32, W // 32)
+    assert m.out_channels == [128] and m.strides == [32] and list(m.out_norms) == ["3"]
+    assert (outs[0] * ~vis).abs().max() == 0  # masked patches stay exactly zero
+    full = make(out_indices=[0, 1, 2, 3])
+    full.load_state_dict(m.state_dict(), strict=False)  # same trunk weights, extra output norms
+    assert torch.equal(full(img, vis)[3], outs[0])
+
+
 @pytest.mark.parametrize("name", list(PRESETS))
 def test_size_presets_shapes_and_parameter_counts(name):
     depths, dims, official = PRESETS[name]

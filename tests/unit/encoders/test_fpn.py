@@ -82,3 +82,16 @@ def test_on_convnext_features_and_bad_inputs():
         FPN([8, 16, 32], num_outs=2)
     with pytest.raises(ValueError, match="start_level=3"):
         FPN([8, 16, 32], start_level=3)
+
+
+def test_one_level_one_output_is_lateral_then_3x3():
+    """The official camera neck: stage 4 only, [C3] -> 256 with one output (no top-down, no extra levels)."""
+    torch.manual_seed(0)
+    fpn = FPN([12], out_channels=5, num_outs=1).double()
+    (x,) = feats([12], [(3, 6)], bn=6, seed=2)
+    (out,) = fpn([x])
+    lat = F.conv2d(x, fpn.lateral_convs[0].weight, fpn.lateral_convs[0].bias)
+    assert torch.allclose(out, F.conv2d(lat, fpn.fpn_convs[0].weight, fpn.fpn_convs[0].bias, padding=1), atol=1e-12)
+    backbone = ConvNeXt(depths=[1, 1, 1, 1], dims=[8, 16, 32, 64], out_indices=[3])
+    outs = FPN(backbone.out_channels, out_channels=16, num_outs=1)(backbone(torch.randn(2, 3, 96, 192)))
+    assert [tuple(o.shape) for o in outs] == [(2, 16, 3, 6)]  # 32-px cells

@@ -1,0 +1,3 @@
+# The default FPN at preset=paper: stage 4 only, one output (official).
+defaults:
+  - stage4

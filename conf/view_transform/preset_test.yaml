@@ -1,0 +1,3 @@
+# The default view transform at preset=test: UVTR over the 4-level FPN.
+defaults:
+  - uvtr

@@ -1,0 +1,56 @@
+"""The composed camera configs: the paper preset equals the official camera recipe; fine-tuning adds its convs."""
+import pytest
+import torch
+from hydra.utils import instantiate
+
+from tests.conftest import compose_config
+from unipad.view_transforms.aspp_depth import ASPPDepthNet
+from unipad.view_transforms.lss import LSSViewTransform
+
+VIEW_TRANSFORMS = ["uvtr", "bevdet", "bevdepth", "bevformer", "lss_aspp"]
+
+
+def _camera_side(cfg):
+    return cfg.encoder, cfg.fpn, cfg.view_transform, cfg.mask
+
+
+@pytest.mark.parametrize("modality", ["camera", "fusion"])
+def test_paper_preset_is_the_official_camera_pre_training(modality):
+    cfg = compose_config(["preset=paper", f"modality={modality}"])
+    enc, fpn, vt, mask = _camera_side(cfg)
+    assert list(enc.dims) == [96, 192, 384, 768] and list(enc.depths) == [3, 3, 27, 3]  # ConvNeXt-S
+    assert enc.drop_path_rate == 0.2 and list(enc.out_indices) == [3] and enc.frozen_stages == 1
+    assert list(fpn.in_channels) == [768] and fpn.out_channels == 256 and fpn.num_outs == 1
+    assert vt._target_ == "unipad.view_transforms.lss.LSSViewTransform" and vt.level == 0
+    assert list(vt.depth_bins) == [1.0, 60.0, 0.5] and vt.num_convs == 0
+    assert vt.depth_net._target_ == "unipad.view_transforms.aspp_depth.ASPPDepthNet"
+    assert vt.depth_net.aspp_mid_channels == 96 and list(vt.depth_net.rates) == [1, 6, 12, 18]
+    assert mask.patch_size == 32 and mask.ratio == 0.3
+    assert cfg.task.loss_weights.depth_net == 0.0 and cfg.task.optimizer.lr == 2.0e-4
+    assert cfg.task.lr_mult == {"branches.camera.backbone": 0.1}
+    built = instantiate(vt)
+    assert isinstance(built, LSSViewTransform) and isinstance(built.depth_net, ASPPDepthNet)
+    assert built.bins.numel() == 118 and built.depth_net.context_channels == 256
+
+
+def test_the_uvtr_variant_stays_one_override_away_at_the_paper_preset():
+    cfg = compose_config(["preset=paper", "modality=camera", "fpn=default", "view_transform=uvtr"])
+    assert list(cfg.encoder.out_indices) == [0, 1, 2, 3] and cfg.fpn.num_outs == 4
+    # uvtr samples every FPN level it is given, so it also runs on the one-output neck
+    assert compose_config(["preset=paper", "modality=camera", "view_transform=uvtr"]).view_transform.levels is None
+
+
+@pytest.mark.parametrize(
+    "modality,view_transform", [("camera", vt) for vt in VIEW_TRANSFORMS] + [("fusion", "lss_aspp")]
+)
+def test_detection_adds_three_volume_convs_that_a_hand_off_may_lack(modality, view_transform):
+    pre = compose_config(["preset=test", f"modality={modality}", f"view_transform={view_transform}"])
+    det = compose_config(["preset=test", "task=detection", f"modality={modality}", f"view_transform={view_transform}"])
+    assert det.view_transform.num_convs == 3
+    if modality == "camera":  # the official fine-tune supervises the depth net
+        assert det.task.loss_weights.depth_net == 1.0
+    torch.manual_seed(0)
+    vt_pre, vt_det = instantiate(pre.view_transform), instantiate(det.view_transform)
+    new = set(vt_det.state_dict()) - set(vt_pre.state_dict())
+    assert len([k for k in new if k.endswith(".weight") and vt_det.state_dict()[k].dim() == 5]) == 3  # 3 Conv3d
+    assert new == {k for k in vt_det.state_dict() if k.startswith(vt_det.handoff_optional_prefixes)}

@@ -27,9 +27,14 @@ from hydra.utils import instantiate
 ROOT = Path(__file__).resolve().parents[1]
 CASES = {
     "lidar": ["modality=lidar"],
-    "camera (convnext_nano, uvtr)": ["modality=camera", "encoder=convnext_nano"],
-    "camera (convnext_s, uvtr)": ["modality=camera", "encoder=convnext_s"],
-    "camera (convnext_nano, bevdet)": ["modality=camera", "encoder=convnext_nano", "view_transform=bevdet"],
+    "camera (convnext_nano, uvtr)": ["modality=camera", "encoder=convnext_nano", "fpn=default", "view_transform=uvtr"],
+    "camera (convnext_nano, lss_aspp, stage 3)": ["modality=camera", "encoder=convnext_nano", "fpn=stage3",
+                                                 "view_transform=lss_aspp"],
+    "camera (convnext_s, uvtr)": ["modality=camera", "encoder=convnext_s", "fpn=default", "view_transform=uvtr"],
+    "camera (convnext_s, lss_aspp, stage 4)": ["modality=camera", "encoder=convnext_s", "fpn=stage4",
+                                              "view_transform=lss_aspp"],
+    "camera (convnext_nano, bevdet)": ["modality=camera", "encoder=convnext_nano", "fpn=default",
+                                       "view_transform=bevdet"],
     "fusion (convnext_nano)": ["modality=fusion", "encoder=convnext_nano"],
 }
 
@@ -121,9 +126,9 @@ def main(argv: list[str] | None = None) -> int:
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps({"preset": args.preset, "threads": torch.get_num_threads(), "rows": rows}, indent=2))
     print(f"\npre-training step (forward + backward), preset={args.preset}, {torch.get_num_threads()} threads")
-    print(f"{'case':34s} {'batch':>5s} {'step s':>8s} {'params M':>9s} {'peak RSS GiB':>13s}")
+    print(f"{'case':42s} {'batch':>5s} {'step s':>8s} {'params M':>9s} {'peak RSS GiB':>13s}")
     for name, r in rows.items():
-        print(f"{name:34s} {r['batch_size']:5d} {r['step_s']:8.2f} {r['params_m']:9.2f} {r['peak_rss_gib']:13.2f}")
+        print(f"{name:42s} {r['batch_size']:5d} {r['step_s']:8.2f} {r['params_m']:9.2f} {r['peak_rss_gib']:13.2f}")
     print("\nbreakdown (s; forward per component, backward whole):")
     print("| case | " + " | ".join(["component", "s", "share"]) + " |\n|---|---|---|---|")
     for name, r in rows.items():

@@ -1,18 +1,22 @@
 # @package _global_
 # Joint LiDAR + camera pre-training into one fused volume (summed), RGB + depth loss.
-# `encoder` is the image backbone here; the LiDAR backbone is `lidar_encoder`, its mask `lidar_mask`.
+# `encoder` is the image backbone here; the LiDAR backbone is `lidar_encoder` (sparse) + `lidar_dense` (the dense
+# 3D stage, as in modality=lidar), its mask `lidar_mask`. Without the dense stage:
+# branches.lidar.dense=null lidar_encoder.out_channels=${view_transform.out_channels}.
 defaults:
   - /encoder@lidar_encoder: voxelnet
+  - /dense3d@lidar_dense: second3d
   - /mask@lidar_mask: point_blocks
-  - /fpn: default
-  - /view_transform: uvtr
+  - /fpn: preset_${preset}             # the preset's default (paper: stage4; see conf/fpn/preset_*.yaml)
+  - /view_transform: preset_${preset}  # the preset's default (paper: lss_aspp)
   - /fuser: sum          # or fuser=concat
   - override /encoder: convnext_s
   - override /mask: image_patches
   - override /sampler: depth_aware_rgb
   - override /scheduler: warmup_cosine
 
-lidar_encoder:
+lidar_dense:
+  in_channels: ${lidar_encoder.out_channels}
   out_channels: ${view_transform.out_channels}   # the volumes are summed
 lidar_mask:
   block_size: ${lidar_encoder.input_stride}
@@ -27,6 +31,8 @@ branches:
     input_stride: ${lidar_encoder.input_stride}
     mask: ${lidar_mask}
     point_features: ${lidar_encoder.in_channels}
+    dense: ${lidar_dense}
+    zero_masked: false
   camera:
     _target_: unipad.encoders.camera_branch.CameraBranch
     grid: ${grid}

@@ -1,8 +1,14 @@
 # @package _global_
-# preset=cpu, modality=fusion: LiDAR encoder sizes (see cpu_lidar) and FPN width.
+# preset=cpu, modality=fusion: LiDAR encoder and dense-stage sizes (as cpu_lidar) and FPN width.
 lidar_encoder:
   input_stride: [4, 4, 4]
   channels: [16, 32, 64]
+  out_channels: 64
+  bn_momentum: 0.1     # 160 steps: see cpu_lidar
+lidar_dense:
+  channels: [32, 64, 128]
+  layers: [2, 2, 2]
+  bn_momentum: 0.1
 fpn:
   out_channels: 32
 # 160 steps on CPU: short warm-up, 5x the paper's learning rate

@@ -118,6 +118,19 @@ def test_levels_are_summed_and_mean_over_cameras():
     assert torch.allclose(vol[nz], torch.full_like(vol[nz], 7.0 / 5))  # mean of identical cameras
 
 
+def test_levels_none_samples_every_level_given():
+    l2i, _, _ = rig([(-3.0, True), (3.0, False)])
+    torch.manual_seed(0)
+    every = UVTRViewTransform(tiny_grid(), 4, 3, levels=None, depth_bins=BINS).double()
+    two = UVTRViewTransform(tiny_grid(), 4, 3, levels=[0, 1], depth_bins=BINS).double()
+    one = UVTRViewTransform(tiny_grid(), 4, 3, levels=[0], depth_bins=BINS).double()
+    two.load_state_dict(every.state_dict())
+    one.load_state_dict(every.state_dict())
+    f = [torch.randn(1, 2, 4, H, W, dtype=torch.float64), torch.randn(1, 2, 4, H // 2, W // 2, dtype=torch.float64)]
+    assert torch.equal(every(f, l2i, (H, W)).volume, two(f, l2i, (H, W)).volume)
+    assert torch.equal(every(f[1:], l2i, (H, W)).volume, one(f[1:], l2i, (H, W)).volume)  # a one-output FPN
+
+
 def test_gradients_reach_features_and_depth_net_and_convs():
     l2i, _, _ = rig([(-3.0, True), (3.0, False)], batch=2)
     vt = UVTRViewTransform(tiny_grid(), 4, 3, levels=[0, 1], depth_bins=BINS, depth_kernel=3, num_convs=1)
@@ -139,3 +152,15 @@ def test_bad_inputs_raise():
         vt([torch.zeros(1, 1, 1, H, W)], l2i[0], (H, W))
     with pytest.raises(ValueError, match="camera_reduce"):
         UVTRViewTransform(tiny_grid(), 1, 1, camera_reduce="max")
+
+
+def test_projection_stays_in_lidar2img_dtype_under_bf16_autocast():
+    from unipad.view_transforms.common import project_to_sampling_grid
+
+    l2i, _, _ = rig([(-40.3, True)])  # points ~45-50 m from the camera: bf16 would move them by pixels
+    pts = torch.tensor([[5.7, 1.3, 0.4], [10.1, -0.9, 0.2], [8.3, 0.1, -0.7]])
+    ref = project_to_sampling_grid(pts, l2i.float(), (H, W), 0.1)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        amp = project_to_sampling_grid(pts, l2i.float(), (H, W), 0.1)
+    for a, r in zip(amp, ref):
+        assert a.dtype == r.dtype and torch.equal(a, r)

@@ -6,6 +6,8 @@ STAMP := $(VENV)/.unipad-installed
 TORCH_SPEC ?= torch==2.13.0
 ARGS ?=
 PYTEST_ARGS ?=
+# one pytest-xdist worker per core (at most 4), whole files per worker; `PYTEST_XDIST=-n0 make test` runs serially
+PYTEST_XDIST ?= -n auto --maxprocesses 4 --dist loadfile
 
 .PHONY: install train test bench clean
 
@@ -22,7 +24,7 @@ train: $(STAMP)
 	$(PY) train.py $(ARGS)
 
 test: $(STAMP)
-	$(PY) -m pytest -q $(PYTEST_ARGS)
+	$(PY) -m pytest -q $(PYTEST_XDIST) $(PYTEST_ARGS)
 
 bench: $(STAMP)
 	$(PY) benchmarks/render.py

@@ -10,6 +10,6 @@ lidar_encoder:
   neck_scales: 1
   out_channels: 256
 encoder:
-  frozen_stages: 1        # image backbone: stem + stages 0-1 frozen (official; meant with encoder.weights)
+  frozen_stages: 0        # image backbone: stem + stage 0 frozen = the official frozen_stages=1 (see paper_camera)
 fpn:
   out_channels: 256       # 768 -> 256 (official)

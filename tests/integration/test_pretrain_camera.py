@@ -24,9 +24,9 @@ def _fresh_parts(cfg, modality: str) -> dict:
         parts.update(camera_encoder=instantiate(cfg.encoder), fpn=instantiate(cfg.fpn),
                      view_transform=instantiate(cfg.view_transform))
     if modality == "lidar":
-        parts["lidar_encoder"] = instantiate(cfg.encoder)
+        parts.update(lidar_encoder=instantiate(cfg.encoder), lidar_dense_encoder=instantiate(cfg.dense3d))
     if modality == "fusion":
-        parts["lidar_encoder"] = instantiate(cfg.lidar_encoder)
+        parts.update(lidar_encoder=instantiate(cfg.lidar_encoder), lidar_dense_encoder=instantiate(cfg.lidar_dense))
     return parts
 
 
@@ -63,13 +63,14 @@ def test_fusion_joint_and_separate_then_merged(test_cfg, tmp_path):
     cfg = test_cfg("modality=fusion", "encoder=convnext_pico", *QUICK)
     train(cfg)
     joint = read_pretrained(tmp_path / "run" / "pretrained.pt")
-    assert set(joint["parts"]) == {"camera_encoder", "fpn", "view_transform", "lidar_encoder", "projection"}
+    assert set(joint["parts"]) == {"camera_encoder", "fpn", "view_transform", "lidar_encoder",
+                                   "lidar_dense_encoder", "projection"}
     fresh = _fresh_parts(cfg, "fusion")
     assert not any(load_pretrained(tmp_path / "run" / "pretrained.pt", fresh).missing.values())
 
     # the official route: camera and LiDAR pre-trained separately, then merged for the fused model
     cam_cfg = compose_config(["preset=test", "modality=camera", "encoder=convnext_pico", *QUICK], tmp_path / "cam")
-    lid_cfg = compose_config(["preset=test", "modality=lidar", "encoder.out_channels=8", *QUICK], tmp_path / "lid")
+    lid_cfg = compose_config(["preset=test", "modality=lidar", "dense3d.out_channels=8", *QUICK], tmp_path / "lid")
     train(cam_cfg)
     train(lid_cfg)
     merged = tmp_path / "merged.pt"
@@ -78,8 +79,9 @@ def test_fusion_joint_and_separate_then_merged(test_cfg, tmp_path):
     fresh = _fresh_parts(cfg, "fusion")
     report = load_pretrained(merged, fresh)  # strict: every part of the fused model is there with matching shapes
     assert sorted(report.loaded) == sorted(fresh)
-    lid = read_pretrained(tmp_path / "lid" / "pretrained.pt")["parts"]["lidar_encoder"]
-    assert all(torch.equal(v, fresh["lidar_encoder"].state_dict()[k]) for k, v in lid.items())
+    for part in ("lidar_encoder", "lidar_dense_encoder"):  # the LiDAR side comes from the LiDAR run
+        lid = read_pretrained(tmp_path / "lid" / "pretrained.pt")["parts"][part]
+        assert all(torch.equal(v, fresh[part].state_dict()[k]) for k, v in lid.items()), part
 
 
 def test_fusion_concat_and_depth_supervision_train(test_cfg):

@@ -84,18 +84,6 @@ def test_bad_values_fail_naming_the_key(override, match, tmp_path):
         check_config(cfg)
 
 
-def test_paper_preset_matches_the_paper(tmp_path):
-    cfg = compose_config(["preset=paper"], run_dir=tmp_path)
-    assert list(cfg.grid.pc_range) == [-54, -54, -5, 54, 54, 3]
-    assert list(cfg.grid.voxel_size) == [0.6, 0.6, 1.6]
-    assert cfg.renderer.n_samples + cfg.renderer.n_importance == 96
-    assert cfg.renderer.sdf_layers == 6 and cfg.renderer.sdf_width == 16 and cfg.renderer.rgb_layers == 4
-    assert cfg.mask.ratio == 0.8 and list(cfg.mask.block_size) == [8, 8, 8]
-    assert cfg.budget.rays_per_view == 512 and cfg.neck.out_channels == 32
-    assert cfg.task.loss_weights.depth == 10 and cfg.task.optimizer.weight_decay == 0.01
-    assert cfg.trainer.gradient_clip_val == 35
-
-
 SWEEPS = sorted((ROOT / "sweeps").glob("*.yaml"))
 
 

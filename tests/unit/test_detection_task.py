@@ -91,7 +91,7 @@ def test_fusion_encoder_shorthand_loads_both_encoders(tmp_path):
     path, _ = _export(cfg, tmp_path, "fusion")
     saved = read_pretrained(path)["parts"]
     task = instantiate(cfg.task, pretrained=str(path), pretrained_parts=["encoder"])
-    assert sorted(task.loaded_parts) == ["camera_encoder", "lidar_encoder"]
+    assert sorted(task.loaded_parts) == ["camera_encoder", "lidar_dense_encoder", "lidar_encoder"]
     m = task.handoff_modules()
     assert _same(m["lidar_encoder"], saved["lidar_encoder"]) and _same(m["camera_encoder"], saved["camera_encoder"])
     assert _params_differ(m["fpn"], saved["fpn"])

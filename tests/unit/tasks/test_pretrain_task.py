@@ -27,4 +27,5 @@ def test_unknown_lr_mult_prefix_fails(tmp_path):
 def test_export_parts_per_modality(tmp_path):
     assert set(_task(tmp_path).export_modules()) == {"lidar_encoder", "lidar_dense_encoder", "projection"}
     fusion = _task(tmp_path, "modality=fusion", "encoder=convnext_pico")
-    assert set(fusion.export_modules()) == {"lidar_encoder", "camera_encoder", "fpn", "view_transform", "projection"}
+    assert set(fusion.export_modules()) == {"lidar_encoder", "lidar_dense_encoder", "camera_encoder", "fpn",
+                                              "view_transform", "projection"}

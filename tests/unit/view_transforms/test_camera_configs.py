@@ -15,22 +15,14 @@ def _camera_side(cfg):
 
 
 @pytest.mark.parametrize("modality", ["camera", "fusion"])
-def test_paper_preset_is_the_official_camera_pre_training(modality):
+def test_paper_preset_builds_the_official_lifting(modality):
+    """The values are checked in tests/unit/test_paper_preset.py; here the built modules."""
     cfg = compose_config(["preset=paper", f"modality={modality}"])
-    enc, fpn, vt, mask = _camera_side(cfg)
-    assert list(enc.dims) == [96, 192, 384, 768] and list(enc.depths) == [3, 3, 27, 3]  # ConvNeXt-S
-    assert enc.drop_path_rate == 0.2 and list(enc.out_indices) == [3] and enc.frozen_stages == 1
-    assert list(fpn.in_channels) == [768] and fpn.out_channels == 256 and fpn.num_outs == 1
-    assert vt._target_ == "unipad.view_transforms.lss.LSSViewTransform" and vt.level == 0
-    assert list(vt.depth_bins) == [1.0, 60.0, 0.5] and vt.num_convs == 0
-    assert vt.depth_net._target_ == "unipad.view_transforms.aspp_depth.ASPPDepthNet"
-    assert vt.depth_net.aspp_mid_channels == 96 and list(vt.depth_net.rates) == [1, 6, 12, 18]
-    assert mask.patch_size == 32 and mask.ratio == 0.3
-    assert cfg.task.loss_weights.depth_net == 0.0 and cfg.task.optimizer.lr == 2.0e-4
-    assert cfg.task.lr_mult == {"branches.camera.backbone": 0.1}
+    _, _, vt, _ = _camera_side(cfg)
     built = instantiate(vt)
     assert isinstance(built, LSSViewTransform) and isinstance(built.depth_net, ASPPDepthNet)
     assert built.bins.numel() == 118 and built.depth_net.context_channels == 256
+    assert list(vt.depth_net.rates) == [1, 6, 12, 18] and vt.level == 0
 
 
 def test_the_uvtr_variant_stays_one_override_away_at_the_paper_preset():

@@ -1,0 +1,174 @@
+"""`preset=paper` equals the official UniPAD pre-training configs (uvtr_lidar_vs0.075_pretrain,
+uvtr_cam_vs0.075_pretrain; fusion = the two sides together).
+
+Each table row is (config key, official value). Where the project differs on purpose, the row sits in
+DIFFERENCES with (key, our value, official value, why); the README's "preset=paper" section says the same.
+A change to any of these values fails here: update the table only together with that section.
+"""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+from omegaconf import OmegaConf
+
+from tests.conftest import compose_config
+
+# Shared by every modality: grid, field, renderer, rays, optimisation frame.
+COMMON = [
+    ("grid.pc_range", [-54.0, -54.0, -5.0, 54.0, 54.0, 3.0]),
+    ("grid.voxel_size", [0.6, 0.6, 1.6]),                # 180 x 180 x 5 unified volume
+    ("neck.num_layers", 1), ("neck.kernel_size", 3), ("neck.out_channels", 32),  # render_conv: Conv3d k3 -> 32
+    ("renderer._target_", "unipad.renderers.neus.NeuSRenderer"),
+    ("renderer.in_channels", 32),
+    ("renderer.sdf_layers", 6), ("renderer.sdf_width", 16), ("renderer.geo_feat_dim", 16),  # SDFDecoder 5 blocks
+    ("renderer.rgb_layers", 4), ("renderer.rgb_width", 16),                              # RGBDecoder 3 blocks
+    ("renderer.softplus_beta", 100.0),
+    ("renderer.n_samples", 72), ("renderer.n_importance", 24), ("renderer.up_sample_steps", 1),
+    ("renderer.base_variance", 64.0), ("renderer.single_jitter", True),
+    ("renderer.near", 1.0), ("renderer.init_variance", 0.3),
+    ("renderer.depth_mode", "normalized"),             # Σ w t / Σ w, clipped to the samples
+    ("budget.rays_per_view", 512), ("budget.rays_per_frame", 3072),  # 6 x 512
+    ("task.loss_weights.depth", 10.0),
+    ("task.optimizer._target_", "torch.optim.AdamW"), ("task.optimizer.weight_decay", 0.01),
+    ("trainer.max_epochs", 12), ("trainer.gradient_clip_val", 35.0),
+    ("data.world.sweeps", 10),
+]
+
+LIDAR = [
+    ("encoder.in_channels", 5),                        # x, y, z, intensity, sweep time lag
+    ("encoder.input_stride", [8, 8, 8]),               # 0.075 x 0.075 x 0.2 m input voxels (checked below)
+    ("encoder.channels", [16, 32, 64, 128]), ("encoder.blocks_per_stage", 2),
+    ("encoder.out_channels", 256), ("encoder.bn_momentum", 0.01),
+    ("mask.ratio", 0.8), ("mask.block_size", [8, 8, 8]),   # one unified voxel per block
+    ("dense3d.in_channels", 256),
+    ("dense3d.channels", [128, 256, 512]), ("dense3d.layers", [5, 5, 5]), ("dense3d.strides", [1, 2, 4]),
+    ("dense3d.kernel", [1, 3, 3]), ("dense3d.cascade", False), ("dense3d.out_channels", 256),
+    ("dense3d.bn_momentum", 0.01),
+    ("neck.in_channels", 256),
+    ("branches.lidar.zero_masked", False),
+    ("sampler.camera._target_", "unipad.samplers.rays.DepthAwareRays"),  # camera rays through LiDAR points
+    ("sampler.camera.close_radius", 3.0), ("sampler.camera.far_radius", 100.0),
+    ("sampler.camera.fill_pixels", False),
+    ("task.loss_weights.rgb", 0.0),
+    ("task.optimizer.lr", 2.0e-5),
+    ("scheduler._target_", "unipad.tasks.schedules.one_cycle"),
+    ("scheduler.max_lr", 2.0e-4), ("scheduler.pct_start", 0.4),          # cyclic (10, 1e-4), step_ratio_up 0.4
+    ("scheduler.div_factor", 10.0), ("scheduler.final_div_factor", 1.0e4),
+    ("data.batch_size", 4),
+]
+
+CAMERA = [
+    ("encoder._target_", "unipad.encoders.camera_convnext.ConvNeXt"),
+    ("encoder.depths", [3, 3, 27, 3]), ("encoder.dims", [96, 192, 384, 768]),  # ConvNeXt-S
+    ("encoder.out_indices", [3]),                      # stage 4 only
+    ("fpn.in_channels", [768]), ("fpn.out_channels", 256), ("fpn.num_outs", 1),
+    ("view_transform._target_", "unipad.view_transforms.lss.LSSViewTransform"),
+    ("view_transform.depth_bins", [1.0, 60.0, 0.5]),  # 118 bins
+    ("view_transform.num_convs", 0),                   # no learnable volume convs in pre-training
+    ("view_transform.out_channels", 256),
+    ("view_transform.depth_net._target_", "unipad.view_transforms.aspp_depth.ASPPDepthNet"),
+    ("view_transform.depth_net.aspp_mid_channels", 96),
+    ("mask._target_", "unipad.masking.image_patches.ImagePatchMask"),
+    ("mask.patch_size", 32), ("mask.ratio", 0.3),
+    ("neck.in_channels", 256),
+    ("sampler._target_", "unipad.samplers.rays.DepthAwareRays"),
+    ("sampler.close_radius", 3.0), ("sampler.far_radius", 100.0),
+    ("sampler.fill_pixels", True),                     # pixel rays (RGB only) when a view has < 512 points
+    ("task.loss_weights.rgb", 10.0), ("task.loss_weights.depth_net", 0.0),
+    ("task.optimizer.lr", 2.0e-4), ("task.lr_mult", {"branches.camera.backbone": 0.1}),
+    ("scheduler._target_", "unipad.tasks.schedules.warmup_cosine"),
+    ("scheduler.warmup_steps", 500), ("scheduler.min_lr_ratio", 1.0e-3),
+    ("data.world.image_size", [900, 1600]),            # full resolution, no resize
+]
+
+FUSION = [
+    ("lidar_encoder.in_channels", 5), ("lidar_encoder.input_stride", [8, 8, 8]),
+    ("lidar_encoder.channels", [16, 32, 64, 128]), ("lidar_encoder.blocks_per_stage", 2),
+    ("lidar_encoder.out_channels", 256),
+    ("lidar_dense.channels", [128, 256, 512]), ("lidar_dense.layers", [5, 5, 5]),
+    ("lidar_dense.strides", [1, 2, 4]), ("lidar_dense.out_channels", 256),
+    ("lidar_mask.ratio", 0.8), ("lidar_mask.block_size", [8, 8, 8]),
+    ("encoder.depths", [3, 3, 27, 3]), ("encoder.out_indices", [3]),
+    ("fpn.out_channels", 256), ("fpn.num_outs", 1),
+    ("view_transform._target_", "unipad.view_transforms.lss.LSSViewTransform"),
+    ("mask.patch_size", 32), ("mask.ratio", 0.3),
+    ("neck.in_channels", 256),
+]
+
+# (key, ours, official, why) — on purpose; the README's preset=paper section lists the same.
+DIFFERENCES = {
+    "lidar": [
+        ("trainer.precision", "32-true", "fp16", "fp32 by default (the maintainers' render head is fp32); "
+                                                  "trainer.precision=bf16-mixed on a GPU"),
+    ],
+    "camera": [
+        ("encoder.frozen_stages", 0, 1, "same layers frozen (stem + stage 0): mmcls counts stages to freeze, "
+                                        "ours names the last frozen stage"),
+        ("data.batch_size", 4, 1, "official: 1 per GPU on 4 GPUs; ours is the total batch on one device"),
+        ("trainer.precision", "32-true", "fp16", "as lidar"),
+    ],
+    "fusion": [
+        ("encoder.frozen_stages", 0, 1, "as camera"),
+    ],
+}
+
+TABLES = {"lidar": LIDAR, "camera": CAMERA, "fusion": FUSION}
+
+
+def _cfg(tmp_path, modality: str, *extra: str):
+    cfg = compose_config([f"modality={modality}", "preset=paper", *extra], run_dir=tmp_path)
+    OmegaConf.resolve(cfg)
+    return cfg
+
+
+def _get(cfg, key: str):
+    value = OmegaConf.select(cfg, key, default="__absent__")
+    assert value != "__absent__", f"{key} is not in the composed config"
+    return OmegaConf.to_container(value) if OmegaConf.is_config(value) else value
+
+
+def _equal(got, want) -> bool:
+    if isinstance(want, float) or isinstance(got, float):
+        return isinstance(got, (int, float)) and math.isclose(got, want, rel_tol=1e-6)
+    if isinstance(want, list):
+        return isinstance(got, list) and len(got) == len(want) and all(_equal(g, w) for g, w in zip(got, want))
+    return got == want
+
+
+@pytest.mark.parametrize("modality", ["lidar", "camera", "fusion"])
+def test_paper_preset_equals_the_official_config(modality, tmp_path):
+    cfg = _cfg(tmp_path, modality)
+    bad = [f"{k}={_get(cfg, k)!r} (official {v!r})" for k, v in COMMON + TABLES[modality]
+           if not _equal(_get(cfg, k), v)]
+    assert not bad, f"preset=paper, modality={modality} differs from the official config: " + "; ".join(bad)
+
+
+@pytest.mark.parametrize("modality", ["lidar", "camera", "fusion"])
+def test_paper_preset_differs_only_where_named(modality, tmp_path):
+    cfg = _cfg(tmp_path, modality)
+    for key, ours, official, why in DIFFERENCES[modality]:
+        assert _equal(_get(cfg, key), ours), f"{key}: expected our named value {ours!r} (official {official!r}: {why})"
+
+
+def test_paper_input_voxels_and_warmup_ratio(tmp_path):
+    lidar = _cfg(tmp_path, "lidar")
+    input_voxel = [v / s for v, s in zip(lidar.grid.voxel_size, lidar.encoder.input_stride)]
+    assert all(math.isclose(a, b) for a, b in zip(input_voxel, [0.075, 0.075, 0.2]))  # 1440 x 1440 x 40
+    camera = _cfg(tmp_path, "camera")
+    assert math.isclose(camera.scheduler.warmup_ratio, 1 / 3, rel_tol=1e-5)
+    # a 1600 x 928 (padded) image at stride 32 gives the official 50 x 29 frustum cells of 118 depth bins
+    lo, hi, step = camera.view_transform.depth_bins
+    assert round((hi - lo) / step) == 118
+
+
+def test_paper_camera_finetune_adds_volume_convs_and_depth_loss(tmp_path):
+    cfg = _cfg(tmp_path, "camera", "task=detection")
+    assert cfg.view_transform.num_convs == 3 and cfg.task.loss_weights.depth_net == 1.0
+
+
+def test_paper_lidar_augmentation_on_nuscenes(tmp_path):
+    cfg = _cfg(tmp_path, "lidar", "data=nuscenes")
+    (aug,) = [t for t in cfg.data.train_transforms if t._target_.endswith("GlobalRotScaleFlip")]
+    assert list(aug.rot_range) == [-0.3925, 0.3925] and list(aug.scale_range) == [0.95, 1.05]

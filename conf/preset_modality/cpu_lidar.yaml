@@ -15,4 +15,4 @@ task:
   optimizer:
     lr: 2.0e-4
 scheduler:
-  max_lr: 2.0e-3
+  max_lr: 4.0e-3     # measured best of 2e-3 / 4e-3 / 8e-3 at 160 steps (docs/benchmarks.md)

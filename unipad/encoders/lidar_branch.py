@@ -52,7 +52,11 @@ class LidarBranch(nn.Module):
             x, y, z, intensity = 4; + time lag = 5).
         dense: dense 3D stage on the encoder's volume ([B, C, Z, Y, X] -> [B, C', Z, Y, X], e.g.
             :class:`unipad.encoders.dense3d.DenseStage3D`), or None (the sparse encoder's volume as is).
-        zero_masked: set the masked unified voxels to zero in the output (ablation; default off).
+        zero_masked: set the masked unified voxels of the sparse encoder's volume to zero, before the dense
+            stage (ablation; default off, as the official code). Before, not after: only non-empty blocks
+            are masked, so zeros in the branch output would mark exactly the occupied masked voxels (a
+            free occupancy map of what the model should complete); before the dense stage they only
+            remove what the sparse convolutions spread into masked blocks, and the dense stage fills them.
     """
 
     def __init__(
@@ -120,8 +124,8 @@ class LidarBranch(nn.Module):
             fx, fy, fz = self.block_factor
             masked = res.masked_blocks.repeat_interleave(fz, 1).repeat_interleave(fy, 2).repeat_interleave(fx, 3)
         features = self.encoder(voxels)
-        if self.dense is not None:
-            features = self.dense(features)
         if masked is not None and self.zero_masked:
             features = features * (~masked)[:, None].to(features.dtype)
+        if self.dense is not None:
+            features = self.dense(features)
         return BranchOutput(VoxelVolume(features, self.grid), masked)

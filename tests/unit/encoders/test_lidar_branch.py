@@ -31,10 +31,9 @@ def _branch(ratio=0.5, dense=False, zero_masked=False):
                        dense=stage, zero_masked=zero_masked)
 
 
-@pytest.mark.parametrize("dense", [False, True])
-def test_zero_masked_ablation_zeroes_masked_voxels_only(dense):
+def test_zero_masked_ablation_zeroes_masked_voxels_only():
     torch.manual_seed(0)
-    branch = _branch(dense=dense, zero_masked=True)
+    branch = _branch(zero_masked=True)
     out = branch(_batch(), torch.Generator().manual_seed(1))
     assert out.volume.features.shape == (2, 8, 2, 8, 8)
     assert out.masked.shape == (2, 2, 8, 8)
@@ -42,6 +41,18 @@ def test_zero_masked_ablation_zeroes_masked_voxels_only(dense):
     feats = out.volume.features.abs().sum(1)  # [B, Z, Y, X]
     assert (feats[out.masked] == 0).all()
     assert (feats[~out.masked] > 0).float().mean() > 0.9
+
+
+def test_zero_masked_acts_before_the_dense_stage():
+    """With the dense stage the zeroing is on its input: the output at masked voxels is filled (never
+    exactly zero, so zeros cannot mark the occupied masked blocks), and the stage sees zeros there."""
+    torch.manual_seed(0)
+    branch = _branch(dense=True, zero_masked=True)
+    seen = {}
+    branch.dense.register_forward_pre_hook(lambda m, args: seen.setdefault("input", args[0].detach()))
+    out = branch(_batch(), torch.Generator().manual_seed(1))
+    assert (seen["input"].abs().sum(1)[out.masked] == 0).all()
+    assert (out.volume.features.abs().sum(1)[out.masked] > 0).all()
 
 
 def test_dense_stage_fills_masked_voxels_and_exports_its_part():

@@ -46,3 +46,14 @@ def test_detection_adds_three_volume_convs_that_a_hand_off_may_lack(modality, vi
     new = set(vt_det.state_dict()) - set(vt_pre.state_dict())
     assert len([k for k in new if k.endswith(".weight") and vt_det.state_dict()[k].dim() == 5]) == 3  # 3 Conv3d
     assert new == {k for k in vt_det.state_dict() if k.startswith(vt_det.handoff_optional_prefixes)}
+
+
+@pytest.mark.parametrize("preset,view_transform,fpn_outs", [("cpu", "lss.LSSViewTransform", 1),
+                                                            ("paper", "lss.LSSViewTransform", 1),
+                                                            ("test", "uvtr.UVTRViewTransform", 4)])
+def test_each_preset_picks_its_measured_camera_default(preset, view_transform, fpn_outs):
+    """cpu: LSS on the stage-3 FPN measured better than UVTR (docs/benchmarks.md); test: the cheap UVTR."""
+    cfg = compose_config([f"preset={preset}", "modality=camera"])
+    assert cfg.view_transform._target_ == f"unipad.view_transforms.{view_transform}"
+    assert cfg.fpn.num_outs == fpn_outs
+    assert list(cfg.encoder.out_indices) == {"cpu": [2], "paper": [3], "test": [0, 1, 2, 3]}[preset]

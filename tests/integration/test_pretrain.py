@@ -55,6 +55,17 @@ def test_train_end_to_end_and_export_loads(test_cfg, tmp_path):
         for k, v in fresh[part].state_dict().items():
             assert torch.equal(v, trained[k]), (part, k)
 
+    # benchmarks/eval_rays.py re-scores the checkpoint: on the run's own (camera) rays it reproduces the
+    # validation abs-rel; on LiDAR-origin rays it scores the same model on another ray set
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import eval_rays
+
+    assert eval_rays.main([str(run), "--rays", "camera", "lidar"]) == 0
+    scores = json.loads((run / "eval_rays.json").read_text())
+    assert scores["camera"]["abs_rel_all"] == pytest.approx(metrics["val/depth_abs_rel"], rel=1e-4)
+    assert 0 < scores["lidar"]["abs_rel_all"] < 10 and scores["lidar"]["rays"] > 0
+    assert sum(b["share"] for b in scores["camera"]["bins"]) == pytest.approx(1.0)
+
 
 def test_validation_depth_loss_drops(test_cfg, tmp_path):
     """A short run must cut the validation depth loss (held-out scene) well below its start."""

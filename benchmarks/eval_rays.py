@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from itertools import pairwise
 from pathlib import Path
 
 import torch
@@ -59,7 +60,7 @@ def evaluate(task, datamodule, sampler) -> dict:
             for name, sel in parts.items():
                 sums[name][0] += int(sel.sum())
                 sums[name][1] += float(rel[sel].sum())
-            for i, (lo, hi) in enumerate(zip(BINS[:-1], BINS[1:])):
+            for i, (lo, hi) in enumerate(pairwise(BINS)):
                 sel = has & (rays.depth >= lo) & (rays.depth < hi)
                 bins[i][0] += int(sel.sum())
                 bins[i][1] += float(rel[sel].sum())
@@ -70,7 +71,7 @@ def evaluate(task, datamodule, sampler) -> dict:
         "rays": n_all,
         **{f"abs_rel_{k}": (v[1] / v[0] if v[0] else None) for k, v in sums.items()},
         "bins": [{"gt_m": [lo, hi], "rays": n, "abs_rel": (r / n if n else None), "share": r / total_rel}
-                 for (lo, hi), (n, r) in zip(zip(BINS[:-1], BINS[1:]), bins)],
+                 for (lo, hi), (n, r) in zip(pairwise(BINS), bins)],
     }
 
 
@@ -104,10 +105,13 @@ def main(argv: list[str] | None = None) -> int:
     results = {kind: evaluate(task, datamodule, ray_sampler(kind, cfg, per_view, per_frame)) for kind in args.rays}
     out = args.out or args.run / "eval_rays.json"
     out.write_text(json.dumps(results, indent=2))
-    fmt = lambda v: "—" if v is None else f"{v:.4f}"  # noqa: E731
+
+    def fmt(v):
+        return "—" if v is None else f"{v:.4f}"
+
     print(f"{args.run}: depth abs-rel on the validation frames")
     print("| rays | n | overall | masked | visible | " + " | ".join(f"{lo:g}-{hi:g} m (share)" for lo, hi in
-                                                        zip(BINS[:-1], BINS[1:])) + " |")
+                                                        pairwise(BINS)) + " |")
     for kind, r in results.items():
         cells = [f"{fmt(b['abs_rel'])} ({b['share']:.0%})" for b in r["bins"]]
         print(f"| {kind} | {r['rays']} | {fmt(r['abs_rel_all'])} | {fmt(r['abs_rel_masked'])} | "

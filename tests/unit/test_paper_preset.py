@@ -100,12 +100,12 @@ FUSION = [
 # (key, ours, official, why) — on purpose; the README's preset=paper section lists the same.
 DIFFERENCES = {
     "lidar": [
-        ("trainer.precision", "32-true", "fp16", "fp32 by default (the maintainers' render head is fp32); "
-                                                  "trainer.precision=bf16-mixed on a GPU"),
+        ("trainer.precision", "32-true", "fp16", ("fp32 by default (the maintainers' render head is fp32); "
+                                                   "trainer.precision=bf16-mixed on a GPU")),
     ],
     "camera": [
-        ("encoder.frozen_stages", 0, 1, "same layers frozen (stem + stage 0): mmcls counts stages to freeze, "
-                                        "ours names the last frozen stage"),
+        ("encoder.frozen_stages", 0, 1, ("same layers frozen (stem + stage 0): mmcls counts stages to freeze, "
+                                         "ours names the last frozen stage")),
         ("data.batch_size", 4, 1, "official: 1 per GPU on 4 GPUs; ours is the total batch on one device"),
         ("trainer.precision", "32-true", "fp16", "as lidar"),
     ],

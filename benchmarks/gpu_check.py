@@ -9,7 +9,7 @@ Sections (each runs on its own; a failure is recorded with its error and the oth
           reference in float64 on the device (max relative difference, must be <= 1e-6).
   sparse  the torch-native sparse convs on the device against dense conv3d (float64, small grid),
           the spconv backend against the torch-native one where spconv is installed, and the
-          SubM -> stride-2 -> inverse chain at 50k voxels (DESIGN.md section 4) for both.
+          SubM -> stride-2 -> inverse chain at 50k voxels (as benchmarks/sparse_conv.py) for both.
   step    a whole pre-training step (benchmarks/step.py's measure) at preset=paper for LiDAR and camera
           (ConvNeXt-S), in float32 and (on CUDA) under bf16 autocast.
 

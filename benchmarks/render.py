@@ -1,7 +1,7 @@
 """Speed, memory and agreement of the render heads (lookup + SDF/RGB MLPs + sampling + compositing).
 
 One step = render the rays through the volume + L1 depth (and RGB) loss + backward, the unit of
-pre-training work in DESIGN.md section 4. Variants: fast vs reference lookup (``reference`` is the
+pre-training work (docs/benchmarks.md, "Render head"). Variants: fast vs reference lookup (``reference`` is the
 plain-autograd path; with ``alpha=cos`` it is the official render head's computation, double
 backward included), depth-only vs depth+RGB, sdf_diff vs cos alpha; and the other renderers
 (VolSDF with its error-bound sampler, UniSurf) on the fast lookup at the same sample counts. Shapes:

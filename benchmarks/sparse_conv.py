@@ -2,7 +2,7 @@
 
 Sections:
   chain    SubM 3^3 -> SparseConv3d k3 s2 p1 -> SparseInverseConv3d, 16 channels, 50k voxels in a
-           40 x 400 x 400 grid (DESIGN.md section 4 target for patched spconv on 2 cores: 0.40 s
+           40 x 400 x 400 grid (reference: patched spconv on CPU, 2 cores: 0.40 s
            forward + 0.47 s backward). Kernel maps are built inside the forward, as spconv does.
            Two site distributions: "uniform" (random cells) and "surface" (LiDAR-like sheets).
   encoder  LidarVoxelEncoder forward + backward on a synthetic LiDAR-like scan: the CPU preset

@@ -1,6 +1,6 @@
 """SDF field on a feature volume: trilinear lookup + SDF MLP + RGB MLP, with analytic normals.
 
-Structure (the official decoder's, DESIGN.md §3):
+Structure (the official decoder's):
 
 * SDF MLP, ``sdf_layers`` linear layers of width ``sdf_width``: the normalised position goes through
   one ``Linear(3 -> W)``; before every linear layer the looked-up feature is added through its own

@@ -10,7 +10,7 @@ spconv is imported lazily (never at module import). Its layers keep weights as
 [C_out, kz, ky, kx, C_in] under ``weight``/``bias`` -- the layout the torch backend uses --
 so state dicts load across backends. Not exercised by the CPU test suite (no spconv, no
 GPU here): on a CUDA machine compare it with the torch backend on the same weights.
-spconv 2.x on CPU is unfit for training (DESIGN.md section 4), hence CUDA is required.
+spconv 2.x on CPU is unfit for training (its CPU kernels race and are slow), hence CUDA is required.
 """
 from __future__ import annotations
 

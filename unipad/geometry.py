@@ -153,9 +153,12 @@ def project_points(points: torch.Tensor, lidar2img: torch.Tensor) -> tuple[torch
 
     Returns (uv [..., M, 2] pixel coordinates with (0, 0) the top-left pixel's corner
     so pixel (r, c) covers [c, c+1) x [r, r+1), and z [..., M] camera depth in metres).
+    Computed in ``lidar2img``'s dtype with autocast off: under bf16 far points move by pixels.
     """
+    points = points.to(lidar2img.dtype)
     homo = torch.cat([points, torch.ones_like(points[..., :1])], dim=-1)
-    cam = homo @ lidar2img.transpose(-1, -2)
+    with torch.autocast(lidar2img.device.type, enabled=False):
+        cam = homo @ lidar2img.transpose(-1, -2)
     z = cam[..., 2]
     uv = cam[..., :2] / z.clamp_min(1e-6)[..., None]
     return uv, z

@@ -295,8 +295,7 @@ class BEVFormerViewTransform(nn.Module):
         """
         H, W = image_hw
         centres = self.centres.to(lidar2img.dtype)
-        with torch.autocast(lidar2img.device.type, enabled=False):  # keep the projection in lidar2img's dtype
-            uv, z = project_points(centres.expand(*lidar2img.shape[:2], *centres.shape), lidar2img)
+        uv, z = project_points(centres.expand(*lidar2img.shape[:2], *centres.shape), lidar2img)
         visible = (z > self.depth_eps) & (uv[..., 0] >= 0) & (uv[..., 0] < W) & (uv[..., 1] >= 0) & (uv[..., 1] < H)
         ref = uv / uv.new_tensor([W, H])
         return ref, visible

@@ -92,8 +92,7 @@ def project_to_sampling_grid(
         valid: [B, N, M] bool, z > near and the point falls inside the image.
     """
     H, W = image_hw
-    with torch.autocast(lidar2img.device.type, enabled=False):  # bf16 would shift far points by pixels
-        uv, z = project_points(points.to(lidar2img.dtype), lidar2img)
+    uv, z = project_points(points, lidar2img)  # fp32 with autocast off (bf16 would shift far points)
     u, v = uv[..., 0], uv[..., 1]
     valid = (z > near) & (u >= 0) & (u < W) & (v >= 0) & (v < H)
     grid = torch.stack([2.0 * u / W - 1.0, 2.0 * v / H - 1.0], dim=-1)

@@ -10,11 +10,12 @@ defaults:
 
 finetune: [task=detection, data.label_fraction=0.5]   # the paper: 12 epochs on 50 % of the image data
 renderer:
-  rgb_width: ${renderer.sdf_width}
+  field:
+    rgb_width: ${renderer.field.sdf_width}
 
 hydra:
   sweep:
     dir: ${paths.output_dir}/multirun/decoder_width_${now:%Y-%m-%d_%H-%M-%S}
   sweeper:
     params:
-      renderer.sdf_width: 16,32,64,128,256
+      renderer.field.sdf_width: 16,32,64,128,256

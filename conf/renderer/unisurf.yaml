@@ -1,13 +1,9 @@
 # UniSurf volume rendering: the field's scalar output is an occupancy logit, alpha = sigmoid(logit) per sample.
 # S = n_samples + n_importance points per ray (the preset sets both, as for NeuS).
+defaults:
+  - /field@field: sdf   # renderer.field: the SDF field (conf/field/sdf.yaml)
+  - _self_
 _target_: unipad.renderers.unisurf.UniSurfRenderer
-in_channels: ${neck.out_channels}
-sdf_layers: 6
-sdf_width: 16
-geo_feat_dim: 16
-rgb_layers: 4
-rgb_width: 16
-softplus_beta: 100.0
 n_samples: 72           # uniform points over [near, box exit]
 n_importance: 24        # points in [t_s - delta, t_s + delta] around the first surface crossing t_s
 n_march: 0              # 0 = find the crossing on the uniform points; > 0 = on that many extra no-gradient points
@@ -18,6 +14,5 @@ near: 1.0               # metres
 delta_max: 1.0
 delta_min: 0.05
 delta_decay: 1.5e-5
-lookup: fast            # "reference" = plain autograd trilinear lookup (slow; for checks)
 single_jitter: true     # one stratified jitter per ray instead of one per sample
 depth_mode: normalized  # sum(w t) / sum(w) clipped to the samples (official); sum = the paper's plain sum(w t)

@@ -1,13 +1,9 @@
 # VolSDF volume rendering of an SDF field: Laplace density sigma = Psi_beta(-sdf) / beta, learnable beta.
 # S = n_samples + n_importance intervals per ray (the preset sets both, as for NeuS).
+defaults:
+  - /field@field: sdf   # renderer.field: the SDF field (conf/field/sdf.yaml)
+  - _self_
 _target_: unipad.renderers.volsdf.VolSDFRenderer
-in_channels: ${neck.out_channels}
-sdf_layers: 6
-sdf_width: 16
-geo_feat_dim: 16
-rgb_layers: 4
-rgb_width: 16
-softplus_beta: 100.0
 n_samples: 72           # stratified intervals over [near, box exit]
 n_importance: 24        # edges added by the sampler near the surface
 near: 1.0               # metres
@@ -18,6 +14,5 @@ n_eval_samples: 32      # samples added per error-bound upsampling round (no gra
 eps: 0.1                # opacity error bound of the sampler
 upsample_iters: 3       # upsampling rounds (error_bound only)
 beta_iters: 10          # bisection steps for the per-ray sampling beta
-lookup: fast            # "reference" = plain autograd trilinear lookup (slow; for checks)
 single_jitter: true     # one stratified jitter per ray instead of one per sample
 depth_mode: normalized  # sum(w t) / sum(w) clipped to the samples (official); sum = the paper's plain sum(w t)

@@ -17,35 +17,32 @@ normalised position x_n = x * grid.scene_scale, SDF values are in normalised uni
 Two execution paths with the same parameters and (up to rounding) the same outputs:
 
 * ``lookup="fast"``: the fast lookup of :mod:`unipad.fields.trilinear` plus one hand-written
-  autograd Function for both MLPs (:class:`_FieldFn`). Composed weights (each feature injection
-  multiplied into the layer that consumes it) turn all injections of an MLP into one matmul.
+  autograd Function for both MLPs (:mod:`unipad.fields.fused_mlp`). Composed weights (each
+  feature injection multiplied into the layer that consumes it) turn all injections of an MLP
+  into one matmul.
   The SDF gradient is computed analytically: the SDF MLP's vector-Jacobian product written as
   forward ops (d sdf / d f and the direct position term) contracted with the lookup Jacobian of
   the same 8 corners; the backward contains the second-order terms, so training never runs a
   double backward, and the normal's volume gradient is merged into the lookup's single splat.
-  Rows are processed in blocks of ``CHUNK_ROWS`` with preallocated scratch: the only large
-  allocations are outputs and the tensors saved for backward.
+  Rows are processed in blocks of ``fused_mlp.CHUNK_ROWS`` with preallocated scratch: the only
+  large allocations are outputs and the tensors saved for backward.
 * ``lookup="reference"``: the plain official-style modules, the gather-based lookup and
   ``torch.autograd.grad(create_graph=True)`` for the gradient (the baseline and the test oracle).
 """
 from __future__ import annotations
 
 import contextlib
-from typing import NamedTuple
 
 import torch
 import torch.nn.functional as F
 from torch import nn
-from torch.autograd.function import once_differentiable
 
-from unipad.fields.trilinear import PaddedVolume, _Corners, _ValuesFn, trilinear_reference
+from unipad.fields.fused_mlp import FusedConfig, FusedFieldFn, composed_weights
+from unipad.fields.trilinear import Corners, PaddedVolume, ValuesFn, trilinear_reference
 from unipad.geometry import VolumeGrid
 from unipad.types import FieldOutput, VoxelVolume
 
-__all__ = ["SDFField", "PreparedVolume", "CHUNK_ROWS"]
-
-CHUNK_ROWS = 16384  # rows per block of the fused MLP kernel: each block's temporaries stay in cache
-SOFTPLUS_THRESHOLD = 20.0  # nn.Softplus default: linear above beta * z > 20
+__all__ = ["SDFField", "PreparedVolume"]
 
 
 class PreparedVolume:
@@ -61,329 +58,6 @@ class PreparedVolume:
         self.features = volume.features
         self.grid: VolumeGrid = volume.grid
         self.padded = PaddedVolume(volume.features, volume.grid) if fast else None
-
-
-# ---------------------------------------------------------------------------------------------
-# fused kernel
-# ---------------------------------------------------------------------------------------------
-class _Cfg(NamedTuple):
-    sdf_width: int
-    sdf_out: int  # 1 + geo (or 1 when colour is not needed)
-    n_sdf: int  # number of SDF hidden weight matrices (= sdf_layers - 1)
-    beta: float
-    normals: bool
-    rgb: bool
-    rgb_width: int
-    n_rgb: int  # number of RGB hidden weight matrices (= rgb_layers - 1)
-    scale: float  # scene_scale: d/dx_n = (1 / scale) d/dx_metric
-
-
-def _block_rows(f: torch.Tensor) -> int:
-    """Rows per block: CHUNK_ROWS on CPU (cache-sized); everything at once on accelerators."""
-    n = max(f.shape[0], 1)
-    return n if f.device.type != "cpu" else min(CHUNK_ROWS, n)
-
-
-def _blocks(n_hidden: int, width: int, out_dim: int) -> list[slice]:
-    b = [slice(l * width, (l + 1) * width) for l in range(n_hidden)]
-    b.append(slice(n_hidden * width, n_hidden * width + out_dim))
-    return b
-
-
-def _softplus_with_slope(z: torch.Tensor, beta: float, h: torch.Tensor, s: torch.Tensor, tmp: torch.Tensor) -> None:
-    """h = softplus_beta(z), s = its slope sigmoid(beta z), into preallocated h, s (tmp: scratch).
-
-    softplus_beta(z) = relu(z) - log(sigmoid(beta |z|)) / beta and sigmoid(beta |z|) = max(s, 1 - s):
-    one sigmoid and one log (softplus alone costs an exp and a log1p), no denormals from the exp
-    of large negative arguments. Like ``nn.Softplus`` (threshold 20) the function is exactly linear
-    where beta z > 20, so both paths compute the same function.
-    """
-    torch.mul(z, beta, out=s)
-    # in float32 sigmoid(x) rounds to exactly 1 for x > 17, so the threshold needs no masking there
-    linear = s > SOFTPLUS_THRESHOLD if s.dtype == torch.float64 else None
-    s.sigmoid_()
-    torch.sub(s, 0.5, out=tmp)
-    tmp.abs_().add_(0.5).log_()
-    if linear is not None:
-        tmp.masked_fill_(linear, 0.0)
-        s.masked_fill_(linear, 1.0)
-    torch.clamp(z, min=0.0, out=h)
-    h.add_(tmp, alpha=-1.0 / beta)
-
-
-class _FieldFn(torch.autograd.Function):
-    """SDF MLP (+ analytic normal) (+ RGB MLP) on looked-up features, hand-written backward.
-
-    SDF, per point as row vectors: q = f M^T + b; z_0 = q_0 + x P^T; h_l = softplus(z_{l-1});
-    z_l = q_l + h_l H_l^T; [sdf, geo] = z_{L-1}.
-    Normal: adjoint d_{L-2} = s_{L-1} * H_{L-1}[0], d_{l-1} = s_l * (d_l H_l) with s = softplus';
-    g = d sdf / d f = sum_l d_l M_l + M_{L-1}[0]; n = d_0 P + (J^T g) / scale, J = d f / d x (metric).
-    RGB: u = [dir, n, geo]; a = f Mf^T + u Mu^T + c; a_0 += x Pr^T; a_l += relu(a_{l-1}) Hr_l^T;
-    rgb = sigmoid(a_last).
-    Backward: RGB, then the normal (second-order terms with softplus'' = beta s (1 - s)), then the
-    SDF; the volume gradient of the normal is handed to the lookup's splat (corners.stash).
-    """
-
-    @staticmethod
-    def forward(ctx, cfg: _Cfg, corners: _Corners, table, f, x, dirs, *params):
-        W, O, nh, beta, normals, rgb_on, Wr, nr, scale = cfg
-        M, b, P = params[:3]
-        H = params[3 : 3 + nh]
-        n, C = f.shape
-        sb = _blocks(nh, W, O)
-        out = f.new_empty(n, O)
-        hs, ss = f.new_empty(nh, n, W), f.new_empty(nh, n, W)
-        ds = f.new_empty(n, nh * W) if normals and nh else None
-        g = f.new_empty(n, C) if normals else None
-        normal = f.new_empty(n, 3) if normals else None
-        jac = [] if normals else None  # per-block Jacobians [k, 3, C] (kept for backward)
-        dws = [] if normals else None  # per-block corner-weight derivatives [k, 3, 8]
-        if rgb_on:
-            Mf, Mu, c, Pr = params[3 + nh : 7 + nh]
-            Hr = params[7 + nh :]
-            rb = _blocks(nr, Wr, 3)
-            hr = f.new_empty(nr, n, Wr)
-            rgb = f.new_empty(n, 3)
-            ubuf = f.new_empty(_block_rows(f), Mu.shape[1])
-            abuf = f.new_empty(_block_rows(f), Mf.shape[0])
-        ch = _block_rows(f)
-        qbuf, tbuf = f.new_empty(ch, M.shape[0]), f.new_empty(ch, W)
-        mbuf = f.new_empty(ch, 3)
-        for c0 in range(0, n, ch):
-            sl = slice(c0, min(n, c0 + ch))
-            k = sl.stop - c0
-            fc = f[sl]
-            # SDF MLP
-            q = torch.addmm(b, fc, M.t(), out=qbuf[:k])
-            z = q[:, sb[0]]
-            z.addmm_(x[sl], P.t())
-            for l in range(nh):
-                h, s = hs[l, sl], ss[l, sl]
-                _softplus_with_slope(z, beta, h, s, tbuf[:k])
-                if l < nh - 1:
-                    z = q[:, sb[l + 1]]
-                    z.addmm_(h, H[l].t())
-                else:
-                    torch.addmm(q[:, sb[-1]], h, H[l].t(), out=out[sl])
-            if nh == 0:
-                out[sl] = z
-            if not normals:
-                continue
-            # analytic normal
-            gc, m = g[sl], mbuf[:k]
-            if nh == 0:
-                gc.copy_(M[0].expand(k, C))
-                m.copy_(P[0].expand(k, 3))
-            else:
-                dloc = ds[sl]
-                torch.mul(ss[nh - 1, sl], H[-1][0], out=dloc[:, sb[nh - 1]])
-                tmp = tbuf[:k]
-                for l in range(nh - 1, 0, -1):
-                    torch.mm(dloc[:, sb[l]], H[l - 1], out=tmp)
-                    torch.mul(ss[l - 1, sl], tmp, out=dloc[:, sb[l - 1]])
-                torch.addmm(M[sb[-1].start], dloc, M[: nh * W], out=gc)
-                torch.mm(dloc[:, sb[0]], P, out=m)
-            dwb = corners.dw_rows(sl)
-            jc = corners.blend_rows(table, sl, dwb)
-            jac.append(jc)
-            dws.append(dwb)
-            nc = normal[sl]
-            torch.bmm(jc, gc[:, :, None], out=nc[:, :, None])
-            nc.mul_(1.0 / scale).add_(m)
-            if not rgb_on:
-                continue
-            # RGB MLP
-            u = ubuf[:k]
-            u[:, 0:3] = dirs[sl]
-            u[:, 3:6] = nc
-            u[:, 6:] = out[sl, 1:]
-            a = torch.addmm(c, fc, Mf.t(), out=abuf[:k])
-            a.addmm_(u, Mu.t())
-            z = a[:, rb[0]]
-            z.addmm_(x[sl], Pr.t())
-            for l in range(nr):
-                h = hr[l, sl]
-                torch.clamp(z, min=0.0, out=h)
-                z = a[:, rb[l + 1]]
-                z.addmm_(h, Hr[l].t())
-            torch.sigmoid(z, out=rgb[sl])
-        ctx.cfg, ctx.corners, ctx.jac, ctx.dws, ctx.ch = cfg, corners, jac, dws, ch
-        saved = [f, x, dirs, hs, ss, out]
-        if normals:
-            saved += [g, normal] + ([ds] if ds is not None else [])
-        if rgb_on:
-            saved += [hr, rgb]
-        ctx.n_saved = len(saved)
-        ctx.save_for_backward(*saved, *params)
-        outputs = [out[:, 0]]
-        if normals:
-            outputs.append(normal)
-        if rgb_on:
-            outputs.append(rgb)
-        return tuple(outputs)
-
-    @staticmethod
-    @once_differentiable
-    def backward(ctx, *grads):
-        cfg: _Cfg = ctx.cfg
-        W, O, nh, beta, normals, rgb_on, Wr, nr, scale = cfg
-        corners: _Corners = ctx.corners
-        saved = ctx.saved_tensors
-        ns = ctx.n_saved
-        f, x, dirs, hs, ss, out = saved[:6]
-        i = 6
-        if normals:
-            g, normal = saved[i : i + 2]
-            i += 2
-            jac = ctx.jac
-            ds = None
-            if nh:
-                ds = saved[i]
-                i += 1
-        if rgb_on:
-            hr, rgb = saved[i : i + 2]
-            i += 2
-        params = saved[ns:]
-        M, b, P = params[:3]
-        H = params[3 : 3 + nh]
-        g_sdf = grads[0]
-        g_n = grads[1] if normals else None
-        g_rgb = grads[-1] if rgb_on else None
-        n, C = f.shape
-        sb = _blocks(nh, W, O)
-        dM, db = torch.zeros_like(M), torch.zeros_like(b)
-        dPt = P.new_zeros(P.shape[1], P.shape[0])  # d loss / d P, transposed ([3, W0] GEMMs are faster)
-        dH = [torch.zeros_like(h) for h in H]
-        grad_f = f.new_empty(n, C)
-        ch = ctx.ch  # same blocks as the forward (per-block Jacobians)
-        dqbuf = f.new_empty(ch, M.shape[0])
-        hbuf, ebuf, cbuf = f.new_empty(ch, W), f.new_empty(ch, W), f.new_empty(ch, W)
-        gnbuf = f.new_empty(ch, 3)
-        rgb_grad = rgb_on and g_rgb is not None
-        if rgb_on:
-            Mf, Mu, c, Pr = params[3 + nh : 7 + nh]
-            Hr = params[7 + nh :]
-            rb = _blocks(nr, Wr, 3)
-            dMf, dMu, dc = (torch.zeros_like(t) for t in (Mf, Mu, c))
-            dPrt = Pr.new_zeros(Pr.shape[1], Pr.shape[0])
-            dHr = [torch.zeros_like(h) for h in Hr]
-            dabuf, rhbuf = f.new_empty(ch, Mf.shape[0]), f.new_empty(ch, Wr)
-            ubuf, dubuf = f.new_empty(ch, Mu.shape[1]), f.new_empty(ch, Mu.shape[1])
-        has_normal_grad = normals and (g_n is not None or rgb_grad)
-        want_stash = has_normal_grad and ctx.needs_input_grad[2]
-        if has_normal_grad and nh:
-            Dbuf, secbuf = f.new_empty(ch, nh * W), f.new_empty(nh, ch, W)
-        if want_stash:
-            u_all = f.new_empty(n, 8)
-        for block, c0 in enumerate(range(0, n, ch)):
-            sl = slice(c0, min(n, c0 + ch))
-            k = sl.stop - c0
-            fc, gf = f[sl], grad_f[sl]
-            geo_grad = None
-            gn = None
-            # ---- RGB backward
-            if rgb_grad:
-                da = dabuf[:k]
-                rc = rgb[sl]
-                z = da[:, rb[-1]]
-                torch.mul(rc, 1.0 - rc, out=z)
-                z.mul_(g_rgb[sl])
-                for l in range(nr, 0, -1):
-                    h = hr[l - 1, sl]
-                    dHr[l - 1].addmm_(z.t(), h)
-                    hh = torch.mm(z, Hr[l - 1], out=rhbuf[:k])
-                    zp = da[:, rb[l - 1]]
-                    torch.ops.aten.threshold_backward.grad_input(hh, h, 0.0, grad_input=zp)
-                    z = zp
-                dPrt.addmm_(x[sl].t(), z)
-                dc += da.sum(0)
-                u = ubuf[:k]
-                u[:, 0:3] = dirs[sl]
-                u[:, 3:6] = normal[sl]
-                u[:, 6:] = out[sl, 1:]
-                dMf.addmm_(da.t(), fc)
-                dMu.addmm_(da.t(), u)
-                torch.mm(da, Mf, out=gf)
-                du = torch.mm(da, Mu, out=dubuf[:k])
-                gn = du[:, 3:6]
-                geo_grad = du[:, 6:]
-                if g_n is not None:
-                    gn = torch.add(gn, g_n[sl], out=gnbuf[:k])
-            elif g_n is not None:
-                gn = g_n[sl]
-            # ---- normal backward: n = d_0 P + (J^T g) / scale
-            second = [None] * nh
-            g_g = None
-            if gn is not None:
-                jc = jac[block]
-                g_g = torch.mul(jc[:, 0], gn[:, 0:1])  # d loss / d g = J gn / scale
-                g_g.addcmul_(jc[:, 1], gn[:, 1:2]).addcmul_(jc[:, 2], gn[:, 2:3]).mul_(1.0 / scale)
-                if want_stash:
-                    torch.sum(ctx.dws[block] * gn[:, :, None], dim=1, out=u_all[sl])
-                    u_all[sl].mul_(1.0 / scale)
-                if nh == 0:
-                    dM[0] += g_g.sum(0)
-                    dPt[:, 0] += gn.sum(0)
-                else:
-                    D = Dbuf[:k]
-                    dloc = ds[sl]
-                    torch.mm(g_g, M[: nh * W].t(), out=D)
-                    dM[: nh * W].addmm_(dloc.t(), g_g)
-                    dM[sb[-1].start] += g_g.sum(0)
-                    D[:, sb[0]].addmm_(gn, P.t())
-                    dPt.addmm_(gn.t(), dloc[:, sb[0]])
-                    for l in range(1, nh + 1):
-                        Dp = D[:, sb[l - 1]]  # final d loss / d d_{l-1}
-                        s = ss[l - 1, sl]
-                        e, curv = ebuf[:k], cbuf[:k]
-                        torch.mul(s, Dp, out=e)
-                        torch.mul(s, s, out=curv)
-                        torch.sub(s, curv, out=curv)  # s (1 - s); times beta below
-                        sec = secbuf[l - 1, :k]
-                        if l < nh:
-                            dl = dloc[:, sb[l]]
-                            D[:, sb[l]].addmm_(e, H[l - 1].t())
-                            dH[l - 1].addmm_(dl.t(), e)
-                            torch.mm(dl, H[l - 1], out=sec)
-                            sec.mul_(Dp)
-                        else:
-                            dH[-1][0] += e.sum(0)
-                            torch.mul(Dp, H[-1][0], out=sec)
-                        sec.mul_(curv).mul_(beta)
-                        second[l - 1] = sec
-            # ---- SDF backward
-            dq = dqbuf[:k]
-            zhat = dq[:, sb[-1]]
-            if g_sdf is not None:
-                zhat[:, 0] = g_sdf[sl]
-            else:
-                zhat[:, 0] = 0.0
-            if O > 1:
-                if geo_grad is not None:
-                    zhat[:, 1:] = geo_grad
-                else:
-                    zhat[:, 1:] = 0.0
-            for l in range(nh, 0, -1):
-                dH[l - 1].addmm_(zhat.t(), hs[l - 1, sl])
-                hh = torch.mm(zhat, H[l - 1], out=hbuf[:k])
-                zp = dq[:, sb[l - 1]]
-                torch.mul(hh, ss[l - 1, sl], out=zp)
-                if second[l - 1] is not None:
-                    zp.add_(second[l - 1])
-                zhat = zp
-            dPt.addmm_(x[sl].t(), zhat)
-            dM.addmm_(dq.t(), fc)
-            db += dq.sum(0)
-            if rgb_grad:
-                gf.addmm_(dq, M)
-            else:
-                torch.mm(dq, M, out=gf)
-        if want_stash:
-            corners.stash.append((g, u_all))
-        grads_params = [dM, db, dPt.t(), *dH]
-        if rgb_on:
-            grads_params += [dMf, dMu, dc, dPrt.t(), *dHr]
-        return (None, None, None, grad_f, None, None, *grads_params)
 
 
 class SDFField(nn.Module):
@@ -499,51 +173,28 @@ class SDFField(nn.Module):
             return self._query_fast(prepared, points, view_dirs, need_gradients, need_rgb)
         return self._query_reference(prepared, points, view_dirs, need_gradients, need_rgb)
 
-    # ----- composed weights ----------------------------------------------------------------------
-    @staticmethod
-    def _composed(fc_p: nn.Linear, fc_c: nn.ModuleList, lins: nn.ModuleList, keep_out: int | None):
-        """Composed form of an injection MLP: (M [Q, in], b [Q], P [W0, 3], hidden list).
-
-        Layer l computes lin_l(h + fc_c[l](c)) (+ fc_p(x) at l = 0), i.e. z_l = (W_l A_l) c + W_l h
-        + (W_l a_l + b_l); ``keep_out`` keeps only the first rows of the output layer.
-        """
-        n = len(lins)
-        Ms, bs, H = [], [], []
-        for l in range(n):
-            wl, bl = lins[l].weight, lins[l].bias
-            if l == n - 1 and keep_out is not None:
-                wl, bl = wl[:keep_out], bl[:keep_out]
-            bias_in = fc_c[l].bias if l > 0 else fc_c[l].bias + fc_p.bias
-            Ms.append(wl @ fc_c[l].weight)
-            bs.append(torch.addmv(bl, wl, bias_in))
-            if l == 0:
-                P = wl @ fc_p.weight
-            else:
-                H.append(wl)
-        return torch.cat(Ms, 0), torch.cat(bs, 0), P, H
-
     # ----- paths ---------------------------------------------------------------------------------
     def _query_fast(self, prepared, points, view_dirs, need_gradients, need_rgb) -> FieldOutput:
         B, R, S, _ = points.shape
         grid = prepared.grid
         flat = points.detach().reshape(B, R * S, 3)
         # the kernel runs over the points sorted by base voxel (cache locality, sort-free splat)
-        corners = _Corners(prepared.padded, flat, sort=True)
+        corners = Corners(prepared.padded, flat, sort=True)
         order = corners.order
         pts = flat.reshape(-1, 3)[order]
-        f = _ValuesFn.apply(prepared.padded.table, pts, corners, False)
+        f = ValuesFn.apply(prepared.padded.table, pts, corners, False)
         x = pts * grid.scene_scale
-        M, b, P, H = self._composed(self.sdf_fc_p, self.sdf_fc_c, self.sdf_lins, None if need_rgb else 1)
+        M, b, P, H = composed_weights(self.sdf_fc_p, self.sdf_fc_c, self.sdf_lins, None if need_rgb else 1)
         params = [M, b, P, *H]
         dirs = None
         if need_rgb:
-            Mr, c, Pr, Hr = self._composed(self.rgb_fc_p, self.rgb_fc_c, self.rgb_lins, None)
+            Mr, c, Pr, Hr = composed_weights(self.rgb_fc_p, self.rgb_fc_c, self.rgb_lins, None)
             C = self.in_channels
             Mf = Mr[:, 3 : 3 + C]
             Mu = torch.cat([Mr[:, :3], Mr[:, 3 + C :]], 1)  # over (dir, normal, geo)
             params += [Mf, Mu, c, Pr, *Hr]
             dirs = view_dirs[:, :, None, :].expand(B, R, S, 3).reshape(-1, 3)[order]
-        cfg = _Cfg(
+        cfg = FusedConfig(
             sdf_width=self.sdf_width,
             sdf_out=M.shape[0] - len(H) * self.sdf_width,
             n_sdf=len(H),
@@ -554,7 +205,7 @@ class SDFField(nn.Module):
             n_rgb=len(self.rgb_lins) - 1,
             scale=grid.scene_scale,
         )
-        outs = _FieldFn.apply(cfg, corners, prepared.padded.table, f, x, dirs, *params)
+        outs = FusedFieldFn.apply(cfg, corners, prepared.padded.table, f, x, dirs, *params)
         inverse = torch.empty_like(order)
         inverse[order] = torch.arange(order.numel(), device=order.device)
         sdf = outs[0][inverse].view(B, R, S)

@@ -36,10 +36,12 @@ from unipad.fields import native
 from unipad.geometry import VolumeGrid
 
 __all__ = [
+    "Corners",
     "PaddedVolume",
     "TrilinearLookup",
     "trilinear",
     "trilinear_reference",
+    "ValuesFn",
 ]
 
 
@@ -126,7 +128,7 @@ def _outer3(ax: torch.Tensor, ay: torch.Tensor, az: torch.Tensor) -> torch.Tenso
     return (az[:, :, None, None] * ay[:, None, :, None] * ax[:, None, None, :]).reshape(-1, 8)
 
 
-class _Corners:
+class Corners:
     """Corner indices and weights of N points on a :class:`PaddedVolume` (no autograd inside).
 
     Also carries lazily built pieces shared between the Functions of one lookup: the Jacobian,
@@ -290,11 +292,11 @@ class _Corners:
         return F.embedding_bag(idx2, seg, mode="sum")
 
 
-class _ValuesFn(torch.autograd.Function):
+class ValuesFn(torch.autograd.Function):
     """f = sum_k w_k v_k (and optionally J = df/dx); backward merges stashed contraction grads."""
 
     @staticmethod
-    def forward(ctx, table, points, corners: _Corners, with_jacobian: bool):
+    def forward(ctx, table, points, corners: Corners, with_jacobian: bool):
         if with_jacobian:
             out = corners.blend(table, torch.cat([corners.w[:, None], corners.dw], 1))  # [N, 4, C]
             f, jac = out[:, 0], out[:, 1:]
@@ -310,7 +312,7 @@ class _ValuesFn(torch.autograd.Function):
     @staticmethod
     @once_differentiable
     def backward(ctx, grad_f, grad_jac=None):
-        corners: _Corners = ctx.corners
+        corners: Corners = ctx.corners
         (table,) = ctx.saved_tensors
         grad_table = grad_points = None
         if grad_f is None:
@@ -335,7 +337,7 @@ class _ValuesFn(torch.autograd.Function):
         return grad_table, grad_points, None, None
 
 
-def _second_order_points(corners: _Corners, table: torch.Tensor, grad_jac: torch.Tensor) -> torch.Tensor:
+def _second_order_points(corners: Corners, table: torch.Tensor, grad_jac: torch.Tensor) -> torch.Tensor:
     """sum_{a, c} grad_jac[n, a, c] * d2 f_c / (dx_a dx_b) -> [N, 3] (trilinear: only mixed a != b terms)."""
     hess = corners.blend(table, corners.mixed_dw())  # [N, 3, C]: pairs (xy, xz, yz)
     h_xy, h_xz, h_yz = hess[:, 0], hess[:, 1], hess[:, 2]
@@ -354,7 +356,7 @@ class _ContractFn(torch.autograd.Function):
     """n = J^T g = sum_c g_c d f_c / d x  -> [N, 3] (metric), from the lookup's corners."""
 
     @staticmethod
-    def forward(ctx, table, points, g, corners: _Corners, merge: bool):
+    def forward(ctx, table, points, g, corners: Corners, merge: bool):
         jac = corners.jacobian(table)  # [N, 3, C]
         ctx.corners, ctx.merge = corners, merge
         ctx.points_shape = points.shape
@@ -364,7 +366,7 @@ class _ContractFn(torch.autograd.Function):
     @staticmethod
     @once_differentiable
     def backward(ctx, grad_n):
-        corners: _Corners = ctx.corners
+        corners: Corners = ctx.corners
         table, g = ctx.saved_tensors
         grad_n = grad_n.contiguous()
         grad_table = grad_points = grad_g = None
@@ -400,12 +402,12 @@ class TrilinearLookup:
         self.volume = volume
         self.points = points
         self.shape = points.shape[:2]
-        self.corners = _Corners(volume, points)
+        self.corners = Corners(volume, points)
 
     def values(self, with_jacobian: bool = False):
         """Features [B, M, C] (and the metric Jacobian d f / d x [B, M, C, 3] if requested)."""
         b, m = self.shape
-        out = _ValuesFn.apply(self.volume.table, self.points, self.corners, with_jacobian)
+        out = ValuesFn.apply(self.volume.table, self.points, self.corners, with_jacobian)
         if with_jacobian:
             f, jac = out
             return f.view(b, m, -1), jac.view(b, m, 3, -1).transpose(-1, -2)

@@ -1,9 +1,9 @@
 """What every volume renderer shares: the call contract, chunked rendering, input checks.
 
-A renderer owns a neural field (``self.field``: :class:`unipad.fields.sdf_field.SDFField`) and
-names its pure render function (``render_fn``) and the keyword arguments it sets (``render_args``); this base turns that into
-``forward(volume, rays, ...)`` and ``render_chunked`` with identical behaviour for NeuS, VolSDF and
-UniSurf.
+A renderer receives its neural field (``self.field``: :class:`unipad.fields.sdf_field.SDFField`,
+the ``field`` config group) and names its pure render function (``render_fn``) and the keyword
+arguments it sets (``render_args``); this base turns that into ``forward(volume, rays, ...)`` and
+``render_chunked`` with identical behaviour for NeuS, VolSDF and UniSurf.
 """
 from __future__ import annotations
 
@@ -33,27 +33,30 @@ def check_rays(volume: VoxelVolume, rays: RayBundle) -> None:
 
 
 class FieldRenderer(nn.Module):
-    """Base of the renderers: subclasses set ``self.field``, ``render_fn`` and ``render_args``."""
+    """Base of the renderers: holds the field and the sampling arguments every renderer shares.
 
-    field: nn.Module
+    Subclasses set ``render_fn`` and ``render_args``.
 
-    def setup_field(
+    Args:
+        field: the neural field queried at the samples (kept as ``self.field``: its parameters
+            are the ``field.*`` entries of the renderer's state_dict).
+        n_samples: stratified samples per ray (>= 1).
+        n_importance: samples added near the surface (>= 0).
+        near: minimum ray distance, metres.
+        single_jitter: one stratified jitter per ray instead of one per sample.
+        depth_mode: "normalized" (official) or "sum" (the paper's plain sum of w t).
+    """
+
+    def __init__(
         self,
-        in_channels: int,
-        sdf_layers: int,
-        sdf_width: int,
-        geo_feat_dim: int,
-        rgb_layers: int,
-        rgb_width: int,
-        softplus_beta: float,
-        lookup: str,
+        field: SDFField,
         n_samples: int,
         n_importance: int,
         near: float,
         single_jitter: bool,
-        depth_mode: str = "normalized",
+        depth_mode: str,
     ) -> None:
-        """Check the arguments every renderer shares, build its :class:`SDFField` and store them."""
+        super().__init__()
         if n_samples < 1:
             raise ValueError(f"n_samples={n_samples}: expected >= 1")
         if n_importance < 0:
@@ -62,9 +65,7 @@ class FieldRenderer(nn.Module):
             raise ValueError(f"near={near}: expected a finite distance >= 0 (metres)")
         if depth_mode not in DEPTH_MODES:
             raise ValueError(f"depth_mode={depth_mode!r}: expected one of {DEPTH_MODES}")
-        self.field = SDFField(in_channels=in_channels, sdf_layers=sdf_layers, sdf_width=sdf_width,
-                              geo_feat_dim=geo_feat_dim, rgb_layers=rgb_layers, rgb_width=rgb_width,
-                              softplus_beta=softplus_beta, lookup=lookup)
+        self.field = field
         self.n_samples, self.n_importance, self.near = int(n_samples), int(n_importance), float(near)
         self.single_jitter = bool(single_jitter)
         self.depth_mode = depth_mode

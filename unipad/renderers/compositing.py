@@ -1,4 +1,4 @@
-"""Opacity, weight and compositing functions shared by the SDF volume renderers (pure functions).
+"""Opacity, density, weight and compositing functions shared by the SDF volume renderers (pure functions).
 
 Shapes: leading dims [...] are usually [B, R]; S is the number of intervals along a ray. SDF values
 and interval lengths are in the normalised scene frame; ``inv_s`` is the NeuS sharpness s.
@@ -24,6 +24,7 @@ __all__ = [
     "DEPTH_MODES",
     "expected_depth",
     "interval_midpoints",
+    "laplace_density",
 ]
 
 # "normalized": sum(w t) / sum(w), clipped to the ray's sampled range (the official renderer);
@@ -95,6 +96,23 @@ def neus_alpha_cos(
 ) -> torch.Tensor:
     """alpha [..., S] of the official NeuS estimator (see :func:`neus_cos_log_one_minus_alpha`)."""
     return -torch.expm1(neus_cos_log_one_minus_alpha(sdf_mid, cos, deltas, inv_s, cos_anneal_ratio))
+
+
+def laplace_density(sdf: torch.Tensor, beta: torch.Tensor | float) -> torch.Tensor:
+    """VolSDF density sigma = (1 / beta) * Psi_beta(-sdf), per normalised length.
+
+    Psi_beta(s) = exp(s / beta) / 2 for s <= 0 and 1 - exp(-s / beta) / 2 for s > 0 (the Laplace
+    CDF), so sigma -> 1 / beta deep inside (sdf < 0), = 1 / (2 beta) on the surface and decays
+    like exp(-sdf / beta) outside. One exp; differentiable in ``sdf`` (also exactly on the
+    surface, where both branches have slope -1 / (2 beta^2)) and ``beta``.
+
+    Args:
+        sdf: [...] signed distance, normalised units (positive outside).
+        beta: Laplace scale, normalised units (scalar tensor, float or broadcastable tensor).
+    """
+    outside = sdf >= 0
+    half = 0.5 * torch.exp(-torch.where(outside, sdf, -sdf) / beta)  # where, not abs: slope at 0
+    return torch.where(outside, half, 1.0 - half) / beta
 
 
 def weights_from_log_one_minus_alpha(log1m_alpha: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

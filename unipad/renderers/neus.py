@@ -30,6 +30,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from unipad.fields.sdf_field import SDFField
 from unipad.geometry import VolumeGrid
 from unipad.renderers.base import FieldFn, FieldRenderer
 from unipad.renderers.compositing import (
@@ -40,7 +41,10 @@ from unipad.renderers.compositing import (
     neus_log_one_minus_alpha,
     weights_from_log_one_minus_alpha,
 )
-from unipad.samplers.along_ray import neus_upsample, ray_interval, stratified_edges
+from unipad.renderers.sampling.interval import ray_interval
+from unipad.renderers.sampling.neus_upsampling import neus_upsample
+from unipad.renderers.sampling.samples import RaySamples
+from unipad.renderers.sampling.stratified import stratified_edges
 from unipad.types import RenderOutput
 
 __all__ = ["ALPHA_MODES", "NeuSRenderer", "render_neus"]
@@ -119,27 +123,22 @@ def render_neus(
         inline_rgb = need_rgb and rgb_min_weight <= 0
         track = need_gradients or inline_rgb
 
-        def evaluate(t: torch.Tensor) -> dict[str, torch.Tensor]:
+        def evaluate(t: torch.Tensor) -> RaySamples:
             out = field_fn(points(t), directions, track, inline_rgb)
-            res = {"sdf": out.sdf}
-            if inline_rgb:
-                res["rgb"] = out.rgb
-            if track:
-                res["grad"] = out.gradients
-            return res
+            return RaySamples(t, out.sdf, out.rgb if inline_rgb else None, out.gradients if track else None)
 
-        edges, values = neus_upsample(edges0, evaluate(edges0), evaluate, **up)
+        edges, samples = neus_upsample(evaluate(edges0), evaluate, **up)
         t_mid, _ = interval_midpoints(edges)
-        sdf = values["sdf"]
+        sdf = samples.sdf
         log1m = neus_log_one_minus_alpha(sdf[..., :-1], sdf[..., 1:], inv_s)
-        grads = values["grad"][..., :-1, :] if need_gradients else None
+        grads = samples.gradients[..., :-1, :] if need_gradients else None
     else:
 
-        def evaluate_sdf(t: torch.Tensor) -> dict[str, torch.Tensor]:
+        def evaluate_sdf(t: torch.Tensor) -> RaySamples:
             with torch.no_grad():
-                return {"sdf": field_fn(points(t), directions, False, False).sdf}
+                return RaySamples(t, field_fn(points(t), directions, False, False).sdf)
 
-        edges, _ = neus_upsample(edges0, evaluate_sdf(edges0), evaluate_sdf, evaluate_last=False, **up)
+        edges, _ = neus_upsample(evaluate_sdf(edges0), evaluate_sdf, evaluate_last=False, **up)
         t_mid, deltas = interval_midpoints(edges)
         out = field_fn(points(t_mid), directions, True, need_rgb)
         cos = (out.gradients * d).sum(-1)
@@ -150,7 +149,7 @@ def render_neus(
     weights = weights * mask[..., None].to(weights.dtype)
     if alpha == "sdf_diff" and need_rgb:
         if inline_rgb:
-            rgb_edges = values["rgb"]
+            rgb_edges = samples.rgb
         else:
             keep = weights.detach() > rgb_min_weight  # [B, R, S] intervals whose colour counts
             keep = F.pad(keep, (0, 1)) | F.pad(keep, (1, 0))  # -> their edges [B, R, S+1]
@@ -194,11 +193,10 @@ def _colour_at(
 
 
 class NeuSRenderer(FieldRenderer):
-    """NeuS renderer with its own :class:`SDFField` and learnable variance.
+    """NeuS renderer of its field, with a learnable variance.
 
     Args:
-        in_channels, sdf_layers, sdf_width, geo_feat_dim, rgb_layers, rgb_width, softplus_beta,
-            lookup: the field (see :class:`unipad.fields.sdf_field.SDFField`).
+        field: the SDF field (``field`` config group).
         n_samples: stratified intervals per ray.
         n_importance: edges added by NeuS upsampling.
         up_sample_steps: upsampling steps.
@@ -214,13 +212,7 @@ class NeuSRenderer(FieldRenderer):
 
     def __init__(
         self,
-        in_channels: int = 32,
-        sdf_layers: int = 6,
-        sdf_width: int = 16,
-        geo_feat_dim: int = 16,
-        rgb_layers: int = 4,
-        rgb_width: int = 16,
-        softplus_beta: float = 100.0,
+        field: SDFField,
         n_samples: int = 72,
         n_importance: int = 24,
         up_sample_steps: int = 1,
@@ -228,20 +220,17 @@ class NeuSRenderer(FieldRenderer):
         near: float = 1.0,
         init_variance: float = 0.3,
         alpha: str = "sdf_diff",
-        lookup: str = "fast",
         single_jitter: bool = True,
         depth_mode: str = "normalized",
         rgb_min_weight: float = 0.0,
     ):
-        super().__init__()
         if not 0.0 <= rgb_min_weight < 1.0:
             raise ValueError(f"rgb_min_weight={rgb_min_weight}: expected a weight in [0, 1)")
         if alpha not in ALPHA_MODES:
             raise ValueError(f"alpha={alpha!r}: expected one of {ALPHA_MODES}")
         if n_importance > 0 and up_sample_steps < 1:
             raise ValueError(f"up_sample_steps={up_sample_steps}: expected >= 1 when n_importance > 0")
-        self.setup_field(in_channels, sdf_layers, sdf_width, geo_feat_dim, rgb_layers, rgb_width, softplus_beta, lookup,
-                         n_samples, n_importance, near, single_jitter, depth_mode)
+        super().__init__(field, n_samples, n_importance, near, single_jitter, depth_mode)
         self.variance = nn.Parameter(torch.tensor(float(init_variance)))
         self.up_sample_steps, self.base_variance, self.alpha = up_sample_steps, float(base_variance), alpha
         self.rgb_min_weight = float(rgb_min_weight)

@@ -31,11 +31,15 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
+from unipad.fields.sdf_field import SDFField
 from unipad.geometry import VolumeGrid
 from unipad.renderers.base import FieldFn, FieldRenderer
 from unipad.renderers.compositing import composite, expected_depth, weights_from_log_one_minus_alpha
-from unipad.samplers.along_ray import merge_sorted, ray_interval
-from unipad.samplers.surface_sampling import first_crossing, stratified_points, unisurf_delta
+from unipad.renderers.sampling.interval import ray_interval
+from unipad.renderers.sampling.root_finding import first_crossing
+from unipad.renderers.sampling.samples import RaySamples, merge_sorted
+from unipad.renderers.sampling.stratified import stratified_points
+from unipad.renderers.sampling.surface_interval import surface_interval, unisurf_delta
 from unipad.types import RayBundle, RenderOutput, VoxelVolume
 
 __all__ = ["UniSurfRenderer", "render_unisurf"]
@@ -96,54 +100,44 @@ def render_unisurf(
     o, d = origins[..., None, :], directions[..., None, :]
     rand = {"jitter": jitter, "generator": generator, "single_jitter": single_jitter}
 
-    def evaluate(t: torch.Tensor) -> dict[str, torch.Tensor]:
+    def evaluate(t: torch.Tensor) -> RaySamples:
         out = field_fn(o + t[..., None] * d, directions, need_gradients, need_rgb)
-        res = {"logit": out.sdf}
-        if need_rgb:
-            res["rgb"] = out.rgb
-        if need_gradients:
-            res["grad"] = out.gradients
-        return res
+        return RaySamples(t, out.sdf, out.rgb if need_rgb else None, out.gradients if need_gradients else None)
 
     def logit_at(t: torch.Tensor) -> torch.Tensor:
         with torch.no_grad():
             return field_fn(o + t[..., None] * d, directions, False, False).sdf
 
-    t_uni = stratified_points(t_near, t_far, n_samples, **rand)
-    values = evaluate(t_uni)
-    t = t_uni
+    uniform = evaluate(stratified_points(t_near, t_far, n_samples, **rand))
+    samples = uniform
     if n_importance > 0:
         if n_march > 0:
             t_coarse = stratified_points(t_near, t_far, n_march)
             coarse = logit_at(t_coarse)
         else:
-            t_coarse, coarse = t_uni, values["logit"].detach()
+            t_coarse, coarse = uniform.t, uniform.sdf.detach()
         t_root, has_root = first_crossing(t_coarse, coarse, logit_at, n_secant)
         half = torch.as_tensor(delta, dtype=t_near.dtype, device=t_near.device) / scale  # metres
-        lo = torch.where(has_root, torch.maximum(t_root - half, t_near), t_near)
-        hi = torch.where(has_root, torch.minimum(t_root + half, t_far), t_far)
-        t_int = stratified_points(lo, hi, n_importance, **rand)
-        t, values = merge_sorted(t_uni, values, t_int, evaluate(t_int))
-    logit = values["logit"]
-    weights, _ = weights_from_log_one_minus_alpha(F.logsigmoid(-logit))  # log(1 - sigmoid(l)) = logsigmoid(-l)
+        lo, hi = surface_interval(t_root, has_root, half, t_near, t_far)
+        samples = merge_sorted(uniform, evaluate(stratified_points(lo, hi, n_importance, **rand)))
+    t = samples.t
+    weights, _ = weights_from_log_one_minus_alpha(F.logsigmoid(-samples.sdf))  # log(1 - sigmoid(l)) = logsigmoid(-l)
     weights = weights * mask[..., None].to(weights.dtype)
     return RenderOutput(
         depth=expected_depth(weights, t, depth_mode),
         weights=weights,
         accumulation=weights.sum(-1),
         t_mid=t,
-        rgb=composite(weights, values["rgb"]) if need_rgb else None,
-        gradients=values["grad"] if need_gradients else None,
+        rgb=composite(weights, samples.rgb) if need_rgb else None,
+        gradients=samples.gradients if need_gradients else None,
     )
 
 
 class UniSurfRenderer(FieldRenderer):
-    """UniSurf renderer with its own field (scalar output read as occupancy logit).
+    """UniSurf renderer of its field (the field's scalar output is read as occupancy logit).
 
     Args:
-        in_channels, sdf_layers, sdf_width, geo_feat_dim, rgb_layers, rgb_width, softplus_beta,
-            lookup: the field (see :class:`unipad.fields.sdf_field.SDFField`); its scalar output is
-            the occupancy logit.
+        field: the field (``field`` config group); its scalar output is the occupancy logit.
         n_samples: uniform points per ray.
         n_importance: points in the surface interval (S = n_samples + n_importance).
         n_march: 0 = root search on the uniform points; > 0 = extra no-gradient march points.
@@ -156,13 +150,7 @@ class UniSurfRenderer(FieldRenderer):
 
     def __init__(
         self,
-        in_channels: int = 32,
-        sdf_layers: int = 6,
-        sdf_width: int = 16,
-        geo_feat_dim: int = 16,
-        rgb_layers: int = 4,
-        rgb_width: int = 16,
-        softplus_beta: float = 100.0,
+        field: SDFField,
         n_samples: int = 72,
         n_importance: int = 24,
         n_march: int = 0,
@@ -171,11 +159,9 @@ class UniSurfRenderer(FieldRenderer):
         delta_max: float = 1.0,
         delta_min: float = 0.05,
         delta_decay: float = 1.5e-5,
-        lookup: str = "fast",
         single_jitter: bool = True,
         depth_mode: str = "normalized",
     ):
-        super().__init__()
         for name, v in {"n_march": n_march, "n_secant": n_secant}.items():
             if v < 0:
                 raise ValueError(f"{name}={v}: expected >= 0")
@@ -183,8 +169,7 @@ class UniSurfRenderer(FieldRenderer):
             raise ValueError(f"delta_min={delta_min}, delta_max={delta_max}: expected 0 < delta_min <= delta_max")
         if delta_decay < 0:
             raise ValueError(f"delta_decay={delta_decay}: expected >= 0")
-        self.setup_field(in_channels, sdf_layers, sdf_width, geo_feat_dim, rgb_layers, rgb_width, softplus_beta, lookup,
-                         n_samples, n_importance, near, single_jitter, depth_mode)
+        super().__init__(field, n_samples, n_importance, near, single_jitter, depth_mode)
         self.n_march, self.n_secant = n_march, n_secant
         self.delta_max, self.delta_min, self.delta_decay = float(delta_max), float(delta_min), float(delta_decay)
         # training forwards so far: the schedule's step k (saved and restored with the state_dict)

@@ -1,7 +1,7 @@
 """VolSDF volume rendering of an SDF field on the unified volume (Yariv et al. 2021).
 
 Density from the SDF: sigma = alpha_d * Psi_beta(-sdf) with alpha_d = 1 / beta and Psi_beta the
-Laplace CDF (:func:`unipad.samplers.surface_sampling.laplace_density`). beta is learnable,
+Laplace CDF (:func:`unipad.renderers.compositing.laplace_density`). beta is learnable,
 beta = beta_min + |b|, in the normalised scene frame (metres * grid.scene_scale; the paper's
 init 0.1 is 5.4 m at the paper grid's 1/54, 1.6 m at the cpu preset's 1/32).
 
@@ -39,11 +39,19 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from unipad.fields.sdf_field import SDFField
 from unipad.geometry import VolumeGrid
 from unipad.renderers.base import FieldFn, FieldRenderer
-from unipad.renderers.compositing import composite, expected_depth, interval_midpoints, weights_from_log_one_minus_alpha
-from unipad.samplers.along_ray import ray_interval, stratified_edges
-from unipad.samplers.surface_sampling import error_bounded_samples, laplace_density
+from unipad.renderers.compositing import (
+    composite,
+    expected_depth,
+    interval_midpoints,
+    laplace_density,
+    weights_from_log_one_minus_alpha,
+)
+from unipad.renderers.sampling.error_bounded import error_bounded_samples
+from unipad.renderers.sampling.interval import ray_interval
+from unipad.renderers.sampling.stratified import stratified_edges
 from unipad.types import RenderOutput
 
 __all__ = ["SAMPLING_MODES", "VolSDFRenderer", "render_volsdf"]
@@ -136,11 +144,10 @@ def render_volsdf(
 
 
 class VolSDFRenderer(FieldRenderer):
-    """VolSDF renderer with its own :class:`SDFField` and learnable Laplace scale beta.
+    """VolSDF renderer of its field, with a learnable Laplace scale beta.
 
     Args:
-        in_channels, sdf_layers, sdf_width, geo_feat_dim, rgb_layers, rgb_width, softplus_beta,
-            lookup: the field (see :class:`unipad.fields.sdf_field.SDFField`).
+        field: the SDF field (``field`` config group).
         n_samples: stratified intervals per ray.
         n_importance: edges added by the sampler (S = n_samples + n_importance intervals).
         near: minimum ray distance, metres.
@@ -157,13 +164,7 @@ class VolSDFRenderer(FieldRenderer):
 
     def __init__(
         self,
-        in_channels: int = 32,
-        sdf_layers: int = 6,
-        sdf_width: int = 16,
-        geo_feat_dim: int = 16,
-        rgb_layers: int = 4,
-        rgb_width: int = 16,
-        softplus_beta: float = 100.0,
+        field: SDFField,
         n_samples: int = 72,
         n_importance: int = 24,
         near: float = 1.0,
@@ -174,11 +175,9 @@ class VolSDFRenderer(FieldRenderer):
         eps: float = 0.1,
         upsample_iters: int = 3,
         beta_iters: int = 10,
-        lookup: str = "fast",
         single_jitter: bool = True,
         depth_mode: str = "normalized",
     ):
-        super().__init__()
         if sampling not in SAMPLING_MODES:
             raise ValueError(f"sampling={sampling!r}: expected one of {SAMPLING_MODES}")
         if not beta_min > 0:
@@ -192,8 +191,7 @@ class VolSDFRenderer(FieldRenderer):
                 raise ValueError(f"{name}={v}: expected >= 1")
         if upsample_iters < 0:
             raise ValueError(f"upsample_iters={upsample_iters}: expected >= 0")
-        self.setup_field(in_channels, sdf_layers, sdf_width, geo_feat_dim, rgb_layers, rgb_width, softplus_beta, lookup,
-                         n_samples, n_importance, near, single_jitter, depth_mode)
+        super().__init__(field, n_samples, n_importance, near, single_jitter, depth_mode)
         self.beta_min = float(beta_min)
         self.beta_offset = nn.Parameter(torch.tensor(float(init_beta) - self.beta_min))  # b of beta_min + |b|
         self.sampling, self.n_eval_samples, self.eps = sampling, n_eval_samples, float(eps)

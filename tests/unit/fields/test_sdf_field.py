@@ -2,7 +2,7 @@
 import pytest
 import torch
 
-import unipad.fields.sdf_field as sdf_field
+import unipad.fields.fused_mlp as fused_mlp
 from unipad.fields.sdf_field import SDFField
 from unipad.geometry import VolumeGrid
 from unipad.types import VoxelVolume
@@ -47,7 +47,7 @@ CONFIGS = [
 @pytest.mark.parametrize("cfg", CONFIGS)
 @pytest.mark.parametrize("mode", ["sdf", "gradients", "rgb"])
 def test_fast_equals_reference(cfg, mode, monkeypatch):
-    monkeypatch.setattr(sdf_field, "CHUNK_ROWS", 7)  # exercise the blocked kernel (48 rows -> 7 blocks)
+    monkeypatch.setattr(fused_mlp, "CHUNK_ROWS", 7)  # exercise the blocked kernel (48 rows -> 7 blocks)
     fast, ref = _pair(**cfg)
     feat, pts, dirs = _inputs()
     need_g, need_rgb = mode != "sdf", mode == "rgb"
@@ -90,8 +90,8 @@ def test_no_gradient_work_when_not_needed(monkeypatch):
     calls = []
     from unipad.fields import trilinear
 
-    orig = trilinear._Corners.dw_rows
-    monkeypatch.setattr(trilinear._Corners, "dw_rows", lambda self, sl: calls.append(sl) or orig(self, sl))
+    orig = trilinear.Corners.dw_rows
+    monkeypatch.setattr(trilinear.Corners, "dw_rows", lambda self, sl: calls.append(sl) or orig(self, sl))
     fast, _ = _pair()
     feat, pts, dirs = _inputs()
     out = fast(VoxelVolume(feat, GRID), pts, dirs)

@@ -4,6 +4,7 @@ import math
 import pytest
 import torch
 
+from unipad.fields.sdf_field import SDFField
 from unipad.geometry import VolumeGrid
 from unipad.renderers.compositing import (
     neus_alpha_cos,
@@ -195,8 +196,8 @@ def _module_inputs(dtype=D, c=4, r=12):
 
 def _renderer(lookup="fast", alpha="sdf_diff", c=4):
     torch.manual_seed(0)
-    kw = dict(sdf_width=8, rgb_width=8, geo_feat_dim=4, n_samples=16, n_importance=8)
-    return NeuSRenderer(in_channels=c, alpha=alpha, lookup=lookup, **kw)
+    field = SDFField(in_channels=c, sdf_width=8, rgb_width=8, geo_feat_dim=4, lookup=lookup)
+    return NeuSRenderer(field, alpha=alpha, n_samples=16, n_importance=8)
 
 
 @pytest.mark.parametrize("alpha", ["sdf_diff", "cos"])
@@ -267,11 +268,11 @@ def test_renderer_colour_where_needed_matches_exact_at_tiny_threshold():
 
 def test_renderer_bad_arguments():
     with pytest.raises(ValueError, match="alpha"):
-        NeuSRenderer(alpha="density")
+        NeuSRenderer(SDFField(), alpha="density")
     with pytest.raises(ValueError, match="rgb_min_weight"):
-        NeuSRenderer(rgb_min_weight=1.5)
+        NeuSRenderer(SDFField(), rgb_min_weight=1.5)
     with pytest.raises(ValueError, match="n_importance"):
-        NeuSRenderer(n_importance=-1)
+        NeuSRenderer(SDFField(), n_importance=-1)
     vol, rays = _module_inputs(torch.float32)
     with pytest.raises(ValueError, match="channels|features"):
         _renderer(c=8)(vol, rays)

@@ -10,9 +10,12 @@ from omegaconf import OmegaConf
 
 from tests.conftest import compose_config
 from unipad.config_checks import check_config
+from unipad.fields.sdf_field import SDFField
 from unipad.geometry import VolumeGrid
 from unipad.renderers.unisurf import UniSurfRenderer, render_unisurf
-from unipad.samplers.surface_sampling import first_crossing, stratified_points, unisurf_delta
+from unipad.renderers.sampling.root_finding import first_crossing
+from unipad.renderers.sampling.stratified import stratified_points
+from unipad.renderers.sampling.surface_interval import unisurf_delta
 from unipad.types import FieldOutput, RayBundle, VoxelVolume
 
 D = torch.float64
@@ -193,10 +196,10 @@ def _module_inputs(dtype=D, c=4, r=10):
     return VoxelVolume(feat, grid), RayBundle(o, d, torch.full((2, r), 5.0, dtype=dtype), ones, valid, rgb=rgb)
 
 
-def _renderer(c=4, **kw):
+def _renderer(c=4, lookup="fast", **kw):
     torch.manual_seed(0)
-    size = {"sdf_width": 8, "rgb_width": 8, "geo_feat_dim": 4, "n_samples": 12, "n_importance": 6, "n_secant": 4}
-    return UniSurfRenderer(in_channels=c, **{**size, **kw})
+    field = SDFField(in_channels=c, sdf_width=8, rgb_width=8, geo_feat_dim=4, lookup=lookup)
+    return UniSurfRenderer(field, **{"n_samples": 12, "n_importance": 6, "n_secant": 4, **kw})
 
 
 @pytest.mark.parametrize("need_rgb", [False, True])
@@ -261,13 +264,13 @@ def test_renderer_fast_equals_reference_lookup():
 
 def test_renderer_bad_arguments():
     with pytest.raises(ValueError, match="delta_min"):
-        UniSurfRenderer(delta_min=0.0)
+        UniSurfRenderer(SDFField(), delta_min=0.0)
     with pytest.raises(ValueError, match="delta_min"):
-        UniSurfRenderer(delta_min=2.0, delta_max=1.0)
+        UniSurfRenderer(SDFField(), delta_min=2.0, delta_max=1.0)
     with pytest.raises(ValueError, match="n_secant"):
-        UniSurfRenderer(n_secant=-1)
+        UniSurfRenderer(SDFField(), n_secant=-1)
     with pytest.raises(ValueError, match="n_samples"):
-        UniSurfRenderer(n_samples=0)
+        UniSurfRenderer(SDFField(), n_samples=0)
     vol, rays = _module_inputs(torch.float32)
     with pytest.raises(ValueError, match="channels|features"):
         _renderer(c=8)(vol, rays)
@@ -286,7 +289,7 @@ def test_config_swaps_only_the_renderer_node(tmp_path):
     uni = compose_config(["preset=test", "renderer=unisurf"], run_dir=tmp_path)
     check_config(uni)
     assert _without_renderer(uni) == _without_renderer(neus)
-    assert uni.renderer.n_samples == neus.renderer.n_samples and uni.renderer.in_channels == neus.neck.out_channels
+    assert uni.renderer.n_samples == neus.renderer.n_samples and uni.renderer.field.in_channels == neus.neck.out_channels
     r = instantiate(uni.renderer)
     assert isinstance(r, UniSurfRenderer) and r.n_importance == neus.renderer.n_importance
 

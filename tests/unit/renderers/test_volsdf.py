@@ -8,15 +8,16 @@ from omegaconf import OmegaConf
 
 from tests.conftest import compose_config
 from unipad.config_checks import check_config
+from unipad.fields.sdf_field import SDFField
 from unipad.geometry import VolumeGrid
-from unipad.renderers.volsdf import VolSDFRenderer, render_volsdf
-from unipad.samplers.surface_sampling import (
+from unipad.renderers.compositing import laplace_density
+from unipad.renderers.sampling.error_bounded import (
     distance_lower_bound,
     error_bound_beta,
     error_bounded_samples,
-    laplace_density,
     log_error_bound_terms,
 )
+from unipad.renderers.volsdf import VolSDFRenderer, render_volsdf
 from unipad.types import FieldOutput, RayBundle, VoxelVolume
 
 D = torch.float64
@@ -219,10 +220,10 @@ def _module_inputs(dtype=D, c=4, r=10):
     return VoxelVolume(feat, grid), RayBundle(o, d, torch.full((2, r), 5.0, dtype=dtype), ones, valid, rgb=rgb)
 
 
-def _renderer(sampling="error_bound", c=4, **kw):
+def _renderer(sampling="error_bound", c=4, lookup="fast", **kw):
     torch.manual_seed(0)
-    size = {"sdf_width": 8, "rgb_width": 8, "geo_feat_dim": 4, "n_samples": 12, "n_importance": 6, "n_eval_samples": 16}
-    return VolSDFRenderer(in_channels=c, sampling=sampling, **{**size, **kw})
+    field = SDFField(in_channels=c, sdf_width=8, rgb_width=8, geo_feat_dim=4, lookup=lookup)
+    return VolSDFRenderer(field, sampling=sampling, **{"n_samples": 12, "n_importance": 6, "n_eval_samples": 16, **kw})
 
 
 @pytest.mark.parametrize("sampling", ["error_bound", "uniform_importance"])
@@ -274,15 +275,15 @@ def test_renderer_fast_equals_reference_lookup():
 
 def test_renderer_bad_arguments():
     with pytest.raises(ValueError, match="sampling"):
-        VolSDFRenderer(sampling="sphere_tracing")
+        VolSDFRenderer(SDFField(), sampling="sphere_tracing")
     with pytest.raises(ValueError, match="init_beta"):
-        VolSDFRenderer(init_beta=0.0)
+        VolSDFRenderer(SDFField(), init_beta=0.0)
     with pytest.raises(ValueError, match="beta_min"):
-        VolSDFRenderer(beta_min=0.0)
+        VolSDFRenderer(SDFField(), beta_min=0.0)
     with pytest.raises(ValueError, match="n_importance"):
-        VolSDFRenderer(n_importance=-1)
+        VolSDFRenderer(SDFField(), n_importance=-1)
     with pytest.raises(ValueError, match="eps"):
-        VolSDFRenderer(eps=0.0)
+        VolSDFRenderer(SDFField(), eps=0.0)
     vol, rays = _module_inputs(torch.float32)
     with pytest.raises(ValueError, match="channels|features"):
         _renderer(c=8)(vol, rays)
@@ -301,7 +302,7 @@ def test_config_swaps_only_the_renderer_node(tmp_path):
     vol = compose_config(["preset=test", "renderer=volsdf"], run_dir=tmp_path)
     check_config(vol)
     assert _without_renderer(vol) == _without_renderer(neus)
-    assert vol.renderer.n_samples == neus.renderer.n_samples and vol.renderer.in_channels == neus.neck.out_channels
+    assert vol.renderer.n_samples == neus.renderer.n_samples and vol.renderer.field.in_channels == neus.neck.out_channels
     r = instantiate(vol.renderer)
     assert isinstance(r, VolSDFRenderer) and r.n_importance == neus.renderer.n_importance
     assert OmegaConf.to_container(vol.task.renderer, resolve=True) == OmegaConf.to_container(vol.renderer, resolve=True)

@@ -1,11 +1,11 @@
-"""Surface-guided sample placement along rays for the VolSDF and UniSurf renderers (pure functions).
+"""VolSDF error-bounded sampling (Yariv et al. 2021): samples placed where the opacity error bound accumulates.
 
 All functions are batched over leading dims [...] (usually [B, R]; no loop over rays). Distances t
 are metres along unit rays; SDF values, the Laplace scale ``beta`` and interval lengths used in
 opacities are in the normalised scene frame (metres * ``scene_scale``).
 
-VolSDF (Yariv et al. 2021), density sigma = (1 / beta) * Psi_beta(-sdf) with Psi_beta the CDF of a
-zero-mean Laplace distribution of scale beta. Its error-bounded sampler, as implemented here:
+Density sigma = (1 / beta) * Psi_beta(-sdf) with Psi_beta the CDF of a zero-mean Laplace distribution of
+scale beta (:func:`unipad.renderers.compositing.laplace_density`). The sampler, as implemented here:
 
 1. T = the given initial samples (the renderer passes its stratified edges). For a sample set T
    the opacity of the rectangle (left-point) rule has the error bound
@@ -25,10 +25,6 @@ zero-mean Laplace distribution of scale beta. Its error-bounded sampler, as impl
 With ``upsample_iters=0`` this reduces to "uniform + importance": one bisection on the initial
 samples picks the sampling beta per ray (the error-bound-driven beta schedule: as the learned beta
 shrinks, the sampling beta follows it only as far as the samples can resolve it).
-
-UniSurf (Oechsle et al. 2021): the first free-to-occupied crossing of an occupancy logit along
-coarse samples, refined by regula falsi (secant steps that keep the bracket), and the interval
-half-width schedule delta_k = max(delta_max * exp(-k * decay), delta_min).
 """
 from __future__ import annotations
 
@@ -37,74 +33,17 @@ from collections.abc import Callable
 
 import torch
 
-from unipad.renderers.compositing import weights_from_log_one_minus_alpha
-from unipad.samplers.along_ray import merge_sorted, sample_pdf
+from unipad.renderers.compositing import laplace_density, weights_from_log_one_minus_alpha
+from unipad.renderers.sampling.pdf import sample_pdf
+from unipad.renderers.sampling.samples import RaySamples, merge_sorted
 
 __all__ = [
     "distance_lower_bound",
     "error_bound_beta",
     "error_bounded_samples",
-    "first_crossing",
-    "laplace_density",
     "log_error_bound_terms",
-    "stratified_points",
-    "unisurf_delta",
     "volsdf_left_weights",
 ]
-
-
-def _uniform(shape: tuple[int, ...], like: torch.Tensor, generator: torch.Generator | None) -> torch.Tensor:
-    """U[0, 1) of ``like``'s dtype and device, drawn on the generator's device."""
-    device = like.device if generator is None else generator.device
-    return torch.rand(shape, dtype=like.dtype, device=device, generator=generator).to(like.device)
-
-
-def stratified_points(
-    t_lo: torch.Tensor,
-    t_hi: torch.Tensor,
-    n: int,
-    jitter: bool = False,
-    generator: torch.Generator | None = None,
-    single_jitter: bool = True,
-) -> torch.Tensor:
-    """``n`` points in [t_lo, t_hi]: bin centres, or one uniform draw per bin with ``jitter``.
-
-    Args:
-        t_lo, t_hi: [...] interval ends (metres).
-        n: number of points (>= 1).
-        jitter, generator: random position in each of the n equal bins (training).
-        single_jitter: one offset per ray instead of one per bin.
-
-    Returns:
-        [..., n] increasing distances.
-    """
-    if n < 1:
-        raise ValueError(f"n={n}: expected >= 1")
-    base = torch.arange(n, dtype=t_lo.dtype, device=t_lo.device)
-    if jitter:
-        shape = (*t_lo.shape, 1) if single_jitter else (*t_lo.shape, n)
-        u = (base + _uniform(shape, t_lo, generator)) / n
-    else:
-        u = ((base + 0.5) / n).expand(*t_lo.shape, n)
-    return t_lo[..., None] + (t_hi - t_lo)[..., None] * u
-
-
-# ----- VolSDF ----------------------------------------------------------------------------------------
-def laplace_density(sdf: torch.Tensor, beta: torch.Tensor | float) -> torch.Tensor:
-    """VolSDF density sigma = (1 / beta) * Psi_beta(-sdf), per normalised length.
-
-    Psi_beta(s) = exp(s / beta) / 2 for s <= 0 and 1 - exp(-s / beta) / 2 for s > 0 (the Laplace
-    CDF), so sigma -> 1 / beta deep inside (sdf < 0), = 1 / (2 beta) on the surface and decays
-    like exp(-sdf / beta) outside. One exp; differentiable in ``sdf`` (also exactly on the
-    surface, where both branches have slope -1 / (2 beta^2)) and ``beta``.
-
-    Args:
-        sdf: [...] signed distance, normalised units (positive outside).
-        beta: Laplace scale, normalised units (scalar tensor, float or broadcastable tensor).
-    """
-    outside = sdf >= 0
-    half = 0.5 * torch.exp(-torch.where(outside, sdf, -sdf) / beta)  # where, not abs: slope at 0
-    return torch.where(outside, half, 1.0 - half) / beta
 
 
 def distance_lower_bound(deltas: torch.Tensor, sdf: torch.Tensor) -> torch.Tensor:
@@ -281,63 +220,10 @@ def error_bounded_samples(
             log_terms = bound.log_terms(beta_plus[..., None])
             pdf = torch.exp(log_terms - log_terms.amax(-1, keepdim=True).clamp_min(-1e30))
             t_new = sample_pdf(t, pdf, n_eval, jitter=jitter, generator=generator, single_jitter=single_jitter)
-            t, merged = merge_sorted(t, {"sdf": sdf}, t_new, {"sdf": evaluate_sdf(t_new).detach()})
-            sdf = merged["sdf"]
+            merged = merge_sorted(RaySamples(t, sdf), RaySamples(t_new, evaluate_sdf(t_new).detach()))
+            t, sdf = merged.t, merged.sdf
             deltas = (t[..., 1:] - t[..., :-1]) * scene_scale
             beta_hi = beta_plus
         w = volsdf_left_weights(t, sdf, beta_plus[..., None], scene_scale)
         samples = sample_pdf(t, w, n_out, jitter=jitter, generator=generator, single_jitter=single_jitter)
     return samples, beta_plus
-
-
-# ----- UniSurf ---------------------------------------------------------------------------------------
-def first_crossing(
-    t: torch.Tensor,
-    logits: torch.Tensor,
-    evaluate: Callable[[torch.Tensor], torch.Tensor],
-    n_secant: int = 8,
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """First free-to-occupied crossing (logit from < 0 to >= 0) along samples, refined by regula falsi.
-
-    Args:
-        t: [..., K] sorted sample distances (metres).
-        logits: [..., K] occupancy logits there (occupied where > 0; detached).
-        evaluate: t [..., 1] -> logits [..., 1] (called without autograd).
-        n_secant: refinement steps; each replaces the bracket end of the same sign by the secant
-            root, so the root stays bracketed (exact in one step for a logit linear along the ray).
-
-    Returns:
-        (t_root [...] metres, has_root [...] bool); rays without a crossing (including rays whose
-        first sample is already occupied and never leave it) get has_root False and t_root = t[..., 0].
-    """
-    with torch.no_grad():
-        logits = logits.detach()
-        cross = (logits[..., :-1] < 0) & (logits[..., 1:] >= 0)  # [..., K-1]
-        has = cross.any(-1)
-        idx = cross.to(torch.uint8).argmax(-1, keepdim=True)  # first crossing (0 where none)
-        t_lo, t_hi = t.gather(-1, idx), t.gather(-1, idx + 1)
-        f_lo, f_hi = logits.gather(-1, idx), logits.gather(-1, idx + 1)
-        for _ in range(n_secant):
-            denom = torch.where(has[..., None], f_hi - f_lo, torch.ones_like(f_hi))  # > 0 on crossing rays
-            t_mid = (t_lo - f_lo * (t_hi - t_lo) / denom).clamp(t_lo, t_hi)
-            f_mid = evaluate(t_mid).detach()
-            below = f_mid < 0
-            t_lo, f_lo = torch.where(below, t_mid, t_lo), torch.where(below, f_mid, f_lo)
-            t_hi, f_hi = torch.where(below, t_hi, t_mid), torch.where(below, f_hi, f_mid)
-        denom = torch.where(has[..., None], f_hi - f_lo, torch.ones_like(f_hi))
-        root = (t_lo - f_lo * (t_hi - t_lo) / denom).clamp(t_lo, t_hi)[..., 0]
-        root = torch.where(has, root, t[..., 0])
-    return root, has
-
-
-def unisurf_delta(step: int | torch.Tensor, delta_max: float, delta_min: float, decay: float) -> torch.Tensor | float:
-    """UniSurf interval half-width delta_k = max(delta_max * exp(-k * decay), delta_min) (normalised units).
-
-    Args:
-        step: training step k (int or integer tensor).
-        delta_max, delta_min: start and floor of the half-width.
-        decay: exponential decay rate per step.
-    """
-    if torch.is_tensor(step):
-        return (delta_max * torch.exp(-decay * step.to(torch.float64))).clamp_min(delta_min)
-    return max(delta_max * math.exp(-decay * step), delta_min)

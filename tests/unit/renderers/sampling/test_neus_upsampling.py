@@ -1,16 +1,13 @@
-"""Along-ray sampling: interval clipping, stratified edges, PDF inversion, NeuS upsampling."""
+"""Along-ray sampling: interval clipping, stratified edges, PDF inversion, merging, NeuS upsampling."""
 import pytest
 import torch
 
 from unipad.geometry import VolumeGrid
-from unipad.samplers.along_ray import (
-    fixed_variance_weights,
-    merge_sorted,
-    neus_upsample,
-    ray_interval,
-    sample_pdf,
-    stratified_edges,
-)
+from unipad.renderers.sampling.interval import ray_interval
+from unipad.renderers.sampling.neus_upsampling import fixed_variance_weights, neus_upsample
+from unipad.renderers.sampling.pdf import sample_pdf
+from unipad.renderers.sampling.samples import RaySamples, merge_sorted
+from unipad.renderers.sampling.stratified import stratified_edges
 
 D = torch.float64
 GRID = VolumeGrid([-10.0, -10.0, -2.0, 10.0, 10.0, 2.0], [1.0, 1.0, 1.0])
@@ -63,23 +60,26 @@ def test_sample_pdf_follows_weights():
 def test_merge_sorted_keeps_values_aligned():
     ta = torch.tensor([[0.0, 2.0, 4.0]], dtype=D)
     tb = torch.tensor([[1.0, 3.5]], dtype=D)
-    va = {"v": ta * 10, "x": torch.stack([ta, -ta], -1)}
-    vb = {"v": tb * 10, "x": torch.stack([tb, -tb], -1)}
-    t, v = merge_sorted(ta, va, tb, vb)
-    torch.testing.assert_close(t, torch.tensor([[0.0, 1.0, 2.0, 3.5, 4.0]], dtype=D))
-    torch.testing.assert_close(v["v"], t * 10)
-    torch.testing.assert_close(v["x"], torch.stack([t, -t], -1))
+    a = RaySamples(ta, ta * 10, gradients=torch.stack([ta, -ta, ta], -1))
+    b = RaySamples(tb, tb * 10, gradients=torch.stack([tb, -tb, tb], -1))
+    m = merge_sorted(a, b)
+    torch.testing.assert_close(m.t, torch.tensor([[0.0, 1.0, 2.0, 3.5, 4.0]], dtype=D))
+    torch.testing.assert_close(m.sdf, m.t * 10)
+    torch.testing.assert_close(m.gradients, torch.stack([m.t, -m.t, m.t], -1))
+    assert m.rgb is None
+    with pytest.raises(ValueError, match="gradients"):
+        merge_sorted(a, RaySamples(tb, tb * 10))
 
 
 def _plane(depth: float, scale: float):
-    """SDF (normalised units) of a wall facing rays along +x at x = depth."""
-    return lambda t: {"sdf": (depth - t) * scale, "t": t}
+    """SDF (normalised units) of a wall facing rays along +x at x = depth (rgb carries t along)."""
+    return lambda t: RaySamples(t, (depth - t) * scale, rgb=t[..., None].expand(*t.shape, 3))
 
 
 def test_fixed_variance_weights_peak_at_the_crossing():
     scale = GRID.scene_scale
     edges = torch.linspace(1.0, 10.0, 19, dtype=D)[None]  # 0.5 m intervals
-    sdf = _plane(6.2, scale)(edges)["sdf"]
+    sdf = _plane(6.2, scale)(edges).sdf
     w = fixed_variance_weights(sdf, edges, 64.0 * 8, scale)
     assert int(w.argmax()) == 10  # interval [6.0, 6.5]
     assert float(w.sum()) <= 1.0 + 1e-4  # the official estimator adds 1e-5 per interval to alpha
@@ -89,24 +89,25 @@ def test_fixed_variance_weights_peak_at_the_crossing():
 def test_neus_upsample_concentrates_near_surface(steps):
     scale = GRID.scene_scale
     depth = torch.tensor([[3.3, 6.7, 8.1]], dtype=D)
-    fn = lambda t: {"sdf": (depth[..., None] - t) * scale, "t": t}  # noqa: E731
+    fn = lambda t: RaySamples(t, (depth[..., None] - t) * scale, rgb=t[..., None].expand(*t.shape, 3))  # noqa: E731
     edges = stratified_edges(torch.ones(1, 3, dtype=D), torch.full((1, 3), 10.0, dtype=D), 18)
     kw = dict(n_importance=12, up_sample_steps=steps, base_variance=64.0, scene_scale=scale)
-    out_t, vals = neus_upsample(edges, fn(edges), fn, **kw)
+    out_t, vals = neus_upsample(fn(edges), fn, **kw)
     assert out_t.shape == (1, 3, 19 + 12)
     assert torch.all(out_t[..., 1:] >= out_t[..., :-1])
-    torch.testing.assert_close(vals["t"], out_t)  # values travel with their samples
+    torch.testing.assert_close(vals.t, out_t)
+    torch.testing.assert_close(vals.rgb[..., 0], out_t)  # values travel with their samples
     new = out_t.numel() - edges.numel()
     near = ((out_t - depth[..., None]).abs() < 0.5).sum() - ((edges - depth[..., None]).abs() < 0.5).sum()
     assert near >= 0.75 * new  # most new samples land within 0.5 m of the surface
     # without values for the last step (callers that evaluate midpoints afterwards)
-    t_only, none = neus_upsample(edges, fn(edges), fn, evaluate_last=False, **kw)
+    t_only, none = neus_upsample(fn(edges), fn, evaluate_last=False, **kw)
     assert none is None and t_only.shape == out_t.shape
     torch.testing.assert_close(t_only, out_t)
 
 
 def test_neus_upsample_without_importance_is_identity():
     edges = torch.linspace(1, 5, 5, dtype=D)[None]
-    vals = {"sdf": torch.zeros_like(edges)}
-    t, v = neus_upsample(edges, vals, lambda t: {"sdf": t}, 0, 1, 64.0, 0.1)
+    vals = RaySamples(edges, torch.zeros_like(edges))
+    t, v = neus_upsample(vals, lambda t: RaySamples(t, t), 0, 1, 64.0, 0.1)
     assert t is edges and v is vals

@@ -83,23 +83,18 @@ def make_renderer(shape: str, lookup: str, alpha: str, channels: int = 32, rgb_m
                   kind: str = "neus"):
     import torch
 
+    from unipad.fields.sdf_field import SDFField
     from unipad.renderers.neus import NeuSRenderer
     from unipad.renderers.unisurf import UniSurfRenderer
     from unipad.renderers.volsdf import VolSDFRenderer
 
     cfg = SHAPES[shape]
     torch.manual_seed(0)
+    field = SDFField(in_channels=channels, lookup=lookup)
+    samples = {"n_samples": cfg["n_samples"], "n_importance": cfg["n_importance"]}
     if kind != "neus":
-        cls = {"volsdf": VolSDFRenderer, "unisurf": UniSurfRenderer}[kind]
-        return cls(in_channels=channels, n_samples=cfg["n_samples"], n_importance=cfg["n_importance"], lookup=lookup)
-    return NeuSRenderer(
-        in_channels=channels,
-        n_samples=cfg["n_samples"],
-        n_importance=cfg["n_importance"],
-        alpha=alpha,
-        lookup=lookup,
-        rgb_min_weight=rgb_min_weight,
-    )
+        return {"volsdf": VolSDFRenderer, "unisurf": UniSurfRenderer}[kind](field, **samples)
+    return NeuSRenderer(field, alpha=alpha, rgb_min_weight=rgb_min_weight, **samples)
 
 
 def step_fn(renderer, volume, rays, need_rgb: bool):

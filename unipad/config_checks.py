@@ -40,9 +40,11 @@ def check_config(cfg: DictConfig) -> None:
         if key in (cfg.get("sampler") or {}) and int(cfg.sampler[key]) <= 0:
             _fail(f"sampler.{key}={cfg.sampler[key]}: expected a positive number")
     rend = cfg.get("renderer") or {}
-    for key in ("n_samples", "sdf_layers", "sdf_width"):
-        if key in rend and int(rend[key]) <= 0:
-            _fail(f"renderer.{key}={rend[key]}: expected a positive integer")
+    field = rend.get("field") or {}
+    for path, node, key in (("renderer", rend, "n_samples"), ("renderer.field", field, "sdf_layers"),
+                            ("renderer.field", field, "sdf_width")):
+        if key in node and int(node[key]) <= 0:
+            _fail(f"{path}.{key}={node[key]}: expected a positive integer")
     if "n_importance" in rend and int(rend.n_importance) < 0:
         _fail(f"renderer.n_importance={rend.n_importance}: expected >= 0")
     _check_run_control(cfg)

@@ -16,6 +16,8 @@ FUSION_ONLY = {"fuser"}  # groups the camera/fusion modalities bring in
 
 # groups chosen by interpolation of two other groups (`${preset}_${modality}` ...): option "a_b" = those choices
 PAIRED = {"preset_modality": ("preset", "modality"), "task_modality": ("task", "modality"), "preset_data": ("preset", "data")}
+# groups a renderer pulls in below its own node: the override names the group at that package
+NESTED = {"field": "field@renderer.field"}
 
 
 def _modality_for(group: str, option: str) -> str:
@@ -33,6 +35,8 @@ def _overrides_for(group: str, option: str, tmp_path: Path) -> list[str]:
         out = [f"{a}={first}", f"{b}={rest}"]  # which selects exactly this option file
     elif group == "modality":
         out = [f"{group}={option}"]
+    elif group in NESTED:
+        out = [f"{NESTED[group]}={option}"]
     else:
         out = [f"{group}={option}", f"modality={_modality_for(group, option)}"]
     if "data=nuscenes" in out or (group == "data" and option == "nuscenes"):
@@ -58,10 +62,10 @@ def test_every_modality_composes_with_every_preset(modality, preset, tmp_path):
 
 def test_swapping_renderer_changes_only_renderer(tmp_path):
     a = OmegaConf.to_container(compose_config([], run_dir=tmp_path), resolve=True)
-    b = OmegaConf.to_container(compose_config(["renderer.sdf_layers=4"], run_dir=tmp_path), resolve=True)
+    b = OmegaConf.to_container(compose_config(["renderer.field.sdf_layers=4"], run_dir=tmp_path), resolve=True)
     changed = {k for k in a if a[k] != b[k]}
     assert changed == {"renderer", "task"}  # the task holds the renderer by interpolation
-    assert a["task"]["renderer"] == a["renderer"] and b["task"]["renderer"]["sdf_layers"] == 4
+    assert a["task"]["renderer"] == a["renderer"] and b["task"]["renderer"]["field"]["sdf_layers"] == 4
 
 
 @pytest.mark.parametrize(
@@ -75,6 +79,7 @@ def test_swapping_renderer_changes_only_renderer(tmp_path):
         ("budget.rays_per_frame=0", r"budget.rays_per_frame=0"),
         ("encoder.input_stride=[3,4,4]", r"encoder.input_stride"),
         ("renderer.n_samples=0", r"renderer.n_samples=0"),
+        ("renderer.field.sdf_layers=0", r"renderer.field.sdf_layers=0"),
         ("task.loss_weights.depth=-1", r"task.loss_weights.depth=-1"),
     ],
 )

@@ -21,10 +21,12 @@ COMMON = [
     ("grid.voxel_size", [0.6, 0.6, 1.6]),                # 180 x 180 x 5 unified volume
     ("neck.num_layers", 1), ("neck.kernel_size", 3), ("neck.out_channels", 32),  # render_conv: Conv3d k3 -> 32
     ("renderer._target_", "unipad.renderers.neus.NeuSRenderer"),
-    ("renderer.in_channels", 32),
-    ("renderer.sdf_layers", 6), ("renderer.sdf_width", 16), ("renderer.geo_feat_dim", 16),  # SDFDecoder 5 blocks
-    ("renderer.rgb_layers", 4), ("renderer.rgb_width", 16),                              # RGBDecoder 3 blocks
-    ("renderer.softplus_beta", 100.0),
+    ("renderer.field._target_", "unipad.fields.sdf_field.SDFField"),
+    ("renderer.field.in_channels", 32),
+    ("renderer.field.sdf_layers", 6), ("renderer.field.sdf_width", 16),  # SDFDecoder 5 blocks
+    ("renderer.field.geo_feat_dim", 16),
+    ("renderer.field.rgb_layers", 4), ("renderer.field.rgb_width", 16),  # RGBDecoder 3 blocks
+    ("renderer.field.softplus_beta", 100.0),
     ("renderer.n_samples", 72), ("renderer.n_importance", 24), ("renderer.up_sample_steps", 1),
     ("renderer.base_variance", 64.0), ("renderer.single_jitter", True),
     ("renderer.near", 1.0), ("renderer.init_variance", 0.3),

@@ -1,0 +1,33 @@
+"""The field config group: written once, pulled into every renderer as renderer.field."""
+import pytest
+from hydra.errors import ConfigCompositionException
+from hydra.utils import instantiate
+from omegaconf import OmegaConf
+
+from tests.conftest import ROOT, compose_config
+from unipad.fields.sdf_field import SDFField
+
+RENDERERS = ["neus", "volsdf", "unisurf"]
+
+
+@pytest.mark.parametrize("renderer", RENDERERS)
+def test_every_renderer_gets_the_field_group(renderer, tmp_path):
+    cfg = compose_config(["preset=test", f"renderer={renderer}"], run_dir=tmp_path)
+    field = OmegaConf.load(ROOT / "conf" / "field" / "sdf.yaml")
+    field.in_channels = cfg.neck.out_channels
+    assert OmegaConf.to_container(cfg.renderer.field, resolve=True) == OmegaConf.to_container(field)
+    r = instantiate(cfg.renderer)
+    assert isinstance(r.field, SDFField) and r.field.in_channels == cfg.neck.out_channels
+
+
+def test_decoder_depth_sets_the_field(tmp_path):
+    cfg = compose_config(["preset=test", "decoder_depth=sdf4_rgb3"], run_dir=tmp_path)
+    assert (cfg.renderer.field.sdf_layers, cfg.renderer.field.rgb_layers) == (4, 3)
+    assert len(instantiate(cfg.renderer).field.sdf_lins) == 4
+
+
+@pytest.mark.parametrize("key", ["sdf_layers", "sdf_width", "rgb_width", "geo_feat_dim", "lookup", "in_channels"])
+def test_old_renderer_field_keys_fail_naming_the_key(key, tmp_path):
+    """The field arguments moved to renderer.field.*: the old keys are an error, not ignored."""
+    with pytest.raises(ConfigCompositionException, match=f"renderer.{key}"):
+        compose_config(["preset=test", f"renderer.{key}=3"], run_dir=tmp_path)

@@ -42,7 +42,7 @@ from unipad.fields.trilinear import Corners, PaddedVolume, ValuesFn, trilinear_r
 from unipad.geometry import VolumeGrid
 from unipad.types import FieldOutput, VoxelVolume
 
-__all__ = ["SDFField", "PreparedVolume"]
+__all__ = ["PreparedVolume", "SDFField"]
 
 
 class PreparedVolume:

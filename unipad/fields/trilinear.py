@@ -39,9 +39,9 @@ __all__ = [
     "Corners",
     "PaddedVolume",
     "TrilinearLookup",
+    "ValuesFn",
     "trilinear",
     "trilinear_reference",
-    "ValuesFn",
 ]
 
 

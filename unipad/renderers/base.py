@@ -9,18 +9,82 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import torch
 from torch import nn
 
 from unipad.fields.sdf_field import PreparedVolume, SDFField
-from unipad.renderers.compositing import DEPTH_MODES
+from unipad.geometry import VolumeGrid
+from unipad.renderers.compositing import DEPTH_MODES, composite, expected_depth
+from unipad.renderers.sampling.interval import ray_interval
 from unipad.types import FieldOutput, RayBundle, RenderOutput, VoxelVolume
 
-__all__ = ["FieldFn", "FieldRenderer", "check_rays"]
+__all__ = ["FieldFn", "FieldRenderer", "RenderQuery", "check_rays"]
 
 # field_fn(points [B, R', K, 3] metres, view dirs [B, R', 3], need_gradients, need_rgb) -> FieldOutput
 FieldFn = Callable[[torch.Tensor, torch.Tensor, bool, bool], FieldOutput]
+
+
+@dataclass
+class RenderQuery:
+    """What a pure render function (``render_neus``, ``render_volsdf``, ``render_unisurf``) renders.
+
+    Attributes:
+        field_fn: (points [B, R', K, 3] metres, view directions [B, R', 3], need_gradients, need_rgb)
+            -> FieldOutput with sdf [B, R', K] (normalised units: SDF, or UniSurf's occupancy logit),
+            gradients [B, R', K, 3] (d sdf / d x_n) and rgb [B, R', K, 3] when requested (R' = R, or
+            packed samples): the neural field or an analytic one in tests.
+        grid: the volume grid (rays are clipped to its box; its scene_scale normalises lengths).
+        origins: [B, R, 3] metres; directions: [B, R, 3] unit vectors.
+        valid: [B, R] bool, False rays render zero weights (padding); None = all valid.
+        need_rgb: composite colour.
+        need_gradients: also return the field gradients at the samples (eikonal term).
+        jitter, generator, single_jitter: random sample positions (training), their random stream,
+            one offset per ray instead of one per sample.
+        depth_mode: "normalized" (official: sum(w t) / sum(w), clipped to the ray's samples) or "sum"
+            (see :func:`unipad.renderers.compositing.expected_depth`).
+    """
+
+    field_fn: FieldFn
+    grid: VolumeGrid
+    origins: torch.Tensor
+    directions: torch.Tensor
+    valid: torch.Tensor | None = None
+    need_rgb: bool = False
+    need_gradients: bool = False
+    jitter: bool = False
+    generator: torch.Generator | None = None
+    single_jitter: bool = True
+    depth_mode: str = "normalized"
+
+    @property
+    def rand(self) -> dict:
+        """The jitter keyword arguments of the samplers."""
+        return {"jitter": self.jitter, "generator": self.generator, "single_jitter": self.single_jitter}
+
+    def interval(self, near: float) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(t_near [B, R], t_far [B, R] metres, mask [B, R]): the rays' box interval; mask = hit and valid."""
+        t_near, t_far, hit = ray_interval(self.grid, self.origins, self.directions, near)
+        return t_near, t_far, hit if self.valid is None else hit & self.valid
+
+    def points(self, t: torch.Tensor) -> torch.Tensor:
+        """Sample points [B, R, K, 3] (metres) at distances t [B, R, K]."""
+        return self.origins[..., None, :] + t[..., None] * self.directions[..., None, :]
+
+    def output(
+        self, weights: torch.Tensor, t: torch.Tensor, rgb: torch.Tensor | None, gradients: torch.Tensor | None
+    ) -> RenderOutput:
+        """RenderOutput from weights [B, R, S] (zero on masked rays) at t [B, R, S], with the sample
+        colours [B, R, S, 3] composited and gradients [B, R, S, 3] kept where the query asks for them."""
+        return RenderOutput(
+            depth=expected_depth(weights, t, self.depth_mode),
+            weights=weights,
+            accumulation=weights.sum(-1),
+            t_mid=t,
+            rgb=composite(weights, rgb) if self.need_rgb else None,
+            gradients=gradients if self.need_gradients else None,
+        )
 
 
 def check_rays(volume: VoxelVolume, rays: RayBundle) -> None:
@@ -38,8 +102,8 @@ class FieldRenderer(nn.Module):
     Subclasses set ``render_fn`` and ``render_args``.
 
     Args:
-        field: the neural field queried at the samples (kept as ``self.field``: its parameters
-            are the ``field.*`` entries of the renderer's state_dict).
+        field: the neural field queried at the samples (the ``field`` config group), kept as
+            ``self.field``: its parameters are the ``field.*`` entries of the renderer's state_dict.
         n_samples: stratified samples per ray (>= 1).
         n_importance: samples added near the surface (>= 0).
         near: minimum ray distance, metres.
@@ -78,13 +142,16 @@ class FieldRenderer(nn.Module):
 
         return fn
 
-    # the module's pure render function: render_fn(field_fn, grid, origins, directions, valid=, need_rgb=,
-    # need_gradients=, jitter=, generator=, depth_mode=, **render_args()) -> RenderOutput
+    # the module's pure render function: render_fn(query, n_samples=, n_importance=, near=,
+    # **render_args()) -> RenderOutput
     render_fn: Callable[..., RenderOutput]
 
     def render_args(self) -> dict:
-        """The renderer's own keyword arguments of ``render_fn`` (sharpness, sample counts, ...)."""
+        """The renderer's own keyword arguments of ``render_fn`` (sharpness, sampler settings, ...)."""
         raise NotImplementedError
+
+    def advance(self) -> None:
+        """Called after every training-mode forward (a step of a schedule); nothing by default."""
 
     def _render(
         self,
@@ -97,10 +164,13 @@ class FieldRenderer(nn.Module):
         generator: torch.Generator | None,
     ) -> RenderOutput:
         """Render origins/directions [B, R, 3] (valid [B, R]) through the prepared volume."""
-        return type(self).render_fn(
+        query = RenderQuery(
             self.field_fn(prepared), prepared.grid, origins, directions, valid=valid, need_rgb=need_rgb,
-            need_gradients=need_gradients, jitter=self.training, generator=generator, depth_mode=self.depth_mode,
-            **self.render_args(),
+            need_gradients=need_gradients, jitter=self.training, generator=generator,
+            single_jitter=self.single_jitter, depth_mode=self.depth_mode,
+        )  # fmt: skip
+        return type(self).render_fn(
+            query, n_samples=self.n_samples, n_importance=self.n_importance, near=self.near, **self.render_args()
         )
 
     def forward(
@@ -111,7 +181,7 @@ class FieldRenderer(nn.Module):
         generator: torch.Generator | None = None,
         need_gradients: bool = False,
     ) -> RenderOutput:
-        """Render ``rays`` through ``volume``.
+        """Render ``rays`` through ``volume``; in training mode, then :meth:`advance`.
 
         Args:
             volume: features [B, C, Z, Y, X] on its grid.
@@ -127,7 +197,10 @@ class FieldRenderer(nn.Module):
         """
         check_rays(volume, rays)
         prepared = self.field.prepare(volume)
-        return self._render(prepared, rays.origins, rays.directions, rays.valid, need_rgb, need_gradients, generator)
+        out = self._render(prepared, rays.origins, rays.directions, rays.valid, need_rgb, need_gradients, generator)
+        if self.training:
+            self.advance()
+        return out
 
     @torch.no_grad()
     def render_chunked(

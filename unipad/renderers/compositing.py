@@ -14,17 +14,17 @@ import torch
 import torch.nn.functional as F
 
 __all__ = [
-    "neus_log_one_minus_alpha",
-    "neus_alpha_sdf_diff",
-    "neus_alpha_cos",
-    "neus_cos_log_one_minus_alpha",
-    "weights_from_log_one_minus_alpha",
-    "weights_from_alpha",
-    "composite",
     "DEPTH_MODES",
+    "composite",
     "expected_depth",
     "interval_midpoints",
     "laplace_density",
+    "neus_alpha_cos",
+    "neus_alpha_sdf_diff",
+    "neus_cos_log_one_minus_alpha",
+    "neus_log_one_minus_alpha",
+    "weights_from_alpha",
+    "weights_from_log_one_minus_alpha",
 ]
 
 # "normalized": sum(w t) / sum(w), clipped to the ray's sampled range (the official renderer);

@@ -21,8 +21,9 @@ whose detached weight exceeds that value, after the SDF-only pass: an approximat
 at most S * rgb_min_weight of the colour's weight mass (and the colour gradient of those
 near-transparent intervals), for a large saving once the weights are concentrated.
 
-:func:`render_neus` is the pure function behind the module: it takes any ``field_fn`` (the neural
-field or an analytic SDF), so its sampling and compositing can be tested against known answers.
+:func:`render_neus` is the pure function behind the module: its :class:`RenderQuery` takes any
+``field_fn`` (the neural field or an analytic SDF), so its sampling and compositing can be tested
+against known answers.
 """
 from __future__ import annotations
 
@@ -31,17 +32,13 @@ import torch.nn.functional as F
 from torch import nn
 
 from unipad.fields.sdf_field import SDFField
-from unipad.geometry import VolumeGrid
-from unipad.renderers.base import FieldFn, FieldRenderer
+from unipad.renderers.base import FieldFn, FieldRenderer, RenderQuery
 from unipad.renderers.compositing import (
-    composite,
-    expected_depth,
     interval_midpoints,
     neus_cos_log_one_minus_alpha,
     neus_log_one_minus_alpha,
     weights_from_log_one_minus_alpha,
 )
-from unipad.renderers.sampling.interval import ray_interval
 from unipad.renderers.sampling.neus_upsampling import neus_upsample
 from unipad.renderers.sampling.samples import RaySamples
 from unipad.renderers.sampling.stratified import stratified_edges
@@ -54,43 +51,23 @@ ALPHA_MODES = ("sdf_diff", "cos")
 
 
 def render_neus(
-    field_fn: FieldFn,
-    grid: VolumeGrid,
-    origins: torch.Tensor,
-    directions: torch.Tensor,
+    query: RenderQuery,
     inv_s: torch.Tensor | float,
-    valid: torch.Tensor | None = None,
     n_samples: int = 72,
     n_importance: int = 24,
     up_sample_steps: int = 1,
     base_variance: float = 64.0,
     near: float = 1.0,
     alpha: str = "sdf_diff",
-    need_rgb: bool = False,
-    need_gradients: bool = False,
-    jitter: bool = False,
-    generator: torch.Generator | None = None,
-    single_jitter: bool = True,
-    depth_mode: str = "normalized",
     rgb_min_weight: float = 0.0,
 ) -> RenderOutput:
     """Render rays through an SDF field with NeuS sampling and compositing.
 
     Args:
-        field_fn: (points [B, R', K, 3] metres, view directions [B, R', 3], need_gradients, need_rgb)
-            -> FieldOutput with sdf [B, R', K] (normalised units), gradients [B, R', K, 3]
-            (d sdf / d x_n) and rgb [B, R', K, 3] when requested (R' = R, or packed samples).
-        grid: the volume grid (rays are clipped to its box; its scene_scale normalises lengths).
-        origins: [B, R, 3] metres; directions: [B, R, 3] unit vectors.
+        query: the field (``sdf``: SDF, normalised units), rays and outputs to render.
         inv_s: NeuS sharpness s.
-        valid: [B, R] bool, False rays render zero weights (padding); None = all valid.
         n_samples, n_importance, up_sample_steps, base_variance, near: sampling (see module doc).
         alpha: "sdf_diff" or "cos".
-        need_rgb: composite colour.
-        need_gradients: also return SDF gradients at the samples (for an eikonal term).
-        jitter, generator, single_jitter: stratified sampling (training).
-        depth_mode: "normalized" (official: sum(w t) / sum(w), clipped to the ray's samples) or "sum"
-            (see :func:`unipad.renderers.compositing.expected_depth`).
         rgb_min_weight: 0 = colour at every sample (exact); > 0 = only where the interval weight
             exceeds it (sdf_diff only, see module doc).
 
@@ -101,30 +78,19 @@ def render_neus(
     """
     if alpha not in ALPHA_MODES:
         raise ValueError(f"alpha={alpha!r}: expected one of {ALPHA_MODES}")
-    scale = grid.scene_scale
-    t_near, t_far, hit = ray_interval(grid, origins, directions, near)
-    mask = hit if valid is None else hit & valid
-    edges0 = stratified_edges(t_near, t_far, n_samples, jitter=jitter, generator=generator, single_jitter=single_jitter)
-    o, d = origins[..., None, :], directions[..., None, :]
-
-    def points(t: torch.Tensor) -> torch.Tensor:
-        return o + t[..., None] * d
-
-    up = dict(
-        n_importance=n_importance,
-        up_sample_steps=up_sample_steps,
-        base_variance=base_variance,
-        scene_scale=scale,
-        jitter=jitter,
-        generator=generator,
-        single_jitter=single_jitter,
-    )
+    field_fn, directions = query.field_fn, query.directions
+    need_rgb, need_gradients = query.need_rgb, query.need_gradients
+    scale = query.grid.scene_scale
+    t_near, t_far, mask = query.interval(near)
+    edges0 = stratified_edges(t_near, t_far, n_samples, **query.rand)
+    up = dict(n_importance=n_importance, up_sample_steps=up_sample_steps, base_variance=base_variance,
+              scene_scale=scale, **query.rand)  # fmt: skip
     if alpha == "sdf_diff":
         inline_rgb = need_rgb and rgb_min_weight <= 0
         track = need_gradients or inline_rgb
 
         def evaluate(t: torch.Tensor) -> RaySamples:
-            out = field_fn(points(t), directions, track, inline_rgb)
+            out = field_fn(query.points(t), directions, track, inline_rgb)
             return RaySamples(t, out.sdf, out.rgb if inline_rgb else None, out.gradients if track else None)
 
         edges, samples = neus_upsample(evaluate(edges0), evaluate, **up)
@@ -136,12 +102,12 @@ def render_neus(
 
         def evaluate_sdf(t: torch.Tensor) -> RaySamples:
             with torch.no_grad():
-                return RaySamples(t, field_fn(points(t), directions, False, False).sdf)
+                return RaySamples(t, field_fn(query.points(t), directions, False, False).sdf)
 
         edges, _ = neus_upsample(evaluate_sdf(edges0), evaluate_sdf, evaluate_last=False, **up)
         t_mid, deltas = interval_midpoints(edges)
-        out = field_fn(points(t_mid), directions, True, need_rgb)
-        cos = (out.gradients * d).sum(-1)
+        out = field_fn(query.points(t_mid), directions, True, need_rgb)
+        cos = (out.gradients * directions[..., None, :]).sum(-1)
         log1m = neus_cos_log_one_minus_alpha(out.sdf, cos, deltas * scale, inv_s)
         rgb_samples = out.rgb if need_rgb else None
         grads = out.gradients if need_gradients else None
@@ -153,16 +119,9 @@ def render_neus(
         else:
             keep = weights.detach() > rgb_min_weight  # [B, R, S] intervals whose colour counts
             keep = F.pad(keep, (0, 1)) | F.pad(keep, (1, 0))  # -> their edges [B, R, S+1]
-            rgb_edges = _colour_at(field_fn, origins, directions, edges, keep)
+            rgb_edges = _colour_at(field_fn, query.origins, directions, edges, keep)
         rgb_samples = 0.5 * (rgb_edges[..., :-1, :] + rgb_edges[..., 1:, :])
-    return RenderOutput(
-        depth=expected_depth(weights, t_mid, depth_mode),
-        weights=weights,
-        accumulation=weights.sum(-1),
-        t_mid=t_mid,
-        rgb=composite(weights, rgb_samples) if need_rgb else None,
-        gradients=grads,
-    )
+    return query.output(weights, t_mid, rgb_samples if need_rgb else None, grads)
 
 
 def _colour_at(
@@ -196,16 +155,14 @@ class NeuSRenderer(FieldRenderer):
     """NeuS renderer of its field, with a learnable variance.
 
     Args:
-        field: the SDF field (``field`` config group).
+        field, near, single_jitter, depth_mode: the field (an SDF) and the shared sampling
+            arguments (see :class:`FieldRenderer`).
         n_samples: stratified intervals per ray.
         n_importance: edges added by NeuS upsampling.
         up_sample_steps: upsampling steps.
         base_variance: fixed sharpness of the first upsampling step (normalised units).
-        near: minimum ray distance, metres.
         init_variance: initial v; s = exp(10 v) clipped to [1e-6, 1e6].
         alpha: "sdf_diff" (paper formula, default) or "cos" (official NeuS estimator).
-        single_jitter: one stratified jitter per ray (the official setting).
-        depth_mode: "normalized" (default, official) or "sum" (the paper's plain sum of w t).
         rgb_min_weight: 0 (default) = colour at every sample; > 0 = colour (and its normals)
             only for intervals heavier than this (opt-in approximation, sdf_diff only).
     """
@@ -245,13 +202,9 @@ class NeuSRenderer(FieldRenderer):
         """Keyword arguments of ``render_neus`` set by this module (sampling, sharpness)."""
         return {
             "inv_s": self.inv_s(),
-            "n_samples": self.n_samples,
-            "n_importance": self.n_importance,
             "up_sample_steps": self.up_sample_steps,
             "base_variance": self.base_variance,
-            "near": self.near,
             "alpha": self.alpha,
-            "single_jitter": self.single_jitter,
             "rgb_min_weight": self.rgb_min_weight,
         }
 

@@ -32,57 +32,36 @@ import torch
 import torch.nn.functional as F
 
 from unipad.fields.sdf_field import SDFField
-from unipad.geometry import VolumeGrid
-from unipad.renderers.base import FieldFn, FieldRenderer
-from unipad.renderers.compositing import composite, expected_depth, weights_from_log_one_minus_alpha
-from unipad.renderers.sampling.interval import ray_interval
+from unipad.renderers.base import FieldRenderer, RenderQuery
+from unipad.renderers.compositing import weights_from_log_one_minus_alpha
 from unipad.renderers.sampling.root_finding import first_crossing
 from unipad.renderers.sampling.samples import RaySamples, merge_sorted
 from unipad.renderers.sampling.stratified import stratified_points
 from unipad.renderers.sampling.surface_interval import surface_interval, unisurf_delta
-from unipad.types import RayBundle, RenderOutput, VoxelVolume
+from unipad.types import RenderOutput
 
 __all__ = ["UniSurfRenderer", "render_unisurf"]
 
 
 def render_unisurf(
-    field_fn: FieldFn,
-    grid: VolumeGrid,
-    origins: torch.Tensor,
-    directions: torch.Tensor,
+    query: RenderQuery,
     delta: torch.Tensor | float,
-    valid: torch.Tensor | None = None,
     n_samples: int = 72,
     n_importance: int = 24,
     n_march: int = 0,
     n_secant: int = 8,
     near: float = 1.0,
-    need_rgb: bool = False,
-    need_gradients: bool = False,
-    jitter: bool = False,
-    generator: torch.Generator | None = None,
-    single_jitter: bool = True,
-    depth_mode: str = "normalized",
 ) -> RenderOutput:
     """Render rays through an occupancy field with UniSurf sampling and compositing.
 
     Args:
-        field_fn: (points [B, R, K, 3] metres, view directions [B, R, 3], need_gradients, need_rgb)
-            -> FieldOutput whose ``sdf`` [B, R, K] is the occupancy logit (occupied > 0), with
-            gradients and rgb [B, R, K, 3] when requested.
-        grid: the volume grid (rays are clipped to its box; its scene_scale converts delta).
-        origins: [B, R, 3] metres; directions: [B, R, 3] unit vectors.
+        query: the field (its ``sdf`` is the occupancy logit, occupied > 0), rays and outputs to
+            render; colour queries the logit's gradient for the RGB MLP.
         delta: interval half-width around the surface, normalised units (float or scalar tensor).
-        valid: [B, R] bool, False rays render zero weights (padding); None = all valid.
         n_samples: uniform points over the ray; n_importance: points in the surface interval.
         n_march: 0 = root search on the uniform points; > 0 = on that many extra evenly spaced points.
         n_secant: regula-falsi refinement steps of the root.
         near: minimum ray distance, metres.
-        need_rgb: composite colour (queries normals for the RGB MLP).
-        need_gradients: also return logit gradients at the samples.
-        jitter, generator, single_jitter: stratified jitter (training).
-        depth_mode: "normalized" (official: sum(w t) / sum(w), clipped to the ray's samples) or "sum"
-            (see :func:`unipad.renderers.compositing.expected_depth`).
 
     Returns:
         RenderOutput: depth [B, R] (metres), weights [B, R, S], accumulation [B, R], t_mid [B, R, S]
@@ -94,21 +73,18 @@ def render_unisurf(
             f"n_samples={n_samples}, n_importance={n_importance}, n_march={n_march}, n_secant={n_secant}: "
             "expected n_samples >= 1 and the others >= 0"
         )
-    scale = grid.scene_scale
-    t_near, t_far, hit = ray_interval(grid, origins, directions, near)
-    mask = hit if valid is None else hit & valid
-    o, d = origins[..., None, :], directions[..., None, :]
-    rand = {"jitter": jitter, "generator": generator, "single_jitter": single_jitter}
+    field_fn, need_rgb, need_gradients = query.field_fn, query.need_rgb, query.need_gradients
+    t_near, t_far, mask = query.interval(near)
 
     def evaluate(t: torch.Tensor) -> RaySamples:
-        out = field_fn(o + t[..., None] * d, directions, need_gradients, need_rgb)
+        out = field_fn(query.points(t), query.directions, need_gradients, need_rgb)
         return RaySamples(t, out.sdf, out.rgb if need_rgb else None, out.gradients if need_gradients else None)
 
     def logit_at(t: torch.Tensor) -> torch.Tensor:
         with torch.no_grad():
-            return field_fn(o + t[..., None] * d, directions, False, False).sdf
+            return field_fn(query.points(t), query.directions, False, False).sdf
 
-    uniform = evaluate(stratified_points(t_near, t_far, n_samples, **rand))
+    uniform = evaluate(stratified_points(t_near, t_far, n_samples, **query.rand))
     samples = uniform
     if n_importance > 0:
         if n_march > 0:
@@ -117,35 +93,25 @@ def render_unisurf(
         else:
             t_coarse, coarse = uniform.t, uniform.sdf.detach()
         t_root, has_root = first_crossing(t_coarse, coarse, logit_at, n_secant)
-        half = torch.as_tensor(delta, dtype=t_near.dtype, device=t_near.device) / scale  # metres
+        half = torch.as_tensor(delta, dtype=t_near.dtype, device=t_near.device) / query.grid.scene_scale  # metres
         lo, hi = surface_interval(t_root, has_root, half, t_near, t_far)
-        samples = merge_sorted(uniform, evaluate(stratified_points(lo, hi, n_importance, **rand)))
-    t = samples.t
+        samples = merge_sorted(uniform, evaluate(stratified_points(lo, hi, n_importance, **query.rand)))
     weights, _ = weights_from_log_one_minus_alpha(F.logsigmoid(-samples.sdf))  # log(1 - sigmoid(l)) = logsigmoid(-l)
     weights = weights * mask[..., None].to(weights.dtype)
-    return RenderOutput(
-        depth=expected_depth(weights, t, depth_mode),
-        weights=weights,
-        accumulation=weights.sum(-1),
-        t_mid=t,
-        rgb=composite(weights, samples.rgb) if need_rgb else None,
-        gradients=samples.gradients if need_gradients else None,
-    )
+    return query.output(weights, samples.t, samples.rgb, samples.gradients)
 
 
 class UniSurfRenderer(FieldRenderer):
     """UniSurf renderer of its field (the field's scalar output is read as occupancy logit).
 
     Args:
-        field: the field (``field`` config group); its scalar output is the occupancy logit.
+        field, near, single_jitter, depth_mode: the field (its scalar output is the occupancy
+            logit) and the shared sampling arguments (see :class:`FieldRenderer`).
         n_samples: uniform points per ray.
         n_importance: points in the surface interval (S = n_samples + n_importance).
         n_march: 0 = root search on the uniform points; > 0 = extra no-gradient march points.
         n_secant: regula-falsi steps refining the root.
-        near: minimum ray distance, metres.
         delta_max, delta_min, delta_decay: interval half-width schedule (normalised units, per step).
-        single_jitter: one stratified jitter per ray.
-        depth_mode: "normalized" (default, official) or "sum" (the paper's plain sum of w t).
     """
 
     def __init__(
@@ -183,40 +149,8 @@ class UniSurfRenderer(FieldRenderer):
 
     def render_args(self) -> dict:
         """Keyword arguments of ``render_unisurf`` set by this module (sampling, sharpness)."""
-        return {
-            "delta": self.delta(),
-            "n_samples": self.n_samples,
-            "n_importance": self.n_importance,
-            "n_march": self.n_march,
-            "n_secant": self.n_secant,
-            "near": self.near,
-            "single_jitter": self.single_jitter,
-        }
+        return {"delta": self.delta(), "n_march": self.n_march, "n_secant": self.n_secant}
 
-    def forward(
-        self,
-        volume: VoxelVolume,
-        rays: RayBundle,
-        need_rgb: bool = False,
-        generator: torch.Generator | None = None,
-        need_gradients: bool = False,
-    ) -> RenderOutput:
-        """Render ``rays`` through ``volume``; in training mode, then advance ``steps_seen`` by one.
-
-        Args:
-            volume: features [B, C, Z, Y, X] on its grid.
-            rays: origins/directions [B, R, 3] (LiDAR frame, metres, unit directions), valid [B, R].
-            need_rgb: composite colour (needs the logit gradient for the RGB MLP).
-            generator: random stream of the stratified jitter (training mode only; evaluation
-                mode samples deterministically).
-            need_gradients: also return logit gradients at the samples.
-
-        Returns:
-            RenderOutput with depth [B, R] metres, weights/t_mid [B, R, S], accumulation [B, R],
-            rgb [B, R, 3] when requested.
-        """
-        out = super().forward(volume, rays, need_rgb, generator, need_gradients)
-        if self.training:
-            self.steps_seen += 1
-        return out
-
+    def advance(self) -> None:
+        """One training forward done: the schedule's step k = ``steps_seen`` advances by one."""
+        self.steps_seen += 1

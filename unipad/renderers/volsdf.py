@@ -31,8 +31,9 @@ delta_i) (midpoint rule, delta in normalised units), weights w = T * alpha; dept
 (metres), colour = sum w c, accumulation = sum w. Colour comes from the field's RGB MLP, which
 takes the SDF gradient, so ``need_rgb`` queries normals.
 
-:func:`render_volsdf` is the pure function behind the module: it takes any ``field_fn`` (the
-neural field or an analytic SDF), so sampling and compositing can be tested against known answers.
+:func:`render_volsdf` is the pure function behind the module: its :class:`RenderQuery` takes any
+``field_fn`` (the neural field or an analytic SDF), so sampling and compositing can be tested
+against known answers.
 """
 from __future__ import annotations
 
@@ -40,17 +41,9 @@ import torch
 from torch import nn
 
 from unipad.fields.sdf_field import SDFField
-from unipad.geometry import VolumeGrid
-from unipad.renderers.base import FieldFn, FieldRenderer
-from unipad.renderers.compositing import (
-    composite,
-    expected_depth,
-    interval_midpoints,
-    laplace_density,
-    weights_from_log_one_minus_alpha,
-)
+from unipad.renderers.base import FieldRenderer, RenderQuery
+from unipad.renderers.compositing import interval_midpoints, laplace_density, weights_from_log_one_minus_alpha
 from unipad.renderers.sampling.error_bounded import error_bounded_samples
-from unipad.renderers.sampling.interval import ray_interval
 from unipad.renderers.sampling.stratified import stratified_edges
 from unipad.types import RenderOutput
 
@@ -60,12 +53,8 @@ SAMPLING_MODES = ("error_bound", "uniform_importance")
 
 
 def render_volsdf(
-    field_fn: FieldFn,
-    grid: VolumeGrid,
-    origins: torch.Tensor,
-    directions: torch.Tensor,
+    query: RenderQuery,
     beta: torch.Tensor | float,
-    valid: torch.Tensor | None = None,
     n_samples: int = 72,
     n_importance: int = 24,
     near: float = 1.0,
@@ -74,32 +63,18 @@ def render_volsdf(
     eps: float = 0.1,
     upsample_iters: int = 3,
     beta_iters: int = 10,
-    need_rgb: bool = False,
-    need_gradients: bool = False,
-    jitter: bool = False,
-    generator: torch.Generator | None = None,
-    single_jitter: bool = True,
-    depth_mode: str = "normalized",
 ) -> RenderOutput:
     """Render rays through an SDF field with VolSDF density, sampling and compositing.
 
     Args:
-        field_fn: (points [B, R, K, 3] metres, view directions [B, R, 3], need_gradients, need_rgb)
-            -> FieldOutput with sdf [B, R, K] (normalised units, positive outside), gradients and
-            rgb [B, R, K, 3] when requested.
-        grid: the volume grid (rays are clipped to its box; its scene_scale normalises lengths).
-        origins: [B, R, 3] metres; directions: [B, R, 3] unit vectors.
+        query: the field (``sdf``: SDF, normalised units, positive outside), rays and outputs to
+            render; colour queries normals for the RGB MLP, gradients are taken at the interval
+            midpoints.
         beta: Laplace scale, normalised units (scalar tensor for gradients, or float).
-        valid: [B, R] bool, False rays render zero weights (padding); None = all valid.
         n_samples: stratified intervals; n_importance: edges added by the sampler (>= 0).
         near: minimum ray distance, metres.
         sampling: "error_bound" or "uniform_importance" (module doc).
         n_eval_samples, eps, upsample_iters, beta_iters: error-bounded sampler settings.
-        need_rgb: composite colour (queries normals for the RGB MLP).
-        need_gradients: also return SDF gradients at the interval midpoints (eikonal term).
-        jitter, generator, single_jitter: stratified / inverse-CDF jitter (training).
-        depth_mode: "normalized" (official: sum(w t) / sum(w), clipped to the ray's samples) or "sum"
-            (see :func:`unipad.renderers.compositing.expected_depth`).
 
     Returns:
         RenderOutput: depth [B, R] (metres), weights [B, R, S], accumulation [B, R], t_mid [B, R, S],
@@ -108,49 +83,39 @@ def render_volsdf(
     """
     if sampling not in SAMPLING_MODES:
         raise ValueError(f"sampling={sampling!r}: expected one of {SAMPLING_MODES}")
-    scale = grid.scene_scale
-    beta_t = torch.as_tensor(beta, dtype=origins.dtype, device=origins.device)
-    t_near, t_far, hit = ray_interval(grid, origins, directions, near)
-    mask = hit if valid is None else hit & valid
-    edges = stratified_edges(t_near, t_far, n_samples, jitter=jitter, generator=generator, single_jitter=single_jitter)
-    o, d = origins[..., None, :], directions[..., None, :]
+    scale = query.grid.scene_scale
+    beta_t = torch.as_tensor(beta, dtype=query.origins.dtype, device=query.origins.device)
+    t_near, t_far, mask = query.interval(near)
+    edges = stratified_edges(t_near, t_far, n_samples, **query.rand)
 
     if n_importance > 0:
 
         def sdf_at(t: torch.Tensor) -> torch.Tensor:
             with torch.no_grad():
-                return field_fn(o + t[..., None] * d, directions, False, False).sdf
+                return query.field_fn(query.points(t), query.directions, False, False).sdf
 
         iters = upsample_iters if sampling == "error_bound" else 0
         extra, _ = error_bounded_samples(
             edges, sdf_at(edges), sdf_at, beta_t, n_importance, scale,
-            n_eval=n_eval_samples, eps=eps, upsample_iters=iters, beta_iters=beta_iters,
-            jitter=jitter, generator=generator, single_jitter=single_jitter,
+            n_eval=n_eval_samples, eps=eps, upsample_iters=iters, beta_iters=beta_iters, **query.rand,
         )  # fmt: skip
         edges = torch.sort(torch.cat([edges, extra], -1), dim=-1)[0]
     t_mid, deltas = interval_midpoints(edges)
-    out = field_fn(o + t_mid[..., None] * d, directions, need_gradients, need_rgb)
+    out = query.field_fn(query.points(t_mid), query.directions, query.need_gradients, query.need_rgb)
     sigma = laplace_density(out.sdf, beta_t)
     weights, _ = weights_from_log_one_minus_alpha(-sigma * (deltas * scale))
     weights = weights * mask[..., None].to(weights.dtype)
-    return RenderOutput(
-        depth=expected_depth(weights, t_mid, depth_mode),
-        weights=weights,
-        accumulation=weights.sum(-1),
-        t_mid=t_mid,
-        rgb=composite(weights, out.rgb) if need_rgb else None,
-        gradients=out.gradients if need_gradients else None,
-    )
+    return query.output(weights, t_mid, out.rgb, out.gradients)
 
 
 class VolSDFRenderer(FieldRenderer):
     """VolSDF renderer of its field, with a learnable Laplace scale beta.
 
     Args:
-        field: the SDF field (``field`` config group).
+        field, near, single_jitter, depth_mode: the field (an SDF) and the shared sampling
+            arguments (see :class:`FieldRenderer`).
         n_samples: stratified intervals per ray.
         n_importance: edges added by the sampler (S = n_samples + n_importance intervals).
-        near: minimum ray distance, metres.
         init_beta: initial beta, normalised units (VolSDF: 0.1).
         beta_min: floor of beta = beta_min + |b| (normalised units, > 0).
         sampling: "error_bound" (VolSDF's sampler) or "uniform_importance" (module doc).
@@ -158,8 +123,6 @@ class VolSDFRenderer(FieldRenderer):
         eps: opacity error bound of the sampler.
         upsample_iters: upsampling rounds ("error_bound" only; every ray runs all of them).
         beta_iters: bisection steps for the sampling beta.
-        single_jitter: one stratified jitter per ray.
-        depth_mode: "normalized" (default, official) or "sum" (the paper's plain sum of w t).
     """
 
     def __init__(
@@ -207,15 +170,11 @@ class VolSDFRenderer(FieldRenderer):
         """Keyword arguments of ``render_volsdf`` set by this module (sampling, sharpness)."""
         return {
             "beta": self.beta(),
-            "n_samples": self.n_samples,
-            "n_importance": self.n_importance,
-            "near": self.near,
             "sampling": self.sampling,
             "n_eval_samples": self.n_eval_samples,
             "eps": self.eps,
             "upsample_iters": self.upsample_iters,
             "beta_iters": self.beta_iters,
-            "single_jitter": self.single_jitter,
         }
 
 

@@ -2,7 +2,7 @@
 import pytest
 import torch
 
-import unipad.fields.fused_mlp as fused_mlp
+from unipad.fields import fused_mlp
 from unipad.fields.sdf_field import SDFField
 from unipad.geometry import VolumeGrid
 from unipad.types import VoxelVolume

@@ -2,6 +2,7 @@
 import pytest
 import torch
 
+from tests.unit.renderers.helpers import render
 from unipad.geometry import VolumeGrid
 from unipad.renderers.compositing import expected_depth
 from unipad.renderers.neus import render_neus
@@ -50,8 +51,8 @@ def test_neus_renders_a_half_transparent_wall_at_its_depth_only_when_normalised(
     o = torch.zeros(1, 1, 3, dtype=D)
     d = torch.tensor([[[1.0, 0.0, 0.0]]], dtype=D)
     kw = dict(inv_s=torch.tensor(50.0, dtype=D), n_samples=64, n_importance=16)
-    summed = render_neus(slab, grid, o, d, depth_mode="sum", **kw)
-    normed = render_neus(slab, grid, o, d, depth_mode="normalized", **kw)
+    summed = render(render_neus, slab, grid, o, d, depth_mode="sum", **kw)
+    normed = render(render_neus, slab, grid, o, d, depth_mode="normalized", **kw)
     acc = float(summed.accumulation)
     assert 0.0 < acc < 0.9
     assert float(normed.depth) == pytest.approx(float(summed.depth) / acc, rel=1e-9)

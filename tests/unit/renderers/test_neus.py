@@ -4,6 +4,7 @@ import math
 import pytest
 import torch
 
+from tests.unit.renderers.helpers import render
 from unipad.fields.sdf_field import SDFField
 from unipad.geometry import VolumeGrid
 from unipad.renderers.compositing import (
@@ -61,7 +62,7 @@ def _interval_bound(o, d):
 
 
 def _render(field, o, d, alpha="sdf_diff", inv_s=1e4, **kw):
-    return render_neus(field, GRID, o, d, inv_s, n_samples=N_SAMPLES, n_importance=16, alpha=alpha, **kw)
+    return render(render_neus, field, GRID, o, d, inv_s, n_samples=N_SAMPLES, n_importance=16, alpha=alpha, **kw)
 
 
 @pytest.mark.parametrize("alpha", ["sdf_diff", "cos"])
@@ -108,8 +109,8 @@ def test_importance_sampling_concentrates_samples():
     o, d = _rays()
     truth = ((6.0 - o[..., 0]) / d[..., 0])[..., None]
     kw = dict(n_samples=N_SAMPLES, alpha="sdf_diff")
-    with_imp = render_neus(plane_field(6.0), GRID, o, d, 1e3, n_importance=16, **kw)
-    without = render_neus(plane_field(6.0), GRID, o, d, 1e3, n_importance=0, **kw)
+    with_imp = render(render_neus, plane_field(6.0), GRID, o, d, 1e3, n_importance=16, **kw)
+    without = render(render_neus, plane_field(6.0), GRID, o, d, 1e3, n_importance=0, **kw)
     near_imp = ((with_imp.t_mid - truth).abs() < 0.25).sum(-1)
     near_uni = ((without.t_mid - truth).abs() < 0.25).sum(-1)
     assert torch.all(near_imp >= near_uni + 8)  # at least half of the 16 new samples land within 0.25 m

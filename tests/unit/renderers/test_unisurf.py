@@ -5,17 +5,14 @@ import math
 import numpy as np
 import pytest
 import torch
-from hydra.utils import instantiate
-from omegaconf import OmegaConf
 
-from tests.conftest import compose_config
-from unipad.config_checks import check_config
+from tests.unit.renderers.helpers import render
 from unipad.fields.sdf_field import SDFField
 from unipad.geometry import VolumeGrid
-from unipad.renderers.unisurf import UniSurfRenderer, render_unisurf
 from unipad.renderers.sampling.root_finding import first_crossing
 from unipad.renderers.sampling.stratified import stratified_points
 from unipad.renderers.sampling.surface_interval import unisurf_delta
+from unipad.renderers.unisurf import UniSurfRenderer, render_unisurf
 from unipad.types import FieldOutput, RayBundle, VoxelVolume
 
 D = torch.float64
@@ -64,7 +61,7 @@ def _sphere_hit(o, d, centre, radius):
 
 
 def _render(field, o, d, delta, **kw):
-    return render_unisurf(field, GRID, o, d, delta, n_samples=N_SAMPLES, n_importance=N_IMP, **kw)
+    return render(render_unisurf, field, GRID, o, d, delta, n_samples=N_SAMPLES, n_importance=N_IMP, **kw)
 
 
 # ----- root finding and schedule -------------------------------------------------------------------
@@ -276,24 +273,7 @@ def test_renderer_bad_arguments():
         _renderer(c=8)(vol, rays)
 
 
-# ----- config and a real run ----------------------------------------------------------------------
-def _without_renderer(cfg) -> dict:
-    c = OmegaConf.to_container(cfg, resolve=True)
-    c.pop("renderer")
-    c["task"].pop("renderer")  # the task holds the renderer by interpolation
-    return c
-
-
-def test_config_swaps_only_the_renderer_node(tmp_path):
-    neus = compose_config(["preset=test"], run_dir=tmp_path)
-    uni = compose_config(["preset=test", "renderer=unisurf"], run_dir=tmp_path)
-    check_config(uni)
-    assert _without_renderer(uni) == _without_renderer(neus)
-    assert uni.renderer.n_samples == neus.renderer.n_samples and uni.renderer.field.in_channels == neus.neck.out_channels
-    r = instantiate(uni.renderer)
-    assert isinstance(r, UniSurfRenderer) and r.n_importance == neus.renderer.n_importance
-
-
+# ----- a real run ----------------------------------------------------------------------
 @pytest.mark.slow
 def test_train_smoke_with_unisurf(test_cfg):
     from unipad.run import train

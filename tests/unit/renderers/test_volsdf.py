@@ -3,11 +3,8 @@ import math
 
 import pytest
 import torch
-from hydra.utils import instantiate
-from omegaconf import OmegaConf
 
-from tests.conftest import compose_config
-from unipad.config_checks import check_config
+from tests.unit.renderers.helpers import render
 from unipad.fields.sdf_field import SDFField
 from unipad.geometry import VolumeGrid
 from unipad.renderers.compositing import laplace_density
@@ -49,7 +46,7 @@ def plane_field(x0: float):
 
 
 def _render(field, o, d, beta, **kw):
-    return render_volsdf(field, GRID, o, d, beta, n_samples=N_SAMPLES, n_importance=N_IMP, **kw)
+    return render(render_volsdf, field, GRID, o, d, beta, n_samples=N_SAMPLES, n_importance=N_IMP, **kw)
 
 
 def _dense_reference(field, o, d, beta, n=100_000):
@@ -200,7 +197,7 @@ def test_depth_is_differentiable_in_beta_with_fixed_samples():
     """No importance samples: positions do not depend on beta, so finite differences apply."""
     o, d = _rays(n=3)
     b = torch.tensor(0.03, dtype=D, requires_grad=True)
-    fn = lambda v: render_volsdf(plane_field(6.0), GRID, o, d, v, n_samples=64, n_importance=0).depth
+    fn = lambda v: render(render_volsdf, plane_field(6.0), GRID, o, d, v, n_samples=64, n_importance=0).depth
     assert torch.autograd.gradcheck(fn, (b,))
 
 
@@ -289,25 +286,7 @@ def test_renderer_bad_arguments():
         _renderer(c=8)(vol, rays)
 
 
-# ----- config and a real run ----------------------------------------------------------------------
-def _without_renderer(cfg) -> dict:
-    c = OmegaConf.to_container(cfg, resolve=True)
-    c.pop("renderer")
-    c["task"].pop("renderer")  # the task holds the renderer by interpolation
-    return c
-
-
-def test_config_swaps_only_the_renderer_node(tmp_path):
-    neus = compose_config(["preset=test"], run_dir=tmp_path)
-    vol = compose_config(["preset=test", "renderer=volsdf"], run_dir=tmp_path)
-    check_config(vol)
-    assert _without_renderer(vol) == _without_renderer(neus)
-    assert vol.renderer.n_samples == neus.renderer.n_samples and vol.renderer.field.in_channels == neus.neck.out_channels
-    r = instantiate(vol.renderer)
-    assert isinstance(r, VolSDFRenderer) and r.n_importance == neus.renderer.n_importance
-    assert OmegaConf.to_container(vol.task.renderer, resolve=True) == OmegaConf.to_container(vol.renderer, resolve=True)
-
-
+# ----- a real run ----------------------------------------------------------------------
 @pytest.mark.slow
 def test_train_smoke_with_volsdf(test_cfg):
     from unipad.run import train

@@ -1,13 +1,38 @@
-"""The field config group: written once, pulled into every renderer as renderer.field."""
+"""The renderer config group: each option swaps only the renderer node and pulls in the field group
+(written once) as renderer.field."""
 import pytest
 from hydra.errors import ConfigCompositionException
 from hydra.utils import instantiate
 from omegaconf import OmegaConf
 
 from tests.conftest import ROOT, compose_config
+from unipad.config_checks import check_config
 from unipad.fields.sdf_field import SDFField
+from unipad.renderers.unisurf import UniSurfRenderer
+from unipad.renderers.volsdf import VolSDFRenderer
 
 RENDERERS = ["neus", "volsdf", "unisurf"]
+
+
+def _without_renderer(cfg) -> dict:
+    c = OmegaConf.to_container(cfg, resolve=True)
+    c.pop("renderer")
+    c["task"].pop("renderer")  # the task holds the renderer by interpolation
+    return c
+
+
+@pytest.mark.parametrize("renderer,cls", [("volsdf", VolSDFRenderer), ("unisurf", UniSurfRenderer)])
+def test_config_swaps_only_the_renderer_node(renderer, cls, tmp_path):
+    neus = compose_config(["preset=test"], run_dir=tmp_path)
+    other = compose_config(["preset=test", f"renderer={renderer}"], run_dir=tmp_path)
+    check_config(other)
+    assert _without_renderer(other) == _without_renderer(neus)
+    assert other.renderer.n_samples == neus.renderer.n_samples
+    assert other.renderer.field.in_channels == neus.neck.out_channels
+    r = instantiate(other.renderer)
+    assert isinstance(r, cls) and r.n_importance == neus.renderer.n_importance
+    resolved = OmegaConf.to_container(other.task.renderer, resolve=True)
+    assert resolved == OmegaConf.to_container(other.renderer, resolve=True)
 
 
 @pytest.mark.parametrize("renderer", RENDERERS)

@@ -4,7 +4,7 @@ import math
 import pytest
 import torch
 
-from tests.unit.renderers.helpers import render
+from tests.unit.renderers.helpers import module_inputs, render
 from unipad.fields.sdf_field import SDFField
 from unipad.geometry import VolumeGrid
 from unipad.renderers.compositing import (
@@ -14,7 +14,7 @@ from unipad.renderers.compositing import (
     weights_from_log_one_minus_alpha,
 )
 from unipad.renderers.neus import NeuSRenderer, render_neus
-from unipad.types import FieldOutput, RayBundle, VoxelVolume
+from unipad.types import FieldOutput, VoxelVolume
 
 D = torch.float64
 GRID = VolumeGrid([-10.0, -10.0, -3.0, 10.0, 10.0, 3.0], [1.0, 1.0, 1.0])
@@ -183,16 +183,7 @@ def test_compositing_forms_agree():
 
 # ----- the module ---------------------------------------------------------------------------------
 def _module_inputs(dtype=D, c=4, r=12):
-    grid = VolumeGrid([-8.0, -8.0, -2.0, 8.0, 8.0, 2.0], [1.0, 1.0, 1.0])
-    g = torch.Generator().manual_seed(0)
-    feat = torch.randn(2, c, *grid.shape_zyx, dtype=dtype, generator=g)
-    az = torch.rand(2, r, generator=g, dtype=dtype) * 2 * math.pi
-    d = torch.stack([az.cos(), az.sin(), torch.full_like(az, -0.1)], -1)
-    d = d / d.norm(dim=-1, keepdim=True)
-    o = torch.zeros(2, r, 3, dtype=dtype)
-    ones = torch.ones(2, r, dtype=torch.bool)
-    rays = RayBundle(o, d, torch.full((2, r), 5.0, dtype=dtype), ones, ones)
-    return VoxelVolume(feat, grid), rays
+    return module_inputs(dtype, c, r, padding=False)
 
 
 def _renderer(lookup="fast", alpha="sdf_diff", c=4):

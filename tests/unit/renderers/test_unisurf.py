@@ -6,14 +6,14 @@ import numpy as np
 import pytest
 import torch
 
-from tests.unit.renderers.helpers import render
+from tests.unit.renderers.helpers import module_inputs, render
 from unipad.fields.sdf_field import SDFField
 from unipad.geometry import VolumeGrid
 from unipad.renderers.sampling.root_finding import first_crossing
 from unipad.renderers.sampling.stratified import stratified_points
 from unipad.renderers.sampling.surface_interval import unisurf_delta
 from unipad.renderers.unisurf import UniSurfRenderer, render_unisurf
-from unipad.types import FieldOutput, RayBundle, VoxelVolume
+from unipad.types import FieldOutput, VoxelVolume
 
 D = torch.float64
 GRID = VolumeGrid([-10.0, -10.0, -3.0, 10.0, 10.0, 3.0], [1.0, 1.0, 1.0])
@@ -178,21 +178,6 @@ def test_separate_march_finds_the_same_surface():
 
 
 # ----- the module ---------------------------------------------------------------------------------
-def _module_inputs(dtype=D, c=4, r=10):
-    grid = VolumeGrid([-8.0, -8.0, -2.0, 8.0, 8.0, 2.0], [1.0, 1.0, 1.0])
-    g = torch.Generator().manual_seed(0)
-    feat = torch.randn(2, c, *grid.shape_zyx, dtype=dtype, generator=g)
-    az = torch.rand(2, r, generator=g, dtype=dtype) * 2 * math.pi
-    d = torch.stack([az.cos(), az.sin(), torch.full_like(az, -0.1)], -1)
-    d = d / d.norm(dim=-1, keepdim=True)
-    o = torch.zeros(2, r, 3, dtype=dtype)
-    ones = torch.ones(2, r, dtype=torch.bool)
-    valid = ones.clone()
-    valid[1, -2:] = False  # padding rays
-    rgb = torch.rand(2, r, 3, generator=g, dtype=dtype)
-    return VoxelVolume(feat, grid), RayBundle(o, d, torch.full((2, r), 5.0, dtype=dtype), ones, valid, rgb=rgb)
-
-
 def _renderer(c=4, lookup="fast", **kw):
     torch.manual_seed(0)
     field = SDFField(in_channels=c, sdf_width=8, rgb_width=8, geo_feat_dim=4, lookup=lookup)
@@ -201,7 +186,7 @@ def _renderer(c=4, lookup="fast", **kw):
 
 @pytest.mark.parametrize("need_rgb", [False, True])
 def test_renderer_backward_reaches_the_field(need_rgb):
-    vol, rays = _module_inputs()
+    vol, rays = module_inputs()
     r = _renderer().double().train()
     feat = vol.features.clone().requires_grad_()
     out = r(VoxelVolume(feat, vol.grid), rays, need_rgb=need_rgb, generator=torch.Generator().manual_seed(0))
@@ -215,7 +200,7 @@ def test_renderer_backward_reaches_the_field(need_rgb):
 
 
 def test_step_counter_advances_in_training_and_survives_state_dict():
-    vol, rays = _module_inputs(torch.float32)
+    vol, rays = module_inputs(torch.float32)
     r = _renderer(delta_max=1.0, delta_min=0.05, delta_decay=0.5).train()
     assert int(r.steps_seen) == 0 and float(r.delta()) == 1.0
     r(vol, rays, generator=torch.Generator().manual_seed(0))
@@ -233,7 +218,7 @@ def test_step_counter_advances_in_training_and_survives_state_dict():
 
 
 def test_renderer_sampling_determinism_and_chunking():
-    vol, rays = _module_inputs()
+    vol, rays = module_inputs()
     r = _renderer().double().train()
     a = r(vol, rays, generator=torch.Generator().manual_seed(5))
     r.steps_seen.zero_()
@@ -251,7 +236,7 @@ def test_renderer_sampling_determinism_and_chunking():
 
 
 def test_renderer_fast_equals_reference_lookup():
-    vol, rays = _module_inputs()
+    vol, rays = module_inputs()
     fast, ref = _renderer(lookup="fast").double().eval(), _renderer(lookup="reference").double().eval()
     ref.load_state_dict(fast.state_dict())
     a, b = fast(vol, rays, need_rgb=True), ref(vol, rays, need_rgb=True)
@@ -268,7 +253,7 @@ def test_renderer_bad_arguments():
         UniSurfRenderer(SDFField(), n_secant=-1)
     with pytest.raises(ValueError, match="n_samples"):
         UniSurfRenderer(SDFField(), n_samples=0)
-    vol, rays = _module_inputs(torch.float32)
+    vol, rays = module_inputs(torch.float32)
     with pytest.raises(ValueError, match="channels|features"):
         _renderer(c=8)(vol, rays)
 

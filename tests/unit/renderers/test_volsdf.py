@@ -4,7 +4,7 @@ import math
 import pytest
 import torch
 
-from tests.unit.renderers.helpers import render
+from tests.unit.renderers.helpers import module_inputs, render
 from unipad.fields.sdf_field import SDFField
 from unipad.geometry import VolumeGrid
 from unipad.renderers.compositing import laplace_density
@@ -15,7 +15,7 @@ from unipad.renderers.sampling.error_bounded import (
     log_error_bound_terms,
 )
 from unipad.renderers.volsdf import VolSDFRenderer, render_volsdf
-from unipad.types import FieldOutput, RayBundle, VoxelVolume
+from unipad.types import FieldOutput, VoxelVolume
 
 D = torch.float64
 GRID = VolumeGrid([-10.0, -10.0, -3.0, 10.0, 10.0, 3.0], [1.0, 1.0, 1.0])
@@ -202,21 +202,6 @@ def test_depth_is_differentiable_in_beta_with_fixed_samples():
 
 
 # ----- the module ---------------------------------------------------------------------------------
-def _module_inputs(dtype=D, c=4, r=10):
-    grid = VolumeGrid([-8.0, -8.0, -2.0, 8.0, 8.0, 2.0], [1.0, 1.0, 1.0])
-    g = torch.Generator().manual_seed(0)
-    feat = torch.randn(2, c, *grid.shape_zyx, dtype=dtype, generator=g)
-    az = torch.rand(2, r, generator=g, dtype=dtype) * 2 * math.pi
-    d = torch.stack([az.cos(), az.sin(), torch.full_like(az, -0.1)], -1)
-    d = d / d.norm(dim=-1, keepdim=True)
-    o = torch.zeros(2, r, 3, dtype=dtype)
-    ones = torch.ones(2, r, dtype=torch.bool)
-    valid = ones.clone()
-    valid[1, -2:] = False  # padding rays
-    rgb = torch.rand(2, r, 3, generator=g, dtype=dtype)
-    return VoxelVolume(feat, grid), RayBundle(o, d, torch.full((2, r), 5.0, dtype=dtype), ones, valid, rgb=rgb)
-
-
 def _renderer(sampling="error_bound", c=4, lookup="fast", **kw):
     torch.manual_seed(0)
     field = SDFField(in_channels=c, sdf_width=8, rgb_width=8, geo_feat_dim=4, lookup=lookup)
@@ -226,7 +211,7 @@ def _renderer(sampling="error_bound", c=4, lookup="fast", **kw):
 @pytest.mark.parametrize("sampling", ["error_bound", "uniform_importance"])
 @pytest.mark.parametrize("need_rgb", [False, True])
 def test_renderer_backward_reaches_field_and_beta(sampling, need_rgb):
-    vol, rays = _module_inputs()
+    vol, rays = module_inputs()
     r = _renderer(sampling).double().train()
     feat = vol.features.clone().requires_grad_()
     out = r(VoxelVolume(feat, vol.grid), rays, need_rgb=need_rgb, generator=torch.Generator().manual_seed(0))
@@ -245,7 +230,7 @@ def test_renderer_backward_reaches_field_and_beta(sampling, need_rgb):
 def test_renderer_sampling_determinism_and_chunking():
     """float64: the sampler's bisection turns float32 rounding differences between chunk shapes
     into different (equally valid) sample positions."""
-    vol, rays = _module_inputs()
+    vol, rays = module_inputs()
     r = _renderer().double().train()
     a = r(vol, rays, generator=torch.Generator().manual_seed(5))
     b = r(vol, rays, generator=torch.Generator().manual_seed(5))
@@ -262,7 +247,7 @@ def test_renderer_sampling_determinism_and_chunking():
 
 
 def test_renderer_fast_equals_reference_lookup():
-    vol, rays = _module_inputs()
+    vol, rays = module_inputs()
     fast, ref = _renderer(lookup="fast").double().eval(), _renderer(lookup="reference").double().eval()
     ref.load_state_dict(fast.state_dict())
     a, b = fast(vol, rays, need_rgb=True), ref(vol, rays, need_rgb=True)
@@ -281,7 +266,7 @@ def test_renderer_bad_arguments():
         VolSDFRenderer(SDFField(), n_importance=-1)
     with pytest.raises(ValueError, match="eps"):
         VolSDFRenderer(SDFField(), eps=0.0)
-    vol, rays = _module_inputs(torch.float32)
+    vol, rays = module_inputs(torch.float32)
     with pytest.raises(ValueError, match="channels|features"):
         _renderer(c=8)(vol, rays)
 

@@ -148,6 +148,30 @@ def voxelize(points: torch.Tensor, points_batch: torch.Tensor, grid: VolumeGrid,
     return Voxels(sums / counts[:, None], coords, (Z, Y, X), batch_size)
 
 
+def points_in_voxel_mask(
+    points: torch.Tensor, points_batch: torch.Tensor, mask: torch.Tensor, grid: VolumeGrid
+) -> torch.Tensor:
+    """Look up a per-voxel bool mask at metric points (e.g. which points fall in masked blocks).
+
+    Args:
+        points: [P, >=3] (x, y, z, ...) LiDAR frame, metres.
+        points_batch: [P] long frame index.
+        mask: [B, Z, Y, X] bool on ``grid`` (``grid.shape_zyx`` must equal (Z, Y, X)).
+        grid: the grid the mask lives on (e.g. the input grid coarsened by the mask's block size).
+
+    Returns:
+        [P] bool, the mask at each point's voxel (False outside the grid).
+    """
+    if tuple(mask.shape[1:]) != grid.shape_zyx:
+        raise ValueError(f"grid: shape (Z, Y, X) = {grid.shape_zyx} does not match the mask {tuple(mask.shape[1:])}")
+    zyx, inside = grid.voxel_coords(points[:, :3])
+    zyx = zyx.clamp_min(0)
+    Z, Y, X = grid.shape_zyx
+    zyx = torch.minimum(zyx, torch.tensor([Z - 1, Y - 1, X - 1], device=zyx.device))
+    hit = mask[points_batch.long(), zyx[:, 0], zyx[:, 1], zyx[:, 2]]
+    return hit & inside
+
+
 def project_points(points: torch.Tensor, lidar2img: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Project LiDAR-frame points [..., M, 3] with lidar2img [..., 4, 4].
 

@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 
 import torch
 
-from unipad.geometry import VolumeGrid
+from unipad.geometry import VolumeGrid, points_in_voxel_mask
 
 
 @dataclass
@@ -111,6 +111,27 @@ class VoxelVolume:
                 f"VoxelVolume: features spatial shape {tuple(self.features.shape[-3:])} "
                 f"does not match grid shape (Z, Y, X) = {self.grid.shape_zyx}"
             )
+
+
+@dataclass
+class BranchOutput:
+    """A modality branch's volume plus what it masked.
+
+    Attributes:
+        volume: features [B, C, Z, Y, X] on the unified grid.
+        masked: [B, Z, Y, X] bool on the unified grid (True = masked input), or None when unmasked.
+    """
+
+    volume: VoxelVolume
+    masked: torch.Tensor | None
+
+    def points_masked(self, xyz: torch.Tensor) -> torch.Tensor | None:
+        """Whether metric points xyz [B, R, 3] fall in masked unified voxels; [B, R] bool (None if unmasked)."""
+        if self.masked is None:
+            return None
+        B, R, _ = xyz.shape
+        batch = torch.arange(B, device=xyz.device).repeat_interleave(R)
+        return points_in_voxel_mask(xyz.reshape(-1, 3), batch, self.masked, self.volume.grid).view(B, R)
 
 
 @dataclass

@@ -11,10 +11,9 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-from unipad.encoders.lidar_branch import BranchOutput
 from unipad.geometry import VolumeGrid, project_points
 from unipad.masking.image_patches import ImagePatchMask
-from unipad.types import SensorBatch, VoxelVolume
+from unipad.types import BranchOutput, SensorBatch, VoxelVolume
 
 
 @dataclass

@@ -9,35 +9,12 @@ output, so only the projection and the field can fill them.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import torch
 from torch import nn
 
 from unipad.geometry import VolumeGrid, voxelize
-from unipad.masking.point_blocks import BlockPointMask, points_in_masked_blocks
-from unipad.types import SensorBatch, VoxelVolume
-
-
-@dataclass
-class BranchOutput:
-    """A modality branch's volume plus what it masked.
-
-    Attributes:
-        volume: features [B, C, Z, Y, X] on the unified grid.
-        masked: [B, Z, Y, X] bool on the unified grid (True = masked input), or None when unmasked.
-    """
-
-    volume: VoxelVolume
-    masked: torch.Tensor | None
-
-    def points_masked(self, xyz: torch.Tensor) -> torch.Tensor | None:
-        """Whether metric points xyz [B, R, 3] fall in masked unified voxels; [B, R] bool (None if unmasked)."""
-        if self.masked is None:
-            return None
-        B, R, _ = xyz.shape
-        batch = torch.arange(B, device=xyz.device).repeat_interleave(R)
-        return points_in_masked_blocks(xyz.reshape(-1, 3), batch, self.masked, self.volume.grid).view(B, R)
+from unipad.masking.point_blocks import BlockPointMask
+from unipad.types import BranchOutput, SensorBatch, VoxelVolume
 
 
 class LidarBranch(nn.Module):

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import torch
 
-from unipad.geometry import VolumeGrid, Voxels
+from unipad.geometry import Voxels
 
 
 @dataclass
@@ -86,31 +86,3 @@ class BlockPointMask:
         masked[blocks[block_masked]] = True
         visible = Voxels(voxels.features[keep], voxels.coords[keep], tuple(voxels.spatial_shape), B)
         return PointMaskResult(visible, masked.view(B, Zb, Yb, Xb), (Zb, Yb, Xb), keep)
-
-
-def points_in_masked_blocks(
-    points: torch.Tensor, points_batch: torch.Tensor, masked_blocks: torch.Tensor, block_grid: VolumeGrid
-) -> torch.Tensor:
-    """Whether metric points fall in masked blocks.
-
-    Args:
-        points: [P, >=3] (x, y, z, ...) LiDAR frame, metres.
-        points_batch: [P] long frame index.
-        masked_blocks: [B, Zb, Yb, Xb] bool from ``PointMaskResult``.
-        block_grid: the block grid as a ``VolumeGrid`` (input grid coarsened by the block size),
-            its shape_zyx must equal (Zb, Yb, Xb).
-
-    Returns:
-        [P] bool, True where the point's block is masked (False outside the grid).
-    """
-    if tuple(masked_blocks.shape[1:]) != block_grid.shape_zyx:
-        raise ValueError(
-            f"block_grid: shape (Z, Y, X) = {block_grid.shape_zyx} does not match masked_blocks "
-            f"{tuple(masked_blocks.shape[1:])}"
-        )
-    zyx, inside = block_grid.voxel_coords(points[:, :3])
-    zyx = zyx.clamp_min(0)
-    Zb, Yb, Xb = block_grid.shape_zyx
-    zyx = torch.minimum(zyx, torch.tensor([Zb - 1, Yb - 1, Xb - 1], device=zyx.device))
-    hit = masked_blocks[points_batch.long(), zyx[:, 0], zyx[:, 1], zyx[:, 2]]
-    return hit & inside

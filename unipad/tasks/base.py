@@ -1,9 +1,13 @@
-"""What the pre-training and fine-tuning LightningModules share: optimiser set-up and metric reduction.
+"""What the pre-training and fine-tuning LightningModules share.
 
-A task calls :meth:`TaskBase.set_optimisation` at the end of its constructor (once every parameter
-exists) and gets ``configure_optimizers`` with per-prefix learning-rate multipliers, the per-step
-schedule, the resolved run config in every checkpoint, and :meth:`TaskBase.reduce_sums` for
-validation sums over DDP ranks.
+:class:`TaskBase` (every task): a task calls :meth:`TaskBase.set_optimisation` at the end of its
+constructor (once every parameter exists) and gets ``configure_optimizers`` with per-prefix
+learning-rate multipliers, the per-step schedule, the resolved run config in every checkpoint, and
+:meth:`TaskBase.reduce_sums` for validation sums over DDP ranks.
+
+:class:`VolumeTask` (pre-training and detection): the modality branches, their fuser and the
+projection that make the unified volume; the attribute names (``branches``, ``fuser``,
+``projection``) are the checkpoint key prefixes and the ``task.lr_mult`` prefixes.
 """
 from __future__ import annotations
 
@@ -11,6 +15,10 @@ from typing import Callable
 
 import lightning as L
 import torch
+from torch import nn
+
+from unipad.necks.fusion import SumFusion
+from unipad.types import BranchOutput, SensorBatch, VoxelVolume
 
 
 class TaskBase(L.LightningModule):
@@ -66,3 +74,42 @@ class TaskBase(L.LightningModule):
         if self.trainer.world_size > 1:
             vec = self.all_gather(vec).sum(0)
         return dict(zip(keys, vec))
+
+
+class VolumeTask(TaskBase):
+    """Base of the tasks that work on the unified volume (PretrainTask, DetectionTask).
+
+    Args:
+        grid: the unified volume's grid.
+        branches: modality branches (``lidar``, ``camera``; None entries are dropped), each mapping
+            (SensorBatch, generator) -> BranchOutput on ``grid``.
+        projection: the projection convs applied to the fused volume.
+        fuser: combines the branch volumes (``necks.fusion``: SumFusion or ConcatFusion); None = sum.
+    """
+
+    def __init__(self, grid, branches: dict[str, nn.Module], projection: nn.Module, fuser: nn.Module | None = None):
+        super().__init__()
+        branches = {k: v for k, v in dict(branches).items() if v is not None}
+        if not branches:
+            raise ValueError("task.branches: expected at least one modality branch (lidar or camera)")
+        self.grid = grid
+        self.branches = nn.ModuleDict(branches)
+        self.projection = projection
+        self.fuser = fuser if fuser is not None else SumFusion()
+
+    def encode(
+        self, batch: SensorBatch, generator: torch.Generator | None = None
+    ) -> tuple[VoxelVolume, list[BranchOutput]]:
+        """Input (masked by the branches when they have masks) -> projected unified volume
+        [B, C_proj, Z, Y, X] and each branch's output."""
+        outs = [branch(batch, generator) for branch in self.branches.values()]
+        fused = self.fuser([o.volume.features for o in outs])
+        return self.projection(VoxelVolume(fused, self.grid)), outs
+
+    def volume_parts(self) -> dict[str, nn.Module]:
+        """Every branch's exported parts plus ``projection``, by export name."""
+        parts: dict[str, nn.Module] = {}
+        for branch in self.branches.values():
+            parts.update(branch.export_parts())
+        parts["projection"] = self.projection
+        return parts

@@ -32,11 +32,10 @@ from unipad.data.nuscenes.datamodule import NuScenesDataModule
 from unipad.eval.nuscenes_detection import ATTRIBUTE_RULES, NuScenesDetectionEvaluator, bev_plot
 from unipad.geometry import VolumeGrid
 from unipad.heads.center_head import BEVNeck, CenterHead, Detections, HeadOutput
-from unipad.necks.fusion import SumFusion
-from unipad.tasks.base import TaskBase
+from unipad.losses.depth import depth_net_loss
+from unipad.tasks.base import VolumeTask
 from unipad.tasks.handoff import load_handoff, resolve_parts
-from unipad.tasks.pretrain import PretrainTask
-from unipad.types import SensorBatch, VoxelVolume
+from unipad.types import SensorBatch
 
 log = logging.getLogger("unipad")
 
@@ -47,7 +46,7 @@ def _np(x: Any) -> np.ndarray:
     return x.detach().cpu().numpy() if torch.is_tensor(x) else np.asarray(x)
 
 
-class DetectionTask(TaskBase):
+class DetectionTask(VolumeTask):
     """Center-based 3D detection on the unified volume.
 
     Args:
@@ -101,17 +100,10 @@ class DetectionTask(TaskBase):
         plot_every_n_epochs: int = 1,
         run_config: dict | None = None,
     ):
-        super().__init__()
-        branches = {k: v for k, v in dict(branches).items() if v is not None}
-        if not branches:
-            raise ValueError("task.branches: expected at least one modality branch (lidar or camera)")
-        for name, b in branches.items():
+        super().__init__(grid, branches, projection, fuser)
+        for name, b in self.branches.items():
             if getattr(b, "mask", None) is not None:
                 raise ValueError(f"branches.{name}.mask: fine-tuning uses unmasked input; set branches.{name}.mask=null")
-        self.grid = grid
-        self.branches = nn.ModuleDict(branches)
-        self.projection = projection
-        self.fuser = fuser if fuser is not None else SumFusion()
         self.bev_neck = bev_neck
         self.head = head
         self.loss_weights = {k: float(v) for k, v in (loss_weights or {"heatmap": 1.0, "bbox": 0.25}).items()}
@@ -151,21 +143,11 @@ class DetectionTask(TaskBase):
     # ----- model -------------------------------------------------------------------------
     def handoff_modules(self) -> dict[str, nn.Module]:
         """Loadable parts by export name: every branch's parts plus ``projection``."""
-        modules: dict[str, nn.Module] = {}
-        for branch in self.branches.values():
-            modules.update(branch.export_parts())
-        modules["projection"] = self.projection
-        return modules
+        return self.volume_parts()
 
     def export_modules(self) -> dict[str, nn.Module]:
         """The fine-tuned parts by name (written by the stage-export callback)."""
         return {**self.handoff_modules(), "bev_neck": self.bev_neck, "head": self.head}
-
-    def encode(self, batch: SensorBatch) -> tuple[VoxelVolume, list]:
-        """Input -> projected unified volume [B, C, Z, Y, X] and each branch's output."""
-        outs = [branch(batch, None) for branch in self.branches.values()]
-        fused = self.fuser([o.volume.features for o in outs])
-        return self.projection(VoxelVolume(fused, self.grid)), outs
 
     def forward(self, batch: SensorBatch) -> tuple[HeadOutput, list]:
         volume, outs = self.encode(batch)
@@ -192,7 +174,7 @@ class DetectionTask(TaskBase):
         boxes, labels = self.training_boxes(batch)
         terms = self.head.loss(out, boxes, labels)
         if self.loss_weights.get("depth_net", 0.0) > 0:
-            terms["depth_net"] = PretrainTask.depth_net_loss(batch, outs)
+            terms["depth_net"] = depth_net_loss(batch, outs)
         total = sum(self.loss_weights.get(k, 0.0) * v for k, v in terms.items())
         return total, terms, out, boxes, labels
 

@@ -11,18 +11,15 @@ from typing import Any, Callable
 import torch
 from torch import nn
 
-from unipad.encoders.lidar_branch import BranchOutput
 from unipad.geometry import VolumeGrid
+from unipad.losses.depth import depth_net_loss
 from unipad.losses.render import depth_metrics, render_losses, rgb_metrics
-from unipad.necks.fusion import SumFusion
-from unipad.samplers.rays import lidar_depth_image
-from unipad.tasks.base import TaskBase
+from unipad.tasks.base import VolumeTask
 from unipad.tasks.seeding import step_generator
-from unipad.types import RayBundle, SensorBatch, VoxelVolume
-from unipad.view_transforms.bevdepth import depth_loss
+from unipad.types import BranchOutput, RayBundle, SensorBatch, VoxelVolume
 
 
-class PretrainTask(TaskBase):
+class PretrainTask(VolumeTask):
     """Pre-training task.
 
     Args:
@@ -57,14 +54,7 @@ class PretrainTask(TaskBase):
         lr_mult: dict[str, float] | None = None,
         run_config: dict | None = None,
     ):
-        super().__init__()
-        branches = {k: v for k, v in dict(branches).items() if v is not None}
-        if not branches:
-            raise ValueError("task.branches: expected at least one modality branch (lidar or camera)")
-        self.grid = grid
-        self.branches = nn.ModuleDict(branches)
-        self.projection = projection
-        self.fuser = fuser if fuser is not None else SumFusion()
+        super().__init__(grid, branches, projection, fuser)
         self.renderer = renderer
         self.sampler = sampler
         self.loss_weights = {k: float(v) for k, v in (loss_weights or {"depth": 10.0}).items()}
@@ -79,12 +69,6 @@ class PretrainTask(TaskBase):
     @property
     def need_rgb(self) -> bool:
         return self.loss_weights.get("rgb", 0.0) > 0
-
-    def encode(self, batch: SensorBatch, generator: torch.Generator | None) -> tuple[VoxelVolume, list[BranchOutput]]:
-        """Masked input -> projected unified volume [B, C_proj, Z, Y, X] and each branch's output."""
-        outs = [branch(batch, generator) for branch in self.branches.values()]
-        fused = self.fuser([o.volume.features for o in outs])
-        return self.projection(VoxelVolume(fused, self.grid)), outs
 
     @staticmethod
     def ray_masked(rays: RayBundle, outs: list[BranchOutput]) -> torch.Tensor | None:
@@ -110,35 +94,13 @@ class PretrainTask(TaskBase):
             render = self.renderer(volume, rays, need_rgb=need_rgb, generator=gen("render") if self.training else None)
             terms = render_losses(render, rays, self.grid.scene_scale)
         if self.loss_weights.get("depth_net", 0.0) > 0:
-            terms["depth_net"] = self.depth_net_loss(batch, outs)
+            terms["depth_net"] = depth_net_loss(batch, outs)
         total = sum(self.loss_weights.get(k, 0.0) * v for k, v in terms.items())
         return total, terms, rays, render, outs
 
-    @staticmethod
-    def depth_net_loss(batch: SensorBatch, outs: list[BranchOutput]) -> torch.Tensor:
-        """BEVDepth-style supervision of predicted depth distributions by projected LiDAR depth.
-
-        Off in pre-training by default (``task.loss_weights.depth_net: 0``, as the official code);
-        applies to every branch whose view transform returns depth logits.
-        """
-        logits = [o for o in outs if getattr(o, "depth_logits", None) is not None]
-        if not logits:
-            raise ValueError("task.loss_weights.depth_net > 0 but no view transform predicts depth (use bevdepth/bevdet/uvtr)")
-        gt = lidar_depth_image(batch)  # [B, N, H, W] camera z-depth, 0 = no point
-        losses = []
-        for o in logits:
-            Hp, Wp = o.image_hw
-            padded = nn.functional.pad(gt, (0, Wp - gt.shape[-1], 0, Hp - gt.shape[-2]))
-            losses.append(depth_loss(o.depth_logits, o.depth_bins, padded))
-        return sum(losses) / len(losses)
-
     def export_modules(self) -> dict[str, nn.Module]:
         """The parts handed to fine-tuning, by name (written by the stage-export callback)."""
-        parts: dict[str, nn.Module] = {}
-        for branch in self.branches.values():
-            parts.update(branch.export_parts())
-        parts["projection"] = self.projection
-        return parts
+        return self.volume_parts()
 
     # ----- Lightning hooks ----------------------------------------------------------------
     def training_step(self, batch: SensorBatch, batch_idx: int):

@@ -1,11 +1,10 @@
-"""BEVDepth-style view transform: LSS with a camera-aware depth net, plus its depth loss.
+"""BEVDepth-style view transform: LSS with a camera-aware depth net.
 
 The camera parameters of each view (normalised intrinsics and the camera-to-LiDAR pose,
 recovered from lidar2img) go through an MLP whose output gates the depth and context
 branches channel-wise (squeeze-excitation style: x * sigmoid(Linear(mlp(params)))), so the
-depth prediction can depend on the camera it comes from. ``depth_loss`` is BEVDepth's
-binary cross-entropy between the softmax depth distribution and the one-hot bin of the
-ground-truth depth, on feature pixels that have a ground-truth depth.
+depth prediction can depend on the camera it comes from. Its depth loss is
+:func:`unipad.losses.depth.depth_loss`.
 """
 
 from __future__ import annotations
@@ -13,10 +12,10 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import torch
-import torch.nn.functional as F
 from torch import nn
 
 from unipad.geometry import VolumeGrid
+from unipad.losses.depth import depth_loss
 from unipad.view_transforms.lss import LSSViewTransform
 
 CAMERA_PARAMS = 16  # fx/W, fy/H, cx/W, cy/H, cam2lidar rotation (9), camera centre (3, metres)
@@ -128,51 +127,5 @@ class BEVDepthViewTransform(LSSViewTransform):
 
     @staticmethod
     def depth_loss(depth_logits: torch.Tensor, depth_bins: torch.Tensor, gt_depth: torch.Tensor) -> torch.Tensor:
-        """See :func:`depth_loss`."""
+        """See :func:`unipad.losses.depth.depth_loss`."""
         return depth_loss(depth_logits, depth_bins, gt_depth)
-
-
-def downsample_depth(gt_depth: torch.Tensor, feature_hw: tuple[int, int]) -> torch.Tensor:
-    """Min-pool valid depths [B, N, H, W] (0 = none) to the feature stride -> [B, N, h, w] (0 = none).
-
-    Each feature pixel takes the nearest (smallest positive) depth among the image pixels it
-    covers; H and W must be integer multiples of h and w.
-    """
-    B, N, H, W = gt_depth.shape
-    h, w = feature_hw
-    if H % h or W % w:
-        raise ValueError(f"gt_depth: image size {(H, W)} is not an integer multiple of the feature size {(h, w)}")
-    sh, sw = H // h, W // w
-    d = torch.where(gt_depth > 0, gt_depth, torch.full_like(gt_depth, float("inf")))
-    d = d.reshape(B, N, h, sh, w, sw).amin(dim=(3, 5))
-    return torch.where(torch.isinf(d), torch.zeros_like(d), d)
-
-
-def depth_loss(depth_logits: torch.Tensor, depth_bins: torch.Tensor, gt_depth: torch.Tensor) -> torch.Tensor:
-    """BEVDepth depth loss: BCE between softmax(depth) and the one-hot GT bin, on pixels with depth.
-
-    Args:
-        depth_logits: [B, N, D, h, w] logits of the D depth bins.
-        depth_bins: [D] bin depths in metres, evenly spaced (min + k * step).
-        gt_depth: [B, N, H, W] camera z-depth in metres (exact or sparse LiDAR), 0 = none.
-
-    Returns:
-        Scalar: sum over bins of the binary cross-entropy, averaged over the feature pixels whose
-        min-pooled GT depth falls within half a step of a bin (0 when there is none).
-    """
-    B, N, D, h, w = depth_logits.shape
-    if gt_depth.shape[:2] != (B, N) or gt_depth.dim() != 4:
-        raise ValueError(f"gt_depth: expected [B, N, H, W] with (B, N) = {(B, N)}, got {list(gt_depth.shape)}")
-    if depth_bins.shape != (D,):
-        raise ValueError(f"depth_bins: expected [{D}] bin depths, got {list(depth_bins.shape)}")
-    d = downsample_depth(gt_depth, (h, w)).to(depth_logits.dtype)  # [B, N, h, w]
-    bins = depth_bins.to(depth_logits)
-    step = bins[1] - bins[0]
-    k = torch.round((d - bins[0]) / step).long()
-    has = (d > 0) & (k >= 0) & (k < D)
-    prob = depth_logits.permute(0, 1, 3, 4, 2)[has].softmax(dim=-1)  # [P, D]
-    if prob.shape[0] == 0:
-        return depth_logits.sum() * 0.0
-    target = F.one_hot(k[has], D).to(prob.dtype)
-    bce = F.binary_cross_entropy(prob.clamp(1e-7, 1 - 1e-7), target, reduction="sum")
-    return bce / prob.shape[0]

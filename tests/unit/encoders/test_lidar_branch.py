@@ -5,8 +5,8 @@ import torch
 from unipad.encoders.dense3d import DenseStage3D
 from unipad.encoders.lidar_branch import LidarBranch
 from unipad.encoders.lidar_voxelnet import LidarVoxelEncoder
-from unipad.geometry import VolumeGrid
-from unipad.masking.point_blocks import BlockPointMask, points_in_masked_blocks
+from unipad.geometry import VolumeGrid, points_in_voxel_mask
+from unipad.masking.point_blocks import BlockPointMask
 from unipad.necks.projection import VolumeProjection
 from unipad.types import SensorBatch, VoxelVolume
 
@@ -82,7 +82,7 @@ def test_masked_input_points_do_not_change_the_volume():
     branch = _branch().eval()
     batch = _batch()
     a = branch(batch, torch.Generator().manual_seed(3))
-    own = points_in_masked_blocks(batch.points, batch.points_batch, a.masked, branch.grid)
+    own = points_in_voxel_mask(batch.points, batch.points_batch, a.masked, branch.grid)
     assert own.any() and (~own).any()
     moved = batch.points.clone()
     moved[own, 3] = 7.0  # the intensity of masked points only (occupancy, hence the mask, is unchanged)

@@ -4,8 +4,8 @@ from __future__ import annotations
 import pytest
 import torch
 
-from unipad.geometry import VolumeGrid, voxelize
-from unipad.masking.point_blocks import BlockPointMask, points_in_masked_blocks
+from unipad.geometry import VolumeGrid, points_in_voxel_mask, voxelize
+from unipad.masking.point_blocks import BlockPointMask
 
 GRID = VolumeGrid([-8, -8, -2, 8, 8, 2], [0.25, 0.25, 0.5])  # input grid 64 x 64 x 8 (X, Y, Z)
 BLOCK = [4, 4, 2]  # x, y, z -> block grid 16 x 16 x 4
@@ -59,14 +59,14 @@ def test_deterministic_given_generator_and_varies_with_seed():
     assert not torch.equal(a.masked_blocks, c.masked_blocks)
 
 
-def test_points_in_masked_blocks():
+def test_points_in_voxel_mask():
     pts, batch = make_points(3)
     vox = voxelize(pts, batch, GRID, batch_size=3)
     res = BlockPointMask(0.5, BLOCK)(vox, torch.Generator().manual_seed(0))
     block_grid = GRID.coarsened(BLOCK)
     inside_pts = torch.cat([pts, torch.tensor([[100.0, 0, 0, 0, 0]])])
     inside_batch = torch.cat([batch, torch.tensor([0])])
-    flags = points_in_masked_blocks(inside_pts, inside_batch, res.masked_blocks, block_grid)
+    flags = points_in_voxel_mask(inside_pts, inside_batch, res.masked_blocks, block_grid)
     assert flags.shape == (len(pts) + 1,) and not flags[-1]  # outside the grid -> False
     # a point is flagged iff its voxel was dropped by the mask
     zyx, inside = GRID.voxel_coords(pts[:, :3])
@@ -77,8 +77,8 @@ def test_points_in_masked_blocks():
     dropped = set(key(vox.coords[:, 0], vox.coords[:, 1:])[~res.voxel_keep].tolist())
     expect = torch.tensor([int(k) in dropped for k in key(batch, zyx).tolist()]) & inside
     assert torch.equal(flags[:-1], expect) and flags.any()
-    with pytest.raises(ValueError, match="block_grid"):
-        points_in_masked_blocks(pts, batch, res.masked_blocks, GRID)
+    with pytest.raises(ValueError, match="grid: shape"):
+        points_in_voxel_mask(pts, batch, res.masked_blocks, GRID)
 
 
 def test_bad_arguments():

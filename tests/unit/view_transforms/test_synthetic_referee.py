@@ -5,7 +5,7 @@ import torch
 import torch.nn.functional as F
 
 from unipad.geometry import VolumeGrid
-from unipad.view_transforms.bevdepth import downsample_depth
+from unipad.losses.depth import downsample_depth
 from unipad.view_transforms.lss import LSSViewTransform
 from unipad.view_transforms.uvtr import UVTRViewTransform
 

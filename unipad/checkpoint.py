@@ -69,16 +69,19 @@ def export_pretrained(path: str | os.PathLike, modules: dict[str, nn.Module], co
 
 @dataclass
 class LoadReport:
-    """What a hand-off load did, per part: missing and unexpected keys and shape mismatches."""
+    """What a hand-off load did, per part: missing and unexpected keys, shape mismatches, and the keys
+    that are new at fine-tuning (``fresh``: missing but named optional by the module, kept at their init)."""
 
     loaded: list[str] = field(default_factory=list)
     missing: dict[str, list[str]] = field(default_factory=dict)
+    fresh: dict[str, list[str]] = field(default_factory=dict)
     unexpected: dict[str, list[str]] = field(default_factory=dict)
     mismatched: dict[str, list[str]] = field(default_factory=dict)
 
     def summary(self) -> str:
         lines = [f"loaded parts: {', '.join(self.loaded) or 'none'}"]
-        for title, d in (("missing", self.missing), ("unexpected", self.unexpected), ("shape mismatch", self.mismatched)):
+        for title, d in (("missing", self.missing), ("new at fine-tuning (kept at init)", self.fresh),
+                         ("unexpected", self.unexpected), ("shape mismatch", self.mismatched)):
             for part, keys in d.items():
                 if keys:
                     lines.append(f"  {part}: {len(keys)} {title} key(s), e.g. {keys[:3]}")
@@ -104,6 +107,9 @@ def load_pretrained(
 ) -> LoadReport:
     """Load selected parts of a hand-off file into ``modules`` (name -> module).
 
+    A module may name key prefixes that exist only at fine-tuning (``handoff_optional_prefixes``, e.g. the
+    view transforms' volume convs: ``("convs.",)``); such keys are reported as ``fresh``, never as missing.
+
     Args:
         parts: part names to load (default: every name in ``modules``).
         strict: fail on missing keys or shape mismatches (unexpected keys are reported only).
@@ -117,7 +123,10 @@ def load_pretrained(
             raise ValueError(f"pretrained={path}: has no part '{name}' (it has {sorted(payload['parts'])})")
         src, module = payload["parts"][name], modules[name]
         own = module.state_dict()
-        report.missing[name] = sorted(set(own) - set(src))
+        optional = tuple(getattr(module, "handoff_optional_prefixes", ()))
+        absent = sorted(set(own) - set(src))
+        report.fresh[name] = [k for k in absent if optional and k.startswith(optional)]
+        report.missing[name] = [k for k in absent if not (optional and k.startswith(optional))]
         report.unexpected[name] = sorted(set(src) - set(own))
         report.mismatched[name] = sorted(k for k in set(own) & set(src) if own[k].shape != src[k].shape)
         if strict and (report.missing[name] or report.mismatched[name]):

@@ -50,6 +50,13 @@ def test_camera_pretraining_end_to_end(test_cfg, tmp_path):
     assert report.loaded == ["camera_encoder", "fpn"] and not any(report.missing.values())
     summary = json.loads((run / "summary.json").read_text())
     assert summary["start"]["val/loss_rgb"] > 0
+    # the camera detection fine-tune adds 3 volume convs to the view transform: the strict hand-off of
+    # every exported part still loads, the convs are reported as new at fine-tuning
+    det = instantiate(compose_config(["preset=test", "task=detection", "modality=camera", "encoder=convnext_pico",
+                                      f"pretrained={run / 'pretrained.pt'}"], tmp_path / "det").task)
+    assert set(det.loaded_parts) == {"camera_encoder", "fpn", "view_transform"}
+    assert det.handoff_report.fresh["view_transform"] and all(
+        k.startswith("convs.") for k in det.handoff_report.fresh["view_transform"])
 
 
 @pytest.mark.parametrize("view_transform", ["uvtr", "bevdet", "bevdepth", "bevformer", "lss_aspp fpn=stage4"])

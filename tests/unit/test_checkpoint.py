@@ -35,6 +35,25 @@ def test_missing_keys_fail_unless_not_strict(tmp_path):
     assert "missing" in report.summary()
 
 
+def test_keys_a_module_names_optional_are_new_at_fine_tuning_not_missing(tmp_path):
+    path = export_pretrained(tmp_path / "p.pt", {"view_transform": nn.Sequential(nn.Linear(3, 4))}, None)
+
+    class WithConvs(nn.Module):  # like a view transform whose volume convs exist only at fine-tuning
+        handoff_optional_prefixes = ("convs.",)
+
+        def __init__(self):
+            super().__init__()
+            self.add_module("0", nn.Linear(3, 4))
+            self.convs = nn.Linear(4, 4)
+
+    report = load_pretrained(path, {"view_transform": WithConvs()})  # strict: passes
+    assert report.fresh["view_transform"] == ["convs.bias", "convs.weight"] and report.missing["view_transform"] == []
+    assert "new at fine-tuning" in report.summary()
+    WithConvs.handoff_optional_prefixes = ()
+    with pytest.raises(ValueError, match="2 missing"):
+        load_pretrained(path, {"view_transform": WithConvs()})
+
+
 def test_bad_files(tmp_path):
     with pytest.raises(FileNotFoundError, match="nope.pt"):
         load_pretrained(tmp_path / "nope.pt", {})

@@ -1,6 +1,6 @@
 """Score a pre-training run's last checkpoint on the validation frames with a chosen ray set.
 
-Each run validates on the rays of its own sampler, so runs trained with different samplers report
+Each run validates on the rays of its own `rays` option, so runs trained with different options report
 abs-rel on different rays. This scores any run on the same rays: depth-aware camera rays through the
 projected LiDAR points (`camera`, the paper's rays) or rays from the LiDAR origin (`lidar`).
 
@@ -30,22 +30,22 @@ sys.path.insert(0, str(ROOT))
 BINS = [0.0, 5.0, 10.0, 20.0, 30.0, 45.0, 100.0]
 
 
-def ray_sampler(kind: str, cfg, rays_per_view: int, rays_per_frame: int):
+def ray_set(kind: str, cfg, rays_per_view: int, rays_per_frame: int):
     """The validation ray set: ``camera`` (depth-aware, no colour-only fill) or ``lidar`` (LiDAR origin)."""
     if kind == "camera":
-        spec = {"_target_": "unipad.samplers.rays.DepthAwareRays", "rays_per_view": rays_per_view,
+        spec = {"_target_": "unipad.rays.camera.DepthAwareRays", "rays_per_view": rays_per_view,
                 "close_radius": 3.0, "far_radius": 100.0, "max_depth": 60.0, "fill_pixels": False}
     elif kind == "lidar":
-        spec = {"_target_": "unipad.samplers.rays.LidarOriginRays", "rays_per_frame": rays_per_frame,
+        spec = {"_target_": "unipad.rays.lidar_origin.LidarOriginRays", "rays_per_frame": rays_per_frame,
                 "min_range": 1.0}
     else:
         raise ValueError(f"--rays {kind}: expected camera or lidar")
     return instantiate(OmegaConf.create({**spec, "grid": OmegaConf.to_container(cfg.grid)}))
 
 
-def evaluate(task, datamodule, sampler) -> dict:
+def evaluate(task, datamodule, selection) -> dict:
     """abs-rel over every validation ray with a depth target: overall, masked / visible, per depth bin."""
-    task.sampler = sampler
+    task.rays = selection
     sums = {"all": [0, 0.0], "masked": [0, 0.0], "visible": [0, 0.0]}
     bins = [[0, 0.0] for _ in BINS[:-1]]
     with torch.no_grad():
@@ -93,6 +93,10 @@ def main(argv: list[str] | None = None) -> int:
         torch.set_num_threads(args.threads)
     cfg = OmegaConf.load(args.run / "config.yaml")
     cfg.merge_with_dotlist(args.set)
+    # the run's own ray selection is not used (evaluate sets each ray set); runs from before the
+    # `sampler` -> `rays` rename store it as task.sampler, with targets in the removed unipad.samplers.rays
+    cfg.task.pop("sampler", None)
+    cfg.task.rays = None
     task = instantiate(cfg.task, run_config=None)
     state = torch.load(args.run / "checkpoints" / "last.ckpt", weights_only=False, map_location="cpu")["state_dict"]
     task.load_state_dict(state)
@@ -102,7 +106,7 @@ def main(argv: list[str] | None = None) -> int:
     budget = cfg.get("budget", {})
     per_view = args.rays_per_view or budget.get("rays_per_view", 256)
     per_frame = args.rays_per_frame or budget.get("rays_per_frame", 2048)
-    results = {kind: evaluate(task, datamodule, ray_sampler(kind, cfg, per_view, per_frame)) for kind in args.rays}
+    results = {kind: evaluate(task, datamodule, ray_set(kind, cfg, per_view, per_frame)) for kind in args.rays}
     out = args.out or args.run / "eval_rays.json"
     out.write_text(json.dumps(results, indent=2))
 

@@ -90,12 +90,12 @@ def main(argv: list[str] | None = None) -> int:
     ph, pw = args.paper_image
     cases: list[tuple[str, str, list[str]]] = [
         ("same budget", f"depth_aware, {args.budget}/view", [f"budget.rays_per_view={args.budget}"]),
-        ("same budget", f"random, {args.budget}/view", ["sampler=random", f"budget.rays_per_view={args.budget}"]),
-        ("same budget", f"dilation, I={interval}", ["sampler=dilation", f"sampler.interval={interval}"]),
+        ("same budget", f"random, {args.budget}/view", ["rays=random", f"budget.rays_per_view={args.budget}"]),
+        ("same budget", f"dilation, I={interval}", ["rays=dilation", f"rays.interval={interval}"]),
         ("paper setting", f"depth_aware, 512/view, {ph}x{pw}",
          ["budget.rays_per_view=512", f"data.world.image_size=[{ph},{pw}]"]),
         ("paper setting", f"dilation, I=16, {ph}x{pw}",
-         ["sampler=dilation", "sampler.interval=16", f"data.world.image_size=[{ph},{pw}]"]),
+         ["rays=dilation", "rays.interval=16", f"data.world.image_size=[{ph},{pw}]"]),
     ]
     if not args.quick:
         cases += [("rays", f"depth_aware, {r}/view", [f"budget.rays_per_view={r}"]) for r in (64, 128, 512, 1024)]

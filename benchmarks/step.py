@@ -65,7 +65,7 @@ def measure(overrides: list[str], preset: str, repeats: int, device: str = "cpu"
                 _time_forward(getattr(branch, attr), f"{bname}.{attr}", parts, device)
     _time_forward(task.projection, "projection", parts, device)
     _time_forward(task.renderer, "render", parts, device)
-    sampler = task.sampler
+    sampler = task.rays
 
     def timed_sampler(*a, **k):
         t0 = _sync(device)
@@ -73,7 +73,7 @@ def measure(overrides: list[str], preset: str, repeats: int, device: str = "cpu"
         parts["sampler"] += _sync(device) - t0
         return out
 
-    task.sampler = timed_sampler
+    task.rays = timed_sampler
     times, breakdowns = [], []
     for i in range(repeats + 1):  # first step warms up
         for k in parts:

@@ -29,8 +29,9 @@ from lightning.pytorch.loggers import TensorBoardLogger
 from lightning.pytorch.utilities import rank_zero_only
 
 from callbacks.panels import depth_row, smooth_fill, rgb_row
+from unipad.geometry import inside_box
 from unipad.masking.image_patches import upsample_mask
-from unipad.samplers.rays import full_image_rays, inside_box
+from unipad.rays.full_image import full_image_rays
 from unipad.tasks.seeding import step_generator
 from unipad.types import RayBundle, SensorBatch
 

@@ -8,7 +8,7 @@ defaults:
   - mask: point_blocks
   - neck: projection
   - renderer: neus
-  - sampler: camera_or_lidar
+  - rays: camera_or_lidar
   - task: pretrain
   - scheduler: one_cycle
   - trainer: default

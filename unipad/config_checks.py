@@ -37,8 +37,8 @@ def check_config(cfg: DictConfig) -> None:
         if key in (cfg.get("budget") or {}) and int(cfg.budget[key]) <= 0:
             _fail(f"budget.{key}={cfg.budget[key]}: expected a positive number of rays")
     for key in ("rays_per_frame", "rays_per_view", "interval"):
-        if key in (cfg.get("sampler") or {}) and int(cfg.sampler[key]) <= 0:
-            _fail(f"sampler.{key}={cfg.sampler[key]}: expected a positive number")
+        if key in (cfg.get("rays") or {}) and int(cfg.rays[key]) <= 0:
+            _fail(f"rays.{key}={cfg.rays[key]}: expected a positive number")
     rend = cfg.get("renderer") or {}
     for key in ("n_samples", "sdf_layers", "sdf_width"):
         if key in rend and int(rend[key]) <= 0:

@@ -1,4 +1,4 @@
-"""Geometry in one place: the voxel grid, voxelisation, ray/box clipping, projection.
+"""Geometry in one place: the voxel grid, voxelisation, ray/box clipping, projection, LiDAR depth images.
 
 Axis order: volumes are indexed [Z, Y, X] (height first, as ``conv3d`` expects
 [B, C, D=Z, H=Y, W=X]); integer voxel coordinates are stored as (b, z, y, x).
@@ -169,3 +169,37 @@ def make_lidar2img(intrinsics: torch.Tensor, cam2lidar: torch.Tensor) -> torch.T
     k = torch.eye(4, dtype=intrinsics.dtype, device=intrinsics.device).expand(*intrinsics.shape[:-2], 4, 4).clone()
     k[..., :3, :3] = intrinsics
     return k @ torch.linalg.inv(cam2lidar)
+
+
+def inside_box(grid: VolumeGrid | None, xyz: torch.Tensor) -> torch.Tensor:
+    """[...] bool: metric points xyz [..., 3] strictly inside the grid's box (all True when grid is None)."""
+    if grid is None:
+        return torch.ones(xyz.shape[:-1], dtype=torch.bool, device=xyz.device)
+    lo, hi = xyz.new_tensor(grid.pc_range[:3]), xyz.new_tensor(grid.pc_range[3:])
+    return ((xyz > lo) & (xyz < hi)).all(-1)
+
+
+def lidar_depth_image(
+    points: torch.Tensor, points_batch: torch.Tensor, lidar2img: torch.Tensor, image_hw: Sequence[int]
+) -> torch.Tensor:
+    """Sparse camera z-depth [B, N, H, W] of LiDAR points projected into every view (nearest point wins, 0 = none).
+
+    Args:
+        points: packed LiDAR points [P, 3+F] (x, y, z first), LiDAR frame.
+        points_batch: frame index [P] long of each point.
+        lidar2img: [B, N, 4, 4] projection of each frame's N views.
+        image_hw: (H, W) of the views in pixels.
+    """
+    B, N = lidar2img.shape[:2]
+    H, W = image_hw
+    out = points.new_full((B * N * H * W,), float("inf"))
+    for b in range(B):
+        pts = points[points_batch == b, :3]
+        uv, z = project_points(pts[None].expand(N, -1, -1), lidar2img[b])
+        col, row = uv[..., 0].floor().long(), uv[..., 1].floor().long()
+        ok = (z > 0) & (col >= 0) & (col < W) & (row >= 0) & (row < H)
+        cam = torch.arange(N, device=pts.device)[:, None].expand_as(z)
+        lin = ((b * N + cam) * H + row) * W + col
+        out.scatter_reduce_(0, lin[ok], z[ok], reduce="amin")
+    out[torch.isinf(out)] = 0.0
+    return out.view(B, N, H, W)

@@ -6,7 +6,7 @@ defaults:
   - /view_transform: preset_${preset}  # the preset's default (paper: lss_aspp)
   - override /encoder: convnext_s
   - override /mask: image_patches
-  - override /sampler: depth_aware_rgb
+  - override /rays: depth_aware_rgb
   - override /scheduler: warmup_cosine
 
 neck:

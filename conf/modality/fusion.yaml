@@ -12,7 +12,7 @@ defaults:
   - /fuser: sum          # or fuser=concat
   - override /encoder: convnext_s
   - override /mask: image_patches
-  - override /sampler: depth_aware_rgb
+  - override /rays: depth_aware_rgb
   - override /scheduler: warmup_cosine
 
 lidar_dense:

@@ -5,7 +5,7 @@ defaults:
   - /dense3d: second3d      # dense3d=none: the sparse encoder's volume alone (ablation)
   - override /encoder: voxelnet
   - override /mask: point_blocks
-  - override /sampler: camera_or_lidar
+  - override /rays: camera_or_lidar
   - override /scheduler: one_cycle
 
 # the modality's encoder branches; every task builds its model from them (masks are null when fine-tuning)

@@ -5,7 +5,7 @@ branches: ${branches}    # set by the modality group
 projection: ${neck}
 fuser: ${oc.select:fuser,null}   # modality=fusion sets the fuser group; null = sum
 renderer: ${renderer}
-sampler: ${sampler}
+rays: ${rays}
 optimizer:
   _target_: torch.optim.AdamW
   _partial_: true

@@ -28,7 +28,7 @@ class RankProbe(L.Callback):
         self.step: dict = {}
 
     def setup(self, trainer, pl_module, stage):
-        sampler, encode = pl_module.sampler, pl_module.encode
+        sampler, encode = pl_module.rays, pl_module.encode
 
         def recording_sampler(batch, generator):
             rays = sampler(batch, generator)
@@ -40,7 +40,7 @@ class RankProbe(L.Callback):
             self.step["mask_seed"] = generator.initial_seed()
             return encode(batch, generator)
 
-        pl_module.sampler, pl_module.encode = recording_sampler, recording_encode
+        pl_module.rays, pl_module.encode = recording_sampler, recording_encode
 
     def _write(self, trainer, row: dict) -> None:
         self.out.mkdir(parents=True, exist_ok=True)

@@ -131,10 +131,10 @@ def test_every_sweep_composes_and_sweeps_existing_keys(sweep, tmp_path):
 
 
 @pytest.mark.parametrize("modality", ["camera", "fusion"])
-@pytest.mark.parametrize("sampler", sorted(p.stem for p in (CONF / "sampler").glob("*.yaml") if p.stem not in ("lidar_origin", "camera_or_lidar")))
-def test_every_pixel_sampler_builds_under_camera_modalities(modality, sampler, tmp_path):
-    """A modality must not set keys that only one sampler takes (sampler=random under modality=camera)."""
+@pytest.mark.parametrize("rays", sorted(p.stem for p in (CONF / "rays").glob("*.yaml") if p.stem not in ("lidar_origin", "camera_or_lidar")))
+def test_every_camera_ray_option_builds_under_camera_modalities(modality, rays, tmp_path):
+    """A modality must not set keys that only one ray option takes (rays=random under modality=camera)."""
     from hydra.utils import instantiate
 
-    cfg = compose_config([f"modality={modality}", f"sampler={sampler}", "preset=test"], run_dir=tmp_path)
-    assert type(instantiate(cfg.sampler)).__name__.endswith("Rays")
+    cfg = compose_config([f"modality={modality}", f"rays={rays}", "preset=test"], run_dir=tmp_path)
+    assert type(instantiate(cfg.rays)).__name__.endswith("Rays")

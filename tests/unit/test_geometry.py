@@ -3,7 +3,7 @@ import math
 import pytest
 import torch
 
-from unipad.geometry import VolumeGrid, make_lidar2img, project_points, voxelize
+from unipad.geometry import VolumeGrid, inside_box, lidar_depth_image, make_lidar2img, project_points, voxelize
 
 
 def test_grid_shape_and_centres():
@@ -75,3 +75,33 @@ def test_projection_lands_on_pixel():
     assert torch.allclose(uv[0], torch.tensor([64.0, 48.0]))
     # 1 m to the right (-y) at 10 m -> +10 px in u; 0.5 m up -> -5 px in v
     assert torch.allclose(uv[1], torch.tensor([74.0, 43.0]), atol=1e-4)
+
+
+def test_inside_box_is_strict_and_open_without_grid():
+    g = VolumeGrid([-1, -1, -1, 1, 1, 1], [0.5, 0.5, 0.5])
+    xyz = torch.tensor([[[0.0, 0.0, 0.0], [0.99, -0.99, 0.5], [1.0, 0.0, 0.0], [0.0, 0.0, -1.5]]])
+    assert inside_box(g, xyz).tolist() == [[True, True, False, False]]
+    assert inside_box(None, xyz).shape == (1, 4) and inside_box(None, xyz).all()
+
+
+def test_lidar_depth_image_keeps_the_nearest_point_per_pixel():
+    # the camera of test_projection_lands_on_pixel (10 m ahead: 1 m -> 10 px), one view per frame, 96 x 128
+    cam2lidar = torch.eye(4)
+    cam2lidar[:3, :3] = torch.tensor([[0.0, 0, 1], [-1, 0, 0], [0, -1, 0]])
+    cam2lidar[:3, 3] = torch.tensor([-2.0, 0, 0])
+    K = torch.tensor([[100.0, 0, 64], [0, 100.0, 48], [0, 0, 1]])
+    l2i = make_lidar2img(K, cam2lidar).expand(2, 1, 4, 4)
+    pts = torch.tensor([
+        [8.0, -0.05, -0.05],     # frame 0: pixel centre (row 48, col 64), z = 10
+        [3.0, -0.025, -0.025],   # frame 0: same pixel, z = 5 (nearer: wins)
+        [8.0, -1.05, 0.45],      # frame 0: row 43, col 74, z = 10
+        [-5.0, 0.0, 0.0],        # frame 0: behind the camera
+        [8.0, -10.0, 0.0],       # frame 0: right of the image
+        [18.0, -0.1, -0.1],      # frame 1: row 48, col 64, z = 20
+    ])
+    points = torch.cat([pts, torch.ones(len(pts), 1)], 1)  # an intensity column is ignored
+    depth = lidar_depth_image(points, torch.tensor([0, 0, 0, 0, 0, 1]), l2i, (96, 128))
+    assert depth.shape == (2, 1, 96, 128)
+    assert depth[0, 0, 48, 64].item() == pytest.approx(5.0) and depth[0, 0, 43, 74].item() == pytest.approx(10.0)
+    assert depth[1, 0, 48, 64].item() == pytest.approx(20.0)
+    assert int((depth[0] > 0).sum()) == 2 and int((depth[1] > 0).sum()) == 1

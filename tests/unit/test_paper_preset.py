@@ -48,9 +48,9 @@ LIDAR = [
     ("dense3d.bn_momentum", 0.01),
     ("neck.in_channels", 256),
     ("branches.lidar.zero_masked", False),
-    ("sampler.camera._target_", "unipad.samplers.rays.DepthAwareRays"),  # camera rays through LiDAR points
-    ("sampler.camera.close_radius", 3.0), ("sampler.camera.far_radius", 100.0),
-    ("sampler.camera.fill_pixels", False),
+    ("rays.camera._target_", "unipad.rays.camera.DepthAwareRays"),  # camera rays through LiDAR points
+    ("rays.camera.close_radius", 3.0), ("rays.camera.far_radius", 100.0),
+    ("rays.camera.fill_pixels", False),
     ("task.loss_weights.rgb", 0.0),
     ("task.optimizer.lr", 2.0e-5),
     ("scheduler._target_", "unipad.tasks.schedules.one_cycle"),
@@ -73,9 +73,9 @@ CAMERA = [
     ("mask._target_", "unipad.masking.image_patches.ImagePatchMask"),
     ("mask.patch_size", 32), ("mask.ratio", 0.3),
     ("neck.in_channels", 256),
-    ("sampler._target_", "unipad.samplers.rays.DepthAwareRays"),
-    ("sampler.close_radius", 3.0), ("sampler.far_radius", 100.0),
-    ("sampler.fill_pixels", True),                     # pixel rays (RGB only) when a view has < 512 points
+    ("rays._target_", "unipad.rays.camera.DepthAwareRays"),
+    ("rays.close_radius", 3.0), ("rays.far_radius", 100.0),
+    ("rays.fill_pixels", True),                        # pixel rays (RGB only) when a view has < 512 points
     ("task.loss_weights.rgb", 10.0), ("task.loss_weights.depth_net", 0.0),
     ("task.optimizer.lr", 2.0e-4), ("task.lr_mult", {"branches.camera.backbone": 0.1}),
     ("scheduler._target_", "unipad.tasks.schedules.warmup_cosine"),

@@ -12,10 +12,9 @@ import torch
 from torch import nn
 
 from unipad.encoders.lidar_branch import BranchOutput
-from unipad.geometry import VolumeGrid
+from unipad.geometry import VolumeGrid, lidar_depth_image
 from unipad.losses.render import depth_metrics, render_losses, rgb_metrics
 from unipad.necks.fusion import SumFusion
-from unipad.samplers.rays import lidar_depth_image
 from unipad.tasks.base import TaskBase
 from unipad.tasks.seeding import step_generator
 from unipad.types import RayBundle, SensorBatch, VoxelVolume
@@ -32,7 +31,7 @@ class PretrainTask(TaskBase):
         projection: projection convs on the fused volume (``neck`` group).
         fuser: combines the branch volumes (``necks.fusion``: SumFusion or ConcatFusion); default sum.
         renderer: volume renderer (``renderer`` group) with forward(volume, rays, need_rgb, generator).
-        sampler: ray selection (``sampler`` group), called as sampler(batch, generator) -> RayBundle.
+        rays: ray selection (``rays`` group), called as rays(batch, generator) -> RayBundle.
         optimizer: partial optimizer ``f(params) -> Optimizer``.
         scheduler: partial ``f(optimizer, total_steps) -> LRScheduler`` stepped per batch, or None.
         loss_weights: weight per loss term, e.g. {"depth": 10, "rgb": 0}.
@@ -48,7 +47,7 @@ class PretrainTask(TaskBase):
         branches: dict[str, nn.Module],
         projection: nn.Module,
         renderer: nn.Module,
-        sampler: Callable[[SensorBatch, torch.Generator], RayBundle],
+        rays: Callable[[SensorBatch, torch.Generator], RayBundle],
         optimizer: Callable[..., torch.optim.Optimizer],
         scheduler: Callable[..., Any] | None = None,
         loss_weights: dict[str, float] | None = None,
@@ -66,7 +65,7 @@ class PretrainTask(TaskBase):
         self.projection = projection
         self.fuser = fuser if fuser is not None else SumFusion()
         self.renderer = renderer
-        self.sampler = sampler
+        self.rays = rays
         self.loss_weights = {k: float(v) for k, v in (loss_weights or {"depth": 10.0}).items()}
         unknown = set(self.loss_weights) - {"depth", "rgb", "depth_net"}
         if unknown:
@@ -100,7 +99,7 @@ class PretrainTask(TaskBase):
 
     def shared_step(self, batch: SensorBatch, stage: str, step: int):
         gen = lambda stream: step_generator(self.seed, stage, step, self.global_rank, stream)  # noqa: E731
-        rays = self.sampler(batch, gen("rays"))
+        rays = self.rays(batch, gen("rays"))
         volume, outs = self.encode(batch, gen("mask"))
         need_rgb = self.need_rgb and rays.rgb is not None
         # the render head runs in float32 under mixed precision (the official code's finding:
@@ -124,7 +123,8 @@ class PretrainTask(TaskBase):
         logits = [o for o in outs if getattr(o, "depth_logits", None) is not None]
         if not logits:
             raise ValueError("task.loss_weights.depth_net > 0 but no view transform predicts depth (use bevdepth/bevdet/uvtr)")
-        gt = lidar_depth_image(batch)  # [B, N, H, W] camera z-depth, 0 = no point
+        # [B, N, H, W] camera z-depth, 0 = no point
+        gt = lidar_depth_image(batch.points, batch.points_batch, batch.lidar2img, batch.image_hw)
         losses = []
         for o in logits:
             Hp, Wp = o.image_hw

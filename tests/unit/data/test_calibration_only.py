@@ -66,7 +66,7 @@ def test_calibration_only_lidar2img_equals_the_full_mode(world):
 
 def test_full_image_rays_of_a_calibration_only_batch(world):
     """The render panels cast every pixel of a view: the calibration-only batch gives the same rays and depths."""
-    from unipad.samplers.rays import full_image_rays
+    from unipad.rays.full_image import full_image_rays
 
     full = collate_frames([SyntheticDataset(world, 0, [3], 1)[0]])
     calib = collate_frames([SyntheticDataset(world, 0, [3], 1, load_images=False)[0]])
@@ -109,11 +109,11 @@ def test_collate_checks_the_image_size(world):
 
 @pytest.mark.slow
 def test_lidar_pretraining_with_camera_rays_runs_without_images(tmp_path, no_rendering):
-    """preset=test pre-training with rays from the camera centres (sampler=depth_aware) on calibration-only data."""
+    """preset=test pre-training with rays from the camera centres (rays=depth_aware) on calibration-only data."""
     from tests.conftest import compose_config
     from unipad.run import train
 
-    cfg = compose_config(["preset=test", "data.load_images=false", "sampler=depth_aware", "logger=none",
+    cfg = compose_config(["preset=test", "data.load_images=false", "rays=depth_aware", "logger=none",
                           "callbacks.render_maps=null", "trainer.max_steps=2"], run_dir=tmp_path / "run")
     metrics = train(cfg)
     assert np.isfinite(metrics["train/loss_depth"]) and np.isfinite(metrics["val/loss_depth"])

@@ -108,7 +108,7 @@ def test_bad_inputs_raise():
 
 
 def test_frustum_points_lie_on_the_samplers_pixel_rays():
-    from unipad.samplers.rays import pixel_rays
+    from unipad.rays.pixels import pixel_rays
     from unipad.types import SensorBatch
 
     l2i, _, c2l = rig([(-3.0, True), (3.0, False)])

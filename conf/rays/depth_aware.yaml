@@ -1,5 +1,5 @@
 # Rays from each camera through projected LiDAR points (the paper's depth-aware sampling).
-_target_: unipad.samplers.rays.DepthAwareRays
+_target_: unipad.rays.camera.DepthAwareRays
 rays_per_view: ${budget.rays_per_view}
 close_radius: 3.0
 far_radius: 100.0

@@ -6,4 +6,4 @@ defaults:
   - lidar_origin@lidar
   - _self_
 
-_target_: unipad.samplers.rays.CameraOrLidarRays
+_target_: unipad.rays.auto.CameraOrLidarRays

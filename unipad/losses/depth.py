@@ -8,7 +8,7 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
-from unipad.samplers.rays import lidar_depth_image
+from unipad.geometry import lidar_depth_image
 from unipad.types import BranchOutput, SensorBatch
 
 
@@ -68,7 +68,7 @@ def depth_net_loss(batch: SensorBatch, outs: list[BranchOutput]) -> torch.Tensor
     logits = [o for o in outs if getattr(o, "depth_logits", None) is not None]
     if not logits:
         raise ValueError("task.loss_weights.depth_net > 0 but no view transform predicts depth (use bevdepth/bevdet/uvtr)")
-    gt = lidar_depth_image(batch)  # [B, N, H, W] camera z-depth, 0 = no point
+    gt = lidar_depth_image(batch.points, batch.points_batch, batch.lidar2img, batch.image_hw)  # [B, N, H, W], 0 = none
     losses = []
     for o in logits:
         Hp, Wp = o.image_hw

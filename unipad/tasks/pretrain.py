@@ -29,7 +29,7 @@ class PretrainTask(VolumeTask):
         projection: projection convs on the fused volume (``neck`` group).
         fuser: combines the branch volumes (``necks.fusion``: SumFusion or ConcatFusion); default sum.
         renderer: volume renderer (``renderer`` group) with forward(volume, rays, need_rgb, generator).
-        sampler: ray selection (``sampler`` group), called as sampler(batch, generator) -> RayBundle.
+        rays: ray selection (``rays`` group), called as rays(batch, generator) -> RayBundle.
         optimizer: partial optimizer ``f(params) -> Optimizer``.
         scheduler: partial ``f(optimizer, total_steps) -> LRScheduler`` stepped per batch, or None.
         loss_weights: weight per loss term, e.g. {"depth": 10, "rgb": 0}.
@@ -45,7 +45,7 @@ class PretrainTask(VolumeTask):
         branches: dict[str, nn.Module],
         projection: nn.Module,
         renderer: nn.Module,
-        sampler: Callable[[SensorBatch, torch.Generator], RayBundle],
+        rays: Callable[[SensorBatch, torch.Generator], RayBundle],
         optimizer: Callable[..., torch.optim.Optimizer],
         scheduler: Callable[..., Any] | None = None,
         loss_weights: dict[str, float] | None = None,
@@ -56,7 +56,7 @@ class PretrainTask(VolumeTask):
     ):
         super().__init__(grid, branches, projection, fuser)
         self.renderer = renderer
-        self.sampler = sampler
+        self.rays = rays
         self.loss_weights = {k: float(v) for k, v in (loss_weights or {"depth": 10.0}).items()}
         unknown = set(self.loss_weights) - {"depth", "rgb", "depth_net"}
         if unknown:
@@ -84,7 +84,7 @@ class PretrainTask(VolumeTask):
 
     def shared_step(self, batch: SensorBatch, stage: str, step: int):
         gen = lambda stream: step_generator(self.seed, stage, step, self.global_rank, stream)  # noqa: E731
-        rays = self.sampler(batch, gen("rays"))
+        rays = self.rays(batch, gen("rays"))
         volume, outs = self.encode(batch, gen("mask"))
         need_rgb = self.need_rgb and rays.rgb is not None
         # the render head runs in float32 under mixed precision (the official code's finding:

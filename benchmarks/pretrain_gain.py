@@ -16,9 +16,10 @@ Every job is a real ``python train.py`` run (its folder under the output directo
 Prints a table (mean ± std over seeds, and the gain) last and writes ``results.json`` and a bar plot
 ``pretrain_gain.png`` under ``benchmarks/results/pretrain_gain/<preset>/``.
 
-Presets: ``quick`` (a few minutes; smoke test: tiny sizes, a handful of steps, numbers meaningless),
-``default`` (the 2-core CPU preset, sized for about 90 minutes with 3 seeds), ``gpu`` (paper-sized
-volume and ConvNeXt-S on one GPU).
+Presets (the folders of ``conf/experiment/gain/``, an experiment file per job kind): ``quick`` (a few
+minutes; smoke test: tiny sizes, a handful of steps, numbers meaningless), ``default`` (the 2-core CPU
+preset, sized for about 90 minutes with 3 seeds), ``gpu`` (paper-sized volume, ConvNeXt-S and the official
+schedules on one GPU). Each job runs ``train.py experiment=gain/<preset>/<kind>`` plus its seed and paths.
 """
 from __future__ import annotations
 
@@ -35,45 +36,6 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 
-# data: the synthetic world exported as nuScenes (mini split names), identical for every job of a preset.
-# Fine-tunes validate (and run the devkit) once, after the last epoch: only that score is reported, and a
-# devkit evaluation per epoch would cost more than the training itself at these sizes.
-PRESETS: dict[str, dict[str, list[str]]] = {
-    "quick": {
-        "common": ["preset=test", "data=synthetic_nuscenes", "data.train_scenes=1", "data.val_scenes=2",
-                   "data.frames_per_scene=2", "logger=none", "validate_before_fit=false", "trainer.max_epochs=1"],
-        "pretrain_lidar": ["trainer.max_steps=2"],
-        "pretrain_camera": ["modality=camera", "encoder=convnext_pico", "trainer.max_steps=2"],
-        "seg": ["task=segmentation", "data.label_fraction=0.5", "trainer.max_steps=2"],
-        "lidar_det": ["task=detection", "data.label_fraction=0.5", "trainer.max_steps=2"],
-        "cam_det": ["task=detection", "modality=camera", "encoder=convnext_pico", "data.label_fraction=0.5",
-                    "trainer.max_steps=2"],
-    },
-    "default": {
-        "common": ["preset=cpu", "data=synthetic_nuscenes", "data.train_scenes=6", "data.val_scenes=2",
-                   "data.frames_per_scene=6", "logger=none", "validate_before_fit=false"],
-        "pretrain_lidar": ["trainer.max_epochs=12"],
-        "pretrain_camera": ["modality=camera", "encoder=convnext_nano", "trainer.max_epochs=6"],
-        "seg": ["task=segmentation", "data.label_fraction=0.2", "trainer.max_epochs=30",
-                "trainer.check_val_every_n_epoch=30"],
-        "lidar_det": ["task=detection", "data.label_fraction=0.2", "trainer.max_epochs=30",
-                "trainer.check_val_every_n_epoch=30"],
-        "cam_det": ["task=detection", "modality=camera", "encoder=convnext_nano", "data.label_fraction=0.5",
-                    "trainer.max_epochs=10", "trainer.check_val_every_n_epoch=10"],
-    },
-    "gpu": {
-        "common": ["preset=paper", "data=synthetic_nuscenes", "data.train_scenes=8", "data.val_scenes=2",
-                   "data.frames_per_scene=20", "logger=none", "validate_before_fit=false"],
-        "pretrain_lidar": ["trainer.max_epochs=12"],
-        "pretrain_camera": ["modality=camera", "encoder=convnext_s", "trainer.max_epochs=12"],
-        "seg": ["task=segmentation", "data.label_fraction=0.2", "trainer.max_epochs=20",
-                "trainer.check_val_every_n_epoch=20"],
-        "lidar_det": ["task=detection", "data.label_fraction=0.2", "trainer.max_epochs=20",
-                "trainer.check_val_every_n_epoch=20"],
-        "cam_det": ["task=detection", "modality=camera", "encoder=convnext_s", "data.label_fraction=0.5",
-                    "trainer.max_epochs=12", "trainer.check_val_every_n_epoch=12"],
-    },
-}
 # name -> (pre-training job, label, [(metric, higher is better)]): the first metric is the study's score
 # (from the devkit); the others are reported beside it (val/loss: the task's loss on the held-out frames)
 STUDIES = {
@@ -83,6 +45,23 @@ STUDIES = {
 }
 METRIC_NAMES = {"val/miou_devkit": "mIoU (LidarSegEval)", "val/NDS": "NDS (DetectionEval)",
                 "val/mAP": "mAP (DetectionEval)", "val/loss": "val loss"}
+
+# The presets: one folder of experiment files per preset, conf/experiment/gain/<preset>/<kind>.yaml, each job
+# kind's recipe (conf/experiment/) with the preset's data, sizes and epochs (common.yaml: what the kinds share).
+# Fine-tunes validate (and run the devkit) once, after the last epoch: only that score is reported, and a
+# devkit evaluation per epoch would cost more than the training itself at these sizes.
+GAIN = ROOT / "conf" / "experiment" / "gain"
+KINDS = tuple(sorted({pre for pre, _, _ in STUDIES.values()} | set(STUDIES)))  # pretrain_lidar, seg, ...
+
+
+def presets() -> list[str]:
+    """The preset names: the folders of ``conf/experiment/gain/`` that hold an experiment file per job kind."""
+    return sorted(d.name for d in GAIN.iterdir() if d.is_dir() and all((d / f"{k}.yaml").is_file() for k in KINDS))
+
+
+def experiment(preset: str, kind: str) -> str:
+    """The override that selects the experiment file of a job kind in a preset."""
+    return f"experiment=gain/{preset}/{kind}"
 
 
 def run_job(name: str, overrides: list[str], run_dir: Path, log) -> tuple[dict, float]:
@@ -114,26 +93,27 @@ class Job:
     after: str | None = None  # name of the job whose export this one loads
 
 
-def plan(preset: dict, seeds: list[int], studies: list[str], work: Path, extra: list[str],
+def plan(preset: str, seeds: list[int], studies: list[str], work: Path, extra: list[str],
          per_kind: dict[str, list[str]] | None = None) -> list[Job]:
     """Every job of the protocol, pre-training first (they gate the pre-trained arms).
 
-    ``per_kind`` maps a job kind of the preset (pretrain_lidar, seg, ...) to overrides appended to its jobs.
+    ``preset`` names the folder of experiment files (``presets()``); ``per_kind`` maps a job kind
+    (pretrain_lidar, seg, ...) to overrides appended to its jobs.
     """
     per_kind = per_kind or {}
     pre_jobs, fine_jobs = [], []
     for seed in seeds:
-        common = [*preset["common"], f"seed={seed}", *extra]
+        common = [f"seed={seed}", *extra]
         for pre in sorted({STUDIES[s][0] for s in studies}):
             name = f"{pre}_s{seed}"
-            pre_jobs.append(Job(name, common + preset[pre] + per_kind.get(pre, []), work / name))
+            pre_jobs.append(Job(name, [experiment(preset, pre), *common, *per_kind.get(pre, [])], work / name))
         for study in studies:
             pre = STUDIES[study][0]
             export = work / f"{pre}_s{seed}" / "pretrained.pt"
             for arm, init, after in (("scratch", "pretrained=null", None),
                                      ("pretrained", f"pretrained={export}", f"{pre}_s{seed}")):
                 name = f"{study}_{arm}_s{seed}"
-                overrides = common + preset[study] + per_kind.get(study, []) + [init]
+                overrides = [experiment(preset, study), *common, *per_kind.get(study, []), init]
                 fine_jobs.append(Job(name, overrides, work / name, after))
     return pre_jobs + fine_jobs
 
@@ -184,7 +164,7 @@ def plot(rows: list[dict], path: Path) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--preset", default="default", choices=sorted(PRESETS))
+    p.add_argument("--preset", default="default", help=f"one of {', '.join(presets())} (conf/experiment/gain/)")
     p.add_argument("--seeds", type=int, nargs="+", default=None, help="default: 0 1 2 (quick: 0)")
     p.add_argument("--only", nargs="+", choices=sorted(STUDIES), help="studies to run (default: all)")
     p.add_argument("--work-dir", type=Path, default=None, help="job folders (default: outputs/pretrain_gain/<preset>)")
@@ -197,14 +177,15 @@ def main(argv: list[str] | None = None) -> int:
                    help="an override for one job kind, e.g. pretrain_camera:trainer.max_epochs=12 "
                         "cam_det:data.label_fraction=1")
     args = p.parse_args(argv)
+    if args.preset not in presets():
+        raise SystemExit(f"error: --preset {args.preset!r}: expected one of {', '.join(presets())} "
+                         "(the folders of conf/experiment/gain/ with a file per job kind)")
     per_kind: dict[str, list[str]] = {}
     for item in args.set:
         kind, _, override = item.partition(":")
-        if kind not in PRESETS[args.preset] or kind == "common" or "=" not in override:
-            raise SystemExit(f"error: --set {item!r}: expected KIND:KEY=VALUE with KIND one of "
-                             f"{sorted(k for k in PRESETS[args.preset] if k != 'common')}")
+        if kind not in KINDS or "=" not in override:
+            raise SystemExit(f"error: --set {item!r}: expected KIND:KEY=VALUE with KIND one of {sorted(KINDS)}")
         per_kind.setdefault(kind, []).append(override)
-    preset = PRESETS[args.preset]
     seeds = args.seeds if args.seeds is not None else ([0] if args.preset == "quick" else [0, 1, 2])
     studies = args.only or list(STUDIES)
     work = args.work_dir or ROOT / "outputs" / "pretrain_gain" / args.preset
@@ -219,7 +200,7 @@ def main(argv: list[str] | None = None) -> int:
     n_jobs = args.jobs or (1 if args.preset == "gpu" else 2)
     threads = max(1, (os.cpu_count() or 1) // n_jobs)
     extra = ([f"threads={threads}"] if n_jobs > 1 else []) + args.extra
-    jobs = plan(preset, seeds, studies, work, extra, per_kind)
+    jobs = plan(args.preset, seeds, studies, work, extra, per_kind)
     t_start = time.perf_counter()
     done = run_all(jobs, n_jobs, log)
     rows = []
@@ -243,7 +224,8 @@ def main(argv: list[str] | None = None) -> int:
                          "pretrained_better_seeds": wins})
     wall = time.perf_counter() - t_start
     job_walls = {name: w for name, (_, w) in done.items()}
-    (out_dir / "results.json").write_text(json.dumps({"preset": args.preset, "overrides": preset, "extra": extra,
+    overrides = {kind: [experiment(args.preset, kind)] for kind in KINDS}
+    (out_dir / "results.json").write_text(json.dumps({"preset": args.preset, "overrides": overrides, "extra": extra,
                                                       "per_kind": per_kind,
                                                       "parallel_jobs": n_jobs, "wall_s": wall,
                                                       "job_wall_s": job_walls, "rows": rows}, indent=2))

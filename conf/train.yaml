@@ -16,12 +16,12 @@ defaults:
   - logger: tensorboard
   - modality: lidar
   - preset: cpu
-  - task_modality: ${task}_${modality}       # the task's recipe for this modality (loss weights, lr)
+  - recipe: ${task}_${modality}            # the task's recipe for this modality (loss weights, lrs: conf/recipe/)
   - preset_modality: ${preset}_${modality}   # sizes of the modality's encoders for this preset
   - preset_data: ${preset}_${data}           # data sizes of this preset for the data source
   - debug: null
   - decoder_depth: null   # (D_SDF, D_RGB) pairs of the ablation, e.g. decoder_depth=sdf4_rgb3
-  - experiment: null
+  - experiment: null      # a named run (conf/experiment/): task, modality [, preset, lrs], e.g. paper_pretrain_lidar
   - override hydra/job_logging: unipad
 
 seed: 0

@@ -1,9 +1,11 @@
 """Start-of-run validation of the composed config: one-line errors that name the key."""
 from __future__ import annotations
 
-from omegaconf import DictConfig
+import itertools
+from pathlib import Path
+from typing import Mapping, Sequence
 
-from unipad.geometry import VolumeGrid
+from omegaconf import DictConfig, OmegaConf
 
 
 def _fail(msg: str) -> None:
@@ -16,6 +18,8 @@ def check_config(cfg: DictConfig) -> None:
     Raises:
         ValueError: naming the offending key, its value and what was expected.
     """
+    from unipad.geometry import VolumeGrid  # here: check_recipe_overrides runs before torch is needed
+
     try:
         grid = VolumeGrid(cfg.grid.pc_range, cfg.grid.voxel_size)
     except ValueError as e:
@@ -85,3 +89,85 @@ def _check_run_control(cfg: DictConfig) -> None:
         v = trainer.get(key)
         if v is not None and (isinstance(v, bool) or not isinstance(v, int) or (v < 0 and v != -1)):
             _fail(f"trainer.{key}={v}: expected a non-negative integer (or -1 = unlimited)")
+
+
+# The recipe of a run: conf/recipe/<task>_<modality>.yaml, chosen by the task and modality groups (directly, or
+# through an experiment file that sets them); conf/experiment/paper_<recipe>.yaml adds the official schedule.
+
+
+def check_recipe(cfg: DictConfig, choices: Mapping[str, str | None]) -> None:
+    """The composed run uses the recipe of its task and modality, and ``preset=paper`` runs its official schedule.
+
+    ``choices`` are Hydra's group choices of the run (``HydraConfig.get().runtime.choices``): ``task``,
+    ``modality``, ``preset`` and ``experiment`` (None unless given). The recipe files and the paper experiments
+    name the task and modality their values are for in ``recipe.name``.
+
+    Raises:
+        ValueError: a recipe for another task or modality (an experiment whose task or modality was overridden), or
+            preset=paper with the short-schedule recipe that no experiment chose.
+    """
+    pair = f"{choices.get('task')}_{choices.get('modality')}"
+    recipe = cfg.get("recipe") or {}
+    official = recipe.get("schedule") == "official"
+    if recipe.get("name") not in (None, pair):
+        given = f"experiment={choices['experiment']}" if choices.get("experiment") else f"recipe={recipe.name}"
+        _fail(f"{given} is the {recipe.get('schedule')}-schedule recipe of {recipe.name}, not of task="
+              f"{choices.get('task')} modality={choices.get('modality')}: use experiment={'paper_' * official}{pair}")
+    if choices.get("preset") == "paper" and not choices.get("experiment"):
+        _fail(f"preset=paper runs the official schedule: use experiment=paper_{pair} (or give experiment=... explicitly)")
+
+
+def _names(folder: Path) -> list[str]:
+    return sorted(p.stem for p in folder.glob("*.yaml"))
+
+
+def check_recipe_overrides(overrides: Sequence[str], conf: Path) -> None:
+    """Before composition: the command line's task / modality / experiment choices name an existing recipe.
+
+    Hydra answers a missing recipe or experiment with a multi-line "Could not find ..."; this names the supported
+    ones in one line. Sweeps (``task=a,b``) check every combination. What this cannot read (another primary
+    config, glob or range sweeps, unparsable overrides) is left to Hydra.
+
+    Raises:
+        ValueError: naming the choice and the supported recipes (or experiments).
+    """
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    if any(a.split("=")[0] in ("-cn", "--config-name", "-cp", "--config-path", "-cd", "--config-dir") for a in overrides):
+        return
+    listed = OmegaConf.to_container(OmegaConf.load(conf / "train.yaml").defaults)  # unresolved: ${task}_${modality}
+    defaults = {k: v for d in listed if isinstance(d, dict) for k, v in d.items()}
+    values: dict[str, list[str | None]] = {"task": [defaults["task"]], "modality": [defaults["modality"]],
+                                           "experiment": [None]}
+    parser = OverridesParser.create()
+    for arg in overrides:
+        if arg.startswith("-") or "=" not in arg and not arg.startswith("~"):
+            continue
+        try:
+            (o,) = parser.parse_overrides([arg])
+        except Exception:  # Hydra reports its own syntax errors
+            return
+        if o.key_or_group not in values or o.package is not None:
+            continue
+        if o.is_delete():
+            values[o.key_or_group] = [None]
+        elif not o.is_sweep_override():
+            values[o.key_or_group] = [o.value()]
+        else:
+            try:
+                values[o.key_or_group] = list(o.sweep_string_iterator())
+            except Exception:  # a glob (needs Hydra's config loader) or an interval: left to Hydra
+                return
+    experiments = [e for e in values["experiment"] if e not in (None, "null")]
+    for name in experiments:
+        if not (conf / "experiment" / f"{name}.yaml").is_file():
+            folders = sorted(f"{d.name}/..." for d in (conf / "experiment").iterdir() if d.is_dir())
+            _fail(f"experiment={name}: no conf/experiment/{name}.yaml; the experiments are "
+                  f"{', '.join(_names(conf / 'experiment') + folders)}")
+    if experiments:
+        return  # the experiment sets the task and modality
+    recipes = _names(conf / "recipe")
+    for task, modality in itertools.product(values["task"], values["modality"]):
+        if f"{task}_{modality}" not in recipes:
+            _fail(f"task={task} modality={modality}: no recipe for this pair; the supported task_modality recipes are "
+                  f"{', '.join(recipes)} (or experiment=NAME, NAME in conf/experiment/)")

@@ -11,9 +11,6 @@ lidar_dense:
   bn_momentum: 0.1
 fpn:
   out_channels: 32
-# 160 steps on CPU: short warm-up, 5x the paper's learning rate
-task:
-  optimizer:
-    lr: 1.0e-3
+# 160 steps on CPU: short warm-up (the learning rates are the recipe's, conf/experiment/)
 scheduler:
   warmup_steps: 16

@@ -10,9 +10,3 @@ dense3d:
   layers: [2, 2, 2]
   out_channels: 64
   bn_momentum: 0.1
-# few steps on CPU: 10x the paper's learning rates
-task:
-  optimizer:
-    lr: 2.0e-4
-scheduler:
-  max_lr: 4.0e-3     # measured best of 2e-3 / 4e-3 / 8e-3 at 160 steps (docs/benchmarks.md)

@@ -12,6 +12,7 @@ def test_quick_pretrain_gain_runs_and_reports_devkit_metrics(tmp_path):
                          cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr[-3000:]
     res = json.loads((tmp_path / "res" / "results.json").read_text())
+    assert res["overrides"]["lidar_det"] == ["experiment=gain/quick/lidar_det"]  # each job kind is an experiment file
     row = res["rows"][0]  # the study's score first, then mAP and the validation loss
     assert [r["metric"] for r in res["rows"]] == ["val/NDS", "val/mAP", "val/loss"]
     assert len(row["scratch"]) == len(row["pretrained"]) == 1 and row["pretrained_better_seeds"] in (0, 1)

@@ -15,7 +15,7 @@ FUSION_ONLY = {"fuser"}  # groups the camera/fusion modalities bring in
 
 
 # groups chosen by interpolation of two other groups (`${preset}_${modality}` ...): option "a_b" = those choices
-PAIRED = {"preset_modality": ("preset", "modality"), "task_modality": ("task", "modality"), "preset_data": ("preset", "data")}
+PAIRED = {"preset_modality": ("preset", "modality"), "recipe": ("task", "modality"), "preset_data": ("preset", "data")}
 
 
 def _modality_for(group: str, option: str) -> str:
@@ -31,7 +31,7 @@ def _overrides_for(group: str, option: str, tmp_path: Path) -> list[str]:
         first, rest = option.split("_", 1)
         a, b = PAIRED[group]
         out = [f"{a}={first}", f"{b}={rest}"]  # which selects exactly this option file
-    elif group == "modality":
+    elif group in ("modality", "experiment"):  # an experiment sets its own task and modality
         out = [f"{group}={option}"]
     else:
         out = [f"{group}={option}", f"modality={_modality_for(group, option)}"]

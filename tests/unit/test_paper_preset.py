@@ -117,8 +117,9 @@ DIFFERENCES = {
 TABLES = {"lidar": LIDAR, "camera": CAMERA, "fusion": FUSION}
 
 
-def _cfg(tmp_path, modality: str, *extra: str):
-    cfg = compose_config([f"modality={modality}", "preset=paper", *extra], run_dir=tmp_path)
+def _cfg(tmp_path, modality: str, *extra: str, task: str = "pretrain"):
+    # the official schedule is the paper experiment's (preset=paper with the plain recipe is refused at start)
+    cfg = compose_config([f"experiment=paper_{task}_{modality}", *extra], run_dir=tmp_path)
     OmegaConf.resolve(cfg)
     return cfg
 
@@ -164,7 +165,7 @@ def test_paper_input_voxels_and_warmup_ratio(tmp_path):
 
 
 def test_paper_camera_finetune_adds_volume_convs_and_depth_loss(tmp_path):
-    cfg = _cfg(tmp_path, "camera", "task=detection")
+    cfg = _cfg(tmp_path, "camera", task="detection")
     assert cfg.view_transform.num_convs == 3 and cfg.task.loss_weights.depth_net == 1.0
 
 

@@ -1,5 +1,8 @@
 # @package _global_
-# task=detection, modality=fusion: unmasked branches, no render panels; fusion: lr 2e-4, image backbone at 0.1 x.
+# task=detection, modality=fusion: unmasked branches, no render panels, the image backbone at 0.1 x the lr.
+# Learning rate: the short schedule of preset=cpu (5x the official rate; the warm-up length is the preset's).
+# Official: lr 2e-4 = experiment=paper_detection_fusion.
+recipe: {name: detection_fusion, schedule: short}   # what ran: checked at start (unipad/config_checks.py)
 branches:
   lidar:
     mask: null
@@ -14,6 +17,6 @@ callbacks:
 optimized_metric: val/NDS      # devkit NDS on nuScenes-format data; synthetic data has val/center_hit_rate
 task:
   optimizer:
-    lr: 2.0e-4
+    lr: 1.0e-3
   lr_mult:
     branches.camera.backbone: 0.1

@@ -1,0 +1,13 @@
+# @package _global_
+# benchmarks/pretrain_gain.py --preset gpu: LiDAR detection fine-tune (scratch and pre-trained arms),
+# experiment=paper_detection_lidar at the preset's sizes.
+defaults:
+  - /experiment/gain/gpu/common
+  - /experiment/paper_detection_lidar
+  - _self_
+
+data:
+  label_fraction: 0.2
+trainer:
+  max_epochs: 20
+  check_val_every_n_epoch: 20

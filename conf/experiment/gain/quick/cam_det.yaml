@@ -1,0 +1,13 @@
+# @package _global_
+# benchmarks/pretrain_gain.py --preset quick: camera detection fine-tune (scratch and pre-trained arms),
+# experiment=detection_camera at the preset's sizes.
+defaults:
+  - /experiment/gain/quick/common
+  - /experiment/detection_camera
+  - override /encoder: convnext_pico
+  - _self_
+
+data:
+  label_fraction: 0.5
+trainer:
+  max_steps: 2

@@ -1,0 +1,12 @@
+# @package _global_
+# benchmarks/pretrain_gain.py --preset quick: LiDAR detection fine-tune (scratch and pre-trained arms),
+# experiment=detection_lidar at the preset's sizes.
+defaults:
+  - /experiment/gain/quick/common
+  - /experiment/detection_lidar
+  - _self_
+
+data:
+  label_fraction: 0.5
+trainer:
+  max_steps: 2

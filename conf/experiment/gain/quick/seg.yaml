@@ -1,0 +1,12 @@
+# @package _global_
+# benchmarks/pretrain_gain.py --preset quick: LiDAR segmentation fine-tune (scratch and pre-trained arms),
+# experiment=segmentation_lidar at the preset's sizes.
+defaults:
+  - /experiment/gain/quick/common
+  - /experiment/segmentation_lidar
+  - _self_
+
+data:
+  label_fraction: 0.5
+trainer:
+  max_steps: 2

@@ -1,0 +1,13 @@
+# @package _global_
+# task=pretrain, modality=fusion: RGB + depth loss, the image backbone at 0.1 x the lr (official recipe).
+# Learning rate: the short schedule of preset=cpu (160 steps: 5x the official rate; the warm-up length is the
+# preset's). Official: lr 2e-4 = experiment=paper_pretrain_fusion.
+recipe: {name: pretrain_fusion, schedule: short}   # what ran: checked at start (unipad/config_checks.py)
+task:
+  loss_weights:
+    depth: 10.0
+    rgb: 10.0
+  optimizer:
+    lr: 1.0e-3
+  lr_mult:
+    branches.camera.backbone: 0.1

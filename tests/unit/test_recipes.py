@@ -1,0 +1,196 @@
+"""Recipes (conf/recipe/, chosen by task x modality) and experiments (conf/experiment/, named runs): every one
+composes, an experiment equals its task/modality pair, presets hold no learning rates, and the wrong
+combinations answer with one line."""
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+from hydra import compose, initialize_config_dir
+from hydra.core.global_hydra import GlobalHydra
+from omegaconf import OmegaConf, open_dict
+
+from tests.conftest import CONF, ROOT, compose_config
+from unipad.config_checks import check_config, check_recipe, check_recipe_overrides
+from unipad.stages import finetune_overrides
+
+RECIPES = sorted(p.stem for p in (CONF / "recipe").glob("*.yaml"))
+EXPERIMENTS = sorted(str(p.relative_to(CONF / "experiment").with_suffix("")) for p in (CONF / "experiment").rglob("*.yaml"))
+
+
+def _compose(overrides: list[str], tmp_path):
+    """(config without the hydra node, Hydra's group choices)."""
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+        cfg = compose("train", overrides=[*overrides, f"paths.run_dir={tmp_path}", f"paths.output_dir={tmp_path}"],
+                      return_hydra_config=True)
+    choices = OmegaConf.to_container(cfg.hydra.runtime.choices)
+    with open_dict(cfg):
+        del cfg["hydra"]
+    return cfg, choices
+
+
+def test_the_seven_recipes_exist():
+    assert RECIPES == ["detection_camera", "detection_fusion", "detection_lidar", "pretrain_camera", "pretrain_fusion",
+                       "pretrain_lidar", "segmentation_lidar"]
+    assert {f"paper_{r}" for r in RECIPES} | set(RECIPES) <= set(EXPERIMENTS)
+
+
+@pytest.mark.parametrize("name", EXPERIMENTS)
+def test_every_experiment_composes_and_passes_the_checks(name, tmp_path):
+    cfg, choices = _compose([f"experiment={name}"], tmp_path)
+    OmegaConf.resolve(cfg)
+    check_config(cfg)
+    check_recipe(cfg, choices)
+    assert cfg.recipe.name == f"{choices['task']}_{choices['modality']}"
+    if not name.endswith("/common"):  # common.yaml: what a benchmark preset's job kinds share
+        assert (cfg.recipe.schedule == "official") == (choices["preset"] == "paper"), name
+
+
+@pytest.mark.parametrize("preset", ["test", "cpu"])
+@pytest.mark.parametrize("recipe", RECIPES)
+def test_experiment_equals_its_task_modality_pair(recipe, preset, tmp_path):
+    task, modality = recipe.split("_")
+    named, named_choices = _compose([f"experiment={recipe}", f"preset={preset}"], tmp_path)
+    pair, pair_choices = _compose([f"task={task}", f"modality={modality}", f"preset={preset}"], tmp_path)
+    assert OmegaConf.to_container(named) == OmegaConf.to_container(pair)
+    assert named_choices["recipe"] == pair_choices["recipe"] == recipe
+    assert named_choices["experiment"] == recipe and pair_choices["experiment"] is None
+
+
+def _lr_keys(node, path=""):
+    """Dotted keys of a YAML tree that set a learning rate (lr, max_lr, ..., the optimizer, lr multipliers)."""
+    if isinstance(node, dict):
+        for k, v in node.items():
+            key = f"{path}.{k}" if path else str(k)
+            if k == "lr" or str(k).endswith("_lr") or k in ("optimizer", "lr_mult"):
+                yield key
+            else:
+                yield from _lr_keys(v, key)
+
+
+def test_presets_set_sizes_only():
+    files = sorted(p for g in CONF.glob("preset*") for p in g.glob("*.yaml"))
+    assert len(files) >= 21  # preset, preset_modality, preset_data
+    bad = {str(f.relative_to(CONF)): keys for f in files if (keys := list(_lr_keys(OmegaConf.to_container(OmegaConf.load(f)))))}
+    assert not bad, f"learning rates belong to the recipes (conf/recipe/, conf/experiment/), not to presets: {bad}"
+    # what the scan finds (the old cpu_lidar.yaml set both)
+    found = _lr_keys({"task": {"optimizer": {"lr": 1.0}}, "scheduler": {"max_lr": 1.0, "warmup_steps": 16}})
+    assert list(found) == ["task.optimizer", "scheduler.max_lr"]
+
+
+# (recipe, task.optimizer.lr, scheduler.max_lr or None): the short schedule of the plain recipe (preset=cpu, the
+# default), the official one of experiment=paper_<recipe> (preset=paper)
+SHORT = [("pretrain_lidar", 2e-4, 4e-3), ("pretrain_camera", 1e-3, None), ("pretrain_fusion", 1e-3, None),
+         ("detection_lidar", 2e-4, 4e-3), ("detection_camera", 1e-3, None), ("detection_fusion", 1e-3, None),
+         ("segmentation_lidar", 2e-4, 4e-3)]
+OFFICIAL = [("pretrain_lidar", 2e-5, 2e-4), ("pretrain_camera", 2e-4, None), ("pretrain_fusion", 2e-4, None),
+            ("detection_lidar", 2e-5, 2e-4), ("detection_camera", 2e-4, None), ("detection_fusion", 2e-4, None),
+            ("segmentation_lidar", 2e-3, 2e-3)]
+
+
+@pytest.mark.parametrize("schedule", ["short", "official"])
+def test_learning_rates_of_each_schedule(schedule, tmp_path):
+    for recipe, lr, max_lr in SHORT if schedule == "short" else OFFICIAL:
+        task, modality = recipe.split("_")
+        overrides = [f"task={task}", f"modality={modality}"] if schedule == "short" else [f"experiment=paper_{recipe}"]
+        cfg, choices = _compose(overrides, tmp_path)
+        assert choices["preset"] == ("cpu" if schedule == "short" else "paper")
+        assert cfg.task.optimizer.lr == pytest.approx(lr), recipe
+        assert cfg.scheduler.get("max_lr") == (None if max_lr is None else pytest.approx(max_lr)), recipe
+        if "camera" in recipe or "fusion" in recipe:
+            assert cfg.task.lr_mult == {"branches.camera.backbone": 0.1}
+            assert cfg.scheduler.warmup_steps == (16 if schedule == "short" else 500)  # the preset's warm-up length
+
+
+def test_paper_experiment_is_the_official_lidar_schedule(tmp_path):
+    cfg, choices = _compose(["experiment=paper_pretrain_lidar"], tmp_path)
+    assert choices["preset"] == "paper" and choices["preset_modality"] == "paper_lidar"
+    assert cfg.task.optimizer.lr == pytest.approx(2e-5) and cfg.scheduler.max_lr == pytest.approx(2e-4)
+    assert list(cfg.grid.voxel_size) == [0.6, 0.6, 1.6] and cfg.encoder.out_channels == 256
+    check_recipe(cfg, choices)
+    # a command-line group override wins over the experiment's: official rates at CPU sizes, on purpose
+    cpu, cpu_choices = _compose(["experiment=paper_pretrain_lidar", "preset=cpu"], tmp_path)
+    assert cpu_choices["preset"] == "cpu" and cpu.scheduler.max_lr == pytest.approx(2e-4)
+
+
+@pytest.mark.parametrize("overrides", [["preset=paper"], ["preset=paper", "task=segmentation"],
+                                       ["preset=paper", "modality=camera", "task=detection"]])
+def test_paper_preset_with_the_implicit_recipe_is_refused(overrides, tmp_path):
+    cfg, choices = _compose(overrides, tmp_path)
+    pair = f"{choices['task']}_{choices['modality']}"
+    with pytest.raises(ValueError, match=rf"^preset=paper runs the official schedule: use experiment=paper_{pair} "):
+        check_recipe(cfg, choices)
+    explicit, explicit_choices = _compose([*overrides, f"experiment={pair}"], tmp_path)  # chosen on purpose
+    check_recipe(explicit, explicit_choices)
+
+
+def test_an_experiment_with_another_task_is_refused(tmp_path):
+    cfg, choices = _compose(["experiment=paper_pretrain_lidar", "task=segmentation"], tmp_path)
+    assert choices["recipe"] == "segmentation_lidar" and cfg.scheduler.max_lr == pytest.approx(2e-4)  # the trap
+    with pytest.raises(ValueError, match=r"experiment=paper_pretrain_lidar .* use experiment=paper_segmentation_lidar$"):
+        check_recipe(cfg, choices)
+    # a plain experiment follows the overridden task: its recipe is the pair's
+    cfg, choices = _compose(["experiment=pretrain_lidar", "task=segmentation"], tmp_path)
+    check_recipe(cfg, choices)
+    assert cfg.recipe.name == "segmentation_lidar"
+
+
+def test_finetune_stage_of_a_paper_experiment_is_checked(tmp_path):
+    """train.py composes a later stage with its recipe check: the pre-training experiment's official rates
+    must not reach the fine-tune silently."""
+    sys.path.insert(0, str(ROOT))
+    import train
+
+    overrides = finetune_overrides(["experiment=paper_pretrain_lidar"], ["task=segmentation"], tmp_path,
+                                   tmp_path / "pretrained.pt")
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+        with pytest.raises(ValueError, match="use experiment=paper_segmentation_lidar"):
+            train._compose_stage("train", overrides)
+        ok = train._compose_stage("train", ["experiment=paper_segmentation_lidar", f"paths.run_dir={tmp_path}"])
+    assert "hydra" not in ok and ok.scheduler.max_lr == pytest.approx(2e-3)
+
+
+@pytest.mark.parametrize(
+    "args,match",
+    [
+        (["task=segmentation", "modality=camera"], "task=segmentation modality=camera: no recipe"),
+        (["task=detection", "modality=foo"], "task=detection modality=foo: no recipe"),
+        (["modality=foo"], "task=pretrain modality=foo: no recipe"),  # the default task from conf/train.yaml
+        (["-m", "task=pretrain,segmentation", "modality=camera"], "task=segmentation modality=camera"),
+        (["experiment=nope"], "experiment=nope: no conf/experiment/nope.yaml"),
+    ],
+)
+def test_unsupported_choices_fail_before_hydra(args, match):
+    with pytest.raises(ValueError, match=match) as e:
+        check_recipe_overrides(args, CONF)
+    assert "segmentation_lidar" in str(e.value)
+
+
+@pytest.mark.parametrize("args", [[], ["task=segmentation"], ["modality=camera", "task=detection"],
+                                  ["experiment=gain/quick/seg"], ["experiment=null", "task=segmentation"],
+                                  ["--config-dir", "sweeps", "--config-name", "mask_ratio", "modality=foo"],
+                                  ["modality=glob(*)"], ["--cfg", "job", "-p", "task", "task=detection"]])
+def test_supported_choices_pass_before_hydra(args):
+    check_recipe_overrides(args, CONF)
+
+
+@pytest.mark.parametrize("args", [["task=segmentation", "modality=camera"], ["task=detection", "modality=foo"],
+                                  ["experiment=nope"]])
+def test_unsupported_pair_is_one_line_from_train_py(args, tmp_path):
+    out = subprocess.run([sys.executable, "train.py", *args, f"hydra.run.dir={tmp_path}"], cwd=ROOT,
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 2, out.stderr
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and "segmentation_lidar" in lines[0], out.stderr
+
+
+def test_paper_preset_is_refused_by_train_py(tmp_path):
+    out = subprocess.run([sys.executable, "train.py", "preset=paper", "task=segmentation", f"hydra.run.dir={tmp_path}"],
+                         cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 2, out.stderr
+    assert out.stderr.strip().splitlines() == [
+        "error: preset=paper runs the official schedule: use experiment=paper_segmentation_lidar "
+        "(or give experiment=... explicitly)"]

@@ -2,8 +2,8 @@
 from __future__ import annotations
 
 import itertools
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Mapping, Sequence
 
 from omegaconf import DictConfig, OmegaConf
 
@@ -114,7 +114,8 @@ def check_recipe(cfg: DictConfig, choices: Mapping[str, str | None]) -> None:
         _fail(f"{given} is the {recipe.get('schedule')}-schedule recipe of {recipe.name}, not of task="
               f"{choices.get('task')} modality={choices.get('modality')}: use experiment={'paper_' * official}{pair}")
     if choices.get("preset") == "paper" and not choices.get("experiment"):
-        _fail(f"preset=paper runs the official schedule: use experiment=paper_{pair} (or give experiment=... explicitly)")
+        _fail(f"preset=paper runs the official schedule: use experiment=paper_{pair} "
+              "(or give experiment=... explicitly)")
 
 
 def _names(folder: Path) -> list[str]:
@@ -132,8 +133,10 @@ def check_recipe_overrides(overrides: Sequence[str], conf: Path) -> None:
         ValueError: naming the choice and the supported recipes (or experiments).
     """
     from hydra.core.override_parser.overrides_parser import OverridesParser
+    from hydra.errors import HydraException
 
-    if any(a.split("=")[0] in ("-cn", "--config-name", "-cp", "--config-path", "-cd", "--config-dir") for a in overrides):
+    other_primary = ("-cn", "--config-name", "-cp", "--config-path", "-cd", "--config-dir")
+    if any(a.split("=")[0] in other_primary for a in overrides):
         return
     listed = OmegaConf.to_container(OmegaConf.load(conf / "train.yaml").defaults)  # unresolved: ${task}_${modality}
     defaults = {k: v for d in listed if isinstance(d, dict) for k, v in d.items()}
@@ -145,7 +148,7 @@ def check_recipe_overrides(overrides: Sequence[str], conf: Path) -> None:
             continue
         try:
             (o,) = parser.parse_overrides([arg])
-        except Exception:  # Hydra reports its own syntax errors
+        except HydraException:  # a syntax error: Hydra reports it
             return
         if o.key_or_group not in values or o.package is not None:
             continue
@@ -156,7 +159,7 @@ def check_recipe_overrides(overrides: Sequence[str], conf: Path) -> None:
         else:
             try:
                 values[o.key_or_group] = list(o.sweep_string_iterator())
-            except Exception:  # a glob (needs Hydra's config loader) or an interval: left to Hydra
+            except HydraException:  # a glob (needs Hydra's config loader) or an interval: left to Hydra
                 return
     experiments = [e for e in values["experiment"] if e not in (None, "null")]
     for name in experiments:

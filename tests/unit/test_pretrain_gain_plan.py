@@ -67,7 +67,8 @@ def test_presets_are_the_experiment_folders():
 def test_bad_preset_or_kind_is_one_line(capsys):
     with pytest.raises(SystemExit) as e:
         pretrain_gain.main(["--preset", "nope"])
-    assert str(e.value).startswith("error: --preset 'nope': expected one of default, gpu, quick") and "\n" not in str(e.value)
+    msg = str(e.value)
+    assert msg.startswith("error: --preset 'nope': expected one of default, gpu, quick") and "\n" not in msg
     with pytest.raises(SystemExit, match=r"^error: --set 'bad:x=1': expected KIND:KEY=VALUE"):
         pretrain_gain.main(["--preset", "quick", "--set", "bad:x=1"])
 

@@ -11,12 +11,13 @@ from hydra import compose, initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
 from omegaconf import OmegaConf, open_dict
 
-from tests.conftest import CONF, ROOT, compose_config
+from tests.conftest import CONF, ROOT
 from unipad.config_checks import check_config, check_recipe, check_recipe_overrides
 from unipad.stages import finetune_overrides
 
 RECIPES = sorted(p.stem for p in (CONF / "recipe").glob("*.yaml"))
-EXPERIMENTS = sorted(str(p.relative_to(CONF / "experiment").with_suffix("")) for p in (CONF / "experiment").rglob("*.yaml"))
+EXPERIMENTS = sorted(str(p.relative_to(CONF / "experiment").with_suffix(""))
+                     for p in (CONF / "experiment").rglob("*.yaml"))  # gain/quick/seg ...
 
 
 def _compose(overrides: list[str], tmp_path):
@@ -73,7 +74,8 @@ def _lr_keys(node, path=""):
 def test_presets_set_sizes_only():
     files = sorted(p for g in CONF.glob("preset*") for p in g.glob("*.yaml"))
     assert len(files) >= 21  # preset, preset_modality, preset_data
-    bad = {str(f.relative_to(CONF)): keys for f in files if (keys := list(_lr_keys(OmegaConf.to_container(OmegaConf.load(f)))))}
+    bad = {str(f.relative_to(CONF)): keys for f in files
+           if (keys := list(_lr_keys(OmegaConf.to_container(OmegaConf.load(f)))))}
     assert not bad, f"learning rates belong to the recipes (conf/recipe/, conf/experiment/), not to presets: {bad}"
     # what the scan finds (the old cpu_lidar.yaml set both)
     found = _lr_keys({"task": {"optimizer": {"lr": 1.0}}, "scheduler": {"max_lr": 1.0, "warmup_steps": 16}})
@@ -129,7 +131,8 @@ def test_paper_preset_with_the_implicit_recipe_is_refused(overrides, tmp_path):
 def test_an_experiment_with_another_task_is_refused(tmp_path):
     cfg, choices = _compose(["experiment=paper_pretrain_lidar", "task=segmentation"], tmp_path)
     assert choices["recipe"] == "segmentation_lidar" and cfg.scheduler.max_lr == pytest.approx(2e-4)  # the trap
-    with pytest.raises(ValueError, match=r"experiment=paper_pretrain_lidar .* use experiment=paper_segmentation_lidar$"):
+    refused = r"^experiment=paper_pretrain_lidar is the official-schedule recipe of pretrain_lidar, not of task=segmentation"
+    with pytest.raises(ValueError, match=refused + r" modality=lidar: use experiment=paper_segmentation_lidar$"):
         check_recipe(cfg, choices)
     # a plain experiment follows the overridden task: its recipe is the pair's
     cfg, choices = _compose(["experiment=pretrain_lidar", "task=segmentation"], tmp_path)
@@ -181,7 +184,7 @@ def test_supported_choices_pass_before_hydra(args):
                                   ["experiment=nope"]])
 def test_unsupported_pair_is_one_line_from_train_py(args, tmp_path):
     out = subprocess.run([sys.executable, "train.py", *args, f"hydra.run.dir={tmp_path}"], cwd=ROOT,
-                         capture_output=True, text=True, timeout=120)
+                         capture_output=True, text=True, timeout=120, check=False)
     assert out.returncode == 2, out.stderr
     lines = out.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: ") and "segmentation_lidar" in lines[0], out.stderr
@@ -189,8 +192,8 @@ def test_unsupported_pair_is_one_line_from_train_py(args, tmp_path):
 
 def test_paper_preset_is_refused_by_train_py(tmp_path):
     out = subprocess.run([sys.executable, "train.py", "preset=paper", "task=segmentation", f"hydra.run.dir={tmp_path}"],
-                         cwd=ROOT, capture_output=True, text=True, timeout=300)
+                         cwd=ROOT, capture_output=True, text=True, timeout=300, check=False)
     assert out.returncode == 2, out.stderr
     assert out.stderr.strip().splitlines() == [
-        "error: preset=paper runs the official schedule: use experiment=paper_segmentation_lidar "
-        "(or give experiment=... explicitly)"]
+        ("error: preset=paper runs the official schedule: use experiment=paper_segmentation_lidar "
+         "(or give experiment=... explicitly)")]

@@ -131,8 +131,9 @@ def test_paper_preset_with_the_implicit_recipe_is_refused(overrides, tmp_path):
 def test_an_experiment_with_another_task_is_refused(tmp_path):
     cfg, choices = _compose(["experiment=paper_pretrain_lidar", "task=segmentation"], tmp_path)
     assert choices["recipe"] == "segmentation_lidar" and cfg.scheduler.max_lr == pytest.approx(2e-4)  # the trap
-    refused = r"^experiment=paper_pretrain_lidar is the official-schedule recipe of pretrain_lidar, not of task=segmentation"
-    with pytest.raises(ValueError, match=refused + r" modality=lidar: use experiment=paper_segmentation_lidar$"):
+    refused = (r"^experiment=paper_pretrain_lidar is the official-schedule recipe of pretrain_lidar, not of "
+               r"task=segmentation modality=lidar: use experiment=paper_segmentation_lidar$")
+    with pytest.raises(ValueError, match=refused):
         check_recipe(cfg, choices)
     # a plain experiment follows the overridden task: its recipe is the pair's
     cfg, choices = _compose(["experiment=pretrain_lidar", "task=segmentation"], tmp_path)

@@ -29,13 +29,27 @@ def _key(override: str) -> str:
     return override.partition("=")[0].lstrip("+~")
 
 
-def finetune_overrides(job_overrides: Sequence[str], finetune: Sequence[str], run_dir: Path, export: Path) -> list[str]:
+def finetune_overrides(
+    job_overrides: Sequence[str], finetune: Sequence[str], run_dir: Path, export: Path, recipe: str | None = None
+) -> list[str]:
     """The fine-tune stage's override list (later stages win: a job override of a key the
-    ``finetune`` list also sets is dropped)."""
+    ``finetune`` list also sets is dropped).
+
+    ``recipe`` is the job's recipe name (``<task>_<modality>``). When the job was started with an
+    experiment named after its recipe (``pretrain_lidar`` or ``paper_pretrain_lidar``) and the list changes
+    the task or modality, the fine-tune gets the matching experiment (``paper_segmentation_lidar``), so an
+    official-schedule pre-training is fine-tuned on the official schedule too.
+    """
     stage = [str(o) for o in finetune]
     bad = [o for o in stage if "=" not in o]
     if bad:
         raise ValueError(f"finetune: entry {bad[0]!r} is not a Hydra override 'key=value'")
+    experiment = next((o.partition("=")[2] for o in job_overrides if _key(o) == "experiment"), None)
+    changed = {_key(o): o.partition("=")[2] for o in stage if _key(o) in ("task", "modality")}
+    if recipe and experiment in (recipe, f"paper_{recipe}") and changed and "experiment" not in map(_key, stage):
+        task, _, modality = recipe.partition("_")
+        target = f"{changed.get('task', task)}_{changed.get('modality', modality)}"
+        stage.append(f"experiment={'paper_' if experiment.startswith('paper_') else ''}{target}")
     fixed = [f"pretrained={export}", f"paths.run_dir={run_dir / 'finetune'}", "finetune=null"]
     own = {_key(o) for o in stage}
     fixed = [o for o in fixed if _key(o) not in own]  # e.g. `pretrained=null` in the list: a scratch baseline row
@@ -57,13 +71,16 @@ def run_stages(
     stage = cfg.get("finetune")
     if stage is not None and not isinstance(stage, (list, ListConfig)):
         raise ValueError(f"finetune={stage!r}: expected a list of overrides, e.g. [task=segmentation]")
-    metrics = train_fn(cfg)
     if not stage:
-        return metrics
+        return train_fn(cfg)
     run_dir = Path(cfg.paths.run_dir)
     export = Path(cfg.callbacks.export.dirpath) / cfg.callbacks.export.filename if cfg.callbacks.get("export") else None
+    recipe = cfg.get("recipe", {}).get("name") if cfg.get("recipe") else None
+    overrides = finetune_overrides(job_overrides, OmegaConf.to_container(stage), run_dir, export, recipe)
+    # composed (and its recipe checked) before pre-training: a bad fine-tune list fails in seconds, not after hours
+    stage_cfg = compose_fn(config_name, overrides)
+    train_fn(cfg)
     if export is None or not export.is_file():
         raise ValueError(f"finetune: the pre-training stage wrote no export ({export}); callbacks.export must be enabled")
-    overrides = finetune_overrides(job_overrides, OmegaConf.to_container(stage), run_dir, export)
     log.info("fine-tune stage: %s", " ".join(overrides))
-    return train_fn(compose_fn(config_name, overrides))
+    return train_fn(stage_cfg)

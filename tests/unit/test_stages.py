@@ -17,6 +17,20 @@ def test_finetune_overrides_later_stage_wins(tmp_path):
         finetune_overrides([], ["task"], tmp_path, tmp_path / "p.pt")
 
 
+def test_finetune_of_an_official_schedule_run_gets_the_official_fine_tune_recipe(tmp_path, test_cfg):
+    out = finetune_overrides(["experiment=paper_pretrain_lidar"], ["task=segmentation"], tmp_path, tmp_path / "p.pt",
+                             recipe="pretrain_lidar")
+    assert "experiment=paper_segmentation_lidar" in out and "experiment=paper_pretrain_lidar" not in out
+    plain = finetune_overrides(["experiment=pretrain_camera"], ["task=detection"], tmp_path, tmp_path / "p.pt",
+                               recipe="pretrain_camera")
+    assert "experiment=detection_camera" in plain and "experiment=pretrain_camera" not in plain
+    kept = finetune_overrides(["experiment=gain/quick/seg"], ["data.label_fraction=0.5"], tmp_path, tmp_path / "p.pt",
+                              recipe="segmentation_lidar")
+    assert kept[0] == "experiment=gain/quick/seg"
+    cfg = test_cfg(*[o for o in out if not o.startswith("paths.")])  # composes, with the official rates
+    assert cfg.recipe.name == "segmentation_lidar" and cfg.recipe.schedule == "official"
+
+
 def _cfg(tmp_path: Path, finetune):
     return OmegaConf.create({"finetune": finetune, "paths": {"run_dir": str(tmp_path)},
                              "callbacks": {"export": {"dirpath": str(tmp_path), "filename": "pretrained.pt"}}})
@@ -51,5 +65,13 @@ def test_run_stages_runs_the_finetune_with_the_export(tmp_path):
 def test_run_stages_refuses_a_missing_export_and_bad_lists(tmp_path):
     with pytest.raises(ValueError, match="wrote no export"):
         run_stages(_cfg(tmp_path, ["task=segmentation"]), lambda c: {}, lambda n, o: None, "train", [])
+    trained = []
+
+    def bad_compose(name, overrides):
+        raise ValueError("recipe mismatch")
+
+    with pytest.raises(ValueError, match="recipe mismatch"):  # the fine-tune is composed before pre-training runs
+        run_stages(_cfg(tmp_path, ["task=segmentation"]), trained.append, bad_compose, "train", [])
+    assert trained == []
     with pytest.raises(ValueError, match="expected a list of overrides"):
         run_stages(_cfg(tmp_path, "task=segmentation"), lambda c: {}, lambda n, o: None, "train", [])

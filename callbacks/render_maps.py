@@ -12,7 +12,7 @@ mask, and writes one PNG per row under ``<run>/renders/`` (and to TensorBoard as
 
 Pixels whose 3D point (ground-truth depth where known -- for sparse LiDAR ground truth the
 points' depth interpolated within ``sparse_fill`` pixels -- else the rendered depth) falls in a masked input
-region are outlined on every panel. Drawing lives in :mod:`callbacks.panels`.
+region are outlined on every panel. Drawing lives in :mod:`unipad.callbacks.panels`.
 """
 from __future__ import annotations
 
@@ -28,7 +28,7 @@ import torch
 from lightning.pytorch.loggers import TensorBoardLogger
 from lightning.pytorch.utilities import rank_zero_only
 
-from callbacks.panels import depth_row, smooth_fill, rgb_row
+from unipad.callbacks.panels import depth_row, smooth_fill, rgb_row
 from unipad.masking.image_patches import upsample_mask
 from unipad.samplers.rays import full_image_rays, inside_box
 from unipad.tasks.seeding import step_generator

@@ -193,7 +193,7 @@ def guarded_train(cfg: DictConfig) -> dict[str, float]:
     """
     from hydra.errors import InstantiationException
 
-    from callbacks.nonfinite_guard import NonFiniteTrainingError
+    from unipad.callbacks.nonfinite_guard import NonFiniteTrainingError
 
     _logs_to_hydra()
     try:

@@ -8,11 +8,11 @@ checkpoint:   # a ModelCheckpoint that also rewrites last.ckpt every K steps and
   every_n_steps: ${checkpoint_every_n_steps}   # latest checkpoint every K optimizer steps (0 = epochs only)
   enable_version_counter: false   # always overwrite checkpoints/last.ckpt (what resume=auto reads)
 export:
-  _target_: callbacks.export_stage.StageExport
+  _target_: unipad.callbacks.export_stage.StageExport
   filename: pretrained.pt
   dirpath: ${paths.run_dir}
 render_maps:   # renders/depth_*.png (GT | rendered | |error|) and rgb_*.png (input with mask | rendered | target)
-  _target_: callbacks.render_maps.RenderMaps
+  _target_: unipad.callbacks.render_maps.RenderMaps
   every_n_epochs: 2
   frame: 0
   camera: 0
@@ -24,12 +24,12 @@ render_maps:   # renders/depth_*.png (GT | rendered | |error|) and rgb_*.png (in
   dot_size: 5         # sparse GT (projected LiDAR points) drawn as dots this many output pixels wide
   sparse_fill: 4.0    # sparse GT: pixels within this many rendered pixels of points use their interpolated depth for the mask outline
 metrics:
-  _target_: callbacks.metrics_file.MetricsFile
+  _target_: unipad.callbacks.metrics_file.MetricsFile
 lr_monitor:
   _target_: lightning.pytorch.callbacks.LearningRateMonitor
   logging_interval: step
 nonfinite_guard:
-  _target_: callbacks.nonfinite_guard.NonFiniteGuard
+  _target_: unipad.callbacks.nonfinite_guard.NonFiniteGuard
   max_consecutive: ${guard.max_consecutive}
   check_gradients: ${guard.check_gradients}
 resume_state:   # train-loader position and RNG states for an exact resume (keep it)

@@ -11,7 +11,7 @@ import torch
 from hydra.utils import instantiate
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
-from callbacks.panels import OUTLINE
+from unipad.callbacks.panels import OUTLINE
 from tests.conftest import ROOT
 from unipad.checkpoint import load_pretrained, read_pretrained
 from unipad.run import train

@@ -8,7 +8,7 @@ import pytest
 import torch
 from hydra.utils import instantiate
 
-from callbacks.panels import HATCH
+from unipad.callbacks.panels import HATCH
 from unipad.checkpoint import load_pretrained, read_pretrained
 from tests.conftest import compose_config
 from unipad.merge_exports import main as merge_main

@@ -7,7 +7,7 @@ import lightning as L
 import pytest
 import torch
 
-from callbacks.nonfinite_guard import NonFiniteGuard
+from unipad.callbacks.nonfinite_guard import NonFiniteGuard
 from unipad.renderers.neus import NeuSRenderer
 from unipad.run import EXIT_NONFINITE, guarded_train, train
 

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from hydra.utils import instantiate
 
-from callbacks import panels as P
-from callbacks.render_maps import RenderMaps
+from unipad.callbacks import panels as P
+from unipad.callbacks.render_maps import RenderMaps
 from tests.conftest import torch_threads
 
 

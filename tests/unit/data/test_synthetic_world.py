@@ -12,7 +12,8 @@ from unipad.data import classes as C
 from unipad.data import open3d_import as oi
 from unipad.data.points import POINT_COLUMNS, RING, TIME_LAG
 from unipad.data.synthetic import sensors as S
-from unipad.data.synthetic.world import MEAN_SIZES, SyntheticWorld
+from unipad.data.synthetic.objects import MEAN_SIZES
+from unipad.data.synthetic.world import SyntheticWorld
 from unipad.geometry import project_points
 
 H, W = 64, 112

@@ -85,7 +85,8 @@ from unipad.data.nuscenes.categories import (
 )
 from unipad.data.points import RING
 from unipad.data.synthetic.datamodule import VAL_SCENE_OFFSET
-from unipad.data.synthetic.world import ROAD_HALF_WIDTH, SyntheticWorld
+from unipad.data.synthetic.layout import ROAD_HALF_WIDTH
+from unipad.data.synthetic.world import SyntheticWorld
 
 SUPPORTED_VERSIONS: tuple[str, ...] = ("v1.0-mini", "v1.0-trainval")
 # The devkit's nuscenes.utils.splits.mini_train / mini_val (checked against the devkit by the tests).

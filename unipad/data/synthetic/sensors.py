@@ -81,7 +81,7 @@ class SurfaceAttributes:
 
     @classmethod
     def from_mesh(cls, mesh: Any, vertex_offset: int = 0) -> "SurfaceAttributes":
-        """From a ``world.Mesh`` whose vertices will sit at ``vertex_offset`` in the scene."""
+        """From a ``meshes.Mesh`` whose vertices will sit at ``vertex_offset`` in the scene."""
         vt = mesh.vert_tex[mesh.triangles].astype(np.float32).reshape(-1, 3, 3)
         tri_tex = np.stack([vt[:, 0], vt[:, 1] - vt[:, 0], vt[:, 2] - vt[:, 0]], axis=1)
         return cls(mesh.triangles + vertex_offset, tri_tex, mesh.tri_label, mesh.tri_instance, mesh.tri_albedo,

@@ -11,16 +11,12 @@ import logging
 from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
 
-import lightning.pytorch as pl
-import numpy as np
 from torch.utils.data import DataLoader
 
-from unipad.data.classes import DETECTION_CLASSES, LIDARSEG_CLASSES
-from unipad.data.collate import collate_frames
+from unipad.data.checks import check_int
+from unipad.data.datamodule import SensorDataModule
 from unipad.data.nuscenes import prepare, reader
 from unipad.data.nuscenes.dataset import NuScenesDataset
-from unipad.data.points import POINT_COLUMNS
-from unipad.data.samplers import ResumableDataLoader
 from unipad.data.subsets import check_label_fraction, label_subset
 from unipad.data.transforms import Compose, ImageResize, point_range_filter
 
@@ -30,12 +26,6 @@ DEFAULT_SPLITS: dict[str, dict[str, str]] = {
     "v1.0-mini": {"train": "mini_train", "val": "mini_val"},
     "v1.0-trainval": {"train": "train", "val": "val"},
 }
-
-
-def _check_int(name: str, value: Any, lo: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < lo:
-        raise ValueError(f"data.{name}={value!r}: expected an integer >= {lo}")
-    return int(value)
 
 
 def _split_value(name: str, value: Any) -> str | list[str]:
@@ -52,7 +42,7 @@ def _split_value(name: str, value: Any) -> str | list[str]:
     raise ValueError(f"data.{name}={value!r}: expected a split name or a list of scene names")
 
 
-class NuScenesDataModule(pl.LightningDataModule):
+class NuScenesDataModule(SensorDataModule):
     """nuScenes train / val keyframes.
 
     Args:
@@ -115,7 +105,7 @@ class NuScenesDataModule(pl.LightningDataModule):
         super().__init__()
         self.root = reader.check_root(root, version)
         self.version = version
-        self.sweeps = _check_int("sweeps", sweeps, 1)
+        self.sweeps = check_int("data.sweeps", sweeps, 1)
         if not float(sweep_min_distance) >= 0:
             raise ValueError(f"data.sweep_min_distance={sweep_min_distance!r}: expected a distance >= 0 m")
         self.sweep_min_distance = float(sweep_min_distance)
@@ -139,10 +129,10 @@ class NuScenesDataModule(pl.LightningDataModule):
         self.train_split = _split_value("train_split", train_split)
         self.val_split = None if val_split is None else _split_value("val_split", val_split)
         self.label_fraction = check_label_fraction(label_fraction)
-        self.subset_seed = _check_int("subset_seed", subset_seed, 0)
-        self.aug_seed = _check_int("aug_seed", aug_seed, 0)
-        self.batch_size = _check_int("batch_size", batch_size, 1)
-        self.num_workers = _check_int("num_workers", num_workers, 0)
+        self.subset_seed = check_int("data.subset_seed", subset_seed, 0)
+        self.aug_seed = check_int("data.aug_seed", aug_seed, 0)
+        self.batch_size = check_int("data.batch_size", batch_size, 1)
+        self.num_workers = check_int("data.num_workers", num_workers, 0)
         if on_bad_sample not in ("error", "skip"):
             raise ValueError(f"data.on_bad_sample={on_bad_sample!r}: expected 'error' or 'skip'")
         self.on_bad_sample = on_bad_sample
@@ -165,10 +155,6 @@ class NuScenesDataModule(pl.LightningDataModule):
         return tuple(self.cameras)
 
     @property
-    def num_cameras(self) -> int:
-        return len(self.cameras)
-
-    @property
     def image_size(self) -> tuple[int, int]:
         """(H, W) of the images in a batch: ``image_size`` when set, else the native size of the first camera."""
         if self._image_size is not None:
@@ -176,19 +162,6 @@ class NuScenesDataModule(pl.LightningDataModule):
         rec = self._load_infos().records[0]
         cam = rec["cams"][self.cameras[0] if self.cameras else reader.CAMERA_NAMES[0]]
         return int(cam["height"]), int(cam["width"])
-
-    @property
-    def detection_classes(self) -> tuple[str, ...]:
-        return DETECTION_CLASSES
-
-    @property
-    def lidarseg_classes(self) -> tuple[str, ...]:
-        return LIDARSEG_CLASSES
-
-    @property
-    def point_features(self) -> tuple[str, ...]:
-        """Column names of ``points`` (``unipad.data.points``): x, y, z, intensity, time_lag, ring."""
-        return POINT_COLUMNS
 
     # -- cache / splits -------------------------------------------------------
 
@@ -257,18 +230,15 @@ class NuScenesDataModule(pl.LightningDataModule):
     # -- loaders --------------------------------------------------------------
 
     def train_dataloader(self) -> DataLoader:
-        # seeded (index, epoch) order, sharded over DDP ranks, whose position is checkpointed (exact resume)
+        # items are (index, epoch): the per-sample augmentation generator varies per epoch
         self.setup()
-        return ResumableDataLoader(self.train_set, batch_size=self.batch_size, shuffle=True, seed=self.aug_seed,
-                                   with_epoch=True, num_workers=self.num_workers, collate_fn=collate_frames,
-                                   persistent_workers=self.num_workers > 0)
+        return self.make_loader(self.train_set, train=True, seed=self.aug_seed, with_epoch=True)
 
     def val_dataloader(self) -> DataLoader:
         self.setup()
         if self.val_set is None:
             raise ValueError("data.val_split=null: no validation data; set data.val_split")
-        return DataLoader(self.val_set, batch_size=self.batch_size, shuffle=False, num_workers=self.num_workers,
-                          collate_fn=collate_frames, persistent_workers=self.num_workers > 0)
+        return self.make_loader(self.val_set, train=False)
 
     def test_dataloader(self) -> DataLoader:
         return self.val_dataloader()

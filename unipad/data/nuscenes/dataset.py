@@ -36,6 +36,7 @@ import torch
 from unipad.data.nuscenes.reader import POINT_DIM
 from unipad.data.nuscenes.validate import POINT_BYTES, BadSampleError
 from unipad.data.points import INTENSITY, NUM_POINT_COLUMNS, POINT_COLUMNS, RING, TIME_LAG
+from unipad.data.sample import to_torch
 
 log = logging.getLogger("unipad")
 
@@ -212,24 +213,6 @@ class NuScenesDataset(torch.utils.data.Dataset):
             out = self.transform(out, np.random.default_rng([self.aug_seed, int(epoch), int(index)]))
         return out
 
-    @staticmethod
-    def to_torch(sample: dict[str, Any]) -> dict[str, Any]:
-        """numpy -> torch: images to float [0, 1], camera matrices and boxes to float32, poses stay float64."""
-        out: dict[str, Any] = {}
-        for k, v in sample.items():
-            if isinstance(v, np.ndarray) and v.dtype.kind in "biuf":
-                if k == "images":
-                    t = torch.from_numpy(np.ascontiguousarray(v))
-                    t = t.float().div_(255.0) if v.dtype == np.uint8 else t.float()
-                elif k in ("intrinsics", "cam2lidar", "lidar2img", "boxes", "points", "depth_maps"):
-                    t = torch.from_numpy(np.ascontiguousarray(v, dtype=np.float32))
-                else:
-                    t = torch.from_numpy(np.ascontiguousarray(v))
-                out[k] = t
-            else:
-                out[k] = v
-        return out
-
     def __getitem__(self, item: int | tuple[int, int]) -> dict[str, Any]:
         index, epoch = (item if isinstance(item, tuple) else (item, 0))
         index = int(index)
@@ -241,7 +224,7 @@ class NuScenesDataset(torch.utils.data.Dataset):
             if i in self.skipped:
                 continue
             try:
-                return self.to_torch(self.load_sample(i, epoch))
+                return to_torch(self.load_sample(i, epoch))
             except BadSampleError as e:
                 if self.on_bad_sample == "error":
                     raise

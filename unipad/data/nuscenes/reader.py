@@ -28,17 +28,10 @@ from typing import Any, Iterator, Sequence
 
 import numpy as np
 
+from unipad.data.cameras import CAMERA_NAMES
 from unipad.data.classes import DET_INDEX
 from unipad.data.nuscenes.categories import ATTRIBUTE_NAMES, CATEGORY_TO_DETECTION_CLASS, FINE_TO_LIDARSEG16
 
-CAMERA_NAMES: tuple[str, ...] = (
-    "CAM_FRONT",
-    "CAM_FRONT_RIGHT",
-    "CAM_FRONT_LEFT",
-    "CAM_BACK",
-    "CAM_BACK_LEFT",
-    "CAM_BACK_RIGHT",
-)
 LIDAR_CHANNEL = "LIDAR_TOP"
 POINT_DIM = 5  # float32 values per point in a .pcd.bin: x, y, z, intensity, ring
 VERSIONS = ("v1.0-mini", "v1.0-trainval", "v1.0-test")

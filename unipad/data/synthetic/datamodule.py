@@ -8,16 +8,11 @@ no seeding; shuffling is the train loader's seeded, resumable sampler
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any
 
-import lightning.pytorch as pl
-import numpy as np
 from torch.utils.data import DataLoader, Dataset, Subset
 
-from unipad.data.classes import DETECTION_CLASSES, LIDARSEG_CLASSES
-from unipad.data.collate import collate_frames
-from unipad.data.points import POINT_COLUMNS
-from unipad.data.samplers import ResumableDataLoader
+from unipad.data.checks import check_int
+from unipad.data.datamodule import SensorDataModule
 from unipad.data.subsets import check_label_fraction, label_subset
 from unipad.data.synthetic.dataset import SyntheticDataset
 from unipad.data.synthetic.world import SyntheticWorld
@@ -26,13 +21,7 @@ from unipad.data.transforms import point_range_filter
 VAL_SCENE_OFFSET = 10_000
 
 
-def _check_int(name: str, value: Any, lo: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < lo:
-        raise ValueError(f"{name}={value!r}: expected an integer >= {lo}")
-    return int(value)
-
-
-class SyntheticDataModule(pl.LightningDataModule):
+class SyntheticDataModule(SensorDataModule):
     """Synthetic train / val splits.
 
     Args:
@@ -73,18 +62,18 @@ class SyntheticDataModule(pl.LightningDataModule):
         if not isinstance(world, SyntheticWorld):
             raise ValueError(f"world: expected a SyntheticWorld, got {type(world).__name__}")
         self.world = world
-        self.seed = _check_int("seed", seed, 0)
-        self.train_scenes = _check_int("train_scenes", train_scenes, 1)
+        self.seed = check_int("seed", seed, 0)
+        self.train_scenes = check_int("train_scenes", train_scenes, 1)
         if self.train_scenes > VAL_SCENE_OFFSET:
             raise ValueError(
                 f"train_scenes={train_scenes}: expected at most {VAL_SCENE_OFFSET} (val scenes start there)"
             )
-        self.val_scenes = _check_int("val_scenes", val_scenes, 0)
-        self.frames_per_scene = _check_int("frames_per_scene", frames_per_scene, 1)
-        self.batch_size = _check_int("batch_size", batch_size, 1)
-        self.num_workers = _check_int("num_workers", num_workers, 0)
+        self.val_scenes = check_int("val_scenes", val_scenes, 0)
+        self.frames_per_scene = check_int("frames_per_scene", frames_per_scene, 1)
+        self.batch_size = check_int("batch_size", batch_size, 1)
+        self.num_workers = check_int("num_workers", num_workers, 0)
         self.val_frames_per_scene = (self.frames_per_scene if val_frames_per_scene is None
-                                     else _check_int("val_frames_per_scene", val_frames_per_scene, 1))
+                                     else check_int("val_frames_per_scene", val_frames_per_scene, 1))
         self.cache_dir = cache_dir
         self.label_fraction = check_label_fraction(label_fraction)
         self._filter = point_range_filter(point_range, "point_range")
@@ -107,25 +96,8 @@ class SyntheticDataModule(pl.LightningDataModule):
         return self.world.camera_names
 
     @property
-    def num_cameras(self) -> int:
-        return len(self.world.camera_names)
-
-    @property
     def image_size(self) -> tuple[int, int]:
         return self.world.image_size
-
-    @property
-    def point_features(self) -> tuple[str, ...]:
-        """Column names of ``points`` (``unipad.data.points``)."""
-        return POINT_COLUMNS
-
-    @property
-    def detection_classes(self) -> tuple[str, ...]:
-        return DETECTION_CLASSES
-
-    @property
-    def lidarseg_classes(self) -> tuple[str, ...]:
-        return LIDARSEG_CLASSES
 
     def _dataset(self, scenes: list[int], frames: int) -> SyntheticDataset:
         return SyntheticDataset(self.world, self.seed, scenes, frames, self.cache_dir, self.load_images, self._filter)
@@ -138,23 +110,19 @@ class SyntheticDataModule(pl.LightningDataModule):
         if self.val_set is None and self.val_scenes > 0:
             self.val_set = self._dataset(self.val_scene_ids, self.val_frames_per_scene)
 
-    def _loader(self, dataset: Dataset | None, shuffle: bool, name: str) -> DataLoader:
+    def _loader(self, dataset: Dataset | None, name: str) -> DataLoader:
         if dataset is None:
             if name == "val" and self.val_scenes == 0:
                 raise ValueError("val_scenes=0: no validation data; set val_scenes >= 1")
             self.setup()
             dataset = self.train_set if name == "train" else self.val_set
-        common = {"batch_size": self.batch_size, "num_workers": self.num_workers, "collate_fn": collate_frames,
-                  "persistent_workers": self.num_workers > 0}
-        if name == "train":  # seeded order whose position is checkpointed (exact mid-epoch resume)
-            return ResumableDataLoader(dataset, shuffle=shuffle, seed=self.seed, **common)
-        return DataLoader(dataset, shuffle=shuffle, **common)
+        return self.make_loader(dataset, train=name == "train", seed=self.seed)
 
     def train_dataloader(self) -> DataLoader:
-        return self._loader(self.train_set, True, "train")
+        return self._loader(self.train_set, "train")
 
     def val_dataloader(self) -> DataLoader:
-        return self._loader(self.val_set, False, "val")
+        return self._loader(self.val_set, "val")
 
     def test_dataloader(self) -> DataLoader:
-        return self._loader(self.val_set, False, "val")
+        return self._loader(self.val_set, "val")

@@ -17,6 +17,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 import torch
 
+from unipad.data.sample import to_torch
 from unipad.data.synthetic.world import SyntheticWorld
 
 CACHE_FORMAT = 2  # 2: image_size key; calibration-only frames (load_images=False) keyed apart
@@ -161,21 +162,8 @@ class SyntheticDataset(torch.utils.data.Dataset):
 
     # -- torch ----------------------------------------------------------------
 
-    @staticmethod
-    def to_torch(frame: dict[str, Any]) -> dict[str, Any]:
-        out: dict[str, Any] = {}
-        for k, v in frame.items():
-            if isinstance(v, np.ndarray) and v.dtype.kind in "biuf":
-                t = torch.from_numpy(np.ascontiguousarray(v))
-                if k == "images":
-                    t = t.float().div_(255.0)
-                out[k] = t
-            else:
-                out[k] = v
-        return out
-
     def __getitem__(self, index: int) -> dict[str, Any]:
         frame = self.load_frame(index)
         if self.transform is not None:
             frame = self.transform(frame, None)
-        return self.to_torch(frame)
+        return to_torch(frame)

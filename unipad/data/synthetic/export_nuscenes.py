@@ -73,6 +73,7 @@ from typing import Any, Sequence
 import cv2
 import numpy as np
 
+from unipad.data.checks import check_int
 from unipad.data.classes import DETECTION_CLASSES
 from unipad.data.nuscenes.categories import (
     ATTRIBUTES,
@@ -113,12 +114,6 @@ TABLES: tuple[str, ...] = (
 
 
 # ----------------------------------------------------------------------------- small helpers
-
-
-def _check_int(name: str, value: Any, lo: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < lo:
-        raise ValueError(f"{name}={value!r}: expected an integer >= {lo}")
-    return int(value)
 
 
 def quaternion_wxyz(rot: np.ndarray) -> list[float]:
@@ -465,10 +460,10 @@ def export_nuscenes(
     if world.sweeps != 1:
         raise ValueError(f"world.sweeps={world.sweeps}: the nuScenes export writes keyframes only; set world.sweeps=1 "
                          f"(the reader's data.sweeps accumulates earlier keyframes)")
-    seed = _check_int("seed", seed, 0)
-    train_scenes = _check_int("train_scenes", train_scenes, 0)
-    val_scenes = _check_int("val_scenes", val_scenes, 0)
-    frames_per_scene = _check_int("frames_per_scene", frames_per_scene, 1)
+    seed = check_int("seed", seed, 0)
+    train_scenes = check_int("train_scenes", train_scenes, 0)
+    val_scenes = check_int("val_scenes", val_scenes, 0)
+    frames_per_scene = check_int("frames_per_scene", frames_per_scene, 1)
     if train_scenes + val_scenes == 0:
         raise ValueError("train_scenes=0, val_scenes=0: expected at least one scene")
     if not isinstance(version, str):

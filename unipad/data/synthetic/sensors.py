@@ -19,19 +19,12 @@ from typing import Any, Sequence
 import numpy as np
 import torch
 
+from unipad.data.cameras import CAMERA_NAMES
 from unipad.data.classes import SEG_INDEX
 from unipad.data.open3d_import import import_open3d
 from unipad.data.points import INTENSITY, NUM_POINT_COLUMNS, RING, TIME_LAG
 from unipad.geometry import make_lidar2img
 
-CAMERA_NAMES: tuple[str, ...] = (
-    "CAM_FRONT",
-    "CAM_FRONT_RIGHT",
-    "CAM_FRONT_LEFT",
-    "CAM_BACK",
-    "CAM_BACK_LEFT",
-    "CAM_BACK_RIGHT",
-)
 # yaw (deg, about +z from +x) and mount offset from the LiDAR (x, y, z metres), nuScenes-like.
 CAMERA_YAWS_DEG: tuple[float, ...] = (0.0, -55.0, 55.0, 180.0, 110.0, -110.0)
 CAMERA_OFFSETS: tuple[tuple[float, float, float], ...] = (

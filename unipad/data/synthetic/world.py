@@ -15,8 +15,7 @@ import collections
 import hashlib
 import json
 import math
-import dataclasses
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from typing import Any, Sequence
 
 import numpy as np
@@ -54,7 +53,7 @@ class FrameState:
     instance_ids: np.ndarray  # [O] int64 (row + 1)
 
 
-@dataclasses.dataclass(eq=False, repr=False)
+@dataclass(eq=False, repr=False)
 class SyntheticWorld:
     """Procedural driving world with a nuScenes-like sensor rig (LiDAR + 6 cameras).
 
@@ -114,7 +113,7 @@ class SyntheticWorld:
         self._check()
         # every scalar as the type of its default (a YAML 70 is kept as 70.0), so config() and its hash
         # depend on the values, not on how they were written
-        for f in dataclasses.fields(self):
+        for f in fields(self):
             if not isinstance(f.default, tuple):
                 setattr(self, f.name, type(f.default)(getattr(self, f.name)))
         elev = self.lidar_elevation_deg
@@ -158,7 +157,7 @@ class SyntheticWorld:
     def config(self) -> dict[str, Any]:
         """Constructor arguments that change the generated data (plain JSON types)."""
         out: dict[str, Any] = {}
-        for f in dataclasses.fields(self):
+        for f in fields(self):
             if f.name not in _RUNTIME_ARGS:
                 value = getattr(self, f.name)
                 out[f.name] = list(value) if isinstance(value, tuple) else value

@@ -105,7 +105,7 @@ def sparse_section(device: str, quick: bool) -> list[dict]:
     spconv == torch-native with the same weights, and the chain's speed per backend."""
     from sparse_conv import SHAPE, uniform_sites
 
-    from unipad.sparse.spconv_backend import get_sparse_backend, resolve_backend
+    from unipad.sparse.backend import get_sparse_backend, resolve_backend
 
     rows = []
     torch_b = get_sparse_backend("torch")

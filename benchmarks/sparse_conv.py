@@ -31,7 +31,7 @@ from unipad.encoders.lidar_voxelnet import LidarVoxelEncoder
 from unipad.geometry import voxelize
 from unipad.masking.point_blocks import BlockPointMask
 from unipad.sparse import SparseConv3d, SparseInverseConv3d, SparseTensor, SubMConv3d
-from unipad.sparse.conv import build_conv_map, build_subm_map
+from unipad.sparse.kernel_map import build_conv_map, build_subm_map
 
 RESULTS = Path(__file__).resolve().parent / "results" / "sparse_conv.json"
 SHAPE = (40, 400, 400)

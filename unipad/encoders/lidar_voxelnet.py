@@ -30,7 +30,7 @@ import torch
 from torch import nn
 
 from unipad.geometry import VolumeGrid, Voxels
-from unipad.sparse.spconv_backend import get_sparse_backend
+from unipad.sparse.backend import get_sparse_backend
 from unipad.sparse.tensor import linear_keys, scatter_to_dense, unique_keys
 
 

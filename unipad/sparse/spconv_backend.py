@@ -1,10 +1,6 @@
-"""spconv (CUDA) backend and backend selection.
+"""spconv (CUDA) backend: spconv.pytorch layers behind the ``TorchSparseBackend`` API.
 
-``get_sparse_backend("auto" | "torch" | "spconv")`` returns an object with the same small
-API as ``unipad.sparse.conv.TorchSparseBackend`` (subm / conv / inverse / sequential layer
-builders and from_voxels / features / coords / replace_features / to_dense accessors), so
-a model is written once against that API. "auto" picks spconv only when CUDA is available
-and ``spconv.pytorch`` imports, otherwise the torch-native backend.
+Selected by ``unipad.sparse.backend.get_sparse_backend`` ("spconv", or "auto" with CUDA and spconv).
 
 spconv is imported lazily (never at module import). Its layers keep weights as
 [C_out, kz, ky, kx, C_in] under ``weight``/``bias`` -- the layout the torch backend uses --
@@ -20,12 +16,9 @@ import torch
 from torch import nn
 
 from unipad.geometry import Voxels
-from unipad.sparse.conv import TorchSparseBackend
-
-BACKENDS = ("auto", "torch", "spconv")
 
 
-def _import_spconv():
+def import_spconv():
     """spconv.pytorch, or None when it is not installed / fails to import."""
     try:
         import spconv.pytorch as spconv
@@ -34,33 +27,13 @@ def _import_spconv():
     return spconv
 
 
-def resolve_backend(backend: str = "auto") -> str:
-    """Name of the backend to use: "torch" or "spconv".
-
-    Raises:
-        ValueError: unknown name, or "spconv" requested without CUDA or without spconv.
-    """
-    if backend not in BACKENDS:
-        raise ValueError(f"backend={backend!r}: expected one of {list(BACKENDS)}")
-    if backend == "torch":
-        return "torch"
-    cuda = torch.cuda.is_available()
-    if backend == "auto":
-        return "spconv" if cuda and _import_spconv() is not None else "torch"
-    if not cuda:
-        raise ValueError("backend='spconv': needs CUDA (spconv's CPU path is unfit for training); use 'torch'/'auto'")
-    if _import_spconv() is None:
-        raise ValueError("backend='spconv': spconv.pytorch is not importable (pip install 'unipad[cuda]'); use 'auto'")
-    return "spconv"
-
-
 class SpconvSparseBackend:
     """Builds spconv.pytorch layers behind the ``TorchSparseBackend`` API (CUDA only)."""
 
     name = "spconv"
 
     def __init__(self):
-        spconv = _import_spconv()
+        spconv = import_spconv()
         if spconv is None:
             raise ValueError("backend='spconv': spconv.pytorch is not importable")
         self._sp = spconv
@@ -116,6 +89,4 @@ class SpconvSparseBackend:
         return "SpconvSparseBackend()"
 
 
-def get_sparse_backend(backend: str = "auto") -> TorchSparseBackend | SpconvSparseBackend:
-    """The layer factory for ``backend`` ("auto", "torch" or "spconv"; see ``resolve_backend``)."""
-    return SpconvSparseBackend() if resolve_backend(backend) == "spconv" else TorchSparseBackend()
+__all__ = ["SpconvSparseBackend", "import_spconv"]

@@ -7,17 +7,11 @@ import torch.nn.functional as F
 
 from unipad.geometry import VolumeGrid, Voxels, voxelize
 from unipad.sparse import tensor as sparse_tensor
-from unipad.sparse.conv import (
-    SparseConv3d,
-    SparseInverseConv3d,
-    SparseSequential,
-    SubMConv3d,
-    TorchSparseBackend,
-    build_conv_map,
-    build_subm_map,
-)
-from unipad.sparse.spconv_backend import get_sparse_backend, resolve_backend
+from unipad.sparse.backend import get_sparse_backend, resolve_backend
+from unipad.sparse.conv import SparseConv3d, SparseInverseConv3d, SparseSequential, SubMConv3d
+from unipad.sparse.kernel_map import build_conv_map, build_subm_map
 from unipad.sparse.tensor import SparseTensor
+from unipad.sparse.torch_backend import TorchSparseBackend
 
 
 def random_sparse(shape=(5, 6, 7), batch=2, channels=3, density=0.3, seed=0, shuffle=False) -> SparseTensor:

@@ -30,6 +30,7 @@ from unipad.data.synthetic import sensors as S
 from unipad.data.synthetic.meshes import Mesh, MeshBuilder, box, ellipsoid, frustum
 from unipad.data.synthetic.objects import MEAN_SIZES, PAINTS, object_parts
 
+# cross-section of the road (lateral offsets |d| and heights, metres; see the module docstring)
 ROAD_HALF_WIDTH = 7.0
 SIDEWALK_OUTER = 10.0
 VERGE_OUTER = 16.0

@@ -165,5 +165,4 @@ def ellipsoid(centre: Sequence[float], radii: Sequence[float], subdiv: int = 1, 
     return v * scale[:, None] * np.asarray(radii) + np.asarray(centre, dtype=np.float64), f
 
 
-
 __all__ = ["Mesh", "MeshBuilder", "REFLECTIVITY", "box", "frustum", "ellipsoid"]

@@ -29,6 +29,14 @@ def torch_threads(n: int):
         torch.set_num_threads(old)
 
 
+@pytest.fixture
+def one_thread():
+    """One intra-op thread for the test: small sparse matmuls and convs run several times faster than with
+    two on a shared 2-core machine. Modules use it as ``pytestmark = pytest.mark.usefixtures("one_thread")``."""
+    with torch_threads(1):
+        yield
+
+
 def compose_config(overrides: list[str], run_dir: Path | None = None, config_name: str = "train", config_dir: Path = CONF):
     """The composed run config, as ``python train.py <overrides>`` would see it (without the hydra node)."""
     GlobalHydra.instance().clear()

@@ -11,17 +11,8 @@ import torch
 from tests.conftest import ROOT, compose_config
 from unipad.run import train
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.usefixtures("one_thread")]
 QUICK = ["logger=none", "validate_before_fit=false"]
-
-
-@pytest.fixture(autouse=True)
-def one_thread():
-    """One intra-op thread: on the shared 2-core machine two threads were many times slower."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
 
 
 def test_cli_lidar_test_preset_runs(tmp_path):

@@ -23,14 +23,6 @@ pytestmark = pytest.mark.slow
 FAST = ["logger=none", "threads=1"]  # one intra-op thread: far faster than two on the shared 2-core box
 
 
-@pytest.fixture
-def one_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
-
 def test_overfits_one_scene(test_cfg, one_thread):
     """150 steps on one synthetic frame must reach a high mIoU over its classes (eval-mode BN)."""
     torch.manual_seed(0)

@@ -11,15 +11,7 @@ from unipad.checkpoint import atomic_torch_save, export_pretrained, read_pretrai
 from unipad.data.collate import collate_frames
 from unipad.tasks.segmentation import SegmentationTask
 
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """One intra-op thread: the small sparse matmuls run several times faster than with two on a shared box."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
+pytestmark = pytest.mark.usefixtures("one_thread")  # conftest: small ops run faster on one thread
 
 
 def _task(test_cfg, *overrides: str) -> SegmentationTask:

@@ -1,6 +1,5 @@
 import math
 
-import pytest
 import torch
 
 from unipad.geometry import make_lidar2img

@@ -10,15 +10,9 @@ from tests.conftest import compose_config
 from unipad.checkpoint import export_pretrained, read_pretrained
 from unipad.data.collate import collate_frames
 
+pytestmark = pytest.mark.usefixtures("one_thread")  # conftest: small ops run faster on one thread
+
 BAD = (ValueError, InstantiationException)  # Hydra wraps the ValueError of a constructor
-
-
-@pytest.fixture(autouse=True)
-def one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
 
 
 def _cfg(tmp_path, modality: str, *extra: str):

@@ -15,14 +15,7 @@ from unipad.heads.center_head import BEVNeck, CenterHead, HeadOutput
 from unipad.losses.detection import detection_losses, gaussian_focal_terms
 from unipad.types import VoxelVolume
 
-
-@pytest.fixture(autouse=True)
-def one_thread():
-    """Small ops: one intra-op thread (two threads were ~20x slower on the shared 2-core machine)."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_thread")  # conftest: small ops run faster on one thread
 
 
 GRID = VolumeGrid([-8.0, -8.0, -3.0, 8.0, 8.0, 3.0], [0.5, 0.5, 1.5])  # BEV 32 x 32, Z = 4

@@ -12,15 +12,7 @@ from unipad.geometry import VolumeGrid, Voxels
 from unipad.heads.segmentation import PointSegHead, gather_to_points
 from unipad.sparse.conv import SparseConv3d, SparseInverseConv3d, SubMConv3d
 
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """One intra-op thread: the small sparse matmuls run several times faster than with two on a shared box."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
+pytestmark = pytest.mark.usefixtures("one_thread")  # conftest: small ops run faster on one thread
 
 
 def _encoder(channels=(4, 6, 8), stride=(4, 4, 4), blocks=1) -> LidarVoxelEncoder:

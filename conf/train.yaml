@@ -35,10 +35,10 @@ grid:
   _target_: unipad.geometry.VolumeGrid
   pc_range: [-54.0, -54.0, -5.0, 54.0, 54.0, 3.0]
   voxel_size: [0.6, 0.6, 1.6]
-# Ray budget, read by every ray sampler.
+# Ray budget, read by every ray selection option (`rays` group).
 budget:
-  rays_per_view: 512      # camera samplers
-  rays_per_frame: 3072    # LiDAR-origin sampler (= 6 views x 512)
+  rays_per_view: 512      # camera-ray options
+  rays_per_frame: 3072    # rays=lidar_origin (= 6 views x 512)
 validate_before_fit: true  # one validation pass before training: the "start" numbers in summary.json
 ckpt_path: null            # a checkpoint to resume from (a path, or "last" = this run folder's checkpoints/last.ckpt)
 # resume=auto: continue from <paths.run_dir>/checkpoints/last.ckpt when it exists (else start fresh).

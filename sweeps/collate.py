@@ -4,7 +4,7 @@
     python sweeps/collate.py outputs/multirun/renderer_<time> --stage finetune --metric val/miou
 
 Each job folder must hold ``.hydra/overrides.yaml`` (written by Hydra) and ``metrics.json``
-(written by callbacks.metrics_file.MetricsFile); with ``--stage finetune`` the metrics of the
+(written by unipad.callbacks.metrics_file.MetricsFile); with ``--stage finetune`` the metrics of the
 job's fine-tune stage (``<job>/finetune/metrics.json``, see unipad/stages.py) are read. Rows are grouped by the overrides that
 differ between jobs, excluding ``seed``; with several seeds per group the table shows
 mean ± std and the seed count. Jobs without metrics are listed as failed, never dropped.

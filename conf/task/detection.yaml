@@ -4,7 +4,7 @@
 #   python train.py task=detection modality=lidar pretrained=PATH pretrained_parts=[encoder]
 _target_: unipad.tasks.detection.DetectionTask
 grid: ${grid}
-branches: ${branches}              # the modality's branches; task_modality sets their masks to null
+branches: ${branches}              # the modality's branches; the recipe (conf/recipe/) sets their masks to null
 projection: ${neck}                # the fine-tune's own projection (share_projection=true loads the pre-trained one)
 fuser: ${oc.select:fuser,null}
 bev_neck:

@@ -2,7 +2,7 @@
 # what Lightning's SLURM support expects for DDP. Match the trainer to the allocation:
 #   python train.py -m hydra/launcher=slurm hydra.launcher.partition=gpu \
 #     hydra.launcher.gpus_per_node=4 trainer=ddp trainer.devices=4 \
-#     hydra.launcher.nodes=2 trainer.num_nodes=2 hydra.launcher.timeout_min=1440 preset=paper
+#     hydra.launcher.nodes=2 trainer.num_nodes=2 hydra.launcher.timeout_min=1440 experiment=paper_pretrain_lidar
 # Keys (all under hydra.launcher.):
 #   partition        SLURM partition (sbatch --partition); account, qos, constraint likewise
 #   gpus_per_node    GPUs per node (= trainer.devices); tasks_per_node follows it (one rank per GPU)

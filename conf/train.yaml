@@ -8,7 +8,7 @@ defaults:
   - mask: point_blocks
   - neck: projection
   - renderer: neus
-  - sampler: camera_or_lidar
+  - rays: camera_or_lidar
   - task: pretrain
   - scheduler: one_cycle
   - trainer: default
@@ -16,12 +16,12 @@ defaults:
   - logger: tensorboard
   - modality: lidar
   - preset: cpu
-  - task_modality: ${task}_${modality}       # the task's recipe for this modality (loss weights, lr)
+  - recipe: ${task}_${modality}            # the task's recipe for this modality (loss weights, lrs: conf/recipe/)
   - preset_modality: ${preset}_${modality}   # sizes of the modality's encoders for this preset
   - preset_data: ${preset}_${data}           # data sizes of this preset for the data source
   - debug: null
   - decoder_depth: null   # (D_SDF, D_RGB) pairs of the ablation, e.g. decoder_depth=sdf4_rgb3
-  - experiment: null
+  - experiment: null      # a named run (conf/experiment/): task, modality [, preset, lrs], e.g. paper_pretrain_lidar
   - override hydra/job_logging: unipad
 
 seed: 0
@@ -35,10 +35,10 @@ grid:
   _target_: unipad.geometry.VolumeGrid
   pc_range: [-54.0, -54.0, -5.0, 54.0, 54.0, 3.0]
   voxel_size: [0.6, 0.6, 1.6]
-# Ray budget, read by every ray sampler.
+# Ray budget, read by every ray selection option (`rays` group).
 budget:
-  rays_per_view: 512      # camera samplers
-  rays_per_frame: 3072    # LiDAR-origin sampler (= 6 views x 512)
+  rays_per_view: 512      # camera-ray options
+  rays_per_frame: 3072    # rays=lidar_origin (= 6 views x 512)
 validate_before_fit: true  # one validation pass before training: the "start" numbers in summary.json
 ckpt_path: null            # a checkpoint to resume from (a path, or "last" = this run folder's checkpoints/last.ckpt)
 # resume=auto: continue from <paths.run_dir>/checkpoints/last.ckpt when it exists (else start fresh).

@@ -1,4 +1,4 @@
-"""Geometry in one place: the voxel grid, voxelisation, ray/box clipping, projection.
+"""Geometry in one place: the voxel grid, voxelisation, ray/box clipping, projection, LiDAR depth images.
 
 Axis order: volumes are indexed [Z, Y, X] (height first, as ``conv3d`` expects
 [B, C, D=Z, H=Y, W=X]); integer voxel coordinates are stored as (b, z, y, x).
@@ -148,6 +148,30 @@ def voxelize(points: torch.Tensor, points_batch: torch.Tensor, grid: VolumeGrid,
     return Voxels(sums / counts[:, None], coords, (Z, Y, X), batch_size)
 
 
+def points_in_voxel_mask(
+    points: torch.Tensor, points_batch: torch.Tensor, mask: torch.Tensor, grid: VolumeGrid
+) -> torch.Tensor:
+    """Look up a per-voxel bool mask at metric points (e.g. which points fall in masked blocks).
+
+    Args:
+        points: [P, >=3] (x, y, z, ...) LiDAR frame, metres.
+        points_batch: [P] long frame index.
+        mask: [B, Z, Y, X] bool on ``grid`` (``grid.shape_zyx`` must equal (Z, Y, X)).
+        grid: the grid the mask lives on (e.g. the input grid coarsened by the mask's block size).
+
+    Returns:
+        [P] bool, the mask at each point's voxel (False outside the grid).
+    """
+    if tuple(mask.shape[1:]) != grid.shape_zyx:
+        raise ValueError(f"grid: shape (Z, Y, X) = {grid.shape_zyx} does not match the mask {tuple(mask.shape[1:])}")
+    zyx, inside = grid.voxel_coords(points[:, :3])
+    zyx = zyx.clamp_min(0)
+    Z, Y, X = grid.shape_zyx
+    zyx = torch.minimum(zyx, torch.tensor([Z - 1, Y - 1, X - 1], device=zyx.device))
+    hit = mask[points_batch.long(), zyx[:, 0], zyx[:, 1], zyx[:, 2]]
+    return hit & inside
+
+
 def project_points(points: torch.Tensor, lidar2img: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Project LiDAR-frame points [..., M, 3] with lidar2img [..., 4, 4].
 
@@ -169,3 +193,37 @@ def make_lidar2img(intrinsics: torch.Tensor, cam2lidar: torch.Tensor) -> torch.T
     k = torch.eye(4, dtype=intrinsics.dtype, device=intrinsics.device).expand(*intrinsics.shape[:-2], 4, 4).clone()
     k[..., :3, :3] = intrinsics
     return k @ torch.linalg.inv(cam2lidar)
+
+
+def inside_box(grid: VolumeGrid | None, xyz: torch.Tensor) -> torch.Tensor:
+    """[...] bool: metric points xyz [..., 3] strictly inside the grid's box (all True when grid is None)."""
+    if grid is None:
+        return torch.ones(xyz.shape[:-1], dtype=torch.bool, device=xyz.device)
+    lo, hi = xyz.new_tensor(grid.pc_range[:3]), xyz.new_tensor(grid.pc_range[3:])
+    return ((xyz > lo) & (xyz < hi)).all(-1)
+
+
+def lidar_depth_image(
+    points: torch.Tensor, points_batch: torch.Tensor, lidar2img: torch.Tensor, image_hw: Sequence[int]
+) -> torch.Tensor:
+    """Sparse camera z-depth [B, N, H, W] of LiDAR points projected into every view (nearest point wins, 0 = none).
+
+    Args:
+        points: packed LiDAR points [P, 3+F] (x, y, z first), LiDAR frame.
+        points_batch: frame index [P] long of each point.
+        lidar2img: [B, N, 4, 4] projection of each frame's N views.
+        image_hw: (H, W) of the views in pixels.
+    """
+    B, N = lidar2img.shape[:2]
+    H, W = image_hw
+    out = points.new_full((B * N * H * W,), float("inf"))
+    for b in range(B):
+        pts = points[points_batch == b, :3]
+        uv, z = project_points(pts[None].expand(N, -1, -1), lidar2img[b])
+        col, row = uv[..., 0].floor().long(), uv[..., 1].floor().long()
+        ok = (z > 0) & (col >= 0) & (col < W) & (row >= 0) & (row < H)
+        cam = torch.arange(N, device=pts.device)[:, None].expand_as(z)
+        lin = ((b * N + cam) * H + row) * W + col
+        out.scatter_reduce_(0, lin[ok], z[ok], reduce="amin")
+    out[torch.isinf(out)] = 0.0
+    return out.view(B, N, H, W)

@@ -15,7 +15,7 @@ FUSION_ONLY = {"fuser"}  # groups the camera/fusion modalities bring in
 
 
 # groups chosen by interpolation of two other groups (`${preset}_${modality}` ...): option "a_b" = those choices
-PAIRED = {"preset_modality": ("preset", "modality"), "task_modality": ("task", "modality"), "preset_data": ("preset", "data")}
+PAIRED = {"preset_modality": ("preset", "modality"), "recipe": ("task", "modality"), "preset_data": ("preset", "data")}
 # groups a renderer pulls in below its own node: the override names the group at that package
 NESTED = {"field": "field@renderer.field"}
 
@@ -33,7 +33,7 @@ def _overrides_for(group: str, option: str, tmp_path: Path) -> list[str]:
         first, rest = option.split("_", 1)
         a, b = PAIRED[group]
         out = [f"{a}={first}", f"{b}={rest}"]  # which selects exactly this option file
-    elif group == "modality":
+    elif group in ("modality", "experiment"):  # an experiment sets its own task and modality
         out = [f"{group}={option}"]
     elif group in NESTED:
         out = [f"{NESTED[group]}={option}"]
@@ -136,10 +136,10 @@ def test_every_sweep_composes_and_sweeps_existing_keys(sweep, tmp_path):
 
 
 @pytest.mark.parametrize("modality", ["camera", "fusion"])
-@pytest.mark.parametrize("sampler", sorted(p.stem for p in (CONF / "sampler").glob("*.yaml") if p.stem not in ("lidar_origin", "camera_or_lidar")))
-def test_every_pixel_sampler_builds_under_camera_modalities(modality, sampler, tmp_path):
-    """A modality must not set keys that only one sampler takes (sampler=random under modality=camera)."""
+@pytest.mark.parametrize("rays", sorted(p.stem for p in (CONF / "rays").glob("*.yaml") if p.stem not in ("lidar_origin", "camera_or_lidar")))
+def test_every_camera_ray_option_builds_under_camera_modalities(modality, rays, tmp_path):
+    """A modality must not set keys that only one ray option takes (rays=random under modality=camera)."""
     from hydra.utils import instantiate
 
-    cfg = compose_config([f"modality={modality}", f"sampler={sampler}", "preset=test"], run_dir=tmp_path)
-    assert type(instantiate(cfg.sampler)).__name__.endswith("Rays")
+    cfg = compose_config([f"modality={modality}", f"rays={rays}", "preset=test"], run_dir=tmp_path)
+    assert type(instantiate(cfg.rays)).__name__.endswith("Rays")

@@ -19,19 +19,12 @@ from typing import Any, Sequence
 import numpy as np
 import torch
 
+from unipad.data.cameras import CAMERA_NAMES
 from unipad.data.classes import SEG_INDEX
 from unipad.data.open3d_import import import_open3d
 from unipad.data.points import INTENSITY, NUM_POINT_COLUMNS, RING, TIME_LAG
 from unipad.geometry import make_lidar2img
 
-CAMERA_NAMES: tuple[str, ...] = (
-    "CAM_FRONT",
-    "CAM_FRONT_RIGHT",
-    "CAM_FRONT_LEFT",
-    "CAM_BACK",
-    "CAM_BACK_LEFT",
-    "CAM_BACK_RIGHT",
-)
 # yaw (deg, about +z from +x) and mount offset from the LiDAR (x, y, z metres), nuScenes-like.
 CAMERA_YAWS_DEG: tuple[float, ...] = (0.0, -55.0, 55.0, 180.0, 110.0, -110.0)
 CAMERA_OFFSETS: tuple[tuple[float, float, float], ...] = (
@@ -81,7 +74,7 @@ class SurfaceAttributes:
 
     @classmethod
     def from_mesh(cls, mesh: Any, vertex_offset: int = 0) -> "SurfaceAttributes":
-        """From a ``world.Mesh`` whose vertices will sit at ``vertex_offset`` in the scene."""
+        """From a ``meshes.Mesh`` whose vertices will sit at ``vertex_offset`` in the scene."""
         vt = mesh.vert_tex[mesh.triangles].astype(np.float32).reshape(-1, 3, 3)
         tri_tex = np.stack([vt[:, 0], vt[:, 1] - vt[:, 0], vt[:, 2] - vt[:, 0]], axis=1)
         return cls(mesh.triangles + vertex_offset, tri_tex, mesh.tri_label, mesh.tri_instance, mesh.tri_albedo,

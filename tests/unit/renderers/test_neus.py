@@ -4,6 +4,8 @@ import math
 import pytest
 import torch
 
+from tests.unit.renderers.helpers import module_inputs, render
+from unipad.fields.sdf_field import SDFField
 from unipad.geometry import VolumeGrid
 from unipad.renderers.compositing import (
     neus_alpha_cos,
@@ -12,7 +14,7 @@ from unipad.renderers.compositing import (
     weights_from_log_one_minus_alpha,
 )
 from unipad.renderers.neus import NeuSRenderer, render_neus
-from unipad.types import FieldOutput, RayBundle, VoxelVolume
+from unipad.types import FieldOutput, VoxelVolume
 
 D = torch.float64
 GRID = VolumeGrid([-10.0, -10.0, -3.0, 10.0, 10.0, 3.0], [1.0, 1.0, 1.0])
@@ -60,7 +62,7 @@ def _interval_bound(o, d):
 
 
 def _render(field, o, d, alpha="sdf_diff", inv_s=1e4, **kw):
-    return render_neus(field, GRID, o, d, inv_s, n_samples=N_SAMPLES, n_importance=16, alpha=alpha, **kw)
+    return render(render_neus, field, GRID, o, d, inv_s, n_samples=N_SAMPLES, n_importance=16, alpha=alpha, **kw)
 
 
 @pytest.mark.parametrize("alpha", ["sdf_diff", "cos"])
@@ -107,8 +109,8 @@ def test_importance_sampling_concentrates_samples():
     o, d = _rays()
     truth = ((6.0 - o[..., 0]) / d[..., 0])[..., None]
     kw = dict(n_samples=N_SAMPLES, alpha="sdf_diff")
-    with_imp = render_neus(plane_field(6.0), GRID, o, d, 1e3, n_importance=16, **kw)
-    without = render_neus(plane_field(6.0), GRID, o, d, 1e3, n_importance=0, **kw)
+    with_imp = render(render_neus, plane_field(6.0), GRID, o, d, 1e3, n_importance=16, **kw)
+    without = render(render_neus, plane_field(6.0), GRID, o, d, 1e3, n_importance=0, **kw)
     near_imp = ((with_imp.t_mid - truth).abs() < 0.25).sum(-1)
     near_uni = ((without.t_mid - truth).abs() < 0.25).sum(-1)
     assert torch.all(near_imp >= near_uni + 8)  # at least half of the 16 new samples land within 0.25 m
@@ -181,22 +183,13 @@ def test_compositing_forms_agree():
 
 # ----- the module ---------------------------------------------------------------------------------
 def _module_inputs(dtype=D, c=4, r=12):
-    grid = VolumeGrid([-8.0, -8.0, -2.0, 8.0, 8.0, 2.0], [1.0, 1.0, 1.0])
-    g = torch.Generator().manual_seed(0)
-    feat = torch.randn(2, c, *grid.shape_zyx, dtype=dtype, generator=g)
-    az = torch.rand(2, r, generator=g, dtype=dtype) * 2 * math.pi
-    d = torch.stack([az.cos(), az.sin(), torch.full_like(az, -0.1)], -1)
-    d = d / d.norm(dim=-1, keepdim=True)
-    o = torch.zeros(2, r, 3, dtype=dtype)
-    ones = torch.ones(2, r, dtype=torch.bool)
-    rays = RayBundle(o, d, torch.full((2, r), 5.0, dtype=dtype), ones, ones)
-    return VoxelVolume(feat, grid), rays
+    return module_inputs(dtype, c, r, padding=False)
 
 
 def _renderer(lookup="fast", alpha="sdf_diff", c=4):
     torch.manual_seed(0)
-    kw = dict(sdf_width=8, rgb_width=8, geo_feat_dim=4, n_samples=16, n_importance=8)
-    return NeuSRenderer(in_channels=c, alpha=alpha, lookup=lookup, **kw)
+    field = SDFField(in_channels=c, sdf_width=8, rgb_width=8, geo_feat_dim=4, lookup=lookup)
+    return NeuSRenderer(field, alpha=alpha, n_samples=16, n_importance=8)
 
 
 @pytest.mark.parametrize("alpha", ["sdf_diff", "cos"])
@@ -267,11 +260,11 @@ def test_renderer_colour_where_needed_matches_exact_at_tiny_threshold():
 
 def test_renderer_bad_arguments():
     with pytest.raises(ValueError, match="alpha"):
-        NeuSRenderer(alpha="density")
+        NeuSRenderer(SDFField(), alpha="density")
     with pytest.raises(ValueError, match="rgb_min_weight"):
-        NeuSRenderer(rgb_min_weight=1.5)
+        NeuSRenderer(SDFField(), rgb_min_weight=1.5)
     with pytest.raises(ValueError, match="n_importance"):
-        NeuSRenderer(n_importance=-1)
+        NeuSRenderer(SDFField(), n_importance=-1)
     vol, rays = _module_inputs(torch.float32)
     with pytest.raises(ValueError, match="channels|features"):
         _renderer(c=8)(vol, rays)

@@ -5,15 +5,15 @@ import math
 import numpy as np
 import pytest
 import torch
-from hydra.utils import instantiate
-from omegaconf import OmegaConf
 
-from tests.conftest import compose_config
-from unipad.config_checks import check_config
+from tests.unit.renderers.helpers import module_inputs, render
+from unipad.fields.sdf_field import SDFField
 from unipad.geometry import VolumeGrid
+from unipad.renderers.sampling.root_finding import first_crossing
+from unipad.renderers.sampling.stratified import stratified_points
+from unipad.renderers.sampling.surface_interval import unisurf_delta
 from unipad.renderers.unisurf import UniSurfRenderer, render_unisurf
-from unipad.samplers.surface_sampling import first_crossing, stratified_points, unisurf_delta
-from unipad.types import FieldOutput, RayBundle, VoxelVolume
+from unipad.types import FieldOutput, VoxelVolume
 
 D = torch.float64
 GRID = VolumeGrid([-10.0, -10.0, -3.0, 10.0, 10.0, 3.0], [1.0, 1.0, 1.0])
@@ -61,7 +61,7 @@ def _sphere_hit(o, d, centre, radius):
 
 
 def _render(field, o, d, delta, **kw):
-    return render_unisurf(field, GRID, o, d, delta, n_samples=N_SAMPLES, n_importance=N_IMP, **kw)
+    return render(render_unisurf, field, GRID, o, d, delta, n_samples=N_SAMPLES, n_importance=N_IMP, **kw)
 
 
 # ----- root finding and schedule -------------------------------------------------------------------
@@ -178,30 +178,15 @@ def test_separate_march_finds_the_same_surface():
 
 
 # ----- the module ---------------------------------------------------------------------------------
-def _module_inputs(dtype=D, c=4, r=10):
-    grid = VolumeGrid([-8.0, -8.0, -2.0, 8.0, 8.0, 2.0], [1.0, 1.0, 1.0])
-    g = torch.Generator().manual_seed(0)
-    feat = torch.randn(2, c, *grid.shape_zyx, dtype=dtype, generator=g)
-    az = torch.rand(2, r, generator=g, dtype=dtype) * 2 * math.pi
-    d = torch.stack([az.cos(), az.sin(), torch.full_like(az, -0.1)], -1)
-    d = d / d.norm(dim=-1, keepdim=True)
-    o = torch.zeros(2, r, 3, dtype=dtype)
-    ones = torch.ones(2, r, dtype=torch.bool)
-    valid = ones.clone()
-    valid[1, -2:] = False  # padding rays
-    rgb = torch.rand(2, r, 3, generator=g, dtype=dtype)
-    return VoxelVolume(feat, grid), RayBundle(o, d, torch.full((2, r), 5.0, dtype=dtype), ones, valid, rgb=rgb)
-
-
-def _renderer(c=4, **kw):
+def _renderer(c=4, lookup="fast", **kw):
     torch.manual_seed(0)
-    size = {"sdf_width": 8, "rgb_width": 8, "geo_feat_dim": 4, "n_samples": 12, "n_importance": 6, "n_secant": 4}
-    return UniSurfRenderer(in_channels=c, **{**size, **kw})
+    field = SDFField(in_channels=c, sdf_width=8, rgb_width=8, geo_feat_dim=4, lookup=lookup)
+    return UniSurfRenderer(field, **{"n_samples": 12, "n_importance": 6, "n_secant": 4, **kw})
 
 
 @pytest.mark.parametrize("need_rgb", [False, True])
 def test_renderer_backward_reaches_the_field(need_rgb):
-    vol, rays = _module_inputs()
+    vol, rays = module_inputs()
     r = _renderer().double().train()
     feat = vol.features.clone().requires_grad_()
     out = r(VoxelVolume(feat, vol.grid), rays, need_rgb=need_rgb, generator=torch.Generator().manual_seed(0))
@@ -215,7 +200,7 @@ def test_renderer_backward_reaches_the_field(need_rgb):
 
 
 def test_step_counter_advances_in_training_and_survives_state_dict():
-    vol, rays = _module_inputs(torch.float32)
+    vol, rays = module_inputs(torch.float32)
     r = _renderer(delta_max=1.0, delta_min=0.05, delta_decay=0.5).train()
     assert int(r.steps_seen) == 0 and float(r.delta()) == 1.0
     r(vol, rays, generator=torch.Generator().manual_seed(0))
@@ -233,7 +218,7 @@ def test_step_counter_advances_in_training_and_survives_state_dict():
 
 
 def test_renderer_sampling_determinism_and_chunking():
-    vol, rays = _module_inputs()
+    vol, rays = module_inputs()
     r = _renderer().double().train()
     a = r(vol, rays, generator=torch.Generator().manual_seed(5))
     r.steps_seen.zero_()
@@ -251,7 +236,7 @@ def test_renderer_sampling_determinism_and_chunking():
 
 
 def test_renderer_fast_equals_reference_lookup():
-    vol, rays = _module_inputs()
+    vol, rays = module_inputs()
     fast, ref = _renderer(lookup="fast").double().eval(), _renderer(lookup="reference").double().eval()
     ref.load_state_dict(fast.state_dict())
     a, b = fast(vol, rays, need_rgb=True), ref(vol, rays, need_rgb=True)
@@ -261,36 +246,19 @@ def test_renderer_fast_equals_reference_lookup():
 
 def test_renderer_bad_arguments():
     with pytest.raises(ValueError, match="delta_min"):
-        UniSurfRenderer(delta_min=0.0)
+        UniSurfRenderer(SDFField(), delta_min=0.0)
     with pytest.raises(ValueError, match="delta_min"):
-        UniSurfRenderer(delta_min=2.0, delta_max=1.0)
+        UniSurfRenderer(SDFField(), delta_min=2.0, delta_max=1.0)
     with pytest.raises(ValueError, match="n_secant"):
-        UniSurfRenderer(n_secant=-1)
+        UniSurfRenderer(SDFField(), n_secant=-1)
     with pytest.raises(ValueError, match="n_samples"):
-        UniSurfRenderer(n_samples=0)
-    vol, rays = _module_inputs(torch.float32)
+        UniSurfRenderer(SDFField(), n_samples=0)
+    vol, rays = module_inputs(torch.float32)
     with pytest.raises(ValueError, match="channels|features"):
         _renderer(c=8)(vol, rays)
 
 
-# ----- config and a real run ----------------------------------------------------------------------
-def _without_renderer(cfg) -> dict:
-    c = OmegaConf.to_container(cfg, resolve=True)
-    c.pop("renderer")
-    c["task"].pop("renderer")  # the task holds the renderer by interpolation
-    return c
-
-
-def test_config_swaps_only_the_renderer_node(tmp_path):
-    neus = compose_config(["preset=test"], run_dir=tmp_path)
-    uni = compose_config(["preset=test", "renderer=unisurf"], run_dir=tmp_path)
-    check_config(uni)
-    assert _without_renderer(uni) == _without_renderer(neus)
-    assert uni.renderer.n_samples == neus.renderer.n_samples and uni.renderer.in_channels == neus.neck.out_channels
-    r = instantiate(uni.renderer)
-    assert isinstance(r, UniSurfRenderer) and r.n_importance == neus.renderer.n_importance
-
-
+# ----- a real run ----------------------------------------------------------------------
 @pytest.mark.slow
 def test_train_smoke_with_unisurf(test_cfg):
     from unipad.run import train

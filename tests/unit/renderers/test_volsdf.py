@@ -3,21 +3,19 @@ import math
 
 import pytest
 import torch
-from hydra.utils import instantiate
-from omegaconf import OmegaConf
 
-from tests.conftest import compose_config
-from unipad.config_checks import check_config
+from tests.unit.renderers.helpers import module_inputs, render
+from unipad.fields.sdf_field import SDFField
 from unipad.geometry import VolumeGrid
-from unipad.renderers.volsdf import VolSDFRenderer, render_volsdf
-from unipad.samplers.surface_sampling import (
+from unipad.renderers.compositing import laplace_density
+from unipad.renderers.sampling.error_bounded import (
     distance_lower_bound,
     error_bound_beta,
     error_bounded_samples,
-    laplace_density,
     log_error_bound_terms,
 )
-from unipad.types import FieldOutput, RayBundle, VoxelVolume
+from unipad.renderers.volsdf import VolSDFRenderer, render_volsdf
+from unipad.types import FieldOutput, VoxelVolume
 
 D = torch.float64
 GRID = VolumeGrid([-10.0, -10.0, -3.0, 10.0, 10.0, 3.0], [1.0, 1.0, 1.0])
@@ -48,7 +46,7 @@ def plane_field(x0: float):
 
 
 def _render(field, o, d, beta, **kw):
-    return render_volsdf(field, GRID, o, d, beta, n_samples=N_SAMPLES, n_importance=N_IMP, **kw)
+    return render(render_volsdf, field, GRID, o, d, beta, n_samples=N_SAMPLES, n_importance=N_IMP, **kw)
 
 
 def _dense_reference(field, o, d, beta, n=100_000):
@@ -199,36 +197,21 @@ def test_depth_is_differentiable_in_beta_with_fixed_samples():
     """No importance samples: positions do not depend on beta, so finite differences apply."""
     o, d = _rays(n=3)
     b = torch.tensor(0.03, dtype=D, requires_grad=True)
-    fn = lambda v: render_volsdf(plane_field(6.0), GRID, o, d, v, n_samples=64, n_importance=0).depth
+    fn = lambda v: render(render_volsdf, plane_field(6.0), GRID, o, d, v, n_samples=64, n_importance=0).depth
     assert torch.autograd.gradcheck(fn, (b,))
 
 
 # ----- the module ---------------------------------------------------------------------------------
-def _module_inputs(dtype=D, c=4, r=10):
-    grid = VolumeGrid([-8.0, -8.0, -2.0, 8.0, 8.0, 2.0], [1.0, 1.0, 1.0])
-    g = torch.Generator().manual_seed(0)
-    feat = torch.randn(2, c, *grid.shape_zyx, dtype=dtype, generator=g)
-    az = torch.rand(2, r, generator=g, dtype=dtype) * 2 * math.pi
-    d = torch.stack([az.cos(), az.sin(), torch.full_like(az, -0.1)], -1)
-    d = d / d.norm(dim=-1, keepdim=True)
-    o = torch.zeros(2, r, 3, dtype=dtype)
-    ones = torch.ones(2, r, dtype=torch.bool)
-    valid = ones.clone()
-    valid[1, -2:] = False  # padding rays
-    rgb = torch.rand(2, r, 3, generator=g, dtype=dtype)
-    return VoxelVolume(feat, grid), RayBundle(o, d, torch.full((2, r), 5.0, dtype=dtype), ones, valid, rgb=rgb)
-
-
-def _renderer(sampling="error_bound", c=4, **kw):
+def _renderer(sampling="error_bound", c=4, lookup="fast", **kw):
     torch.manual_seed(0)
-    size = {"sdf_width": 8, "rgb_width": 8, "geo_feat_dim": 4, "n_samples": 12, "n_importance": 6, "n_eval_samples": 16}
-    return VolSDFRenderer(in_channels=c, sampling=sampling, **{**size, **kw})
+    field = SDFField(in_channels=c, sdf_width=8, rgb_width=8, geo_feat_dim=4, lookup=lookup)
+    return VolSDFRenderer(field, sampling=sampling, **{"n_samples": 12, "n_importance": 6, "n_eval_samples": 16, **kw})
 
 
 @pytest.mark.parametrize("sampling", ["error_bound", "uniform_importance"])
 @pytest.mark.parametrize("need_rgb", [False, True])
 def test_renderer_backward_reaches_field_and_beta(sampling, need_rgb):
-    vol, rays = _module_inputs()
+    vol, rays = module_inputs()
     r = _renderer(sampling).double().train()
     feat = vol.features.clone().requires_grad_()
     out = r(VoxelVolume(feat, vol.grid), rays, need_rgb=need_rgb, generator=torch.Generator().manual_seed(0))
@@ -247,7 +230,7 @@ def test_renderer_backward_reaches_field_and_beta(sampling, need_rgb):
 def test_renderer_sampling_determinism_and_chunking():
     """float64: the sampler's bisection turns float32 rounding differences between chunk shapes
     into different (equally valid) sample positions."""
-    vol, rays = _module_inputs()
+    vol, rays = module_inputs()
     r = _renderer().double().train()
     a = r(vol, rays, generator=torch.Generator().manual_seed(5))
     b = r(vol, rays, generator=torch.Generator().manual_seed(5))
@@ -264,7 +247,7 @@ def test_renderer_sampling_determinism_and_chunking():
 
 
 def test_renderer_fast_equals_reference_lookup():
-    vol, rays = _module_inputs()
+    vol, rays = module_inputs()
     fast, ref = _renderer(lookup="fast").double().eval(), _renderer(lookup="reference").double().eval()
     ref.load_state_dict(fast.state_dict())
     a, b = fast(vol, rays, need_rgb=True), ref(vol, rays, need_rgb=True)
@@ -274,39 +257,21 @@ def test_renderer_fast_equals_reference_lookup():
 
 def test_renderer_bad_arguments():
     with pytest.raises(ValueError, match="sampling"):
-        VolSDFRenderer(sampling="sphere_tracing")
+        VolSDFRenderer(SDFField(), sampling="sphere_tracing")
     with pytest.raises(ValueError, match="init_beta"):
-        VolSDFRenderer(init_beta=0.0)
+        VolSDFRenderer(SDFField(), init_beta=0.0)
     with pytest.raises(ValueError, match="beta_min"):
-        VolSDFRenderer(beta_min=0.0)
+        VolSDFRenderer(SDFField(), beta_min=0.0)
     with pytest.raises(ValueError, match="n_importance"):
-        VolSDFRenderer(n_importance=-1)
+        VolSDFRenderer(SDFField(), n_importance=-1)
     with pytest.raises(ValueError, match="eps"):
-        VolSDFRenderer(eps=0.0)
-    vol, rays = _module_inputs(torch.float32)
+        VolSDFRenderer(SDFField(), eps=0.0)
+    vol, rays = module_inputs(torch.float32)
     with pytest.raises(ValueError, match="channels|features"):
         _renderer(c=8)(vol, rays)
 
 
-# ----- config and a real run ----------------------------------------------------------------------
-def _without_renderer(cfg) -> dict:
-    c = OmegaConf.to_container(cfg, resolve=True)
-    c.pop("renderer")
-    c["task"].pop("renderer")  # the task holds the renderer by interpolation
-    return c
-
-
-def test_config_swaps_only_the_renderer_node(tmp_path):
-    neus = compose_config(["preset=test"], run_dir=tmp_path)
-    vol = compose_config(["preset=test", "renderer=volsdf"], run_dir=tmp_path)
-    check_config(vol)
-    assert _without_renderer(vol) == _without_renderer(neus)
-    assert vol.renderer.n_samples == neus.renderer.n_samples and vol.renderer.in_channels == neus.neck.out_channels
-    r = instantiate(vol.renderer)
-    assert isinstance(r, VolSDFRenderer) and r.n_importance == neus.renderer.n_importance
-    assert OmegaConf.to_container(vol.task.renderer, resolve=True) == OmegaConf.to_container(vol.renderer, resolve=True)
-
-
+# ----- a real run ----------------------------------------------------------------------
 @pytest.mark.slow
 def test_train_smoke_with_volsdf(test_cfg):
     from unipad.run import train

@@ -9,6 +9,7 @@ import pytest
 import torch
 from hydra import compose, initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
+from omegaconf import OmegaConf, open_dict
 
 ROOT = Path(__file__).resolve().parents[1]
 CONF = ROOT / "conf"
@@ -37,12 +38,20 @@ def one_thread():
         yield
 
 
-def compose_config(overrides: list[str], run_dir: Path | None = None, config_name: str = "train", config_dir: Path = CONF):
-    """The composed run config, as ``python train.py <overrides>`` would see it (without the hydra node)."""
+def compose_config(overrides: list[str], run_dir: Path | None = None, config_name: str = "train", config_dir: Path = CONF,
+                   with_choices: bool = False):
+    """The composed run config, as ``python train.py <overrides>`` would see it (without the hydra node);
+    ``with_choices``: (config, Hydra's group choices, e.g. {"recipe": "pretrain_lidar", "experiment": None})."""
     GlobalHydra.instance().clear()
     extra = [f"paths.run_dir={run_dir}", f"paths.output_dir={run_dir}"] if run_dir is not None else []
     with initialize_config_dir(config_dir=str(config_dir), version_base="1.3"):
-        return compose(config_name=config_name, overrides=list(overrides) + extra)
+        cfg = compose(config_name=config_name, overrides=list(overrides) + extra, return_hydra_config=with_choices)
+    if not with_choices:
+        return cfg
+    choices = OmegaConf.to_container(cfg.hydra.runtime.choices)
+    with open_dict(cfg):
+        del cfg["hydra"]
+    return cfg, choices
 
 
 @pytest.fixture

@@ -7,29 +7,24 @@ import subprocess
 import sys
 
 import pytest
-from hydra import compose, initialize_config_dir
+from hydra import initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
-from omegaconf import OmegaConf, open_dict
+from omegaconf import OmegaConf
 
-from tests.conftest import CONF, ROOT
+from tests.conftest import CONF, ROOT, compose_config
 from unipad.config_checks import check_config, check_recipe, check_recipe_overrides
 from unipad.stages import finetune_overrides
 
 RECIPES = sorted(p.stem for p in (CONF / "recipe").glob("*.yaml"))
 EXPERIMENTS = sorted(str(p.relative_to(CONF / "experiment").with_suffix(""))
                      for p in (CONF / "experiment").rglob("*.yaml"))  # gain/quick/seg ...
+# the benchmark's experiments (gain/<preset>/<kind>) are composed by tests/unit/benchmarks/test_pretrain_gain_plan.py
+RUN_EXPERIMENTS = [e for e in EXPERIMENTS if not e.startswith("gain/")]
 
 
 def _compose(overrides: list[str], tmp_path):
     """(config without the hydra node, Hydra's group choices)."""
-    GlobalHydra.instance().clear()
-    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
-        cfg = compose("train", overrides=[*overrides, f"paths.run_dir={tmp_path}", f"paths.output_dir={tmp_path}"],
-                      return_hydra_config=True)
-    choices = OmegaConf.to_container(cfg.hydra.runtime.choices)
-    with open_dict(cfg):
-        del cfg["hydra"]
-    return cfg, choices
+    return compose_config(overrides, run_dir=tmp_path, with_choices=True)
 
 
 def test_the_seven_recipes_exist():
@@ -38,7 +33,7 @@ def test_the_seven_recipes_exist():
     assert {f"paper_{r}" for r in RECIPES} | set(RECIPES) <= set(EXPERIMENTS)
 
 
-@pytest.mark.parametrize("name", EXPERIMENTS)
+@pytest.mark.parametrize("name", RUN_EXPERIMENTS)
 def test_every_experiment_composes_and_passes_the_checks(name, tmp_path):
     cfg, choices = _compose([f"experiment={name}"], tmp_path)
     OmegaConf.resolve(cfg)
@@ -49,7 +44,7 @@ def test_every_experiment_composes_and_passes_the_checks(name, tmp_path):
         assert (cfg.recipe.schedule == "official") == (choices["preset"] == "paper"), name
 
 
-@pytest.mark.parametrize("preset", ["test", "cpu"])
+@pytest.mark.parametrize("preset", ["cpu"])  # presets set sizes only (test_presets_set_sizes_only): one suffices
 @pytest.mark.parametrize("recipe", RECIPES)
 def test_experiment_equals_its_task_modality_pair(recipe, preset, tmp_path):
     task, modality = recipe.split("_")

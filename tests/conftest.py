@@ -38,6 +38,23 @@ def one_thread():
         yield
 
 
+def add_trainer_callback(monkeypatch, callback) -> None:
+    """Make ``unipad.run`` put ``callback`` first on the Trainer it instantiates (to observe a real run)."""
+    import lightning as L
+
+    from unipad import run
+
+    real = run.instantiate
+
+    def instantiate(node, *args, **kwargs):
+        obj = real(node, *args, **kwargs)
+        if isinstance(obj, L.Trainer):
+            obj.callbacks.insert(0, callback)
+        return obj
+
+    monkeypatch.setattr(run, "instantiate", instantiate)
+
+
 def compose_config(overrides: list[str], run_dir: Path | None = None, config_name: str = "train", config_dir: Path = CONF,
                    with_choices: bool = False):
     """The composed run config, as ``python train.py <overrides>`` would see it (without the hydra node);

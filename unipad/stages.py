@@ -75,7 +75,7 @@ def run_stages(
         return train_fn(cfg)
     run_dir = Path(cfg.paths.run_dir)
     export = Path(cfg.callbacks.export.dirpath) / cfg.callbacks.export.filename if cfg.callbacks.get("export") else None
-    recipe = cfg.get("recipe", {}).get("name") if cfg.get("recipe") else None
+    recipe = OmegaConf.select(cfg, "recipe.name")
     overrides = finetune_overrides(job_overrides, OmegaConf.to_container(stage), run_dir, export, recipe)
     # composed (and its recipe checked) before pre-training: a bad fine-tune list fails in seconds, not after hours
     stage_cfg = compose_fn(config_name, overrides)

@@ -229,19 +229,11 @@ class LatestAt(L.Callback):
 
 
 def test_latest_checkpoint_at_epoch_ends_every_k_steps_and_the_end(tmp_path, monkeypatch):
-    from tests.conftest import compose_config
+    from tests.conftest import add_trainer_callback, compose_config
     from unipad import run
 
     probe = LatestAt(tmp_path / "run" / "checkpoints" / "last.ckpt")
-    real = run.instantiate
-
-    def instantiate(node, *args, **kwargs):
-        obj = real(node, *args, **kwargs)
-        if isinstance(obj, L.Trainer):
-            obj.callbacks.insert(0, probe)
-        return obj
-
-    monkeypatch.setattr(run, "instantiate", instantiate)
+    add_trainer_callback(monkeypatch, probe)
     overrides = [o for o in COMMON if not o.startswith("checkpoint_every_n_steps")]
     run.train(compose_config([*overrides, "checkpoint_every_n_steps=2", "trainer.max_steps=7"], run_dir=tmp_path / "run"))
     # 3 batches per epoch: epoch ends after steps 3 and 6, every 2 steps, and the end (7)

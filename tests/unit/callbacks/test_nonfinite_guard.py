@@ -7,6 +7,7 @@ import lightning as L
 import pytest
 import torch
 
+from tests.conftest import add_trainer_callback
 from unipad.callbacks.nonfinite_guard import NonFiniteGuard
 from unipad.renderers.neus import NeuSRenderer
 from unipad.run import EXIT_NONFINITE, guarded_train, train
@@ -64,17 +65,7 @@ def _train_with(test_cfg, poison, monkeypatch, *overrides, runner=train):
     """train() with a StepTracker appended to the callbacks."""
     cfg = test_cfg(*BASE, *overrides)
     tracker = StepTracker(poison)
-    from unipad import run
-
-    real = run.instantiate
-
-    def instantiate(node, *args, **kwargs):
-        obj = real(node, *args, **kwargs)
-        if isinstance(obj, L.Trainer):
-            obj.callbacks.insert(0, tracker)
-        return obj
-
-    monkeypatch.setattr(run, "instantiate", instantiate)
+    add_trainer_callback(monkeypatch, tracker)
     return tracker, runner(cfg)
 
 

@@ -8,6 +8,7 @@ defaults:
   - mask: point_blocks
   - neck: projection
   - renderer: neus
+  - head: center          # the detection head (task=detection): center | uvtr
   - rays: camera_or_lidar
   - task: pretrain
   - scheduler: one_cycle
@@ -19,6 +20,7 @@ defaults:
   - recipe: ${task}_${modality}            # the task's recipe for this modality (loss weights, lrs: conf/recipe/)
   - preset_modality: ${preset}_${modality}   # sizes of the modality's encoders for this preset
   - preset_data: ${preset}_${data}           # data sizes of this preset for the data source
+  - preset_head: ${preset}_${head}           # sizes of the detection head for this preset
   - debug: null
   - decoder_depth: null   # (D_SDF, D_RGB) pairs of the ablation, e.g. decoder_depth=sdf4_rgb3
   - experiment: null      # a named run (conf/experiment/): task, modality [, preset, lrs], e.g. paper_pretrain_lidar

@@ -1,8 +1,9 @@
 # @package _global_
-# detection_camera with the official schedule at preset=paper: lr 2e-4 (backbone 0.1 x), 500 warm-up steps, cosine.
+# detection_camera with the official schedule at preset=paper: the UVTR query head, lr 2e-4 (backbone 0.1 x), 500 warm-up steps, cosine.
 defaults:
   - detection_camera
   - override /preset: paper
+  - override /head: uvtr
   - _self_
 
 recipe: {name: detection_camera, schedule: official}   # the task and modality these rates are for

@@ -1,13 +1,18 @@
 # @package _global_
-# detection_lidar with the official schedule at preset=paper: lr 2e-5, one-cycle to 2e-4.
+# detection_lidar with the official UVTR-L fine-tune at preset=paper: the UVTR query head, lr 1e-4, one-cycle
+# to 1e-3 -> 1e-8 (mmcv cyclic, target ratios 10 and 1e-4, 40 % up), gradient clip 10, 20 epochs.
 defaults:
   - detection_lidar
   - override /preset: paper
+  - override /head: uvtr
   - _self_
 
 recipe: {name: detection_lidar, schedule: official}   # the task and modality these rates are for
 task:
   optimizer:
-    lr: 2.0e-5
+    lr: 1.0e-4
 scheduler:
-  max_lr: 2.0e-4
+  max_lr: 1.0e-3
+trainer:
+  gradient_clip_val: 10.0
+  max_epochs: 20

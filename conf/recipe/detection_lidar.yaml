@@ -1,7 +1,8 @@
 # @package _global_
 # task=detection, modality=lidar: unmasked branches, no render panels (the LiDAR recipe).
 # Learning rates: the short schedule of preset=cpu (few steps: 10x the official rates).
-# Official: lr 2e-5, one-cycle to 2e-4 = experiment=paper_detection_lidar.
+# Official (UVTR-L fine-tune): lr 1e-4, one-cycle to 1e-3, clip 10, 20 epochs = experiment=paper_detection_lidar.
+# As the official fine-tune: 3 Conv3d on the volume before the head (the 3D FPN's extra convs there).
 recipe: {name: detection_lidar, schedule: short}   # what ran: checked at start (unipad/config_checks.py)
 branches:
   lidar:
@@ -11,6 +12,8 @@ callbacks:
   export:
     filename: finetuned.pt     # the fine-tuned parts (not a pre-training export)
 optimized_metric: val/NDS      # devkit NDS on nuScenes-format data; synthetic data has val/center_hit_rate
+neck:
+  num_layers: 3
 task:
   optimizer:
     lr: 2.0e-4

@@ -81,7 +81,7 @@ def test_overfit_one_scene_reaches_devkit_map(tmp_path):
         # +-24 m grid of 1 m BEV cells (every box is inside it); a small encoder and head
         "grid.pc_range=[-24,-24,-3,24,24,3]", "grid.voxel_size=[1.0,1.0,1.5]",
         "encoder.input_stride=[1,1,1]", "encoder.channels=[16]", "encoder.neck_scales=1", "encoder.out_channels=16",
-        "task.bev_neck.out_channels=32", "task.head.shared_channels=16", "task.head.head_channels=8",
+        "head.bev_neck.out_channels=32", "head.shared_channels=16", "head.head_channels=8",
         "scheduler.max_lr=5e-3", f"trainer.max_steps={steps}", f"trainer.max_epochs={epochs}",
         f"trainer.check_val_every_n_epoch={epochs}",
     ], run_dir=tmp_path / "overfit")

@@ -1,1 +1,2 @@
-"""Task heads: per-point segmentation (``segmentation``) and center-based detection (``center_head``)."""
+"""Task heads: per-point segmentation (``segmentation``), 3D detection on the unified volume: center-based
+(``center_head``, BEV) and query-based (``uvtr_head``, the paper's UVTR head); ``base``: their shared interface."""

@@ -1,7 +1,7 @@
 """Center-based 3D detection head on the BEV collapse of the unified volume (CenterPoint style).
 
-Pipeline: volume [B, C, Z, Y, X] -> ``BEVNeck`` (flatten Z into channels, a few 2D convs) ->
-``CenterHead``: a shared conv, then per task group (e.g. [car], [truck, construction_vehicle], ...)
+Pipeline: volume [B, C, Z, Y, X] -> ``BEVNeck`` (flatten Z into channels, a few 2D convs; part of the
+head) -> ``CenterHead``: a shared conv, then per task group (e.g. [car], [truck, construction_vehicle], ...)
 separate sub-heads for the class heatmap and the regression codes (offset 2, height 1,
 log size 3, yaw sin/cos 2, velocity 2; see ``unipad.boxes.coder``).
 
@@ -21,6 +21,7 @@ from unipad.boxes.coder import CODE_SIZE, CenterBoxCoder
 from unipad.boxes.targets import CenterTargetAssigner
 from unipad.data.classes import DET_INDEX, DETECTION_CLASSES
 from unipad.geometry import VolumeGrid
+from unipad.heads.base import Detections
 from unipad.losses.detection import detection_losses
 from unipad.types import VoxelVolume
 
@@ -84,20 +85,12 @@ class HeadOutput:
     codes: torch.Tensor
 
 
-@dataclass
-class Detections:
-    """Decoded boxes of one frame (LiDAR frame): boxes [K, 9], scores [K] in (0, 1), labels [K] long 0..9."""
-
-    boxes: torch.Tensor
-    scores: torch.Tensor
-    labels: torch.Tensor
-
-
 class CenterHead(nn.Module):
     """Class heatmaps + box regression per task group, with target assignment, losses and decoding.
 
     Args:
         in_channels: BEV channels from the neck.
+        bev_neck: volume -> BEV map (``BEVNeck``); None = the head is called with BEV maps.
         coder: box coder on the BEV grid.
         assigner: heatmap/regression target assignment.
         tasks: class-name groups; every detection class exactly once.
@@ -114,6 +107,7 @@ class CenterHead(nn.Module):
         peak_kernel: > 0: keep only local maxima of the heatmap in a k x k window before top-K
             (CenterNet's max-pool NMS); 0 = off.
         post_center_range: (x0, y0, z0, x1, y1, z1) boxes must lie in; None = anywhere.
+        loss_weights: {"heatmap", "bbox"} weights of the two losses (CenterPoint: 1 and 0.25).
     """
 
     def __init__(
@@ -135,8 +129,14 @@ class CenterHead(nn.Module):
         max_boxes: int = 500,
         peak_kernel: int = 0,
         post_center_range: Sequence[float] | None = None,
+        loss_weights: dict[str, float] | None = None,
+        bev_neck: BEVNeck | None = None,
     ):
         super().__init__()
+        self.bev_neck = bev_neck
+        self.loss_weights = {"heatmap": 1.0, "bbox": 0.25, **{k: float(v) for k, v in (loss_weights or {}).items()}}
+        if set(self.loss_weights) != {"heatmap", "bbox"} or min(self.loss_weights.values()) < 0:
+            raise ValueError(f"head.loss_weights={loss_weights}: expected non-negative heatmap and bbox weights")
         tasks = [tuple(str(c) for c in t) for t in tasks]
         flat = [c for t in tasks for c in t]
         unknown = sorted(set(flat) - set(DETECTION_CLASSES))
@@ -209,8 +209,15 @@ class CenterHead(nn.Module):
     def num_tasks(self) -> int:
         return len(self.tasks)
 
-    def forward(self, bev: torch.Tensor) -> HeadOutput:
-        """BEV features [B, C, Y, X] -> heatmap logits [B, 10, Y, X] and codes [B, T, 10, Y, X]."""
+    def forward(self, volume: VoxelVolume | torch.Tensor, boxes=None, labels=None) -> HeadOutput:
+        """Volume [B, C, Z, Y, X] (through ``bev_neck``) or BEV features [B, C, Y, X] -> heatmap logits
+        [B, 10, Y, X] and codes [B, T, 10, Y, X]; ``boxes`` / ``labels`` are not used (no denoising)."""
+        if isinstance(volume, VoxelVolume):
+            if self.bev_neck is None:
+                raise ValueError("head: given a volume but built without bev_neck")
+            bev = self.bev_neck(volume)
+        else:
+            bev = volume
         if tuple(bev.shape[-2:]) != self.coder.shape_yx:
             raise ValueError(f"head: BEV map {tuple(bev.shape[-2:])} does not match the coder's grid {self.coder.shape_yx}")
         y = self.out(self.hidden(self.shared(bev)))
@@ -220,10 +227,11 @@ class CenterHead(nn.Module):
         return HeadOutput(heat, codes)
 
     def loss(self, out: HeadOutput, boxes: Sequence[torch.Tensor], labels: Sequence[torch.Tensor]) -> dict[str, torch.Tensor]:
-        """Unweighted {"heatmap", "bbox"} losses against B frames of boxes [M_b, 9] / labels [M_b]."""
+        """Weighted {"heatmap", "bbox"} losses against B frames of boxes [M_b, 9] / labels [M_b]."""
         targets = self.assigner(boxes, labels)
-        return detection_losses(out.heatmap, out.codes, targets, self.class_to_task.tolist(), self.code_weights,
-                                self.focal_alpha, self.focal_beta)
+        terms = detection_losses(out.heatmap, out.codes, targets, self.class_to_task.tolist(), self.code_weights,
+                                 self.focal_alpha, self.focal_beta)
+        return {k: self.loss_weights[k] * v for k, v in terms.items()}
 
     @torch.no_grad()
     def decode(self, out: HeadOutput) -> list[Detections]:

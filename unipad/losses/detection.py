@@ -1,9 +1,14 @@
-"""Center-based detection losses (unweighted; the task applies ``loss_weights``).
+"""Detection losses (unweighted; the heads apply their ``loss_weights``).
+
+Center head:
 
 * ``heatmap``: CenterNet's gaussian focal loss on the class heatmaps, normalised per task group by
   its number of objects and summed over the groups (CenterPoint).
 * ``bbox``: L1 on the 10 regression codes at the objects' centre cells, weighted per code
   (``code_weights``), normalised per task group by its number of objects and summed.
+
+Query head: ``sigmoid_focal_loss`` (RetinaNet's focal loss on one-vs-all class logits; background =
+all-zero target), summed and divided by the caller's normaliser.
 """
 from __future__ import annotations
 
@@ -87,3 +92,19 @@ def detection_losses(
     if not len(targets.labels):
         bbox = bbox + codes.sum() * 0.0  # keep the graph when a batch has no box
     return {"heatmap": heatmap, "bbox": bbox}
+
+
+def sigmoid_focal_loss(logits: torch.Tensor, labels: torch.Tensor, alpha: float = 0.25, gamma: float = 2.0
+                       ) -> torch.Tensor:
+    """Summed focal loss of class logits [N, C] against labels [N] long in 0..C (C = background).
+
+    Per element: -alpha_t (1 - p_t)^gamma log p_t, with p_t = p for the target class and 1 - p
+    elsewhere, alpha_t = alpha for the target class and 1 - alpha elsewhere (Lin et al. 2017).
+    """
+    C = logits.shape[-1]
+    target = F.one_hot(labels.clamp(0, C), C + 1)[..., :C].to(logits.dtype)
+    p = torch.sigmoid(logits)
+    ce = F.binary_cross_entropy_with_logits(logits, target, reduction="none")
+    p_t = p * target + (1 - p) * (1 - target)
+    alpha_t = alpha * target + (1 - alpha) * (1 - target)
+    return (alpha_t * (1 - p_t).pow(gamma) * ce).sum()

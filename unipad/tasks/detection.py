@@ -1,9 +1,10 @@
 """3D object detection fine-tuning on the unified volume, scored by the nuScenes devkit.
 
 One step: encode the (unmasked) input of each modality branch into the unified volume (branches
-fused like pre-training) -> the fine-tune's own projection -> BEV collapse + BEV conv neck ->
-center head (heatmaps per task group + box codes) -> gaussian focal + L1 losses, weighted by
-``loss_weights``.
+fused like pre-training) -> the fine-tune's own projection -> the detection head (``head`` group):
+``center`` (BEV collapse + conv neck -> CenterPoint heatmaps and box codes, gaussian focal + L1) or
+``uvtr`` (the paper's query head on the volume: Hungarian matching, focal + L1 + IoU, denoising
+queries) -> the head's weighted losses (+ the depth-net loss, ``loss_weights.depth_net``).
 
 Pre-trained weights: ``pretrained`` (a ``pretrained.pt`` export) with ``pretrained_parts`` choosing
 what is loaded (``[encoder]``, ``[encoder, fpn]``, ``[encoder, fpn, view_transform]``: the paper's
@@ -31,7 +32,7 @@ from torch import nn
 from unipad.data.nuscenes.datamodule import NuScenesDataModule
 from unipad.eval.nuscenes_detection import ATTRIBUTE_RULES, NuScenesDetectionEvaluator, bev_plot
 from unipad.geometry import VolumeGrid
-from unipad.heads.center_head import BEVNeck, CenterHead, Detections, HeadOutput
+from unipad.heads.base import DetectionHead, Detections
 from unipad.losses.depth import depth_net_loss
 from unipad.tasks.base import VolumeTask
 from unipad.tasks.handoff import load_handoff, resolve_parts
@@ -39,7 +40,7 @@ from unipad.types import SensorBatch
 
 log = logging.getLogger("unipad")
 
-LOSS_TERMS = ("heatmap", "bbox", "depth_net")
+LOSS_TERMS = ("depth_net",)  # the head's own terms are weighted by the head (``head.loss_weights``)
 
 
 def _np(x: Any) -> np.ndarray:
@@ -47,17 +48,17 @@ def _np(x: Any) -> np.ndarray:
 
 
 class DetectionTask(VolumeTask):
-    """Center-based 3D detection on the unified volume.
+    """3D detection on the unified volume with a swappable head.
 
     Args:
         grid: the unified volume grid.
         branches: modality branches (``lidar`` / ``camera``), built without masks.
         projection: the fine-tune's projection convs (``neck`` group).
-        bev_neck: volume -> BEV map (``heads.center_head.BEVNeck``).
-        head: ``heads.center_head.CenterHead``.
+        head: the detection head (``heads.base.DetectionHead``: ``heads.center_head.CenterHead`` or
+            ``heads.uvtr_head.UVTRHead``), given the projected volume.
         optimizer: partial ``f(params) -> Optimizer``.
         scheduler: partial ``f(optimizer, total_steps) -> LRScheduler`` stepped per batch, or None.
-        loss_weights: {"heatmap", "bbox", "depth_net"} weights (CenterPoint: 1 and 0.25).
+        loss_weights: {"depth_net": weight} of the BEVDepth-style depth loss (0 = off).
         seed: base seed (kept for symmetry with pre-training; fine-tuning draws no masks).
         fuser: combines branch volumes (SumFusion default, or ConcatFusion).
         lr_mult: learning-rate multiplier per parameter-name prefix, e.g. {"branches.camera.backbone": 0.1}.
@@ -80,8 +81,7 @@ class DetectionTask(VolumeTask):
         grid: VolumeGrid,
         branches: dict[str, nn.Module],
         projection: nn.Module,
-        bev_neck: BEVNeck,
-        head: CenterHead,
+        head: DetectionHead,
         optimizer: Callable[..., torch.optim.Optimizer],
         scheduler: Callable[..., Any] | None = None,
         loss_weights: dict[str, float] | None = None,
@@ -104,9 +104,8 @@ class DetectionTask(VolumeTask):
         for name, b in self.branches.items():
             if getattr(b, "mask", None) is not None:
                 raise ValueError(f"branches.{name}.mask: fine-tuning uses unmasked input; set branches.{name}.mask=null")
-        self.bev_neck = bev_neck
         self.head = head
-        self.loss_weights = {k: float(v) for k, v in (loss_weights or {"heatmap": 1.0, "bbox": 0.25}).items()}
+        self.loss_weights = {k: float(v) for k, v in (loss_weights or {}).items()}
         unknown = set(self.loss_weights) - set(LOSS_TERMS)
         if unknown:
             raise ValueError(f"task.loss_weights: unknown term(s) {sorted(unknown)}; expected {', '.join(LOSS_TERMS)}")
@@ -147,11 +146,14 @@ class DetectionTask(VolumeTask):
 
     def export_modules(self) -> dict[str, nn.Module]:
         """The fine-tuned parts by name (written by the stage-export callback)."""
-        return {**self.handoff_modules(), "bev_neck": self.bev_neck, "head": self.head}
+        return {**self.handoff_modules(), "head": self.head}
 
-    def forward(self, batch: SensorBatch) -> tuple[HeadOutput, list]:
+    def forward(self, batch: SensorBatch, boxes: list[torch.Tensor] | None = None,
+                labels: list[torch.Tensor] | None = None):
+        """Raw head output and the branch outputs; ``boxes`` / ``labels`` feed the head's denoising queries in
+        training (the query head), they are not read in evaluation."""
         volume, outs = self.encode(batch)
-        return self.head(self.bev_neck(volume)), outs
+        return self.head(volume, boxes, labels), outs
 
     def training_boxes(self, batch: SensorBatch) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
         """Ground truth per frame without boxes under ``min_box_points`` LiDAR points (when the data has counts)."""
@@ -170,12 +172,13 @@ class DetectionTask(VolumeTask):
         return boxes, labels
 
     def shared_step(self, batch: SensorBatch):
-        out, outs = self(batch)
         boxes, labels = self.training_boxes(batch)
-        terms = self.head.loss(out, boxes, labels)
+        out, outs = self(batch, boxes, labels)
+        terms = dict(self.head.loss(out, boxes, labels))
+        total = sum(terms.values())
         if self.loss_weights.get("depth_net", 0.0) > 0:
             terms["depth_net"] = depth_net_loss(batch, outs)
-        total = sum(self.loss_weights.get(k, 0.0) * v for k, v in terms.items())
+            total = total + self.loss_weights["depth_net"] * terms["depth_net"]
         return total, terms, out, boxes, labels
 
     # ----- Lightning hooks ----------------------------------------------------------------

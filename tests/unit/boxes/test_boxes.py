@@ -7,7 +7,8 @@ import pytest
 import torch
 
 from unipad.boxes.coder import CenterBoxCoder, box_corners_bev
-from unipad.boxes.nms import CircleNMS, RotatedNMS, bev_iou, convex_intersection_area, greedy_nms
+from unipad.boxes.iou import bev_iou, convex_intersection_area
+from unipad.boxes.nms import CircleNMS, RotatedNMS, greedy_nms
 from unipad.boxes.targets import CenterTargetAssigner, draw_gaussians, gaussian_radius
 from unipad.geometry import VolumeGrid
 

@@ -83,7 +83,7 @@ SHORT = [("pretrain_lidar", 2e-4, 4e-3), ("pretrain_camera", 1e-3, None), ("pret
          ("detection_lidar", 2e-4, 4e-3), ("detection_camera", 1e-3, None), ("detection_fusion", 1e-3, None),
          ("segmentation_lidar", 2e-4, 4e-3)]
 OFFICIAL = [("pretrain_lidar", 2e-5, 2e-4), ("pretrain_camera", 2e-4, None), ("pretrain_fusion", 2e-4, None),
-            ("detection_lidar", 2e-5, 2e-4), ("detection_camera", 2e-4, None), ("detection_fusion", 2e-4, None),
+            ("detection_lidar", 1e-4, 1e-3), ("detection_camera", 2e-4, None), ("detection_fusion", 2e-4, None),
             ("segmentation_lidar", 2e-3, 2e-3)]
 
 
@@ -99,6 +99,20 @@ def test_learning_rates_of_each_schedule(schedule, tmp_path):
         if "camera" in recipe or "fusion" in recipe:
             assert cfg.task.lr_mult == {"branches.camera.backbone": 0.1}
             assert cfg.scheduler.warmup_steps == (16 if schedule == "short" else 500)  # the preset's warm-up length
+
+
+@pytest.mark.parametrize("modality", ["lidar", "camera", "fusion"])
+def test_paper_detection_uses_the_uvtr_head_and_the_cpu_default_the_center_head(modality, tmp_path):
+    cfg, choices = _compose([f"experiment=paper_detection_{modality}"], tmp_path)
+    assert choices["head"] == "uvtr" and choices["preset_head"] == "paper_uvtr"
+    assert cfg.head._target_ == "unipad.heads.uvtr_head.UVTRHead"
+    assert (cfg.head.num_queries, cfg.head.num_layers, cfg.head.embed_dims, cfg.head.max_boxes) == (900, 6, 256, 300)
+    assert list(cfg.head.code_weights) == [2.0, 2.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 0.2, 0.2]
+    cpu, cpu_choices = _compose(["task=detection", f"modality={modality}"], tmp_path)
+    assert cpu_choices["head"] == "center" and cpu.head._target_ == "unipad.heads.center_head.CenterHead"
+    if modality == "lidar":  # the official UVTR-L fine-tune: clip 10, 20 epochs; 3 Conv3d before the head
+        assert cfg.trainer.gradient_clip_val == 10.0 and cfg.trainer.max_epochs == 20
+        assert cfg.neck.num_layers == 3 and cpu.neck.num_layers == 3
 
 
 def test_paper_experiment_is_the_official_lidar_schedule(tmp_path):

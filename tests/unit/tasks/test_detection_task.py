@@ -109,9 +109,36 @@ def test_task_refuses_masked_branches_and_exports_its_parts(tmp_path):
         instantiate(cfg.task)
     cfg = _cfg(tmp_path, "lidar")
     task = instantiate(cfg.task)
-    assert set(task.export_modules()) == {"lidar_encoder", "lidar_dense_encoder", "projection", "bev_neck", "head"}
-    with pytest.raises(BAD, match="unknown term"):
-        instantiate(cfg.task, loss_weights={"heatmap": 1.0, "iou": 1.0})
+    assert set(task.export_modules()) == {"lidar_encoder", "lidar_dense_encoder", "projection", "head"}
+    with pytest.raises(BAD, match="unknown term"):  # the head's own terms are weighted by the head
+        instantiate(cfg.task, loss_weights={"depth_net": 1.0, "heatmap": 1.0})
+
+
+@pytest.mark.parametrize("modality", ["lidar", "camera"])
+def test_both_heads_take_the_same_volume_and_load_the_same_parts(tmp_path, modality):
+    """head=center and head=uvtr: the same hand-off parts, loaded strictly from one export; a training step."""
+    cfgs = {h: _cfg(tmp_path / h, modality, f"head={h}") for h in ("center", "uvtr")}
+    export, parts = _export(cfgs["center"], tmp_path, modality)
+    tasks = {h: instantiate(c.task, pretrained=str(export)) for h, c in cfgs.items()}
+    assert set(tasks["center"].handoff_modules()) == set(tasks["uvtr"].handoff_modules())
+    for h, task in tasks.items():
+        assert sorted(task.loaded_parts) == sorted(k for k in parts if k != "projection"), h
+        for name in task.loaded_parts:
+            assert _same(task.handoff_modules()[name], parts[name].state_dict()), (h, name)
+    from unipad.heads.center_head import CenterHead
+    from unipad.heads.uvtr_head import UVTRHead
+
+    assert isinstance(tasks["center"].head, CenterHead) and isinstance(tasks["uvtr"].head, UVTRHead)
+    dm = instantiate(cfgs["center"].data)
+    dm.setup("fit")
+    batch = collate_frames([dm.train_set[0]])
+    assert len(batch.boxes[0]) > 0
+    for h, task in tasks.items():
+        task.train()
+        total, terms, *_ = task.shared_step(batch)
+        assert torch.isfinite(total) and terms, h
+        expect = {"heatmap", "bbox"} if h == "center" else {"cls", "bbox", "iou", "dn_cls", "dn_bbox", "dn_iou"}
+        assert expect <= set(terms), (h, sorted(terms))
 
 
 def test_training_boxes_drop_boxes_without_points(tmp_path):

@@ -1,0 +1,2 @@
+# @package _global_
+# preset=cpu: the head group's values.

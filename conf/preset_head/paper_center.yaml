@@ -1,0 +1,2 @@
+# @package _global_
+# preset=paper: the head group's values.

@@ -7,6 +7,8 @@ defaults:
   - override /head: uvtr
   - _self_
 
+neck:
+  out_channels: 256      # the official head reads a volume of its own width (256); no 32-channel projection
 recipe: {name: detection_lidar, schedule: official}   # the task and modality these rates are for
 task:
   optimizer:

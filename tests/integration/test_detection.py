@@ -28,6 +28,23 @@ def test_cli_lidar_test_preset_runs(tmp_path):
     assert (run / "finetuned.pt").is_file() and (run / "checkpoints" / "last.ckpt").is_file()
 
 
+def test_cli_uvtr_head_runs_and_exports_the_head(tmp_path):
+    run = tmp_path / "uvtr"
+    out = subprocess.run([sys.executable, "train.py", "task=detection", "modality=lidar", "preset=test", "head=uvtr",
+                          f"hydra.run.dir={run}", "threads=1", "logger=none"], cwd=ROOT, capture_output=True, text=True,
+                         timeout=600, check=False)
+    assert out.returncode == 0, out.stderr[-3000:]
+    metrics = json.loads((run / "metrics.json").read_text())["last"]
+    for key in ("val/loss", "val/loss_cls", "val/loss_bbox", "val/loss_iou", "val/center_hit_rate"):
+        assert key in metrics, key
+    assert "val/loss_heatmap" not in metrics and "val/loss_dn_cls" not in metrics  # no denoising in validation
+    from unipad.checkpoint import read_pretrained
+
+    parts = read_pretrained(run / "finetuned.pt")["parts"]
+    assert "head" in parts and any(k.startswith("layers.1.cross_attn.") for k in parts["head"])
+    assert "reference_points.weight" in parts["head"]
+
+
 @pytest.mark.parametrize("modality", ["camera", "fusion"])
 def test_camera_and_fusion_run_two_steps(modality, tmp_path):
     cfg = compose_config(["task=detection", f"modality={modality}", "preset=test", "encoder=convnext_pico", *QUICK],
@@ -89,3 +106,28 @@ def test_overfit_one_scene_reaches_devkit_map(tmp_path):
     print({k: round(v, 4) for k, v in metrics.items() if k.startswith("val/")})  # shown with pytest -s
     assert metrics["val/mAP"] > 0.6, {k: round(v, 3) for k, v in metrics.items() if k.startswith("val/")}
     assert metrics["val/NDS"] > 0.5
+
+
+def test_uvtr_head_overfits_one_scene_to_devkit_nds(tmp_path):
+    """The query head trained on one exported synthetic scene and scored on it by the devkit: NDS >= 0.8.
+
+    Velocity is the slowest part of the box to learn for the query head (one sweep: it is memorised per object),
+    hence a longer schedule than the center head's test."""
+    steps = 1000
+    epochs = steps // 3
+    cfg = compose_config([
+        "task=detection", "modality=lidar", "preset=test", "data=synthetic_nuscenes", "logger=none", "head=uvtr",
+        "validate_before_fit=false", "callbacks.checkpoint=null", "trainer.enable_progress_bar=false",
+        "data.train_scenes=0", "data.val_scenes=1", "data.frames_per_scene=3", "data.train_split=mini_val",
+        "data.world.lidar_azimuth_steps=512", "+data.world.box_range=23.0", "+data.world.n_objects=40",
+        "grid.pc_range=[-24,-24,-3,24,24,3]", "grid.voxel_size=[1.0,1.0,1.5]",
+        "encoder.input_stride=[1,1,1]", "encoder.channels=[16]", "encoder.neck_scales=1", "encoder.out_channels=16",
+        # 100 queries for 40 objects, 3 decoder layers of 64 (the official structure, CPU widths)
+        "head.num_queries=100", "head.num_layers=3", "head.embed_dims=64", "head.num_heads=4", "head.ffn_channels=128",
+        "scheduler.max_lr=2e-3", f"trainer.max_steps={steps}", f"trainer.max_epochs={epochs}",
+        f"trainer.check_val_every_n_epoch={epochs}",
+    ], run_dir=tmp_path / "overfit")
+    metrics = train(cfg)
+    print({k: round(v, 4) for k, v in metrics.items() if k.startswith("val/")})  # shown with pytest -s
+    assert metrics["val/NDS"] >= 0.8, {k: round(v, 3) for k, v in metrics.items() if k.startswith("val/")}
+    assert metrics["val/mAP"] > 0.8

@@ -279,6 +279,14 @@ class UVTRHead(nn.Module):
         self.iou_branches = (nn.ModuleList(_mlp(embed_dims, 1, num_reg_fcs, False) for _ in range(num_layers))
                              if self.with_iou else None)
 
+    def in_range(self, boxes: Sequence[torch.Tensor], labels: Sequence[torch.Tensor]
+                 ) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
+        """The boxes whose BEV centre lies inside ``pc_range`` (the official ObjectRangeFilter): the reference
+        points cannot leave the volume, so a box outside it can be neither matched nor reconstructed."""
+        r = self.coder.pc_range
+        keep = [(b[:, 0] >= r[0]) & (b[:, 0] < r[3]) & (b[:, 1] >= r[1]) & (b[:, 1] < r[4]) for b in boxes]
+        return [b[k] for b, k in zip(boxes, keep)], [lab[k] for lab, k in zip(labels, keep)]
+
     # ----- denoising -------------------------------------------------------------------------------
     def denoising(self, boxes: Sequence[torch.Tensor], labels: Sequence[torch.Tensor]) -> tuple[torch.Tensor, Denoising] | None:
         """Unit-cube reference points [B, pad, 3] of the denoising slots and their ``Denoising`` record, or
@@ -324,7 +332,7 @@ class UVTRHead(nn.Module):
         ref = self.reference_points.weight[None].expand(B, -1, -1)
         dn = None
         if self.training and boxes is not None and labels is not None:
-            made = self.denoising(boxes, labels)
+            made = self.denoising(*self.in_range(boxes, labels))
             if made is not None:
                 dn_ref, dn = made
                 ref = torch.cat([dn_ref.to(ref.dtype), ref], dim=1)
@@ -381,10 +389,11 @@ class UVTRHead(nn.Module):
     def loss(self, out: QueryHeadOutput, boxes: Sequence[torch.Tensor], labels: Sequence[torch.Tensor]
              ) -> dict[str, torch.Tensor]:
         """Weighted {"cls", "bbox", "iou"} (+ "dn_*" with denoising) summed over the decoder layers, against
-        boxes [M_b, 9] / labels [M_b] per frame."""
+        boxes [M_b, 9] / labels [M_b] per frame (boxes centred outside ``pc_range`` are left out)."""
         Lyr, B, Q, _ = out.logits.shape
         if len(boxes) != B or len(labels) != B:
             raise ValueError(f"head.loss: {len(boxes)} box lists for a batch of {B}")
+        boxes, labels = self.in_range(boxes, labels)
         total_pos = max(sum(int(b.shape[0]) for b in boxes), 1)
         terms: dict[str, torch.Tensor] = {}
 

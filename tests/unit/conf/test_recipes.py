@@ -108,6 +108,7 @@ def test_paper_detection_uses_the_uvtr_head_and_the_cpu_default_the_center_head(
     assert cfg.head._target_ == "unipad.heads.uvtr_head.UVTRHead"
     assert (cfg.head.num_queries, cfg.head.num_layers, cfg.head.embed_dims, cfg.head.max_boxes) == (900, 6, 256, 300)
     assert list(cfg.head.code_weights) == [2.0, 2.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 0.2, 0.2]
+    assert cfg.neck.out_channels == 256 and cfg.head.attn_dropout is None  # the official widths, dropout 0.1
     cpu, cpu_choices = _compose(["task=detection", f"modality={modality}"], tmp_path)
     assert cpu_choices["head"] == "center" and cpu.head._target_ == "unipad.heads.center_head.CenterHead"
     if modality == "lidar":  # the official UVTR-L fine-tune: clip 10, 20 epochs; 3 Conv3d before the head

@@ -209,3 +209,17 @@ def test_without_iou_branch_scores_are_class_probabilities():
     d = head.decode(out)[0]
     assert torch.allclose(d.scores, out.logits[-1, 0].sigmoid().flatten().topk(len(d.scores)).values)
     assert math.isclose(float(head.cls_branches[0][-1].bias[0].detach()), -math.log(99), rel_tol=1e-6)
+
+
+def test_boxes_outside_the_volume_are_left_out_of_matching_and_denoising():
+    head = _head()
+    boxes, labels = _gt()
+    outside = torch.tensor([[30.0, 0.0, 0.0, 4.0, 2.0, 1.5, 0.0, 0.0, 0.0]])  # x beyond pc_range (+-8 m)
+    allb, alll = torch.cat([boxes, outside]), torch.cat([labels, torch.tensor([0])])
+    kept, kept_labels = head.in_range([allb], [alll])
+    assert torch.equal(kept[0], boxes) and torch.equal(kept_labels[0], labels)
+    out = _perfect(head, boxes, labels)
+    t_in, t_all = head.loss(out, [boxes], [labels]), head.loss(out, [allb], [alll])
+    assert all(float(t_in[k]) == pytest.approx(float(t_all[k])) for k in t_in)
+    _, dn = head.train().denoising(*head.in_range([allb], [alll]))
+    assert dn.boxes.shape[0] % 2 == 0 and torch.all(dn.boxes[:, 0] < 8)

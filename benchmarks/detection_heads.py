@@ -18,7 +18,8 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-MODALITIES = {"lidar": ["modality=lidar"], "camera": ["modality=camera", "encoder=convnext_nano"]}
+MODALITIES = {"lidar": ["modality=lidar"], "camera": ["modality=camera", "encoder=convnext_nano"],
+              "fusion": ["modality=fusion", "encoder=convnext_nano"]}
 HEADS = ("center", "uvtr")
 
 CHILD = r"""

@@ -10,7 +10,8 @@ Protocol, per seed s (the same for both arms of a comparison):
      identical schedules;
   3. evaluate on the held-out validation scenes: (a) LiDAR segmentation -> mIoU by the devkit's
      LidarSegEval (``val/miou_devkit``), (b) LiDAR detection and (c) camera detection -> NDS by the
-     devkit's DetectionEval (``val/NDS``).
+     devkit's DetectionEval (``val/NDS``); the detectors use the ``head`` group's choice of the job's
+     experiment (``--extra head=uvtr`` for the paper's query head).
 
 Every job is a real ``python train.py`` run (its folder under the output directory keeps all logs).
 Prints a table (mean ± std over seeds, and the gain) last and writes ``results.json`` and a bar plot

@@ -13,7 +13,8 @@ Resumable: each finished scene is written to ``<out>.parts/`` (atomically: temp 
 so a re-run after an interruption continues with the remaining scenes; the final file is also
 written via temp + rename, then the parts folder is removed. A cache is refused, with one line
 naming the file and what differs, if it was written by another schema version, for another data
-root or version, or with fewer sweeps than asked for.
+root or version, or with fewer sweeps than asked for. Processes that need the same missing cache at
+once build it one at a time (an exclusive lock on ``<out>.lock``); the others then load it.
 
 The default location ``<cache_dir>/<version>-<hash of the root>-s<max_sweeps>-schema<N>.pkl`` with
 ``cache_dir`` = ``$UNIPAD_CACHE/nuscenes`` (default ``.cache/unipad/nuscenes``) is where
@@ -22,6 +23,7 @@ The default location ``<cache_dir>/<version>-<hash of the root>-s<max_sweeps>-sc
 from __future__ import annotations
 
 import argparse
+import fcntl
 import hashlib
 import json
 import logging
@@ -338,8 +340,14 @@ def ensure_infos(root: str | os.PathLike, version: str, path: str | os.PathLike 
     path = Path(path) if path is not None else default_info_path(cache_dir, root, version, n_sweeps)
     if path.is_file():
         return load_infos(path, root, version, max_sweeps)
-    log.info("info cache %s not found: building it", path)
-    return build_infos(root, version, path, n_sweeps, on_bad_sample, progress)
+    # one builder at a time: jobs started together (a sweep, parallel benchmark jobs) share the parts folder
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(f"{path}.lock", "a") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if path.is_file():  # built by another process while this one waited
+            return load_infos(path, root, version, max_sweeps)
+        log.info("info cache %s not found: building it", path)
+        return build_infos(root, version, path, n_sweeps, on_bad_sample, progress)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -343,6 +343,48 @@ def test_cache_is_reused_without_the_devkit_and_refused_when_foreign(export_root
         prepare.load_infos(bad, export_root, "v1.0-mini")
 
 
+def test_concurrent_builds_of_one_cache_all_succeed(export_root, tmp_path, monkeypatch):
+    """Jobs started together need the same missing cache: one builds it under the lock, the others load it
+    (before the lock, a finishing builder removed the parts folder the others were still writing). The builders
+    are threads here (``flock`` locks separate opens of the file, in one process too), each scene slowed down
+    so that the builds overlap."""
+    import threading
+    import time
+
+    slow = prepare._scene_part
+    calls = []
+
+    def slow_part(*a, **k):
+        calls.append(1)
+        time.sleep(0.3)
+        return slow(*a, **k)
+
+    monkeypatch.setattr(prepare, "_scene_part", slow_part)
+    cache = tmp_path / "cache"
+    results, errors = [], []
+
+    def build():
+        try:
+            c = prepare.ensure_infos(export_root, "v1.0-mini", None, str(cache), prepare.DEFAULT_MAX_SWEEPS, "skip",
+                                     progress=False)
+            results.append(len(c.records))
+        except Exception as e:  # noqa: BLE001 - any failure of a builder fails the test below
+            errors.append(repr(e))
+
+    threads = [threading.Thread(target=build) for _ in range(3)]
+    for t in threads:
+        t.start()
+        time.sleep(0.1)
+    for t in threads:
+        t.join()
+    assert not errors, errors
+    path = prepare.default_info_path(cache, export_root, "v1.0-mini", prepare.DEFAULT_MAX_SWEEPS)
+    assert path.is_file() and not Path(f"{path}.parts").exists()
+    assert len(results) == 3 and results[0] > 0 and results == [results[0]] * 3
+    n_scenes = len(json.loads((export_root / "v1.0-mini" / "scene.json").read_text()))
+    assert len(calls) == n_scenes  # built once: the other two waited and loaded it
+
+
 def test_prepare_cli_resumes_after_an_interruption(export_root, tmp_path, monkeypatch, capsys):
     out = tmp_path / "infos.pkl"
     real = prepare._scene_part

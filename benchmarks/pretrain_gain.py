@@ -1,6 +1,7 @@
 """Does pre-training help? Scratch vs UniPAD-pre-trained fine-tunes on the synthetic world, scored by the devkit.
 
     python benchmarks/pretrain_gain.py [--preset quick|default|gpu] [--seeds 0 1 2] [--only seg lidar_det cam_det]
+        [--fractions 0.05 0.1 0.2 1]
 
 Protocol, per seed s (the same for both arms of a comparison):
   1. pre-train (LiDAR, and camera for the camera detector) on the training scenes of
@@ -13,9 +14,14 @@ Protocol, per seed s (the same for both arms of a comparison):
      devkit's DetectionEval (``val/NDS``); the detectors use the ``head`` group's choice of the job's
      experiment (``--extra head=uvtr`` for the paper's query head).
 
+With ``--fractions`` every fine-tune runs once per label fraction (nested subsets: each smaller fraction's frames
+are inside the larger ones'), both arms of a pair on the same subset; one pre-training per seed serves them all.
+
 Every job is a real ``python train.py`` run (its folder under the output directory keeps all logs).
-Prints a table (mean ± std over seeds, and the gain) last and writes ``results.json`` and a bar plot
-``pretrain_gain.png`` under ``benchmarks/results/pretrain_gain/<preset>/``.
+Prints a table (per study and fraction: mean ± std over seeds of each arm, the paired difference UniPAD - scratch
+with its std, the paired t statistic and the seeds UniPAD wins) last and writes ``results.json`` and a bar plot
+``pretrain_gain.png`` (and, with several fractions, the label-efficiency curve ``label_efficiency.png``) under
+``benchmarks/results/pretrain_gain/<preset>/``.
 
 Presets (the folders of ``conf/experiment/gain/``, an experiment file per job kind): ``quick`` (a few
 minutes; smoke test: tiny sizes, a handful of steps, numbers meaningless), ``default`` (the 2-core CPU
@@ -94,14 +100,22 @@ class Job:
     after: str | None = None  # name of the job whose export this one loads
 
 
+def fraction_tag(fraction: float | None) -> str:
+    """The job-name part of a label fraction: "" for the experiment's own, "_f5" for 5 %, "_f100" for all."""
+    return "" if fraction is None else f"_f{100 * fraction:g}".replace(".", "p")
+
+
 def plan(preset: str, seeds: list[int], studies: list[str], work: Path, extra: list[str],
-         per_kind: dict[str, list[str]] | None = None) -> list[Job]:
+         per_kind: dict[str, list[str]] | None = None, fractions: list[float] | None = None) -> list[Job]:
     """Every job of the protocol, pre-training first (they gate the pre-trained arms).
 
     ``preset`` names the folder of experiment files (``presets()``); ``per_kind`` maps a job kind
-    (pretrain_lidar, seg, ...) to overrides appended to its jobs.
+    (pretrain_lidar, seg, ...) to overrides appended to its jobs; ``fractions`` (label fractions in (0, 1])
+    gives every fine-tune one pair of arms per fraction (``data.label_fraction``; None = the experiment's own).
+    The same seed's pre-training serves every fraction.
     """
     per_kind = per_kind or {}
+    fracs: list[float | None] = list(fractions) if fractions else [None]
     pre_jobs, fine_jobs = [], []
     for seed in seeds:
         common = [f"seed={seed}", *extra]
@@ -111,11 +125,13 @@ def plan(preset: str, seeds: list[int], studies: list[str], work: Path, extra: l
         for study in studies:
             pre = STUDIES[study][0]
             export = work / f"{pre}_s{seed}" / "pretrained.pt"
-            for arm, init, after in (("scratch", "pretrained=null", None),
-                                     ("pretrained", f"pretrained={export}", f"{pre}_s{seed}")):
-                name = f"{study}_{arm}_s{seed}"
-                overrides = [experiment(preset, study), *common, *per_kind.get(study, []), init]
-                fine_jobs.append(Job(name, overrides, work / name, after))
+            for frac in fracs:
+                label = [] if frac is None else [f"data.label_fraction={frac:g}"]
+                for arm, init, after in (("scratch", "pretrained=null", None),
+                                         ("pretrained", f"pretrained={export}", f"{pre}_s{seed}")):
+                    name = f"{study}_{arm}{fraction_tag(frac)}_s{seed}"
+                    overrides = [experiment(preset, study), *common, *per_kind.get(study, []), *label, init]
+                    fine_jobs.append(Job(name, overrides, work / name, after))
     return pre_jobs + fine_jobs
 
 
@@ -143,6 +159,17 @@ def summarise(values: list[float]) -> tuple[float, float]:
     return statistics.fmean(values), (statistics.stdev(values) if len(values) > 1 else 0.0)
 
 
+def paired(scratch: list[float], pretrained: list[float], higher: bool) -> dict:
+    """Paired comparison over seeds: mean and sample std of the differences (UniPAD - scratch), the paired t
+    statistic mean / (std / sqrt(n)) (nan with fewer than 2 seeds or no spread), and the seeds UniPAD wins."""
+    diffs = [p - s for s, p in zip(scratch, pretrained)]
+    mean, std = summarise(diffs)
+    n = len(diffs)
+    t = mean / (std / n ** 0.5) if n > 1 and std > 0 else float("nan")
+    wins = sum((d > 0) == higher and d != 0 for d in diffs)
+    return {"diff_mean": mean, "diff_std": std, "t": t, "pretrained_better_seeds": wins}
+
+
 def plot(rows: list[dict], path: Path) -> None:
     import matplotlib
 
@@ -163,6 +190,31 @@ def plot(rows: list[dict], path: Path) -> None:
     plt.close(fig)
 
 
+def plot_label_efficiency(rows: list[dict], path: Path) -> None:
+    """One panel per study: label fraction (log x) against the score, both arms, mean ± std over seeds."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    studies = list(dict.fromkeys(r["study"] for r in rows))
+    fig, axes = plt.subplots(1, len(studies), figsize=(3.6 * len(studies), 3.2), squeeze=False)
+    for ax, study in zip(axes[0], studies):
+        rs = sorted((r for r in rows if r["study"] == study), key=lambda r: r["fraction"])
+        x = [100 * r["fraction"] for r in rs]
+        for arm, colour, name in (("scratch", "#999999", "scratch"), ("pretrained", "#4C72B0", "UniPAD")):
+            ax.errorbar(x, [r[f"{arm}_mean"] for r in rs], yerr=[r[f"{arm}_std"] for r in rs], marker="o",
+                        capsize=3, color=colour, label=name)
+        ax.set_xscale("log")
+        ax.set_xticks(x, [f"{v:g}" for v in x])
+        ax.set_xlabel("labelled frames (%)")
+        ax.set_title(f"{rs[0]['label']}\n{METRIC_NAMES[rs[0]['metric']]}", fontsize=8)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--preset", default="default", help=f"one of {', '.join(presets())} (conf/experiment/gain/)")
@@ -174,6 +226,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--jobs", type=int, default=None,
                    help="jobs run at once, sharing the cores (default: 2 on CPU presets, 1 for gpu)")
     p.add_argument("--extra", nargs="*", default=[], help="overrides appended to every job")
+    p.add_argument("--fractions", type=float, nargs="+", default=None,
+                   help="label fractions of the fine-tunes, e.g. 0.05 0.1 0.2 1 (default: each experiment's own)")
     p.add_argument("--set", nargs="*", default=[], metavar="KIND:OVERRIDE",
                    help="an override for one job kind, e.g. pretrain_camera:trainer.max_epochs=12 "
                         "cam_det:data.label_fraction=1")
@@ -201,28 +255,32 @@ def main(argv: list[str] | None = None) -> int:
     n_jobs = args.jobs or (1 if args.preset == "gpu" else 2)
     threads = max(1, (os.cpu_count() or 1) // n_jobs)
     extra = ([f"threads={threads}"] if n_jobs > 1 else []) + args.extra
-    jobs = plan(args.preset, seeds, studies, work, extra, per_kind)
+    fractions = args.fractions
+    if fractions and not all(0 < f <= 1 for f in fractions):
+        raise SystemExit(f"error: --fractions {fractions}: expected label fractions in (0, 1]")
+    jobs = plan(args.preset, seeds, studies, work, extra, per_kind, fractions)
     t_start = time.perf_counter()
     done = run_all(jobs, n_jobs, log)
     rows = []
     for study in studies:
         _, label, metrics = STUDIES[study]
-        for metric, higher in metrics:
-            vals = {"scratch": [], "pretrained": []}
-            for seed in seeds:
-                for arm in vals:
-                    last = done[f"{study}_{arm}_s{seed}"][0]
-                    if metric not in last:
-                        raise SystemExit(f"error: {study} {arm} seed {seed}: {metric} missing from metrics.json "
-                                         f"(has {sorted(last)[:8]}...)")
-                    vals[arm].append(float(last[metric]))
-            sm, ss = summarise(vals["scratch"])
-            pm, ps = summarise(vals["pretrained"])
-            wins = sum((q > r) == higher and q != r for q, r in zip(vals["pretrained"], vals["scratch"]))
-            rows.append({"study": study, "metric": metric, "label": label, "higher_is_better": higher, "seeds": seeds,
-                         "scratch": vals["scratch"], "pretrained": vals["pretrained"], "scratch_mean": sm,
-                         "scratch_std": ss, "pretrained_mean": pm, "pretrained_std": ps, "gain": pm - sm,
-                         "pretrained_better_seeds": wins})
+        for frac in fractions or [None]:
+            for metric, higher in metrics:
+                vals = {"scratch": [], "pretrained": []}
+                for seed in seeds:
+                    for arm in vals:
+                        last = done[f"{study}_{arm}{fraction_tag(frac)}_s{seed}"][0]
+                        if metric not in last:
+                            raise SystemExit(f"error: {study} {arm} seed {seed}: {metric} missing from metrics.json "
+                                             f"(has {sorted(last)[:8]}...)")
+                        vals[arm].append(float(last[metric]))
+                sm, ss = summarise(vals["scratch"])
+                pm, ps = summarise(vals["pretrained"])
+                rows.append({"study": study, "metric": metric, "label": label, "higher_is_better": higher,
+                             "fraction": frac, "seeds": seeds, "scratch": vals["scratch"],
+                             "pretrained": vals["pretrained"], "scratch_mean": sm, "scratch_std": ss,
+                             "pretrained_mean": pm, "pretrained_std": ps, "gain": pm - sm,
+                             **paired(vals["scratch"], vals["pretrained"], higher)})
     wall = time.perf_counter() - t_start
     job_walls = {name: w for name, (_, w) in done.items()}
     overrides = {kind: [experiment(args.preset, kind)] for kind in KINDS}
@@ -230,13 +288,18 @@ def main(argv: list[str] | None = None) -> int:
                                                       "per_kind": per_kind,
                                                       "parallel_jobs": n_jobs, "wall_s": wall,
                                                       "job_wall_s": job_walls, "rows": rows}, indent=2))
-    plot([r for r in rows if r["metric"] == STUDIES[r["study"]][2][0][0]], out_dir / "pretrain_gain.png")
+    scores = [r for r in rows if r["metric"] == STUDIES[r["study"]][2][0][0]]
+    if fractions and len(fractions) > 1:
+        plot_label_efficiency(scores, out_dir / "label_efficiency.png")
+    plot([r for r in scores if r["fraction"] == (fractions or [None])[0]], out_dir / "pretrain_gain.png")
     print(f"\npre-training gain, preset={args.preset}, seeds {seeds}, {n_jobs} jobs at once, {wall / 60:.1f} min")
-    print("| study | metric | scratch | UniPAD | gain | seeds where UniPAD is better |\n|---|---|---|---|---|---|")
+    print("| study | labels | metric | scratch | UniPAD | paired gain | t | seeds where UniPAD is better |\n"
+          "|---|---|---|---|---|---|---|---|")
     for r in rows:
-        print(f"| {r['label']} | {METRIC_NAMES[r['metric']]} | {r['scratch_mean']:.4f} ± {r['scratch_std']:.4f} | "
-              f"{r['pretrained_mean']:.4f} ± {r['pretrained_std']:.4f} | {r['gain']:+.4f} | "
-              f"{r['pretrained_better_seeds']}/{len(seeds)} |")
+        labels = "experiment's" if r["fraction"] is None else f"{100 * r['fraction']:g} %"
+        print(f"| {r['label']} | {labels} | {METRIC_NAMES[r['metric']]} | {r['scratch_mean']:.4f} ± "
+              f"{r['scratch_std']:.4f} | {r['pretrained_mean']:.4f} ± {r['pretrained_std']:.4f} | "
+              f"{r['diff_mean']:+.4f} ± {r['diff_std']:.4f} | {r['t']:.2f} | {r['pretrained_better_seeds']}/{len(seeds)} |")
     return 0
 
 

@@ -18,7 +18,7 @@ def test_quick_pretrain_gain_runs_and_reports_devkit_metrics(tmp_path):
     assert len(row["scratch"]) == len(row["pretrained"]) == 1 and row["pretrained_better_seeds"] in (0, 1)
     assert 0.0 <= row["scratch_mean"] <= 1.0 and 0.0 <= row["pretrained_mean"] <= 1.0
     assert (tmp_path / "res" / "pretrain_gain.png").stat().st_size > 0
-    assert "| LiDAR detection | NDS (DetectionEval) |" in out.stdout
+    assert "| LiDAR detection | experiment's | NDS (DetectionEval) |" in out.stdout
     # the pre-trained arm really loaded the export
     log = (tmp_path / "jobs" / "lidar_det_pretrained_s0.log").read_text()
     assert "loaded parts: lidar_encoder" in log

@@ -98,3 +98,36 @@ def test_every_job_kind_composes_with_its_recipe_and_the_shared_data(preset, tmp
             assert cfg.trainer.max_epochs % cfg.trainer.check_val_every_n_epoch == 0, kind
         data[kind] = {k: cfg.data[k] for k in ("train_scenes", "val_scenes", "frames_per_scene", "seed")}
     assert len({str(d) for d in data.values()}) == 1, data
+
+
+def test_plan_with_label_fractions_pairs_arms_per_fraction(tmp_path):
+    jobs = pretrain_gain.plan("default", [3], ["seg"], tmp_path, [], fractions=[0.05, 0.1, 1.0])
+    names = [j.name for j in jobs]
+    assert names == ["pretrain_lidar_s3",
+                     "seg_scratch_f5_s3", "seg_pretrained_f5_s3", "seg_scratch_f10_s3", "seg_pretrained_f10_s3",
+                     "seg_scratch_f100_s3", "seg_pretrained_f100_s3"]
+    by_name = {j.name: j for j in jobs}
+    for tag, frac in (("f5", "0.05"), ("f10", "0.1"), ("f100", "1")):
+        for arm in ("scratch", "pretrained"):
+            assert f"data.label_fraction={frac}" in by_name[f"seg_{arm}_{tag}_s3"].overrides
+        assert by_name[f"seg_pretrained_{tag}_s3"].after == "pretrain_lidar_s3"  # one pre-training serves all
+    assert pretrain_gain.fraction_tag(None) == "" and pretrain_gain.fraction_tag(0.025) == "_f2p5"
+
+
+def test_paired_statistics_known_answer():
+    # differences 0.1, 0.2, 0.3: mean 0.2, sample std 0.1, t = 0.2 / (0.1 / sqrt 3) = 3.4641
+    r = pretrain_gain.paired([0.5, 0.4, 0.3], [0.6, 0.6, 0.6], higher=True)
+    assert r["diff_mean"] == pytest.approx(0.2) and r["diff_std"] == pytest.approx(0.1)
+    assert r["t"] == pytest.approx(0.2 / (0.1 / 3 ** 0.5)) and r["pretrained_better_seeds"] == 3
+    low = pretrain_gain.paired([2.0, 2.0], [1.0, 2.5], higher=False)  # a loss: lower is better
+    assert low["pretrained_better_seeds"] == 1 and low["diff_mean"] == pytest.approx(-0.25)
+    one = pretrain_gain.paired([0.1], [0.2], higher=True)
+    assert one["t"] != one["t"] and one["diff_std"] == 0.0  # nan: no spread from one seed
+
+
+def test_label_efficiency_plot_is_written(tmp_path):
+    rows = [{"study": "seg", "label": "LiDAR segmentation", "metric": "val/miou_devkit", "fraction": f,
+             "scratch_mean": 0.1 + f / 2, "scratch_std": 0.01, "pretrained_mean": 0.15 + f / 3, "pretrained_std": 0.02}
+            for f in (0.05, 0.1, 0.2, 1.0)]
+    pretrain_gain.plot_label_efficiency(rows, tmp_path / "curve.png")
+    assert (tmp_path / "curve.png").stat().st_size > 1000

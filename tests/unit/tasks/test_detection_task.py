@@ -114,7 +114,7 @@ def test_task_refuses_masked_branches_and_exports_its_parts(tmp_path):
         instantiate(cfg.task, loss_weights={"depth_net": 1.0, "heatmap": 1.0})
 
 
-@pytest.mark.parametrize("modality", ["lidar", "camera"])
+@pytest.mark.parametrize("modality", ["lidar", "camera", "fusion"])
 def test_both_heads_take_the_same_volume_and_load_the_same_parts(tmp_path, modality):
     """head=center and head=uvtr: the same hand-off parts, loaded strictly from one export; a training step."""
     cfgs = {h: _cfg(tmp_path / h, modality, f"head={h}") for h in ("center", "uvtr")}

@@ -10,6 +10,9 @@ Sections (each runs on its own; a failure is recorded with its error and the oth
   sparse  the torch-native sparse convs on the device against dense conv3d (float64, small grid),
           the spconv backend against the torch-native one where spconv is installed, and the
           SubM -> stride-2 -> inverse chain at 50k voxels (as benchmarks/sparse_conv.py) for both.
+  heads   the UVTR query detection head alone at the official sizes (900 queries, 6 layers of 256, 10 denoising
+          groups; 256-ch 180 x 180 x 5 volume, 40 boxes per frame, batch 2): forward + loss + backward time and
+          peak CUDA memory, float32 and bf16 autocast.
   step    a whole pre-training step (benchmarks/step.py's measure) at preset=paper for LiDAR and camera
           (ConvNeXt-S), in float32 and (on CUDA) under bf16 autocast.
 
@@ -156,7 +159,45 @@ def step_section(device: str, quick: bool) -> list[dict]:
     return rows
 
 
-SECTIONS = {"render": render_section, "sparse": sparse_section, "step": step_section}
+def heads_section(device: str, quick: bool) -> list[dict]:
+    from unipad.boxes.hungarian import HungarianAssigner
+    from unipad.heads.uvtr_head import UVTRHead
+
+    pc_range = [-54.0, -54.0, -5.0, 54.0, 54.0, 3.0]
+    C, (Z, Y, X), Q, E, M = (16, (4, 16, 16), 30, 16, 5) if quick else (256, (5, 180, 180), 900, 256, 40)
+    g = torch.Generator().manual_seed(0)
+    head = UVTRHead(C, pc_range, HungarianAssigner(), embed_dims=E, num_queries=Q,
+                    num_heads=2 if quick else 8, ffn_channels=2 * E).to(device).train()
+    volume = torch.randn(2, C, Z, Y, X, generator=g).to(device).requires_grad_(True)
+    boxes = []
+    for _ in range(2):
+        b = torch.zeros(M, 9)
+        b[:, :2] = torch.rand(M, 2, generator=g) * 80 - 40
+        b[:, 3:6] = torch.rand(M, 3, generator=g) * 3 + 0.5
+        b[:, 6] = torch.rand(M, generator=g) * 6 - 3
+        boxes.append(b.to(device))
+    labels = [torch.randint(0, 10, (M,), generator=g).to(device) for _ in range(2)]
+    rows = []
+    for precision in ("32", "bf16") if device.startswith("cuda") else ("32",):
+        ctx = (torch.autocast(device_type=device.split(":")[0], dtype=torch.bfloat16) if precision == "bf16"
+               else torch.autocast(device_type="cpu", enabled=False))
+        times = []
+        for _ in range(2 if quick else 4):  # the first one warms up
+            _peak_reset(device)
+            t0 = _sync(device)
+            with ctx:
+                out = head(volume, boxes, labels)
+                loss = sum(head.loss(out, boxes, labels).values())
+            loss.backward()
+            times.append(_sync(device) - t0)
+            head.zero_grad(set_to_none=True)
+            volume.grad = None
+        rows.append({"section": "heads", "case": "uvtr", "precision": precision, "queries": Q, "layers": 6,
+                     "embed_dims": E, "fwd_bwd_s": min(times[1:]), "peak_mib": _peak_mib(device)})
+    return rows
+
+
+SECTIONS = {"render": render_section, "sparse": sparse_section, "heads": heads_section, "step": step_section}
 
 
 def main(argv: list[str] | None = None) -> int:

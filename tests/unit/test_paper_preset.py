@@ -175,3 +175,31 @@ def test_paper_lidar_augmentation_on_nuscenes(tmp_path):
     cfg = _cfg(tmp_path, "lidar", "data=nuscenes")
     (aug,) = [t for t in cfg.data.train_transforms if t._target_.endswith("GlobalRotScaleFlip")]
     assert list(aug.rot_range) == [-0.3925, 0.3925] and list(aug.scale_range) == [0.95, 1.05]
+
+
+# The official UVTR-DN fine-tune (UVTRDNHead, HungarianAssigner3D, NMSFreeIoUCoder; UVTR-L schedule): every
+# experiment=paper_detection_* uses this head.
+UVTR_HEAD = [
+    ("head._target_", "unipad.heads.uvtr_head.UVTRHead"), ("head.num_queries", 900), ("head.num_layers", 6),
+    ("head.num_heads", 8), ("head.embed_dims", 256), ("head.ffn_channels", 512), ("head.dropout", 0.1),
+    ("head.attn_dropout", None), ("head.num_reg_fcs", 2),
+    ("head.code_weights", [2.0, 2.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 0.2, 0.2]),
+    ("head.loss_weights", {"cls": 2.0, "bbox": 0.25, "iou": 0.5}), ("head.focal_alpha", 0.25),
+    ("head.focal_gamma", 2.0), ("head.dn_groups", 10), ("head.dn_noise_scale", 1.0), ("head.dn_split", 0.75),
+    ("head.dn_weight", 1.0), ("head.iou_score_power", 0.5), ("head.max_boxes", 300),
+    ("head.post_center_range", [-61.2, -61.2, -10.0, 61.2, 61.2, 10.0]),
+    ("head.assigner.cls_weight", 2.0), ("head.assigner.reg_weight", 0.25), ("neck.out_channels", 256),
+]
+UVTR_LIDAR = [("task.optimizer.lr", 1e-4), ("scheduler.max_lr", 1e-3), ("trainer.gradient_clip_val", 10.0),
+              ("trainer.max_epochs", 20), ("neck.num_layers", 3)]
+
+
+@pytest.mark.parametrize("modality", ["lidar", "camera", "fusion"])
+def test_paper_detection_is_the_official_uvtr_fine_tune(tmp_path, modality):
+    cfg = _cfg(tmp_path, modality, task="detection")
+    for key, want in UVTR_HEAD + (UVTR_LIDAR if modality == "lidar" else []):
+        got = _get(cfg, key)
+        if isinstance(want, dict):
+            assert got == want, key
+        else:
+            assert _equal(got, want) or got == want, f"{key}: {got!r}, official {want!r}"

@@ -6,7 +6,7 @@ import pytest
 from tests.conftest import ROOT
 
 sys.path.insert(0, str(ROOT / "benchmarks"))
-import detection_heads  # noqa: E402
+import detection_heads
 
 pytestmark = pytest.mark.slow
 

@@ -46,7 +46,7 @@ def test_hungarian_hand_made_cost_matrix():
     # L1 cost on the first code entry only: cost[q, m] = |p_q - g_m|
     preds = torch.tensor([[0.0], [1.0], [3.0]])
     gts = torch.tensor([[1.0], [0.0], [4.0]])
-    pad = lambda x: torch.cat([x, torch.zeros(x.shape[0], 9)], 1)  # noqa: E731
+    pad = lambda x: torch.cat([x, torch.zeros(x.shape[0], 9)], 1)
     logits = torch.zeros(3, 10)
     cost = assigner.cost(logits, pad(preds), pad(gts), torch.zeros(3, dtype=torch.long))
     assert torch.allclose(cost, torch.tensor([[1.0, 0.0, 4.0], [0.0, 1.0, 3.0], [2.0, 3.0, 1.0]]))

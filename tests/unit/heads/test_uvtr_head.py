@@ -20,7 +20,7 @@ GRID = VolumeGrid(RANGE, [2.0, 2.0, 1.0])  # X 8, Y 6, Z 4
 
 
 def _head(**kw) -> UVTRHead:
-    args = dict(embed_dims=16, num_queries=12, num_layers=2, num_heads=2, ffn_channels=32, dropout=0.0)
+    args = {"embed_dims": 16, "num_queries": 12, "num_layers": 2, "num_heads": 2, "ffn_channels": 32, "dropout": 0.0}
     args.update(kw)
     return UVTRHead(4, RANGE, HungarianAssigner(), **args)
 
@@ -40,7 +40,7 @@ def _linear_volume(a=(0.5, -1.25, 2.0), d=0.75) -> tuple[torch.Tensor, callable]
     y = RANGE[1] + (torch.arange(Y, dtype=torch.float64) + 0.5) * vs[1]
     x = RANGE[0] + (torch.arange(X, dtype=torch.float64) + 0.5) * vs[0]
     zz, yy, xx = torch.meshgrid(z, y, x, indexing="ij")
-    f = lambda px, py, pz: a[0] * px + a[1] * py + a[2] * pz + d  # noqa: E731
+    f = lambda px, py, pz: a[0] * px + a[1] * py + a[2] * pz + d
     vol = torch.stack([f(xx, yy, zz), -f(xx, yy, zz)])[None]  # [1, 2, Z, Y, X]
     return vol, f
 

@@ -23,7 +23,7 @@ MODALITIES = {"lidar": ["modality=lidar"], "camera": ["modality=camera", "encode
 HEADS = ("center", "uvtr")
 
 CHILD = r"""
-import json, resource, sys, time, torch
+import json, os, resource, sys, time, torch
 from hydra import compose, initialize_config_dir
 from hydra.utils import instantiate
 overrides, conf, repeats, threads = json.loads(sys.argv[1]), sys.argv[2], int(sys.argv[3]), int(sys.argv[4])
@@ -48,20 +48,17 @@ def head_only():
     sum(task.head.loss(out, boxes, labels).values()).backward()
     return time.perf_counter() - t0
 step()  # warm-up
-rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-before = open("/proc/self/statm").read().split()[1]
+before = int(open("/proc/self/statm").read().split()[1]) * os.sysconf("SC_PAGE_SIZE")  # RSS in bytes
 times = []
 for _ in range(repeats):
     t0 = time.perf_counter(); step(); times.append(time.perf_counter() - t0)
 peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
 head = min(head_only() for _ in range(repeats))
-import os
-page = os.sysconf("SC_PAGE_SIZE")
 print(json.dumps({"step_s": min(times), "head_s": head, "batch_size": batch.batch_size,
                   "boxes_per_frame": sum(len(b) for b in batch.boxes) / batch.batch_size,
                   "head_params_m": sum(p.numel() for p in task.head.parameters()) / 1e6,
                   "params_m": sum(p.numel() for p in task.parameters()) / 1e6,
-                  "peak_rss_gib": peak / 2**20, "step_growth_gib": max(peak * 1024 - int(before) * page, 0) / 2**30}))
+                  "peak_rss_gib": peak / 2**20, "step_growth_gib": max(peak * 1024 - before, 0) / 2**30}))
 """
 
 

@@ -115,3 +115,18 @@ def box_corners_bev(boxes: torch.Tensor) -> torch.Tensor:
     y = cy[..., None] + s[..., None] * lx + c[..., None] * ly
     return torch.stack([x, y], -1)
 
+
+
+def centre_range(value, key: str = "head.post_center_range") -> list[float] | None:
+    """A (x0, y0, z0, x1, y1, z1) range in metres as floats, or None; a one-line ValueError naming ``key``."""
+    if value is None:
+        return None
+    if len(value) != 6:
+        raise ValueError(f"{key}: expected 6 numbers (x0, y0, z0, x1, y1, z1) or null")
+    return [float(v) for v in value]
+
+
+def centres_inside(boxes: torch.Tensor, box_range: list[float]) -> torch.Tensor:
+    """[...] bool: box centres of boxes [..., >=3] inside the closed range (x0, y0, z0, x1, y1, z1)."""
+    lo, hi = boxes.new_tensor(box_range[:3]), boxes.new_tensor(box_range[3:])
+    return ((boxes[..., :3] >= lo) & (boxes[..., :3] <= hi)).all(-1)

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-from unipad.boxes.coder import CODE_SIZE, CenterBoxCoder
+from unipad.boxes.coder import CODE_SIZE, CenterBoxCoder, centre_range, centres_inside
 from unipad.boxes.targets import CenterTargetAssigner
 from unipad.data.classes import DET_INDEX, DETECTION_CLASSES
 from unipad.geometry import VolumeGrid
@@ -156,8 +156,6 @@ class CenterHead(nn.Module):
             raise ValueError(f"head.top_k={top_k}, head.max_boxes={max_boxes}: expected >= 1")
         if peak_kernel < 0 or (peak_kernel and peak_kernel % 2 == 0):
             raise ValueError(f"head.peak_kernel={peak_kernel}: expected 0 (off) or an odd window size")
-        if post_center_range is not None and len(post_center_range) != 6:
-            raise ValueError("head.post_center_range: expected 6 numbers (x0, y0, z0, x1, y1, z1) or null")
         self.tasks = tasks
         self.coder = coder
         self.assigner = assigner
@@ -165,7 +163,7 @@ class CenterHead(nn.Module):
         self.top_k, self.max_boxes = int(top_k), int(max_boxes)
         self.score_threshold = float(score_threshold)
         self.peak_kernel = int(peak_kernel)
-        self.post_center_range = None if post_center_range is None else [float(v) for v in post_center_range]
+        self.post_center_range = centre_range(post_center_range)
         self.code_weights = [float(w) for w in code_weights]
         self.focal_alpha, self.focal_beta = float(focal_alpha), float(focal_beta)
 
@@ -253,9 +251,7 @@ class CenterHead(nn.Module):
         boxes = self.coder.decode(self.coder.unflatten(cell), codes)
         keep = scores >= self.score_threshold
         if self.post_center_range is not None:
-            lo = boxes.new_tensor(self.post_center_range[:3])
-            hi = boxes.new_tensor(self.post_center_range[3:])
-            keep &= ((boxes[..., :3] >= lo) & (boxes[..., :3] <= hi)).all(-1)
+            keep &= centres_inside(boxes, self.post_center_range)
         results = []
         for i in range(B):  # NMS is greedy per frame; everything above is batched
             bx, sc, lb = boxes[i][keep[i]], scores[i][keep[i]], labels[i][keep[i]]

@@ -34,6 +34,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from unipad.boxes.coder import centre_range, centres_inside
 from unipad.boxes.hungarian import HungarianAssigner
 from unipad.boxes.iou import paired_iou_3d
 from unipad.boxes.query_coder import CENTRE_DIMS, QUERY_CODE_SIZE, QueryBoxCoder
@@ -243,8 +244,6 @@ class UVTRHead(nn.Module):
                              f"dn_weight={dn_weight}: expected >= 0 (dn_split > 0)")
         if not 0.0 <= iou_score_power <= 1.0:
             raise ValueError(f"head.iou_score_power={iou_score_power}: expected a value in [0, 1]")
-        if post_center_range is not None and len(post_center_range) != 6:
-            raise ValueError("head.post_center_range: expected 6 numbers (x0, y0, z0, x1, y1, z1) or null")
         self.coder = QueryBoxCoder(pc_range)
         self.assigner = assigner
         self.embed_dims, self.num_queries = int(embed_dims), int(num_queries)
@@ -256,7 +255,7 @@ class UVTRHead(nn.Module):
         self.dn_split, self.dn_weight = float(dn_split), float(dn_weight)
         self.iou_score_power = float(iou_score_power) if self.with_iou else 0.0
         self.max_boxes, self.score_threshold = int(max_boxes), float(score_threshold)
-        self.post_center_range = None if post_center_range is None else [float(v) for v in post_center_range]
+        self.post_center_range = centre_range(post_center_range)
 
         self.reference_points = nn.Embedding(self.num_queries, 3)
         self.query_embedding = nn.Sequential(nn.Linear(3, embed_dims), nn.ReLU(inplace=True),
@@ -443,9 +442,7 @@ class UVTRHead(nn.Module):
             score = cls_score.pow(1 - self.iou_score_power) * iou.pow(self.iou_score_power)
         keep = score > self.score_threshold
         if self.post_center_range is not None:
-            lo = boxes.new_tensor(self.post_center_range[:3])
-            hi = boxes.new_tensor(self.post_center_range[3:])
-            keep &= ((boxes[..., :3] >= lo) & (boxes[..., :3] <= hi)).all(-1)
+            keep &= centres_inside(boxes, self.post_center_range)
         results = []
         for i in range(B):
             sc = score[i][keep[i]]

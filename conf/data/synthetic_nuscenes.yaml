@@ -13,9 +13,12 @@ world:
   lidar_beams: 32
   max_range: 70.0
 seed: ${seed}
-train_scenes: 4                # exported as the mini_train scene names (at most 8)
+train_scenes: 4                # exported as the mini_train scene names (at most 8; more: version=v1.0-trainval)
 val_scenes: 2                  # the mini_val scene names (both: the devkit scores a split only when all its scenes exist)
 frames_per_scene: 8
 export_dir: ${paths.cache_dir}/synthetic_nuscenes
+splits:                        # every export writes its own scenes as custom splits (<version>/splits.json):
+  v1.0-mini: {train: mini_train, val: mini_val}           # the mini names: at most 8 train and 2 val scenes
+  v1.0-trainval: {train: synthetic_train, val: synthetic_val}  # more scenes (LidarSegEval needs a whole split)
 sweeps: 1                      # the export has keyframes only (world.sweeps must stay 1)
 train_transforms: []           # no augmentation: frames equal data=synthetic's

@@ -2,9 +2,11 @@ _target_: lightning.Trainer
 accelerator: auto
 devices: 1
 max_epochs: 12
+max_steps: -1                  # -1 = no step budget (max_epochs decides)
 gradient_clip_val: 35.0
 log_every_n_steps: 10
 check_val_every_n_epoch: 1
+val_check_interval: null       # with check_val_every_n_epoch: null, validate every N training steps (step budgets)
 num_sanity_val_steps: 0
 enable_progress_bar: true
 enable_model_summary: true

@@ -21,6 +21,7 @@ import os
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
+from unittest import mock
 
 import numpy as np
 import torch
@@ -112,27 +113,56 @@ def load_nuscenes(dataroot: str | os.PathLike, version: str):
     return NuScenes(version=version, dataroot=str(dataroot), verbose=False)
 
 
-def eval_samples(nusc, eval_set: str) -> list[str]:
-    """Sample tokens of the devkit split ``eval_set`` (the order LidarSegEval walks them)."""
-    from nuscenes.eval.lidarseg.utils import get_samples_in_eval_set
+def split_scenes(nusc, eval_set: str) -> list[str]:
+    """Scene names of ``eval_set``: a predefined devkit split or a custom one of ``<root>/<version>/splits.json``
+    (read by the devkit's own ``get_scenes_of_split``).
 
-    return list(get_samples_in_eval_set(nusc, eval_set))
+    Raises:
+        ValueError: neither a predefined split nor one of the data set's custom splits.
+    """
+    from nuscenes.utils.splits import create_splits_scenes, get_scenes_of_split, is_predefined_split
+
+    if is_predefined_split(eval_set):
+        return list(create_splits_scenes(verbose=False)[eval_set])
+    try:
+        return list(get_scenes_of_split(eval_set, nusc))
+    except (ValueError, AssertionError) as e:
+        raise ValueError(f"eval_set={eval_set!r}: not a predefined devkit split ({sorted(create_splits_scenes())}) "
+                         f"nor a custom split of {Path(nusc.dataroot) / nusc.version / 'splits.json'} ({e})") from None
+
+
+def eval_samples(nusc, eval_set: str) -> list[str]:
+    """Sample tokens of the split ``eval_set`` in the order LidarSegEval walks them (each scene from its first
+    sample along ``next``); a custom split's scenes are walked exactly as the devkit walks a predefined one's."""
+    from nuscenes.eval.lidarseg.utils import get_samples_in_eval_set
+    from nuscenes.utils.splits import is_predefined_split
+
+    if is_predefined_split(eval_set):
+        return list(get_samples_in_eval_set(nusc, eval_set))
+    by_name = {sc["name"]: sc for sc in nusc.scene}
+    samples = []
+    for name in split_scenes(nusc, eval_set):
+        if name not in by_name:
+            raise ValueError(f"eval_set={eval_set}: scene {name} of the split is not in the data set")
+        scene, token = by_name[name], by_name[name]["first_sample_token"]
+        walked = []
+        while token:
+            walked.append(token)
+            token = nusc.get("sample", token)["next"]
+        if len(walked) != scene["nbr_samples"]:
+            raise ValueError(f"scene {name}: {len(walked)} samples linked but nbr_samples={scene['nbr_samples']}")
+        samples += walked
+    return samples
 
 
 def missing_split_scenes(nusc, eval_set: str) -> list[str]:
-    """Scenes of the devkit split ``eval_set`` that the data set lacks (LidarSegEval needs all of them).
+    """Scenes of the split ``eval_set`` (predefined or custom) that the data set lacks (LidarSegEval needs all).
 
     Raises:
-        ValueError: ``eval_set`` is not a predefined devkit split (LidarSegEval knows no custom splits).
+        ValueError: ``eval_set`` is neither a predefined devkit split nor a custom split of the data set.
     """
-    from nuscenes.utils.splits import create_splits_scenes
-
-    splits = create_splits_scenes(verbose=False)
-    if eval_set not in splits:
-        raise ValueError(f"eval_set={eval_set!r}: not a predefined devkit split (LidarSegEval supports "
-                         f"{sorted(splits)})")
     have = {sc["name"] for sc in nusc.scene}
-    return [name for name in splits[eval_set] if name not in have]
+    return [name for name in split_scenes(nusc, eval_set) if name not in have]
 
 
 def lidar_token_of(nusc, sample_token: str) -> str:
@@ -175,7 +205,7 @@ def run_lidarseg_eval(
 
     Args:
         results_dir: folder written by ``LidarsegResultsWriter``.
-        eval_set: devkit split, e.g. "mini_val".
+        eval_set: devkit split, e.g. "mini_val", or a custom split of ``<root>/<version>/splits.json``.
         nusc: a loaded ``NuScenes``; or give ``dataroot`` and ``version``.
 
     Returns:
@@ -185,10 +215,18 @@ def run_lidarseg_eval(
         if dataroot is None or version is None:
             raise ValueError("run_lidarseg_eval: pass nusc, or both dataroot and version")
         nusc = load_nuscenes(dataroot, version)
-    from nuscenes.eval.lidarseg.evaluate import LidarSegEval
+    from nuscenes.eval.lidarseg import evaluate as devkit
+    from nuscenes.utils.splits import is_predefined_split
 
     check_predictions(nusc, results_dir, eval_set)
-    res = LidarSegEval(nusc, str(results_dir), eval_set=eval_set, verbose=False).evaluate()
+    if is_predefined_split(eval_set):
+        res = devkit.LidarSegEval(nusc, str(results_dir), eval_set=eval_set, verbose=False).evaluate()
+    else:
+        # nuscenes-devkit 1.2.0 reads custom splits (splits.json) in DetectionEval but LidarSegEval looks the
+        # name up in the predefined splits only (KeyError). Its sample list is the one thing swapped: the same
+        # walk over the custom split's scenes; class mapping, confusion matrix and mIoU stay the devkit's.
+        with mock.patch.object(devkit, "get_samples_in_eval_set", eval_samples):
+            res = devkit.LidarSegEval(nusc, str(results_dir), eval_set=eval_set, verbose=False).evaluate()
     iou = {name: float(res["iou_per_class"][name]) for name in LIDARSEG_CLASSES[1:]}
     return {"miou": float(res["miou"]), "fwiou": float(res["freq_weighted_iou"]), "iou": iou}
 

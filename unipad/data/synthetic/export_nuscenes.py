@@ -51,7 +51,10 @@ surface more than the box's half-diagonal in front of it, binned into the four n
 
 Scene names: ``v1.0-mini`` uses the devkit's ``mini_train`` / ``mini_val`` names in order (at most 8
 train and 2 val scenes), so the devkit's ``mini_train`` / ``mini_val`` splits select them;
-``v1.0-trainval`` uses the ``train`` / ``val`` names (700 / 150; needs nuscenes-devkit for the lists).
+``v1.0-trainval`` uses the first ``train`` / ``val`` names (700 / 150; needs nuscenes-devkit for the lists).
+Every export also writes the custom splits ``<version>/splits.json`` = ``{"synthetic_train": [...],
+"synthetic_val": [...]}`` (its own scenes): a trainval export holds only some of the 150 ``val`` scenes, and
+LidarSegEval scores a split only when all of its scenes exist, so large pools are read and scored by these.
 
 The export is written to a temporary sibling folder and renamed onto ``out_dir`` at the end, so a
 failed export never leaves a half-written data set behind. An existing non-empty ``out_dir`` is
@@ -107,6 +110,9 @@ SCENE_TIME_GAP_US = 3_600_000_000  # one hour between consecutive scenes
 VISIBILITY_GRID = 0.4  # box-grid points at +-40 % of the box size
 JPEG_QUALITY = 95
 EXPORT_INFO = "export_info.json"
+EXPORT_FORMAT = 2  # bump when the files of an export change (part of the cache key); 2: splits.json
+# the custom splits (devkit splits.json) of every export: exactly its train and val scenes
+CUSTOM_SPLITS = {"train": "synthetic_train", "val": "synthetic_val"}
 TABLES: tuple[str, ...] = (
     "attribute", "calibrated_sensor", "category", "ego_pose", "instance", "log", "map", "sample",
     "sample_annotation", "sample_data", "scene", "sensor", "visibility",
@@ -412,6 +418,9 @@ class _Writer:
         for name, rows in {**self.tables, "lidarseg": self.lidarseg}.items():
             with open(table_dir / f"{name}.json", "w") as fh:
                 json.dump(rows, fh, indent=1)
+        splits = {CUSTOM_SPLITS[k]: [sc["name"] for sc in self.scene_info if sc["split"] == k] for k in CUSTOM_SPLITS}
+        with open(table_dir / "splits.json", "w") as fh:
+            json.dump(splits, fh, indent=1)
         with open(self.root / EXPORT_INFO, "w") as fh:
             json.dump({**info, "scenes": self.scene_info,
                        "lidar2ego": self.lidar2ego.tolist()}, fh, indent=1)
@@ -543,5 +552,5 @@ if __name__ == "__main__":
 
 
 __all__ = ["export_nuscenes", "main", "scene_names", "lidar_to_ego", "quaternion_wxyz", "box_visibility",
-           "visibility_token", "SUPPORTED_VERSIONS", "MINI_TRAIN_SCENES", "MINI_VAL_SCENES", "LIDAR_CHANNEL",
+           "visibility_token", "SUPPORTED_VERSIONS", "CUSTOM_SPLITS", "MINI_TRAIN_SCENES", "MINI_VAL_SCENES", "LIDAR_CHANNEL",
            "LIDAR_IN_EGO_X", "LIDAR_IN_EGO_Y", "LIDAR_IN_EGO_YAW_DEG", "MAP_RESOLUTION", "EXPORT_INFO"]

@@ -23,8 +23,9 @@ log = logging.getLogger("unipad")
 def export_key(world: SyntheticWorld, seed: int, train_scenes: int, val_scenes: int, frames_per_scene: int,
                version: str) -> str:
     """Hash of every input of an export (world config, generator version, seed, scenes, frames, version)."""
-    blob = json.dumps({"world": world.config(), "generator": GENERATOR_VERSION, "seed": seed, "train": train_scenes,
-                       "val": val_scenes, "frames": frames_per_scene, "version": version}, sort_keys=True)
+    blob = json.dumps({"world": world.config(), "generator": GENERATOR_VERSION, "format": exporter.EXPORT_FORMAT,
+                       "seed": seed, "train": train_scenes, "val": val_scenes, "frames": frames_per_scene,
+                       "version": version}, sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
@@ -67,4 +68,7 @@ class SyntheticNuScenesDataModule(NuScenesDataModule):
             raise ValueError(f"data.world: expected a SyntheticWorld, got {type(world).__name__}")
         self.world = world
         data_root = ensure_export(world, export_dir, seed, train_scenes, val_scenes, frames_per_scene, version)
+        # a trainval export holds only some of the split's scenes: it is read and scored by its custom splits
+        kwargs.setdefault("splits", {"v1.0-mini": {"train": "mini_train", "val": "mini_val"},
+                                     "v1.0-trainval": dict(exporter.CUSTOM_SPLITS)})
         super().__init__(root=str(data_root), version=version, **kwargs)

@@ -1,6 +1,6 @@
 # @package _global_
-# benchmarks/pretrain_gain.py --preset default: camera pre-training (no labels),
-# experiment=pretrain_camera at the preset's sizes.
+# benchmarks/pretrain_gain.py --preset default: camera pre-training (ConvNeXt-nano) on the whole unlabelled pool,
+# experiment=pretrain_camera at the preset's sizes: 600 steps of 2 frames.
 defaults:
   - /experiment/gain/default/common
   - /experiment/pretrain_camera
@@ -8,4 +8,4 @@ defaults:
   - _self_
 
 trainer:
-  max_epochs: 6
+  max_steps: 600

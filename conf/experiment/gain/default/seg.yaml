@@ -1,13 +1,10 @@
 # @package _global_
 # benchmarks/pretrain_gain.py --preset default: LiDAR segmentation fine-tune (scratch and pre-trained arms),
-# experiment=segmentation_lidar at the preset's sizes.
+# experiment=segmentation_lidar at the preset's sizes; 100 steps of 2 frames at every label fraction.
 defaults:
   - /experiment/gain/default/common
   - /experiment/segmentation_lidar
   - _self_
 
-data:
-  label_fraction: 0.2
 trainer:
-  max_epochs: 30
-  check_val_every_n_epoch: 30
+  max_steps: 100

@@ -7,8 +7,6 @@ defaults:
   - override /encoder: convnext_s
   - _self_
 
-data:
-  label_fraction: 0.5
 trainer:
   max_epochs: 12
   check_val_every_n_epoch: 12

@@ -6,8 +6,6 @@ defaults:
   - /experiment/paper_segmentation_lidar
   - _self_
 
-data:
-  label_fraction: 0.2
 trainer:
   max_epochs: 20
   check_val_every_n_epoch: 20

@@ -6,8 +6,3 @@ defaults:
   - /experiment/detection_camera
   - override /encoder: convnext_pico
   - _self_
-
-data:
-  label_fraction: 0.5
-trainer:
-  max_steps: 2

@@ -6,6 +6,3 @@ defaults:
   - /experiment/pretrain_camera
   - override /encoder: convnext_pico
   - _self_
-
-trainer:
-  max_steps: 2

@@ -5,6 +5,3 @@ defaults:
   - /experiment/gain/quick/common
   - /experiment/pretrain_lidar
   - _self_
-
-trainer:
-  max_steps: 2

@@ -5,8 +5,3 @@ defaults:
   - /experiment/gain/quick/common
   - /experiment/segmentation_lidar
   - _self_
-
-data:
-  label_fraction: 0.5
-trainer:
-  max_steps: 2

@@ -49,6 +49,7 @@ STUDIES = {
     "seg": ("pretrain_lidar", "LiDAR segmentation", [("val/miou_devkit", True), ("val/loss", False)]),
     "lidar_det": ("pretrain_lidar", "LiDAR detection", [("val/NDS", True), ("val/mAP", True), ("val/loss", False)]),
     "cam_det": ("pretrain_camera", "camera detection", [("val/NDS", True), ("val/mAP", True), ("val/loss", False)]),
+    "fusion_det": ("pretrain_fusion", "fusion detection", [("val/NDS", True), ("val/mAP", True), ("val/loss", False)]),
 }
 METRIC_NAMES = {"val/miou_devkit": "mIoU (LidarSegEval)", "val/NDS": "NDS (DetectionEval)",
                 "val/mAP": "mAP (DetectionEval)", "val/loss": "val loss"}
@@ -58,12 +59,26 @@ METRIC_NAMES = {"val/miou_devkit": "mIoU (LidarSegEval)", "val/NDS": "NDS (Detec
 # Fine-tunes validate (and run the devkit) once, after the last epoch: only that score is reported, and a
 # devkit evaluation per epoch would cost more than the training itself at these sizes.
 GAIN = ROOT / "conf" / "experiment" / "gain"
+
+# The protocol of each preset (what the command line does not override): fine-tune seeds, label fractions,
+# pre-training seeds (None = one per fine-tune seed; [0] = one pre-training, seed 0, that every seed's
+# pre-trained arm loads) and studies. The recipes (sizes, steps, schedules) are the experiment files'.
+FRACTIONS = [0.05, 0.1, 0.2, 1.0]
+PROTOCOLS = {
+    "quick": {"seeds": [0], "pretrain_seeds": [0], "fractions": None, "studies": ["seg", "lidar_det", "cam_det"]},
+    "default": {"seeds": [0, 1, 2, 3, 4], "pretrain_seeds": [0], "fractions": FRACTIONS,
+                "studies": ["seg", "lidar_det", "cam_det"]},
+    "gpu": {"seeds": [0, 1, 2, 3, 4], "pretrain_seeds": [0], "fractions": FRACTIONS,
+            "studies": ["seg", "lidar_det", "cam_det", "fusion_det"]},
+}
 KINDS = tuple(sorted({pre for pre, _, _ in STUDIES.values()} | set(STUDIES)))  # pretrain_lidar, seg, ...
 
 
 def presets() -> list[str]:
-    """The preset names: the folders of ``conf/experiment/gain/`` that hold an experiment file per job kind."""
-    return sorted(d.name for d in GAIN.iterdir() if d.is_dir() and all((d / f"{k}.yaml").is_file() for k in KINDS))
+    """The preset names: the folders of ``conf/experiment/gain/`` that hold an experiment file per job kind and
+    have a protocol."""
+    return sorted(d.name for d in GAIN.iterdir()
+                  if d.is_dir() and d.name in PROTOCOLS and all((d / f"{k}.yaml").is_file() for k in KINDS))
 
 
 def experiment(preset: str, kind: str) -> str:
@@ -105,34 +120,73 @@ def fraction_tag(fraction: float | None) -> str:
     return "" if fraction is None else f"_f{100 * fraction:g}".replace(".", "p")
 
 
+@dataclass(frozen=True)
+class Variant:
+    """One value of a varied pre-training setting (``--vary``): ``override`` is added to the pre-training
+    kind's jobs, ``tag`` to the names of those jobs and of the pre-trained arms that load them."""
+    kind: str = ""
+    override: str = ""
+
+    @property
+    def tag(self) -> str:
+        if not self.override:
+            return ""
+        key, _, value = self.override.partition("=")
+        return f"_{key.rsplit('.', 1)[-1]}{value}".replace(".", "p").replace("-", "m")
+
+
+def parse_vary(item: str) -> list[Variant]:
+    """``KIND:KEY=V1,V2,...`` (KIND a pre-training kind) -> one Variant per value; one-line SystemExit otherwise."""
+    kind, _, rest = item.partition(":")
+    key, _, values = rest.partition("=")
+    vals = [v for v in values.split(",") if v]
+    pre_kinds = sorted({pre for pre, _, _ in STUDIES.values()})
+    if kind not in pre_kinds or not key or not vals:
+        raise SystemExit(f"error: --vary {item!r}: expected KIND:KEY=V1,V2,... with KIND one of {pre_kinds} "
+                         "(the scratch arm does not depend on pre-training, so only pre-training settings vary)")
+    return [Variant(kind, f"{key}={v}") for v in vals]
+
+
 def plan(preset: str, seeds: list[int], studies: list[str], work: Path, extra: list[str],
-         per_kind: dict[str, list[str]] | None = None, fractions: list[float] | None = None) -> list[Job]:
+         per_kind: dict[str, list[str]] | None = None, fractions: list[float] | None = None,
+         pretrain_seeds: list[int] | None = None, variants: list[Variant] | None = None) -> list[Job]:
     """Every job of the protocol, pre-training first (they gate the pre-trained arms).
 
     ``preset`` names the folder of experiment files (``presets()``); ``per_kind`` maps a job kind
     (pretrain_lidar, seg, ...) to overrides appended to its jobs; ``fractions`` (label fractions in (0, 1])
-    gives every fine-tune one pair of arms per fraction (``data.label_fraction``; None = the experiment's own).
-    The same seed's pre-training serves every fraction.
+    gives every fine-tune one pair of arms per fraction (``data.label_fraction``; None = the experiment's own),
+    both arms of a pair with the same seed, labels and schedule. ``pretrain_seeds``: the pre-training seeds;
+    fine-tune seed ``seeds[i]`` loads the export of ``pretrain_seeds[i % len(pretrain_seeds)]`` (None = one
+    pre-training per fine-tune seed, with that seed). One pre-training serves every fraction. ``variants``
+    (``--vary``): one pre-training per value of a pre-training setting and a pre-trained arm per value; the
+    scratch arm, which no pre-training touches, runs once.
     """
     per_kind = per_kind or {}
     fracs: list[float | None] = list(fractions) if fractions else [None]
-    pre_jobs, fine_jobs = [], []
+    variants = list(variants) if variants else [Variant()]
+    pre_of = {seed: (pretrain_seeds[i % len(pretrain_seeds)] if pretrain_seeds else seed)
+              for i, seed in enumerate(seeds)}
+    pre_jobs: dict[str, Job] = {}
+    fine_jobs: dict[str, Job] = {}
     for seed in seeds:
         common = [f"seed={seed}", *extra]
-        for pre in sorted({STUDIES[s][0] for s in studies}):
-            name = f"{pre}_s{seed}"
-            pre_jobs.append(Job(name, [experiment(preset, pre), *common, *per_kind.get(pre, [])], work / name))
         for study in studies:
             pre = STUDIES[study][0]
-            export = work / f"{pre}_s{seed}" / "pretrained.pt"
-            for frac in fracs:
-                label = [] if frac is None else [f"data.label_fraction={frac:g}"]
-                for arm, init, after in (("scratch", "pretrained=null", None),
-                                         ("pretrained", f"pretrained={export}", f"{pre}_s{seed}")):
-                    name = f"{study}_{arm}{fraction_tag(frac)}_s{seed}"
-                    overrides = [experiment(preset, study), *common, *per_kind.get(study, []), *label, init]
-                    fine_jobs.append(Job(name, overrides, work / name, after))
-    return pre_jobs + fine_jobs
+            for var in variants:
+                vary = var if var.kind in ("", pre) else Variant()
+                pre_name = f"{pre}{vary.tag}_s{pre_of[seed]}"
+                pre_over = [vary.override] if vary.override else []
+                pre_jobs.setdefault(pre_name, Job(pre_name, [experiment(preset, pre), f"seed={pre_of[seed]}", *extra,
+                                                             *per_kind.get(pre, []), *pre_over], work / pre_name))
+                export = work / pre_name / "pretrained.pt"
+                for frac in fracs:
+                    label = [] if frac is None else [f"data.label_fraction={frac:g}"]
+                    for arm, init, after, tag in (("scratch", "pretrained=null", None, ""),
+                                                  ("pretrained", f"pretrained={export}", pre_name, vary.tag)):
+                        name = f"{study}_{arm}{tag}{fraction_tag(frac)}_s{seed}"
+                        overrides = [experiment(preset, study), *common, *per_kind.get(study, []), *label, init]
+                        fine_jobs.setdefault(name, Job(name, overrides, work / name, after))
+    return list(pre_jobs.values()) + list(fine_jobs.values())
 
 
 def run_all(jobs: list[Job], n_parallel: int, log) -> dict[str, tuple[dict, float]]:
@@ -215,11 +269,64 @@ def plot_label_efficiency(rows: list[dict], path: Path) -> None:
     plt.close(fig)
 
 
+def check_fractions(fractions: list[float] | None) -> list[float] | None:
+    if fractions and not all(0 < f <= 1 for f in fractions):
+        raise SystemExit(f"error: --fractions {fractions}: expected label fractions in (0, 1]")
+    return sorted(set(fractions)) if fractions else None
+
+
+def collate(done: dict[str, tuple[dict, float]], studies: list[str], seeds: list[int], fractions: list[float] | None,
+            variants: list[Variant]) -> list[dict]:
+    """One row per (study, pre-training variant, label fraction, metric): both arms over seeds, paired stats."""
+    rows = []
+    for study in studies:
+        pre, label, metrics = STUDIES[study]
+        for var in variants:
+            if var.kind not in ("", pre):
+                continue
+            for frac in fractions or [None]:
+                for metric, higher in metrics:
+                    vals = {"scratch": [], "pretrained": []}
+                    for seed in seeds:
+                        for arm, tag in (("scratch", ""), ("pretrained", var.tag)):
+                            last = done[f"{study}_{arm}{tag}{fraction_tag(frac)}_s{seed}"][0]
+                            if metric not in last:
+                                raise SystemExit(f"error: {study} {arm}{tag} seed {seed}: {metric} missing from "
+                                                 f"metrics.json (has {sorted(last)[:8]}...)")
+                            vals[arm].append(float(last[metric]))
+                    sm, ss = summarise(vals["scratch"])
+                    pm, ps = summarise(vals["pretrained"])
+                    rows.append({"study": study, "metric": metric, "label": label, "higher_is_better": higher,
+                                 "variant": var.override or None, "fraction": frac, "seeds": seeds,
+                                 "scratch": vals["scratch"], "pretrained": vals["pretrained"],
+                                 "scratch_mean": sm, "scratch_std": ss, "pretrained_mean": pm, "pretrained_std": ps,
+                                 "gain": pm - sm, **paired(vals["scratch"], vals["pretrained"], higher)})
+    return rows
+
+
+def table(rows: list[dict], n_seeds: int) -> str:
+    """The collated rows as a markdown table (a "pre-training" column only when a setting was varied)."""
+    varied = any(r["variant"] for r in rows)
+    head = ["study", "labels", *(["pre-training"] if varied else []), "metric", "scratch", "UniPAD", "paired gain",
+            "t", "seeds where UniPAD is better"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in rows:
+        labels = "experiment's" if r["fraction"] is None else f"{100 * r['fraction']:g} %"
+        cells = [r["label"], labels, *([r["variant"] or "preset's"] if varied else []), METRIC_NAMES[r["metric"]],
+                 f"{r['scratch_mean']:.4f} ± {r['scratch_std']:.4f}", f"{r['pretrained_mean']:.4f} ± {r['pretrained_std']:.4f}",
+                 f"{r['diff_mean']:+.4f} ± {r['diff_std']:.4f}", f"{r['t']:.2f}", f"{r['pretrained_better_seeds']}/{n_seeds}"]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--preset", default="default", help=f"one of {', '.join(presets())} (conf/experiment/gain/)")
-    p.add_argument("--seeds", type=int, nargs="+", default=None, help="default: 0 1 2 (quick: 0)")
-    p.add_argument("--only", nargs="+", choices=sorted(STUDIES), help="studies to run (default: all)")
+    p.add_argument("--seeds", type=int, nargs="+", default=None, help="fine-tune seeds (default: the preset's protocol)")
+    p.add_argument("--pretrain-seeds", type=int, nargs="+", default=None,
+                   help="pre-training seeds, cycled over the fine-tune seeds (default: the preset's protocol; "
+                        "'--pretrain-seeds' equal to '--seeds' = one pre-training per seed)")
+    p.add_argument("--only", nargs="+", choices=sorted(STUDIES), help="studies to run (default: the preset's)")
     p.add_argument("--work-dir", type=Path, default=None, help="job folders (default: outputs/pretrain_gain/<preset>)")
     p.add_argument("--out", type=Path, default=None,
                    help="results folder (default: benchmarks/results/pretrain_gain/<preset>)")
@@ -227,10 +334,13 @@ def main(argv: list[str] | None = None) -> int:
                    help="jobs run at once, sharing the cores (default: 2 on CPU presets, 1 for gpu)")
     p.add_argument("--extra", nargs="*", default=[], help="overrides appended to every job")
     p.add_argument("--fractions", type=float, nargs="+", default=None,
-                   help="label fractions of the fine-tunes, e.g. 0.05 0.1 0.2 1 (default: each experiment's own)")
+                   help="label fractions of the fine-tunes, e.g. 0.05 0.1 0.2 1 (default: the preset's protocol)")
     p.add_argument("--set", nargs="*", default=[], metavar="KIND:OVERRIDE",
-                   help="an override for one job kind, e.g. pretrain_camera:trainer.max_epochs=12 "
-                        "cam_det:data.label_fraction=1")
+                   help="an override for one job kind, e.g. pretrain_camera:trainer.max_steps=1200 "
+                        "cam_det:trainer.max_steps=200")
+    p.add_argument("--vary", default=None, metavar="KIND:KEY=V1,V2,...",
+                   help="an ablation of a pre-training setting, e.g. pretrain_lidar:mask.ratio=0.3,0.5,0.7,0.9: one "
+                        "pre-training and one pre-trained arm per value, one shared scratch arm")
     args = p.parse_args(argv)
     if args.preset not in presets():
         raise SystemExit(f"error: --preset {args.preset!r}: expected one of {', '.join(presets())} "
@@ -241,8 +351,12 @@ def main(argv: list[str] | None = None) -> int:
         if kind not in KINDS or "=" not in override:
             raise SystemExit(f"error: --set {item!r}: expected KIND:KEY=VALUE with KIND one of {sorted(KINDS)}")
         per_kind.setdefault(kind, []).append(override)
-    seeds = args.seeds if args.seeds is not None else ([0] if args.preset == "quick" else [0, 1, 2])
-    studies = args.only or list(STUDIES)
+    protocol = PROTOCOLS[args.preset]
+    seeds = args.seeds if args.seeds is not None else protocol["seeds"]
+    pretrain_seeds = args.pretrain_seeds if args.pretrain_seeds is not None else protocol["pretrain_seeds"]
+    studies = args.only or protocol["studies"]
+    fractions = check_fractions(args.fractions if args.fractions is not None else protocol["fractions"])
+    variants = parse_vary(args.vary) if args.vary else [Variant()]
     work = args.work_dir or ROOT / "outputs" / "pretrain_gain" / args.preset
     out_dir = args.out or ROOT / "benchmarks" / "results" / "pretrain_gain" / args.preset
     work.mkdir(parents=True, exist_ok=True)
@@ -255,51 +369,25 @@ def main(argv: list[str] | None = None) -> int:
     n_jobs = args.jobs or (1 if args.preset == "gpu" else 2)
     threads = max(1, (os.cpu_count() or 1) // n_jobs)
     extra = ([f"threads={threads}"] if n_jobs > 1 else []) + args.extra
-    fractions = args.fractions
-    if fractions and not all(0 < f <= 1 for f in fractions):
-        raise SystemExit(f"error: --fractions {fractions}: expected label fractions in (0, 1]")
-    jobs = plan(args.preset, seeds, studies, work, extra, per_kind, fractions)
+    jobs = plan(args.preset, seeds, studies, work, extra, per_kind, fractions, pretrain_seeds, variants)
     t_start = time.perf_counter()
     done = run_all(jobs, n_jobs, log)
-    rows = []
-    for study in studies:
-        _, label, metrics = STUDIES[study]
-        for frac in fractions or [None]:
-            for metric, higher in metrics:
-                vals = {"scratch": [], "pretrained": []}
-                for seed in seeds:
-                    for arm in vals:
-                        last = done[f"{study}_{arm}{fraction_tag(frac)}_s{seed}"][0]
-                        if metric not in last:
-                            raise SystemExit(f"error: {study} {arm} seed {seed}: {metric} missing from metrics.json "
-                                             f"(has {sorted(last)[:8]}...)")
-                        vals[arm].append(float(last[metric]))
-                sm, ss = summarise(vals["scratch"])
-                pm, ps = summarise(vals["pretrained"])
-                rows.append({"study": study, "metric": metric, "label": label, "higher_is_better": higher,
-                             "fraction": frac, "seeds": seeds, "scratch": vals["scratch"],
-                             "pretrained": vals["pretrained"], "scratch_mean": sm, "scratch_std": ss,
-                             "pretrained_mean": pm, "pretrained_std": ps, "gain": pm - sm,
-                             **paired(vals["scratch"], vals["pretrained"], higher)})
+    rows = collate(done, studies, seeds, fractions, variants)
     wall = time.perf_counter() - t_start
     job_walls = {name: w for name, (_, w) in done.items()}
     overrides = {kind: [experiment(args.preset, kind)] for kind in KINDS}
-    (out_dir / "results.json").write_text(json.dumps({"preset": args.preset, "overrides": overrides, "extra": extra,
-                                                      "per_kind": per_kind,
-                                                      "parallel_jobs": n_jobs, "wall_s": wall,
-                                                      "job_wall_s": job_walls, "rows": rows}, indent=2))
+    (out_dir / "results.json").write_text(json.dumps({
+        "preset": args.preset, "overrides": overrides, "extra": extra, "per_kind": per_kind, "seeds": seeds,
+        "pretrain_seeds": pretrain_seeds, "fractions": fractions, "vary": args.vary, "parallel_jobs": n_jobs,
+        "wall_s": wall, "job_wall_s": job_walls, "rows": rows}, indent=2))
     scores = [r for r in rows if r["metric"] == STUDIES[r["study"]][2][0][0]]
-    if fractions and len(fractions) > 1:
+    if fractions and len(fractions) > 1 and not args.vary:
         plot_label_efficiency(scores, out_dir / "label_efficiency.png")
     plot([r for r in scores if r["fraction"] == (fractions or [None])[0]], out_dir / "pretrain_gain.png")
-    print(f"\npre-training gain, preset={args.preset}, seeds {seeds}, {n_jobs} jobs at once, {wall / 60:.1f} min")
-    print("| study | labels | metric | scratch | UniPAD | paired gain | t | seeds where UniPAD is better |\n"
-          "|---|---|---|---|---|---|---|---|")
-    for r in rows:
-        labels = "experiment's" if r["fraction"] is None else f"{100 * r['fraction']:g} %"
-        print(f"| {r['label']} | {labels} | {METRIC_NAMES[r['metric']]} | {r['scratch_mean']:.4f} ± "
-              f"{r['scratch_std']:.4f} | {r['pretrained_mean']:.4f} ± {r['pretrained_std']:.4f} | "
-              f"{r['diff_mean']:+.4f} ± {r['diff_std']:.4f} | {r['t']:.2f} | {r['pretrained_better_seeds']}/{len(seeds)} |")
+    shared = f", pre-training seeds {pretrain_seeds}" if pretrain_seeds else ", one pre-training per seed"
+    print(f"\npre-training gain, preset={args.preset}, seeds {seeds}{shared}, {n_jobs} jobs at once, "
+          f"{wall / 60:.1f} min")
+    print(table(rows, len(seeds)))
     return 0
 
 

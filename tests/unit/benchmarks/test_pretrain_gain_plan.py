@@ -16,7 +16,7 @@ import pretrain_gain  # noqa: E402
 
 
 def test_plan_lists_every_arm_and_its_dependency(tmp_path):
-    jobs = pretrain_gain.plan("default", [0, 1], list(pretrain_gain.STUDIES), tmp_path, ["threads=1"],
+    jobs = pretrain_gain.plan("default", [0, 1], ["seg", "lidar_det", "cam_det"], tmp_path, ["threads=1"],
                               {"seg": ["trainer.max_epochs=3"]})
     names = [j.name for j in jobs]
     assert len(names) == len(set(names)) == 2 * (2 + 3 * 2)
@@ -61,7 +61,9 @@ def test_run_all_respects_dependencies_and_parallelism(tmp_path, monkeypatch):
 
 def test_presets_are_the_experiment_folders():
     assert pretrain_gain.presets() == ["default", "gpu", "quick"]
-    assert set(pretrain_gain.KINDS) == {"pretrain_lidar", "pretrain_camera", "seg", "lidar_det", "cam_det"}
+    assert set(pretrain_gain.KINDS) == {"pretrain_lidar", "pretrain_camera", "pretrain_fusion", "seg", "lidar_det",
+                                        "cam_det", "fusion_det"}
+    assert set(pretrain_gain.PROTOCOLS) == {"default", "gpu", "quick"}
 
 
 def test_bad_preset_or_kind_is_one_line(capsys):
@@ -75,7 +77,8 @@ def test_bad_preset_or_kind_is_one_line(capsys):
 
 # kind -> (task, modality) of its recipe
 RECIPE = {"pretrain_lidar": ("pretrain", "lidar"), "pretrain_camera": ("pretrain", "camera"),
-          "seg": ("segmentation", "lidar"), "lidar_det": ("detection", "lidar"), "cam_det": ("detection", "camera")}
+          "pretrain_fusion": ("pretrain", "fusion"), "seg": ("segmentation", "lidar"),
+          "lidar_det": ("detection", "lidar"), "cam_det": ("detection", "camera"), "fusion_det": ("detection", "fusion")}
 PRESET = {"quick": "test", "default": "cpu", "gpu": "paper"}  # the train.py preset of each benchmark preset
 
 
@@ -94,8 +97,11 @@ def test_every_job_kind_composes_with_its_recipe_and_the_shared_data(preset, tmp
         assert choices.data == "synthetic_nuscenes" and choices.logger == "none" and not cfg.validate_before_fit
         check_recipe(cfg, choices)
         assert cfg.recipe.schedule == ("official" if preset == "gpu" else "short")
-        if not kind.startswith("pretrain"):
+        if cfg.trainer.check_val_every_n_epoch is None:  # a step budget: one validation, at the last step
+            assert cfg.trainer.max_epochs == -1 and cfg.trainer.val_check_interval == cfg.trainer.max_steps > 0, kind
+        else:
             assert cfg.trainer.max_epochs % cfg.trainer.check_val_every_n_epoch == 0, kind
+        assert cfg.data.version == "v1.0-trainval" and cfg.data.seed == 0  # one world, scored by its custom splits
         data[kind] = {k: cfg.data[k] for k in ("train_scenes", "val_scenes", "frames_per_scene", "seed")}
     assert len({str(d) for d in data.values()}) == 1, data
 

@@ -1,32 +1,33 @@
 """Does pre-training help? Scratch vs UniPAD-pre-trained fine-tunes on the synthetic world, scored by the devkit.
 
-    python benchmarks/pretrain_gain.py [--preset quick|default|gpu] [--seeds 0 1 2] [--only seg lidar_det cam_det]
-        [--fractions 0.05 0.1 0.2 1]
+    python benchmarks/pretrain_gain.py [--preset quick|default|gpu] [--seeds 0 1 2 3 4] [--only seg lidar_det ...]
+        [--fractions 0.05 0.1 0.2 1] [--pretrain-seeds 0] [--vary pretrain_lidar:mask.ratio=0.3,0.5,0.7,0.9]
 
-Protocol, per seed s (the same for both arms of a comparison):
-  1. pre-train (LiDAR, and camera for the camera detector) on the training scenes of
-     ``data=synthetic_nuscenes`` without labels;
-  2. fine-tune on a fixed seeded fraction of the labelled training frames (``data.label_fraction``,
-     the same subset for every arm and seed), from scratch and from the export of step 1, with
-     identical schedules;
-  3. evaluate on the held-out validation scenes: (a) LiDAR segmentation -> mIoU by the devkit's
-     LidarSegEval (``val/miou_devkit``), (b) LiDAR detection and (c) camera detection -> NDS by the
-     devkit's DetectionEval (``val/NDS``); the detectors use the ``head`` group's choice of the job's
-     experiment (``--extra head=uvtr`` for the paper's query head).
+Protocol (the paper's regime: a large unlabelled pool, few labels):
+  1. pre-train (LiDAR; camera for the camera detector; fusion for the fusion detector) on every training frame of
+     the preset's pool (``data=synthetic_nuscenes`` exported once as nuScenes, one world for every job) without
+     labels; by default one pre-training (seed 0) that every fine-tune seed loads (``--pretrain-seeds``);
+  2. fine-tune on a fixed, nested, seeded fraction of the labelled training frames (``data.label_fraction``: the
+     same subset for every arm and seed; each smaller fraction's frames inside the larger ones'), from scratch
+     and from the export of step 1, with identical schedules and seeds;
+  3. evaluate on the held-out validation scenes, which no job trains on: (a) LiDAR segmentation -> mIoU by the
+     devkit's LidarSegEval (``val/miou_devkit``), (b) LiDAR, (c) camera and (d) fusion detection -> NDS and mAP
+     by the devkit's DetectionEval (``val/NDS``, ``val/mAP``).
 
-With ``--fractions`` every fine-tune runs once per label fraction (nested subsets: each smaller fraction's frames
-are inside the larger ones'), both arms of a pair on the same subset; one pre-training per seed serves them all.
+Every job is a real ``python train.py experiment=gain/<preset>/<kind>`` run (its folder under the work directory
+keeps all logs). Prints a table (per study, label fraction and metric: mean ± std over seeds of each arm, the
+paired difference UniPAD - scratch with its std, the paired t statistic and the seeds UniPAD wins) last and writes
+``results.json``, a bar plot ``pretrain_gain.png`` (lowest fraction) and, with several fractions, the
+label-efficiency curve ``label_efficiency.png`` under ``benchmarks/results/pretrain_gain/<preset>/``.
+``--vary KIND:KEY=V1,V2`` ablates a pre-training setting: one pre-training and one pre-trained arm per value,
+the scratch arm (which no pre-training touches) once.
 
-Every job is a real ``python train.py`` run (its folder under the output directory keeps all logs).
-Prints a table (per study and fraction: mean ± std over seeds of each arm, the paired difference UniPAD - scratch
-with its std, the paired t statistic and the seeds UniPAD wins) last and writes ``results.json`` and a bar plot
-``pretrain_gain.png`` (and, with several fractions, the label-efficiency curve ``label_efficiency.png``) under
-``benchmarks/results/pretrain_gain/<preset>/``.
-
-Presets (the folders of ``conf/experiment/gain/``, an experiment file per job kind): ``quick`` (a few
-minutes; smoke test: tiny sizes, a handful of steps, numbers meaningless), ``default`` (the 2-core CPU
-preset, sized for about 90 minutes with 3 seeds), ``gpu`` (paper-sized volume, ConvNeXt-S and the official
-schedules on one GPU). Each job runs ``train.py experiment=gain/<preset>/<kind>`` plus its seed and paths.
+Presets: the folders of ``conf/experiment/gain/`` (an experiment file per job kind: the recipes, sizes and step
+budgets) and ``PROTOCOLS`` below (seeds, fractions, studies). ``quick``: the smoke test (tiny sizes, 2 steps per
+job, numbers meaningless, ~2 min). ``default``: the 2-core CPU preset, 40 x 8 unlabelled training frames and
+4 held-out scenes, 5 seeds x 4 fractions x 3 studies (docs/benchmarks.md gives its cost). ``gpu``: paper sizes,
+the official schedules and the paper's detector, fusion included, one job at a time. Re-running reuses every job
+whose folder has a ``summary.json``: an interrupted run resumes job by job.
 """
 from __future__ import annotations
 
@@ -135,6 +136,11 @@ class Variant:
         return f"_{key.rsplit('.', 1)[-1]}{value}".replace(".", "p").replace("-", "m")
 
 
+def variants_of(pre: str, variants: list[Variant]) -> list[Variant]:
+    """The variants that apply to a study with pre-training kind ``pre`` (the preset's own when none does)."""
+    return [v for v in variants if v.kind == pre] or [Variant()]
+
+
 def parse_vary(item: str) -> list[Variant]:
     """``KIND:KEY=V1,V2,...`` (KIND a pre-training kind) -> one Variant per value; one-line SystemExit otherwise."""
     kind, _, rest = item.partition(":")
@@ -163,7 +169,7 @@ def plan(preset: str, seeds: list[int], studies: list[str], work: Path, extra: l
     """
     per_kind = per_kind or {}
     fracs: list[float | None] = list(fractions) if fractions else [None]
-    variants = list(variants) if variants else [Variant()]
+    variants = list(variants or [])
     pre_of = {seed: (pretrain_seeds[i % len(pretrain_seeds)] if pretrain_seeds else seed)
               for i, seed in enumerate(seeds)}
     pre_jobs: dict[str, Job] = {}
@@ -172,8 +178,7 @@ def plan(preset: str, seeds: list[int], studies: list[str], work: Path, extra: l
         common = [f"seed={seed}", *extra]
         for study in studies:
             pre = STUDIES[study][0]
-            for var in variants:
-                vary = var if var.kind in ("", pre) else Variant()
+            for vary in variants_of(pre, variants):
                 pre_name = f"{pre}{vary.tag}_s{pre_of[seed]}"
                 pre_over = [vary.override] if vary.override else []
                 pre_jobs.setdefault(pre_name, Job(pre_name, [experiment(preset, pre), f"seed={pre_of[seed]}", *extra,
@@ -281,9 +286,7 @@ def collate(done: dict[str, tuple[dict, float]], studies: list[str], seeds: list
     rows = []
     for study in studies:
         pre, label, metrics = STUDIES[study]
-        for var in variants:
-            if var.kind not in ("", pre):
-                continue
+        for var in variants_of(pre, variants):
             for frac in fractions or [None]:
                 for metric, higher in metrics:
                     vals = {"scratch": [], "pretrained": []}
@@ -356,7 +359,7 @@ def main(argv: list[str] | None = None) -> int:
     pretrain_seeds = args.pretrain_seeds if args.pretrain_seeds is not None else protocol["pretrain_seeds"]
     studies = args.only or protocol["studies"]
     fractions = check_fractions(args.fractions if args.fractions is not None else protocol["fractions"])
-    variants = parse_vary(args.vary) if args.vary else [Variant()]
+    variants = parse_vary(args.vary) if args.vary else []
     work = args.work_dir or ROOT / "outputs" / "pretrain_gain" / args.preset
     out_dir = args.out or ROOT / "benchmarks" / "results" / "pretrain_gain" / args.preset
     work.mkdir(parents=True, exist_ok=True)

@@ -137,3 +137,49 @@ def test_label_efficiency_plot_is_written(tmp_path):
             for f in (0.05, 0.1, 0.2, 1.0)]
     pretrain_gain.plot_label_efficiency(rows, tmp_path / "curve.png")
     assert (tmp_path / "curve.png").stat().st_size > 1000
+
+
+def test_one_shared_pre_training_serves_every_seed(tmp_path):
+    jobs = pretrain_gain.plan("default", [0, 1, 2], ["seg", "lidar_det"], tmp_path, [], pretrain_seeds=[0])
+    pre = [j for j in jobs if j.name.startswith("pretrain")]
+    assert [j.name for j in pre] == ["pretrain_lidar_s0"] and "seed=0" in pre[0].overrides
+    for j in jobs:
+        if "_pretrained_" in j.name:
+            assert j.after == "pretrain_lidar_s0" and f"seed={j.name[-1]}" in j.overrides  # the fine-tune's own seed
+    cycled = pretrain_gain.plan("default", [0, 1, 2], ["seg"], tmp_path, [], pretrain_seeds=[5, 6])
+    assert {j.name: j.after for j in cycled if "_pretrained_" in j.name} == {
+        "seg_pretrained_s0": "pretrain_lidar_s5", "seg_pretrained_s1": "pretrain_lidar_s6",
+        "seg_pretrained_s2": "pretrain_lidar_s5"}
+
+
+def test_vary_runs_one_pre_training_and_arm_per_value_and_one_scratch_arm(tmp_path):
+    variants = pretrain_gain.parse_vary("pretrain_lidar:mask.ratio=0.3,0.9")
+    assert [v.tag for v in variants] == ["_ratio0p3", "_ratio0p9"]
+    jobs = pretrain_gain.plan("default", [0, 1], ["seg", "cam_det"], tmp_path, [], fractions=[0.1],
+                              pretrain_seeds=[0], variants=variants)
+    by_name = {j.name: j for j in jobs}
+    assert len(by_name) == len(jobs)
+    assert by_name["pretrain_lidar_ratio0p3_s0"].overrides[-1] == "mask.ratio=0.3"
+    assert "pretrain_camera_s0" in by_name  # the camera study's pre-training is not varied
+    assert not any("ratio" in n for n in by_name if n.startswith(("pretrain_camera", "cam_det")))
+    for seed in (0, 1):
+        assert f"seg_scratch_f10_s{seed}" in by_name and by_name[f"seg_scratch_f10_s{seed}"].after is None
+        for tag in ("_ratio0p3", "_ratio0p9"):
+            assert by_name[f"seg_pretrained{tag}_f10_s{seed}"].after == f"pretrain_lidar{tag}_s0"
+    # every fine-tune once: 2 seeds x (seg: 1 scratch + 2 variants, cam_det: 1 + 1)
+    assert sum(not n.startswith("pretrain") for n in by_name) == 2 * (3 + 2)
+    done = {j.name: ({"val/miou_devkit": 0.5 if "scratch" in j.name else 0.6, "val/loss": 1.0, "val/NDS": 0.1,
+                      "val/mAP": 0.0}, 1.0) for j in jobs}
+    rows = pretrain_gain.collate(done, ["seg", "cam_det"], [0, 1], [0.1], variants)
+    assert [(r["study"], r["variant"]) for r in rows if r["metric"] in ("val/miou_devkit", "val/NDS")] == [
+        ("seg", "mask.ratio=0.3"), ("seg", "mask.ratio=0.9"), ("cam_det", None)]
+    text = pretrain_gain.table(rows, 2)
+    assert "| pre-training |" in text and "| LiDAR segmentation | 10 % | mask.ratio=0.3 |" in text
+    assert "| camera detection | 10 % | preset's |" in text
+
+
+@pytest.mark.parametrize("bad", ["seg:mask.ratio=0.3", "pretrain_lidar:mask.ratio=", "pretrain_lidar:=0.3",
+                                 "pretrain_lidar"])
+def test_bad_vary_is_one_line(bad):
+    with pytest.raises(SystemExit, match=r"^error: --vary .*expected KIND:KEY=V1,V2,\.\.\. with KIND one of"):
+        pretrain_gain.parse_vary(bad)

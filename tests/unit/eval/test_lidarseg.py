@@ -121,3 +121,45 @@ def test_incomplete_or_custom_splits_are_refused(nusc, tmp_path):
         run_lidarseg_eval(tmp_path, "mini_train", nusc=nusc)
     with pytest.raises(ValueError, match="not a predefined devkit split"):
         missing_split_scenes(nusc, "my_val")
+
+
+def test_custom_split_scores_exactly_as_the_devkit_split_of_the_same_scenes(nusc, tmp_path):
+    """The export's custom split synthetic_val (splits.json) holds the mini_val scenes here: the same imperfect
+    predictions scored through either name give the devkit's same numbers."""
+    assert eval_samples(nusc, "synthetic_val") == eval_samples(nusc, "mini_val")
+    assert missing_split_scenes(nusc, "synthetic_val") == []
+    rng = np.random.default_rng(0)
+    preds = {}
+    for split in ("mini_val", "synthetic_val"):
+        writer = LidarsegResultsWriter(tmp_path, split)
+        for sample in eval_samples(nusc, split):
+            sd = lidar_token_of(nusc, sample)
+            gt = _gt16(nusc, sd)
+            if sd not in preds:  # every third point wrong
+                wrong = rng.integers(1, 17, gt.size)
+                preds[sd] = np.where((np.arange(gt.size) % 3 == 0) | (gt == 0), wrong, gt)
+            writer.write(sd, preds[sd])
+    ours, theirs = (run_lidarseg_eval(tmp_path, s, nusc=nusc) for s in ("synthetic_val", "mini_val"))
+    assert 0.2 < theirs["miou"] < 0.95
+    assert ours["miou"] == theirs["miou"] and ours["fwiou"] == theirs["fwiou"]
+    assert json.dumps(ours["iou"]) == json.dumps(theirs["iou"])
+
+
+def test_trainval_export_with_few_val_scenes_is_scored_by_its_custom_split(tmp_path):
+    world = SyntheticWorld(image_size=(32, 56), lidar_azimuth_steps=128)
+    root = export_nuscenes(tmp_path / "root", world, seed=0, train_scenes=1, val_scenes=3, frames_per_scene=2,
+                           version="v1.0-trainval")
+    splits = json.loads((root / "v1.0-trainval" / "splits.json").read_text())
+    from nuscenes.utils import splits as devkit_splits
+
+    assert splits == {"synthetic_train": devkit_splits.train[:1], "synthetic_val": devkit_splits.val[:3]}
+    tv = load_nuscenes(root, "v1.0-trainval")
+    assert len(missing_split_scenes(tv, "val")) == 147  # the predefined split needs all 150 scenes
+    assert len(eval_samples(tv, "synthetic_val")) == 6
+    writer = LidarsegResultsWriter(tmp_path / "res", "synthetic_val")
+    for sample in eval_samples(tv, "synthetic_val"):
+        sd = lidar_token_of(tv, sample)
+        writer.write(sd, np.where(_gt16(tv, sd) == 0, 4, _gt16(tv, sd)))
+    assert run_lidarseg_eval(tmp_path / "res", "synthetic_val", nusc=tv)["miou"] == pytest.approx(1.0)
+    with pytest.raises(ValueError, match="lacks 147 of its scenes"):
+        run_lidarseg_eval(tmp_path / "res", "val", nusc=tv)

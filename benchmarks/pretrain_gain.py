@@ -89,11 +89,13 @@ def experiment(preset: str, kind: str) -> str:
 
 def run_job(name: str, overrides: list[str], run_dir: Path, log) -> tuple[dict, float]:
     """``python train.py overrides`` into ``run_dir``; returns its last validation metrics and its wall seconds
-    (``None`` when it had finished in an earlier invocation and is reused)."""
+    (``None`` when it had finished in an earlier invocation and is reused; an unfinished one resumes)."""
     metrics_file = run_dir / "metrics.json"
     if (run_dir / "summary.json").is_file():  # finished earlier (written at the end): re-running resumes
         return json.loads(metrics_file.read_text()).get("last", {}), None
-    cmd = [sys.executable, "train.py", *overrides, f"paths.run_dir={run_dir}", f"hydra.run.dir={run_dir}"]
+    # resume=auto: a job interrupted in an earlier invocation continues from its last checkpoint
+    cmd = [sys.executable, "train.py", *overrides, f"paths.run_dir={run_dir}", f"hydra.run.dir={run_dir}",
+           "resume=auto"]
     t0 = time.perf_counter()
     out = subprocess.run(cmd, check=False, cwd=ROOT, capture_output=True, text=True)
     (run_dir.parent / f"{run_dir.name}.log").write_text(out.stdout + out.stderr)

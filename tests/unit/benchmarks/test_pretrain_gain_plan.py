@@ -1,5 +1,6 @@
 """benchmarks/pretrain_gain.py: its presets are experiment files, every pre-trained arm waits for its own seed's
 pre-training."""
+import subprocess
 import sys
 import threading
 import time
@@ -183,3 +184,21 @@ def test_vary_runs_one_pre_training_and_arm_per_value_and_one_scratch_arm(tmp_pa
 def test_bad_vary_is_one_line(bad):
     with pytest.raises(SystemExit, match=r"^error: --vary .*expected KIND:KEY=V1,V2,\.\.\. with KIND one of"):
         pretrain_gain.parse_vary(bad)
+
+
+def test_run_job_reuses_a_finished_job_and_resumes_an_unfinished_one(tmp_path, monkeypatch):
+    calls = []
+
+    def fake_run(cmd, **kw):
+        calls.append(cmd)
+        (tmp_path / "job" / "metrics.json").write_text('{"last": {"val/x": 2.0}}')
+        return subprocess.CompletedProcess(cmd, 0, "", "")
+
+    monkeypatch.setattr(pretrain_gain.subprocess, "run", fake_run)
+    (tmp_path / "job").mkdir()
+    metrics, wall = pretrain_gain.run_job("job", ["seed=1"], tmp_path / "job", lambda m: None)
+    assert metrics == {"val/x": 2.0} and wall is not None
+    assert calls[0][-1] == "resume=auto" and "seed=1" in calls[0]
+    (tmp_path / "job" / "summary.json").write_text("{}")
+    assert pretrain_gain.run_job("job", ["seed=1"], tmp_path / "job", lambda m: None) == ({"val/x": 2.0}, None)
+    assert len(calls) == 1  # finished: not run again

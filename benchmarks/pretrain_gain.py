@@ -103,6 +103,7 @@ def run_job(name: str, overrides: list[str], run_dir: Path, log) -> tuple[dict, 
         raise SystemExit(f"error: job {name} failed (exit {out.returncode}); log: {run_dir.parent / run_dir.name}.log\n"
                          + (out.stderr.strip().splitlines() or [""])[-1])
     wall = time.perf_counter() - t0
+    (run_dir.parent / f"{run_dir.name}.json").write_text(json.dumps({"wall_s": wall, "cmd": cmd[1:]}, indent=1))
     log(f"  done {name}: {wall:.0f} s")
     if not metrics_file.is_file():
         raise SystemExit(f"error: job {name} finished without validating (no {metrics_file}): its schedule must "
@@ -245,7 +246,9 @@ def plot(rows: list[dict], path: Path) -> None:
         for a, b in zip(r["scratch"], r["pretrained"]):  # one line per seed: the paired comparison
             ax.plot([0, 1], [a, b], color="black", marker="o", markersize=3, linewidth=0.8, alpha=0.7)
         ax.set_xticks([0, 1], ["scratch", "UniPAD"])
-        ax.set_title(f"{r['label']}\n{METRIC_NAMES[r['metric']]}", fontsize=8)
+        labels = "" if r["fraction"] is None else f", {100 * r['fraction']:g} % labels"
+        variant = f"\n{r['variant']}" if r.get("variant") else ""
+        ax.set_title(f"{r['label']}{labels}{variant}\n{METRIC_NAMES[r['metric']]}", fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
@@ -282,14 +285,30 @@ def check_fractions(fractions: list[float] | None) -> list[float] | None:
     return sorted(set(fractions)) if fractions else None
 
 
+def finished(jobs: list[Job]) -> dict[str, tuple[dict, float | None]]:
+    """The jobs that finished in earlier invocations (``summary.json``): their last metrics and wall seconds."""
+    done = {}
+    for job in jobs:
+        if (job.run_dir / "summary.json").is_file() and (job.run_dir / "metrics.json").is_file():
+            info = job.run_dir.parent / f"{job.run_dir.name}.json"
+            wall = json.loads(info.read_text())["wall_s"] if info.is_file() else None
+            done[job.name] = (json.loads((job.run_dir / "metrics.json").read_text()).get("last", {}), wall)
+    return done
+
+
 def collate(done: dict[str, tuple[dict, float]], studies: list[str], seeds: list[int], fractions: list[float] | None,
-            variants: list[Variant]) -> list[dict]:
-    """One row per (study, pre-training variant, label fraction, metric): both arms over seeds, paired stats."""
+            variants: list[Variant], skip_incomplete: bool = False) -> list[dict]:
+    """One row per (study, pre-training variant, label fraction, metric): both arms over seeds, paired stats.
+    ``skip_incomplete``: leave out the groups with an unfinished job (``--report``) instead of failing."""
     rows = []
     for study in studies:
         pre, label, metrics = STUDIES[study]
         for var in variants_of(pre, variants):
             for frac in fractions or [None]:
+                names = [f"{study}_{arm}{tag}{fraction_tag(frac)}_s{seed}" for seed in seeds
+                         for arm, tag in (("scratch", ""), ("pretrained", var.tag))]
+                if skip_incomplete and not all(n in done for n in names):
+                    continue
                 for metric, higher in metrics:
                     vals = {"scratch": [], "pretrained": []}
                     for seed in seeds:
@@ -343,6 +362,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--set", nargs="*", default=[], metavar="KIND:OVERRIDE",
                    help="an override for one job kind, e.g. pretrain_camera:trainer.max_steps=1200 "
                         "cam_det:trainer.max_steps=200")
+    p.add_argument("--report", action="store_true",
+                   help="run nothing: collate the finished jobs of this plan (groups with an unfinished job are left "
+                        "out and counted), e.g. to merge invocations that ran different fractions per study")
     p.add_argument("--vary", default=None, metavar="KIND:KEY=V1,V2,...",
                    help="an ablation of a pre-training setting, e.g. pretrain_lidar:mask.ratio=0.3,0.5,0.7,0.9: one "
                         "pre-training and one pre-trained arm per value, one shared scratch arm")
@@ -376,8 +398,17 @@ def main(argv: list[str] | None = None) -> int:
     extra = ([f"threads={threads}"] if n_jobs > 1 else []) + args.extra
     jobs = plan(args.preset, seeds, studies, work, extra, per_kind, fractions, pretrain_seeds, variants)
     t_start = time.perf_counter()
-    done = run_all(jobs, n_jobs, log)
-    rows = collate(done, studies, seeds, fractions, variants)
+    if args.report:
+        done = finished(jobs)
+        missing = [j.name for j in jobs if j.name not in done]
+        if missing:
+            log(f"{len(missing)} of {len(jobs)} jobs not finished (e.g. {', '.join(missing[:3])}): their groups are "
+                "left out")
+    else:
+        done = run_all(jobs, n_jobs, log)
+    rows = collate(done, studies, seeds, fractions, variants, skip_incomplete=args.report)
+    if not rows:
+        raise SystemExit(f"error: no finished group of jobs in {work} for this plan (--report)")
     wall = time.perf_counter() - t_start
     job_walls = {name: w for name, (_, w) in done.items()}
     overrides = {kind: [experiment(args.preset, kind)] for kind in KINDS}
@@ -388,7 +419,10 @@ def main(argv: list[str] | None = None) -> int:
     scores = [r for r in rows if r["metric"] == STUDIES[r["study"]][2][0][0]]
     if fractions and len(fractions) > 1 and not args.vary:
         plot_label_efficiency(scores, out_dir / "label_efficiency.png")
-    plot([r for r in scores if r["fraction"] == (fractions or [None])[0]], out_dir / "pretrain_gain.png")
+    lowest = {}  # each study's lowest reported fraction
+    for r in scores:
+        lowest.setdefault((r["study"], r["variant"]), r)
+    plot(list(lowest.values()), out_dir / "pretrain_gain.png")
     shared = f", pre-training seeds {pretrain_seeds}" if pretrain_seeds else ", one pre-training per seed"
     print(f"\npre-training gain, preset={args.preset}, seeds {seeds}{shared}, {n_jobs} jobs at once, "
           f"{wall / 60:.1f} min")

@@ -1,5 +1,6 @@
 """benchmarks/pretrain_gain.py: its presets are experiment files, every pre-trained arm waits for its own seed's
 pre-training."""
+import json
 import subprocess
 import sys
 import threading
@@ -202,3 +203,24 @@ def test_run_job_reuses_a_finished_job_and_resumes_an_unfinished_one(tmp_path, m
     (tmp_path / "job" / "summary.json").write_text("{}")
     assert pretrain_gain.run_job("job", ["seed=1"], tmp_path / "job", lambda m: None) == ({"val/x": 2.0}, None)
     assert len(calls) == 1  # finished: not run again
+
+
+def test_report_collates_finished_groups_only(tmp_path, capsys):
+    """--report runs nothing and merges what earlier invocations finished (here: seg at 5 % only)."""
+    for name, miou in (("pretrain_lidar_s0", None), ("seg_scratch_f5_s0", 0.30), ("seg_pretrained_f5_s0", 0.35),
+                       ("seg_scratch_f10_s0", 0.31)):  # f10's pre-trained arm never finished
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "summary.json").write_text("{}")
+        last = {"val/depth_l1": 1.0} if miou is None else {"val/miou_devkit": miou, "val/loss": 1.0}
+        (tmp_path / name / "metrics.json").write_text(json.dumps({"last": last}))
+    (tmp_path / "seg_scratch_f5_s0.json").write_text('{"wall_s": 12.5}')
+    out = tmp_path / "res"
+    assert pretrain_gain.main(["--preset", "default", "--only", "seg", "--seeds", "0", "--fractions", "0.05", "0.1",
+                               "--report", "--work-dir", str(tmp_path), "--out", str(out)]) == 0
+    res = json.loads((out / "results.json").read_text())
+    assert [(r["fraction"], r["metric"]) for r in res["rows"]] == [(0.05, "val/miou_devkit"), (0.05, "val/loss")]
+    assert res["rows"][0]["diff_mean"] == pytest.approx(0.05) and res["job_wall_s"]["seg_scratch_f5_s0"] == 12.5
+    assert "| LiDAR segmentation | 5 % | mIoU (LidarSegEval) |" in capsys.readouterr().out
+    with pytest.raises(SystemExit, match="no finished group"):
+        pretrain_gain.main(["--preset", "default", "--only", "lidar_det", "--seeds", "0", "--report",
+                            "--work-dir", str(tmp_path), "--out", str(out)])

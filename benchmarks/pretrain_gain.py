@@ -424,8 +424,10 @@ def main(argv: list[str] | None = None) -> int:
         lowest.setdefault((r["study"], r["variant"]), r)
     plot(list(lowest.values()), out_dir / "pretrain_gain.png")
     shared = f", pre-training seeds {pretrain_seeds}" if pretrain_seeds else ", one pre-training per seed"
-    print(f"\npre-training gain, preset={args.preset}, seeds {seeds}{shared}, {n_jobs} jobs at once, "
-          f"{wall / 60:.1f} min")
+    walls = [w for w in job_walls.values() if w is not None]
+    how = (f"collated from {len(done)} finished jobs (recorded job walls sum to {sum(walls) / 60:.1f} min)"
+           if args.report else f"{n_jobs} jobs at once, {wall / 60:.1f} min")
+    print(f"\npre-training gain, preset={args.preset}, seeds {seeds}{shared}, {how}")
     print(table(rows, len(seeds)))
     return 0
 

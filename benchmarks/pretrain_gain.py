@@ -337,8 +337,10 @@ def table(rows: list[dict], n_seeds: int) -> str:
     for r in rows:
         labels = "experiment's" if r["fraction"] is None else f"{100 * r['fraction']:g} %"
         cells = [r["label"], labels, *([r["variant"] or "preset's"] if varied else []), METRIC_NAMES[r["metric"]],
-                 f"{r['scratch_mean']:.4f} ± {r['scratch_std']:.4f}", f"{r['pretrained_mean']:.4f} ± {r['pretrained_std']:.4f}",
-                 f"{r['diff_mean']:+.4f} ± {r['diff_std']:.4f}", f"{r['t']:.2f}", f"{r['pretrained_better_seeds']}/{n_seeds}"]
+                 f"{r['scratch_mean']:.4f} ± {r['scratch_std']:.4f}",
+                 f"{r['pretrained_mean']:.4f} ± {r['pretrained_std']:.4f}",
+                 f"{r['diff_mean']:+.4f} ± {r['diff_std']:.4f}", f"{r['t']:.2f}",
+                 f"{r['pretrained_better_seeds']}/{n_seeds}"]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -346,7 +348,8 @@ def table(rows: list[dict], n_seeds: int) -> str:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--preset", default="default", help=f"one of {', '.join(presets())} (conf/experiment/gain/)")
-    p.add_argument("--seeds", type=int, nargs="+", default=None, help="fine-tune seeds (default: the preset's protocol)")
+    p.add_argument("--seeds", type=int, nargs="+", default=None,
+                   help="fine-tune seeds (default: the preset's protocol)")
     p.add_argument("--pretrain-seeds", type=int, nargs="+", default=None,
                    help="pre-training seeds, cycled over the fine-tune seeds (default: the preset's protocol; "
                         "'--pretrain-seeds' equal to '--seeds' = one pre-training per seed)")

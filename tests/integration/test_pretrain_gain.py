@@ -8,7 +8,8 @@ from tests.conftest import ROOT
 
 def test_quick_pretrain_gain_runs_and_reports_devkit_metrics(tmp_path):
     out = subprocess.run([sys.executable, "benchmarks/pretrain_gain.py", "--preset", "quick", "--only", "lidar_det",
-                          "--fractions", "0.5", "1", "--work-dir", str(tmp_path / "jobs"), "--out", str(tmp_path / "res")],
+                          "--fractions", "0.5", "1", "--work-dir", str(tmp_path / "jobs"),
+                          "--out", str(tmp_path / "res")],
                          cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr[-3000:]
     res = json.loads((tmp_path / "res" / "results.json").read_text())

@@ -552,5 +552,5 @@ if __name__ == "__main__":
 
 
 __all__ = ["export_nuscenes", "main", "scene_names", "lidar_to_ego", "quaternion_wxyz", "box_visibility",
-           "visibility_token", "SUPPORTED_VERSIONS", "CUSTOM_SPLITS", "MINI_TRAIN_SCENES", "MINI_VAL_SCENES", "LIDAR_CHANNEL",
-           "LIDAR_IN_EGO_X", "LIDAR_IN_EGO_Y", "LIDAR_IN_EGO_YAW_DEG", "MAP_RESOLUTION", "EXPORT_INFO"]
+           "visibility_token", "SUPPORTED_VERSIONS", "CUSTOM_SPLITS", "MINI_TRAIN_SCENES", "MINI_VAL_SCENES",
+           "LIDAR_CHANNEL", "LIDAR_IN_EGO_X", "LIDAR_IN_EGO_Y", "LIDAR_IN_EGO_YAW_DEG", "MAP_RESOLUTION", "EXPORT_INFO"]

@@ -57,7 +57,7 @@ METRIC_NAMES = {"val/miou_devkit": "mIoU (LidarSegEval)", "val/NDS": "NDS (Detec
 
 # The presets: one folder of experiment files per preset, conf/experiment/gain/<preset>/<kind>.yaml, each job
 # kind's recipe (conf/experiment/) with the preset's data, sizes and epochs (common.yaml: what the kinds share).
-# Fine-tunes validate (and run the devkit) once, after the last epoch: only that score is reported, and a
+# Fine-tunes validate (and run the devkit) once, at their last step or epoch: only that score is reported, and a
 # devkit evaluation per epoch would cost more than the training itself at these sizes.
 GAIN = ROOT / "conf" / "experiment" / "gain"
 
@@ -87,12 +87,23 @@ def experiment(preset: str, kind: str) -> str:
     return f"experiment=gain/{preset}/{kind}"
 
 
+def previous_result(run_dir: Path) -> tuple[dict, float | None] | None:
+    """(last metrics, wall seconds or None if not recorded) of a job that finished in an earlier invocation
+    (``summary.json`` is written at the very end), else None."""
+    if not ((run_dir / "summary.json").is_file() and (run_dir / "metrics.json").is_file()):
+        return None
+    info = run_dir.parent / f"{run_dir.name}.json"
+    wall = json.loads(info.read_text())["wall_s"] if info.is_file() else None
+    return json.loads((run_dir / "metrics.json").read_text()).get("last", {}), wall
+
+
 def run_job(name: str, overrides: list[str], run_dir: Path, log) -> tuple[dict, float]:
     """``python train.py overrides`` into ``run_dir``; returns its last validation metrics and its wall seconds
-    (``None`` when it had finished in an earlier invocation and is reused; an unfinished one resumes)."""
+    (``None`` when it finished in an earlier invocation and is reused; an unfinished one resumes)."""
     metrics_file = run_dir / "metrics.json"
-    if (run_dir / "summary.json").is_file():  # finished earlier (written at the end): re-running resumes
-        return json.loads(metrics_file.read_text()).get("last", {}), None
+    earlier = previous_result(run_dir)
+    if earlier is not None:  # reused: no wall time of this invocation
+        return earlier[0], None
     # resume=auto: a job interrupted in an earlier invocation continues from its last checkpoint
     cmd = [sys.executable, "train.py", *overrides, f"paths.run_dir={run_dir}", f"hydra.run.dir={run_dir}",
            "resume=auto"]
@@ -286,14 +297,8 @@ def check_fractions(fractions: list[float] | None) -> list[float] | None:
 
 
 def finished(jobs: list[Job]) -> dict[str, tuple[dict, float | None]]:
-    """The jobs that finished in earlier invocations (``summary.json``): their last metrics and wall seconds."""
-    done = {}
-    for job in jobs:
-        if (job.run_dir / "summary.json").is_file() and (job.run_dir / "metrics.json").is_file():
-            info = job.run_dir.parent / f"{job.run_dir.name}.json"
-            wall = json.loads(info.read_text())["wall_s"] if info.is_file() else None
-            done[job.name] = (json.loads((job.run_dir / "metrics.json").read_text()).get("last", {}), wall)
-    return done
+    """The jobs that finished in earlier invocations: their last metrics and wall seconds."""
+    return {job.name: r for job in jobs if (r := previous_result(job.run_dir)) is not None}
 
 
 def collate(done: dict[str, tuple[dict, float]], studies: list[str], seeds: list[int], fractions: list[float] | None,
@@ -305,18 +310,19 @@ def collate(done: dict[str, tuple[dict, float]], studies: list[str], seeds: list
         pre, label, metrics = STUDIES[study]
         for var in variants_of(pre, variants):
             for frac in fractions or [None]:
-                names = [f"{study}_{arm}{tag}{fraction_tag(frac)}_s{seed}" for seed in seeds
-                         for arm, tag in (("scratch", ""), ("pretrained", var.tag))]
-                if skip_incomplete and not all(n in done for n in names):
+                ftag = fraction_tag(frac)
+                arms = {"scratch": [f"{study}_scratch{ftag}_s{seed}" for seed in seeds],
+                        "pretrained": [f"{study}_pretrained{var.tag}{ftag}_s{seed}" for seed in seeds]}
+                if skip_incomplete and not all(n in done for names in arms.values() for n in names):
                     continue
                 for metric, higher in metrics:
                     vals = {"scratch": [], "pretrained": []}
-                    for seed in seeds:
-                        for arm, tag in (("scratch", ""), ("pretrained", var.tag)):
-                            last = done[f"{study}_{arm}{tag}{fraction_tag(frac)}_s{seed}"][0]
+                    for arm, names in arms.items():
+                        for name in names:
+                            last = done[name][0]
                             if metric not in last:
-                                raise SystemExit(f"error: {study} {arm}{tag} seed {seed}: {metric} missing from "
-                                                 f"metrics.json (has {sorted(last)[:8]}...)")
+                                raise SystemExit(f"error: job {name}: {metric} missing from metrics.json "
+                                                 f"(has {sorted(last)[:8]}...)")
                             vals[arm].append(float(last[metric]))
                     sm, ss = summarise(vals["scratch"])
                     pm, ps = summarise(vals["pretrained"])

@@ -6,7 +6,9 @@ Sections (each runs on its own; a failure is recorded with its error and the oth
   render  the NeuS render head at the paper shape (3072 rays x (72 + 24) samples, 32-ch 180 x 180 x 5
           volume): fast vs reference lookup, sdf_diff vs cos alpha, depth vs depth+RGB; forward +
           backward time (CUDA-synchronised, min of repeats) and peak CUDA memory; plus fast ==
-          reference in float64 on the device (max relative difference, must be <= 1e-6).
+          reference in float64 on the device (max relative difference, must be <= 1e-6); the Gaussian
+          splatting head (renderer=gaussian) on the same input with the torch backend and, where gsplat
+          imports on CUDA, gsplat's rasteriser, with the two backends' depth / RGB difference.
   sparse  the torch-native sparse convs on the device against dense conv3d (float64, small grid),
           the spconv backend against the torch-native one where spconv is installed, and the
           SubM -> stride-2 -> inverse chain at 50k voxels (as benchmarks/sparse_conv.py) for both.
@@ -79,6 +81,36 @@ def render_section(device: str, quick: bool) -> list[dict]:
                 rows.append({"section": "render", "shape": shape, "lookup": lookup, "alpha": alpha,
                              "loss": "depth+rgb" if rgb else "depth", "time_s": min(times),
                              "peak_mib": _peak_mib(device)})
+    backends = ["torch"]
+    if device.startswith("cuda"):
+        try:
+            import gsplat  # noqa: F401
+
+            backends.append("gsplat")
+        except ImportError as e:
+            rows.append({"section": "render-gaussian", "backend": "gsplat", "skipped": f"gsplat: {e}"})
+    outs = {}
+    for backend in backends:
+        for rgb in (False, True):
+            volume, rays = _to(*make_inputs(shape), device)
+            r = make_renderer(shape, "fast", "-", kind="gaussian").to(device).train()
+            r.backend = backend
+            step = step_fn(r, volume, rays, rgb)
+            step()
+            _peak_reset(device)
+            times = []
+            for _ in range(repeats):
+                t0 = _sync(device)
+                step()
+                times.append(_sync(device) - t0)
+            rows.append({"section": "render-gaussian", "shape": shape, "backend": backend,
+                         "loss": "depth+rgb" if rgb else "depth", "time_s": min(times), "peak_mib": _peak_mib(device)})
+            with torch.no_grad():
+                outs[(backend, rgb)] = r.eval()(volume, rays, need_rgb=rgb)
+    if "gsplat" in backends:
+        a, b = outs[("torch", True)], outs[("gsplat", True)]
+        rows.append({"section": "render-gaussian-agreement", "depth_max_abs_m": float((a.depth - b.depth).abs().max()),
+                     "rgb_max_abs": float((a.rgb - b.rgb).abs().max())})
     # float64 agreement on the device: agreement() builds CPU inputs; run it with the device as default
     prev = torch.get_default_device()
     torch.set_default_device(device)

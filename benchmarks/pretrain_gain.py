@@ -20,7 +20,9 @@ paired difference UniPAD - scratch with its std, the paired t statistic and the 
 ``results.json``, a bar plot ``pretrain_gain.png`` (lowest fraction) and, with several fractions, the
 label-efficiency curve ``label_efficiency.png`` under ``benchmarks/results/pretrain_gain/<preset>/``.
 ``--vary KIND:KEY=V1,V2`` ablates a pre-training setting: one pre-training and one pre-trained arm per value,
-the scratch arm (which no pre-training touches) once.
+the scratch arm (which no pre-training touches) once; the value ``preset`` stands for the preset's own setting
+(its jobs are the plain protocol's, reused when finished); several ``KIND:KEY=...`` items vary several kinds,
+e.g. ``--vary pretrain_lidar:renderer=preset,gaussian pretrain_camera:renderer=preset,gaussian``.
 
 Presets: the folders of ``conf/experiment/gain/`` (an experiment file per job kind: the recipes, sizes and step
 budgets) and ``PROTOCOLS`` below (seeds, fractions, studies). ``quick``: the smoke test (tiny sizes, 2 steps per
@@ -164,7 +166,7 @@ def parse_vary(item: str) -> list[Variant]:
     if kind not in pre_kinds or not key or not vals:
         raise SystemExit(f"error: --vary {item!r}: expected KIND:KEY=V1,V2,... with KIND one of {pre_kinds} "
                          "(the scratch arm does not depend on pre-training, so only pre-training settings vary)")
-    return [Variant(kind, f"{key}={v}") for v in vals]
+    return [Variant(kind, "" if v == "preset" else f"{key}={v}") for v in vals]
 
 
 def plan(preset: str, seeds: list[int], studies: list[str], work: Path, extra: list[str],
@@ -374,9 +376,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--report", action="store_true",
                    help="run nothing: collate the finished jobs of this plan (groups with an unfinished job are left "
                         "out and counted), e.g. to merge invocations that ran different fractions per study")
-    p.add_argument("--vary", default=None, metavar="KIND:KEY=V1,V2,...",
+    p.add_argument("--vary", nargs="+", default=None, metavar="KIND:KEY=V1,V2,...",
                    help="an ablation of a pre-training setting, e.g. pretrain_lidar:mask.ratio=0.3,0.5,0.7,0.9: one "
-                        "pre-training and one pre-trained arm per value, one shared scratch arm")
+                        "pre-training and one pre-trained arm per value ('preset' = the preset's own setting), one "
+                        "shared scratch arm; one item per pre-training kind varied")
     args = p.parse_args(argv)
     if args.preset not in presets():
         raise SystemExit(f"error: --preset {args.preset!r}: expected one of {', '.join(presets())} "
@@ -392,7 +395,7 @@ def main(argv: list[str] | None = None) -> int:
     pretrain_seeds = args.pretrain_seeds if args.pretrain_seeds is not None else protocol["pretrain_seeds"]
     studies = args.only or protocol["studies"]
     fractions = check_fractions(args.fractions if args.fractions is not None else protocol["fractions"])
-    variants = parse_vary(args.vary) if args.vary else []
+    variants = [v for item in args.vary or [] for v in parse_vary(item)]
     work = args.work_dir or ROOT / "outputs" / "pretrain_gain" / args.preset
     out_dir = args.out or ROOT / "benchmarks" / "results" / "pretrain_gain" / args.preset
     work.mkdir(parents=True, exist_ok=True)

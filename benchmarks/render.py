@@ -4,7 +4,9 @@ One step = render the rays through the volume + L1 depth (and RGB) loss + backwa
 pre-training work (docs/benchmarks.md, "Render head"). Variants: fast vs reference lookup (``reference`` is the
 plain-autograd path; with ``alpha=cos`` it is the official render head's computation, double
 backward included), depth-only vs depth+RGB, sdf_diff vs cos alpha; and the other renderers
-(VolSDF with its error-bound sampler, UniSurf) on the fast lookup at the same sample counts. Shapes:
+(VolSDF with its error-bound sampler, UniSurf) on the fast lookup at the same sample counts, and the Gaussian
+splatting head (``renderer=gaussian``: one Gaussian per sample, K = n_samples + n_importance anchors per ray) with
+its time and memory as a fraction of NeuS's (fast, sdf_diff, same loss) in the same run. Shapes:
 
   paper  32-ch 180 x 180 x 5 volume over [-54, -54, -5, 54, 54, 3], 3072 rays x (72 + 24) samples
   cpu    32-ch 64 x 64 x 4 volume over [-32, -32, -3, 32, 32, 3], 2048 rays x (48 + 16) samples
@@ -18,6 +20,7 @@ paper shape, and a FLOP / byte floor estimate. The machine is shared by other de
 timings are noisy, the minimum is the least disturbed.
 
 Usage: python benchmarks/render.py [--threads 2] [--repeats 3] [--shapes paper cpu] [--quick]
+       [--renderers neus gaussian]   (a subset of the renderers; NeuS's reference rows need neus)
 Writes benchmarks/results/render.json.
 """
 from __future__ import annotations
@@ -49,8 +52,11 @@ VARIANTS = [
     for rgb in (False, True)
     for alpha in ("sdf_diff", "cos")
 ] + [("neus", "fast", "sdf_diff", True, 1e-3)] + [
-    (kind, "fast", "-", rgb, 0.0) for kind in ("volsdf", "unisurf") for rgb in (False, True)
+    (kind, "fast", "-", rgb, 0.0) for kind in ("volsdf", "unisurf", "gaussian") for rgb in (False, True)
 ]
+
+
+RENDERERS = ["neus", "volsdf", "unisurf", "gaussian"]
 
 
 def make_inputs(shape: str, dtype=None, rays: int | None = None, channels: int = 32, seed: int = 0):
@@ -83,15 +89,19 @@ def make_renderer(shape: str, lookup: str, alpha: str, channels: int = 32, rgb_m
                   kind: str = "neus"):
     import torch
 
+    from unipad.fields.gaussian_field import GaussianField
     from unipad.fields.sdf_field import SDFField
+    from unipad.renderers.gaussian import GaussianRenderer
     from unipad.renderers.neus import NeuSRenderer
     from unipad.renderers.unisurf import UniSurfRenderer
     from unipad.renderers.volsdf import VolSDFRenderer
 
     cfg = SHAPES[shape]
     torch.manual_seed(0)
-    field = SDFField(in_channels=channels, lookup=lookup)
     samples = {"n_samples": cfg["n_samples"], "n_importance": cfg["n_importance"]}
+    if kind == "gaussian":
+        return GaussianRenderer(GaussianField(in_channels=channels, lookup=lookup), **samples)
+    field = SDFField(in_channels=channels, lookup=lookup)
     if kind != "neus":
         return {"volsdf": VolSDFRenderer, "unisurf": UniSurfRenderer}[kind](field, **samples)
     return NeuSRenderer(field, alpha=alpha, rgb_min_weight=rgb_min_weight, **samples)
@@ -151,12 +161,12 @@ def agreement(shape: str = "cpu", rays: int = 96) -> list[dict]:
     import torch
 
     rows = []
-    for alpha in ("sdf_diff", "cos"):
+    for kind, alpha in (("neus", "sdf_diff"), ("neus", "cos"), ("gaussian", "-")):
         for rgb in (False, True):
             res = []
             for lookup in ("fast", "reference"):
                 volume, ray = make_inputs(shape, dtype=torch.float64, rays=rays)
-                r = make_renderer(shape, lookup, alpha).double().train()
+                r = make_renderer(shape, lookup, alpha, kind=kind).double().train()
                 out = r(volume, ray, need_rgb=rgb, generator=torch.Generator().manual_seed(1))
                 loss = (out.depth - ray.depth).abs().mean() + ((out.rgb - ray.rgb).abs().mean() if rgb else 0)
                 loss.backward()
@@ -165,7 +175,7 @@ def agreement(shape: str = "cpu", rays: int = 96) -> list[dict]:
             def rel(x, y):
                 return float((x - y).abs().max().detach() / y.abs().max().detach().clamp_min(1e-30))
 
-            row = dict(alpha=alpha, need_rgb=rgb, depth=rel(a.depth, b.depth), volume_grad=rel(ga, gb))
+            row = dict(renderer=kind, alpha=alpha, need_rgb=rgb, depth=rel(a.depth, b.depth), volume_grad=rel(ga, gb))
             row["param_grads"] = max(rel(x, y) for x, y in zip(pa, pb) if y is not None)
             if rgb:
                 row["rgb_out"] = rel(a.rgb, b.rgb)
@@ -174,13 +184,13 @@ def agreement(shape: str = "cpu", rays: int = 96) -> list[dict]:
     return rows
 
 
-def profile_table(shape: str, alpha: str, rgb: bool, threads: int, rows: int = 18) -> str:
+def profile_table(shape: str, alpha: str, rgb: bool, threads: int, rows: int = 18, kind: str = "neus") -> str:
     import torch
     from torch.profiler import ProfilerActivity, profile
 
     torch.set_num_threads(threads)
     volume, rays = make_inputs(shape)
-    step = step_fn(make_renderer(shape, "fast", alpha).train(), volume, rays, rgb)
+    step = step_fn(make_renderer(shape, "fast", alpha, kind=kind).train(), volume, rays, rgb)
     step()
     with profile(activities=[ProfilerActivity.CPU]) as prof:
         step()
@@ -258,8 +268,9 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--shapes", nargs="+", default=["paper", "cpu"], choices=list(SHAPES))
     ap.add_argument("--quick", action="store_true", help="fast variants only (no reference), 2 repeats")
+    ap.add_argument("--renderers", nargs="+", default=RENDERERS, choices=RENDERERS)
     args = ap.parse_args()
-    variants = [v for v in VARIANTS if not (args.quick and v[1] == "reference")]
+    variants = [v for v in VARIANTS if not (args.quick and v[1] == "reference") and v[0] in args.renderers]
     ctx = mp.get_context("spawn")
     t_start = time.time()
     results = []
@@ -284,15 +295,25 @@ def main() -> None:
         off = official.get((r["shape"], r["rgb"]))
         r["speedup_vs_reference_same_alpha"] = ref["time_min_s"] / r["time_min_s"] if ref else None
         r["speedup_vs_official_like"] = off["time_min_s"] / r["time_min_s"] if off else None
-
-    print("\n| shape | renderer | lookup | alpha | loss | min s | median s | M ray-samples/s | peak RSS growth MiB | x official |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
+    neus = {(r["shape"], r["rgb"]): r for r in results if r["renderer"] == "neus" and r["lookup"] == "fast"
+            and r["alpha"] == "sdf_diff" and not r["rgb_min_weight"]}
     for r in results:
-        sp = r["speedup_vs_official_like"]
+        n = neus.get((r["shape"], r["rgb"])) if r["renderer"] != "neus" else None
+        r["time_vs_neus"] = r["time_min_s"] / n["time_min_s"] if n else None
+        r["memory_vs_neus"] = r["peak_rss_growth_mib"] / max(n["peak_rss_growth_mib"], 1e-9) if n else None
+
+    print("\n| shape | renderer | lookup | alpha | loss | min s | median s | M ray-samples/s | peak RSS growth MiB "
+          "| x official | time / NeuS | memory / NeuS |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+
+    def fmt(v):
+        return "-" if v is None else f"{v:.2f}"
+
+    for r in results:
         print(
             f"| {r['shape']} | {r['renderer']} | {r['lookup']} | {r['alpha']} | {_loss_name(r)} | {r['time_min_s']:.3f} | "
             f"{r['time_median_s']:.3f} | {r['ray_samples_per_s'] / 1e6:.3f} | {r['peak_rss_growth_mib']:.0f} | "
-            f"{'-' if sp is None else f'{sp:.2f}'} |"
+            f"{fmt(r['speedup_vs_official_like'])} | {fmt(r['time_vs_neus'])} | {fmt(r['memory_vs_neus'])} |"
         )
 
     import torch  # noqa: E402  (the parent imports torch only after the spawned runs)
@@ -320,9 +341,11 @@ def main() -> None:
 
     profiles = {}
     if "paper" in args.shapes:
-        for alpha, rgb in (("sdf_diff", False), ("sdf_diff", True)):
-            key = f"paper/fast/{alpha}/{'depth+rgb' if rgb else 'depth'}"
-            profiles[key] = profile_table("paper", alpha, rgb, args.threads)
+        for kind, alpha, rgb in [("neus", "sdf_diff", False), ("neus", "sdf_diff", True)] + (
+            [("gaussian", "-", False), ("gaussian", "-", True)] if "gaussian" in args.renderers else []
+        ):
+            key = f"paper/{kind}/fast/{alpha}/{'depth+rgb' if rgb else 'depth'}"
+            profiles[key] = profile_table("paper", alpha, rgb, args.threads, kind=kind)
             print(f"\nprofile {key} (one step, self CPU time):\n{profiles[key]}")
 
     RESULTS.parent.mkdir(parents=True, exist_ok=True)

@@ -1,4 +1,4 @@
-# Paper Table 12: rendering technique (NeuS / VolSDF / UniSurf).
+# Paper Table 12: rendering technique (NeuS / VolSDF / UniSurf), plus 3D Gaussian splatting (renderer=gaussian).
 #   python train.py -m --config-dir sweeps --config-name renderer [encoder=convnext_nano on CPU] [seed=0,1,2]
 #   python sweeps/collate.py outputs/multirun/renderer_<time> --stage finetune --metric val/nds
 # Downstream NDS comes from the devkit, so the data must be nuScenes-format: data=nuscenes data.root=... or the
@@ -15,4 +15,4 @@ hydra:
     dir: ${paths.output_dir}/multirun/renderer_${now:%Y-%m-%d_%H-%M-%S}
   sweeper:
     params:
-      renderer: neus,volsdf,unisurf
+      renderer: neus,volsdf,unisurf,gaussian

@@ -21,9 +21,9 @@ LAYERS: list[list[str]] = [
     # 1 data sources (nuScenes, the synthetic world) and the class tables
     ["unipad.data"],
     # 2 building blocks: sparse convs, the field and its lookup, boxes, masks, ray selection, metrics,
-    #   along-ray sampling and compositing (the renderers' lowest layer)
+    #   along-ray sampling, compositing and splatting (the renderers' lowest layer)
     ["unipad.sparse", "unipad.fields", "unipad.boxes", "unipad.masking", "unipad.rays", "unipad.metrics",
-     "unipad.renderers.compositing", "unipad.renderers.sampling"],
+     "unipad.renderers.compositing", "unipad.renderers.sampling", "unipad.renderers.splatting"],
     # 3 losses
     ["unipad.losses"],
     # 4 model components and devkit evaluation

@@ -1,9 +1,10 @@
-"""What every volume renderer shares: the call contract, chunked rendering, input checks.
+"""What every renderer shares: the call contract, chunked rendering, input checks.
 
-A renderer receives its neural field (``self.field``: :class:`unipad.fields.sdf_field.SDFField`,
-the ``field`` config group) and names its pure render function (``render_fn``) and the keyword
-arguments it sets (``render_args``); this base turns that into ``forward(volume, rays, ...)`` and
-``render_chunked`` with identical behaviour for NeuS, VolSDF and UniSurf.
+A renderer receives its neural field (``self.field``, the ``field`` config group:
+:class:`unipad.fields.sdf_field.SDFField`, or the Gaussian renderer's
+:class:`unipad.fields.gaussian_field.GaussianField`) and names its pure render function (``render_fn``)
+and the keyword arguments it sets (``render_args``); this base turns that into ``forward(volume, rays, ...)``
+and ``render_chunked`` with identical behaviour for NeuS, VolSDF, UniSurf and the Gaussian renderer.
 """
 from __future__ import annotations
 
@@ -14,7 +15,7 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-from unipad.fields.sdf_field import PreparedVolume, SDFField
+from unipad.fields.sdf_field import PreparedVolume
 from unipad.geometry import VolumeGrid
 from unipad.renderers.compositing import DEPTH_MODES, composite, expected_depth
 from unipad.renderers.sampling.interval import ray_interval
@@ -28,13 +29,16 @@ FieldFn = Callable[[torch.Tensor, torch.Tensor, bool, bool], FieldOutput]
 
 @dataclass
 class RenderQuery:
-    """What a pure render function (``render_neus``, ``render_volsdf``, ``render_unisurf``) renders.
+    """What a pure render function (``render_neus``, ``render_volsdf``, ``render_unisurf``, ``render_gaussian``)
+    renders.
 
     Attributes:
-        field_fn: (points [B, R', K, 3] metres, view directions [B, R', 3], need_gradients, need_rgb)
+        field_fn: for the SDF renderers a :data:`FieldFn`: (points [B, R', K, 3] metres, view directions
+            [B, R', 3], need_gradients, need_rgb)
             -> FieldOutput with sdf [B, R', K] (normalised units: SDF, or UniSurf's occupancy logit),
             gradients [B, R', K, 3] (d sdf / d x_n) and rgb [B, R', K, 3] when requested (R' = R, or
-            packed samples): the neural field or an analytic one in tests.
+            packed samples): the neural field or an analytic one in tests. The Gaussian renderer's is a
+            ``GaussianFn`` (see :mod:`unipad.renderers.gaussian`).
         grid: the volume grid (rays are clipped to its box; its scene_scale normalises lengths).
         origins: [B, R, 3] metres; directions: [B, R, 3] unit vectors.
         valid: [B, R] bool, False rays render zero weights (padding); None = all valid.
@@ -102,7 +106,8 @@ class FieldRenderer(nn.Module):
     Subclasses set ``render_fn`` and ``render_args``.
 
     Args:
-        field: the neural field queried at the samples (the ``field`` config group), kept as
+        field: the neural field queried at the samples (the ``field`` config group; ``prepare(volume)``
+            and ``query(prepared, ...)``), kept as
             ``self.field``: its parameters are the ``field.*`` entries of the renderer's state_dict.
         n_samples: stratified samples per ray (>= 1).
         n_importance: samples added near the surface (>= 0).
@@ -113,7 +118,7 @@ class FieldRenderer(nn.Module):
 
     def __init__(
         self,
-        field: SDFField,
+        field: nn.Module,
         n_samples: int,
         n_importance: int,
         near: float,

@@ -180,6 +180,24 @@ def test_vary_runs_one_pre_training_and_arm_per_value_and_one_scratch_arm(tmp_pa
     assert "| camera detection | 10 % | preset's |" in text
 
 
+def test_vary_value_preset_is_the_plain_protocol_and_kinds_vary_together(tmp_path):
+    """``preset`` names the preset's own setting: its jobs are the plain protocol's (reused when finished)."""
+    variants = [v for item in ("pretrain_lidar:renderer=preset,gaussian", "pretrain_camera:renderer=preset,gaussian")
+                for v in pretrain_gain.parse_vary(item)]
+    assert [(v.kind, v.override, v.tag) for v in variants] == [
+        ("pretrain_lidar", "", ""), ("pretrain_lidar", "renderer=gaussian", "_renderergaussian"),
+        ("pretrain_camera", "", ""), ("pretrain_camera", "renderer=gaussian", "_renderergaussian")]
+    jobs = pretrain_gain.plan("default", [0], ["seg", "cam_det"], tmp_path, [], fractions=[0.05], pretrain_seeds=[0],
+                              variants=variants)
+    plain = pretrain_gain.plan("default", [0], ["seg", "cam_det"], tmp_path, [], fractions=[0.05], pretrain_seeds=[0])
+    by_name = {j.name: j for j in jobs}
+    for j in plain:  # every plain job is in the varied plan, unchanged
+        assert by_name[j.name].overrides == j.overrides
+    assert by_name["pretrain_camera_renderergaussian_s0"].overrides[-1] == "renderer=gaussian"
+    assert by_name["cam_det_pretrained_renderergaussian_f5_s0"].after == "pretrain_camera_renderergaussian_s0"
+    assert len(jobs) == len(plain) + 4  # 2 pre-trainings + 2 pre-trained arms
+
+
 @pytest.mark.parametrize("bad", ["seg:mask.ratio=0.3", "pretrain_lidar:mask.ratio=", "pretrain_lidar:=0.3",
                                  "pretrain_lidar"])
 def test_bad_vary_is_one_line(bad):

@@ -8,6 +8,8 @@ from omegaconf import OmegaConf
 from tests.conftest import ROOT, compose_config
 from unipad.config_checks import check_config
 from unipad.fields.sdf_field import SDFField
+from unipad.fields.gaussian_field import GaussianField
+from unipad.renderers.gaussian import GaussianRenderer
 from unipad.renderers.unisurf import UniSurfRenderer
 from unipad.renderers.volsdf import VolSDFRenderer
 
@@ -21,7 +23,9 @@ def _without_renderer(cfg) -> dict:
     return c
 
 
-@pytest.mark.parametrize("renderer,cls", [("volsdf", VolSDFRenderer), ("unisurf", UniSurfRenderer)])
+@pytest.mark.parametrize(
+    "renderer,cls", [("volsdf", VolSDFRenderer), ("unisurf", UniSurfRenderer), ("gaussian", GaussianRenderer)]
+)
 def test_config_swaps_only_the_renderer_node(renderer, cls, tmp_path):
     neus = compose_config(["preset=test"], run_dir=tmp_path)
     other = compose_config(["preset=test", f"renderer={renderer}"], run_dir=tmp_path)
@@ -43,6 +47,16 @@ def test_every_renderer_gets_the_field_group(renderer, tmp_path):
     assert OmegaConf.to_container(cfg.renderer.field, resolve=True) == OmegaConf.to_container(field)
     r = instantiate(cfg.renderer)
     assert isinstance(r.field, SDFField) and r.field.in_channels == cfg.neck.out_channels
+
+
+def test_gaussian_renderer_gets_the_gaussian_field_group(tmp_path):
+    cfg = compose_config(["preset=test", "renderer=gaussian", "renderer.field.width=8"], run_dir=tmp_path)
+    field = OmegaConf.load(ROOT / "conf" / "field" / "gaussian.yaml")
+    field.in_channels, field.width = cfg.neck.out_channels, 8
+    assert OmegaConf.to_container(cfg.renderer.field, resolve=True) == OmegaConf.to_container(field)
+    r = instantiate(cfg.renderer)
+    assert isinstance(r.field, GaussianField) and r.field.hidden[0].in_features == cfg.neck.out_channels + 3
+    assert r.field.hidden[-1].out_features == 8
 
 
 def test_decoder_depth_sets_the_field(tmp_path):

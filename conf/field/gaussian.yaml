@@ -3,7 +3,7 @@
 _target_: unipad.fields.gaussian_field.GaussianField
 in_channels: ${neck.out_channels}
 layers: 2           # hidden Linear + ReLU layers
-width: 32
+width: 16          # the paper's MLP width (SDF 6 x 16, RGB 4 x 16)
 max_offset: 0.5     # largest offset from the anchor, voxels per axis
 min_scale: 0.05     # standard deviations in [min_scale, max_scale] x the smallest voxel edge
 max_scale: 1.0

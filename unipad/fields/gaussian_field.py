@@ -1,8 +1,8 @@
 """Gaussian field on a feature volume: trilinear lookup at anchor points + an MLP that predicts 3D Gaussians.
 
-For each anchor point (the Gaussian renderer places them along the rays) the looked-up volume feature,
-concatenated with the anchor's normalised position (metres * grid.scene_scale, as the SDF field sees it), goes through ``layers`` Linear + ReLU layers of width ``width``; one linear head predicts the Gaussian's
-offset from its anchor, scale, rotation and opacity, and a colour head (on the hidden state and the view
+For each anchor point (the Gaussian renderer places them along the rays) the looked-up volume feature
+and the anchor's normalised position (metres * grid.scene_scale, as the SDF field sees it) go through
+``layers`` Linear + ReLU layers of width ``width``; one linear head predicts the Gaussian's offset from its anchor, scale, rotation and opacity, and a colour head (on the hidden state and the view
 direction, as 3D Gaussian splatting's view-dependent colour) predicts RGB. Activations bound every
 parameter to a range the renderer can use:
 
@@ -68,7 +68,7 @@ class GaussianField(nn.Module):
         self,
         in_channels: int = 32,
         layers: int = 2,
-        width: int = 32,
+        width: int = 16,
         max_offset: float = 0.5,
         min_scale: float = 0.05,
         max_scale: float = 1.0,
@@ -89,10 +89,14 @@ class GaussianField(nn.Module):
             raise ValueError(f"lookup={lookup!r}: expected 'fast' or 'reference'")
         self.in_channels, self.lookup = int(in_channels), lookup
         self.max_offset, self.min_scale, self.max_scale = float(max_offset), float(min_scale), float(max_scale)
-        dims = [in_channels + 3] + [width] * layers
+        # the first layer on [feature, position] and the colour head on [hidden, view direction] are each
+        # split in two Linears (the same maps; no concatenated copy of the inputs, one direction term per ray)
+        self.position = nn.Linear(3, width, bias=False)
+        dims = [in_channels] + [width] * layers
         self.hidden = nn.ModuleList([nn.Linear(a, b) for a, b in itertools.pairwise(dims)])
         self.geometry = nn.Linear(width, 3 + 3 + 4 + 1)  # offset, scale, rotation, opacity
-        self.colour = nn.Linear(width + 3, 3)  # hidden state + view direction
+        self.colour = nn.Linear(width, 3)
+        self.colour_dir = nn.Linear(3, 3, bias=False)
         with torch.no_grad():
             self.geometry.bias[-1] = math.log(init_opacity / (1 - init_opacity))
 
@@ -122,9 +126,10 @@ class GaussianField(nn.Module):
         else:
             f = trilinear_reference(prepared.features, prepared.grid, pts)
         grid = prepared.grid
-        h = torch.cat([f.reshape(B, R, K, -1), anchors.detach() * grid.scene_scale], -1)
-        for lin in self.hidden:
-            h = torch.relu(lin(h))
+        h = f.reshape(B, R, K, -1)
+        for i, lin in enumerate(self.hidden):
+            h = lin(h) + self.position(anchors.detach() * grid.scene_scale) if i == 0 else lin(h)
+            h = torch.relu(h)
         g = self.geometry(h)
         voxel = g.new_tensor(grid.voxel_size)
         offset = torch.tanh(g[..., 0:3]) * (self.max_offset * voxel)
@@ -135,6 +140,5 @@ class GaussianField(nn.Module):
         opacities = torch.sigmoid(g[..., 10])
         rgb = None
         if need_rgb:
-            dirs = view_dirs[:, :, None, :].expand(B, R, K, 3)
-            rgb = torch.sigmoid(self.colour(torch.cat([h, dirs], -1)))
+            rgb = torch.sigmoid(self.colour(h) + self.colour_dir(view_dirs)[:, :, None, :])
         return GaussianParams(anchors.detach() + offset, scales, quats, opacities, rgb)

@@ -24,13 +24,14 @@ import math
 from collections.abc import Callable
 
 import torch
+from torch.utils.checkpoint import checkpoint
 
 from unipad.fields.gaussian_field import GaussianField, GaussianParams
 from unipad.fields.sdf_field import PreparedVolume
 from unipad.renderers.base import FieldRenderer, RenderQuery
 from unipad.renderers.compositing import interval_midpoints
 from unipad.renderers.sampling.stratified import stratified_edges
-from unipad.renderers.splatting import composite_sorted, covariance, footprint_alpha, project, ray_frames
+from unipad.renderers.splatting import composite_sorted, ray_frames, splat_alpha
 from unipad.types import RenderOutput
 
 __all__ = ["BACKENDS", "GaussianFn", "GaussianRenderer", "render_gaussian"]
@@ -75,14 +76,28 @@ def render_gaussian(
     gauss = query.field_fn(query.points(t), query.directions, query.need_rgb)
     if backend == "gsplat":
         return _render_gsplat(query, gauss, mask, eps2d, near_plane)
-    frames = ray_frames(query.directions)
-    means2d, conics, depths = project(gauss.means, covariance(gauss.quats, gauss.scales), query.origins, frames, eps2d)
-    alphas = footprint_alpha(means2d, conics, gauss.opacities)
+    alphas, depths = _splat_checkpointed(gauss, query.origins, ray_frames(query.directions), eps2d)
     weights, z, order = composite_sorted(alphas, depths, (depths > near_plane) & mask[..., None])
     rgb = None
     if query.need_rgb:
         rgb = gauss.rgb.gather(-2, order[..., None].expand(*order.shape, 3))
     return query.output(weights, z, rgb, None)
+
+
+SPLAT_CHUNK_RAYS = 512  # rays per recomputed chunk of the projection in backward
+
+
+def _splat_checkpointed(
+    gauss: GaussianParams, origins: torch.Tensor, frames: torch.Tensor, eps2d: float
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`splat_alpha` with its ~100 elementwise [B, R, K] intermediates recomputed in backward, chunk by
+    chunk of ``SPLAT_CHUNK_RAYS`` rays, instead of kept: only the Gaussians are saved (memory)."""
+    args = (gauss.means, gauss.quats, gauss.scales, gauss.opacities, origins, frames)
+    if not torch.is_grad_enabled():
+        return splat_alpha(*args, eps2d)
+    outs = [checkpoint(splat_alpha, *(a[:, sl] for a in args), eps2d, use_reentrant=False)
+            for sl in (slice(i, i + SPLAT_CHUNK_RAYS) for i in range(0, origins.shape[1], SPLAT_CHUNK_RAYS))]
+    return torch.cat([o[0] for o in outs], 1), torch.cat([o[1] for o in outs], 1)
 
 
 def _render_gsplat(

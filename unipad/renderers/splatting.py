@@ -22,11 +22,11 @@ __all__ = [
     "ALPHA_MIN",
     "T_MIN",
     "composite_sorted",
-    "covariance",
     "footprint_alpha",
     "project",
     "quat_to_rotmat",
     "ray_frames",
+    "splat_alpha",
 ]
 
 ALPHA_MAX = 0.999  # gsplat: alpha = min(0.999, o * exp(-sigma))
@@ -36,19 +36,8 @@ T_MIN = 1e-4  # gsplat: stop before the transmittance would reach this
 
 def quat_to_rotmat(quats: torch.Tensor) -> torch.Tensor:
     """Rotation matrices [..., 3, 3] from quaternions [..., 4] (w, x, y, z; normalised here)."""
-    w, x, y, z = F.normalize(quats, dim=-1).unbind(-1)
-    rows = [
-        1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-        2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-        2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
-    ]  # fmt: skip
-    return torch.stack(rows, -1).reshape(*quats.shape[:-1], 3, 3)
-
-
-def covariance(quats: torch.Tensor, scales: torch.Tensor) -> torch.Tensor:
-    """Sigma = R S S^T R^T [..., 3, 3] from quaternions [..., 4] and per-axis standard deviations [..., 3]."""
-    m = quat_to_rotmat(quats) * scales[..., None, :]
-    return m @ m.transpose(-1, -2)
+    r = _rotation_entries(quats)
+    return torch.stack([torch.stack(row, -1) for row in r], -2)
 
 
 def ray_frames(directions: torch.Tensor) -> torch.Tensor:
@@ -69,7 +58,8 @@ def ray_frames(directions: torch.Tensor) -> torch.Tensor:
 
 def project(
     means: torch.Tensor,
-    covs: torch.Tensor,
+    quats: torch.Tensor,
+    scales: torch.Tensor,
     origins: torch.Tensor,
     frames: torch.Tensor,
     eps2d: float,
@@ -77,13 +67,17 @@ def project(
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Project Gaussians into their rays' cameras (gsplat's pinhole projection at focal length 1).
 
+    The 2D covariance J W Sigma W^T J^T (W the ray frame, Sigma = R S S^T R^T) is evaluated as V V^T with
+    V = (J W) R S, written out per component: no batched 3 x 3 matrix products.
+
     Args:
         means: [B, R, K, 3] Gaussian centres, metres (world).
-        covs: [B, R, K, 3, 3] world covariances, metres^2.
+        quats: [B, R, K, 4] rotations (w, x, y, z), Gaussian axes -> world.
+        scales: [B, R, K, 3] standard deviations along the Gaussian's axes, metres.
         origins: [B, R, 3] ray origins (camera centres), metres.
         frames: [B, R, 3, 3] world -> ray-camera rotations (:func:`ray_frames`).
-        eps2d: dilation added to the 2D covariance (image units^2 = rad^2 near the axis): the low-pass
-            filter of 3D Gaussian splatting (gsplat: 0.3 px^2 at the image's focal length f -> 0.3 / f^2).
+        eps2d: dilation added to the 2D covariance (image units^2 = rad^2 near the axis): the low-pass filter of
+            3D Gaussian splatting (gsplat: 0.3 px^2 at the image's focal length f -> 0.3 / f^2).
         fov_clip: |x/z|, |y/z| are clamped to this in the Jacobian only (gsplat clamps to the field of
             view + 30 %; 0.65 is its value for a one-pixel image at focal length 1).
 
@@ -91,23 +85,44 @@ def project(
         (means2d [B, R, K, 2] image coordinates (tangents), conics [B, R, K, 3] upper triangle
         (a, b, c) of the inverse 2D covariance, depths [B, R, K] z of the means in metres).
     """
-    rel = means - origins[:, :, None, :]
-    m = torch.einsum("brij,brkj->brki", frames, rel)
-    cov_c = torch.einsum("brij,brkjl,brml->brkim", frames, covs, frames)
-    x, y, z = m.unbind(-1)
+    # structure of arrays: every quantity is a [B, R, K] (or per-ray [B, R, 1]) tensor of one component;
+    # elementwise ops on those are several times faster on CPU than small reductions over [..., 3] tensors
+    (e1x, e1y, e1z), (e2x, e2y, e2z), (dx, dy, dz) = (frames[:, :, i, None, :].unbind(-1) for i in range(3))
+    ox, oy, oz = origins[:, :, None, :].unbind(-1)
+    mx, my, mz = means.unbind(-1)
+    rx, ry, rz = mx - ox, my - oy, mz - oz
+    x = rx * e1x + ry * e1y + rz * e1z
+    y = rx * e2x + ry * e2y + rz * e2z
+    z = rx * dx + ry * dy + rz * dz
     inv_z = 1.0 / z
-    tx = z * torch.clamp(x * inv_z, -fov_clip, fov_clip)
-    ty = z * torch.clamp(y * inv_z, -fov_clip, fov_clip)
-    zero = torch.zeros_like(z)
-    jac = torch.stack([inv_z, zero, -tx * inv_z * inv_z, zero, inv_z, -ty * inv_z * inv_z], -1)
-    jac = jac.reshape(*z.shape, 2, 3)
-    cov2 = jac @ cov_c @ jac.transpose(-1, -2)
-    a = cov2[..., 0, 0] + eps2d
-    c = cov2[..., 1, 1] + eps2d
-    b = 0.5 * (cov2[..., 0, 1] + cov2[..., 1, 0])
-    det = (a * c - b * b).clamp_min(1e-30)
-    conics = torch.stack([c / det, -b / det, a / det], -1)
-    return torch.stack([x * inv_z, y * inv_z], -1), conics, z
+    ux, uy = x * inv_z, y * inv_z
+    # rows of J W (world vectors): (e1 - clamp(x/z) d) / z and (e2 - clamp(y/z) d) / z
+    cx, cy = torch.clamp(ux, -fov_clip, fov_clip), torch.clamp(uy, -fov_clip, fov_clip)
+    a0 = ((e1x - cx * dx) * inv_z, (e1y - cx * dy) * inv_z, (e1z - cx * dz) * inv_z)
+    a1 = ((e2x - cy * dx) * inv_z, (e2y - cy * dy) * inv_z, (e2z - cy * dz) * inv_z)
+    r = _rotation_entries(quats)  # r[k][j]: world component k of the Gaussian's axis j
+    sx, sy, sz = scales.unbind(-1)
+
+    def row(a):  # (a^T R) S: the row of V = (J W) R S
+        return tuple((a[0] * r[0][j] + a[1] * r[1][j] + a[2] * r[2][j]) * s_j for j, s_j in enumerate((sx, sy, sz)))
+
+    v0, v1 = row(a0), row(a1)
+    a = v0[0] * v0[0] + v0[1] * v0[1] + v0[2] * v0[2] + eps2d
+    c = v1[0] * v1[0] + v1[1] * v1[1] + v1[2] * v1[2] + eps2d
+    b = v0[0] * v1[0] + v0[1] * v1[1] + v0[2] * v1[2]
+    inv_det = 1.0 / (a * c - b * b).clamp_min(1e-30)
+    conics = torch.stack([c * inv_det, -b * inv_det, a * inv_det], -1)
+    return torch.stack([ux, uy], -1), conics, z
+
+
+def _rotation_entries(quats: torch.Tensor) -> tuple[tuple[torch.Tensor, ...], ...]:
+    """The rotation matrix of quaternions [..., 4] (w, x, y, z; normalised here) as 3 x 3 nested tuples of [...]."""
+    w, x, y, z = F.normalize(quats, dim=-1).unbind(-1)
+    return (
+        (1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)),
+        (2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)),
+        (2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)),
+    )
 
 
 def footprint_alpha(means2d: torch.Tensor, conics: torch.Tensor, opacities: torch.Tensor) -> torch.Tensor:
@@ -120,6 +135,20 @@ def footprint_alpha(means2d: torch.Tensor, conics: torch.Tensor, opacities: torc
     a, b, c = conics.unbind(-1)
     sigma = 0.5 * (a * dx * dx + c * dy * dy) + b * dx * dy
     return torch.clamp_max(opacities * torch.exp(-sigma), ALPHA_MAX)
+
+
+def splat_alpha(
+    means: torch.Tensor,
+    quats: torch.Tensor,
+    scales: torch.Tensor,
+    opacities: torch.Tensor,
+    origins: torch.Tensor,
+    frames: torch.Tensor,
+    eps2d: float,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """(alphas [B, R, K] at the rays' pixels, depths [B, R, K] metres): :func:`project` + :func:`footprint_alpha`."""
+    means2d, conics, depths = project(means, quats, scales, origins, frames, eps2d)
+    return footprint_alpha(means2d, conics, opacities), depths
 
 
 def composite_sorted(

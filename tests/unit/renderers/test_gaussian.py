@@ -14,7 +14,6 @@ from unipad.renderers.gaussian import GaussianRenderer, render_gaussian
 from unipad.renderers.splatting import (
     ALPHA_MAX,
     composite_sorted,
-    covariance,
     footprint_alpha,
     project,
     quat_to_rotmat,
@@ -58,21 +57,19 @@ def test_ray_frames_are_rotations_with_the_ray_as_axis():
     torch.testing.assert_close(f[:, 2], d)
 
 
-def test_rotation_and_covariance_match_gsplat():
+def test_rotation_matches_gsplat():
     ref = pytest.importorskip("gsplat.cuda._torch_impl")
-    _, _, _, quats, scales = _random_gaussians()
+    _, _, _, quats, _ = _random_gaussians()
     torch.testing.assert_close(quat_to_rotmat(quats), ref._quat_to_rotmat(quats))
-    cov, _ = ref._quat_scale_to_covar_preci(quats, scales, compute_preci=False)
-    torch.testing.assert_close(covariance(quats, scales), cov)
 
 
 def test_projection_matches_gsplat_pinhole_reference():
     """Each ray is a 1 x 1-pixel gsplat camera (focal 1, principal point at the pixel centre 0.5)."""
     ref = pytest.importorskip("gsplat.cuda._torch_impl")
     o, d, means, quats, scales = _random_gaussians(spread=2.0)
-    covs = covariance(quats, scales)
+    covs, _ = ref._quat_scale_to_covar_preci(quats, scales, compute_preci=False)  # gsplat's Sigma = R S S^T R^T
     eps2d = 1e-3
-    m2, conics, depths = project(means, covs, o, ray_frames(d), eps2d)
+    m2, conics, depths = project(means, quats, scales, o, ray_frames(d), eps2d)
     ks = torch.tensor([[1.0, 0.0, 0.5], [0.0, 1.0, 0.5], [0.0, 0.0, 1.0]], dtype=D).expand(5, 1, 3, 3)
     _, m2_ref, depths_ref, conics_ref, _ = ref._fully_fused_projection(
         means[0], covs[0], _view(o, d), ks, width=1, height=1, eps2d=eps2d
@@ -88,8 +85,8 @@ def _one(z, offset, sigma, opacity, eps2d=0.0):
     o = torch.zeros(1, 1, 3, dtype=D)
     d = torch.tensor([[[1.0, 0.0, 0.0]]], dtype=D)
     mean = torch.tensor([[[[z, offset, 0.0]]]], dtype=D)
-    covs = sigma**2 * torch.eye(3, dtype=D).expand(1, 1, 1, 3, 3)
-    m2, conics, depths = project(mean, covs, o, ray_frames(d), eps2d)
+    quats = torch.randn(1, 1, 1, 4, dtype=D)  # any rotation of an isotropic Gaussian
+    m2, conics, depths = project(mean, quats, torch.full((1, 1, 1, 3), sigma, dtype=D), o, ray_frames(d), eps2d)
     return footprint_alpha(m2, conics, torch.full((1, 1, 1), opacity, dtype=D)), depths
 
 
@@ -145,7 +142,7 @@ def test_splatting_gradcheck_float64():
     frames = ray_frames(d)
 
     def fn(means, quats, scales, opac, rgb):
-        m2, conics, depths = project(means, covariance(quats, scales), o, frames, 1e-3)
+        m2, conics, depths = project(means, quats, scales, o, frames, 1e-3)
         w, z, order = composite_sorted(footprint_alpha(m2, conics, opac), depths, torch.ones_like(depths).bool())
         c = torch.einsum("brk,brkc->brc", w, rgb.gather(-2, order[..., None].expand(*order.shape, 3)))
         return (w * z).sum(-1), c

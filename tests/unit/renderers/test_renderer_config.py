@@ -55,7 +55,7 @@ def test_gaussian_renderer_gets_the_gaussian_field_group(tmp_path):
     field.in_channels, field.width = cfg.neck.out_channels, 8
     assert OmegaConf.to_container(cfg.renderer.field, resolve=True) == OmegaConf.to_container(field)
     r = instantiate(cfg.renderer)
-    assert isinstance(r.field, GaussianField) and r.field.hidden[0].in_features == cfg.neck.out_channels + 3
+    assert isinstance(r.field, GaussianField) and r.field.hidden[0].in_features == cfg.neck.out_channels
     assert r.field.hidden[-1].out_features == 8
 
 

@@ -12,3 +12,4 @@ eps2d: 1.0e-6           # footprint dilation, rad^2 (3D Gaussian splatting's low
 single_jitter: true     # one stratified jitter per ray instead of one per anchor
 depth_mode: normalized  # sum(w z) / sum(w) over the Gaussians' depths (gsplat's expected depth); sum = plain sum(w z)
 backend: torch          # torch (any device) | gsplat (CUDA rasteriser, one 1x1 camera per ray) | auto
+recompute: splat       # recomputed in backward instead of kept: splat (the projection) | all (+ lookup and MLP: least memory)

@@ -13,8 +13,9 @@ Named approximation: a ray composites the Gaussians anchored on it. In a full-im
 a Gaussian also covers neighbouring pixels; with sparse sampled pixels (a few thousand of a
 frame's millions) the neighbours' Gaussians lie many footprints away and would contribute little.
 
-Backends: ``"torch"`` (default, any device; autograd) and ``"gsplat"`` (CUDA only: gsplat's
-rasteriser with one 1 x 1-pixel camera per ray, focal length 1 px, the pixel centre on the ray).
+Backends: ``"torch"`` (default, any device; autograd, with the projection, or with ``recompute="all"`` the
+whole forward, recomputed in backward chunk by chunk of rays to save memory) and ``"gsplat"`` (CUDA only:
+gsplat's rasteriser with one 1 x 1-pixel camera per ray, focal length 1 px, the pixel centre on the ray).
 The gsplat backend returns the composited depth and colour but not per-Gaussian weights:
 ``weights`` and ``t_mid`` are then [B, R, 1] (the accumulation and the depth).
 """
@@ -34,7 +35,7 @@ from unipad.renderers.sampling.stratified import stratified_edges
 from unipad.renderers.splatting import composite_sorted, ray_frames, splat_alpha
 from unipad.types import RenderOutput
 
-__all__ = ["BACKENDS", "GaussianFn", "GaussianRenderer", "render_gaussian"]
+__all__ = ["BACKENDS", "RECOMPUTE", "GaussianFn", "GaussianRenderer", "render_gaussian"]
 
 BACKENDS = ("torch", "gsplat")
 
@@ -50,6 +51,7 @@ def render_gaussian(
     eps2d: float = 1e-6,
     near_plane: float = 0.01,
     backend: str = "torch",
+    recompute: str = "splat",
 ) -> RenderOutput:
     """Render rays by splatting the Gaussians predicted at their anchors.
 
@@ -61,6 +63,8 @@ def render_gaussian(
         eps2d: 2D dilation of every footprint, rad^2 (see :func:`unipad.renderers.splatting.project`).
         near_plane: Gaussians whose depth is below this (metres) are skipped.
         backend: "torch" or "gsplat" (CUDA).
+        recompute: what the torch backend recomputes in backward instead of keeping: "splat" (the
+            projection) or "all" (lookup, MLP and projection; least memory, the forward runs twice).
 
     Returns:
         RenderOutput: depth [B, R] metres, weights [B, R, K] and t_mid [B, R, K] (the Gaussians' weights
@@ -69,35 +73,69 @@ def render_gaussian(
     """
     if backend not in BACKENDS:
         raise ValueError(f"backend={backend!r}: expected one of {BACKENDS}")
+    if recompute not in RECOMPUTE:
+        raise ValueError(f"recompute={recompute!r}: expected one of {RECOMPUTE}")
     if query.need_gradients:
         raise ValueError("need_gradients: the Gaussian renderer has no SDF gradients (no eikonal term)")
     t_near, t_far, mask = query.interval(near)
     t, _ = interval_midpoints(stratified_edges(t_near, t_far, n_samples + n_importance, **query.rand))
-    gauss = query.field_fn(query.points(t), query.directions, query.need_rgb)
     if backend == "gsplat":
-        return _render_gsplat(query, gauss, mask, eps2d, near_plane)
-    alphas, depths = _splat_checkpointed(gauss, query.origins, ray_frames(query.directions), eps2d)
+        return _render_gsplat(query, query.field_fn(query.points(t), query.directions, query.need_rgb), mask, eps2d,
+                              near_plane)
+    alphas, depths, colours = _splat(query, t, eps2d, recompute)
     weights, z, order = composite_sorted(alphas, depths, (depths > near_plane) & mask[..., None])
     rgb = None
     if query.need_rgb:
-        rgb = gauss.rgb.gather(-2, order[..., None].expand(*order.shape, 3))
+        rgb = colours.gather(-2, order[..., None].expand(*order.shape, 3))
     return query.output(weights, z, rgb, None)
 
 
-SPLAT_CHUNK_RAYS = 512  # rays per recomputed chunk of the projection in backward
+RECOMPUTE = ("splat", "all")
+CHUNK_RAYS = 512  # rays per chunk recomputed in backward
 
 
-def _splat_checkpointed(
-    gauss: GaussianParams, origins: torch.Tensor, frames: torch.Tensor, eps2d: float
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """:func:`splat_alpha` with its ~100 elementwise [B, R, K] intermediates recomputed in backward, chunk by
-    chunk of ``SPLAT_CHUNK_RAYS`` rays, instead of kept: only the Gaussians are saved (memory)."""
-    args = (gauss.means, gauss.quats, gauss.scales, gauss.opacities, origins, frames)
+def _splat(
+    query: RenderQuery, t: torch.Tensor, eps2d: float, recompute: str
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+    """(alphas [B, R, K] at the pixels, depths [B, R, K] metres, colours [B, R, K, 3] or None) of the Gaussians
+    predicted at distances t [B, R, K] along the rays.
+
+    Under autograd, intermediates are recomputed in backward chunk by chunk of ``CHUNK_RAYS`` rays instead of
+    kept: ``recompute="splat"`` the projection's ~100 elementwise [B, R, K] intermediates (the field's
+    activations are kept), ``"all"`` also the lookup and the field's MLP (only the volume is kept; the
+    forward runs twice).
+    """
+    frames = ray_frames(query.directions)
+
+    def field(sl: slice) -> GaussianParams:
+        pts = query.origins[:, sl, None, :] + t[:, sl, :, None] * query.directions[:, sl, None, :]
+        return query.field_fn(pts, query.directions[:, sl], query.need_rgb)
+
+    def splat(g: GaussianParams, sl: slice) -> tuple[torch.Tensor, torch.Tensor]:
+        return splat_alpha(g.means, g.quats, g.scales, g.opacities, query.origins[:, sl], frames[:, sl], eps2d)
+
+    def both(sl: slice) -> tuple[torch.Tensor, ...]:
+        g = field(sl)
+        return (*splat(g, sl), *(() if g.rgb is None else (g.rgb,)))
+
+    everything = slice(None)
     if not torch.is_grad_enabled():
-        return splat_alpha(*args, eps2d)
-    outs = [checkpoint(splat_alpha, *(a[:, sl] for a in args), eps2d, use_reentrant=False)
-            for sl in (slice(i, i + SPLAT_CHUNK_RAYS) for i in range(0, origins.shape[1], SPLAT_CHUNK_RAYS))]
-    return torch.cat([o[0] for o in outs], 1), torch.cat([o[1] for o in outs], 1)
+        outs = [both(everything)]
+    else:
+        chunks = [slice(i, i + CHUNK_RAYS) for i in range(0, t.shape[1], CHUNK_RAYS)]
+        if recompute == "all":
+            outs = [checkpoint(both, sl, use_reentrant=False) for sl in chunks]
+        else:
+            g = field(everything)
+
+            def splat_chunk(means, quats, scales, opacities, sl):
+                return splat(GaussianParams(means, scales, quats, opacities), sl)
+
+            outs = [(*checkpoint(splat_chunk, g.means[:, sl], g.quats[:, sl], g.scales[:, sl], g.opacities[:, sl],
+                                 sl, use_reentrant=False), *(() if g.rgb is None else (g.rgb[:, sl],)))
+                    for sl in chunks]
+    cat = [torch.cat(parts, 1) for parts in zip(*outs)]
+    return cat[0], cat[1], cat[2] if query.need_rgb else None
 
 
 def _render_gsplat(
@@ -144,6 +182,7 @@ class GaussianRenderer(FieldRenderer):
         depth_mode: "normalized" (sum(w z) / sum(w), as gsplat's expected depth) or "sum".
         backend: "torch" (any device), "gsplat" (CUDA: gsplat's rasteriser) or "auto" (gsplat
             on CUDA when it imports, torch otherwise).
+        recompute: "splat" or "all": what the torch backend recomputes in backward (see :func:`render_gaussian`).
     """
 
     def __init__(
@@ -156,13 +195,16 @@ class GaussianRenderer(FieldRenderer):
         single_jitter: bool = True,
         depth_mode: str = "normalized",
         backend: str = "torch",
+        recompute: str = "splat",
     ):
+        if recompute not in RECOMPUTE:
+            raise ValueError(f"recompute={recompute!r}: expected one of {RECOMPUTE}")
         if not (eps2d > 0 and math.isfinite(eps2d)):
             raise ValueError(f"eps2d={eps2d}: expected a finite dilation > 0 (rad^2)")
         if backend not in (*BACKENDS, "auto"):
             raise ValueError(f"backend={backend!r}: expected one of {(*BACKENDS, 'auto')}")
         super().__init__(field, n_samples, n_importance, near, single_jitter, depth_mode)
-        self.eps2d, self.backend = float(eps2d), backend
+        self.eps2d, self.backend, self.recompute = float(eps2d), backend, recompute
 
     def field_fn(self, prepared: PreparedVolume) -> GaussianFn:
         """The Gaussian field as a pure function of anchor points."""
@@ -189,4 +231,4 @@ class GaussianRenderer(FieldRenderer):
     def render_args(self) -> dict:
         """Keyword arguments of ``render_gaussian`` set by this module."""
         device = next(self.field.parameters()).device
-        return {"eps2d": self.eps2d, "backend": self.resolved_backend(device)}
+        return {"eps2d": self.eps2d, "backend": self.resolved_backend(device), "recompute": self.recompute}

@@ -210,6 +210,29 @@ def test_renderer_determinism_chunking_and_lookups():
     torch.testing.assert_close(f.rgb, e.rgb, rtol=1e-9, atol=1e-9)
 
 
+@pytest.mark.parametrize("recompute", ["splat", "all"])
+def test_recomputed_chunks_give_the_same_values_and_gradients(recompute, monkeypatch):
+    """Chunks of 3 rays recomputed in backward: outputs and every gradient as without recomputation."""
+    import unipad.renderers.gaussian as gaussian
+
+    vol, rays = module_inputs()
+
+    def run(chunk):
+        monkeypatch.setattr(gaussian, "CHUNK_RAYS", chunk)
+        r = _renderer(recompute=recompute).double().train()
+        feat = vol.features.clone().requires_grad_()
+        out = r(VoxelVolume(feat, vol.grid), rays, need_rgb=True, generator=torch.Generator().manual_seed(0))
+        (out.depth.sum() + out.rgb.sum()).backward()
+        return out, feat.grad, [p.grad for p in r.parameters()]
+
+    (a, ga, pa), (b, gb, pb) = run(3), run(10**6)
+    torch.testing.assert_close(a.depth, b.depth)
+    torch.testing.assert_close(a.rgb, b.rgb)
+    torch.testing.assert_close(ga, gb)
+    for x, y in zip(pa, pb):
+        torch.testing.assert_close(x, y)
+
+
 def test_opaque_wall_of_gaussians_renders_its_depth():
     """A field that moves the Gaussians of anchors within 0.3 m of the plane x = 6 onto the plane (opaque) and
     leaves the others nearly transparent renders depth 6 / d_x and the wall's colour along each ray."""
@@ -239,6 +262,8 @@ def test_bad_arguments():
         GaussianRenderer(GaussianField(), eps2d=0.0)
     with pytest.raises(ValueError, match="backend"):
         GaussianRenderer(GaussianField(), backend="optix")
+    with pytest.raises(ValueError, match="recompute"):
+        GaussianRenderer(GaussianField(), recompute="none")
     with pytest.raises(ValueError, match="max_scale"):
         GaussianField(min_scale=1.0, max_scale=0.5)
     with pytest.raises(ValueError, match="init_opacity"):

@@ -245,6 +245,30 @@ def paired(scratch: list[float], pretrained: list[float], higher: bool) -> dict:
     return {"diff_mean": mean, "diff_std": std, "t": t, "pretrained_better_seeds": wins}
 
 
+def versus_preset(rows: list[dict]) -> list[dict]:
+    """Each varied pre-training against the preset's own (``--vary ...=preset,...``): the paired difference of
+    their pre-trained arms over the same seeds, per study, fraction and metric (scratch is not involved)."""
+    own = {(r["study"], r["fraction"], r["metric"]): r for r in rows if r["variant"] is None}
+    out = []
+    for r in rows:
+        base = own.get((r["study"], r["fraction"], r["metric"]))
+        if r["variant"] is not None and base is not None:
+            out.append({"study": r["study"], "label": r["label"], "fraction": r["fraction"], "metric": r["metric"],
+                        "variant": r["variant"], **paired(base["pretrained"], r["pretrained"], r["higher_is_better"])})
+    return out
+
+
+def versus_table(rows: list[dict], n_seeds: int) -> str:
+    """:func:`versus_preset` rows as a markdown table."""
+    lines = ["| study | labels | pre-training | metric | paired difference vs the preset's | t | seeds where it is better |",
+             "|---|---|---|---|---|---|---|"]
+    for r in rows:
+        labels = "experiment's" if r["fraction"] is None else f"{100 * r['fraction']:g} %"
+        lines.append(f"| {r['label']} | {labels} | {r['variant']} | {METRIC_NAMES[r['metric']]} | "
+                     f"{r['diff_mean']:+.4f} ± {r['diff_std']:.4f} | {r['t']:.2f} | {r['pretrained_better_seeds']}/{n_seeds} |")
+    return "\n".join(lines)
+
+
 def plot(rows: list[dict], path: Path) -> None:
     import matplotlib
 
@@ -427,7 +451,7 @@ def main(argv: list[str] | None = None) -> int:
     (out_dir / "results.json").write_text(json.dumps({
         "preset": args.preset, "overrides": overrides, "extra": extra, "per_kind": per_kind, "seeds": seeds,
         "pretrain_seeds": pretrain_seeds, "fractions": fractions, "vary": args.vary, "parallel_jobs": n_jobs,
-        "wall_s": wall, "job_wall_s": job_walls, "rows": rows}, indent=2))
+        "wall_s": wall, "job_wall_s": job_walls, "rows": rows, "versus_preset": versus_preset(rows)}, indent=2))
     scores = [r for r in rows if r["metric"] == STUDIES[r["study"]][2][0][0]]
     if fractions and len(fractions) > 1 and not args.vary:
         plot_label_efficiency(scores, out_dir / "label_efficiency.png")
@@ -441,6 +465,10 @@ def main(argv: list[str] | None = None) -> int:
            if args.report else f"{n_jobs} jobs at once, {wall / 60:.1f} min")
     print(f"\npre-training gain, preset={args.preset}, seeds {seeds}{shared}, {how}")
     print(table(rows, len(seeds)))
+    vs = versus_preset(rows)
+    if vs:
+        print("\nvaried pre-training against the preset's (pre-trained arms, paired over seeds):")
+        print(versus_table(vs, len(seeds)))
     return 0
 
 

@@ -5,8 +5,9 @@ pre-training work (docs/benchmarks.md, "Render head"). Variants: fast vs referen
 plain-autograd path; with ``alpha=cos`` it is the official render head's computation, double
 backward included), depth-only vs depth+RGB, sdf_diff vs cos alpha; and the other renderers
 (VolSDF with its error-bound sampler, UniSurf) on the fast lookup at the same sample counts, and the Gaussian
-splatting head (``renderer=gaussian``: one Gaussian per sample, K = n_samples + n_importance anchors per ray) with
-its time and memory as a fraction of NeuS's (fast, sdf_diff, same loss) in the same run. Shapes:
+splatting head (``renderer=gaussian``: one Gaussian per sample, K = n_samples + n_importance anchors per ray; its
+"alpha" column is the recompute mode, "-" = the default ``recompute=splat``) with its time and memory as a fraction
+of NeuS's (fast, sdf_diff, same loss) in the same run. Shapes:
 
   paper  32-ch 180 x 180 x 5 volume over [-54, -54, -5, 54, 54, 3], 3072 rays x (72 + 24) samples
   cpu    32-ch 64 x 64 x 4 volume over [-32, -32, -3, 32, 32, 3], 2048 rays x (48 + 16) samples
@@ -53,7 +54,7 @@ VARIANTS = [
     for alpha in ("sdf_diff", "cos")
 ] + [("neus", "fast", "sdf_diff", True, 1e-3)] + [
     (kind, "fast", "-", rgb, 0.0) for kind in ("volsdf", "unisurf", "gaussian") for rgb in (False, True)
-]
+] + [("gaussian", "fast", "all", rgb, 0.0) for rgb in (False, True)]  # Gaussian rows: "alpha" = recompute mode
 
 
 RENDERERS = ["neus", "volsdf", "unisurf", "gaussian"]
@@ -99,8 +100,9 @@ def make_renderer(shape: str, lookup: str, alpha: str, channels: int = 32, rgb_m
     cfg = SHAPES[shape]
     torch.manual_seed(0)
     samples = {"n_samples": cfg["n_samples"], "n_importance": cfg["n_importance"]}
-    if kind == "gaussian":
-        return GaussianRenderer(GaussianField(in_channels=channels, lookup=lookup), **samples)
+    if kind == "gaussian":  # alpha "all": recompute lookup + MLP + projection in backward (else the projection)
+        recompute = "all" if alpha == "all" else "splat"
+        return GaussianRenderer(GaussianField(in_channels=channels, lookup=lookup), recompute=recompute, **samples)
     field = SDFField(in_channels=channels, lookup=lookup)
     if kind != "neus":
         return {"volsdf": VolSDFRenderer, "unisurf": UniSurfRenderer}[kind](field, **samples)

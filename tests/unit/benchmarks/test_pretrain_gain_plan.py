@@ -196,6 +196,19 @@ def test_vary_value_preset_is_the_plain_protocol_and_kinds_vary_together(tmp_pat
     assert by_name["pretrain_camera_renderergaussian_s0"].overrides[-1] == "renderer=gaussian"
     assert by_name["cam_det_pretrained_renderergaussian_f5_s0"].after == "pretrain_camera_renderergaussian_s0"
     assert len(jobs) == len(plain) + 4  # 2 pre-trainings + 2 pre-trained arms
+    # the varied pre-training against the preset's own: paired over seeds, scratch not involved
+    def miou(name):  # gaussian arm 0.05 above the preset's on every seed
+        return (0.35 if "renderergaussian" in name else 0.3 if "pretrained" in name else 0.1) + 0.01 * int(name[-1])
+
+    done = {j.name: ({"val/miou_devkit": miou(j.name), "val/loss": 1.0}, 1.0)
+            for j in pretrain_gain.plan("default", [0, 1], ["seg"], tmp_path, [], fractions=[0.05],
+                                        pretrain_seeds=[0], variants=variants[:2])}
+    rows = pretrain_gain.collate(done, ["seg"], [0, 1], [0.05], variants[:2])
+    vs = pretrain_gain.versus_preset(rows)
+    scores = [r for r in vs if r["metric"] == "val/miou_devkit"]
+    assert len(scores) == 1 and scores[0]["variant"] == "renderer=gaussian"
+    assert scores[0]["diff_mean"] == pytest.approx(0.05) and scores[0]["pretrained_better_seeds"] == 2
+    assert "| LiDAR segmentation | 5 % | renderer=gaussian | mIoU" in pretrain_gain.versus_table(vs, 2)
 
 
 @pytest.mark.parametrize("bad", ["seg:mask.ratio=0.3", "pretrain_lidar:mask.ratio=", "pretrain_lidar:=0.3",

@@ -61,6 +61,18 @@ def _to(volume, rays, device):
     return volume.__class__(feat, volume.grid), move_data_to_device(rays, device)
 
 
+def _time_step(step, repeats: int, device: str) -> dict:
+    """One warm-up, then the min wall time of ``repeats`` steps and their peak CUDA memory."""
+    step()
+    _peak_reset(device)
+    times = []
+    for _ in range(repeats):
+        t0 = _sync(device)
+        step()
+        times.append(_sync(device) - t0)
+    return {"time_s": min(times), "peak_mib": _peak_mib(device)}
+
+
 def render_section(device: str, quick: bool) -> list[dict]:
     from render import agreement, make_inputs, make_renderer, step_fn
 
@@ -71,16 +83,8 @@ def render_section(device: str, quick: bool) -> list[dict]:
             for rgb in (False, True):
                 volume, rays = _to(*make_inputs(shape), device)
                 step = step_fn(make_renderer(shape, lookup, alpha).to(device).train(), volume, rays, rgb)
-                step()
-                _peak_reset(device)
-                times = []
-                for _ in range(repeats):
-                    t0 = _sync(device)
-                    step()
-                    times.append(_sync(device) - t0)
                 rows.append({"section": "render", "shape": shape, "lookup": lookup, "alpha": alpha,
-                             "loss": "depth+rgb" if rgb else "depth", "time_s": min(times),
-                             "peak_mib": _peak_mib(device)})
+                             "loss": "depth+rgb" if rgb else "depth", **_time_step(step, repeats, device)})
     backends = ["torch"]
     if device.startswith("cuda"):
         try:
@@ -95,16 +99,8 @@ def render_section(device: str, quick: bool) -> list[dict]:
             volume, rays = _to(*make_inputs(shape), device)
             r = make_renderer(shape, "fast", "-", kind="gaussian").to(device).train()
             r.backend = backend
-            step = step_fn(r, volume, rays, rgb)
-            step()
-            _peak_reset(device)
-            times = []
-            for _ in range(repeats):
-                t0 = _sync(device)
-                step()
-                times.append(_sync(device) - t0)
             rows.append({"section": "render-gaussian", "shape": shape, "backend": backend,
-                         "loss": "depth+rgb" if rgb else "depth", "time_s": min(times), "peak_mib": _peak_mib(device)})
+                         "loss": "depth+rgb" if rgb else "depth", **_time_step(step_fn(r, volume, rays, rgb), repeats, device)})
             with torch.no_grad():
                 outs[(backend, rgb)] = r.eval()(volume, rays, need_rgb=rgb)
     if "gsplat" in backends:

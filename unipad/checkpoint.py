@@ -96,7 +96,9 @@ def read_pretrained(path: str | os.PathLike) -> dict:
     try:
         payload = torch.load(path, map_location="cpu", weights_only=False)
     except Exception as e:  # truncated / not a torch file
-        raise ValueError(f"pretrained={path}: cannot read ({type(e).__name__}: {str(e).splitlines()[0][:120]})") from e
+        size = path.stat().st_size
+        raise ValueError(f"pretrained={path}: truncated or corrupt file of {size} bytes, not a readable torch export "
+                         f"({type(e).__name__}: {(str(e).splitlines() or [''])[0][:120]})") from e
     if not isinstance(payload, dict) or payload.get("format_version") != FORMAT_VERSION or "parts" not in payload:
         raise ValueError(f"pretrained={path}: not a unipad export (expected format_version {FORMAT_VERSION} with 'parts')")
     return payload

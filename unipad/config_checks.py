@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import itertools
+import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -20,6 +21,8 @@ def check_config(cfg: DictConfig) -> None:
     """
     from unipad.geometry import VolumeGrid  # here: check_recipe_overrides runs before torch is needed
 
+    _check_numbers("grid.pc_range", cfg.grid.pc_range, 6, positive=False)
+    _check_numbers("grid.voxel_size", cfg.grid.voxel_size, 3, positive=True)
     try:
         grid = VolumeGrid(cfg.grid.pc_range, cfg.grid.voxel_size)
     except ValueError as e:
@@ -66,6 +69,29 @@ def check_config(cfg: DictConfig) -> None:
             _fail(f"task.loss_weights.{k}={v}: expected a non-negative weight")
 
 
+def _check_numbers(key: str, values, n: int, positive: bool) -> None:
+    """``values`` is a list of ``n`` finite numbers (> 0 with ``positive``); else one line naming the entry."""
+    if not OmegaConf.is_list(values) and not isinstance(values, (list, tuple)) or len(values) != n:
+        _fail(f"{key}={values}: expected a list of {n} numbers")
+    for i, v in enumerate(values):
+        try:
+            ok = not isinstance(v, bool) and math.isfinite(float(v)) and (float(v) > 0 or not positive)
+        except (TypeError, ValueError):
+            ok = False
+        if not ok:
+            what = "a finite number > 0" if positive else "a finite number"
+            _fail(f"{key}[{i}]={v}: expected {what}")
+
+
+def _check_int(key: str, value, low: int, high: int | None = None, allow_none: bool = False) -> None:
+    """``value`` is an integer in [low, high] (or None with ``allow_none``); else one line naming the key."""
+    if value is None and allow_none:
+        return
+    if isinstance(value, bool) or not isinstance(value, int) or value < low or (high is not None and value > high):
+        span = f">= {low}" if high is None else f"in [{low}, {high}]"
+        _fail(f"{key}={value}: expected an integer {span}{' or null' if allow_none else ''}")
+
+
 # Lightning's accepted values (the first seven are the ones to use)
 PRECISIONS = ("32-true", "bf16-mixed", "16-mixed", "bf16-true", "16-true", "64-true", "transformer-engine",
               "transformer-engine-float16", "32", "64", "16", "bf16")
@@ -91,6 +117,11 @@ def _check_run_control(cfg: DictConfig) -> None:
         v = trainer.get(key)
         if v is not None and (isinstance(v, bool) or not isinstance(v, int) or (v < 0 and v != -1)):
             _fail(f"trainer.{key}={v}: expected a non-negative integer (or -1 = unlimited)")
+    if trainer.get("max_steps") == 0:
+        _fail("trainer.max_steps=0: nothing would train and no export would be written; expected a positive "
+              "number of steps (or -1 = unlimited)")
+    _check_int("seed", cfg.get("seed", 0), 0, 2**32 - 1)
+    _check_int("threads", cfg.get("threads"), 1, allow_none=True)
 
 
 # The recipe of a run: conf/recipe/<task>_<modality>.yaml, chosen by the task and modality groups (directly, or

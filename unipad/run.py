@@ -86,6 +86,18 @@ def _write_summary(run_dir: Path, start: dict, end: dict) -> None:
     os.replace(tmp, path)
 
 
+def check_writable(run_dir: Path) -> None:
+    """Create the run folder and prove it writable, or one ValueError naming ``paths.run_dir``."""
+    probe = run_dir / ".unipad-write-test"
+    try:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as e:
+        raise ValueError(f"paths.run_dir={run_dir}: cannot write the run folder ({type(e).__name__}: "
+                         f"{e.strerror or e}); expected a writable directory") from None
+
+
 def train(cfg: DictConfig) -> dict[str, float]:
     """Run one job described by ``cfg`` and return its final validation metrics.
 
@@ -97,7 +109,7 @@ def train(cfg: DictConfig) -> dict[str, float]:
     run_dir = Path(cfg.paths.run_dir)
     resolved = OmegaConf.to_container(cfg, resolve=True)
     if rank_zero_only.rank == 0:  # DDP re-runs this function in every rank's process
-        run_dir.mkdir(parents=True, exist_ok=True)
+        check_writable(run_dir)
         (run_dir / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
 
     L.seed_everything(cfg.seed, workers=True, verbose=False)

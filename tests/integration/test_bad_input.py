@@ -124,6 +124,16 @@ def _reshape_first_weight(sd):
     sd[k] = torch.zeros(*[s + 1 for s in sd[k].shape])
 
 
+def _truncated_export(root, tmp):
+    _export(lambda sd: None)(root, tmp)
+    path = tmp / "export.pt"
+    path.write_bytes(path.read_bytes()[:5000])
+
+
+def _run_dir_is_a_file(root, tmp):
+    (tmp / "run").write_text("not a folder")
+
+
 def _version_dir_removed(root, tmp):
     shutil.rmtree(root / "v1.0-mini")
 
@@ -143,6 +153,17 @@ CASES = [
     Case("guard_max_consecutive_zero", ["guard.max_consecutive=0"], r"^guard\.max_consecutive=0: expected an integer"),
     Case("precision_unknown", ["trainer.precision=8-mixed"], r"^trainer\.precision=8-mixed: expected one of 32-true"),
     Case("batch_size_zero", ["data.batch_size=0"], r"^data\.batch_size=0: expected an integer >= 1$"),
+    Case("pc_range_nan", ["grid.pc_range=[nan,-32,-3,32,32,3]"], r"^grid\.pc_range\[0\]=nan: expected a finite number$"),
+    Case("voxel_size_not_a_number", ["grid.voxel_size=[a,2,1.5]"],
+         r"^grid\.voxel_size\[0\]=a: expected a finite number > 0$"),
+    Case("voxel_size_inf", ["grid.voxel_size=[2,inf,1.5]"], r"^grid\.voxel_size\[1\]=inf: expected a finite number > 0$"),
+    Case("seed_not_a_number", ["seed=abc"], r"^seed=abc: expected an integer in \[0, 4294967295\]$", cli=True),
+    Case("seed_negative", ["seed=-1"], r"^seed=-1: expected an integer in \[0, 4294967295\]$"),
+    Case("threads_not_a_number", ["threads=abc"], r"^threads=abc: expected an integer >= 1 or null$"),
+    Case("threads_negative", ["threads=-1"], r"^threads=-1: expected an integer >= 1 or null$"),
+    Case("max_steps_zero", ["trainer.max_steps=0"], r"^trainer\.max_steps=0: nothing would train"),
+    Case("run_dir_not_writable", [], r"^paths\.run_dir=.*/run: cannot write the run folder \(FileExistsError: ",
+         breaker=_run_dir_is_a_file),
     # ---- checkpoints
     Case("ckpt_path_missing", ["ckpt_path={tmp}/nope.ckpt"], r"^ckpt_path=.*nope\.ckpt: checkpoint file not found$"),
     Case("ckpt_path_last_without_checkpoint", ["ckpt_path=last"], r"^ckpt_path=last: no checkpoint at .*last\.ckpt"),
@@ -150,6 +171,8 @@ CASES = [
          r"^ckpt_path=.*broken\.ckpt: cannot read the checkpoint \(RuntimeError: PytorchStreamReader failed ", breaker=_truncated_ckpt, cli=True),
     # ---- stage hand-off (task=segmentation loads pretrained= at build time)
     Case("pretrained_missing", ["task=segmentation", "pretrained={tmp}/none.pt"], r"^task\.pretrained=.*none\.pt: file not found$"),
+    Case("pretrained_truncated", ["task=segmentation", "pretrained={tmp}/export.pt"],
+         r"^task\.pretrained=.*export\.pt: truncated or corrupt file of 5000 bytes", breaker=_truncated_export),
     Case("pretrained_missing_keys", ["task=segmentation", "pretrained={tmp}/export.pt"],
          r"^task\.pretrained=.*export\.pt: part 'lidar_encoder' has 1 missing and 0 shape-mismatched keys",
          breaker=_export(_drop_first_key)),

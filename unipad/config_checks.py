@@ -124,6 +124,48 @@ def _check_run_control(cfg: DictConfig) -> None:
     _check_int("threads", cfg.get("threads"), 1, allow_none=True)
 
 
+# The config nodes that define the model's parameters (what a checkpoint's weights must match); the task node
+# interpolates them, so its keys below are compared without the training-only ones.
+MODEL_NODES = ("grid", "encoder", "lidar_encoder", "dense3d", "lidar_dense", "fpn", "view_transform", "neck", "fuser",
+               "renderer", "head", "branches")
+TRAINING_ONLY_TASK_KEYS = {"optimizer", "scheduler", "lr_mult", "loss_weights", "seed", "rays", "pretrained",
+                           "pretrained_parts", "pretrained_strict", "results_dir", "devkit_eval", "class_weighting"}
+
+
+def _flatten(node, prefix: str = "") -> dict[str, object]:
+    if isinstance(node, Mapping):
+        out = {}
+        for k, v in node.items():
+            out.update(_flatten(v, f"{prefix}.{k}" if prefix else str(k)))
+        return out or {prefix: {}}
+    return {prefix: node}
+
+
+def model_config_diff(old: Mapping, new: Mapping, limit: int = 4) -> list[str]:
+    """The model-defining keys whose values differ between two resolved run configs, as "key: old -> new".
+
+    Compared: ``MODEL_NODES`` and the task node without ``TRAINING_ONLY_TASK_KEYS`` (schedules, budgets,
+    loss weights and data may change on a resume; the model may not). Keys present on one side only count.
+    """
+    def model(cfg: Mapping) -> dict[str, object]:
+        flat = {}
+        for name in MODEL_NODES:
+            if name in cfg:
+                flat.update(_flatten(cfg[name], name))
+        task = {k: v for k, v in (cfg.get("task") or {}).items() if k not in TRAINING_ONLY_TASK_KEYS}
+        flat.update({k: v for k, v in _flatten(task, "task").items()
+                     if k.split(".")[1] not in MODEL_NODES})  # the task repeats the nodes above
+        return flat
+
+    a, b = model(old), model(new)
+    missing = object()
+    keys = [k for k in sorted(set(a) | set(b)) if a.get(k, missing) != b.get(k, missing)]
+    # branches.* and task.* repeat the group nodes by interpolation: name the group keys when they differ
+    own = [k for k in keys if not k.startswith(("branches.", "task."))]
+    diffs = [f"{k}: {a.get(k, '(absent)')} -> {b.get(k, '(absent)')}" for k in own or keys]
+    return diffs[:limit] + ([f"... {len(diffs) - limit} more"] if len(diffs) > limit else [])
+
+
 # The recipe of a run: conf/recipe/<task>_<modality>.yaml, chosen by the task and modality groups (directly, or
 # through an experiment file that sets them); conf/experiment/paper_<recipe>.yaml adds the official schedule.
 

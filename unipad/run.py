@@ -24,7 +24,7 @@ from hydra.utils import instantiate
 from lightning.pytorch.utilities import rank_zero_only
 from omegaconf import DictConfig, OmegaConf
 
-from unipad.config_checks import check_config
+from unipad.config_checks import check_config, model_config_diff
 
 log = logging.getLogger("unipad")
 
@@ -86,6 +86,25 @@ def _write_summary(run_dir: Path, start: dict, end: dict) -> None:
     os.replace(tmp, path)
 
 
+def check_same_model(ckpt_path: str, resolved: dict) -> None:
+    """One ValueError naming the differing keys when the checkpoint was trained with another model config.
+
+    Runs before anything is written, so a refused resume leaves the run folder (its ``config.yaml``
+    included) as it was. Checkpoints without a stored config (other tools) are not compared.
+    """
+    try:
+        stored = torch.load(ckpt_path, map_location="cpu", weights_only=False, mmap=True).get("unipad_config")
+    except Exception as e:  # noqa: BLE001 - the loader below reports unreadable files with their reason
+        log.debug("resume check skipped, %s unreadable here: %s", ckpt_path, e)
+        return
+    if not isinstance(stored, dict):
+        return
+    diffs = model_config_diff(stored, resolved)
+    if diffs:
+        raise ValueError(f"ckpt_path={ckpt_path}: the checkpoint was trained with another model ({'; '.join(diffs)}); "
+                         "resume it with its own config, or start a new run folder (paths.run_dir=...)")
+
+
 def check_writable(run_dir: Path) -> None:
     """Create the run folder and prove it writable, or one ValueError naming ``paths.run_dir``."""
     probe = run_dir / ".unipad-write-test"
@@ -108,6 +127,8 @@ def train(cfg: DictConfig) -> dict[str, float]:
     ckpt_path = resolve_ckpt_path(cfg)
     run_dir = Path(cfg.paths.run_dir)
     resolved = OmegaConf.to_container(cfg, resolve=True)
+    if ckpt_path is not None:
+        check_same_model(ckpt_path, resolved)
     if rank_zero_only.rank == 0:  # DDP re-runs this function in every rank's process
         check_writable(run_dir)
         (run_dir / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))

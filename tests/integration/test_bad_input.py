@@ -262,6 +262,19 @@ def test_bad_input_on_the_command_line(case, tmp_path, request):
     _nothing_half_written(run)
 
 
+def test_resume_with_a_changed_model_is_refused_and_leaves_the_run_folder(tmp_path, capsys):
+    run = tmp_path / "run"
+    guarded_train(compose_config(["preset=test", *QUICK], run_dir=run))
+    before = {p: p.read_bytes() for p in run.rglob("*") if p.is_file()}
+    with pytest.raises(SystemExit) as e:
+        guarded_train(compose_config(["preset=test", *QUICK, "resume=auto", "encoder.channels=[16,32]"], run_dir=run))
+    assert e.value.code == EXIT_BAD_INPUT
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and re.search(r"^error: ckpt_path=.*last\.ckpt: the checkpoint was trained with another model "
+                                       r"\(encoder\.channels: \[8, 16\] -> \[16, 32\]\)", err[0]), err
+    assert {p: p.read_bytes() for p in run.rglob("*") if p.is_file()} == before  # config.yaml included
+
+
 # ----- composition errors: Hydra answers before unipad runs (see docs/bad_input.md)
 @pytest.mark.parametrize(
     ("override", "exc", "first_line"),

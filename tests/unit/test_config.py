@@ -143,3 +143,21 @@ def test_every_camera_ray_option_builds_under_camera_modalities(modality, rays, 
 
     cfg = compose_config([f"modality={modality}", f"rays={rays}", "preset=test"], run_dir=tmp_path)
     assert type(instantiate(cfg.rays)).__name__.endswith("Rays")
+
+
+def test_model_config_diff_names_model_keys_and_ignores_training_ones(tmp_path):
+    """A resume may change schedules, budgets, data and loss weights, not the model."""
+    from omegaconf import OmegaConf
+
+    from unipad.config_checks import model_config_diff
+
+    def resolved(*overrides):
+        return OmegaConf.to_container(compose_config(["preset=test", *overrides], run_dir=tmp_path), resolve=True)
+
+    base = resolved()
+    assert model_config_diff(base, resolved("trainer.max_steps=50", "trainer.max_epochs=9", "budget.rays_per_frame=64",
+                                            "task.loss_weights.depth=3", "data.batch_size=1", "seed=4")) == []
+    assert model_config_diff(base, resolved("encoder.channels=[16,32]")) == ["encoder.channels: [8, 16] -> [16, 32]"]
+    diffs = model_config_diff(base, resolved("renderer=gaussian"), limit=2)
+    assert diffs[0].startswith("renderer._target_: unipad.renderers.neus.NeuSRenderer -> ") and diffs[-1].startswith(
+        "... ")

@@ -134,6 +134,20 @@ def _run_dir_is_a_file(root, tmp):
     (tmp / "run").write_text("not a folder")
 
 
+def _negative_size(root, tmp):
+    path = root / "v1.0-mini" / "sample_annotation.json"
+    rows = json.loads(path.read_text())
+    rows[0]["size"] = [-1.0, 4.0, 1.5]
+    path.write_text(json.dumps(rows))
+
+
+def _lidarseg_label_250(root, tmp):
+    path = sorted((root / "lidarseg" / "v1.0-mini").glob("*.bin"))[0]
+    labels = np.fromfile(path, np.uint8)
+    labels[3] = 250
+    labels.tofile(path)
+
+
 def _version_dir_removed(root, tmp):
     shutil.rmtree(root / "v1.0-mini")
 
@@ -190,6 +204,12 @@ CASES = [
          breaker=_truncated_lidar, nuscenes=True),
     Case("nuscenes_nan_points", ["data.root={root}"], r"^/.*LIDAR_TOP/.*\.pcd\.bin: LiDAR file contains NaN or Inf$",
          breaker=_nan_points, nuscenes=True, extra=["data.num_workers=1"]),  # found at load, in a worker process
+    Case("nuscenes_negative_box_size", ["data.root={root}"],
+         r"^v1\.0-mini/sample_annotation\.json token \S+: size \[-1\.0, 4\.0, 1\.5\]: expected width, length, height > 0",
+         breaker=_negative_size, nuscenes=True),
+    Case("nuscenes_lidarseg_label_not_a_category", ["data.root={root}"],
+         r"lidarseg/v1\.0-mini/\S+\.bin: label 250 at point 3 \(1 points\) is not a lidarseg index of the data set's "
+         r"category\.json$", breaker=_lidarseg_label_250, nuscenes=True),
     Case("nuscenes_missing_jpg", ["data.root={root}"], r"CAM_BACK/.*\.jpg: missing camera image",
          breaker=_missing_jpg, nuscenes=True),
     Case("nuscenes_unreadable_jpg", ["data.root={root}"], r"CAM_BACK/.*\.jpg: unreadable image",

@@ -33,7 +33,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 import torch
 
-from unipad.data.nuscenes.reader import POINT_DIM
+from unipad.data.nuscenes.reader import NOT_A_CATEGORY, POINT_DIM
 from unipad.data.nuscenes.validate import POINT_BYTES, BadSampleError
 from unipad.data.points import INTENSITY, NUM_POINT_COLUMNS, POINT_COLUMNS, RING, TIME_LAG
 from unipad.data.sample import to_torch
@@ -156,7 +156,12 @@ class NuScenesDataset(torch.utils.data.Dataset):
             if raw is None or len(raw) != len(key):
                 got = "missing" if raw is None else f"{len(raw)} labels"
                 raise BadSampleError(f"{seg_path}: {got}, expected one uint8 label per LiDAR point ({len(key)})")
-            labels = [self.lidarseg_lut[raw]]
+            mapped = self.lidarseg_lut[raw]
+            bad = np.flatnonzero(mapped == NOT_A_CATEGORY)
+            if len(bad):
+                raise BadSampleError(f"{seg_path}: label {int(raw[bad[0]])} at point {int(bad[0])} ({len(bad)} points) is "
+                                     "not a lidarseg index of the data set's category.json")
+            labels = [mapped]
         clouds = [to_point_layout(key)]
         for sw in rec["sweeps"][: self.sweeps - 1]:
             p = read_points(self.root / sw["path"])

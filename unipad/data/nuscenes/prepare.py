@@ -45,7 +45,7 @@ from unipad.data.nuscenes.validate import BadSampleError, check_lidar_file, chec
 log = logging.getLogger("unipad")
 
 FORMAT = "unipad-nuscenes-infos"
-SCHEMA_VERSION = 2  # 2: box length/width order fixed in the reader
+SCHEMA_VERSION = 3  # 2: box length/width order fixed in the reader; 3: lidarseg_lut marks unknown indices
 DEFAULT_MAX_SWEEPS = 10
 HEADER_KEYS = ("format", "schema", "root", "version", "max_sweeps", "devkit", "created", "scenes", "lidarseg_lut",
                "num_records", "bad_samples", "bad_sweeps")

@@ -190,6 +190,25 @@ def check_intrinsic(k: Any, where: str) -> np.ndarray:
     return k
 
 
+def _finite3(v: Any, name: str, where: str) -> np.ndarray:
+    """[3] float64 of an annotation field, or a CalibrationError naming the record, field and value."""
+    try:
+        a = np.asarray(v, dtype=np.float64)
+    except (TypeError, ValueError):
+        a = np.full(0, np.nan)
+    if a.shape != (3,) or not np.all(np.isfinite(a)):
+        raise CalibrationError(f"{where}: {name} {v}: expected 3 finite numbers")
+    return a
+
+
+def _annotation_size(ann: dict, where: str) -> tuple[float, float, float]:
+    """(w, l, h) metres of an annotation, all finite and > 0 (the devkit's DetectionEval asserts it)."""
+    size = _finite3(ann["size"], "size", where)
+    if np.any(size <= 0):
+        raise CalibrationError(f"{where}: size {ann['size']}: expected width, length, height > 0 (metres)")
+    return float(size[0]), float(size[1]), float(size[2])
+
+
 def _wrap(a: float) -> float:
     return (a + math.pi) % (2 * math.pi) - math.pi
 
@@ -266,9 +285,9 @@ def sample_record(nusc: Any, sample: dict, scene: dict, frame: int, max_sweeps: 
         if det is None:
             continue
         where = f"{version}/sample_annotation.json token {ann_tok}"
-        centre = g2l[:3, :3] @ np.asarray(ann["translation"], dtype=np.float64) + g2l[:3, 3]
+        centre = g2l[:3, :3] @ _finite3(ann["translation"], "translation", where) + g2l[:3, 3]
         rot = g2l[:3, :3] @ quaternion_matrix(ann["rotation"], where)
-        w, length, h = (float(v) for v in ann["size"])  # devkit size = (w, l, h)
+        w, length, h = _annotation_size(ann, where)  # devkit size = (w, l, h)
         vel = nusc.box_velocity(ann_tok)
         ok = bool(np.all(np.isfinite(vel[:2])))
         v_l = g2l[:3, :3] @ np.asarray(vel, dtype=np.float64) if ok else np.zeros(3)  # NaN -> 0, flagged
@@ -319,6 +338,9 @@ def scene_samples(nusc: Any, scene: dict) -> Iterator[tuple[int, dict]]:
         tok, frame = sample["next"], frame + 1
 
 
+NOT_A_CATEGORY = 255  # lidarseg_lookup's entry for a label index the category table does not have
+
+
 def lidarseg_tokens(nusc: Any) -> set[str] | None:
     """LIDAR_TOP sample_data tokens with lidarseg labels, or None when the set has no lidarseg."""
     rows = getattr(nusc, "lidarseg", None)
@@ -329,11 +351,12 @@ def lidarseg_lookup(nusc: Any) -> np.ndarray | None:
     """uint8 [256] map from the data set's fine lidarseg index to our labels 0..16 (None without lidarseg).
 
     Built from the data set's own ``category.index`` (so a category.json with another order still maps
-    right); unknown indices map to 0 (ignore).
+    right); an index that is no category of it maps to ``NOT_A_CATEGORY`` (the dataset refuses such a label
+    file, naming the file and the value).
     """
     if getattr(nusc, "lidarseg", None) is None:
         return None
-    lut = np.zeros(256, dtype=np.uint8)
+    lut = np.full(256, NOT_A_CATEGORY, dtype=np.uint8)
     for idx, name in nusc.lidarseg_idx2name_mapping.items():
         if not 0 <= int(idx) < 256:
             raise ValueError(f"{nusc.version}/category.json: category '{name}' has lidarseg index {idx}, "
@@ -342,6 +365,6 @@ def lidarseg_lookup(nusc: Any) -> np.ndarray | None:
     return lut
 
 
-__all__ = ["CAMERA_NAMES", "LIDAR_CHANNEL", "POINT_DIM", "VERSIONS", "CalibrationError", "check_root", "load_devkit",
+__all__ = ["CAMERA_NAMES", "LIDAR_CHANNEL", "NOT_A_CATEGORY", "POINT_DIM", "VERSIONS", "CalibrationError", "check_root", "load_devkit",
            "predefined_splits", "resolve_split", "quaternion_matrix", "rigid_transform", "rigid_inverse",
            "check_intrinsic", "sample_record", "scene_samples", "lidarseg_tokens", "lidarseg_lookup"]

@@ -41,6 +41,7 @@ grid:
 budget:
   rays_per_view: 512      # camera-ray options
   rays_per_frame: 3072    # rays=lidar_origin (= 6 views x 512)
+  max_memory_gb: null     # refuse a run whose render head would need more (GiB per process); null = half the available
 validate_before_fit: true  # one validation pass before training: the "start" numbers in summary.json
 ckpt_path: null            # a checkpoint to resume from (a path, or "last" = this run folder's checkpoints/last.ckpt)
 # resume=auto: continue from <paths.run_dir>/checkpoints/last.ckpt when it exists (else start fresh).

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -55,6 +56,7 @@ def check_config(cfg: DictConfig) -> None:
     if "n_importance" in rend and int(rend.n_importance) < 0:
         _fail(f"renderer.n_importance={rend.n_importance}: expected >= 0")
     _check_run_control(cfg)
+    check_memory_budget(cfg)
     data = cfg.get("data") or {}
     if "label_fraction" in data and data.label_fraction is not None:
         try:
@@ -67,6 +69,64 @@ def check_config(cfg: DictConfig) -> None:
     for k, v in weights.items():
         if float(v) < 0:
             _fail(f"task.loss_weights.{k}={v}: expected a non-negative weight")
+
+
+# Peak memory of the render head (forward + backward) per ray sample, measured by benchmarks/render.py at the paper
+# and CPU shapes (NeuS, fast lookup): ~1.3 KiB depth-only, ~2.7 KiB with RGB; VolSDF and UniSurf within 10 %, the
+# Gaussian head below. Rounded up: the estimate is a bound, not a prediction.
+BYTES_PER_SAMPLE = {False: 1.4 * 2**10, True: 2.8 * 2**10}
+DEFAULT_MEMORY_FRACTION = 0.5  # of the memory available at start, when budget.max_memory_gb is null
+
+
+def available_memory_bytes() -> float:
+    """Memory available to this process now (Linux MemAvailable; else free physical pages)."""
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemAvailable:"):
+                return float(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return float(os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
+
+
+def render_memory_estimate(cfg: DictConfig) -> tuple[float, str]:
+    """(bytes, how) the render head of a pre-training step needs at most: rays x samples x bytes per sample.
+
+    Rays per step = data.batch_size x max(budget.rays_per_frame, budget.rays_per_view x cameras); samples per ray
+    = renderer.n_samples + n_importance + 1. (0, "") for tasks without a render head.
+    """
+    task, rend, budget = cfg.get("task") or {}, cfg.get("renderer") or {}, cfg.get("budget") or {}
+    if "renderer" not in task or "n_samples" not in rend:
+        return 0.0, ""
+    cams = len((cfg.get("data") or {}).get("cameras") or []) or 6
+    per_frame = max(int(budget.get("rays_per_frame", 0)), int(budget.get("rays_per_view", 0)) * cams)
+    batch = int((cfg.get("data") or {}).get("batch_size", 1))
+    samples = int(rend.n_samples) + int(rend.get("n_importance", 0)) + 1
+    rgb = float((task.get("loss_weights") or {}).get("rgb", 0.0)) > 0
+    est = batch * per_frame * samples * BYTES_PER_SAMPLE[rgb]
+    how = (f"{batch} frames x {per_frame} rays x {samples} samples x {BYTES_PER_SAMPLE[rgb] / 1024:.1f} KiB"
+           f"{' (with RGB)' if rgb else ''}")
+    return est, how
+
+
+def check_memory_budget(cfg: DictConfig) -> None:
+    """Refuse a run whose render head alone would exceed ``budget.max_memory_gb`` (one line with the estimate)."""
+    limit_gb = (cfg.get("budget") or {}).get("max_memory_gb")
+    if limit_gb is None:
+        limit, what = DEFAULT_MEMORY_FRACTION * available_memory_bytes(), "half the available memory"
+    else:
+        try:
+            ok = not isinstance(limit_gb, bool) and math.isfinite(float(limit_gb)) and float(limit_gb) > 0
+        except (TypeError, ValueError):
+            ok = False
+        if not ok:
+            _fail(f"budget.max_memory_gb={limit_gb}: expected a number of GiB > 0 (or null = half the available memory)")
+        limit, what = float(limit_gb) * 2**30, f"budget.max_memory_gb={limit_gb}"
+    est, how = render_memory_estimate(cfg)
+    if est > limit:
+        _fail(f"budget.rays_per_frame={cfg.budget.rays_per_frame}, budget.rays_per_view={cfg.budget.rays_per_view}: "
+              f"the render head would need ~{est / 2**30:.1f} GiB ({how}), more than {what} "
+              f"({limit / 2**30:.1f} GiB); lower the ray budget or data.batch_size, or raise budget.max_memory_gb")
 
 
 def _check_numbers(key: str, values, n: int, positive: bool) -> None:

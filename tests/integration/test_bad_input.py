@@ -175,6 +175,10 @@ CASES = [
     Case("seed_negative", ["seed=-1"], r"^seed=-1: expected an integer in \[0, 4294967295\]$"),
     Case("threads_not_a_number", ["threads=abc"], r"^threads=abc: expected an integer >= 1 or null$"),
     Case("threads_negative", ["threads=-1"], r"^threads=-1: expected an integer >= 1 or null$"),
+    Case("max_memory_not_a_number", ["budget.max_memory_gb=abc"], r"^budget\.max_memory_gb=abc: expected a number of GiB"),
+    Case("ray_budget_beyond_memory_budget", ["budget.rays_per_frame=2000000", "budget.max_memory_gb=8"],
+         r"^budget\.rays_per_frame=2000000, budget\.rays_per_view=32: the render head would need ~66\.8 GiB \(1 frames "
+         r"x 2000000 rays x 25 samples x 1\.4 KiB\), more than budget\.max_memory_gb=8 \(8\.0 GiB\)", cli=True),
     Case("max_steps_zero", ["trainer.max_steps=0"], r"^trainer\.max_steps=0: nothing would train"),
     Case("run_dir_not_writable", [], r"^paths\.run_dir=.*/run: cannot write the run folder \(FileExistsError: ",
          breaker=_run_dir_is_a_file),
@@ -280,6 +284,19 @@ def test_bad_input_on_the_command_line(case, tmp_path, request):
     assert len(lines) == 1 and lines[0].startswith("error: "), lines[-5:]
     assert re.search(case.message, lines[0][len("error: "):]), lines[0]
     _nothing_half_written(run)
+
+
+def test_a_huge_ray_budget_is_refused_within_the_memory_budget(tmp_path):
+    """Unguarded, 2M rays per frame took the whole machine (24 GB) until the OOM killer ended the process."""
+    import resource
+
+    out = subprocess.run([sys.executable, "train.py", "preset=test", *QUICK, "budget.rays_per_frame=2000000",
+                          f"hydra.run.dir={tmp_path / 'run'}", f"paths.run_dir={tmp_path / 'run'}"], cwd=ROOT,
+                         capture_output=True, text=True, timeout=300, check=False)
+    assert out.returncode == 2 and "the render head would need ~66.8 GiB" in out.stderr
+    peak_gib = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 2**20  # the largest child so far
+    assert peak_gib < 3.0, peak_gib
+    _nothing_half_written(tmp_path / "run")
 
 
 def test_resume_with_a_changed_model_is_refused_and_leaves_the_run_folder(tmp_path, capsys):

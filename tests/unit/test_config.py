@@ -161,3 +161,22 @@ def test_model_config_diff_names_model_keys_and_ignores_training_ones(tmp_path):
     diffs = model_config_diff(base, resolved("renderer=gaussian"), limit=2)
     assert diffs[0].startswith("renderer._target_: unipad.renderers.neus.NeuSRenderer -> ") and diffs[-1].startswith(
         "... ")
+
+
+def test_render_memory_estimate_and_budget(tmp_path):
+    """rays x samples x bytes per sample; refused above budget.max_memory_gb with the estimate in the line."""
+    from unipad.config_checks import BYTES_PER_SAMPLE, check_memory_budget, render_memory_estimate
+
+    cfg = compose_config(["preset=test", "budget.rays_per_frame=1000", "data.batch_size=2"], run_dir=tmp_path)
+    est, how = render_memory_estimate(cfg)
+    rays = max(1000, cfg.budget.rays_per_view * len(cfg.data.get("cameras") or [None] * 6))
+    samples = cfg.renderer.n_samples + cfg.renderer.n_importance + 1
+    assert est == 2 * rays * samples * BYTES_PER_SAMPLE[False] and how.startswith("2 frames x 1000 rays")
+    rgb, _ = render_memory_estimate(compose_config(["preset=test", "modality=camera"], run_dir=tmp_path))
+    assert rgb > 0
+    check_memory_budget(compose_config(["preset=test", "budget.max_memory_gb=1"], run_dir=tmp_path))
+    with pytest.raises(ValueError, match=r"^budget\.rays_per_frame=.*more than budget\.max_memory_gb=0\.001"):
+        check_memory_budget(compose_config(["preset=test", "budget.max_memory_gb=0.001"], run_dir=tmp_path))
+    seg = compose_config(["preset=test", "task=segmentation", "budget.max_memory_gb=1e-9"], run_dir=tmp_path)
+    assert render_memory_estimate(seg) == (0.0, "")  # no render head: nothing to bound
+    check_memory_budget(seg)

@@ -23,6 +23,7 @@ import io
 import json
 import logging
 import os
+import shutil
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -291,6 +292,26 @@ class NuScenesDetectionEvaluator:
             summary = ev.main(plot_examples=0, render_curves=False)
         log.info("nuScenes DetectionEval (%s, %s):\n%s", self.eval_set, self.config_name, buf.getvalue().rstrip())
         return flatten_summary(summary)
+
+
+def score_results(evaluator: Any, path: Path, results: Mapping[str, list[dict[str, Any]]],
+                  output_dir: Path) -> tuple[dict[str, int], dict[str, float] | None]:
+    """Write the results JSON and score it: (write report, flat metrics or None when there is no box at all).
+
+    A failed evaluation leaves nothing behind: the results file and ``output_dir`` are removed and the
+    devkit's complaint becomes one ValueError naming the file.
+    """
+    report = evaluator.write(path, results)
+    if report["boxes"] == 0:
+        return report, None
+    try:
+        return report, evaluator.evaluate(path, output_dir)
+    except (AssertionError, ValueError, KeyError) as e:
+        path.unlink(missing_ok=True)
+        shutil.rmtree(output_dir, ignore_errors=True)
+        first = (str(e).strip().splitlines() or [""])[0][:160]
+        raise ValueError(f"{path}: the devkit's DetectionEval failed ({type(e).__name__}: {first}); "
+                         "results file removed") from e
 
 
 # ----------------------------------------------------------------------------- BEV plot

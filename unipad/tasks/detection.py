@@ -30,7 +30,7 @@ from lightning.pytorch.loggers import TensorBoardLogger
 from torch import nn
 
 from unipad.data.nuscenes.datamodule import NuScenesDataModule
-from unipad.eval.nuscenes_detection import ATTRIBUTE_RULES, NuScenesDetectionEvaluator, bev_plot
+from unipad.eval.nuscenes_detection import ATTRIBUTE_RULES, NuScenesDetectionEvaluator, bev_plot, score_results
 from unipad.geometry import VolumeGrid
 from unipad.heads.base import DetectionHead, Detections
 from unipad.losses.depth import depth_net_loss
@@ -302,11 +302,10 @@ class DetectionTask(VolumeTask):
             tag = f"epoch{self.current_epoch:03d}_step{self.global_step:06d}"
             folder = self._run_folder() / "detection"
             path = folder / f"results_{tag}.json"
-            report = self._evaluator.write(path, results)
-            if report["boxes"] == 0:
+            _, flat = score_results(self._evaluator, path, results, folder / f"eval_{tag}")
+            if flat is None:
                 log.warning("detection: no box above the score threshold in any validation sample; no devkit metrics")
             else:
-                flat = self._evaluator.evaluate(path, folder / f"eval_{tag}")
                 metrics = {f"val/{k.replace('AP/', 'AP_')}": v for k, v in flat.items()}
                 log.info("devkit %s: NDS %.4f  mAP %.4f (%s)", self._evaluator.eval_set, flat["NDS"], flat["mAP"], path)
         if self.trainer.world_size > 1:

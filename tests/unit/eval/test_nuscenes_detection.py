@@ -164,3 +164,31 @@ def test_devkit_calibration_points(exported, tmp_path):
     ev.write(tmp_path / "empty.json", {})
     with pytest.raises(ValueError, match="no detections"):
         ev.evaluate(tmp_path / "empty.json", tmp_path / "empty")
+
+
+def test_a_failed_devkit_evaluation_leaves_nothing_behind(tmp_path):
+    """score_results: the devkit's AssertionError becomes one ValueError; the results file and eval folder go."""
+    from unipad.eval.nuscenes_detection import score_results
+
+    class Evaluator:
+        def __init__(self, boxes, fail):
+            self.boxes, self.fail = boxes, fail
+
+        def write(self, path, results):
+            path.write_text("{}")
+            return {"boxes": self.boxes}
+
+        def evaluate(self, path, output_dir):
+            output_dir.mkdir()
+            (output_dir / "metrics_summary.json").write_text("{}")
+            if self.fail:
+                raise AssertionError("Error: Box size must be positive!")
+            return {"NDS": 0.5}
+
+    path, out = tmp_path / "results.json", tmp_path / "eval"
+    with pytest.raises(ValueError, match=r"results\.json: the devkit's DetectionEval failed \(AssertionError: Error: "
+                                         r"Box size must be positive!\); results file removed$"):
+        score_results(Evaluator(3, True), path, {}, out)
+    assert not path.exists() and not out.exists()
+    assert score_results(Evaluator(3, False), path, {}, out) == ({"boxes": 3}, {"NDS": 0.5}) and path.exists()
+    assert score_results(Evaluator(0, False), tmp_path / "none.json", {}, tmp_path / "e2") == ({"boxes": 0}, None)

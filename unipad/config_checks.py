@@ -39,22 +39,24 @@ def check_config(cfg: DictConfig) -> None:
                 _fail(f"{name}.input_stride={list(enc.input_stride)}: expected powers of two")
     for name in ("mask", "lidar_mask"):
         mask = cfg.get(name)
-        if mask is not None and "ratio" in mask and not 0.0 < float(mask.ratio) < 1.0:
+        if mask is not None and "ratio" in mask and not 0.0 < _number(mask.ratio) < 1.0:
             _fail(f"{name}.ratio={mask.ratio}: expected a value in (0, 1)")
     for key in ("rays_per_frame", "rays_per_view"):
-        if key in (cfg.get("budget") or {}) and int(cfg.budget[key]) <= 0:
+        if key in (cfg.get("budget") or {}) and not _is_int(cfg.budget[key], 1):
             _fail(f"budget.{key}={cfg.budget[key]}: expected a positive number of rays")
     for key in ("rays_per_frame", "rays_per_view", "interval"):
-        if key in (cfg.get("rays") or {}) and int(cfg.rays[key]) <= 0:
+        if key in (cfg.get("rays") or {}) and not _is_int(cfg.rays[key], 1):
             _fail(f"rays.{key}={cfg.rays[key]}: expected a positive number")
     rend = cfg.get("renderer") or {}
     field = rend.get("field") or {}
     for path, node, key in (("renderer", rend, "n_samples"), ("renderer.field", field, "sdf_layers"),
                             ("renderer.field", field, "sdf_width")):
-        if key in node and int(node[key]) <= 0:
+        if key in node and not _is_int(node[key], 1):
             _fail(f"{path}.{key}={node[key]}: expected a positive integer")
-    if "n_importance" in rend and int(rend.n_importance) < 0:
-        _fail(f"renderer.n_importance={rend.n_importance}: expected >= 0")
+    if "n_importance" in rend and not _is_int(rend.n_importance, 0):
+        _fail(f"renderer.n_importance={rend.n_importance}: expected an integer >= 0")
+    if "batch_size" in (cfg.get("data") or {}) and not _is_int(cfg.data.batch_size, 1):
+        _fail(f"data.batch_size={cfg.data.batch_size}: expected an integer >= 1")
     _check_run_control(cfg)
     check_memory_budget(cfg)
     data = cfg.get("data") or {}
@@ -67,8 +69,8 @@ def check_config(cfg: DictConfig) -> None:
             _fail(f"data.label_fraction={data.label_fraction}: expected a number in (0, 1]")
     weights = (cfg.get("task") or {}).get("loss_weights") or {}
     for k, v in weights.items():
-        if float(v) < 0:
-            _fail(f"task.loss_weights.{k}={v}: expected a non-negative weight")
+        if not _number(v) >= 0:  # NaN and non-numbers fail too
+            _fail(f"task.loss_weights.{k}={v}: expected a finite non-negative weight")
 
 
 # Peak memory of the render head (forward + backward) per ray sample, measured by benchmarks/render.py at the paper
@@ -127,6 +129,19 @@ def check_memory_budget(cfg: DictConfig) -> None:
         _fail(f"budget.rays_per_frame={cfg.budget.rays_per_frame}, budget.rays_per_view={cfg.budget.rays_per_view}: "
               f"the render head would need ~{est / 2**30:.1f} GiB ({how}), more than {what} "
               f"({limit / 2**30:.1f} GiB); lower the ray budget or data.batch_size, or raise budget.max_memory_gb")
+
+
+def _number(v) -> float:
+    """float(v) for a finite number (not a bool), else NaN (so every comparison with it fails)."""
+    try:
+        x = float(v)
+    except (TypeError, ValueError):
+        return float("nan")
+    return x if math.isfinite(x) and not isinstance(v, bool) else float("nan")
+
+
+def _is_int(v, low: int) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool) and v >= low
 
 
 def _check_numbers(key: str, values, n: int, positive: bool) -> None:

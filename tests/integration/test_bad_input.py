@@ -179,6 +179,13 @@ CASES = [
     Case("ray_budget_beyond_memory_budget", ["budget.rays_per_frame=2000000", "budget.max_memory_gb=8"],
          r"^budget\.rays_per_frame=2000000, budget\.rays_per_view=32: the render head would need ~66\.8 GiB \(1 frames "
          r"x 2000000 rays x 25 samples x 1\.4 KiB\), more than budget\.max_memory_gb=8 \(8\.0 GiB\)", cli=True),
+    Case("rays_per_frame_nan", ["budget.rays_per_frame=nan"], r"^budget\.rays_per_frame=nan: expected a positive number"),
+    Case("rays_per_view_not_a_number", ["budget.rays_per_view=abc"], r"^budget\.rays_per_view=abc: expected a positive"),
+    Case("n_samples_not_a_number", ["renderer.n_samples=abc"], r"^renderer\.n_samples=abc: expected a positive integer$"),
+    Case("n_importance_fractional", ["renderer.n_importance=1.5"], r"^renderer\.n_importance=1\.5: expected an integer"),
+    Case("loss_weight_nan", ["task.loss_weights.depth=nan"], r"^task\.loss_weights\.depth=nan: expected a finite non"),
+    Case("batch_size_nan", ["data.batch_size=nan"], r"^data\.batch_size=nan: expected an integer >= 1$"),
+    Case("mask_ratio_not_a_number", ["mask.ratio=abc"], r"^mask\.ratio=abc: expected a value in \(0, 1\)$"),
     Case("max_steps_zero", ["trainer.max_steps=0"], r"^trainer\.max_steps=0: nothing would train"),
     Case("run_dir_not_writable", [], r"^paths\.run_dir=.*/run: cannot write the run folder \(FileExistsError: ",
          breaker=_run_dir_is_a_file),

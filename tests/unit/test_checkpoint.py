@@ -60,7 +60,7 @@ def test_bad_files(tmp_path):
     bad = tmp_path / "trunc.pt"
     export_pretrained(bad, {"a": nn.Linear(2, 2)}, None)
     bad.write_bytes(bad.read_bytes()[:50])
-    with pytest.raises(ValueError, match="trunc.pt: cannot read"):
+    with pytest.raises(ValueError, match="trunc.pt: truncated or corrupt file of"):
         read_pretrained(bad)
     other = tmp_path / "other.pt"
     torch.save({"state_dict": {}}, other)

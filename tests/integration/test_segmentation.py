@@ -126,3 +126,23 @@ def test_devkit_eval_is_skipped_when_the_split_is_incomplete(tmp_path, caplog):
         metrics = train(cfg)
     assert "val/miou" in metrics and "val/miou_devkit" not in metrics
     assert "devkit lidarseg eval skipped" in caplog.text and "scene-0916" in caplog.text
+
+
+def test_a_failed_devkit_eval_removes_its_predictions(tmp_path, monkeypatch, capsys):
+    """The devkit failing on the written predictions: one error line, exit 2, no prediction files left."""
+    pytest.importorskip("nuscenes")
+    import unipad.tasks.segmentation as seg
+    from unipad.run import EXIT_BAD_INPUT, guarded_train
+
+    def fail(*args, **kwargs):
+        raise AssertionError("Error: predictions do not match the points")
+
+    monkeypatch.setattr(seg, "run_lidarseg_eval", fail)
+    cfg = compose_config(["preset=test", "task=segmentation", *FAST, "data=synthetic_nuscenes", "data.val_scenes=2",
+                          "data.cameras=[]", "trainer.max_steps=2"], run_dir=tmp_path / "run")
+    with pytest.raises(SystemExit) as e:
+        guarded_train(cfg)
+    assert e.value.code == EXIT_BAD_INPUT
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "the devkit's LidarSegEval failed (AssertionError: Error: predictions do not match" in err[0]
+    assert not list((tmp_path / "run" / "lidarseg_results").rglob("*_lidarseg.bin"))

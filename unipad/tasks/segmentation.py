@@ -331,7 +331,13 @@ class SegmentationTask(TaskBase):
                             "validation?)", len(missing), len(wanted), ctx["eval_set"])
             else:
                 ctx["writer"].write_submission()
-                out = run_lidarseg_eval(ctx["results"], ctx["eval_set"], nusc=nusc)
+                try:
+                    out = run_lidarseg_eval(ctx["results"], ctx["eval_set"], nusc=nusc)
+                except (AssertionError, ValueError, KeyError) as e:  # nothing of a failed evaluation stays
+                    shutil.rmtree(folder, ignore_errors=True)
+                    first = (str(e).strip().splitlines() or [""])[0][:160]
+                    raise ValueError(f"{folder}: the devkit's LidarSegEval failed ({type(e).__name__}: {first}); "
+                                     "predictions removed") from e
                 res = [out["miou"], out["fwiou"]]
                 log.info("nuScenes-devkit LidarSegEval (%s): mIoU %.4f, FWIoU %.4f; predictions in %s",
                          ctx["eval_set"], out["miou"], out["fwiou"], ctx["results"])

@@ -20,6 +20,7 @@ import torch
 from torch import nn
 
 import unipad
+from unipad.errors import reason
 
 FORMAT_VERSION = 1
 
@@ -98,7 +99,7 @@ def read_pretrained(path: str | os.PathLike) -> dict:
     except Exception as e:  # truncated / not a torch file
         size = path.stat().st_size
         raise ValueError(f"pretrained={path}: truncated or corrupt file of {size} bytes, not a readable torch export "
-                         f"({type(e).__name__}: {(str(e).splitlines() or [''])[0][:120]})") from e
+                         f"({reason(e)})") from e
     if not isinstance(payload, dict) or payload.get("format_version") != FORMAT_VERSION or "parts" not in payload:
         raise ValueError(f"pretrained={path}: not a unipad export (expected format_version {FORMAT_VERSION} with 'parts')")
     return payload

@@ -17,7 +17,7 @@ ROOT = Path(__file__).resolve().parents[2]
 
 LAYERS: list[list[str]] = [
     # 0 core: the grid, the data contracts, the checkpoint format
-    ["unipad", "unipad.geometry", "unipad.types", "unipad.checkpoint"],
+    ["unipad", "unipad.geometry", "unipad.types", "unipad.checkpoint", "unipad.errors"],
     # 1 data sources (nuScenes, the synthetic world) and the class tables
     ["unipad.data"],
     # 2 building blocks: sparse convs, the field and its lookup, boxes, masks, ray selection, metrics,

@@ -33,6 +33,7 @@ import numpy as np
 
 from unipad.data.classes import DETECTION_CLASSES
 from unipad.data.nuscenes.categories import ATTRIBUTE_NAMES, DEFAULT_ATTRIBUTE, attribute_for
+from unipad.errors import reason
 
 log = logging.getLogger("unipad")
 
@@ -309,9 +310,7 @@ def score_results(evaluator: Any, path: Path, results: Mapping[str, list[dict[st
     except (AssertionError, ValueError, KeyError) as e:
         path.unlink(missing_ok=True)
         shutil.rmtree(output_dir, ignore_errors=True)
-        first = (str(e).strip().splitlines() or [""])[0][:160]
-        raise ValueError(f"{path}: the devkit's DetectionEval failed ({type(e).__name__}: {first}); "
-                         "results file removed") from e
+        raise ValueError(f"{path}: the devkit's DetectionEval failed ({reason(e)}); results file removed") from e
 
 
 # ----------------------------------------------------------------------------- BEV plot

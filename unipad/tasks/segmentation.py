@@ -28,6 +28,7 @@ from torch import nn
 from unipad.data.classes import LIDARSEG_CLASSES, NUM_LIDARSEG_CLASSES
 from unipad.data.points import keyframe_mask
 from unipad.encoders.spunet import SparseUNet, voxelize_with_point_index
+from unipad.errors import reason
 from unipad.eval.lidarseg import (
     LidarsegResultsWriter,
     eval_samples,
@@ -335,8 +336,7 @@ class SegmentationTask(TaskBase):
                     out = run_lidarseg_eval(ctx["results"], ctx["eval_set"], nusc=nusc)
                 except (AssertionError, ValueError, KeyError) as e:  # nothing of a failed evaluation stays
                     shutil.rmtree(folder, ignore_errors=True)
-                    first = (str(e).strip().splitlines() or [""])[0][:160]
-                    raise ValueError(f"{folder}: the devkit's LidarSegEval failed ({type(e).__name__}: {first}); "
+                    raise ValueError(f"{folder}: the devkit's LidarSegEval failed ({reason(e)}); "
                                      "predictions removed") from e
                 res = [out["miou"], out["fwiou"]]
                 log.info("nuScenes-devkit LidarSegEval (%s): mIoU %.4f, FWIoU %.4f; predictions in %s",

@@ -31,7 +31,7 @@ class StageExport(L.Callback):
         metrics = {k: float(v) for k, v in trainer.callback_metrics.items() if v.numel() == 1}
         metrics["global_step"] = trainer.global_step
         path = export_pretrained(self.path(trainer), pl_module.export_modules(), pl_module.run_config, metrics)
-        rank_zero_info(f"exported pre-trained parts {sorted(pl_module.export_modules())} to {path}")
+        rank_zero_info(f"exported parts {sorted(pl_module.export_modules())} to {path}")
 
     def on_train_epoch_end(self, trainer, pl_module):
         if self.every_n_epochs and (trainer.current_epoch + 1) % self.every_n_epochs == 0:

@@ -1,12 +1,22 @@
-"""Append validation metrics to ``metrics.json`` in the run folder after each validation (atomic)."""
+"""After each validation: append its metrics to ``metrics.json`` in the run folder (atomic) and log them as one line."""
 from __future__ import annotations
 
 import json
+import logging
 import os
 from pathlib import Path
 
 import lightning as L
 from lightning.pytorch.utilities import rank_zero_only
+
+
+log = logging.getLogger("unipad")
+
+
+def metrics_line(row: dict) -> str:
+    """``validation at epoch E, step S: val/a 0.1234, val/b 5.678`` (4 significant digits, keys sorted)."""
+    values = ", ".join(f"{k} {v:.4g}" for k, v in sorted(row.items()) if k not in ("epoch", "step"))
+    return f"validation at epoch {row['epoch']}, step {row['step']}: {values}"
 
 
 class MetricsFile(L.Callback):
@@ -34,6 +44,7 @@ class MetricsFile(L.Callback):
         if not row:
             return
         row.update(epoch=trainer.current_epoch, step=trainer.global_step)
+        log.info(metrics_line(row))  # one readable line per validation in train.log (the progress bar is not)
         self.history.append(row)
         out = {"history": self.history, "first": self.history[0], "last": self.history[-1]}
         path = Path(trainer.default_root_dir) / self.filename

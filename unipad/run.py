@@ -135,11 +135,14 @@ def train(cfg: DictConfig) -> dict[str, float]:
 
     L.seed_everything(cfg.seed, workers=True, verbose=False)
     datamodule = instantiate(cfg.data)
-    task = instantiate(cfg.task, run_config=resolved)
-    if getattr(task, "run_config", None) is not None:
-        task.run_config = resolved  # Hydra hands it over as a DictConfig; checkpoints and exports get the plain dict
+    # run_config is set afterwards, not passed to instantiate: Hydra would build every _target_ inside it
+    # (a second Trainer, data module, loggers and callbacks)
+    task = instantiate(cfg.task)
+    task.run_config = resolved  # stored in checkpoints and exports
     callbacks = [instantiate(c) for c in cfg.callbacks.values() if c is not None]
     loggers = [instantiate(c) for c in (cfg.logger or {}).values() if c is not None]
+    for logger in loggers:  # hparams.yaml: the resolved run config (the task itself saves no hyper-parameters)
+        logger.log_hyperparams(resolved)
     trainer: L.Trainer = instantiate(cfg.trainer, callbacks=callbacks, logger=loggers or False)
     if cfg.get("threads"):  # after every import the components made (one may set threads itself)
         torch.set_num_threads(int(cfg.threads))

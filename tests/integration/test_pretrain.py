@@ -12,7 +12,7 @@ from hydra.utils import instantiate
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 from unipad.callbacks.panels import OUTLINE
-from tests.conftest import ROOT
+from tests.conftest import ROOT, compose_config
 from unipad.checkpoint import load_pretrained, read_pretrained
 from unipad.run import train
 
@@ -123,3 +123,52 @@ def test_multirun_two_jobs_and_collate(tmp_path):
     assert [row.split("|")[1].strip() for row in lines[2:]] == ["0.5", "0.8"]
     assert all("n/a" not in row for row in lines[2:])
     assert (tmp_path / "p.png").stat().st_size > 0
+
+
+def test_cli_logs_one_metrics_line_per_validation_and_real_hparams(tmp_path):
+    """train.log: one "validation at epoch E, step S: ..." line per validation, no line twice; hparams.yaml = config."""
+    import re
+
+    import yaml
+
+    run = tmp_path / "run"
+    out = _cli("preset=test", f"hydra.run.dir={run}", f"paths.run_dir={run}")
+    assert out.returncode == 0, out.stderr[-2000:]
+    log = (run / "train.log").read_text().splitlines()
+    history = json.loads((run / "metrics.json").read_text())["history"]
+    lines = [ln for ln in log if "][unipad][INFO] validation at epoch" in ln]
+    assert len(lines) == len(history) == 2
+    for ln, row in zip(lines, history):
+        assert f"validation at epoch {row['epoch']}, step {row['step']}: " in ln
+        assert f"val/depth_l1 {row['val/depth_l1']:.4g}" in ln
+    messages = [re.sub(r"^\[[^]]*\]", "", ln) for ln in log if ln.startswith("[")]  # without the timestamp
+    assert len(messages) == len(set(messages)), [m for m in messages if messages.count(m) > 1][:3]
+    for logger in ("tb", "csv"):
+        hp = yaml.safe_load((run / logger / "hparams.yaml").read_text())
+        assert hp["seed"] == 0 and hp["renderer"]["_target_"] == "unipad.renderers.neus.NeuSRenderer"
+
+
+def test_logger_csv_writes_csv_only(tmp_path):
+    from unipad.run import train
+
+    cfg = compose_config(["preset=test", "logger=csv", "callbacks.render_maps=null"], run_dir=tmp_path / "run")
+    train(cfg)
+    assert (tmp_path / "run" / "csv" / "metrics.csv").is_file() and not (tmp_path / "run" / "tb").exists()
+
+
+def test_one_trainer_per_run(tmp_path, monkeypatch):
+    """The task is built without the run config passing through instantiate (which built a second Trainer)."""
+    import lightning as L
+
+    from unipad.run import train
+
+    built = []
+    init = L.Trainer.__init__
+
+    def count(self, *args, **kwargs):
+        built.append(1)
+        init(self, *args, **kwargs)
+
+    monkeypatch.setattr(L.Trainer, "__init__", count)
+    train(compose_config(["preset=test", "logger=none", "callbacks.render_maps=null"], run_dir=tmp_path / "run"))
+    assert len(built) == 1

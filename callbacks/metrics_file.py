@@ -9,7 +9,6 @@ from pathlib import Path
 import lightning as L
 from lightning.pytorch.utilities import rank_zero_only
 
-
 log = logging.getLogger("unipad")
 
 

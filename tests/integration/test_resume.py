@@ -239,3 +239,29 @@ def test_latest_checkpoint_at_epoch_ends_every_k_steps_and_the_end(tmp_path, mon
     # 3 batches per epoch: epoch ends after steps 3 and 6, every 2 steps, and the end (7)
     assert probe.seen == {0: None, 1: None, 2: 2, 3: 3, 4: 4, 5: 4, 6: 6}
     assert torch.load(probe.path, weights_only=False)["global_step"] == 7
+
+
+def test_resume_with_a_larger_budget_extends_the_schedule_and_keeps_the_csv_rows(tmp_path, caplog):
+    """A finished 1-epoch run resumed with trainer.max_epochs=2: the one-cycle schedule is rebuilt for 4 steps
+    (it raised "Tried to step 3 times" before), training continues to step 4, metrics.csv keeps its rows."""
+    import csv
+
+    from tests.conftest import compose_config
+    from unipad.run import train
+
+    over = ["preset=test", "logger=csv", "callbacks.render_maps=null", "trainer.max_steps=-1"]
+    run = tmp_path / "run"
+    train(compose_config(over, run_dir=run))
+    path = run / "csv" / "metrics.csv"
+    before = list(csv.DictReader(path.open()))
+    with caplog.at_level("INFO", logger="unipad"):
+        train(compose_config([*over, "resume=auto", "trainer.max_epochs=2"], run_dir=run))
+    assert "rebuilt for 4 (continuing at step 2)" in caplog.text
+    history = json.loads((run / "metrics.json").read_text())["history"]
+    assert history[-1]["step"] == 4 and history[-1]["epoch"] == 1
+    after = list(csv.DictReader(path.open()))
+    assert len(after) > len(before)
+    steps = {r["step"] for r in after if r.get("train/loss")}
+    assert {"0", "1", "2", "3"} <= steps  # the rows of both runs
+    for old, new in zip(before, after):  # the old rows, unchanged
+        assert {k: v for k, v in new.items() if k in old} == old

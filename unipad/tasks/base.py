@@ -11,6 +11,7 @@ projection that make the unified volume; the attribute names (``branches``, ``fu
 """
 from __future__ import annotations
 
+import logging
 from typing import Callable
 
 import lightning as L
@@ -19,6 +20,8 @@ from torch import nn
 
 from unipad.necks.fusion import SumFusion
 from unipad.types import BranchOutput, SensorBatch, VoxelVolume
+
+log = logging.getLogger("unipad")
 
 
 class TaskBase(L.LightningModule):
@@ -66,6 +69,26 @@ class TaskBase(L.LightningModule):
 
     def on_save_checkpoint(self, checkpoint: dict) -> None:
         checkpoint["unipad_config"] = self.run_config
+
+    def on_train_start(self) -> None:
+        """A resumed run with a larger step budget: rebuild the restored one-cycle schedule for the new total.
+
+        ``OneCycleLR`` keeps its total and phase ends in its state, so the restored schedule would end (and
+        raise) at the old total; the warm-up + cosine schedule is a function of the new total already.
+        The step count is kept: the rate continues from that step of the schedule for the new total.
+        """
+        if self.scheduler_factory is None or not self.trainer.lr_scheduler_configs:
+            return
+        sched = self.trainer.lr_scheduler_configs[0].scheduler
+        total = max(2, int(self.trainer.estimated_stepping_batches))
+        if not isinstance(sched, torch.optim.lr_scheduler.OneCycleLR) or sched.total_steps == total:
+            return
+        # the phases depend on the total and the schedule's shape only: build them on a stand-in optimizer
+        dummy = torch.optim.SGD([torch.zeros(1, requires_grad=True)], lr=sched.optimizer.defaults["lr"])
+        fresh = self.scheduler_factory(dummy, total_steps=total)
+        log.info("resume: the one-cycle schedule was built for %d steps; rebuilt for %d (continuing at step %d)",
+                 sched.total_steps, total, sched.last_epoch)
+        sched.total_steps, sched._schedule_phases = fresh.total_steps, fresh._schedule_phases
 
     def reduce_sums(self, sums: dict[str, torch.Tensor | float]) -> dict[str, torch.Tensor]:
         """Per-key float64 sums added over DDP ranks (every rank gets the totals)."""

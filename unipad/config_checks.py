@@ -60,13 +60,8 @@ def check_config(cfg: DictConfig) -> None:
     _check_run_control(cfg)
     check_memory_budget(cfg)
     data = cfg.get("data") or {}
-    if "label_fraction" in data and data.label_fraction is not None:
-        try:
-            fraction = float(data.label_fraction)
-        except (TypeError, ValueError):
-            fraction = float("nan")
-        if not 0.0 < fraction <= 1.0:
-            _fail(f"data.label_fraction={data.label_fraction}: expected a number in (0, 1]")
+    if "label_fraction" in data and data.label_fraction is not None and not 0.0 < _number(data.label_fraction) <= 1.0:
+        _fail(f"data.label_fraction={data.label_fraction}: expected a number in (0, 1]")
     weights = (cfg.get("task") or {}).get("loss_weights") or {}
     for k, v in weights.items():
         if not _number(v) >= 0:  # NaN and non-numbers fail too
@@ -117,11 +112,7 @@ def check_memory_budget(cfg: DictConfig) -> None:
     if limit_gb is None:
         limit, what = DEFAULT_MEMORY_FRACTION * available_memory_bytes(), "half the available memory"
     else:
-        try:
-            ok = not isinstance(limit_gb, bool) and math.isfinite(float(limit_gb)) and float(limit_gb) > 0
-        except (TypeError, ValueError):
-            ok = False
-        if not ok:
+        if not _number(limit_gb) > 0:
             _fail(f"budget.max_memory_gb={limit_gb}: expected a number of GiB > 0 (or null = half the available memory)")
         limit, what = float(limit_gb) * 2**30, f"budget.max_memory_gb={limit_gb}"
     est, how = render_memory_estimate(cfg)
@@ -149,11 +140,8 @@ def _check_numbers(key: str, values, n: int, positive: bool) -> None:
     if not OmegaConf.is_list(values) and not isinstance(values, (list, tuple)) or len(values) != n:
         _fail(f"{key}={values}: expected a list of {n} numbers")
     for i, v in enumerate(values):
-        try:
-            ok = not isinstance(v, bool) and math.isfinite(float(v)) and (float(v) > 0 or not positive)
-        except (TypeError, ValueError):
-            ok = False
-        if not ok:
+        x = _number(v)
+        if not (x > 0 if positive else math.isfinite(x)):
             what = "a finite number > 0" if positive else "a finite number"
             _fail(f"{key}[{i}]={v}: expected {what}")
 
@@ -162,7 +150,7 @@ def _check_int(key: str, value, low: int, high: int | None = None, allow_none: b
     """``value`` is an integer in [low, high] (or None with ``allow_none``); else one line naming the key."""
     if value is None and allow_none:
         return
-    if isinstance(value, bool) or not isinstance(value, int) or value < low or (high is not None and value > high):
+    if not _is_int(value, low) or (high is not None and value > high):
         span = f">= {low}" if high is None else f"in [{low}, {high}]"
         _fail(f"{key}={value}: expected an integer {span}{' or null' if allow_none else ''}")
 

@@ -155,6 +155,8 @@ class ResumeState(L.Callback):
     def on_load_checkpoint(self, trainer: L.Trainer, pl_module: L.LightningModule, checkpoint: dict[str, Any]) -> None:
         fit = (checkpoint.get("loops") or {}).get("fit_loop") or {}
         self._loader_states = (fit.get("state_dict") or {}).get("combined_loader") or None
+        close_finished_epoch(fit)  # runs before Lightning restores the loops from the same dict
+
 
     def on_train_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         states, self._loader_states = self._loader_states, None
@@ -181,3 +183,31 @@ class ResumeState(L.Callback):
             _set_rng_states(states)
         except (RuntimeError, ValueError) as e:  # e.g. a CUDA checkpoint resumed with another GPU count
             log.warning("resume: could not restore the RNG states (%s); continuing with fresh ones", e)
+
+
+def close_finished_epoch(fit_loop: dict[str, Any]) -> bool:
+    """Mark an epoch whose end hooks ran as completed in a checkpoint's fit-loop state (in place).
+
+    ``last.ckpt`` written at an epoch end (``on_train_epoch_end``) holds that epoch as processed but not
+    completed, with the batch counters at its last batch. Lightning 2.6 restores such a checkpoint
+    correctly only when ``max_steps=-1``; with a step budget it counts the finished epoch a second time
+    (it runs an empty "epoch end" for it) and a resume with ``max_epochs`` one higher stops at once, with
+    a larger budget one epoch is skipped. Here the state becomes that of the next epoch's start: the
+    epoch completed, this epoch's batch counters at zero (totals kept). Returns whether it changed anything.
+    """
+    epochs, batches = fit_loop.get("epoch_progress"), fit_loop.get("epoch_loop.batch_progress")
+    if not epochs or not batches:
+        return False
+    total = epochs["total"]
+    at_epoch_end = (total["ready"] == total["started"] == total["processed"] == total["completed"] + 1
+                    and batches.get("is_last_batch"))
+    if not at_epoch_end:
+        return False
+    for counts in (epochs["total"], epochs["current"]):
+        counts["completed"] = counts["processed"]
+    for key in ("epoch_loop.batch_progress", "epoch_loop.scheduler_progress"):
+        current = fit_loop.get(key, {}).get("current", {})
+        for name in current:
+            current[name] = 0
+    batches["is_last_batch"] = False
+    return True

@@ -265,3 +265,74 @@ def test_resume_with_a_larger_budget_extends_the_schedule_and_keeps_the_csv_rows
     assert {"0", "1", "2", "3"} <= steps  # the rows of both runs
     for old, new in zip(before, after):  # the old rows, unchanged
         assert {k: v for k, v in new.items() if k in old} == old
+
+
+class CopyAt(L.Callback):
+    """Test helper: copy the latest checkpoint to ``target`` at the start of the batch after ``step``."""
+
+    def __init__(self, source: Path, target: Path, step: int):
+        self.source, self.target, self.step = source, target, int(step)
+
+    def on_train_batch_start(self, trainer, pl_module, batch, batch_idx):
+        if trainer.global_step == self.step and not self.target.exists():
+            self.target.write_bytes(self.source.read_bytes())
+
+
+def test_resume_from_an_epoch_end_checkpoint_with_a_step_budget_is_exact(tmp_path, monkeypatch):
+    """last.ckpt written at an epoch end, resumed with max_steps set: the next epoch is trained (Lightning alone
+    counted the finished epoch twice and skipped one), and the weights equal those of the uninterrupted run."""
+    from tests.conftest import add_trainer_callback, compose_config
+    from unipad import run
+
+    over = [o for o in COMMON if not o.startswith("checkpoint_every_n_steps")] + ["checkpoint_every_n_steps=0"]
+    first, second = tmp_path / "first", tmp_path / "second"
+    epoch_end = tmp_path / "epoch_end.ckpt"
+    add_trainer_callback(monkeypatch, CopyAt(first / "checkpoints" / "last.ckpt", epoch_end, step=3))
+    run.train(compose_config(over, run_dir=first))
+    monkeypatch.undo()
+    saved = torch.load(epoch_end, weights_only=False)
+    assert saved["global_step"] == 3 and saved["loops"]["fit_loop"]["epoch_progress"]["total"]["completed"] == 0
+    (second / "checkpoints").mkdir(parents=True)
+    (second / "checkpoints" / "last.ckpt").write_bytes(epoch_end.read_bytes())
+    run.train(compose_config([*over, "resume=auto"], run_dir=second))
+    a = torch.load(first / "checkpoints" / "last.ckpt", weights_only=False)
+    b = torch.load(second / "checkpoints" / "last.ckpt", weights_only=False)
+    assert (a["global_step"], a["epoch"]) == (b["global_step"], b["epoch"]) == (5, 1)
+    for k, v in a["state_dict"].items():
+        assert torch.equal(v, b["state_dict"][k]), k
+
+
+def test_a_run_stopped_by_max_steps_at_an_epoch_end_extends(tmp_path):
+    """preset=test stops by max_steps=2 at the last batch of epoch 0; max_steps=4 max_epochs=2 trains epoch 1."""
+    from tests.conftest import compose_config
+    from unipad.run import train
+
+    over = ["preset=test", "logger=none", "callbacks.render_maps=null"]
+    run = tmp_path / "run"
+    train(compose_config(over, run_dir=run))
+    train(compose_config([*over, "resume=auto", "trainer.max_steps=4", "trainer.max_epochs=2"], run_dir=run))
+    history = json.loads((run / "metrics.json").read_text())["history"]
+    assert [(r["epoch"], r["step"]) for r in history][-2:] == [(0, 2), (1, 4)]
+
+
+def test_close_finished_epoch_marks_only_an_epoch_end_state():
+    from unipad.checkpoint_io import close_finished_epoch
+
+    def state(processed, completed, batch, last):
+        ep = {"ready": 1, "started": 1, "processed": processed, "completed": completed}
+        bp = {"ready": batch, "started": batch, "processed": batch, "completed": batch}
+        return {"epoch_progress": {"total": dict(ep), "current": dict(ep)},
+                "epoch_loop.batch_progress": {"total": dict(bp), "current": dict(bp), "is_last_batch": last},
+                "epoch_loop.scheduler_progress": {"total": {"ready": batch, "completed": batch},
+                                                  "current": {"ready": batch, "completed": batch}}}
+
+    end = state(1, 0, 3, True)
+    assert close_finished_epoch(end)
+    assert end["epoch_progress"]["total"]["completed"] == end["epoch_progress"]["current"]["completed"] == 1
+    assert set(end["epoch_loop.batch_progress"]["current"].values()) == {0}
+    assert end["epoch_loop.batch_progress"]["total"]["completed"] == 3  # totals kept
+    assert end["epoch_loop.scheduler_progress"]["current"] == {"ready": 0, "completed": 0}
+    assert end["epoch_loop.batch_progress"]["is_last_batch"] is False
+    for other in (state(0, 0, 2, False), state(1, 1, 3, True), state(0, 0, 3, True)):  # mid-epoch, closed, at last
+        before = json.dumps(other)
+        assert not close_finished_epoch(other) and json.dumps(other) == before

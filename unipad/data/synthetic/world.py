@@ -51,6 +51,9 @@ class FrameState:
     boxes: np.ndarray  # [O, 9] float64 all objects (x, y, z, l, w, h, yaw, vx, vy), LiDAR frame
     box_labels: np.ndarray  # [O] int64
     instance_ids: np.ndarray  # [O] int64 (row + 1)
+    # [V, 3] float64 the scene's vertices, LiDAR frame: the layout's static scenery, then the objects posed at
+    # this time; ``scene.attrs`` holds their triangles and per-triangle semantics (static triangles first)
+    vertices: np.ndarray
 
 
 @dataclass(eq=False, repr=False)
@@ -245,7 +248,7 @@ class SyntheticWorld:
         v_l = vel @ rot[:2, :2]
         boxes = np.c_[centre, lay.obj_size, _wrap(yaw - ego_yaw), v_l]
         return FrameState(scene_obj, lidar2world, lay.sun_world @ rot, boxes, lay.obj_class.copy(),
-                          np.arange(1, len(boxes) + 1, dtype=np.int64))
+                          np.arange(1, len(boxes) + 1, dtype=np.int64), lidar_v)
 
     def sweep_points(self, seed: int, scene: int, frame: int, lidar2world: np.ndarray) -> list[np.ndarray]:
         """The earlier sweeps of a frame: for k = 1..sweeps-1, the LiDAR at t = frame * dt - k * sweep_dt.

@@ -14,6 +14,7 @@ def _compose_stage(config_name: str, overrides: list[str]) -> DictConfig:
     check_recipe(cfg, cfg.hydra.runtime.choices)
     with open_dict(cfg):
         del cfg["hydra"]
+        cfg.command_line = list(overrides)
     return cfg
 
 
@@ -25,6 +26,8 @@ def main(cfg: DictConfig) -> float | None:
     from unipad.stages import run_stages
 
     hc = HydraConfig.get()
+    with open_dict(cfg):
+        cfg.command_line = list(hc.overrides.task)  # stored with the run config: eval.py recomposes groups from it
     try:
         check_recipe(cfg, hc.runtime.choices)
         metrics = run_stages(cfg, guarded_train, _compose_stage, hc.job.config_name, list(hc.overrides.task))

@@ -120,8 +120,14 @@ class RenderMaps(L.Callback):
         self._batch = None
 
     @torch.no_grad()
-    def render(self, pl_module: L.LightningModule, batch: SensorBatch, caption: str = "") -> dict[str, np.ndarray]:
-        """Depth (and RGB) panel rows, RGB uint8, for one view, using the validation mask of batch 0."""
+    def render_arrays(self, pl_module: L.LightningModule, batch: SensorBatch) -> dict[str, np.ndarray]:
+        """One whole view (``frame``, ``camera``, every ``downsample``-th pixel) rendered with the validation mask.
+
+        Returns [h, w] arrays: ``depth`` (rendered, m), ``gt`` (m, 0 where none), ``has_gt``, ``in_volume`` (the
+        ground-truth point lies in the volume's box), ``masked`` (the pixel's point is in a masked input region;
+        absent without masks); with colour also [h, w, 3] ``rgb`` (rendered) and ``rgb_target`` in [0, 1], and
+        ``camera_visible`` where the camera branch saw the pixel unmasked.
+        """
         was_training = pl_module.training
         pl_module.eval()
         try:
@@ -144,21 +150,38 @@ class RenderMaps(L.Callback):
             in_volume = inside_box(volume.grid, rays.origins + rays.directions * rays.depth[..., None])
         finally:
             pl_module.train(was_training)
-        masked = None if masked is None else masked.view(h, w).cpu().numpy()
+        arrays = {"depth": pred.view(h, w).cpu().numpy(), "gt": gt, "has_gt": has_gt,
+                  "in_volume": in_volume.view(h, w).cpu().numpy(), "sparse_gt": np.asarray(sparse)}
+        if masked is not None:
+            arrays["masked"] = masked.view(h, w).cpu().numpy()
+        if need_rgb and out.rgb is not None:
+            arrays["rgb"] = out.rgb.view(h, w, 3).float().cpu().numpy()
+            arrays["rgb_target"] = rays.rgb.view(h, w, 3).float().cpu().numpy()
+            visible = self.camera_visible(outs, f, (h, w))
+            if visible is not None:
+                arrays["camera_visible"] = visible
+        return arrays
+
+    def panels(self, arrays: dict[str, np.ndarray], caption: str = "") -> dict[str, np.ndarray]:
+        """The depth (and RGB) panel rows, RGB uint8, of :meth:`render_arrays`' output."""
+        masked = arrays.get("masked")
         panels = {
             "depth": depth_row(
-                gt, has_gt, pred.view(h, w).cpu().numpy(), masked, in_volume.view(h, w).cpu().numpy(), sparse=sparse,
-                min_width=self.panel_width, max_depth=self.max_depth, max_error=self.max_error, dot=self.dot_size,
-                caption=f"depth: {caption}" if caption else "",
+                arrays["gt"], arrays["has_gt"], arrays["depth"], masked, arrays["in_volume"],
+                sparse=bool(arrays["sparse_gt"]), min_width=self.panel_width, max_depth=self.max_depth,
+                max_error=self.max_error, dot=self.dot_size, caption=f"depth: {caption}" if caption else "",
             )
         }
-        if need_rgb and out.rgb is not None:
+        if "rgb" in arrays:
             panels["rgb"] = rgb_row(
-                rays.rgb.view(h, w, 3).float().cpu().numpy(), out.rgb.view(h, w, 3).float().cpu().numpy(),
-                self.camera_visible(outs, f, (h, w)), masked, min_width=self.panel_width,
-                caption=f"colour: {caption}" if caption else "",
+                arrays["rgb_target"], arrays["rgb"], arrays.get("camera_visible"), masked,
+                min_width=self.panel_width, caption=f"colour: {caption}" if caption else "",
             )
         return panels
+
+    def render(self, pl_module: L.LightningModule, batch: SensorBatch, caption: str = "") -> dict[str, np.ndarray]:
+        """Depth (and RGB) panel rows, RGB uint8, for one view, using the validation mask of batch 0."""
+        return self.panels(self.render_arrays(pl_module, batch), caption)
 
     @staticmethod
     def pixel_masked(pl_module, rays: RayBundle, depth: torch.Tensor, outs: list, frame: int, batch_size: int):

@@ -22,6 +22,10 @@ def check_config(cfg: DictConfig) -> None:
     """
     from unipad.geometry import VolumeGrid  # here: check_recipe_overrides runs before torch is needed
 
+    missing = sorted(k for k in OmegaConf.missing_keys(cfg) if not k.startswith("hydra."))
+    if missing:
+        _fail(f"{missing[0]}: a value is required (the config has '???'); set {missing[0]}=..."
+              + (f" (also missing: {', '.join(missing[1:4])})" if len(missing) > 1 else ""))
     _check_numbers("grid.pc_range", cfg.grid.pc_range, 6, positive=False)
     _check_numbers("grid.voxel_size", cfg.grid.voxel_size, 3, positive=True)
     try:

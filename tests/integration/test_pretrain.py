@@ -42,7 +42,7 @@ def test_train_end_to_end_and_export_loads(test_cfg, tmp_path):
     # the export loads into a freshly built encoder with no missing keys, and equals the trained weights
     payload = read_pretrained(run / "pretrained.pt")
     parts = {"lidar_encoder": "encoder", "lidar_dense_encoder": "dense", "projection": None}
-    assert set(payload["parts"]) == set(parts)
+    assert set(payload["parts"]) == {*parts, "renderer"}  # the renderer too: the export alone can be evaluated
     fresh = {"lidar_encoder": instantiate(cfg.encoder), "lidar_dense_encoder": instantiate(cfg.dense3d),
              "projection": instantiate(cfg.neck)}
     report = load_pretrained(run / "pretrained.pt", fresh)

@@ -44,7 +44,7 @@ def test_camera_pretraining_end_to_end(test_cfg, tmp_path):
     rgb = cv2.imread(str(max((run / "renders").glob("rgb_epoch*.png"))))[..., ::-1]
     assert rgb.shape[1] >= 3 * 352 and (rgb == HATCH[0]).all(-1).sum() > 1000  # masked patch hatched
     payload = read_pretrained(run / "pretrained.pt")
-    assert set(payload["parts"]) == {"camera_encoder", "fpn", "view_transform", "projection"}
+    assert set(payload["parts"]) == {"camera_encoder", "fpn", "view_transform", "projection", "renderer"}
     fresh = _fresh_parts(cfg, "camera")
     report = load_pretrained(run / "pretrained.pt", fresh, parts=["camera_encoder", "fpn"])  # parts are selectable
     assert report.loaded == ["camera_encoder", "fpn"] and not any(report.missing.values())
@@ -71,7 +71,7 @@ def test_fusion_joint_and_separate_then_merged(test_cfg, tmp_path):
     train(cfg)
     joint = read_pretrained(tmp_path / "run" / "pretrained.pt")
     assert set(joint["parts"]) == {"camera_encoder", "fpn", "view_transform", "lidar_encoder",
-                                   "lidar_dense_encoder", "projection"}
+                                   "lidar_dense_encoder", "projection", "renderer"}
     fresh = _fresh_parts(cfg, "fusion")
     assert not any(load_pretrained(tmp_path / "run" / "pretrained.pt", fresh).missing.values())
 

@@ -32,7 +32,7 @@ LAYERS: list[list[str]] = [
     ["unipad.tasks"],
     # 6 the application: callbacks, run assembly, stages, tools
     ["unipad.callbacks", "unipad.run", "unipad.stages", "unipad.merge_exports", "unipad.checkpoint_io",
-     "unipad.config_checks", "unipad.csv_logger", "unipad.interop", "unipad.evaluate", "unipad.predict"],
+     "unipad.config_checks", "unipad.csv_logger", "unipad.interop", "unipad.evaluate", "unipad.predict", "unipad.cli"],
 ]
 LAYER_OF = {node: i for i, nodes in enumerate(LAYERS) for node in nodes}
 

@@ -330,6 +330,8 @@ def bev_plot(
 ) -> np.ndarray:
     """Bird's-eye view of one frame: points (grey), ground truth (green), predictions (red, alpha = score).
 
+    Only predictions with ``score >= score_threshold`` are drawn; the title says how many of how many.
+
     Writes a PNG at ``path`` and returns it as an [H, W, 3] uint8 RGB array (LiDAR frame, x right, y up).
     """
     import matplotlib
@@ -363,8 +365,11 @@ def bev_plot(
     ax.set_aspect("equal")
     ax.set_xlabel("x (m, LiDAR)")
     ax.set_ylabel("y (m)")
-    ax.set_title(title or f"green: ground truth, red: predictions (score >= {score_threshold:g})", fontsize=8)
-    fig.subplots_adjust(left=0.1, right=0.97, bottom=0.08, top=0.95)
+    # the threshold and how many predictions it hides are always stated (a plot must not hide boxes silently)
+    shown = f"red: {int(keep.sum())} of {len(sc)} predictions with score >= {score_threshold:g}"
+    ax.set_title(f"{title}\n{shown}; green: {len(np.asarray(gt_labels).reshape(-1))} ground-truth boxes"
+                 if title else f"{shown}; green: ground truth", fontsize=8)
+    fig.subplots_adjust(left=0.1, right=0.97, bottom=0.08, top=0.93)
     fig.canvas.draw()
     img = np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
     path = Path(path)

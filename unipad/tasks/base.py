@@ -136,3 +136,7 @@ class VolumeTask(TaskBase):
             parts.update(branch.export_parts())
         parts["projection"] = self.projection
         return parts
+
+    def fuser_part(self) -> dict[str, nn.Module]:
+        """``{"fuser": ...}`` when the fuser has weights (ConcatFusion), else empty: exported, not handed off."""
+        return {"fuser": self.fuser} if any(True for _ in self.fuser.parameters()) else {}

@@ -145,8 +145,8 @@ class DetectionTask(VolumeTask):
         return self.volume_parts()
 
     def export_modules(self) -> dict[str, nn.Module]:
-        """The fine-tuned parts by name (written by the stage-export callback)."""
-        return {**self.handoff_modules(), "head": self.head}
+        """The fine-tuned parts by name (written by the stage-export callback): every weight of the model."""
+        return {**self.handoff_modules(), **self.fuser_part(), "head": self.head}
 
     def forward(self, batch: SensorBatch, boxes: list[torch.Tensor] | None = None,
                 labels: list[torch.Tensor] | None = None):
@@ -323,7 +323,7 @@ class DetectionTask(VolumeTask):
         path = self._run_folder() / "detection" / f"bev_epoch{self.current_epoch:03d}_step{self.global_step:06d}.png"
         img = bev_plot(path, f["points"], f["gt_boxes"], f["gt_labels"], f["boxes"], f["scores"], f["labels"],
                        (r[0], r[1], r[3], r[4]), self.quick_metric_score,
-                       title=f"validation frame 0, epoch {self.current_epoch}: green GT, red predictions")
+                       title=f"validation frame 0, epoch {self.current_epoch}")
         for lg in self.trainer.loggers:
             if isinstance(lg, TensorBoardLogger):
                 lg.experiment.add_image("detection/bev", img, self.global_step, dataformats="HWC")

@@ -99,8 +99,10 @@ class PretrainTask(VolumeTask):
         return total, terms, rays, render, outs
 
     def export_modules(self) -> dict[str, nn.Module]:
-        """The parts handed to fine-tuning, by name (written by the stage-export callback)."""
-        return self.volume_parts()
+        """The parts handed to fine-tuning, by name (written by the stage-export callback), and the ``renderer``
+        (field MLPs) and a weighted fuser, so that the export alone can be evaluated and rendered (fine-tuning
+        loads neither by default)."""
+        return {**self.volume_parts(), **self.fuser_part(), "renderer": self.renderer}
 
     # ----- Lightning hooks ----------------------------------------------------------------
     def training_step(self, batch: SensorBatch, batch_idx: int):

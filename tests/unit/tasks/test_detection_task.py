@@ -152,3 +152,12 @@ def test_training_boxes_drop_boxes_without_points(tmp_path):
     out, _ = task(batch)
     losses = task.head.loss(out, kept, labels)
     assert all(torch.isfinite(v) for v in losses.values())
+
+
+@pytest.mark.parametrize("modality,extra", [("lidar", ()), ("fusion", ("fuser=concat",)), ("lidar", ("head=uvtr",))])
+def test_the_finetuned_export_holds_every_model_weight(tmp_path, modality, extra):
+    """eval.py / predict.py rebuild a fine-tune from finetuned.pt alone: no weight may be left out."""
+    from unipad.evaluate import uncovered_keys
+
+    task = instantiate(_cfg(tmp_path, modality, *extra).task)
+    assert uncovered_keys(task, task.export_modules()) == []

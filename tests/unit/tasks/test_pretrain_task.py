@@ -25,7 +25,17 @@ def test_unknown_lr_mult_prefix_fails(tmp_path):
 
 
 def test_export_parts_per_modality(tmp_path):
-    assert set(_task(tmp_path).export_modules()) == {"lidar_encoder", "lidar_dense_encoder", "projection"}
+    assert set(_task(tmp_path).export_modules()) == {"lidar_encoder", "lidar_dense_encoder", "projection", "renderer"}
     fusion = _task(tmp_path, "modality=fusion", "encoder=convnext_pico")
     assert set(fusion.export_modules()) == {"lidar_encoder", "lidar_dense_encoder", "camera_encoder", "fpn",
-                                              "view_transform", "projection"}
+                                              "view_transform", "projection", "renderer"}
+
+
+@pytest.mark.parametrize("overrides", [(), ("modality=fusion", "encoder=convnext_pico", "fuser=concat")])
+def test_the_export_holds_every_model_weight(tmp_path, overrides):
+    """eval.py / predict.py rebuild a pre-training from its export alone: no weight may be left out."""
+    from unipad.evaluate import uncovered_keys
+
+    task = _task(tmp_path, *overrides)
+    assert uncovered_keys(task, task.export_modules()) == []
+    assert uncovered_keys(task, {k: v for k, v in task.export_modules().items() if k != "renderer"})

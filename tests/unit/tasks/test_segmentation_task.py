@@ -139,3 +139,11 @@ def test_devkit_predictions_are_the_keyframe_points_and_their_count_is_checked(t
     pts[4, 4] = 0.05  # now only 2 keyframe points for 3 labels
     with pytest.raises(ValueError, match="sample s0: 2 keyframe points in the batch, but its lidarseg file has 3"):
         task._write_predictions(batch, torch.tensor([7, 8, 9, 10, 11]))
+
+
+def test_the_finetuned_export_holds_every_model_weight(test_cfg):
+    """eval.py / predict.py rebuild a segmentation fine-tune from finetuned.pt alone (class weights only weigh the loss)."""
+    from unipad.evaluate import uncovered_keys
+
+    task = _task(test_cfg)
+    assert uncovered_keys(task, task.export_modules()) == []

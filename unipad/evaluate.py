@@ -1,0 +1,279 @@
+"""Evaluate any saved model: rebuild it from the run config the file carries, load every part, validate.
+
+    python eval.py ckpt=<run>/checkpoints/last.ckpt            # a Lightning checkpoint: the whole task
+    python eval.py ckpt=<run>/finetuned.pt data.root=/data/nuscenes data.version=v1.0-trainval
+    python eval.py ckpt=<run>/pretrained.pt data=synthetic_nuscenes out=outputs/eval/pre
+
+Saved models (:func:`read_saved`): a Lightning ``.ckpt`` holds the task's whole ``state_dict``; an export
+(``pretrained.pt`` of a pre-training, ``finetuned.pt`` of a fine-tune) holds named parts
+(``export_modules`` of the task: encoders, FPN, view transform, projection, renderer or head). Both hold
+the resolved run config, so no config has to be given.
+
+Overrides (:func:`saved_run_config`): ``key=value`` sets a key of the stored config (``+key=value`` adds
+one); ``group=option`` for a config group whose node is a top-level key (``data=nuscenes``,
+``logger=csv``) recomposes that node from ``conf/`` with the run's own command line (stored as
+``command_line``) plus the given overrides. Paths of the training run folder are redirected to the
+output folder (``out=``, default ``<run folder>/eval_<file stem>``); ``pretrained`` is dropped (the
+weights come from the file). The model nodes must stay those the file was trained with.
+
+Outputs in ``out``: ``metrics.json`` (the validation metrics, the file, its kind and step),
+``config.yaml``, ``eval.log``, and what validation writes (devkit results and ``metrics_summary.json``
+under ``detection/``, lidarseg predictions, BEV plots).
+"""
+from __future__ import annotations
+
+import json
+import logging
+import os
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+from hydra.utils import instantiate
+from omegaconf import DictConfig, ListConfig, OmegaConf, open_dict
+from torch import nn
+
+from unipad.checkpoint import read_pretrained
+from unipad.config_checks import check_config, model_config_diff
+from unipad.errors import reason
+
+log = logging.getLogger("unipad")
+
+# compose(overrides) -> the composed train config (conf/train.yaml), as `python train.py <overrides>` would see it
+ComposeFn = Callable[[list[str]], DictConfig]
+
+
+@dataclass
+class SavedModel:
+    """A saved model as read from disk.
+
+    Attributes:
+        path: the file.
+        kind: ``checkpoint`` (Lightning ``.ckpt``: ``weights`` = the task's state_dict) or ``export``
+            (``pretrained.pt`` / ``finetuned.pt``: ``weights`` = {part name: state_dict}).
+        config: the resolved run config it was trained with.
+        step: the global step it was saved at (None when unknown).
+    """
+
+    path: Path
+    kind: str
+    config: dict
+    weights: dict
+    step: int | None
+
+
+def read_saved(path: str | os.PathLike) -> SavedModel:
+    """Read a ``.ckpt`` or an export; one-line ``ValueError`` / ``FileNotFoundError`` naming ``ckpt=``."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"ckpt={path}: file not found")
+    try:
+        obj = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as e:  # truncated zip, not a torch file
+        raise ValueError(f"ckpt={path}: truncated or corrupt file of {path.stat().st_size} bytes ({reason(e)})") from e
+    if isinstance(obj, dict) and "state_dict" in obj:
+        kind, config, weights, step = "checkpoint", obj.get("unipad_config"), obj["state_dict"], obj.get("global_step")
+    elif isinstance(obj, dict) and "parts" in obj:
+        payload = read_pretrained(path)
+        kind, config, weights = "export", payload.get("config"), payload["parts"]
+        step = (payload.get("metrics") or {}).get("global_step")
+    else:
+        raise ValueError(f"ckpt={path}: neither a Lightning checkpoint ('state_dict') nor a unipad export ('parts')")
+    if isinstance(config, dict) and "merged_from" in config:
+        raise ValueError(f"ckpt={path}: a merged export (unipad.merge_exports) has no single model to rebuild; "
+                         "fine-tune it, then evaluate the fine-tune's finetuned.pt")
+    if not isinstance(config, dict) or "task" not in config:
+        raise ValueError(f"ckpt={path}: holds no unipad run config (written by another tool?); expected a .ckpt or "
+                         "export written by unipad's train.py")
+    return SavedModel(path, kind, config, weights, None if step is None else int(step))
+
+
+def default_out_dir(saved: SavedModel, what: str = "eval") -> Path:
+    """``<run folder>/<what>_<file stem>``: the run folder is the file's folder (its parent for checkpoints/)."""
+    folder = saved.path.resolve().parent
+    if folder.name == "checkpoints":
+        folder = folder.parent
+    return folder / f"{what}_{saved.path.stem}"
+
+
+def _key(override: str) -> str:
+    return override.partition("=")[0].lstrip("+~")
+
+
+def _redirect(node: Any, old: str, new: str) -> Any:
+    """Every string under ``node`` that is ``old`` or starts with ``old/``, with that prefix replaced by ``new``."""
+    if isinstance(node, dict):
+        return {k: _redirect(v, old, new) for k, v in node.items()}
+    if isinstance(node, list):
+        return [_redirect(v, old, new) for v in node]
+    if isinstance(node, str) and (node == old or node.startswith(old.rstrip("/") + "/")):
+        return new + node[len(old):]
+    return node
+
+
+def saved_run_config(saved: SavedModel, overrides: Sequence[str], out: Path,
+                     compose_fn: ComposeFn | None = None) -> DictConfig:
+    """The stored run config with ``overrides`` applied, writing into ``out`` (see the module docstring).
+
+    Raises:
+        ValueError: a malformed override, an unknown key, a group that cannot be recomposed, or overrides that
+            change the model the file was trained with.
+    """
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+    from hydra.errors import HydraException
+
+    stored = saved.config
+    try:
+        parsed = OverridesParser.create().parse_overrides([str(o) for o in overrides])
+    except HydraException as e:
+        raise ValueError(f"overrides {list(overrides)}: {str(e).splitlines()[0]}") from None
+    groups = [o for o in parsed if "." not in o.key_or_group and isinstance(stored.get(o.key_or_group), dict)
+              and isinstance(o.value(), str) and not o.is_delete()]
+    config = dict(stored)
+    if groups:
+        line = stored.get("command_line")
+        if line is None or compose_fn is None:
+            g = groups[0].key_or_group
+            raise ValueError(f"{g}={groups[0].value()}: this file stores no command line to recompose the '{g}' "
+                             f"group from (written before command_line was stored); set its keys instead ({g}.KEY=...)")
+        mine = {o.key_or_group for o in groups}
+        fresh = compose_fn([o for o in line if _key(o) not in mine] + [o.input_line for o in groups]
+                           + [f"paths.run_dir={out}"])
+        for o in groups:
+            config[o.key_or_group] = OmegaConf.to_container(fresh[o.key_or_group], resolve=True)
+    old_run = str(stored.get("paths", {}).get("run_dir", ""))
+    if old_run:
+        config = _redirect(config, old_run, str(out))
+    cfg = OmegaConf.create(config)
+    OmegaConf.set_struct(cfg, True)
+    for o in parsed:
+        if any(o is g for g in groups):
+            continue
+        key = o.key_or_group
+        if o.is_delete():
+            raise ValueError(f"~{key}: deleting keys is not supported here; set the key to null instead")
+        if not o.is_add() and OmegaConf.select(cfg, key, default="__missing__") == "__missing__":
+            raise ValueError(f"{key}: not a key of the run config stored in {saved.path} (use +{key}=... to add one)")
+        value = o.value()
+        OmegaConf.update(cfg, key, OmegaConf.to_container(value) if isinstance(value, (DictConfig, ListConfig))
+                         else value, merge=True, force_add=o.is_add())
+    with open_dict(cfg):
+        cfg.paths.run_dir = str(out)
+        if "pretrained" in cfg.task:
+            cfg.task.pretrained = None  # the weights come from the file, not from the training run's hand-off
+        cfg.pretrained = None
+        cfg.finetune = None
+    diffs = model_config_diff(stored, OmegaConf.to_container(cfg, resolve=True))
+    if diffs:
+        raise ValueError(f"ckpt={saved.path}: the overrides change the model it was trained with ({'; '.join(diffs)})")
+    return cfg
+
+
+def uncovered_keys(task: nn.Module, parts: dict[str, nn.Module]) -> list[str]:
+    """Weights training changes (parameters, normalisation statistics) that no part of ``parts`` holds.
+
+    Constant buffers built from the config (image mean / std, class weights of the loss) are not weights.
+    """
+    covered = {id(t) for m in parts.values() for t in [*m.parameters(), *m.buffers()]}
+    named = dict(task.named_parameters())
+    for mod_name, module in task.named_modules():
+        if isinstance(module, nn.modules.batchnorm._NormBase):
+            named.update({f"{mod_name}.{k}": b for k, b in module.named_buffers(recurse=False)})
+    return sorted(k for k, t in named.items() if id(t) not in covered)
+
+
+def load_weights(task: nn.Module, saved: SavedModel) -> list[str]:
+    """Load every weight of ``saved`` into ``task`` (strict: missing, unexpected and mis-shaped keys fail).
+
+    Returns the loaded part names (``["task"]`` for a Lightning checkpoint).
+    """
+    def failed(what: str, e: Exception) -> ValueError:
+        first = str(e).strip().splitlines()
+        return ValueError(f"ckpt={saved.path}: {what} does not fit this model ({' '.join(first[:2])[:300]})")
+
+    if saved.kind == "checkpoint":
+        try:
+            task.load_state_dict(saved.weights, strict=True)
+        except RuntimeError as e:
+            raise failed("the checkpoint's state_dict", e) from None
+        return ["task"]
+    modules = task.export_modules()
+    extra = sorted(set(saved.weights) - set(modules))
+    if extra:
+        raise ValueError(f"ckpt={saved.path}: part(s) {extra} are not in this model ({sorted(modules)})")
+    absent = sorted(set(modules) - set(saved.weights))
+    if absent:
+        raise ValueError(f"ckpt={saved.path}: holds parts {sorted(saved.weights)}; the model's {absent} would stay at "
+                         "their random initial weights (an export of an older unipad?); evaluate a .ckpt instead")
+    for name, module in modules.items():
+        try:
+            module.load_state_dict(saved.weights[name], strict=True)
+        except RuntimeError as e:
+            raise failed(f"part '{name}'", e) from None
+    left = uncovered_keys(task, modules)
+    if left:
+        raise ValueError(f"ckpt={saved.path}: the export holds no value for {len(left)} model key(s), e.g. {left[:3]}")
+    return sorted(modules)
+
+
+@dataclass
+class Loaded:
+    """A saved model rebuilt: its config (writing into ``out``), the task with every weight loaded, the data."""
+
+    saved: SavedModel
+    cfg: DictConfig
+    task: Any
+    datamodule: Any
+    out: Path
+
+
+def load_saved(ckpt: str | os.PathLike, overrides: Sequence[str] = (), out: str | os.PathLike | None = None,
+               compose_fn: ComposeFn | None = None, what: str = "eval") -> Loaded:
+    """Read ``ckpt``, build its config with ``overrides``, the data module and the task; load the weights."""
+    saved = read_saved(ckpt)
+    out_dir = Path(out) if out is not None else default_out_dir(saved, what)
+    cfg = saved_run_config(saved, overrides, out_dir, compose_fn)
+    check_config(cfg)
+    datamodule = instantiate(cfg.data)
+    task = instantiate(cfg.task)
+    task.run_config = OmegaConf.to_container(cfg, resolve=True)
+    parts = load_weights(task, saved)
+    log.info("loaded %s (%s, step %s): %s", saved.path, saved.kind, saved.step, ", ".join(parts))
+    return Loaded(saved, cfg, task, datamodule, out_dir)
+
+
+def _write_json(path: Path, obj: Any) -> None:
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps(obj, indent=2))
+    os.replace(tmp, path)
+
+
+def evaluate(ckpt: str | os.PathLike, overrides: Sequence[str] = (), out: str | os.PathLike | None = None,
+             compose_fn: ComposeFn | None = None) -> dict[str, float]:
+    """Validate the saved model on its (or the overridden) validation data; writes ``<out>/metrics.json``."""
+    import lightning as L
+
+    loaded = load_saved(ckpt, overrides, out, compose_fn, "eval")
+    cfg, out_dir = loaded.cfg, loaded.out
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
+    L.seed_everything(cfg.seed, workers=True, verbose=False)
+    if cfg.get("threads"):
+        torch.set_num_threads(int(cfg.threads))
+    trainer = instantiate(cfg.trainer, callbacks=[], logger=False, enable_checkpointing=False,
+                          enable_progress_bar=False, enable_model_summary=False)
+    results = trainer.validate(loaded.task, datamodule=loaded.datamodule, verbose=False)
+    metrics = {k: float(v) for k, v in (results[0] if results else {}).items()}
+    _write_json(out_dir / "metrics.json", {"ckpt": str(loaded.saved.path), "kind": loaded.saved.kind,
+                                          "step": loaded.saved.step, "metrics": metrics})
+    width = max((len(k) for k in metrics), default=0)
+    log.info("evaluation of %s:\n%s", loaded.saved.path, "\n".join(f"  {k:<{width}}  {v:.4f}"
+                                                                   for k, v in sorted(metrics.items())))
+    log.info("wrote %s", out_dir / "metrics.json")
+    return metrics
+
+
+__all__ = ["SavedModel", "read_saved", "saved_run_config", "load_weights", "load_saved", "evaluate",
+           "uncovered_keys", "default_out_dir"]

@@ -1,0 +1,191 @@
+"""Predict and draw single frames with a saved model (any ``.ckpt`` or export, see :mod:`unipad.evaluate`).
+
+    python predict.py ckpt=<run>/finetuned.pt frames=0,3 [out=DIR] [score=0.3] [world=true] [overrides]
+
+``frames`` are indices into the validation set (``all`` = every frame; default 0). Per frame, named by its
+sample token or ``<scene>_frame<F>`` (files in ``out``, default ``<run folder>/predict_<file stem>``):
+
+* detection: ``<name>_boxes.json`` -- every predicted box (highest 500 scores) and the ground truth in the
+  devkit's result-row format, in the LiDAR frame (``boxes``) and, where the frame knows its pose, in the
+  global frame (``boxes_global``: what a nuScenes results file holds; the world frame for synthetic data); ``<name>_bev.png`` -- points,
+  ground truth (green) and the predictions at ``score`` or above (red; the title says how many of how many).
+* segmentation: ``<name>_labels.npz`` -- ``points`` [P, 3] (LiDAR frame, the points as loaded, i.e. after
+  the data's point-range filter), ``pred`` and ``gt`` [P] uint8 lidarseg labels (0 = ignore);
+  ``<name>_seg.png`` -- prediction | ground truth | errors, bird's-eye view, with the class legend.
+* pre-training: ``<name>_render.npz`` -- rendered depth (and RGB) of one camera view with the validation
+  mask, the ground truth and masks (``callbacks.render_maps.RenderMaps.render_arrays``); ``<name>_depth.png``
+  (and ``_rgb.png``) -- the panels training logs.
+* ``world=true`` (synthetic data): the frame's LiDAR cloud, scenery and object meshes and GT boxes as PLY in
+  ``world/``, in the same LiDAR frame (:mod:`unipad.data.synthetic.world_export`).
+"""
+from __future__ import annotations
+
+import json
+import logging
+import os
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import torch
+
+from unipad.data.collate import collate_frames
+from unipad.eval.nuscenes_detection import bev_plot, sample_results
+from unipad.eval.pictures import segmentation_picture
+from unipad.evaluate import ComposeFn, load_saved
+from unipad.tasks.detection import DetectionTask
+from unipad.tasks.pretrain import PretrainTask
+from unipad.tasks.segmentation import SegmentationTask
+from unipad.types import SensorBatch
+
+log = logging.getLogger("unipad")
+
+
+def parse_frames(spec: str | int | Sequence[int] | None, n: int) -> list[int]:
+    """Validation-set indices from ``frames=``: ``all``, one index, or a comma list; ``ValueError`` naming the value."""
+    if spec is None:
+        return [0] if n else []
+    if isinstance(spec, str) and spec.strip() == "all":
+        return list(range(n))
+    items = spec if isinstance(spec, (list, tuple)) else str(spec).replace(" ", "").strip("[]").split(",")
+    try:
+        out = [int(i) for i in items]
+    except ValueError:
+        raise ValueError(f"frames={spec}: expected 'all', an index or a comma list of indices") from None
+    bad = [i for i in out if not 0 <= i < n]
+    if bad:
+        raise ValueError(f"frames={spec}: index {bad[0]} is outside the validation set's {n} frames (0..{n - 1})")
+    return out
+
+
+def frame_name(meta: dict, index: int) -> str:
+    """A file-name stem for one frame: its sample token, else ``<scene>_frame<F>``, else ``val<index>``."""
+    if meta.get("sample_token"):
+        return str(meta["sample_token"])
+    if meta.get("scene") is not None and meta.get("frame") is not None:
+        return f"{meta['scene']}_frame{int(meta['frame']):03d}"
+    return f"val{index:05d}"
+
+
+def _np(x: Any) -> np.ndarray:
+    return x.detach().cpu().numpy() if torch.is_tensor(x) else np.asarray(x)
+
+
+def _write_json(path: Path, obj: Any) -> None:
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps(obj, indent=1))
+    os.replace(tmp, path)
+
+
+def _save_npz(path: Path, **arrays: np.ndarray) -> None:
+    tmp = path.with_name(path.name + ".tmp.npz")
+    np.savez_compressed(tmp, **arrays)
+    os.replace(tmp, path)
+
+
+def _xy_range(task) -> tuple[float, float, float, float]:
+    """(x0, y0, x1, y1) of the model's grid (segmentation: its input grid)."""
+    grid = task.input_grid if isinstance(task, SegmentationTask) else task.grid
+    r = grid.pc_range
+    return float(r[0]), float(r[1]), float(r[3]), float(r[4])
+
+
+@torch.no_grad()
+def predict_detection(task: DetectionTask, batch: SensorBatch, name: str, out: Path, score: float) -> list[Path]:
+    """Boxes JSON and BEV picture of frame 0 of ``batch``."""
+    head_out, _ = task(batch)
+    d = task.head.decode(head_out)[0]
+    meta = batch.meta[0] if batch.meta else {}
+    boxes, scores, labels = _np(d.boxes), _np(d.scores), _np(d.labels)
+    gt, gt_labels = _np(batch.boxes[0]), _np(batch.box_labels[0])
+    token = str(meta.get("sample_token", name))
+    rows = {"frame": "LiDAR (x forward, y left, z up, m)", "sample_token": token, "score_threshold": score,
+            "boxes": sample_results(token, boxes, scores, labels, np.eye(4), task.attribute_rule),
+            "ground_truth": sample_results(token, gt, np.ones(len(gt)), gt_labels, np.eye(4), task.attribute_rule)}
+    pose = meta.get("lidar2global", meta.get("lidar2world"))  # nuScenes' global frame / the synthetic world's
+    if pose is not None:
+        rows["boxes_global"] = sample_results(token, boxes, scores, labels, _np(pose).astype(np.float64),
+                                              task.attribute_rule)
+    paths = [out / f"{name}_boxes.json", out / f"{name}_bev.png"]
+    _write_json(paths[0], rows)
+    pts = _np(batch.points[batch.points_batch == 0, :3])
+    bev_plot(paths[1], pts, gt, gt_labels, boxes, scores, labels, _xy_range(task), score, title=f"{name}")
+    return paths
+
+
+@torch.no_grad()
+def predict_segmentation(task: SegmentationTask, batch: SensorBatch, name: str, out: Path) -> list[Path]:
+    """Per-point labels and the segmentation picture of frame 0 of ``batch``."""
+    logits = task(batch.points, batch.points_batch, batch.batch_size)
+    first = batch.points_batch == 0
+    pred = (logits.argmax(-1) + 1)[first].to(torch.uint8).cpu().numpy()  # class k = lidarseg label k + 1
+    gt = None if batch.point_labels is None else batch.point_labels[first].to(torch.uint8).cpu().numpy()
+    pts = _np(batch.points[first, :3]).astype(np.float32)
+    paths = [out / f"{name}_labels.npz", out / f"{name}_seg.png"]
+    _save_npz(paths[0], points=pts, pred=pred, **({} if gt is None else {"gt": gt}))
+    segmentation_picture(paths[1], pts, pred, gt, _xy_range(task), title=name)
+    return paths
+
+
+def predict_render(task: PretrainTask, batch: SensorBatch, name: str, out: Path) -> list[Path]:
+    """Rendered depth (and RGB) arrays and panels of camera 0 of frame 0 of ``batch``."""
+    from unipad.callbacks.render_maps import RenderMaps
+
+    if batch.lidar2img is None:
+        raise ValueError("predict: the frames have no cameras to render a view of (lidar2img is None)")
+    maps = RenderMaps()
+    arrays = maps.render_arrays(task, batch)
+    paths = [out / f"{name}_render.npz"]
+    _save_npz(paths[0], **arrays)
+    for kind, img in maps.panels(arrays, caption=f"{name}, camera 0").items():
+        paths.append(out / f"{name}_{kind}.png")
+        tmp = paths[-1].with_name(paths[-1].name + ".tmp.png")
+        if not cv2.imwrite(str(tmp), img[..., ::-1]):
+            raise OSError(f"could not write {tmp}")
+        os.replace(tmp, paths[-1])
+    return paths
+
+
+def predict(ckpt: str | os.PathLike, overrides: Sequence[str] = (), out: str | os.PathLike | None = None,
+            frames: str | None = None, score: float | None = None, world: bool = False,
+            compose_fn: ComposeFn | None = None) -> list[Path]:
+    """Write the predictions and pictures of ``frames`` (see the module docstring); returns the files."""
+    loaded = load_saved(ckpt, overrides, out, compose_fn, "predict")
+    task, dm, out_dir = loaded.task, loaded.datamodule, loaded.out
+    if not isinstance(task, (DetectionTask, SegmentationTask, PretrainTask)):
+        raise ValueError(f"ckpt={ckpt}: predict knows detection, segmentation and pre-training, not {type(task).__name__}")  # noqa: TRY004
+    if score is None:
+        score = float(getattr(task, "quick_metric_score", 0.3))
+    if world and not hasattr(dm, "world"):
+        raise ValueError(f"world=true: the data ({type(dm).__name__}) is not the synthetic world")
+    dm.setup("validate")
+    val = dm.val_set
+    if val is None or len(val) == 0:
+        raise ValueError("predict: the data module has no validation frames (data.val_scenes / data.val_split)")
+    indices = parse_frames(frames, len(val))
+    out_dir.mkdir(parents=True, exist_ok=True)
+    task.eval()
+    written: list[Path] = []
+    for index in indices:
+        batch = collate_frames([val[index]])
+        meta = batch.meta[0] if batch.meta else {}
+        name = frame_name(meta, index)
+        if isinstance(task, DetectionTask):
+            written += predict_detection(task, batch, name, out_dir, score)
+        elif isinstance(task, SegmentationTask):
+            written += predict_segmentation(task, batch, name, out_dir)
+        else:
+            written += predict_render(task, batch, name, out_dir)
+        if world:
+            from unipad.data.synthetic.world_export import export_world_frame
+
+            written += export_world_frame(dm.world, int(meta["seed"]), int(meta["scene_index"]), int(meta["frame"]),
+                                          out_dir / "world")
+        log.info("frame %d (%s): %s", index, name, ", ".join(p.name for p in written if p.name.startswith(name)))
+    log.info("wrote %d files to %s", len(written), out_dir)
+    return written
+
+
+__all__ = ["predict", "parse_frames", "frame_name", "predict_detection", "predict_segmentation", "predict_render"]

@@ -1,0 +1,62 @@
+"""The command-line tools' argument handling (eval.py / predict.py) and the optional wandb logger."""
+from __future__ import annotations
+
+import importlib.util
+
+import pytest
+
+from unipad.cli import parse_bool, parse_float, split_args
+from unipad.predict import frame_name, parse_frames
+
+
+def test_split_args_separates_own_names_from_overrides():
+    own, rest = split_args("eval", ["ckpt=a.pt", "data.root=/x", "out=o", "+k=1"], ["ckpt", "out"], ["ckpt"])
+    assert own == {"ckpt": "a.pt", "out": "o"} and rest == ["data.root=/x", "+k=1"]
+    with pytest.raises(ValueError, match=r"^eval: ckpt= is required"):
+        split_args("eval", ["out=o"], ["ckpt", "out"], ["ckpt"])
+    with pytest.raises(ValueError, match=r"argument 'ckpt' is not name=value"):
+        split_args("eval", ["ckpt"], ["ckpt"], ["ckpt"])
+
+
+def test_bool_and_float_arguments():
+    assert parse_bool("world", "true") and not parse_bool("world", "0")
+    with pytest.raises(ValueError, match=r"^world=maybe: expected true or false$"):
+        parse_bool("world", "maybe")
+    assert parse_float("score", "0.25") == 0.25 and parse_float("score", None) is None
+    for bad in ("nan", "inf", "high"):
+        with pytest.raises(ValueError, match=rf"^score={bad}: expected a finite number$"):
+            parse_float("score", bad)
+
+
+def test_frames_selection():
+    assert parse_frames(None, 3) == [0] and parse_frames("all", 3) == [0, 1, 2]
+    assert parse_frames("2,0", 3) == [2, 0] and parse_frames(1, 3) == [1] and parse_frames("[0,1]", 3) == [0, 1]
+    with pytest.raises(ValueError, match=r"^frames=0,7: index 7 is outside the validation set's 2 frames \(0\.\.1\)$"):
+        parse_frames("0,7", 2)
+    with pytest.raises(ValueError, match=r"^frames=a: expected 'all'"):
+        parse_frames("a", 2)
+
+
+def test_frame_names():
+    assert frame_name({"sample_token": "abc", "scene": "s", "frame": 1}, 0) == "abc"
+    assert frame_name({"scene": "syn-0-10000", "frame": 3}, 0) == "syn-0-10000_frame003"
+    assert frame_name({}, 12) == "val00012"
+
+
+def test_wandb_logger_without_the_package_is_one_line(monkeypatch, tmp_path):
+    from unipad import wandb_logger as wl
+
+    monkeypatch.setattr(wl.importlib.util, "find_spec", lambda name: None)
+    with pytest.raises(ValueError, match=r"^the wandb package is not installed \(logger=wandb\); pip install wandb"):
+        wl.wandb_logger(save_dir=str(tmp_path))
+
+
+@pytest.mark.skipif(importlib.util.find_spec("wandb") is None, reason="the optional wandb package is not installed")
+def test_wandb_logger_is_offline_by_default(tmp_path, monkeypatch):
+    from unipad.wandb_logger import wandb_logger
+
+    monkeypatch.setenv("WANDB_SILENT", "true")
+    logger = wandb_logger(save_dir=str(tmp_path))
+    logger.log_metrics({"val/loss": 1.0}, step=0)
+    logger.experiment.finish()
+    assert list((tmp_path / "wandb").glob("offline-run-*"))

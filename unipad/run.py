@@ -160,6 +160,9 @@ def train(cfg: DictConfig) -> dict[str, float]:
         end = {k: v for k, v in final.items() if k.startswith("val/")}
         if not end and ckpt_path is not None:  # resumed a finished run: nothing ran, keep its numbers
             end = _read_summary(run_dir).get("end", {})
+            log.warning("%s had already reached the step / epoch budget: nothing was trained. To evaluate it: "
+                        "python eval.py ckpt=%s; to train on: a larger trainer.max_epochs or trainer.max_steps",
+                        ckpt_path, ckpt_path)
         _write_summary(run_dir, start, end)
         if start and "val/loss_depth" in start and "val/loss_depth" in final:
             log.info(

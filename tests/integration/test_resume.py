@@ -302,14 +302,20 @@ def test_resume_from_an_epoch_end_checkpoint_with_a_step_budget_is_exact(tmp_pat
         assert torch.equal(v, b["state_dict"][k]), k
 
 
-def test_a_run_stopped_by_max_steps_at_an_epoch_end_extends(tmp_path):
-    """preset=test stops by max_steps=2 at the last batch of epoch 0; max_steps=4 max_epochs=2 trains epoch 1."""
+def test_a_run_stopped_by_max_steps_at_an_epoch_end_extends(tmp_path, caplog):
+    """preset=test stops by max_steps=2 at the last batch of epoch 0; the same budget again trains nothing (and
+    says how to evaluate or extend); max_steps=4 max_epochs=2 trains epoch 1."""
     from tests.conftest import compose_config
     from unipad.run import train
 
     over = ["preset=test", "logger=none", "callbacks.render_maps=null"]
     run = tmp_path / "run"
     train(compose_config(over, run_dir=run))
+    with caplog.at_level("WARNING", logger="unipad"):
+        train(compose_config([*over, "resume=auto"], run_dir=run))
+    assert "had already reached the step / epoch budget: nothing was trained" in caplog.text
+    assert "python eval.py ckpt=" in caplog.text
+    assert json.loads((run / "summary.json").read_text())["end"]  # the finished run's numbers are kept
     train(compose_config([*over, "resume=auto", "trainer.max_steps=4", "trainer.max_epochs=2"], run_dir=run))
     history = json.loads((run / "metrics.json").read_text())["history"]
     assert [(r["epoch"], r["step"]) for r in history][-2:] == [(0, 2), (1, 4)]

@@ -117,6 +117,15 @@ def check_writable(run_dir: Path) -> None:
                          f"{e.strerror or e}); expected a writable directory") from None
 
 
+def progress_bar(setting: bool | str) -> bool:
+    """``trainer.enable_progress_bar``: true / false, or ``auto`` = only when stdout is a terminal."""
+    if str(setting).lower() == "auto":
+        return sys.stdout.isatty()
+    if isinstance(setting, bool):
+        return setting
+    raise ValueError(f"trainer.enable_progress_bar={setting}: expected true, false or auto")
+
+
 def train(cfg: DictConfig) -> dict[str, float]:
     """Run one job described by ``cfg`` and return its final validation metrics.
 
@@ -143,7 +152,8 @@ def train(cfg: DictConfig) -> dict[str, float]:
     loggers = [instantiate(c) for c in (cfg.logger or {}).values() if c is not None]
     for logger in loggers:  # hparams.yaml: the resolved run config (the task itself saves no hyper-parameters)
         logger.log_hyperparams(resolved)
-    trainer: L.Trainer = instantiate(cfg.trainer, callbacks=callbacks, logger=loggers or False)
+    trainer: L.Trainer = instantiate(cfg.trainer, callbacks=callbacks, logger=loggers or False,
+                                     enable_progress_bar=progress_bar(cfg.trainer.get("enable_progress_bar", True)))
     if cfg.get("threads"):  # after every import the components made (one may set threads itself)
         torch.set_num_threads(int(cfg.threads))
 

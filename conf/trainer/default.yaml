@@ -8,7 +8,7 @@ log_every_n_steps: 10
 check_val_every_n_epoch: 1
 val_check_interval: null       # with check_val_every_n_epoch: null, validate every N training steps (step budgets)
 num_sanity_val_steps: 0
-enable_progress_bar: true
+enable_progress_bar: auto    # auto: only when stdout is a terminal (redirected, a bar is \r noise; train.log has a metrics line per validation)
 enable_model_summary: true
 deterministic: false
 precision: 32-true

@@ -146,6 +146,7 @@ def test_cli_logs_one_metrics_line_per_validation_and_real_hparams(tmp_path):
     for logger in ("tb", "csv"):
         hp = yaml.safe_load((run / logger / "hparams.yaml").read_text())
         assert hp["seed"] == 0 and hp["renderer"]["_target_"] == "unipad.renderers.neus.NeuSRenderer"
+    assert "Epoch 0" not in out.stdout and "\r" not in out.stdout  # redirected: no progress bar (auto)
 
 
 def test_logger_csv_writes_csv_only(tmp_path):

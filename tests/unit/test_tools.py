@@ -60,3 +60,16 @@ def test_wandb_logger_is_offline_by_default(tmp_path, monkeypatch):
     logger.log_metrics({"val/loss": 1.0}, step=0)
     logger.experiment.finish()
     assert list((tmp_path / "wandb").glob("offline-run-*"))
+
+
+def test_progress_bar_auto_follows_the_terminal(monkeypatch):
+    import sys
+
+    from unipad.run import progress_bar
+
+    monkeypatch.setattr(sys.stdout, "isatty", lambda: False, raising=False)
+    assert progress_bar("auto") is False and progress_bar(True) is True and progress_bar(False) is False
+    monkeypatch.setattr(sys.stdout, "isatty", lambda: True, raising=False)
+    assert progress_bar("auto") is True
+    with pytest.raises(ValueError, match=r"^trainer\.enable_progress_bar=maybe: expected true, false or auto$"):
+        progress_bar("maybe")

@@ -156,6 +156,8 @@ CASES = [
     # ---- config values (checked before anything is built)
     Case("mask_ratio_above_1", ["mask.ratio=1.5"], r"^mask\.ratio=1\.5: expected a value in \(0, 1\)$"),  # CLI: test_pretrain.py
     Case("mask_ratio_zero", ["mask.ratio=0"], r"^mask\.ratio=0: expected a value in \(0, 1\)$"),
+    Case("progress_bar_not_a_choice", ["trainer.enable_progress_bar=maybe"],
+         r"^trainer\.enable_progress_bar=maybe: expected true, false or auto$"),
     Case("required_value_missing", ["data=nuscenes"], r"^data\.root: a value is required \(the config has '\?\?\?'\); "
          r"set data\.root=\.\.\.$"),
     Case("voxel_size_not_dividing_range", ["grid.voxel_size=[3.0,2.0,1.5]"],

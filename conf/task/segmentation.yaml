@@ -26,3 +26,4 @@ pretrained_strict: ${pretrained_strict}
 results_dir: ${paths.run_dir}/lidarseg_results   # devkit-format predictions (nuScenes-format data only)
 devkit_eval: true                # score nuScenes-format validation data with nuscenes-devkit's LidarSegEval
 seed: ${seed}
+plot_every_n_epochs: 1           # <run>/segmentation/seg_*.png: validation frame 0, prediction | ground truth | errors

@@ -5,6 +5,7 @@ import json
 import subprocess
 import sys
 
+import cv2
 import numpy as np
 import pytest
 import torch
@@ -87,6 +88,8 @@ def test_cli_runs_task_segmentation_preset_test(tmp_path):
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert {"val/miou", "val/acc", "val/iou_car", "val/loss_ce"} <= set(summary["end"])
     assert (tmp_path / "finetuned.pt").is_file() and not (tmp_path / "renders").exists()
+    picture = cv2.imread(str(max((tmp_path / "segmentation").glob("seg_epoch000_step*.png"))))
+    assert picture is not None and picture.shape[1] > 2 * picture.shape[0]  # prediction | ground truth | errors
     bad = subprocess.run(
         [sys.executable, "train.py", "task=segmentation", "preset=test", "task.class_weighting=foo",
          f"hydra.run.dir={tmp_path / 'bad'}"], check=False, cwd=ROOT, capture_output=True, text=True, timeout=600,

@@ -22,6 +22,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -77,6 +78,8 @@ class SegmentationTask(TaskBase):
         results_dir: folder for devkit-format predictions (None = ``<trainer root>/lidarseg_results``).
         devkit_eval: score nuScenes-format validation data with the devkit each validation epoch.
         seed: kept for the run record (the task draws no random numbers).
+        plot_every_n_epochs: bird's-eye picture of validation frame 0 (prediction | ground truth | errors) under
+            ``<run>/segmentation/`` and in TensorBoard, every n epochs and the last (0 = never).
         run_config: resolved run config, stored in checkpoints and exports.
     """
 
@@ -100,6 +103,7 @@ class SegmentationTask(TaskBase):
         results_dir: str | None = None,
         devkit_eval: bool = True,
         seed: int = 0,
+        plot_every_n_epochs: int = 1,
         run_config: dict | None = None,
     ):
         super().__init__()
@@ -138,6 +142,8 @@ class SegmentationTask(TaskBase):
         self.results_dir = results_dir
         self.devkit_eval = bool(devkit_eval)
         self.seed = int(seed)
+        self.plot_every_n_epochs = int(plot_every_n_epochs)
+        self._plot_frame: dict[str, np.ndarray] | None = None
         # stage hand-off: the pre-trained encoder (a report of missing / unexpected keys is logged)
         self.handoff_report = load_handoff(pretrained, self.pretrained_modules(), pretrained_parts, pretrained_strict)
         self._cm = torch.zeros(self.num_classes, self.num_classes, dtype=torch.long)
@@ -238,6 +244,7 @@ class SegmentationTask(TaskBase):
         self._cm = torch.zeros(self.num_classes, self.num_classes, dtype=torch.long, device=self.device)
         self._val_sums = {}
         self._devkit = self._devkit_context()
+        self._plot_frame = None
 
     def validation_step(self, batch: SensorBatch, batch_idx: int):
         logits = self(batch.points, batch.points_batch, batch.batch_size)
@@ -251,6 +258,10 @@ class SegmentationTask(TaskBase):
             self._val_sums[k] = self._val_sums.get(k, 0) + v.double()
         if self._devkit is not None:
             self._write_predictions(batch, pred + 1)
+        if self._plot_frame is None:
+            first = batch.points_batch == 0
+            self._plot_frame = {k: v[first].detach().cpu().numpy() for k, v in
+                                (("points", batch.points[:, :3]), ("pred", pred + 1), ("gt", target + 1))}
 
     def on_validation_epoch_end(self) -> None:
         cm = self._cm
@@ -270,6 +281,27 @@ class SegmentationTask(TaskBase):
             metrics.update(self._devkit_metrics())
         for k, v in metrics.items():
             self.log(k, v.float(), prog_bar=k in ("val/miou", "val/miou_devkit"), sync_dist=False, rank_zero_only=False)
+        self._plot()
+
+    def _plot(self) -> None:
+        """The picture of validation frame 0 (every ``plot_every_n_epochs`` epochs and the last; rank 0)."""
+        if self._plot_frame is None or self.trainer.sanity_checking or not self.trainer.is_global_zero:
+            return
+        last = self.trainer.max_epochs is not None and self.current_epoch >= self.trainer.max_epochs - 1
+        if self.plot_every_n_epochs <= 0 or (self.current_epoch % self.plot_every_n_epochs and not last):
+            return
+        from lightning.pytorch.loggers import TensorBoardLogger
+
+        from unipad.eval.pictures import segmentation_picture
+
+        f, r = self._plot_frame, self.input_grid.pc_range
+        tag = f"epoch{self.current_epoch:03d}_step{self.global_step:06d}"
+        path = Path(self.trainer.default_root_dir) / "segmentation" / f"seg_{tag}.png"
+        img = segmentation_picture(path, f["points"], f["pred"], f["gt"], (r[0], r[1], r[3], r[4]),
+                                   title=f"validation frame 0, epoch {self.current_epoch}")
+        for lg in self.trainer.loggers:
+            if isinstance(lg, TensorBoardLogger):
+                lg.experiment.add_image("segmentation/bev", img, self.global_step, dataformats="HWC")
 
     # ----- devkit evaluation --------------------------------------------------------------------
     def _devkit_context(self) -> dict[str, Any] | None:

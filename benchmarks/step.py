@@ -1,14 +1,14 @@
-"""Pre-training step time per modality at a preset (forward + backward of the whole task, one batch).
+"""Pre-training step time per modality at a preset, and where it goes (one batch, forward + backward + optimizer).
 
-    python benchmarks/step.py [--preset cpu] [--repeats 3] [--device cpu|cuda]
+    python benchmarks/step.py [--preset cpu] [--repeats 3] [--device cpu|cuda] [--only CASE ...] [--no-data]
 
-Prints a table last and writes benchmarks/results/step.json. Uses the real composed config
-(`conf/`) and one real batch of the synthetic world; the data loading itself is not timed
-(see benchmarks/data.py).
-
-Breakdown: forward time of each component (LiDAR sparse encoder and dense 3D stage, image backbone, FPN, view transform,
-projection, render head incl. the field, ray sampler) from forward hooks / wrappers, and the
-backward pass as a whole (autograd does not attribute it to modules), on the best of the repeats.
+Prints tables last and writes benchmarks/results/step.json. Uses the real composed config (`conf/`, the preset's
+own data settings: workers, on-disk cache) and one real batch of the synthetic world. Breakdown, on the best of
+the repeats: forward time per stage from module hooks (LiDAR sparse encoder and dense 3D stage, image backbone,
+FPN, view transform, projection, render head without its field = sampling and compositing, the field = trilinear
+lookup + SDF / RGB MLPs, ray selection, the rest = voxelisation, masks, loss); backward time per stage from the
+moments the gradient first reaches each stage's outputs (:class:`StageClock`); the optimizer step; and, beside
+the step, the train loader's time per batch with the preset's workers (cache warm after a first run).
 """
 from __future__ import annotations
 
@@ -46,38 +46,128 @@ def _sync(device: str) -> float:
     return time.perf_counter()
 
 
-def measure(overrides: list[str], preset: str, repeats: int, device: str = "cpu") -> dict:
-    """Best-of-``repeats`` step time of the composed task on one real batch (and its breakdown)."""
+def _tensors(obj, depth: int = 0) -> list[torch.Tensor]:
+    """Every grad-requiring tensor inside a module output (tensors, sequences, dicts, dataclass-like objects)."""
+    if torch.is_tensor(obj):
+        return [obj] if obj.requires_grad else []
+    if depth > 3:
+        return []
+    if isinstance(obj, (list, tuple)):
+        return [t for o in obj for t in _tensors(o, depth + 1)]
+    if isinstance(obj, dict):
+        return [t for o in obj.values() for t in _tensors(o, depth + 1)]
+    if hasattr(obj, "__dict__"):
+        return [t for o in vars(obj).values() for t in _tensors(o, depth + 1)]
+    return []
+
+
+class StageClock:
+    """Forward time per stage (module hooks) and backward time per stage (when gradients reach its outputs).
+
+    Backward runs the stages in reverse: the gradient reaches the render head's outputs first, then the
+    projection's, then the encoders'. A stage's backward is the time from the first gradient at its outputs
+    to the first gradient at the outputs of the next stage reached (the last stage reached: to the end of
+    ``backward()``). Parallel branches (fusion) interleave, so their split is approximate.
+    """
+
+    def __init__(self, device: str):
+        self.device = device
+        self.forward: dict[str, float] = {}
+        self.arrival: dict[str, float] = {}
+
+    def reset(self) -> None:
+        self.forward = {k: 0.0 for k in self.forward}
+        self.arrival = {}
+
+    def watch(self, module: torch.nn.Module, name: str) -> None:
+        self.forward[name] = 0.0
+        start: list[float] = []
+        module.register_forward_pre_hook(lambda *_: start.append(_sync(self.device)))
+
+        def post(_module, _inputs, output):
+            self.forward[name] += _sync(self.device) - start.pop()
+            for t in _tensors(output):
+                t.register_hook(lambda g, n=name: self._arrived(n))
+
+        module.register_forward_hook(post)
+
+    def wrap(self, obj, attr: str, name: str) -> None:
+        """Time calls of ``obj.attr`` (a method, not a module) like :meth:`watch` times a module."""
+        self.forward[name] = 0.0
+        real = getattr(obj, attr)
+
+        def timed(*a, **k):
+            t0 = _sync(self.device)
+            out = real(*a, **k)
+            self.forward[name] += _sync(self.device) - t0
+            for t in _tensors(out):
+                t.register_hook(lambda g, n=name: self._arrived(n))
+            return out
+
+        setattr(obj, attr, timed)
+
+    def _arrived(self, name: str) -> None:
+        self.arrival.setdefault(name, _sync(self.device))
+
+    def backward_split(self, t_start: float, t_end: float) -> dict[str, float]:
+        order = sorted(self.arrival.items(), key=lambda kv: kv[1])
+        out = {"before the render head's outputs (loss)": (order[0][1] if order else t_end) - t_start}
+        for i, (name, t) in enumerate(order):
+            nxt = order[i + 1][1] if i + 1 < len(order) else t_end
+            out[name] = out.get(name, 0.0) + nxt - t
+        return out
+
+
+def data_seconds(dm, batches: int = 4) -> float:
+    """Mean seconds per batch the train loader takes to hand over a batch (its configured workers and cache)."""
+    it = iter(dm.train_dataloader())
+    next(it)  # workers start, first batch
+    t0 = time.perf_counter()
+    n = 0
+    for _ in range(batches):
+        try:
+            next(it)
+        except StopIteration:
+            break
+        n += 1
+    return (time.perf_counter() - t0) / max(n, 1)
+
+
+def measure(overrides: list[str], preset: str, repeats: int, device: str = "cpu", data: bool = True) -> dict:
+    """Best-of-``repeats`` step time of the composed task on one real batch, and its breakdown."""
     from lightning.fabric.utilities.apply_func import move_data_to_device
 
     GlobalHydra.instance().clear()
     with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
-        cfg = compose("train", overrides=[f"preset={preset}", "paths.run_dir=/tmp/unipad-bench", "data.cache_dir=null",
-                                          "data.num_workers=0", *overrides])
+        cfg = compose("train", overrides=[f"preset={preset}", "paths.run_dir=/tmp/unipad-bench", *overrides])
     dm = instantiate(cfg.data)
     dm.setup("fit")
+    data_s = data_seconds(dm) if data else None
     batch = move_data_to_device(next(iter(dm.train_dataloader())), device)
-    task = instantiate(cfg.task, run_config=None).train().to(device)
-    parts = {"sampler": 0.0}
+    task = instantiate(cfg.task).train().to(device)
+    clock = StageClock(device)
     for bname, branch in task.branches.items():
         for attr in ("encoder", "dense", "backbone", "fpn", "view_transform"):
             if isinstance(getattr(branch, attr, None), torch.nn.Module):
-                _time_forward(getattr(branch, attr), f"{bname}.{attr}", parts, device)
-    _time_forward(task.projection, "projection", parts, device)
-    _time_forward(task.renderer, "render", parts, device)
+                clock.watch(getattr(branch, attr), f"{bname}.{attr}")
+    clock.watch(task.projection, "projection")
+    clock.watch(task.renderer, "render head")
+    clock.wrap(task.renderer.field, "query", "render head: field (lookup + MLPs)")
     sampler = task.rays
+    sampler_s = [0.0]
 
     def timed_sampler(*a, **k):
         t0 = _sync(device)
         out = sampler(*a, **k)
-        parts["sampler"] += _sync(device) - t0
+        sampler_s[0] += _sync(device) - t0
         return out
 
     task.rays = timed_sampler
+    optimizer = task.optimizer_factory(params=task.param_groups())
     times, breakdowns = [], []
     for i in range(repeats + 1):  # first step warms up
-        for k in parts:
-            parts[k] = 0.0
+        clock.reset()
+        sampler_s[0] = 0.0
         if device.startswith("cuda"):
             torch.cuda.reset_peak_memory_stats()
         t0 = _sync(device)
@@ -85,29 +175,27 @@ def measure(overrides: list[str], preset: str, repeats: int, device: str = "cpu"
         t1 = _sync(device)
         total.backward()
         t2 = _sync(device)
-        times.append(t2 - t0)
-        breakdowns.append({**parts, "other forward": (t1 - t0) - sum(parts.values()), "backward": t2 - t1})
-        task.zero_grad(set_to_none=True)
+        optimizer.step()
+        optimizer.zero_grad(set_to_none=True)
+        t3 = _sync(device)
+        fwd = dict(clock.forward)
+        field = fwd.pop("render head: field (lookup + MLPs)")
+        fwd["render head"] -= field  # the field's calls happen inside the render head's forward
+        fwd["render head: field (lookup + MLPs)"] = field
+        fwd["ray selection"] = sampler_s[0]
+        fwd["other forward (voxelise, masks, loss)"] = (t1 - t0) - sum(fwd.values())
+        bwd = clock.backward_split(t1, t2)
+        times.append(t3 - t0)
+        breakdowns.append({"forward": fwd, "backward": bwd, "optimizer": t3 - t2, "forward_s": t1 - t0,
+                           "backward_s": t2 - t1})
     best = min(range(1, repeats + 1), key=lambda j: times[j])
     params = sum(p.numel() for p in task.parameters())
     res = {"overrides": overrides, "batch_size": batch.batch_size, "step_s": times[best], "params_m": params / 1e6,
-           "breakdown_s": breakdowns[best], "device": device,
-           "peak_rss_gib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20}
+           "breakdown": breakdowns[best], "data_s_per_batch": data_s, "num_workers": dm.num_workers,
+           "device": device, "peak_rss_gib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20}
     if device.startswith("cuda"):
         res["peak_cuda_gib"] = torch.cuda.max_memory_allocated() / 2**30
     return res
-
-
-def _time_forward(module: torch.nn.Module, name: str, acc: dict[str, float], device: str = "cpu") -> None:
-    """Accumulate the wall time of ``module``'s forward calls into ``acc[name]``."""
-    acc[name] = 0.0
-    start: list[float] = []
-    module.register_forward_pre_hook(lambda *_: start.append(_sync(device)))
-
-    def post(*_):
-        acc[name] += _sync(device) - start.pop()
-
-    module.register_forward_hook(post)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -116,12 +204,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--only", nargs="*", help="case names to run (default: all)")
     p.add_argument("--device", default="cpu", help="cpu or cuda[:i]")
+    p.add_argument("--no-data", action="store_true", help="skip timing the train loader")
     args = p.parse_args(argv)
     rows = {}
     for name, overrides in CASES.items():
         if args.only and name not in args.only:
             continue
-        rows[name] = measure(overrides, args.preset, args.repeats, args.device)
+        rows[name] = measure(overrides, args.preset, args.repeats, args.device, data=not args.no_data)
         print(f"done {name}: {rows[name]['step_s']:.2f} s", file=sys.stderr)
     out = ROOT / "benchmarks" / "results" / "step.json"
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -130,11 +219,18 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{'case':42s} {'batch':>5s} {'step s':>8s} {'params M':>9s} {'peak RSS GiB':>13s}")
     for name, r in rows.items():
         print(f"{name:42s} {r['batch_size']:5d} {r['step_s']:8.2f} {r['params_m']:9.2f} {r['peak_rss_gib']:13.2f}")
-    print("\nbreakdown (s; forward per component, backward whole):")
-    print("| case | " + " | ".join(["component", "s", "share"]) + " |\n|---|---|---|---|")
+    print("\nbreakdown (s, share of the step incl. the optimizer; the data loader's time per batch beside it):")
+    print("| case | phase | stage | s | share |\n|---|---|---|---|---|")
     for name, r in rows.items():
-        for part, s in r["breakdown_s"].items():
-            print(f"| {name} | {part} | {s:.3f} | {100 * s / r['step_s']:.0f} % |")
+        b = r["breakdown"]
+        for phase in ("forward", "backward"):
+            for part, sec in b[phase].items():
+                print(f"| {name} | {phase} | {part} | {sec:.3f} | {100 * sec / r['step_s']:.0f} % |")
+        print(f"| {name} | optimizer | AdamW step + zero_grad | {b['optimizer']:.3f} | "
+              f"{100 * b['optimizer'] / r['step_s']:.0f} % |")
+        if r["data_s_per_batch"] is not None:
+            print(f"| {name} | data | train loader, {r['num_workers']} workers, per batch | {r['data_s_per_batch']:.3f} | "
+                  f"{100 * r['data_s_per_batch'] / r['step_s']:.0f} % of a step |")
     return 0
 
 

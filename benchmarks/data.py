@@ -7,6 +7,12 @@
 3. Data share of a pre-training step: ``lightning``'s SimpleProfiler on a short real ``preset=cpu`` run
    (DataLoader workers as configured): time the loop waits for the next batch / time per training step.
 
+4. ``--full-res``: only the paper preset's synthetic data (``conf/data/synthetic.yaml`` + ``conf/preset_data/
+   paper_synthetic.yaml``: 6 x 900 x 1600 cameras, 1088 azimuth steps, 10 sweeps): a per-stage breakdown of one
+   frame (self time of each step of the render path), frames/s through a torch DataLoader with 0, 1 and 2
+   workers, and the time to read a cached frame (``SyntheticDataset`` with ``cache_dir``). Writes
+   ``benchmarks/results/data_full_res.json``.
+
 Run: ``python benchmarks/data.py`` (a few minutes on 2 cores). Prints a table and writes
 ``benchmarks/results/data.json``. Timings are single-threaded (``raycast_threads=1``, the
 DataLoader-worker setting) unless ``--threads`` says otherwise; each number is the median
@@ -25,15 +31,16 @@ import time
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-import torch  # noqa: E402
+import torch
 
-from unipad.data.synthetic import sensors as S  # noqa: E402
-from unipad.data.synthetic.world import SyntheticWorld  # noqa: E402
+from unipad.data.synthetic import sensors as S
+from unipad.data.synthetic.world import SyntheticWorld
 
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 PRESETS = {
-    "cpu-512": dict(image_size=(96, 176), lidar_azimuth_steps=512),
-    "cpu-1024": dict(image_size=(96, 176), lidar_azimuth_steps=1024),
-    "full": dict(image_size=(900, 1600), lidar_azimuth_steps=1088),
+    "cpu-512": {"image_size": (96, 176), "lidar_azimuth_steps": 512},
+    "cpu-1024": {"image_size": (96, 176), "lidar_azimuth_steps": 1024},
+    "full": {"image_size": (900, 1600), "lidar_azimuth_steps": 1088},
 }
 
 
@@ -65,11 +72,160 @@ def bench(name: str, kwargs: dict, repeats: int, threads: int) -> dict:
     H, W = world.image_size
     return {
         "preset": name, "image_size": [H, W], "azimuth_steps": world.lidar_azimuth_steps,
-        "points": int(len(f["points"])), "camera_rays": 6 * H * W, "triangles": int(len(st.scene.attrs.triangles)),
+        "points": len(f["points"]), "camera_rays": 6 * H * W, "triangles": len(st.scene.attrs.triangles),
         "repeats": repeats, "layout_s": layout_s, "scene_build_s": state_s,
         "lidar_s": lidar_s, "cameras_s": cams_s, "total_s": total_s, "total_cpu_s": total_cpu_s,
         "lidar_fps": 1 / lidar_s, "cameras_fps": 1 / cams_s, "total_fps": 1 / total_s,
     }
+
+
+def paper_world(**overrides) -> SyntheticWorld:
+    """The ``SyntheticWorld`` of ``preset=paper data=synthetic``: the data config's world with the preset's sizes."""
+    from omegaconf import OmegaConf
+
+    base = OmegaConf.load(os.path.join(ROOT, "conf", "data", "synthetic.yaml")).world
+    preset = OmegaConf.load(os.path.join(ROOT, "conf", "preset_data", "paper_synthetic.yaml")).data.world
+    cfg = OmegaConf.to_container(OmegaConf.merge(base, preset))
+    cfg.pop("_target_")
+    return SyntheticWorld(**{**cfg, **overrides})
+
+
+class StageTimer:
+    """Self time of wrapped functions, keyed by their call path ("cameras / shade rays / ..."), while active."""
+
+    def __init__(self) -> None:
+        self.self_s: dict[str, float] = {}
+        self._stack: list[list] = []  # [path, child seconds]
+        self._undo: list[tuple] = []
+
+    def wrap(self, owner, name: str, label: str) -> None:
+        fn = getattr(owner, name)
+
+        def timed(*args, **kwargs):
+            path = f"{self._stack[-1][0]} / {label}" if self._stack else label
+            self._stack.append([path, 0.0])
+            t0 = time.perf_counter()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                dt = time.perf_counter() - t0
+                child = self._stack.pop()[1]
+                self.self_s[path] = self.self_s.get(path, 0.0) + dt - child
+                if self._stack:
+                    self._stack[-1][1] += dt
+
+        setattr(owner, name, timed)
+        self._undo.append((owner, name, fn))
+
+    def restore(self) -> None:
+        for owner, name, fn in reversed(self._undo):
+            setattr(owner, name, fn)
+        self._undo.clear()
+
+
+# (owner, attribute, label) of every step of a frame's render path that the breakdown times (the earlier names
+# too, so the breakdown runs on an older checkout)
+STAGES = (
+    (SyntheticWorld, "state_at", "scene build"),
+    (SyntheticWorld, "sweep_points", "sweeps 2.."),
+    (S, "cast_lidar", "LiDAR"),
+    (S, "render_cameras", "cameras"),
+    (S.CameraRig, "camera_rays", "camera rays"),
+    (S.CameraRig, "pixel_rays", "camera rays"),  # the render path before 2026-12-18
+    (S.MeshScene, "cast_rays", "raycast"),
+    (S, "shade_rays", "shade rays"),
+    (S, "sky_colour", "sky"),
+    (S, "shade_hits", "shade hits"),
+    (S.MeshScene, "texcoords", "texcoords"),
+    (S, "surface_colour", "surface_colour"),
+    (S, "shadow_rays", "shadow rays"),
+    (S.MeshScene, "occluded_rays", "shadow raycast"),
+    (S.MeshScene, "occluded", "shadow raycast"),  # before 2026-12-18
+)
+STAGE_NOTE = ("self time of each step (its callees' time taken out), by call path: scene build = objects posed + "
+              "Open3D scene (its BVH is built lazily, in the first LiDAR raycast); cameras = depth maps + loops; "
+              "shade rays = hit/sky gathers + uint8; shade hits = facing normals + Lambert; the raycasts are Open3D")
+
+
+def stage_breakdown(world: SyntheticWorld, frames: list[int]) -> dict:
+    """Per-stage self seconds and the whole ``world.frame`` (wall and CPU) of the fastest of ``frames[1:]``
+    (scene 0; ``frames[0]`` warms up)."""
+    world.frame(0, 0, frames[0])  # warm-up (Open3D import, layout, caches)
+    runs = []
+    for fr in frames[1:]:
+        timer = StageTimer()
+        for owner, name, label in STAGES:
+            if hasattr(owner, name):  # older revisions lack some steps
+                timer.wrap(owner, name, label)
+        t0, c0 = time.perf_counter(), time.process_time()
+        try:
+            world.frame(0, 0, fr)
+        finally:
+            timer.restore()
+        runs.append({"stages_s": timer.self_s, "frame_s": time.perf_counter() - t0,
+                     "frame_cpu_s": time.process_time() - c0})
+    return {**min(runs, key=lambda r: r["frame_s"]), "frames": len(runs)}
+
+
+def loader_fps(world: SyntheticWorld, workers: int, frames: int) -> dict:
+    """Frames/s through a torch DataLoader (batch 1) over fresh frames, after the first batch (worker start-up)."""
+    from unipad.data.synthetic.dataset import SyntheticDataset
+
+    ds = SyntheticDataset(world, seed=0, scenes=[workers + 1], frames_per_scene=frames + 1)
+    loader = torch.utils.data.DataLoader(ds, batch_size=None, num_workers=workers)
+    it = iter(loader)
+    next(it)
+    t0 = time.perf_counter()
+    n = sum(1 for _ in it)
+    dt = time.perf_counter() - t0
+    return {"workers": workers, "frames": n, "seconds": dt, "fps": n / dt}
+
+
+def cached_read(world: SyntheticWorld, repeats: int, work: str) -> dict:
+    """Seconds to read one cached frame: ``load_frame`` (the .npz) and ``__getitem__`` (+ numpy -> torch)."""
+    import shutil
+
+    from unipad.data.synthetic.dataset import SyntheticDataset
+
+    folder = os.path.join(work, "cache-full-res")
+    shutil.rmtree(folder, ignore_errors=True)
+    ds = SyntheticDataset(world, seed=0, scenes=[9], frames_per_scene=2, cache_dir=folder)
+    ds.load_frame(0)  # writes the cache file
+    path = ds.cache_path(9, 0)
+    read = min(_median_time(lambda: ds.load_frame(0), 1) for _ in range(repeats))
+    item = min(_median_time(lambda: ds[0], 1) for _ in range(repeats))
+    return {"file_mb": os.path.getsize(path) / 2**20, "load_frame_s": read, "getitem_s": item}
+
+
+def full_res(args) -> None:
+    """``--full-res``: the paper preset's synthetic data, stage by stage, through DataLoader workers and the cache."""
+    world = paper_world(raycast_threads=args.threads)
+    H, W = world.image_size
+    print(f"paper synthetic world: 6 x {H}x{W} cameras, {world.lidar_azimuth_steps} azimuth steps, "
+          f"{world.sweeps} sweeps, raycast threads {args.threads}")
+    bd = stage_breakdown(world, list(range(args.full_repeats + 1)))
+    print(f"\n{'stage (self time, fastest of ' + str(bd['frames']) + ' frames)':56s} {'ms':>8s} {'share':>6s}")
+    for k, v in sorted(bd["stages_s"].items(), key=lambda kv: -kv[1]):
+        print(f"{k:56s} {1e3 * v:8.1f} {100 * v / bd['frame_s']:5.1f}%")
+    rest = bd["frame_s"] - sum(bd["stages_s"].values())
+    print(f"{'(frame dict, box counts: untimed)':56s} {1e3 * rest:8.1f}")
+    print(f"{'whole frame: wall':56s} {1e3 * bd['frame_s']:8.1f}  ({1 / bd['frame_s']:.2f} frames/s)")
+    print(f"{'whole frame: process CPU':56s} {1e3 * bd['frame_cpu_s']:8.1f}")
+    print(STAGE_NOTE)
+    loaders = [loader_fps(paper_world(raycast_threads=1), w, args.loader_frames) for w in args.workers]
+    for r in loaders:
+        print(f"DataLoader, {r['workers']} worker(s), raycast threads 1: {r['fps']:.2f} frames/s "
+              f"({r['frames']} frames in {r['seconds']:.1f} s)")
+    cached = cached_read(world, max(3, args.repeats), args.work)
+    print(f"cached frame ({cached['file_mb']:.0f} MB .npz): load_frame {1e3 * cached['load_frame_s']:.1f} ms, "
+          f"__getitem__ (+ torch, images to float) {1e3 * cached['getitem_s']:.1f} ms")
+    out = os.path.join(os.path.dirname(args.out), "data_full_res.json")
+    meta = {"threads": args.threads, "cpu_count": os.cpu_count(), "platform": platform.platform(),
+            "load_average": os.getloadavg(), "world": world.config(),
+            "note": f"stages: {STAGE_NOTE}; the fastest of the frames. DataLoader: batch 1, after the first batch"}
+    with open(out, "w") as fh:
+        json.dump({"meta": meta, "breakdown": bd, "loaders": loaders, "cached": cached}, fh, indent=2)
+    print(f"wrote {out}")
 
 
 def bench_nuscenes(name: str, image_size: tuple[int, int], azimuth_steps: int, repeats: int, work: str) -> list[dict]:
@@ -90,9 +246,9 @@ def bench_nuscenes(name: str, image_size: tuple[int, int], azimuth_steps: int, r
         ds[0]  # warm-up
         n = len(ds)
         idx = iter(range(1, 10_000))
-        s = _median_time(lambda: ds[next(idx) % n], repeats)
+        s = _median_time(lambda ds=ds, idx=idx, n=n: ds[next(idx) % n], repeats)
         rows.append({"preset": f"nuscenes reader, {name}", "image_size": list(image_size), "cameras": len(dm.cameras),
-                     "points": int(len(ds[0]["points"])), "sample_s": s, "fps": 1 / s})
+                     "points": len(ds[0]["points"]), "sample_s": s, "fps": 1 / s})
     return rows
 
 
@@ -131,10 +287,18 @@ def main() -> None:
     ap.add_argument("--full-repeats", type=int, default=1, help="repeats for the 900x1600 preset")
     ap.add_argument("--threads", type=int, default=1, help="Open3D raycast threads (0 = all cores)")
     ap.add_argument("--skip-full", action="store_true")
+    ap.add_argument("--full-res", action="store_true", help="only the paper preset's synthetic data: per-stage "
+                    "breakdown, DataLoader workers, cached read (--full-repeats frames in the breakdown)")
+    ap.add_argument("--workers", type=int, nargs="+", default=[0, 1, 2], help="--full-res: DataLoader workers")
+    ap.add_argument("--loader-frames", type=int, default=4, help="--full-res: frames timed per DataLoader")
     ap.add_argument("--work", default="/tmp/unipad-bench-data", help="folder for the nuScenes-layout exports")
     ap.add_argument("--out", default=os.path.join(os.path.dirname(os.path.abspath(__file__)), "results", "data.json"))
     args = ap.parse_args()
     torch.set_num_threads(1)
+    if args.full_res:
+        os.makedirs(os.path.dirname(args.out), exist_ok=True)
+        full_res(args)
+        return
 
     rows = []
     for name, kw in PRESETS.items():

@@ -9,12 +9,21 @@ Camera colour = albedo (per triangle) x procedural texture (hashed value noise, 
 bricks and windows, lane markings ...; evaluated on interpolated texture coordinates so
 textures stick to moving objects) x (ambient + Lambert(normal, sun) x shadow), and a sky
 gradient where the ray hits nothing. LiDAR intensity = 255 x reflectivity x |cos incidence|.
+
+Speed (6 x 1600 x 900 cameras are 8.6 M rays): one Open3D raycast per camera group, then shading in
+chunks of ``SHADE_CHUNK`` rays so every temporary stays in the CPU cache; colours are channel first
+([3, K]) and per-triangle data is gathered from channel-first copies (numpy is slow on [K, 3] broadcasts);
+only hits are shaded and only lit hits cast shadow rays; the four corner hashes of the value noise share
+their terms. The images are bit-identical to the plain whole-image numpy version that preceded it
+(kept as a test reference in ``tests/unit/data/synthetic/reference_shading.py``).
 """
 from __future__ import annotations
 
+import functools
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 import torch
@@ -73,7 +82,7 @@ class SurfaceAttributes:
     seed: np.ndarray
 
     @classmethod
-    def from_mesh(cls, mesh: Any, vertex_offset: int = 0) -> "SurfaceAttributes":
+    def from_mesh(cls, mesh: Any, vertex_offset: int = 0) -> SurfaceAttributes:
         """From a ``meshes.Mesh`` whose vertices will sit at ``vertex_offset`` in the scene."""
         vt = mesh.vert_tex[mesh.triangles].astype(np.float32).reshape(-1, 3, 3)
         tri_tex = np.stack([vt[:, 0], vt[:, 1] - vt[:, 0], vt[:, 2] - vt[:, 0]], axis=1)
@@ -81,9 +90,22 @@ class SurfaceAttributes:
                    mesh.tri_texture, mesh.tri_reflect, mesh.tri_seed)
 
     @classmethod
-    def concatenate(cls, parts: Sequence["SurfaceAttributes"]) -> "SurfaceAttributes":
+    def concatenate(cls, parts: Sequence[SurfaceAttributes]) -> SurfaceAttributes:
         return cls(*(np.concatenate([getattr(p, f) for p in parts]) for f in
                      ("triangles", "tri_tex", "label", "instance", "albedo", "texture", "reflect", "seed")))
+
+    # channel-first copies (made once per layout): shading gathers rows of them, which is much faster
+    # than gathering [K, 3] blocks and keeps every per-hit array contiguous
+
+    @functools.cached_property
+    def albedo_planar(self) -> np.ndarray:
+        """[3, T] float32 ``albedo`` transposed."""
+        return np.ascontiguousarray(self.albedo.T, dtype=np.float32)
+
+    @functools.cached_property
+    def tri_tex_planar(self) -> np.ndarray:
+        """[9, T] float32 ``tri_tex``: row 3 j + c is coordinate c of (t0, t1 - t0, t2 - t0)[j]."""
+        return np.ascontiguousarray(self.tri_tex.reshape(-1, 9).T, dtype=np.float32)
 
 
 class MeshScene:
@@ -122,7 +144,8 @@ class MeshScene:
 
     def cast_rays(self, rays: np.ndarray) -> dict[str, np.ndarray]:
         """``cast`` for a prepared float32 ray array [K, 6] (origin, direction)."""
-        out = self.scene.cast_rays(self.o3d.core.Tensor(rays), nthreads=self.nthreads)
+        out = self.scene.cast_rays(self.o3d.core.Tensor.from_numpy(np.ascontiguousarray(rays, np.float32)),
+                                   nthreads=self.nthreads)
         prim = out["primitive_ids"].numpy().astype(np.int64)
         prim[prim == self.o3d.t.geometry.RaycastingScene.INVALID_ID] = -1
         n = out["primitive_normals"].numpy()  # unit length (zero for misses)
@@ -133,15 +156,17 @@ class MeshScene:
         rays = np.empty((len(origins), 6), dtype=np.float32)
         rays[:, :3] = origins
         rays[:, 3:] = directions
-        return self.scene.test_occlusions(self.o3d.core.Tensor(rays), nthreads=self.nthreads).numpy().astype(bool)
+        return self.occluded_rays(rays)
+
+    def occluded_rays(self, rays: np.ndarray) -> np.ndarray:
+        """``occluded`` for a prepared float32 ray array [K, 6] (origin, direction)."""
+        t = self.o3d.core.Tensor.from_numpy(np.ascontiguousarray(rays, dtype=np.float32))
+        return self.scene.test_occlusions(t, nthreads=self.nthreads).numpy().view(bool)
 
     def texcoords(self, prim: np.ndarray, uv: np.ndarray) -> np.ndarray:
-        """Texture coordinates [K, 3] at hits: barycentric blend of the triangle's vertex coords."""
-        tt = np.take(self.attrs.tri_tex, prim, axis=0)  # [K, 3, 3]: t0, t1 - t0, t2 - t0
-        w = np.empty((len(prim), 3), dtype=np.float32)
-        w[:, 0] = 1.0
-        w[:, 1:] = uv
-        return np.einsum("kj,kjc->kc", w, tt)
+        """Texture coordinates [3, K] (channel first) at hits: barycentric blend t0 + u (t1 - t0) + v (t2 - t0)."""
+        tt = np.take(self.attrs.tri_tex_planar, prim, axis=1)  # [9, K]
+        return tt[0:3] + uv[:, 0] * tt[3:6] + uv[:, 1] * tt[6:9]
 
 
 # ----------------------------------------------------------------------------- LiDAR
@@ -164,7 +189,7 @@ class LidarSpec:
     max_range: float
 
     @classmethod
-    def make(cls, beams: int, azimuth_steps: int, top_deg: float, bottom_deg: float, max_range: float) -> "LidarSpec":
+    def make(cls, beams: int, azimuth_steps: int, top_deg: float, bottom_deg: float, max_range: float) -> LidarSpec:
         el = np.deg2rad(np.linspace(top_deg, bottom_deg, beams))
         az = np.arange(azimuth_steps) * (2.0 * math.pi / azimuth_steps)
         e, a = np.meshgrid(el, az)  # [A, B]
@@ -202,7 +227,7 @@ def cast_lidar(scene: MeshScene, spec: LidarSpec) -> dict[str, np.ndarray]:
     road = a.label[prim] == _DRIVEABLE
     if road.any():
         q = scene.texcoords(prim[road], hit["uv"][keep][road])
-        white, yellow = lane_markings(q[:, 0], q[:, 1])
+        white, yellow = lane_markings(q[0], q[1])
         refl[road] = np.where(white | yellow, LANE_MARKING_REFLECTIVITY, refl[road])
     intensity = np.clip(255.0 * refl * cos_inc, 0.0, 255.0)
     points = np.zeros((len(xyz), NUM_POINT_COLUMNS), dtype=np.float32)
@@ -232,7 +257,7 @@ class CameraRig:
     lidar2img: np.ndarray
 
     @classmethod
-    def make(cls, image_size: Sequence[int], hfov_deg: float, back_hfov_deg: float) -> "CameraRig":
+    def make(cls, image_size: Sequence[int], hfov_deg: float, back_hfov_deg: float) -> CameraRig:
         H, W = (int(v) for v in image_size)
         Ks, Ts = [], []
         for name, yaw_deg, off in zip(CAMERA_NAMES, CAMERA_YAWS_DEG, CAMERA_OFFSETS):
@@ -258,12 +283,42 @@ class CameraRig:
         component is 1, i.e. the hit distance along them is the camera z-depth), row-major (r, c).
         """
         H, W = self.image_size
+        d = np.empty((H * W, 3), dtype=np.float32)
+        self._fill_directions(cam, d)
+        return self.cam2lidar[cam, :3, 3], d
+
+    def _fill_directions(self, cam: int, out: np.ndarray) -> None:
+        """Write ``pixel_rays(cam)``'s directions into ``out`` [H * W, 3] (a strided view is fine).
+
+        Direction = u R0 + v R1 + R2 (u, v: the pixel's normalised image coordinates, R_j: the camera
+        axes), built one LiDAR-frame component at a time on an [H, W] plane: contiguous, so fast."""
+        H, W = self.image_size
         K = self.intrinsics[cam]
         R = self.cam2lidar[cam, :3, :3].astype(np.float32)
         u = ((np.arange(W) + 0.5 - K[0, 2]) / K[0, 0]).astype(np.float32)
         v = ((np.arange(H) + 0.5 - K[1, 2]) / K[1, 1]).astype(np.float32)
-        d = u[None, :, None] * R[:, 0] + v[:, None, None] * R[:, 1] + R[:, 2]  # [H, W, 3]
-        return self.cam2lidar[cam, :3, 3], d.reshape(-1, 3)
+        plane = np.empty((H, W), dtype=np.float32)
+        for i in range(3):
+            np.add((u * R[i, 0])[None, :], (v * R[i, 1])[:, None], out=plane)
+            plane += R[i, 2]
+            out[:, i] = plane.reshape(-1)
+
+    def camera_rays(self, cams: Sequence[int], out: np.ndarray | None = None) -> np.ndarray:
+        """[len(cams) * H * W, 6] float32 rays (origin, direction) of ``pixel_rays`` for each camera, in order
+        (written into ``out`` when given: a buffer of at least that many rows, reused across calls)."""
+        HW = self.image_size[0] * self.image_size[1]
+        if out is None:
+            out = np.empty((len(cams) * HW, 6), dtype=np.float32)
+        rays = out[:len(cams) * HW]
+        for j, cam in enumerate(cams):
+            block = rays[j * HW:(j + 1) * HW]
+            for c in range(3):  # per component: filling strided 1-D columns beats an [HW, 3] broadcast
+                block[:, c] = self.cam2lidar[cam, c, 3]
+            self._fill_directions(cam, block[:, 3:])
+        return rays
+
+
+SHADE_CHUNK = 1 << 15  # rays shaded per pass: the temporaries stay in the CPU cache
 
 
 def render_cameras(
@@ -281,87 +336,137 @@ def render_cameras(
     H, W = rig.image_size
     HW = H * W
     n = len(rig.intrinsics)
-    images = np.empty((n, 3, H, W), dtype=np.uint8)
-    depth = np.empty((n, H, W), dtype=np.float32)
+    images = np.empty((n, 3, HW), dtype=np.uint8)
+    depth = np.empty((n, HW), dtype=np.float32)
     sun = np.asarray(sun, dtype=np.float32)
     per = max(1, int(max_rays_per_cast) // HW)
+    buffer = np.empty((min(n, per) * HW, 6), dtype=np.float32)  # one ray buffer for every group
     for c0 in range(0, n, per):
         cams = range(c0, min(n, c0 + per))
-        k = len(cams)
-        rays = np.empty((k * HW, 6), dtype=np.float32)
-        for j, cam in enumerate(cams):
-            rays[j * HW:(j + 1) * HW, :3], rays[j * HW:(j + 1) * HW, 3:] = rig.pixel_rays(cam)
+        rays = rig.camera_rays(cams, buffer)
         hit = scene.cast_rays(rays)
-        t = hit["t_hit"]
-        ok = np.isfinite(t)
-        depth[c0:c0 + k] = np.where(ok, t, np.float32(0.0)).reshape(k, H, W)
-        dirs = rays[:, 3:]
-        unit = dirs / np.sqrt(np.einsum("ij,ij->i", dirs, dirs))[:, None]
-        # shade every ray (misses have zero normals, so they are never lit), then paint the sky
-        # over the misses: cheaper than gathering the hits when most rays hit something
-        prim = np.where(ok, hit["prim"], 0)
-        points = rays[:, :3] + dirs * np.where(ok, t, np.float32(0.0))[:, None]
-        rgb = shade_hits(scene, points, unit, prim, hit["uv"], hit["normal"], sun, shadows)
+        ok = np.isfinite(hit["t_hit"])
+        for j, cam in enumerate(cams):
+            depth[cam] = np.where(ok[j * HW:(j + 1) * HW], hit["t_hit"][j * HW:(j + 1) * HW], np.float32(0.0))
+            for s in range(0, HW, SHADE_CHUNK):
+                sl = slice(j * HW + s, j * HW + min(HW, s + SHADE_CHUNK))
+                images[cam, :, s:s + SHADE_CHUNK] = shade_rays(scene, rays[sl], ok[sl],
+                                                               {key: v[sl] for key, v in hit.items()}, sun, shadows)
+    return images.reshape(n, 3, H, W), depth.reshape(n, H, W)
+
+
+def shade_rays(
+    scene: MeshScene, rays: np.ndarray, ok: np.ndarray, hit: dict[str, np.ndarray], sun: np.ndarray, shadows: bool,
+) -> np.ndarray:
+    """uint8 colours [3, K] (channel first) of K camera rays [K, 6] (origin, direction) with their
+    ``MeshScene.cast`` results ``hit`` (``ok`` [K]: the ray hit something): shaded surfaces, and the sky
+    where it missed."""
+    hits = np.flatnonzero(ok)
+    if len(hits) == len(rays):  # all hits (most chunks): no gathering
+        rgb = shade_hits(scene, rays, hit["t_hit"], hit["prim"], hit["uv"], hit["normal"], sun, shadows)
+    else:
+        rgb = np.empty((3, len(rays)), dtype=np.float32)
+    if 0 < len(hits) < len(rays):
+        rgb[:, hits] = shade_hits(scene, rays[hits], hit["t_hit"][hits], hit["prim"][hits], hit["uv"][hits],
+                                  hit["normal"][hits], sun, shadows)
+    if len(hits) < len(rays):
         miss = np.flatnonzero(~ok)
-        rgb[miss] = sky_colour(unit[miss], sun)
-        np.clip(rgb, 0.0, 1.0, out=rgb)
-        rgb8 = (rgb * 255.0 + 0.5).astype(np.uint8)
-        images[c0:c0 + k] = rgb8.reshape(k, H, W, 3).transpose(0, 3, 1, 2)
-    return images, depth
+        d = rays[miss, 3:]
+        rgb[:, miss] = sky_colour(d / np.sqrt(np.einsum("ij,ij->i", d, d))[:, None], sun)
+    np.clip(rgb, 0.0, 1.0, out=rgb)
+    rgb *= np.float32(255.0)
+    rgb += np.float32(0.5)
+    return rgb.astype(np.uint8)
 
 
 def sky_colour(unit_dirs: np.ndarray, sun: np.ndarray) -> np.ndarray:
-    """Sky gradient [K, 3] by ray elevation, with a soft glow around the sun."""
-    a = np.clip(unit_dirs[:, 2] * 2.5, 0.0, 1.0)[:, None] ** 0.7
+    """Sky gradient [3, K] (channel first) by ray elevation [K, 3], with a soft glow around the sun."""
+    a = np.clip(unit_dirs[:, 2] * 2.5, 0.0, 1.0) ** 0.7
     glow = np.clip(unit_dirs[:, 0] * sun[0] + unit_dirs[:, 1] * sun[1] + unit_dirs[:, 2] * sun[2], 0.0, 1.0) ** 64
-    return SKY_HORIZON * (1 - a) + SKY_ZENITH * a + 0.35 * glow[:, None]
+    return SKY_HORIZON[:, None] * (1 - a) + SKY_ZENITH[:, None] * a + 0.35 * glow
+
+
+def shadow_rays(rays: np.ndarray, t: np.ndarray, normal: np.ndarray, sun: np.ndarray, lit: np.ndarray) -> np.ndarray:
+    """[L, 6] float32 rays towards the sun from the hits ``lit`` (indices into the K camera rays [K, 6], hit at
+    ``t`` [K] on surfaces with facing normals [K, 3]), started 2 mm off the surface."""
+    out = np.empty((len(lit), 6), dtype=np.float32)
+    every = len(lit) == len(t)
+    for c in range(3):  # one component at a time: 1-D arrays are much faster than [L, 3] broadcasts
+        o, d, n = rays[:, c], rays[:, 3 + c], normal[:, c]
+        if not every:
+            o, d, n = o[lit], d[lit], n[lit]
+        out[:, c] = o + d * (t if every else t[lit]) + np.float32(2e-3) * n
+        out[:, 3 + c] = sun[c]
+    return out
 
 
 def shade_hits(
-    scene: MeshScene, points: np.ndarray, unit: np.ndarray, prim: np.ndarray, uv: np.ndarray, normal: np.ndarray,
+    scene: MeshScene, rays: np.ndarray, t: np.ndarray, prim: np.ndarray, uv: np.ndarray, normal: np.ndarray,
     sun: np.ndarray, shadows: bool
 ) -> np.ndarray:
-    """Colour [K, 3] float32 of K camera hits at ``points`` [K, 3] seen along unit rays [K, 3]
-    (albedo x texture x (ambient + Lambert x shadow))."""
-    # face the normal towards the camera so the winding of a triangle never matters
-    sign = np.where(np.einsum("ij,ij->i", normal, unit) > 0, np.float32(-1.0), np.float32(1.0))
-    normal *= sign[:, None]
+    """Colour [3, K] float32 (channel first) of K camera rays [K, 6] (origin, direction) that hit the scene at
+    distance ``t`` [K] (albedo x texture x (ambient + Lambert x shadow)); ``normal`` [K, 3] is flipped in place
+    to face the camera, so the winding of a triangle never matters."""
+    dirs = rays[:, 3:]
+    normal[np.einsum("ij,ij->i", normal, dirs) > 0] *= np.float32(-1.0)
     q = scene.texcoords(prim, uv)
     colour = surface_colour(q, scene.attrs, prim, normal)
     lam = np.maximum(normal[:, 0] * sun[0] + normal[:, 1] * sun[1] + normal[:, 2] * sun[2], np.float32(0.0))
     if shadows:
         lit = np.flatnonzero(lam > 0)
         if len(lit):
-            p = points[lit] + np.float32(2e-3) * normal[lit]
-            lam[lit[scene.occluded(p, np.broadcast_to(sun, p.shape))]] = 0.0
+            lam[lit[scene.occluded_rays(shadow_rays(rays, t, normal, sun, lit))]] = 0.0
     shade = np.float32(AMBIENT) + np.float32(0.08) * normal[:, 2] + np.float32(DIFFUSE) * lam
-    colour *= shade[:, None]
+    colour *= shade
     return colour
 
 
 # ----------------------------------------------------------------------------- textures
 
 
-def _hash(seed: np.ndarray, *coords: np.ndarray) -> np.ndarray:
-    """Hash integer lattice coordinates (float arrays holding integers) + a per-triangle seed to [0, 1)."""
-    h = seed.astype(np.uint32) * np.uint32(0x9E3779B1)
-    for k, c in enumerate(coords):
-        h ^= c.astype(np.int32).view(np.uint32) * np.uint32((0x85EBCA77, 0xC2B2AE3D, 0x27D4EB2F)[k])
+_HASH_SEED = np.uint32(0x9E3779B1)
+_HASH_COORD = (np.uint32(0x85EBCA77), np.uint32(0xC2B2AE3D), np.uint32(0x27D4EB2F))
+
+
+def _lattice(c: np.ndarray, k: int) -> np.ndarray:
+    """Hash term of lattice coordinate ``c`` (float array holding integers) as coordinate number ``k``."""
+    return c.astype(np.int32).view(np.uint32) * _HASH_COORD[k]
+
+
+def _finish(h: np.ndarray) -> np.ndarray:
+    """Avalanche the mixed uint32 keys ``h`` (in place) and map them to float32 [0, 1)."""
     h ^= h >> np.uint32(15)
     h *= np.uint32(0x2C1B3C6D)
     h ^= h >> np.uint32(12)
     h *= np.uint32(0x297A2D39)
     h ^= h >> np.uint32(15)
-    return h.astype(np.float32) * np.float32(1.0 / 4294967296.0)
+    out = h.astype(np.float32)
+    out *= np.float32(1.0 / 4294967296.0)
+    return out
+
+
+def _hash(seed: np.ndarray, *coords: np.ndarray) -> np.ndarray:
+    """Hash integer lattice coordinates (float arrays holding integers) + a per-triangle seed to [0, 1)."""
+    h = seed.astype(np.uint32) * _HASH_SEED
+    for k, c in enumerate(coords):
+        h ^= _lattice(c, k)
+    return _finish(h)
 
 
 def value_noise(x: np.ndarray, y: np.ndarray, seed: np.ndarray) -> np.ndarray:
-    """Smooth 2-D value noise in [0, 1] on the integer lattice (hashed corners, smoothstep blend)."""
+    """Smooth 2-D value noise in [0, 1] on the integer lattice (hashed corners, smoothstep blend).
+
+    The four corner hashes share their terms: the lattice term of x0 + 1 is that of x0 plus the
+    coordinate's multiplier (uint32 arithmetic wraps), so each corner costs one XOR and the avalanche."""
     x0, y0 = np.floor(x), np.floor(y)
     fx, fy = x - x0, y - y0
     sx, sy = fx * fx * (3 - 2 * fx), fy * fy * (3 - 2 * fy)
-    a, b = _hash(seed, x0, y0), _hash(seed, x0 + 1, y0)
-    c, d = _hash(seed, x0, y0 + 1), _hash(seed, x0 + 1, y0 + 1)
+    hx0, hy0 = _lattice(x0, 0), _lattice(y0, 1)
+    hx1, hy1 = hx0 + _HASH_COORD[0], hy0 + _HASH_COORD[1]
+    hs = seed.astype(np.uint32) * _HASH_SEED
+    row0, row1 = hs ^ hy0, hs ^ hy1
+    a, b = _finish(row0 ^ hx0), _finish(row0 ^ hx1)
+    c, d = _finish(row1 ^ hx0), _finish(row1 ^ hx1)
     return (a + (b - a) * sx) * (1 - sy) + (c + (d - c) * sx) * sy
 
 
@@ -370,15 +475,18 @@ def _frac(x: np.ndarray) -> np.ndarray:
 
 
 def surface_colour(q: np.ndarray, attrs: SurfaceAttributes, prim: np.ndarray, normal: np.ndarray) -> np.ndarray:
-    """Textured albedo [K, 3] at hits with texture coordinates q [K, 3] and facing normals [K, 3]."""
-    colour = attrs.albedo[prim].copy()
-    tex = attrs.texture[prim]
-    seed = attrs.seed[prim]
+    """Textured albedo [3, K] (channel first) at hits with texture coordinates q [3, K] and facing normals [K, 3]."""
+    colour = np.take(attrs.albedo_planar, prim, axis=1)
+    tex = np.take(attrs.texture, prim)
+    seed = np.take(attrs.seed, prim)
     q = q.astype(np.float32, copy=False)
     for tid in np.flatnonzero(np.bincount(tex, minlength=10)):
         m = np.flatnonzero(tex == tid)
-        x, y, z, sd = q[m, 0], q[m, 1], q[m, 2], seed[m]
-        alb = colour[m]
+        if len(m) == len(tex):  # one texture: work on views
+            m = slice(None)
+        x, y, z, sd = q[0, m], q[1, m], q[2, m], seed[m]
+        base = colour[:, m]
+        alb = base
         if tid == TEX_PLAIN:
             f = 0.94 + 0.12 * value_noise(x * 2 + z, y * 2 - z, sd)
         elif tid == TEX_PAINT:
@@ -387,8 +495,8 @@ def surface_colour(q: np.ndarray, attrs: SurfaceAttributes, prim: np.ndarray, no
             grain = _hash(sd, np.floor(x * 12), np.floor(y * 12)) - 0.5
             f = 0.78 + 0.3 * value_noise(x * 0.7, y * 0.7, sd) + 0.18 * grain
             white, yellow = lane_markings(x, y)
-            alb = np.where(white[:, None], np.float32([0.92, 0.92, 0.9]), alb)
-            alb = np.where(yellow[:, None], np.float32([0.9, 0.74, 0.18]), alb)
+            alb = np.where(white, np.float32([0.92, 0.92, 0.9])[:, None], alb)
+            alb = np.where(yellow, np.float32([0.9, 0.74, 0.18])[:, None], alb)
             f = np.where(white | yellow, 0.95 + 0.05 * f, f)
         elif tid == TEX_TILES:  # (s, d): 0.5 m paving slabs with dark joints
             fu, fv = _frac(x * 2), _frac(y * 2)
@@ -407,11 +515,11 @@ def surface_colour(q: np.ndarray, attrs: SurfaceAttributes, prim: np.ndarray, no
             mortar = (_frac(up / 0.3) < 0.1) | (_frac(bx) < 0.06)
             f = np.where(mortar, 1.18, 0.82 + 0.3 * _hash(sd, np.floor(bx), row))
             lum = 0.6 + 0.9 * _hash(sd + 1, np.floor(along / 2.8), np.floor(up / 3.2))
-            alb = np.where(window[:, None], np.float32([0.12, 0.16, 0.22]) * lum[:, None], alb)
+            alb = np.where(window, np.float32([0.12, 0.16, 0.22])[:, None] * lum, alb)
             f = np.where(window, 1.0, f)
-            roof = np.abs(normal[m, 2]) > 0.7
-            f = np.where(roof, 0.75 + 0.2 * value_noise(x, y, sd), f)
-            alb = np.where(roof[:, None], colour[m] * 0.8, alb)
+            roof = np.flatnonzero(np.abs(normal[m, 2]) > 0.7)
+            f[roof] = 0.75 + 0.2 * value_noise(x[roof], y[roof], sd[roof])
+            alb[:, roof] = base[:, roof] * 0.8
         elif tid == TEX_FOLIAGE:
             leaves = _hash(sd, np.floor(x * 9), np.floor(z * 9)) - 0.5
             f = 0.5 + 0.8 * value_noise((x + z) * 2.5, (y - z) * 2.5, sd) + 0.2 * leaves
@@ -419,9 +527,9 @@ def surface_colour(q: np.ndarray, attrs: SurfaceAttributes, prim: np.ndarray, no
             f = 0.7 + 0.45 * value_noise((x + y) * 12, z * 1.5, sd)
         elif tid == TEX_BANDS:  # white stripes (cones, striped barriers, track links)
             band = _frac((z + 0.5 * (x + y)) * 2.5) < 0.4
-            alb = np.where(band[:, None], np.float32([0.92, 0.92, 0.92]), alb)
+            alb = np.where(band, np.float32([0.92, 0.92, 0.92])[:, None], alb)
             f = np.ones_like(x)
         else:  # pragma: no cover
             raise ValueError(f"texture id {tid}: expected one of 0..9")
-        colour[m] = alb * f[:, None]
+        colour[:, m] = alb * f
     return colour

@@ -366,14 +366,15 @@ def shade_rays(
         rgb = shade_hits(scene, rays, hit["t_hit"], hit["prim"], hit["uv"], hit["normal"], sun, shadows)
     else:
         rgb = np.empty((3, len(rays)), dtype=np.float32)
-    if 0 < len(hits) < len(rays):
-        rgb[:, hits] = shade_hits(scene, rays[hits], hit["t_hit"][hits], hit["prim"][hits], hit["uv"][hits],
-                                  hit["normal"][hits], sun, shadows)
+    if 0 < len(hits) < len(rays):  # np.take: several times faster than fancy indexing on [K, n] arrays
+        rgb[:, hits] = shade_hits(scene, *(np.take(a, hits, axis=0) for a in (
+            rays, hit["t_hit"], hit["prim"], hit["uv"], hit["normal"])), sun, shadows)
     if len(hits) < len(rays):
         miss = np.flatnonzero(~ok)
-        d = rays[miss, 3:]
+        d = np.take(rays, miss, axis=0)[:, 3:]
         rgb[:, miss] = sky_colour(d / np.sqrt(np.einsum("ij,ij->i", d, d))[:, None], sun)
-    np.clip(rgb, 0.0, 1.0, out=rgb)
+    np.minimum(rgb, np.float32(1.0), out=rgb)  # = np.clip(rgb, 0, 1), cheaper
+    np.maximum(rgb, np.float32(0.0), out=rgb)
     rgb *= np.float32(255.0)
     rgb += np.float32(0.5)
     return rgb.astype(np.uint8)

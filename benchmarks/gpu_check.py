@@ -5,7 +5,8 @@
 Sections (each runs on its own; a failure is recorded with its error and the others go on):
   render  the NeuS render head at the paper shape (3072 rays x (72 + 24) samples, 32-ch 180 x 180 x 5
           volume): fast vs reference lookup, sdf_diff vs cos alpha, depth vs depth+RGB; forward +
-          backward time (CUDA-synchronised, min of repeats) and peak CUDA memory; plus fast ==
+          backward time (CUDA-synchronised, min of repeats) and peak CUDA memory (lookup "fast:compile": the
+          field MLP head under torch.compile, Triton on CUDA); plus fast (and fast:compile) ==
           reference in float64 on the device (max relative difference, must be <= 1e-6); the Gaussian
           splatting head (renderer=gaussian) on the same input with the torch backend and, where gsplat
           imports on CUDA, gsplat's rasteriser, with the two backends' depth / RGB difference.
@@ -85,6 +86,13 @@ def render_section(device: str, quick: bool) -> list[dict]:
                 step = step_fn(make_renderer(shape, lookup, alpha).to(device).train(), volume, rays, rgb)
                 rows.append({"section": "render", "shape": shape, "lookup": lookup, "alpha": alpha,
                              "loss": "depth+rgb" if rgb else "depth", **_time_step(step, repeats, device)})
+    # the field MLP head under torch.compile (Triton kernels on CUDA; fused_mlp backend "compile"), vs the rows above
+    for rgb in (False, True):
+        volume, rays = _to(*make_inputs(shape), device)
+        step = step_fn(make_renderer(shape, "fast:compile", "sdf_diff").to(device).train(), volume, rays, rgb)
+        rows.append({"section": "render", "shape": shape, "lookup": "fast:compile", "alpha": "sdf_diff",
+                     "loss": "depth+rgb" if rgb else "depth", **_time_step(step, repeats, device)})
+    rows.append({"section": "render-agreement", "lookup": "fast:compile", **_compiled_head_agreement(device, quick)})
     backends = ["torch"]
     if device.startswith("cuda"):
         try:
@@ -116,6 +124,28 @@ def render_section(device: str, quick: bool) -> list[dict]:
     finally:
         torch.set_default_device(prev)
     return rows
+
+
+def _compiled_head_agreement(device: str, quick: bool) -> dict:
+    """torch.compile-d field head vs the reference render head in float64 on the device (max relative diff)."""
+    from render import make_inputs, make_renderer
+
+    res = []
+    for lookup in ("fast:compile", "reference"):
+        volume, rays = _to(*make_inputs("cpu", dtype=torch.float64, rays=32 if quick else 96), device)
+        r = make_renderer("cpu", lookup, "sdf_diff").to(device).double().train()
+        out = r(volume, rays, need_rgb=True, generator=torch.Generator().manual_seed(1))
+        ((out.depth - rays.depth).abs().mean() + (out.rgb - rays.rgb).abs().mean()).backward()
+        res.append((out.depth.detach(), out.rgb.detach(), volume.features.grad))
+    make_renderer("cpu", "fast", "sdf_diff")  # back to the default backend
+
+    def rel(a, b):
+        return float((a - b).abs().max() / b.abs().max().clamp_min(1e-30))
+
+    (d0, c0, g0), (d1, c1, g1) = res
+    row = {"depth": rel(d0, d1), "rgb_out": rel(c0, c1), "volume_grad": rel(g0, g1)}
+    row["ok"] = all(v <= 1e-6 for v in row.values())
+    return row
 
 
 def _chain(backend):

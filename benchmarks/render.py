@@ -4,7 +4,9 @@ One step = render the rays through the volume + L1 depth (and RGB) loss + backwa
 pre-training work (docs/benchmarks.md, "Render head"). Variants: fast vs reference lookup (``reference`` is the
 plain-autograd path; with ``alpha=cos`` it is the official render head's computation, double
 backward included), depth-only vs depth+RGB, sdf_diff vs cos alpha; and the other renderers
-(VolSDF with its error-bound sampler, UniSurf) on the fast lookup at the same sample counts, and the Gaussian
+(VolSDF with its error-bound sampler, UniSurf) on the fast lookup at the same sample counts, NeuS with the
+other field MLP backends (lookup ``fast:torch`` = the blocked torch Function, ``fast:compile`` = torch.compile of
+the head; ``fast`` = the default, the compiled C kernel on CPU; unipad.fields.fused_mlp), and the Gaussian
 splatting head (``renderer=gaussian``: one Gaussian per sample, K = n_samples + n_importance anchors per ray; its
 "alpha" column is the recompute mode, "-" = the default ``recompute=splat``) with its time and memory as a fraction
 of NeuS's (fast, sdf_diff, same loss) in the same run. Shapes:
@@ -22,6 +24,7 @@ timings are noisy, the minimum is the least disturbed.
 
 Usage: python benchmarks/render.py [--threads 2] [--repeats 3] [--shapes paper cpu] [--quick]
        [--renderers neus gaussian]   (a subset of the renderers; NeuS's reference rows need neus)
+       python benchmarks/render.py --shapes paper --mlp-ab 5   (field MLP backends only, interleaved A/B)
 Writes benchmarks/results/render.json.
 """
 from __future__ import annotations
@@ -53,6 +56,8 @@ VARIANTS = [
     for rgb in (False, True)
     for alpha in ("sdf_diff", "cos")
 ] + [("neus", "fast", "sdf_diff", True, 1e-3)] + [
+    ("neus", f"fast:{backend}", "sdf_diff", rgb, 0.0) for backend in ("torch", "compile") for rgb in (False, True)
+] + [
     (kind, "fast", "-", rgb, 0.0) for kind in ("volsdf", "unisurf", "gaussian") for rgb in (False, True)
 ] + [("gaussian", "fast", "all", rgb, 0.0) for rgb in (False, True)]  # Gaussian rows: "alpha" = recompute mode
 
@@ -90,6 +95,7 @@ def make_renderer(shape: str, lookup: str, alpha: str, channels: int = 32, rgb_m
                   kind: str = "neus"):
     import torch
 
+    from unipad.fields import fused_mlp
     from unipad.fields.gaussian_field import GaussianField
     from unipad.fields.sdf_field import SDFField
     from unipad.renderers.gaussian import GaussianRenderer
@@ -98,6 +104,8 @@ def make_renderer(shape: str, lookup: str, alpha: str, channels: int = 32, rgb_m
     from unipad.renderers.volsdf import VolSDFRenderer
 
     cfg = SHAPES[shape]
+    lookup, _, backend = lookup.partition(":")  # "fast:torch" / "fast:compile": that field MLP backend
+    fused_mlp.set_backend(backend or "auto")
     torch.manual_seed(0)
     samples = {"n_samples": cfg["n_samples"], "n_importance": cfg["n_importance"]}
     if kind == "gaussian":  # alpha "all": recompute lookup + MLP + projection in backward (else the projection)
@@ -258,6 +266,40 @@ def flop_model(shape: str, alpha: str, rgb: bool, C=32, L=6, W=16, G=16, Lr=4, W
     )
 
 
+def mlp_backend_ab(shape: str, threads: int, rounds: int, backends: list[str]) -> list[dict]:
+    """Field MLP backends interleaved in one process (one step of each per round, so machine drift hits all
+    alike) next to the official-like reference (``reference``/cos): min and median step time per loss."""
+    import torch
+
+    from unipad.fields import fused_mlp
+
+    torch.set_num_threads(threads)
+    volume, rays = make_inputs(shape)
+    rows = []
+    for rgb in (False, True):
+        names = [*backends, "reference"]
+        steps = {}
+        for name in names:
+            lookup, alpha = ("reference", "cos") if name == "reference" else (f"fast:{name}", "sdf_diff")
+            steps[name] = (lookup, step_fn(make_renderer(shape, lookup, alpha).train(), volume, rays, rgb))
+        times: dict = {name: [] for name in names}
+        for i in range(rounds + 1):  # round 0 = warm-up (torch.compile compiles there)
+            for name in names:
+                fused_mlp.set_backend(name if name != "reference" else "auto")
+                t0 = time.perf_counter()
+                steps[name][1]()
+                if i:
+                    times[name].append(time.perf_counter() - t0)
+        ref = min(times["reference"])
+        for name in names:
+            t = times[name]
+            rows.append({"shape": shape, "backend": name, "loss": "depth+rgb" if rgb else "depth", "time_min_s": min(t),
+                         "time_median_s": statistics.median(t), "times_s": t, "x_official": ref / min(t)})
+            print(f"  {rows[-1]['loss']:9s} {name:9s} min {min(t):6.3f} s  median {statistics.median(t):6.3f} s  "
+                  f"x official-like {ref / min(t):5.2f}", flush=True)
+    return rows
+
+
 def _loss_name(r: dict) -> str:
     if not r["rgb"]:
         return "depth"
@@ -271,7 +313,20 @@ def main() -> None:
     ap.add_argument("--shapes", nargs="+", default=["paper", "cpu"], choices=list(SHAPES))
     ap.add_argument("--quick", action="store_true", help="fast variants only (no reference), 2 repeats")
     ap.add_argument("--renderers", nargs="+", default=RENDERERS, choices=RENDERERS)
+    ap.add_argument("--mlp-ab", type=int, default=0, metavar="ROUNDS",
+                    help="only the field MLP backends A/B (auto = C kernel, torch, compile; + official-like "
+                    "reference), interleaved in one process for ROUNDS rounds; writes results/render_mlp_ab.json")
     args = ap.parse_args()
+    if args.mlp_ab:
+        print(f"field MLP backends, interleaved, {args.threads} threads:")
+        rows = [r for shape in args.shapes for r in mlp_backend_ab(shape, args.threads, args.mlp_ab,
+                                                                  ["auto", "torch", "compile"])]
+        out = RESULTS.with_name("render_mlp_ab.json")
+        out.parent.mkdir(parents=True, exist_ok=True)
+        note = "interleaved rounds on a shared 2-core VM; min = least disturbed"
+        out.write_text(json.dumps({"note": note, "threads": args.threads, "rows": rows}, indent=2))
+        print(f"wrote {out}")
+        return
     variants = [v for v in VARIANTS if not (args.quick and v[1] == "reference") and v[0] in args.renderers]
     ctx = mp.get_context("spawn")
     t_start = time.time()

@@ -3,20 +3,46 @@
 :func:`composed_weights` folds every feature injection of an MLP into the layer that consumes it
 (one matmul for all injections); :class:`FusedFieldFn` runs the SDF MLP, its analytic normal and
 the RGB MLP on looked-up features with a hand-written backward that includes the second-order
-terms (training never runs a double backward). Rows are processed in blocks of ``CHUNK_ROWS``
-with preallocated scratch. Used by :class:`unipad.fields.sdf_field.SDFField` (``lookup="fast"``).
+terms (training never runs a double backward). Used by :class:`unipad.fields.sdf_field.SDFField`
+(``lookup="fast"``). Backends (:func:`set_backend`, or ``$UNIPAD_FIELD_MLP``), same values up to rounding:
+
+* ``"c"``: the compiled C kernel of :mod:`unipad.fields.field_mlp` (CPU; the default there where it
+  builds): the whole head per block of 64 rows in cache, forward recomputed in the backward.
+* ``"torch"``: FusedFieldFn's blocked torch code, rows in blocks of ``CHUNK_ROWS`` with preallocated
+  scratch (the CPU fallback; the default on other devices).
+* ``"compile"``: :func:`field_head` (the same forward as plain differentiable torch ops, autograd for
+  the backward, the Jacobian's volume gradient through the lookup) under ``torch.compile``; the path
+  for GPUs (Triton) and the alternative measured on CPU (docs/benchmarks.md, "Render head").
+* ``"auto"`` (default): ``"c"`` on CPU where the kernel is available, else ``"torch"``.
 """
 from __future__ import annotations
 
+import os
 from typing import NamedTuple
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 from torch.autograd.function import once_differentiable
 
+from unipad.fields import field_mlp
 from unipad.fields.trilinear import Corners
 
-__all__ = ["CHUNK_ROWS", "FusedConfig", "FusedFieldFn", "composed_weights"]
+__all__ = [
+    "BACKENDS",
+    "CHUNK_ROWS",
+    "FusedConfig",
+    "FusedFieldFn",
+    "compiled_head",
+    "composed_weights",
+    "field_head",
+    "get_backend",
+    "resolve_backend",
+    "set_backend",
+]
+
+BACKENDS = ("auto", "c", "torch", "compile")
+_backend = {"name": os.environ.get("UNIPAD_FIELD_MLP", "auto")}
 
 CHUNK_ROWS = 16384  # rows per block of the fused MLP kernel: each block's temporaries stay in cache
 SOFTPLUS_THRESHOLD = 20.0  # nn.Softplus default: linear above beta * z > 20
@@ -56,6 +82,82 @@ class FusedConfig(NamedTuple):
     rgb_width: int
     n_rgb: int  # number of RGB hidden weight matrices (= rgb_layers - 1)
     scale: float  # scene_scale: d/dx_n = (1 / scale) d/dx_metric
+
+
+def set_backend(name: str) -> None:
+    """Select the head's backend (one of BACKENDS) for later calls, process-wide."""
+    if name not in BACKENDS:
+        raise ValueError(f"field MLP backend {name!r}: expected one of {BACKENDS}")
+    _backend["name"] = name
+
+
+def get_backend() -> str:
+    return _backend["name"]
+
+
+def resolve_backend(f: torch.Tensor, n_sdf: int) -> str:
+    """The backend a call on ``f`` uses: "c", "torch" or "compile" ("c" needs n_sdf >= 1)."""
+    name = _backend["name"]
+    if name not in BACKENDS:
+        raise ValueError(f"$UNIPAD_FIELD_MLP={name!r}: expected one of {BACKENDS}")
+    if name == "compile":
+        return name
+    if name in ("auto", "c") and n_sdf >= 1 and field_mlp.usable(f):
+        return "c"
+    return "torch"
+
+
+def field_head(cfg: FusedConfig, f, x, jac, dirs, *params):
+    """FusedFieldFn's forward as plain differentiable torch ops (for ``torch.compile`` and GPUs).
+
+    f [N, C], x [N, 3], jac [N, 3, C] (d f / d x metric; None without normals), dirs [N, 3] (rgb)
+    -> (sdf [N], normal [N, 3] if normals, rgb [N, 3] if rgb). Autograd gives the second-order terms.
+    """
+    W, O, nh, beta, normals, rgb_on, Wr, nr, scale = cfg
+    M, b, P = params[:3]
+    H = params[3 : 3 + nh]
+    sb = _blocks(nh, W, O)
+    q = torch.addmm(b, f, M.t())
+    z = q[:, sb[0]] + x @ P.t()
+    slopes = []
+    for l in range(nh):
+        slopes.append(torch.where(z * beta > SOFTPLUS_THRESHOLD, 1.0, torch.sigmoid(z * beta)))
+        z = q[:, sb[l + 1]] + F.softplus(z, beta=beta) @ H[l].t()
+    outputs = [z[:, 0]]
+    if not normals:
+        return tuple(outputs)
+    if nh == 0:
+        g, m = M[0].expand_as(f), P[0].expand_as(x)
+    else:
+        d = slopes[-1] * H[-1][0]
+        g = M[sb[-1].start] + d @ M[sb[nh - 1]]
+        for l in range(nh - 1, 0, -1):
+            d = slopes[l - 1] * (d @ H[l - 1])
+            g = g + d @ M[sb[l - 1]]
+        m = d @ P
+    normal = torch.einsum("nac,nc->na", jac, g) / scale + m
+    outputs.append(normal)
+    if rgb_on:
+        Mf, Mu, c, Pr = params[3 + nh : 7 + nh]
+        Hr = params[7 + nh :]
+        rb = _blocks(nr, Wr, 3)
+        u = torch.cat([dirs, normal, z[:, 1:]], 1)
+        a = torch.addmm(c, f, Mf.t()) + u @ Mu.t()
+        z = a[:, rb[0]] + x @ Pr.t()
+        for l in range(nr):
+            z = a[:, rb[l + 1]] + torch.relu(z) @ Hr[l].t()
+        outputs.append(torch.sigmoid(z))
+    return tuple(outputs)
+
+
+_compiled: dict = {}
+
+
+def compiled_head():
+    """``torch.compile(field_head, dynamic=True)`` (built once per process)."""
+    if "fn" not in _compiled:
+        _compiled["fn"] = torch.compile(field_head, dynamic=True)
+    return _compiled["fn"]
 
 
 def _block_rows(f: torch.Tensor) -> int:
@@ -106,6 +208,9 @@ class FusedFieldFn(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, cfg: FusedConfig, corners: Corners, table, f, x, dirs, *params):
+        ctx.native = resolve_backend(f, cfg.n_sdf) == "c"
+        if ctx.native:
+            return _native_forward(ctx, cfg, corners, table, f, x, dirs, params)
         W, O, nh, beta, normals, rgb_on, Wr, nr, scale = cfg
         M, b, P = params[:3]
         H = params[3 : 3 + nh]
@@ -205,6 +310,8 @@ class FusedFieldFn(torch.autograd.Function):
     @staticmethod
     @once_differentiable
     def backward(ctx, *grads):
+        if ctx.native:
+            return _native_backward(ctx, grads)
         cfg: FusedConfig = ctx.cfg
         W, O, nh, beta, normals, rgb_on, Wr, nr, scale = cfg
         corners: Corners = ctx.corners
@@ -364,3 +471,44 @@ class FusedFieldFn(torch.autograd.Function):
         if rgb_on:
             grads_params += [dMf, dMu, dc, dPrt.t(), *dHr]
         return (None, None, None, grad_f, None, None, *grads_params)
+
+
+def _native_forward(ctx, cfg: FusedConfig, corners: Corners, table, f, x, dirs, params):
+    nh = cfg.n_sdf
+    prm = torch.cat([p.detach().reshape(-1) for p in params])
+    U = params[4 + nh].shape[1] if cfg.rgb else 0
+    f, x = f.contiguous(), x.contiguous()
+    dirs = dirs.contiguous() if cfg.rgb else None
+    jac = corners.blend(table, corners.dw) if cfg.normals else None  # [N, 3, C]
+    out, normal, rgb = field_mlp.forward(cfg, prm, f, x, jac, dirs, U)
+    ctx.cfg, ctx.corners, ctx.U = cfg, corners, U
+    ctx.shapes = [p.shape for p in params]
+    ctx.save_for_backward(f, x, dirs, jac, prm)
+    outputs = [out[:, 0]]
+    if cfg.normals:
+        outputs.append(normal)
+    if cfg.rgb:
+        outputs.append(rgb)
+    return tuple(outputs)
+
+
+def _native_backward(ctx, grads):
+    cfg: FusedConfig = ctx.cfg
+    corners: Corners = ctx.corners
+    f, x, dirs, jac, prm = ctx.saved_tensors
+    g_sdf = grads[0].contiguous() if grads[0] is not None else None
+    g_n = grads[1] if cfg.normals else None
+    g_rgb = grads[-1] if cfg.rgb else None
+    g_n = g_n.contiguous() if g_n is not None else None
+    g_rgb = g_rgb.contiguous() if g_rgb is not None else None
+    want_stash = cfg.normals and (g_n is not None or g_rgb is not None) and ctx.needs_input_grad[2]
+    dw = corners.dw.contiguous() if want_stash else None
+    grad_f, dprm, g, u = field_mlp.backward(cfg, prm, f, x, jac, dirs, ctx.U, g_sdf, g_n, g_rgb, dw)
+    if want_stash:
+        corners.stash.append((g, u))
+    grads_params, i = [], 0
+    for shape in ctx.shapes:
+        k = shape.numel()
+        grads_params.append(dprm[i : i + k].view(shape))
+        i += k
+    return (None, None, None, grad_f, None, None, *grads_params)

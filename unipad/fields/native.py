@@ -29,7 +29,7 @@ import torch
 
 from unipad.fields.workers import map_on_workers
 
-__all__ = ["available", "blend", "splat", "usable"]
+__all__ = ["available", "blend", "load_library", "splat", "usable"]
 
 log = logging.getLogger(__name__)
 
@@ -59,15 +59,15 @@ def _cpu_flags() -> str:
     return platform.processor()
 
 
-def _build(cc: str, out: Path) -> None:
-    """Compile SOURCE into ``out`` atomically; tries ``-march=native`` first."""
+def _build(cc: str, out: Path, source: Path = SOURCE, flags: tuple[str, ...] = ()) -> None:
+    """Compile ``source`` into ``out`` atomically; tries ``-march=native`` first."""
     out.parent.mkdir(parents=True, exist_ok=True)
     errors = []
     for arch in (["-march=native"], []):
         fd, tmp = tempfile.mkstemp(dir=out.parent, suffix=".so.tmp")
         os.close(fd)
         try:
-            res = subprocess.run([cc, *FLAGS, *arch, str(SOURCE), "-o", tmp], capture_output=True, text=True,
+            res = subprocess.run([cc, *FLAGS, *flags, *arch, str(source), "-o", tmp], capture_output=True, text=True,
                                  check=False, timeout=120)
             if res.returncode == 0:
                 os.replace(tmp, out)
@@ -76,20 +76,27 @@ def _build(cc: str, out: Path) -> None:
         finally:
             if os.path.exists(tmp):
                 os.unlink(tmp)
-    raise RuntimeError(f"{cc} could not compile {SOURCE}: {errors}")
+    raise RuntimeError(f"{cc} could not compile {source}: {errors}")
 
 
-def _load() -> ctypes.CDLL:
+def load_library(source: Path, flags: tuple[str, ...] = ()) -> ctypes.CDLL:
+    """Build (once, cached per user; ``flags`` added to FLAGS) and load the plain-C file ``source``.
+
+    Raises RuntimeError / OSError where it cannot be built or loaded."""
     cc = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
     if cc is None:
         raise RuntimeError("no C compiler (set $CC or install gcc)")
     key = hashlib.sha256(
-        SOURCE.read_bytes() + " ".join([cc, *FLAGS, platform.machine(), _cpu_flags()]).encode()
+        source.read_bytes() + " ".join([cc, *FLAGS, *flags, platform.machine(), _cpu_flags()]).encode()
     ).hexdigest()[:16]
-    so = _cache_dir() / f"trilinear_kernels-{key}.so"
+    so = _cache_dir() / f"{source.stem}-{key}.so"
     if not so.is_file():
-        _build(cc, so)
-    lib = ctypes.CDLL(str(so))
+        _build(cc, so, source, flags)
+    return ctypes.CDLL(str(so))
+
+
+def _load() -> ctypes.CDLL:
+    lib = load_library(SOURCE)
     p, i64 = ctypes.c_void_p, ctypes.c_int64
     for sfx in _SUFFIX.values():
         getattr(lib, "blend" + sfx).argtypes = [p, p, p, p, i64, i64, i64, i64]

@@ -24,8 +24,9 @@ Two execution paths with the same parameters and (up to rounding) the same outpu
   forward ops (d sdf / d f and the direct position term) contracted with the lookup Jacobian of
   the same 8 corners; the backward contains the second-order terms, so training never runs a
   double backward, and the normal's volume gradient is merged into the lookup's single splat.
-  Rows are processed in blocks of ``fused_mlp.CHUNK_ROWS`` with preallocated scratch: the only
-  large allocations are outputs and the tensors saved for backward.
+  On CPU the head runs in a compiled C kernel (:mod:`unipad.fields.field_mlp`), else in blocks of
+  ``fused_mlp.CHUNK_ROWS`` with preallocated scratch; ``fused_mlp.set_backend("compile")`` runs it
+  as ``torch.compile``-d torch ops instead (the GPU path).
 * ``lookup="reference"``: the plain official-style modules, the gather-based lookup and
   ``torch.autograd.grad(create_graph=True)`` for the gradient (the baseline and the test oracle).
 """
@@ -37,7 +38,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from unipad.fields.fused_mlp import FusedConfig, FusedFieldFn, composed_weights
+from unipad.fields.fused_mlp import FusedConfig, FusedFieldFn, compiled_head, composed_weights, resolve_backend
 from unipad.fields.trilinear import Corners, PaddedVolume, ValuesFn, trilinear_reference
 from unipad.geometry import VolumeGrid
 from unipad.types import FieldOutput, VoxelVolume
@@ -182,7 +183,7 @@ class SDFField(nn.Module):
         corners = Corners(prepared.padded, flat, sort=True)
         order = corners.order
         pts = flat.reshape(-1, 3)[order]
-        f = ValuesFn.apply(prepared.padded.table, pts, corners, False)
+        table = prepared.padded.table
         x = pts * grid.scene_scale
         M, b, P, H = composed_weights(self.sdf_fc_p, self.sdf_fc_c, self.sdf_lins, None if need_rgb else 1)
         params = [M, b, P, *H]
@@ -205,7 +206,13 @@ class SDFField(nn.Module):
             n_rgb=len(self.rgb_lins) - 1,
             scale=grid.scene_scale,
         )
-        outs = FusedFieldFn.apply(cfg, corners, prepared.padded.table, f, x, dirs, *params)
+        if resolve_backend(pts, cfg.n_sdf) == "compile":  # the head as compiled torch ops (GPUs)
+            fj = ValuesFn.apply(table, pts, corners, cfg.normals)
+            f, jac = fj if cfg.normals else (fj, None)
+            outs = compiled_head()(cfg, f, x, jac, dirs, *params)
+        else:
+            f = ValuesFn.apply(table, pts, corners, False)
+            outs = FusedFieldFn.apply(cfg, corners, table, f, x, dirs, *params)
         inverse = torch.empty_like(order)
         inverse[order] = torch.arange(order.numel(), device=order.device)
         sdf = outs[0][inverse].view(B, R, S)

@@ -92,6 +92,8 @@ def test_no_gradient_work_when_not_needed(monkeypatch):
 
     orig = trilinear.Corners.dw_rows
     monkeypatch.setattr(trilinear.Corners, "dw_rows", lambda self, sl: calls.append(sl) or orig(self, sl))
+    orig_dw = trilinear.Corners.dw.fget  # the compiled head takes the whole-lookup derivative
+    monkeypatch.setattr(trilinear.Corners, "dw", property(lambda self: calls.append("dw") or orig_dw(self)))
     fast, _ = _pair()
     feat, pts, dirs = _inputs()
     out = fast(VoxelVolume(feat, GRID), pts, dirs)

@@ -13,9 +13,6 @@ from __future__ import annotations
 
 import ctypes
 import logging
-import os
-import subprocess
-import threading
 from pathlib import Path
 
 import torch
@@ -30,9 +27,6 @@ log = logging.getLogger(__name__)
 SOURCE = Path(__file__).with_name("field_mlp_kernels.c")
 _SUFFIX = {torch.float32: "_f32", torch.float64: "_f64"}
 BLOCK = 64  # rows per kernel block (BR in the C file); thread ranges are multiples of it
-
-_lock = threading.Lock()
-_state: dict = {"tried": False, "lib": None}
 
 
 def _load() -> ctypes.CDLL:
@@ -50,23 +44,9 @@ def _load() -> ctypes.CDLL:
     return lib
 
 
-def available() -> bool:
-    """True when the compiled head kernel is loaded (builds it on the first call)."""
-    if os.environ.get("UNIPAD_NATIVE", "1") == "0":
-        return False
-    with _lock:
-        if not _state["tried"]:
-            _state["tried"] = True
-            try:
-                _state["lib"] = _load()
-            except (OSError, RuntimeError, subprocess.SubprocessError) as err:
-                log.warning("compiled field MLP kernel unavailable, using the torch kernels: %s", err)
-    return _state["lib"] is not None
-
-
-def usable(*tensors: torch.Tensor) -> bool:
-    """Whether the kernel applies to these tensors (CPU, float32/float64) and is loaded."""
-    return all(t.device.type == "cpu" and t.dtype in _SUFFIX for t in tensors) and available()
+_LIB = native.LazyLibrary(_load, "compiled field MLP kernel")
+available = _LIB.available
+usable = _LIB.usable
 
 
 def _ptr(t: torch.Tensor | None):
@@ -98,7 +78,7 @@ def forward(cfg, prm: torch.Tensor, f: torch.Tensor, x: torch.Tensor, jac: torch
     out = f.new_empty(n, cfg.sdf_out)
     normal = f.new_empty(n, 3) if cfg.normals else None
     rgb = f.new_empty(n, 3) if cfg.rgb else None
-    fn = getattr(_state["lib"], "field_mlp_forward" + _SUFFIX[f.dtype])
+    fn = getattr(_LIB.lib, "field_mlp_forward" + _SUFFIX[f.dtype])
     dims = _dims(cfg, C, U)
     args = (dims, cfg.beta, 1.0 / cfg.scale, _ptr(prm), _ptr(f), _ptr(x), _ptr(jac), _ptr(dirs),
             _ptr(out), _ptr(normal), _ptr(rgb))
@@ -118,7 +98,7 @@ def backward(cfg, prm, f, x, jac, dirs, U: int, g_sdf, g_n, g_rgb, dw: torch.Ten
     u_out = f.new_empty(n, 8) if dw is not None else None
     ranges = _ranges(n)
     dprm = prm.new_zeros(max(len(ranges), 1), prm.numel())
-    fn = getattr(_state["lib"], "field_mlp_backward" + _SUFFIX[f.dtype])
+    fn = getattr(_LIB.lib, "field_mlp_backward" + _SUFFIX[f.dtype])
     dims = _dims(cfg, C, U)
     args = (dims, cfg.beta, 1.0 / cfg.scale, _ptr(prm), _ptr(f), _ptr(x), _ptr(jac), _ptr(dirs),
             _ptr(g_sdf), _ptr(g_n), _ptr(g_rgb), _ptr(dw), _ptr(grad_f), _ptr(g_out), _ptr(u_out))

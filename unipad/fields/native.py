@@ -29,16 +29,13 @@ import torch
 
 from unipad.fields.workers import map_on_workers
 
-__all__ = ["available", "blend", "load_library", "splat", "usable"]
+__all__ = ["LazyLibrary", "available", "blend", "load_library", "splat", "usable"]
 
 log = logging.getLogger(__name__)
 
 SOURCE = Path(__file__).with_name("trilinear_kernels.c")
 FLAGS = ["-O3", "-std=c99", "-fPIC", "-shared", "-fno-math-errno"]
 _SUFFIX = {torch.float32: "_f32", torch.float64: "_f64"}
-
-_lock = threading.Lock()
-_state: dict = {"tried": False, "lib": None}
 
 
 def _cache_dir() -> Path:
@@ -104,29 +101,42 @@ def _load() -> ctypes.CDLL:
     return lib
 
 
-def available() -> bool:
-    """True when the compiled kernels are loaded (builds them on the first call)."""
-    if os.environ.get("UNIPAD_NATIVE", "1") == "0":
-        return False
-    with _lock:
-        if not _state["tried"]:
-            _state["tried"] = True
-            try:
-                _state["lib"] = _load()
-            except (OSError, RuntimeError, subprocess.SubprocessError) as err:
-                log.warning("compiled trilinear kernels unavailable, using the torch kernels: %s", err)
-    return _state["lib"] is not None
+class LazyLibrary:
+    """A compiled library built and loaded on its first use; where that fails, ``available()`` is False after
+    one warning naming ``what`` (callers then run their torch kernels, with the same values)."""
+
+    def __init__(self, load, what: str):
+        self._load, self.what = load, what
+        self._lock = threading.Lock()
+        self.tried, self.lib = False, None
+
+    def available(self) -> bool:
+        """True when the library is loaded (builds it on the first call); ``UNIPAD_NATIVE=0`` turns it off."""
+        if os.environ.get("UNIPAD_NATIVE", "1") == "0":
+            return False
+        with self._lock:
+            if not self.tried:
+                self.tried = True
+                try:
+                    self.lib = self._load()
+                except (OSError, RuntimeError, subprocess.SubprocessError) as err:
+                    log.warning("%s unavailable, using the torch kernels: %s", self.what, err)
+        return self.lib is not None
+
+    def usable(self, *tensors: torch.Tensor) -> bool:
+        """Whether the library applies to these tensors (CPU, float32/float64) and is loaded."""
+        return all(t.device.type == "cpu" and t.dtype in _SUFFIX for t in tensors) and self.available()
 
 
-def usable(*tensors: torch.Tensor) -> bool:
-    """Whether the kernels apply to these tensors (CPU, float32/float64) and are loaded."""
-    return all(t.device.type == "cpu" and t.dtype in _SUFFIX for t in tensors) and available()
+_LIB = LazyLibrary(_load, "compiled trilinear kernels")
+available = _LIB.available
+usable = _LIB.usable
 
 
 def _kernel(name: str, dtype: torch.dtype):
     if not available():
         raise RuntimeError("unipad.fields.native: the compiled kernels are not available (see the log warning)")
-    return getattr(_state["lib"], name + _SUFFIX[dtype])
+    return getattr(_LIB.lib, name + _SUFFIX[dtype])
 
 
 def _run(fn, ranges: list[tuple[int, int]]) -> None:

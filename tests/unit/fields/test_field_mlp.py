@@ -85,7 +85,8 @@ def test_backend_resolution(backend):
 
 def test_unavailable_kernel_falls_back_with_same_values(backend, monkeypatch):
     ref = _field_run("torch", "fast", 70, True, True)
-    monkeypatch.setattr(field_mlp, "_state", {"tried": True, "lib": None})
+    monkeypatch.setattr(field_mlp._LIB, "tried", True)
+    monkeypatch.setattr(field_mlp._LIB, "lib", None)
     assert not field_mlp.available()
     assert fused_mlp.resolve_backend(torch.zeros(2, 3), 5) == "torch"
     _assert_same(_field_run("auto", "fast", 70, True, True), ref, tol=0.0)

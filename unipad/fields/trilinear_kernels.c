@@ -9,21 +9,27 @@
  */
 #include <stdint.h>
 
-/* out[p, g, c] = sum_k w[p, g, k] * table[idx[p, k], c]  for p in [p0, p1). */
+/* out[p, g, c] = sum_k w[p, g, k] * table[idx[p, k], c]  for p in [p0, p1).
+ * Each corner row is read once per point and blended into all G outputs (they stay in L1); every output
+ * element still sums its corners in the order k = 0..7. */
 #define DEFINE_BLEND(T, NAME)                                                                  \
     void NAME(T *restrict out, const T *restrict table, const int64_t *restrict idx,          \
               const T *restrict w, int64_t p0, int64_t p1, int64_t G, int64_t C) {            \
         for (int64_t p = p0; p < p1; ++p) {                                                    \
             const int64_t *ip = idx + p * 8;                                                   \
+            const T *wp = w + p * G * 8;                                                       \
+            T *op = out + p * G * C;                                                           \
+            const T *r0 = table + ip[0] * C;                                                   \
             for (int64_t g = 0; g < G; ++g) {                                                  \
-                const T *wp = w + (p * G + g) * 8;                                             \
-                T *o = out + (p * G + g) * C;                                                  \
-                const T *r0 = table + ip[0] * C;                                               \
-                const T w0 = wp[0];                                                            \
+                const T w0 = wp[g * 8];                                                        \
+                T *o = op + g * C;                                                             \
                 for (int64_t c = 0; c < C; ++c) o[c] = w0 * r0[c];                             \
-                for (int k = 1; k < 8; ++k) {                                                  \
-                    const T *r = table + ip[k] * C;                                            \
-                    const T wk = wp[k];                                                        \
+            }                                                                                  \
+            for (int k = 1; k < 8; ++k) {                                                      \
+                const T *r = table + ip[k] * C;                                                \
+                for (int64_t g = 0; g < G; ++g) {                                              \
+                    const T wk = wp[g * 8 + k];                                                \
+                    T *o = op + g * C;                                                         \
                     for (int64_t c = 0; c < C; ++c) o[c] += wk * r[c];                         \
                 }                                                                              \
             }                                                                                  \

@@ -35,7 +35,7 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig, ListConfig, OmegaConf, open_dict
 from torch import nn
 
-from unipad.checkpoint import read_pretrained
+from unipad.checkpoint import atomic_path, read_pretrained
 from unipad.config_checks import check_config, model_config_diff
 from unipad.errors import reason
 
@@ -244,10 +244,10 @@ def load_saved(ckpt: str | os.PathLike, overrides: Sequence[str] = (), out: str 
     return Loaded(saved, cfg, task, datamodule, out_dir)
 
 
-def _write_json(path: Path, obj: Any) -> None:
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(obj, indent=2))
-    os.replace(tmp, path)
+def write_json(path: Path, obj: Any, indent: int = 2) -> None:
+    """``obj`` as JSON at ``path``, atomically."""
+    with atomic_path(path) as tmp:
+        tmp.write_text(json.dumps(obj, indent=indent))
 
 
 def evaluate(ckpt: str | os.PathLike, overrides: Sequence[str] = (), out: str | os.PathLike | None = None,
@@ -266,7 +266,7 @@ def evaluate(ckpt: str | os.PathLike, overrides: Sequence[str] = (), out: str | 
                           enable_progress_bar=False, enable_model_summary=False)
     results = trainer.validate(loaded.task, datamodule=loaded.datamodule, verbose=False)
     metrics = {k: float(v) for k, v in (results[0] if results else {}).items()}
-    _write_json(out_dir / "metrics.json", {"ckpt": str(loaded.saved.path), "kind": loaded.saved.kind,
+    write_json(out_dir / "metrics.json", {"ckpt": str(loaded.saved.path), "kind": loaded.saved.kind,
                                           "step": loaded.saved.step, "metrics": metrics})
     width = max((len(k) for k in metrics), default=0)
     log.info("evaluation of %s:\n%s", loaded.saved.path, "\n".join(f"  {k:<{width}}  {v:.4f}"

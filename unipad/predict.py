@@ -20,7 +20,6 @@ sample token or ``<scene>_frame<F>`` (files in ``out``, default ``<run folder>/p
 """
 from __future__ import annotations
 
-import json
 import logging
 import os
 from collections.abc import Sequence
@@ -31,10 +30,11 @@ import cv2
 import numpy as np
 import torch
 
+from unipad.checkpoint import atomic_path
 from unipad.data.collate import collate_frames
 from unipad.eval.nuscenes_detection import bev_plot, sample_results
 from unipad.eval.pictures import segmentation_picture
-from unipad.evaluate import ComposeFn, load_saved
+from unipad.evaluate import ComposeFn, load_saved, write_json
 from unipad.tasks.detection import DetectionTask
 from unipad.tasks.pretrain import PretrainTask
 from unipad.tasks.segmentation import SegmentationTask
@@ -73,16 +73,9 @@ def _np(x: Any) -> np.ndarray:
     return x.detach().cpu().numpy() if torch.is_tensor(x) else np.asarray(x)
 
 
-def _write_json(path: Path, obj: Any) -> None:
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(obj, indent=1))
-    os.replace(tmp, path)
-
-
 def _save_npz(path: Path, **arrays: np.ndarray) -> None:
-    tmp = path.with_name(path.name + ".tmp.npz")
-    np.savez_compressed(tmp, **arrays)
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        np.savez_compressed(tmp, **arrays)
 
 
 def _xy_range(task) -> tuple[float, float, float, float]:
@@ -109,7 +102,7 @@ def predict_detection(task: DetectionTask, batch: SensorBatch, name: str, out: P
         rows["boxes_global"] = sample_results(token, boxes, scores, labels, _np(pose).astype(np.float64),
                                               task.attribute_rule)
     paths = [out / f"{name}_boxes.json", out / f"{name}_bev.png"]
-    _write_json(paths[0], rows)
+    write_json(paths[0], rows, indent=1)
     pts = _np(batch.points[batch.points_batch == 0, :3])
     bev_plot(paths[1], pts, gt, gt_labels, boxes, scores, labels, _xy_range(task), score, title=f"{name}")
     return paths
@@ -141,10 +134,9 @@ def predict_render(task: PretrainTask, batch: SensorBatch, name: str, out: Path)
     _save_npz(paths[0], **arrays)
     for kind, img in maps.panels(arrays, caption=f"{name}, camera 0").items():
         paths.append(out / f"{name}_{kind}.png")
-        tmp = paths[-1].with_name(paths[-1].name + ".tmp.png")
-        if not cv2.imwrite(str(tmp), img[..., ::-1]):
-            raise OSError(f"could not write {tmp}")
-        os.replace(tmp, paths[-1])
+        with atomic_path(paths[-1]) as tmp:
+            if not cv2.imwrite(str(tmp), img[..., ::-1]):
+                raise OSError(f"could not write {paths[-1]}")
     return paths
 
 

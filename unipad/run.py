@@ -24,6 +24,7 @@ from hydra.utils import instantiate
 from lightning.pytorch.utilities import rank_zero_only
 from omegaconf import DictConfig, OmegaConf
 
+from unipad.checkpoint import atomic_path
 from unipad.config_checks import check_config, model_config_diff
 
 log = logging.getLogger("unipad")
@@ -80,10 +81,8 @@ def _read_start_metrics(run_dir: Path) -> dict[str, float]:
 
 
 def _write_summary(run_dir: Path, start: dict, end: dict) -> None:
-    path = run_dir / "summary.json"
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps({"start": start, "end": end}, indent=2))
-    os.replace(tmp, path)
+    with atomic_path(run_dir / "summary.json") as tmp:
+        tmp.write_text(json.dumps({"start": start, "end": end}, indent=2))
 
 
 def check_same_model(ckpt_path: str, resolved: dict) -> None:

@@ -9,10 +9,10 @@ from __future__ import annotations
 
 import os
 from collections.abc import Sequence
-from pathlib import Path
 
 import numpy as np
 
+from unipad.checkpoint import atomic_path
 from unipad.data.classes import LIDARSEG_CLASSES, LIDARSEG_IGNORE, LIDARSEG_PALETTE, NUM_LIDARSEG_CLASSES
 
 WRONG_RGB = (230, 0, 0)  # error panel: a wrongly classified point
@@ -145,15 +145,9 @@ def segmentation_picture(
     fig.suptitle(head, fontsize=10, y=1 - 0.12 / fh)
     fig.canvas.draw()
     img = np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
     try:
-        fig.savefig(tmp, format="png")
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+        with atomic_path(path) as tmp:
+            fig.savefig(tmp, format="png")
     finally:
         plt.close(fig)
     return img

@@ -90,6 +90,14 @@ class TaskBase(L.LightningModule):
                  sched.total_steps, total, sched.last_epoch)
         sched.total_steps, sched._schedule_phases = fresh.total_steps, fresh._schedule_phases
 
+    def plot_due(self, every_n_epochs: int) -> bool:
+        """Whether a per-epoch picture is due now: rank 0, not the sanity check, every ``every_n_epochs`` epochs
+        and at the last epoch (0 = never)."""
+        if self.trainer.sanity_checking or not self.trainer.is_global_zero or every_n_epochs <= 0:
+            return False
+        last = self.trainer.max_epochs is not None and self.current_epoch >= self.trainer.max_epochs - 1
+        return last or self.current_epoch % every_n_epochs == 0
+
     def reduce_sums(self, sums: dict[str, torch.Tensor | float]) -> dict[str, torch.Tensor]:
         """Per-key float64 sums added over DDP ranks (every rank gets the totals)."""
         keys = sorted(sums)

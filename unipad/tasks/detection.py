@@ -313,10 +313,7 @@ class DetectionTask(VolumeTask):
         return metrics
 
     def _plot(self) -> None:
-        if self._plot_frame is None or self.trainer.sanity_checking or not self.trainer.is_global_zero:
-            return
-        last = self.trainer.max_epochs is not None and self.current_epoch >= self.trainer.max_epochs - 1
-        if self.plot_every_n_epochs <= 0 or (self.current_epoch % self.plot_every_n_epochs and not last):
+        if self._plot_frame is None or not self.plot_due(self.plot_every_n_epochs):
             return
         f = self._plot_frame
         r = self.grid.pc_range

@@ -285,10 +285,7 @@ class SegmentationTask(TaskBase):
 
     def _plot(self) -> None:
         """The picture of validation frame 0 (every ``plot_every_n_epochs`` epochs and the last; rank 0)."""
-        if self._plot_frame is None or self.trainer.sanity_checking or not self.trainer.is_global_zero:
-            return
-        last = self.trainer.max_epochs is not None and self.current_epoch >= self.trainer.max_epochs - 1
-        if self.plot_every_n_epochs <= 0 or (self.current_epoch % self.plot_every_n_epochs and not last):
+        if self._plot_frame is None or not self.plot_due(self.plot_every_n_epochs):
             return
         from lightning.pytorch.loggers import TensorBoardLogger
 

@@ -41,6 +41,7 @@ from typing import Any
 
 import numpy as np
 
+from unipad.checkpoint import atomic_path
 from unipad.data.classes import DETECTION_CLASSES, DETECTION_TO_LIDARSEG, LIDARSEG_CLASSES, LIDARSEG_PALETTE
 from unipad.data.points import INTENSITY, RING, TIME_LAG
 from unipad.data.synthetic.world import SyntheticWorld
@@ -58,14 +59,8 @@ _BOX_EDGES = np.array([(k, k | b) for b in (1, 2, 4) for k in range(8) if not k 
 
 
 def _atomic_write(path: Path, data: bytes) -> None:
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    try:
-        with open(tmp, "wb") as f:
-            f.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+    with atomic_path(path) as tmp:
+        tmp.write_bytes(data)
 
 
 def _element(name: str, columns: Mapping[str, np.ndarray], lists: Mapping[str, np.ndarray] | None = None):

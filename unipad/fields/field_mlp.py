@@ -60,9 +60,9 @@ def _ranges(n: int) -> list[tuple[int, int]]:
     return [(lo, min(n, lo + step)) for lo in range(0, n, step)] if n else []
 
 
-def _dims(cfg, C: int, U: int) -> ctypes.Array:
+def _dims(cfg, C: int, U: int, P: int) -> ctypes.Array:
     W, O, nh, _beta, normals, rgb, Wr, nr, _scale = cfg
-    return (ctypes.c_int64 * 9)(C, W, O, nh, Wr, nr, U, int(rgb), int(normals))
+    return (ctypes.c_int64 * 10)(C, W, O, nh, Wr, nr, U, int(rgb), int(normals), P)
 
 
 def _check(codes: list[int]) -> None:
@@ -79,7 +79,7 @@ def forward(cfg, prm: torch.Tensor, f: torch.Tensor, x: torch.Tensor, jac: torch
     normal = f.new_empty(n, 3) if cfg.normals else None
     rgb = f.new_empty(n, 3) if cfg.rgb else None
     fn = getattr(_LIB.lib, "field_mlp_forward" + _SUFFIX[f.dtype])
-    dims = _dims(cfg, C, U)
+    dims = _dims(cfg, C, U, prm.numel())
     args = (dims, cfg.beta, 1.0 / cfg.scale, _ptr(prm), _ptr(f), _ptr(x), _ptr(jac), _ptr(dirs),
             _ptr(out), _ptr(normal), _ptr(rgb))
     _check(map_on_workers(lambda r: fn(*args, *r), _ranges(n)))
@@ -99,7 +99,7 @@ def backward(cfg, prm, f, x, jac, dirs, U: int, g_sdf, g_n, g_rgb, dw: torch.Ten
     ranges = _ranges(n)
     dprm = prm.new_zeros(max(len(ranges), 1), prm.numel())
     fn = getattr(_LIB.lib, "field_mlp_backward" + _SUFFIX[f.dtype])
-    dims = _dims(cfg, C, U)
+    dims = _dims(cfg, C, U, prm.numel())
     args = (dims, cfg.beta, 1.0 / cfg.scale, _ptr(prm), _ptr(f), _ptr(x), _ptr(jac), _ptr(dirs),
             _ptr(g_sdf), _ptr(g_n), _ptr(g_rgb), _ptr(dw), _ptr(grad_f), _ptr(g_out), _ptr(u_out))
     _check(map_on_workers(lambda ir: fn(*args, dprm[ir[0]].data_ptr(), *ir[1]), list(enumerate(ranges))))

@@ -126,6 +126,13 @@ static inline float fm_log1p_f32(float t) {
 #else /* ---------------------------------------------------------------- per-type body */
 #define T FM_T
 
+/* One SIMD register of T (GCC / Clang vector extension; split into narrower registers where the CPU has them
+ * narrower). Every [unit][BR] scratch row starts on a 32-byte boundary, so rows are read as NV whole vectors. */
+typedef T FM_S(vec) __attribute__((vector_size(32)));
+#define V FM_S(vec)
+#define VL ((int64_t)(32 / sizeof(T)))
+#define NV (BR / VL)
+
 /* out[i][:] += sum_k A[i * lda + k] X[k][:] for i < m, k < n */
 static void FM_S(mm_acc)(T *restrict out, const T *restrict A, int64_t lda, const T *restrict X, int64_t m,
                          int64_t n) {
@@ -166,25 +173,44 @@ static void FM_S(mtm_acc)(T *restrict out, const T *restrict A, int64_t lda, con
     }
 }
 
-static inline T FM_S(dot)(const T *restrict a, const T *restrict b) {
-    T acc[8] = {0, 0, 0, 0, 0, 0, 0, 0};
-    for (int r = 0; r < BR; r += 8)
-        for (int v = 0; v < 8; ++v) acc[v] += a[r + v] * b[r + v];
-    return ((acc[0] + acc[1]) + (acc[2] + acc[3])) + ((acc[4] + acc[5]) + (acc[6] + acc[7]));
-}
+/* Parameter gradients are accumulated per SIMD lane ("lanes": one vector per parameter) over all blocks of a
+ * call and summed across lanes once at its end: no horizontal sum per block and row pair. */
 
-static inline T FM_S(rowsum)(const T *restrict a) {
-    T acc[8] = {0, 0, 0, 0, 0, 0, 0, 0};
-    for (int r = 0; r < BR; r += 8)
-        for (int v = 0; v < 8; ++v) acc[v] += a[r + v];
-    return ((acc[0] + acc[1]) + (acc[2] + acc[3])) + ((acc[4] + acc[5]) + (acc[6] + acc[7]));
-}
-
-/* dA[i * lda + k] += sum_r Y[i][r] X[k][r] for i < m, k < n */
-static void FM_S(outer_acc)(T *restrict dA, int64_t lda, const T *restrict Y, const T *restrict X, int64_t m,
+/* dL[i * lda + k] += sum_r Y[i][r] X[k][r] (lane-wise) for i < m, k < n; tiles of 2 x 4 in registers */
+static void FM_S(outer_acc)(V *restrict dL, int64_t lda, const T *restrict Y, const T *restrict X, int64_t m,
                             int64_t n) {
+    const V *Yv = (const V *)Y, *Xv = (const V *)X;
+    const int64_t m2 = m & ~(int64_t)1, n4 = n & ~(int64_t)3;
+    for (int64_t i = 0; i < m2; i += 2)
+        for (int64_t k = 0; k < n4; k += 4) {
+            V *d0 = dL + i * lda + k, *d1 = d0 + lda;
+            V s00 = d0[0], s01 = d0[1], s02 = d0[2], s03 = d0[3], s10 = d1[0], s11 = d1[1], s12 = d1[2], s13 = d1[3];
+            const V *y0 = Yv + i * NV, *y1 = y0 + NV, *x0 = Xv + k * NV, *x1 = x0 + NV, *x2 = x1 + NV, *x3 = x2 + NV;
+            for (int64_t v = 0; v < NV; ++v) {
+                const V a = y0[v], b = y1[v], p = x0[v], q = x1[v], r = x2[v], t = x3[v];
+                s00 += a * p, s01 += a * q, s02 += a * r, s03 += a * t;
+                s10 += b * p, s11 += b * q, s12 += b * r, s13 += b * t;
+            }
+            d0[0] = s00, d0[1] = s01, d0[2] = s02, d0[3] = s03, d1[0] = s10, d1[1] = s11, d1[2] = s12, d1[3] = s13;
+        }
+    /* edges: the last row when m is odd, the last n % 4 columns */
     for (int64_t i = 0; i < m; ++i)
-        for (int64_t k = 0; k < n; ++k) dA[i * lda + k] += FM_S(dot)(Y + i * BR, X + k * BR);
+        for (int64_t k = (i < m2 ? n4 : 0); k < n; ++k) {
+            const V *y = Yv + i * NV, *x = Xv + k * NV;
+            V s = dL[i * lda + k];
+            for (int64_t v = 0; v < NV; ++v) s += y[v] * x[v];
+            dL[i * lda + k] = s;
+        }
+}
+
+/* dL[j] += sum_r Y[j][r] (lane-wise) for j < m */
+static void FM_S(rowsum_acc)(V *restrict dL, const T *restrict Y, int64_t m) {
+    const V *Yv = (const V *)Y;
+    for (int64_t j = 0; j < m; ++j) {
+        V s = dL[j];
+        for (int64_t v = 0; v < NV; ++v) s += Yv[j * NV + v];
+        dL[j] = s;
+    }
 }
 
 /* dst[k][r] = src[(r0 + r) * w + k] for r < nb, 0 for the padding rows */
@@ -357,6 +383,13 @@ int FM_S(field_mlp_backward)(const int64_t *dims, double beta, double inv_scale,
     if (FM_S(ctx_init)(&c, dims, beta, inv_scale)) return 1;
     const int64_t C = c.C, W = c.W, O = c.O, nh = c.nh, Wr = c.Wr, nr = c.nr, U = c.U, Q = c.Q, Qr = c.Qr;
     const T betaT = (T)beta, inv_scaleT = (T)inv_scale;
+    const int64_t P = dims[9];
+    V *dl = NULL; /* lane-wise parameter gradients, summed into dprm at the end */
+    if (posix_memalign((void **)&dl, 64, (size_t)P * sizeof(V))) {
+        free(c.mem);
+        return 1;
+    }
+    memset(dl, 0, (size_t)P * sizeof(V));
     const int rgb_grad = c.rgb && g_rgb;
     const int normal_grad = c.normals && (g_n || rgb_grad);
     for (int64_t b0 = r0; b0 < r1; b0 += BR) {
@@ -374,16 +407,16 @@ int FM_S(field_mlp_backward)(const int64_t *dims, double beta, double inv_scale,
                 const int64_t wl = l < nr ? Wr : 3;
                 const T *hl = c.hr + (l - 1) * Wr * BR;
                 const T *Hl = prm + c.oHr + (l - 1) * Wr * Wr;
-                FM_S(outer_acc)(dprm + c.oHr + (l - 1) * Wr * Wr, Wr, c.da + l * Wr * BR, hl, wl, Wr);
+                FM_S(outer_acc)(dl + c.oHr + (l - 1) * Wr * Wr, Wr, c.da + l * Wr * BR, hl, wl, Wr);
                 T *dp = c.da + (l - 1) * Wr * BR;
                 memset(c.tmp, 0, sizeof(T) * Wr * BR);
                 FM_S(mtm_acc)(c.tmp, Hl, Wr, c.da + l * Wr * BR, wl, Wr);
                 for (int64_t i = 0; i < Wr * BR; ++i) dp[i] = hl[i] > 0 ? c.tmp[i] : 0;
             }
-            FM_S(outer_acc)(dprm + c.oPr, 3, c.da, c.xT, c.w0r, 3);
-            for (int64_t j = 0; j < Qr; ++j) dprm[c.oc + j] += FM_S(rowsum)(c.da + j * BR);
-            FM_S(outer_acc)(dprm + c.oMf, C, c.da, c.fT, Qr, C);
-            FM_S(outer_acc)(dprm + c.oMu, U, c.da, c.u, Qr, U);
+            FM_S(outer_acc)(dl + c.oPr, 3, c.da, c.xT, c.w0r, 3);
+            FM_S(rowsum_acc)(dl + c.oc, c.da, Qr);
+            FM_S(outer_acc)(dl + c.oMf, C, c.da, c.fT, Qr, C);
+            FM_S(outer_acc)(dl + c.oMu, U, c.da, c.u, Qr, U);
             FM_S(mtm_acc)(c.gfT, prm + c.oMf, C, c.da, Qr, C);
             memset(c.du, 0, sizeof(T) * U * BR);
             FM_S(mtm_acc)(c.du, prm + c.oMu, U, c.da, Qr, U);
@@ -411,10 +444,10 @@ int FM_S(field_mlp_backward)(const int64_t *dims, double beta, double inv_scale,
             }
             memset(c.D, 0, sizeof(T) * nh * W * BR);
             FM_S(mm_acc)(c.D, prm + c.oM, C, c.ggT, nh * W, C);
-            FM_S(outer_acc)(dprm + c.oM, C, c.d, c.ggT, nh * W, C);
-            for (int64_t k = 0; k < C; ++k) dprm[c.oM + nh * W * C + k] += FM_S(rowsum)(c.ggT + k * BR);
+            FM_S(outer_acc)(dl + c.oM, C, c.d, c.ggT, nh * W, C);
+            FM_S(rowsum_acc)(dl + c.oM + nh * W * C, c.ggT, C);
             FM_S(mm_acc)(c.D, prm + c.oP, 3, c.gnT, W, 3);
-            FM_S(outer_acc)(dprm + c.oP, 3, c.d, c.gnT, W, 3);
+            FM_S(outer_acc)(dl + c.oP, 3, c.d, c.gnT, W, 3);
             for (int64_t l = 1; l <= nh; ++l) {
                 const T *Dp = c.D + (l - 1) * W * BR, *sl = c.s + (l - 1) * W * BR, *dtl = c.dt + (l - 1) * W * BR;
                 T *secl = c.sec + (l - 1) * W * BR;
@@ -424,9 +457,9 @@ int FM_S(field_mlp_backward)(const int64_t *dims, double beta, double inv_scale,
                 }
                 if (l < nh) {
                     FM_S(mm_acc)(c.D + l * W * BR, prm + c.oH + (l - 1) * W * W, W, c.e, W, W);
-                    FM_S(outer_acc)(dprm + c.oH + (l - 1) * W * W, W, c.d + l * W * BR, c.e, W, W);
+                    FM_S(outer_acc)(dl + c.oH + (l - 1) * W * W, W, c.d + l * W * BR, c.e, W, W);
                 } else {
-                    for (int64_t j = 0; j < W; ++j) dprm[c.oH + (nh - 1) * W * W + j] += FM_S(rowsum)(c.e + j * BR);
+                    FM_S(rowsum_acc)(dl + c.oH + (nh - 1) * W * W, c.e, W);
                 }
             }
         }
@@ -439,7 +472,7 @@ int FM_S(field_mlp_backward)(const int64_t *dims, double beta, double inv_scale,
             const int64_t wl = l < nh ? W : O;
             const T *hl = c.h + (l - 1) * W * BR, *sl = c.s + (l - 1) * W * BR;
             const T *Hl = prm + c.oH + (l - 1) * W * W;
-            FM_S(outer_acc)(dprm + c.oH + (l - 1) * W * W, W, c.dq + l * W * BR, hl, wl, W);
+            FM_S(outer_acc)(dl + c.oH + (l - 1) * W * W, W, c.dq + l * W * BR, hl, wl, W);
             memset(c.tmp, 0, sizeof(T) * W * BR);
             FM_S(mtm_acc)(c.tmp, Hl, W, c.dq + l * W * BR, wl, W);
             T *dp = c.dq + (l - 1) * W * BR;
@@ -450,15 +483,25 @@ int FM_S(field_mlp_backward)(const int64_t *dims, double beta, double inv_scale,
                 for (int64_t i = 0; i < W * BR; ++i) dp[i] = c.tmp[i] * sl[i];
             }
         }
-        FM_S(outer_acc)(dprm + c.oP, 3, c.dq, c.xT, W, 3);
-        FM_S(outer_acc)(dprm + c.oM, C, c.dq, c.fT, Q, C);
-        for (int64_t j = 0; j < Q; ++j) dprm[c.ob + j] += FM_S(rowsum)(c.dq + j * BR);
+        FM_S(outer_acc)(dl + c.oP, 3, c.dq, c.xT, W, 3);
+        FM_S(outer_acc)(dl + c.oM, C, c.dq, c.fT, Q, C);
+        FM_S(rowsum_acc)(dl + c.ob, c.dq, Q);
         FM_S(mtm_acc)(c.gfT, prm + c.oM, C, c.dq, Q, C);
         FM_S(store_t)(grad_f, c.gfT, C, b0, nb);
     }
+    for (int64_t j = 0; j < P; ++j) {
+        T lanes[VL], acc = 0;
+        memcpy(lanes, &dl[j], sizeof(V));
+        for (int64_t v = 0; v < VL; ++v) acc += lanes[v];
+        dprm[j] += acc;
+    }
+    free(dl);
     free(c.mem);
     return 0;
 }
 
+#undef V
+#undef VL
+#undef NV
 #undef T
 #endif

@@ -5,8 +5,8 @@ first use with the system C compiler (``$CC``, else ``cc`` / ``gcc``) into a per
 (``$UNIPAD_CACHE_DIR`` or ``~/.cache/unipad``), keyed by the source, the flags and the CPU's
 instruction-set flags, and written atomically (a temporary file renamed into place). Calls go
 through ctypes, which releases the GIL, so the work is split over ``torch.get_num_threads()``
-worker threads (:mod:`unipad.fields.workers`): rows for the blend, channels for the splat (no two
-threads write one cell).
+worker threads (:mod:`unipad.fields.workers`): rows for the blend and the corner weights, channels
+for the splat (no two threads write one cell).
 
 Where no compiler is found or the build fails, :func:`available` is False after one warning and
 the lookup uses its pure-torch kernels (the same values up to summation order).
@@ -29,7 +29,7 @@ import torch
 
 from unipad.fields.workers import map_on_workers
 
-__all__ = ["LazyLibrary", "available", "blend", "load_library", "splat", "usable"]
+__all__ = ["LazyLibrary", "available", "blend", "corner_weights", "load_library", "splat", "usable"]
 
 log = logging.getLogger(__name__)
 
@@ -98,6 +98,7 @@ def _load() -> ctypes.CDLL:
     for sfx in _SUFFIX.values():
         getattr(lib, "blend" + sfx).argtypes = [p, p, p, p, i64, i64, i64, i64]
         getattr(lib, "splat" + sfx).argtypes = [p, p, p, p, i64, i64, i64, i64, i64]
+        getattr(lib, "weights" + sfx).argtypes = [p, p, p, p, i64, i64, i64]
     return lib
 
 
@@ -178,3 +179,16 @@ def splat(n_rows: int, idx: torch.Tensor, sources: list[tuple[torch.Tensor, torc
     _run(lambda lo, hi: fn(grad.data_ptr(), idx.data_ptr(), vp, wp, len(vals), n, c, lo, hi),
          _split(c, torch.get_num_threads(), align))
     return grad
+
+
+def corner_weights(ax: torch.Tensor, dax: torch.Tensor, selections: tuple[int, ...]) -> torch.Tensor:
+    """Products of per-axis corner weights: ax, dax [N, 3, 2] (weights, derivatives) -> [N, G, 8] with
+    out[p, g, 4 dz + 2 dy + dx] = z * y * x, axis a's factor from dax where bit a of selections[g] is set."""
+    n = ax.shape[0]
+    ax, dax = ax.contiguous(), dax.contiguous()
+    sel = torch.tensor(selections, dtype=torch.int64)
+    out = ax.new_empty(n, len(selections), 8)
+    fn = _kernel("weights", ax.dtype)
+    args = (out.data_ptr(), ax.data_ptr(), dax.data_ptr(), sel.data_ptr(), len(selections))
+    _run(lambda lo, hi: fn(*args, lo, hi), _split(n, torch.get_num_threads(), 64))
+    return out

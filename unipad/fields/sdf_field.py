@@ -46,6 +46,21 @@ from unipad.types import FieldOutput, VoxelVolume
 __all__ = ["PreparedVolume", "SDFField"]
 
 
+class _PermuteRowsFn(torch.autograd.Function):
+    """x.index_select(0, idx) for a permutation idx with inverse inv; the backward gathers with inv
+    (autograd's x[idx] backward scatters with index_put, several times slower on CPU)."""
+
+    @staticmethod
+    def forward(ctx, x, idx, inv):
+        ctx.save_for_backward(inv)
+        return x.index_select(0, idx)
+
+    @staticmethod
+    def backward(ctx, grad):
+        (inv,) = ctx.saved_tensors
+        return grad.index_select(0, inv), None, None
+
+
 class PreparedVolume:
     """A volume made ready for repeated queries (the fast path pads it once).
 
@@ -182,7 +197,7 @@ class SDFField(nn.Module):
         # the kernel runs over the points sorted by base voxel (cache locality, sort-free splat)
         corners = Corners(prepared.padded, flat, sort=True)
         order = corners.order
-        pts = flat.reshape(-1, 3)[order]
+        pts = flat.reshape(-1, 3).index_select(0, order)
         table = prepared.padded.table
         x = pts * grid.scene_scale
         M, b, P, H = composed_weights(self.sdf_fc_p, self.sdf_fc_c, self.sdf_lins, None if need_rgb else 1)
@@ -194,7 +209,7 @@ class SDFField(nn.Module):
             Mf = Mr[:, 3 : 3 + C]
             Mu = torch.cat([Mr[:, :3], Mr[:, 3 + C :]], 1)  # over (dir, normal, geo)
             params += [Mf, Mu, c, Pr, *Hr]
-            dirs = view_dirs[:, :, None, :].expand(B, R, S, 3).reshape(-1, 3)[order]
+            dirs = view_dirs[:, :, None, :].expand(B, R, S, 3).reshape(-1, 3).index_select(0, order)
         cfg = FusedConfig(
             sdf_width=self.sdf_width,
             sdf_out=M.shape[0] - len(H) * self.sdf_width,
@@ -215,9 +230,9 @@ class SDFField(nn.Module):
             outs = FusedFieldFn.apply(cfg, corners, table, f, x, dirs, *params)
         inverse = torch.empty_like(order)
         inverse[order] = torch.arange(order.numel(), device=order.device)
-        sdf = outs[0][inverse].view(B, R, S)
-        grad = outs[1][inverse].view(B, R, S, 3) if need_gradients else None
-        rgb = outs[-1][inverse].view(B, R, S, 3) if need_rgb else None
+        sdf = _PermuteRowsFn.apply(outs[0], inverse, order).view(B, R, S)
+        grad = _PermuteRowsFn.apply(outs[1], inverse, order).view(B, R, S, 3) if need_gradients else None
+        rgb = _PermuteRowsFn.apply(outs[-1], inverse, order).view(B, R, S, 3) if need_rgb else None
         return FieldOutput(sdf=sdf, rgb=rgb, gradients=grad)
 
     def _sdf_reference(self, x: torch.Tensor, f: torch.Tensor) -> torch.Tensor:

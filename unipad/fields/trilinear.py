@@ -128,6 +128,12 @@ def _outer3(ax: torch.Tensor, ay: torch.Tensor, az: torch.Tensor) -> torch.Tenso
     return (az[:, :, None, None] * ay[:, None, :, None] * ax[:, None, None, :]).reshape(-1, 8)
 
 
+# corner-weight sets of Corners.weights: bit a set = the derivative along axis a (x = 1, y = 2, z = 4)
+WEIGHTS = (0,)
+D_WEIGHTS = (1, 2, 4)
+MIXED_D_WEIGHTS = (3, 5, 6)  # (x, y), (x, z), (y, z)
+
+
 class Corners:
     """Corner indices and weights of N points on a :class:`PaddedVolume` (no autograd inside).
 
@@ -159,7 +165,7 @@ class Corners:
             # process the points in base-voxel order: table rows are then read (and the
             # gradient splat's segments built) with locality, and the splat needs no sort
             base, order = torch.sort(base)
-            frac, inside = frac[order], inside[order]
+            frac, inside = frac.index_select(0, order), inside.index_select(0, order)  # index_select: 4x x[order]
             self.order = order
             ubase, counts = torch.unique_consecutive(base, return_counts=True)
             self._sorted = (None, ubase, torch.cumsum(counts, 0) - counts)
@@ -167,7 +173,7 @@ class Corners:
         self.idx = base[:, None] + volume.corner_offsets  # [N, 8]
         inv_size = pts.new_tensor([1.0 / s for s in grid.voxel_size])
         (self.ax, self.dax) = _axis_pairs(frac, inside, inv_size)  # [N, 3, 2] each
-        self.w = _outer3(self.ax[:, 0], self.ax[:, 1], self.ax[:, 2])  # [N, 8]
+        self.w = self.weights(WEIGHTS)[:, 0]  # [N, 8]
         self.n = pts.shape[0]
         self.volume = volume
         self._dw: torch.Tensor | None = None
@@ -175,19 +181,22 @@ class Corners:
         self.jac: torch.Tensor | None = None  # [N, 3, C] metric Jacobian once computed
         self.stash: list[tuple[torch.Tensor, torch.Tensor]] = []
 
+    def weights(self, selections: tuple[int, ...]) -> torch.Tensor:
+        """Corner weights and their derivatives, [N, G, 8]: set g is the product over the axes of the
+        per-axis weight, or its derivative (metric) where bit a of ``selections[g]`` is set (x = 1,
+        y = 2, z = 4): 0 = the weights, D_WEIGHTS = d w / d x_a, MIXED_D_WEIGHTS = mixed second ones."""
+        if native.usable(self.ax):
+            return native.corner_weights(self.ax, self.dax, selections)
+        a, d = self.ax, self.dax
+        return torch.stack(
+            [_outer3(*[(d if s >> i & 1 else a)[:, i] for i in range(3)]) for s in selections], dim=1
+        )
+
     @property
     def dw(self) -> torch.Tensor:
         """d w_k / d x_a in metric units, [N, 3, 8]."""
         if self._dw is None:
-            a, d = self.ax, self.dax
-            self._dw = torch.stack(
-                [
-                    _outer3(d[:, 0], a[:, 1], a[:, 2]),
-                    _outer3(a[:, 0], d[:, 1], a[:, 2]),
-                    _outer3(a[:, 0], a[:, 1], d[:, 2]),
-                ],
-                dim=1,
-            )
+            self._dw = self.weights(D_WEIGHTS)
         return self._dw
 
     def dw_rows(self, sl: slice) -> torch.Tensor:
@@ -218,15 +227,7 @@ class Corners:
 
     def mixed_dw(self) -> torch.Tensor:
         """Mixed second derivatives d2 w_k / (dx_a dx_b) for (a, b) = (x,y), (x,z), (y,z): [N, 3, 8]."""
-        a, d = self.ax, self.dax
-        return torch.stack(
-            [
-                _outer3(d[:, 0], d[:, 1], a[:, 2]),
-                _outer3(d[:, 0], a[:, 1], d[:, 2]),
-                _outer3(a[:, 0], d[:, 1], d[:, 2]),
-            ],
-            dim=1,
-        )
+        return self.weights(MIXED_D_WEIGHTS)
 
     def blend(self, table: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
         """sum_k weights[..., k] * table[idx_k] for weights [N, G, 8] -> [N, G, C] (one fused call)."""
@@ -277,7 +278,7 @@ class Corners:
         inp = (rows[None, :] + (torch.arange(ns, device=dev) * n)[:, None]).reshape(ns, 1, n).expand(ns, 8, n)
         psw = torch.empty(ns, 8, n, dtype=values.dtype, device=dev)
         for i, (_, w) in enumerate(sources):
-            psw[i] = (w if perm is None else w[perm]).t()
+            psw[i] = (w if perm is None else w.index_select(0, perm)).t()
         seg = F.embedding_bag(inp.reshape(-1), values, offsets.view(-1), mode="sum", per_sample_weights=psw.view(-1))
         # stage 2: row r gathers, for each (i, k), the bag of segment base = r - offset_k (or the empty bag)
         n_rows = vol.table.shape[0]
@@ -298,7 +299,7 @@ class ValuesFn(torch.autograd.Function):
     @staticmethod
     def forward(ctx, table, points, corners: Corners, with_jacobian: bool):
         if with_jacobian:
-            out = corners.blend(table, torch.cat([corners.w[:, None], corners.dw], 1))  # [N, 4, C]
+            out = corners.blend(table, corners.weights(WEIGHTS + D_WEIGHTS))  # [N, 4, C]
             f, jac = out[:, 0], out[:, 1:]
             corners.jac = jac
         else:

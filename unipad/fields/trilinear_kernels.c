@@ -4,7 +4,8 @@
  * corner indices as int64. Each kernel works on a caller-given range so that Python threads
  * (ctypes releases the GIL) can split the work without races:
  *   blend: rows [p0, p1) of the output (every row is written by one thread);
- *   splat: channels [c0, c1) of the table gradient (every table cell is written by one thread).
+ *   splat: channels [c0, c1) of the table gradient (every table cell is written by one thread);
+ *   weights: rows [p0, p1) of the corner weights.
  * Every function exists for float (suffix _f32) and double (_f64).
  */
 #include <stdint.h>
@@ -68,7 +69,32 @@
         }                                                                                      \
     }
 
+/* out[p, g, 4 dz + 2 dy + dx] = (Z[dz] * Y[dy]) * X[dx] for p in [p0, p1), where the pair of axis a
+ * (X, Y, Z = axes 0, 1, 2) is d[p, a, :] when bit a of sel[g] is set and a[p, a, :] otherwise; a and d are
+ * [N, 3, 2] (per-axis corner weights and their derivatives). The product order is the torch fallback's. */
+#define DEFINE_WEIGHTS(T, NAME)                                                                \
+    void NAME(T *restrict out, const T *restrict a, const T *restrict d,                      \
+              const int64_t *restrict sel, int64_t G, int64_t p0, int64_t p1) {               \
+        for (int64_t p = p0; p < p1; ++p) {                                                    \
+            const T *ap = a + p * 6, *dp = d + p * 6;                                          \
+            T *o = out + p * G * 8;                                                            \
+            for (int64_t g = 0; g < G; ++g, o += 8) {                                          \
+                const T *X = (sel[g] & 1) ? dp : ap;                                           \
+                const T *Y = ((sel[g] & 2) ? dp : ap) + 2;                                     \
+                const T *Z = ((sel[g] & 4) ? dp : ap) + 4;                                     \
+                for (int dz = 0; dz < 2; ++dz)                                                 \
+                    for (int dy = 0; dy < 2; ++dy) {                                           \
+                        const T zy = Z[dz] * Y[dy];                                            \
+                        o[4 * dz + 2 * dy] = zy * X[0];                                        \
+                        o[4 * dz + 2 * dy + 1] = zy * X[1];                                    \
+                    }                                                                          \
+            }                                                                                  \
+        }                                                                                      \
+    }
+
 DEFINE_BLEND(float, blend_f32)
 DEFINE_BLEND(double, blend_f64)
 DEFINE_SPLAT(float, splat_f32)
 DEFINE_SPLAT(double, splat_f64)
+DEFINE_WEIGHTS(float, weights_f32)
+DEFINE_WEIGHTS(double, weights_f64)

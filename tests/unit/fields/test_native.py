@@ -57,6 +57,30 @@ def test_splat_equals_index_add(dtype, c, n_src, threads, runs):
     torch.testing.assert_close(out, expect, rtol=tol, atol=tol)
 
 
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+@pytest.mark.parametrize("threads", [1, 2])
+def test_corner_weights_known_answer_and_equal_to_torch(dtype, threads, monkeypatch):
+    gen = torch.Generator().manual_seed(2)
+    n = 333
+    ax, dax = torch.rand(n, 3, 2, dtype=dtype, generator=gen), torch.randn(n, 3, 2, dtype=dtype, generator=gen)
+    sel = (0, 1, 2, 4, 3, 5, 6, 7)
+    with torch_threads(threads):
+        out = native.corner_weights(ax, dax, sel)
+    # known answer: corner k = 4 dz + 2 dy + dx of set g is prod_a (dax if bit a of sel[g] else ax)[a, d_a]
+    for g, s in enumerate(sel):
+        for k in range(8):
+            d = (k & 1, k >> 1 & 1, k >> 2 & 1)
+            f = [(dax if s >> a & 1 else ax)[:, a, d[a]] for a in range(3)]
+            torch.testing.assert_close(out[:, g, k], (f[2] * f[1]) * f[0], rtol=0, atol=0)
+    # the lookup's torch fallback gives the same bits
+    from unipad.fields.trilinear import Corners
+
+    corners = Corners.__new__(Corners)
+    corners.ax, corners.dax = ax, dax
+    monkeypatch.setattr(native, "usable", lambda *t: False)
+    torch.testing.assert_close(corners.weights(sel), out, rtol=0, atol=0)
+
+
 def _field_grads(use_native: bool, monkeypatch, need_rgb: bool):
     """Outputs and all gradients of the fast SDF field with the compiled kernels on or off."""
     if not use_native:

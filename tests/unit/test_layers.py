@@ -20,9 +20,9 @@ LAYERS: list[list[str]] = [
     ["unipad", "unipad.geometry", "unipad.types", "unipad.checkpoint", "unipad.errors"],
     # 1 data sources (nuScenes, the synthetic world) and the class tables
     ["unipad.data"],
-    # 2 building blocks: sparse convs, the field and its lookup, boxes, masks, ray selection, metrics,
+    # 2 building blocks: sparse convs, the dense Conv3d, the field and its lookup, boxes, masks, ray selection, metrics,
     #   along-ray sampling, compositing and splatting (the renderers' lowest layer)
-    ["unipad.sparse", "unipad.fields", "unipad.boxes", "unipad.masking", "unipad.rays", "unipad.metrics",
+    ["unipad.sparse", "unipad.dense_conv", "unipad.fields", "unipad.boxes", "unipad.masking", "unipad.rays", "unipad.metrics",
      "unipad.renderers.compositing", "unipad.renderers.sampling", "unipad.renderers.splatting"],
     # 3 losses
     ["unipad.losses"],

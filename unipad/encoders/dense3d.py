@@ -24,6 +24,7 @@ from collections.abc import Sequence
 import torch
 from torch import nn
 
+from unipad.dense_conv import Conv3d
 from unipad.encoders.lidar_voxelnet import set_bn_momentum
 
 __all__ = ["DenseStage3D"]
@@ -35,7 +36,7 @@ def _bn3d(channels: int) -> nn.BatchNorm3d:
 
 def _conv_bn_relu(c_in: int, c_out: int, kernel: tuple[int, int, int], stride: int) -> list[nn.Module]:
     padding = tuple(k // 2 for k in kernel)
-    return [nn.Conv3d(c_in, c_out, kernel, stride=(1, stride, stride), padding=padding, bias=False), _bn3d(c_out),
+    return [Conv3d(c_in, c_out, kernel, stride=(1, stride, stride), padding=padding, bias=False), _bn3d(c_out),
             nn.ReLU(inplace=True)]
 
 

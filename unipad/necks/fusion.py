@@ -4,6 +4,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from unipad.dense_conv import Conv3d
+
 
 class SumFusion(nn.Module):
     """Element-wise sum of branch volumes [B, C, Z, Y, X] (all C equal); the official choice."""
@@ -29,7 +31,7 @@ class ConcatFusion(nn.Module):
         super().__init__()
         self.in_channels = [int(c) for c in in_channels]
         self.conv = nn.Sequential(
-            nn.Conv3d(sum(self.in_channels), out_channels, 3, padding=1, bias=False),
+            Conv3d(sum(self.in_channels), out_channels, 3, padding=1, bias=False),
             nn.BatchNorm3d(out_channels),
             nn.ReLU(inplace=True),
         )

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 from torch import nn
 
+from unipad.dense_conv import Conv3d
 from unipad.types import VoxelVolume
 
 
@@ -29,7 +30,7 @@ class VolumeProjection(nn.Module):
         layers = []
         for i in range(num_layers):
             layers += [
-                nn.Conv3d(in_channels if i == 0 else out_channels, out_channels, kernel_size, padding=kernel_size // 2, bias=False),
+                Conv3d(in_channels if i == 0 else out_channels, out_channels, kernel_size, padding=kernel_size // 2, bias=False),
                 nn.BatchNorm3d(out_channels),
                 nn.ReLU(inplace=True),
             ]

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
+from unipad.dense_conv import Conv3d
 from unipad.geometry import project_points
 
 
@@ -136,7 +137,7 @@ def conv3d_stack(channels: int, num_convs: int) -> nn.Module:
     layers: list[nn.Module] = []
     for _ in range(num_convs):
         layers += [
-            nn.Conv3d(channels, channels, 3, padding=1, bias=False),
+            Conv3d(channels, channels, 3, padding=1, bias=False),
             nn.BatchNorm3d(channels),
             nn.ReLU(inplace=True),
         ]

@@ -33,7 +33,7 @@ LAYERS: list[list[str]] = [
     # 6 the application: callbacks, run assembly, stages, tools
     ["unipad.callbacks", "unipad.run", "unipad.stages", "unipad.merge_exports", "unipad.checkpoint_io",
      "unipad.config_checks", "unipad.csv_logger", "unipad.interop", "unipad.evaluate", "unipad.predict", "unipad.cli",
-     "unipad.wandb_logger"],
+     "unipad.wandb_logger", "unipad.prepare_data"],
 ]
 LAYER_OF = {node: i for i, nodes in enumerate(LAYERS) for node in nodes}
 

@@ -1,0 +1,77 @@
+"""prepare_data.py: the synthetic frames of a run rendered into its cache by several processes, under the file
+names the run reads, identical to frames generated on the fly; bad arguments are one line."""
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from hydra.utils import instantiate
+
+from tests.conftest import ROOT, compose_config
+from unipad.cli import compose_train
+from unipad.prepare_data import prepare
+
+pytestmark = pytest.mark.usefixtures("one_thread")
+COMPOSE = compose_train(ROOT / "conf")
+
+
+def test_fills_the_cache_the_run_reads_and_counts_what_was_there(tmp_path, monkeypatch):
+    cache = tmp_path / "cache"
+    args = ["preset=test", f"data.cache_dir={cache}", "data.frames_per_scene=3", "data.val_frames_per_scene=2"]
+    first = prepare(args, COMPOSE, workers=2)
+    assert first["generated"] == 3 + 2 and first["cached"] == 0 and first["workers"] == 2
+    files = sorted(cache.glob("*.npz"))
+    assert len(files) == 5 and first["bytes"] == sum(f.stat().st_size for f in files)
+    assert not list(cache.glob(".tmp-*"))  # every file was renamed into place
+    again = prepare(args, COMPOSE, workers=2)
+    assert again["generated"] == 0 and again["cached"] == 5
+    # the run's own datasets read these files (no generation) and they equal frames made on the fly
+    dm = instantiate(compose_config(args).data)
+    dm.setup("fit")
+    fresh = dm.world.frame(dm.seed, *dm.train_set.locate(1), images=dm.load_images)
+    monkeypatch.setattr(type(dm.world), "frame", lambda *a, **k: pytest.fail("a cached frame was regenerated"))
+    cached = dm.train_set.load_frame(1)
+    assert set(cached) == set(fresh)
+    for key, value in fresh.items():
+        if isinstance(value, np.ndarray):
+            np.testing.assert_array_equal(cached[key], value, err_msg=key)
+    assert len(dm.val_set) == 2 and dm.val_set.load_frame(1) is not None
+
+
+def test_val_split_only_and_label_fraction_subset(tmp_path):
+    cache = tmp_path / "cache"
+    out = prepare(["preset=test", f"data.cache_dir={cache}"], COMPOSE, workers=1, splits=["val"])
+    assert out["generated"] == 1 and len(list(cache.glob("*.npz"))) == 1
+    # a label fraction renders only the training frames the run reads
+    out = prepare(["preset=test", f"data.cache_dir={cache}", "data.frames_per_scene=4", "data.label_fraction=0.5"],
+                  COMPOSE, workers=1, splits=["train"])
+    assert out["generated"] == 2
+
+
+def test_synthetic_nuscenes_is_exported_and_real_data_refused(tmp_path):
+    out = prepare(["preset=test", "data=synthetic_nuscenes", f"data.export_dir={tmp_path}"], COMPOSE)
+    root = tmp_path / out["root"].rsplit("/", 1)[-1]
+    assert root.is_dir() and (root / "v1.0-mini").is_dir()
+    with pytest.raises(ValueError, match=r"^prepare_data: data=unipad\.data\.nuscenes\.datamodule\.NuScenesDataModule "
+                                         r"reads an existing data set; there is nothing to render"):
+        prepare(["preset=test", "data=nuscenes", f"data.root={root}", "data.version=v1.0-mini"], COMPOSE)
+
+
+@pytest.mark.parametrize(
+    "args,message",
+    [
+        (["workers=0"], r"^error: prepare_data: workers=0: expected a positive number of processes$"),
+        (["workers=two"], r"^error: prepare_data: workers=two: expected a positive number of processes$"),
+        (["splits=train,test"], r"^error: prepare_data: splits=train,test: expected a comma list of train, val$"),
+        (["data.cache_dir=null"], r"^error: prepare_data: data.cache_dir=null: the synthetic frames would not be kept"),
+    ],
+)
+def test_bad_arguments_are_one_line(args, message, tmp_path):
+    res = subprocess.run([sys.executable, "prepare_data.py", "preset=test", *args], cwd=ROOT, capture_output=True,
+                         text=True, timeout=300, check=False)
+    assert res.returncode == 2, res.stderr
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and re.match(message, lines[0]), res.stderr

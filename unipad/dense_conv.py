@@ -48,16 +48,23 @@ class _Conv3dFn(torch.autograd.Function):
     @staticmethod
     def forward(ctx, x, weight, bias, stride, padding, dilation):
         ctx.conf = (stride, padding, dilation)
+        ctx.dtypes = (x.dtype, weight.dtype, None if bias is None else bias.dtype)
+        device = x.device.type
+        if torch.is_autocast_enabled(device):  # conv3d runs in the autocast dtype: do the cast here, save its result
+            dt = torch.get_autocast_dtype(device)
+            x, weight = x.to(dt), weight.to(dt)
+            bias = None if bias is None else bias.to(dt)
         ctx.save_for_backward(x, weight)
         ctx.has_bias = bias is not None
-        return F.conv3d(x, weight, bias, stride, padding, dilation)
+        with torch.autocast(device, enabled=False):
+            return F.conv3d(x, weight, bias, stride, padding, dilation)
 
     @staticmethod
     @once_differentiable
     def backward(ctx, grad_out):
         x, weight = ctx.saved_tensors
         stride, padding, dilation = ctx.conf
-        grad_out = grad_out.contiguous()
+        grad_out = grad_out.to(x.dtype).contiguous()
         grad_x = grad_w = grad_b = None
         if ctx.needs_input_grad[0]:
             grad_x = torch.ops.aten.convolution_backward(
@@ -68,6 +75,10 @@ class _Conv3dFn(torch.autograd.Function):
             grad_w = conv3d_weight_grad(x, grad_out, weight, stride, padding, dilation)
         if ctx.has_bias and ctx.needs_input_grad[2]:
             grad_b = grad_out.sum((0, 2, 3, 4))
+        dx, dw, db = ctx.dtypes  # gradients in the dtypes of the inputs (autocast's casts are differentiable too)
+        grad_x = None if grad_x is None else grad_x.to(dx)
+        grad_w = None if grad_w is None else grad_w.to(dw)
+        grad_b = None if grad_b is None else grad_b.to(db)
         return grad_x, grad_w, grad_b, None, None, None
 
 

@@ -87,3 +87,20 @@ def test_no_grad_and_frozen_weight_take_torch_path():
 def test_state_dict_is_nn_conv3d_s():
     ref, new = _pair(in_channels=2, out_channels=3, kernel_size=3, padding=1)
     assert list(new.state_dict()) == list(ref.state_dict()) and isinstance(new, nn.Conv3d)
+
+
+def test_under_bf16_autocast_like_nn_conv3d():
+    ref, new = _pair(in_channels=3, out_channels=4, kernel_size=3, padding=1)
+    ref, new = ref.float(), new.float()
+    x = torch.randn(1, 3, 4, 6, 6)
+    outs = []
+    for m in (ref, new):
+        xi = x.clone().requires_grad_()
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            y = m(xi)
+        assert y.dtype == torch.bfloat16
+        y.float().square().sum().backward()
+        outs.append((y.float(), xi.grad, m.weight.grad, m.bias.grad))
+        assert xi.grad.dtype == m.weight.grad.dtype == torch.float32
+    for a, b in zip(*outs):  # bf16 rounds differently per algorithm: compare whole tensors
+        assert float((a - b).norm() / b.norm()) < 1e-2

@@ -29,7 +29,7 @@ import torch
 
 from unipad.fields.workers import map_on_workers
 
-__all__ = ["LazyLibrary", "available", "blend", "corner_weights", "load_library", "splat", "usable"]
+__all__ = ["LazyLibrary", "available", "blend", "border_corners", "corner_weights", "load_library", "splat", "usable"]
 
 log = logging.getLogger(__name__)
 
@@ -99,6 +99,7 @@ def _load() -> ctypes.CDLL:
         getattr(lib, "blend" + sfx).argtypes = [p, p, p, p, i64, i64, i64, i64]
         getattr(lib, "splat" + sfx).argtypes = [p, p, p, p, i64, i64, i64, i64, i64]
         getattr(lib, "weights" + sfx).argtypes = [p, p, p, p, i64, i64, i64]
+        getattr(lib, "border_corners" + sfx).argtypes = [p, p, p, i64, i64, i64, i64, i64]
     return lib
 
 
@@ -192,3 +193,17 @@ def corner_weights(ax: torch.Tensor, dax: torch.Tensor, selections: tuple[int, .
     args = (out.data_ptr(), ax.data_ptr(), dax.data_ptr(), sel.data_ptr(), len(selections))
     _run(lambda lo, hi: fn(*args, lo, hi), _split(n, torch.get_num_threads(), 64))
     return out
+
+
+def border_corners(grid: torch.Tensor, h: int, w: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Corners of ``grid_sample(bilinear, border, align_corners=False)`` on [N, h, w] maps for grid [N, M, 2]
+    (normalised x, y): (idx [N * M, 8] int64 rows of the [N * h * w] channels-last table, weights [N * M, 8];
+    nw, ne, sw, se, then four zero-weight pads), as :func:`splat` takes them."""
+    n, m, _ = grid.shape
+    grid = grid.contiguous()
+    idx = torch.empty(n * m, 8, dtype=torch.int64)
+    wts = grid.new_empty(n * m, 8)
+    fn = _kernel("border_corners", grid.dtype)
+    args = (idx.data_ptr(), wts.data_ptr(), grid.data_ptr(), m, h, w)
+    _run(lambda lo, hi: fn(*args, lo, hi), _split(n * m, torch.get_num_threads(), 64))
+    return idx, wts

@@ -5,9 +5,10 @@
  * (ctypes releases the GIL) can split the work without races:
  *   blend: rows [p0, p1) of the output (every row is written by one thread);
  *   splat: channels [c0, c1) of the table gradient (every table cell is written by one thread);
- *   weights: rows [p0, p1) of the corner weights.
+ *   weights, border_corners: rows [p0, p1) of their outputs.
  * Every function exists for float (suffix _f32) and double (_f64).
  */
+#include <math.h>
 #include <stdint.h>
 
 /* out[p, g, c] = sum_k w[p, g, k] * table[idx[p, k], c]  for p in [p0, p1).
@@ -92,9 +93,46 @@
         }                                                                                      \
     }
 
+/* Bilinear corners of torch's grid_sample(mode="bilinear", padding_mode="border", align_corners=False) on
+ * [N, h, w] maps, for points p in [p0, p1) of grid [N * M, 2] (normalised x, y; point p is in map p / M):
+ * idx [N * M, 8] rows of the [N * h * w] channels-last table, w [N * M, 8] weights in the order nw, ne, sw, se,
+ * then four zero-weight pads (the splat's 8 corners). A far corner off the map gets weight 0 and the nw row.
+ * The arithmetic (unnormalise as x * w / 2 + (w - 1) / 2, clip, floor, s * e products) is torch's CPU kernel's. */
+#define DEFINE_BORDER_CORNERS(T, NAME)                                                         \
+    void NAME(int64_t *restrict idx, T *restrict w, const T *restrict grid, int64_t M, int64_t h, \
+              int64_t wd, int64_t p0, int64_t p1) {                                            \
+        const T sx = (T)wd / 2, ox = (T)(wd - 1) / 2, sy = (T)h / 2, oy = (T)(h - 1) / 2;      \
+        for (int64_t p = p0; p < p1; ++p) {                                                    \
+            T x = grid[2 * p] * sx + ox, y = grid[2 * p + 1] * sy + oy;                        \
+            x = x < 0 ? 0 : (x > (T)(wd - 1) ? (T)(wd - 1) : x);                               \
+            y = y < 0 ? 0 : (y > (T)(h - 1) ? (T)(h - 1) : y);                                 \
+            const T x0 = floor(x), y0 = floor(y);                                              \
+            const T fx = x - x0, fy = y - y0, ex = 1 - fx, ey = 1 - fy;                         \
+            const int64_t ix = (int64_t)x0, iy = (int64_t)y0;                                  \
+            const int in_x = ix + 1 < wd, in_y = iy + 1 < h;                                   \
+            const int64_t base = (p / M) * h * wd + iy * wd + ix;                              \
+            int64_t *ip = idx + p * 8;                                                         \
+            T *wp = w + p * 8;                                                                 \
+            ip[0] = base;                                                                      \
+            ip[1] = in_x ? base + 1 : base;                                                    \
+            ip[2] = in_y ? base + wd : base;                                                   \
+            ip[3] = in_x && in_y ? base + wd + 1 : base;                                       \
+            wp[0] = ey * ex;                                                                   \
+            wp[1] = in_x ? ey * fx : 0;                                                        \
+            wp[2] = in_y ? fy * ex : 0;                                                        \
+            wp[3] = in_x && in_y ? fy * fx : 0;                                                \
+            for (int k = 4; k < 8; ++k) {                                                      \
+                ip[k] = base;                                                                  \
+                wp[k] = 0;                                                                     \
+            }                                                                                  \
+        }                                                                                      \
+    }
+
 DEFINE_BLEND(float, blend_f32)
 DEFINE_BLEND(double, blend_f64)
 DEFINE_SPLAT(float, splat_f32)
 DEFINE_SPLAT(double, splat_f64)
 DEFINE_WEIGHTS(float, weights_f32)
 DEFINE_WEIGHTS(double, weights_f64)
+DEFINE_BORDER_CORNERS(float, border_corners_f32)
+DEFINE_BORDER_CORNERS(double, border_corners_f64)

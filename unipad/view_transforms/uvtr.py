@@ -26,6 +26,7 @@ from unipad.view_transforms.common import (
     conv3d_stack,
     depth_bin_values,
     project_to_sampling_grid,
+    sample_border,
 )
 
 
@@ -108,7 +109,7 @@ class UVTRViewTransform(nn.Module):
         # grid_sample(align_corners=False) puts bin k's centre at normalised (2k + 1) / D - 1
         kn = torch.where(valid, (2.0 * k + 1.0) / D - 1.0, torch.full_like(k, -2.0))
         grid3d = torch.cat([grid2d, kn[..., None]], dim=-1).reshape(B * N, 1, 1, M, 3)
-        grid2d = grid2d.reshape(B * N, 1, M, 2)
+        grid2d = grid2d.reshape(B * N, M, 2)
 
         first_logits = None
         acc = None
@@ -123,10 +124,8 @@ class UVTRViewTransform(nn.Module):
             # trilinear: bilinear in (u, v), linear between depth bins
             w_depth = F.grid_sample(prob[:, None], grid3d, mode="bilinear", padding_mode="border", align_corners=False)
             w_depth = w_depth.view(B * N, 1, M)
-            sampled = F.grid_sample(
-                self.input_proj(flat), grid2d, mode="bilinear", padding_mode="border", align_corners=False
-            )
-            term = sampled.view(B * N, -1, M) * w_depth
+            sampled = sample_border(self.input_proj(flat), grid2d)  # [BN, C, M]: grid_sample with a faster backward
+            term = sampled * w_depth
             acc = term if acc is None else acc + term
         acc = acc.view(B, N, -1, M) * valid[:, :, None].to(dtype)
         vol = acc.sum(dim=1)  # [B, C, M]

@@ -121,7 +121,7 @@ class _BorderSampleFn(torch.autograd.Function):
         (grid,) = ctx.saved_tensors
         n, c, h, w = ctx.shape
         idx, wts = native.border_corners(grid, h, w)  # [N * M, 8] rows of the [N * h * w] table, weights
-        rows = grad.transpose(1, 2).reshape(-1, c)  # [N * M, C]
+        rows = grad.to(grid.dtype).transpose(1, 2).reshape(-1, c)  # [N * M, C]
         table = native.splat(n * h * w, idx, [(rows, wts)])
         return table.view(n, h, w, c).permute(0, 3, 1, 2).contiguous(), None
 

@@ -10,7 +10,7 @@ the input shifted by j along z, so with (batch, z) folded into the 2D batch,
 
 oneDNN's 3D weight gradient on the flat volumes used here (Z = 4-5 slices) runs at about a third of its
 forward rate; the 2D one at close to it (docs/benchmarks.md, "Where a step goes": the projection conv's
-backward 99 -> ~50 ms at the CPU preset). The input gradient is torch's own. Other devices and configurations
+weight gradient 57 -> 32 ms at the CPU preset, its stage's backward in the step 0.082 -> 0.057 s). The input gradient is torch's own. Other devices and configurations
 take ``nn.Conv3d``'s path unchanged. Once differentiable (no double backward through the weight gradient).
 """
 from __future__ import annotations
@@ -38,8 +38,8 @@ def conv3d_weight_grad(x: torch.Tensor, grad_out: torch.Tensor, weight: torch.Te
     for j in range(kz):
         xs = xp[:, :, j : j + zo].transpose(1, 2).reshape(b * zo, c, *x.shape[3:])
         out[:, :, j] = torch.ops.aten.convolution_backward(
-            g2, xs, weight[:, :, j].contiguous(), None, list(stride[1:]), list(padding[1:]), list(dilation[1:]), False, [0, 0], 1,
-            [False, True, False],
+            g2, xs, weight[:, :, j].contiguous(), None, list(stride[1:]), list(padding[1:]), list(dilation[1:]),
+            False, [0, 0], 1, [False, True, False],
         )[1]
     return out
 

@@ -61,7 +61,8 @@ def test_weight_grad_known_answer():
 @pytest.mark.parametrize(
     "kw",
     [
-        {"in_channels": 2, "out_channels": 2, "kernel_size": (1, 3, 3), "padding": (0, 1, 1)},  # depth 1: a 2D conv already
+        # depth 1: a 2D conv already
+        {"in_channels": 2, "out_channels": 2, "kernel_size": (1, 3, 3), "padding": (0, 1, 1)},
         {"in_channels": 2, "out_channels": 2, "kernel_size": 3, "stride": 2, "padding": 1},  # strided along z
         {"in_channels": 2, "out_channels": 2, "kernel_size": 3, "padding": 1, "groups": 2},
         {"in_channels": 2, "out_channels": 2, "kernel_size": 3, "padding": 1, "padding_mode": "circular"},

@@ -11,7 +11,8 @@
  *   M [Q, C], b [Q], P [W, 3], H_0..H_{nh-2} [W, W], H_{nh-1} [O, W],
  *   (rgb) Mf [Qr, C], Mu [Qr, U], c [Qr], Pr [w0r, 3], Hr_0..Hr_{nr-2} [Wr, Wr], Hr_{nr-1} [3, Wr]
  * with Q = nh W + O, Qr = nr Wr + 3, w0r = Wr (3 if nr = 0), U = 6 + (O - 1). Requires nh >= 1.
- * Parameter gradients are accumulated into dprm (same layout; one buffer per calling thread).
+ * dims = (C, W, O, nh, Wr, nr, U, rgb, normals, P) with P the parameter count. Parameter gradients are summed
+ * per SIMD lane over the call's blocks, then added to dprm (same layout; one buffer per calling thread).
  * Every function exists for float (suffix _f32) and double (_f64); this file includes itself once per type.
  */
 #ifndef FM_T

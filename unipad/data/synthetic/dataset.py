@@ -43,6 +43,8 @@ class SyntheticDataset(torch.utils.data.Dataset):
             and no camera raycasting).
         transform: ``(sample, rng) -> sample`` on the numpy frame after loading (rng = None: the
             synthetic data has no random augmentation), e.g. ``transforms.PointRangeFilter``.
+        load_semantics: also render per-pixel classes (``semantic_maps`` [6, H, W] uint8, 0 = sky; needs
+            ``load_images``); such frames are cached under their own key.
 
     ``__getitem__`` returns torch tensors: points [P, 6] float32 (``unipad.data.points`` layout),
     point_labels [P] long, point_instances [P] long, images [6, 3, H, W] float32 in [0, 1],
@@ -62,6 +64,7 @@ class SyntheticDataset(torch.utils.data.Dataset):
         cache_dir: str | None = None,
         load_images: bool = True,
         transform: Callable[..., dict[str, Any]] | None = None,
+        load_semantics: bool = False,
     ) -> None:
         if not hasattr(world, "frame") or not hasattr(world, "config"):
             raise ValueError(f"world: expected a SyntheticWorld, got {type(world).__name__}")
@@ -84,6 +87,9 @@ class SyntheticDataset(torch.utils.data.Dataset):
         self.frames_per_scene = int(frames_per_scene)
         self.cache_dir = None if cache_dir is None else str(cache_dir)
         self.load_images = bool(load_images)
+        self.load_semantics = bool(load_semantics)
+        if self.load_semantics and not self.load_images:
+            raise ValueError("load_semantics=true needs load_images=true (the classes come from the camera rays)")
         if transform is not None and not callable(transform):
             raise ValueError(f"transform: expected a callable (sample, rng) -> sample, got {type(transform).__name__}")
         self.transform = transform
@@ -102,14 +108,17 @@ class SyntheticDataset(torch.utils.data.Dataset):
     # -- cache ----------------------------------------------------------------
 
     def cache_key(self, scene: int, frame: int) -> str:
-        blob = json.dumps({"world": self._config_json, "seed": self.seed, "scene": scene, "frame": frame,
-                           "images": self.load_images, "format": CACHE_FORMAT}, sort_keys=True)
+        key = {"world": self._config_json, "seed": self.seed, "scene": scene, "frame": frame,
+               "images": self.load_images, "format": CACHE_FORMAT}
+        if self.load_semantics:  # only then: the keys of frames without classes stay as they were
+            key["semantics"] = True
+        blob = json.dumps(key, sort_keys=True)
         return hashlib.sha256(blob.encode()).hexdigest()[:24]
 
     def cache_path(self, scene: int, frame: int) -> str | None:
         if self.cache_dir is None:
             return None
-        mode = "" if self.load_images else "-calib"
+        mode = ("-sem" if self.load_semantics else "") if self.load_images else "-calib"
         name = f"{self.world.scene_name(self.seed, scene)}-f{frame:04d}{mode}-{self.cache_key(scene, frame)}.npz"
         return os.path.join(self.cache_dir, name)
 
@@ -155,7 +164,7 @@ class SyntheticDataset(torch.utils.data.Dataset):
                 return self._read(path)
             except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):
                 pass  # unreadable file: regenerate and overwrite it
-        out = self.world.frame(self.seed, scene, frame, images=self.load_images)
+        out = self.world.frame(self.seed, scene, frame, images=self.load_images, semantics=self.load_semantics)
         if path is not None:
             self._write(path, out)
         return out

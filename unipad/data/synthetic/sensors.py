@@ -323,15 +323,19 @@ SHADE_CHUNK = 1 << 15  # rays shaded per pass: the temporaries stay in the CPU c
 
 def render_cameras(
     scene: MeshScene, rig: CameraRig, sun: np.ndarray, shadows: bool = True, max_rays_per_cast: int = 2_000_000,
-) -> tuple[np.ndarray, np.ndarray]:
+    semantics: bool = False,
+) -> tuple[np.ndarray, ...]:
     """Render all cameras.
 
     Args:
         sun: [3] unit vector towards the sun, LiDAR frame.
         max_rays_per_cast: cameras are rendered in groups of at most this many rays (at least
             one camera per group), which bounds memory at 1600 x 900.
+        semantics: also return the per-pixel class of the surface hit.
     Returns:
-        images [N, 3, H, W] uint8 and depth_maps [N, H, W] float32 camera z in metres (0 = sky).
+        images [N, 3, H, W] uint8 and depth_maps [N, H, W] float32 camera z in metres (0 = sky);
+        with ``semantics`` also semantic_maps [N, H, W] uint8: the lidarseg class 1..16 of the hit
+        surface, 0 = sky (no hit).
     """
     H, W = rig.image_size
     HW = H * W
@@ -341,6 +345,7 @@ def render_cameras(
     sun = np.asarray(sun, dtype=np.float32)
     per = max(1, int(max_rays_per_cast) // HW)
     buffer = np.empty((min(n, per) * HW, 6), dtype=np.float32)  # one ray buffer for every group
+    labels = np.zeros((n, HW), dtype=np.uint8) if semantics else None
     for c0 in range(0, n, per):
         cams = range(c0, min(n, c0 + per))
         rays = rig.camera_rays(cams, buffer)
@@ -348,10 +353,16 @@ def render_cameras(
         ok = np.isfinite(hit["t_hit"])
         for j, cam in enumerate(cams):
             depth[cam] = np.where(ok[j * HW:(j + 1) * HW], hit["t_hit"][j * HW:(j + 1) * HW], np.float32(0.0))
+            if labels is not None:
+                prim = hit["prim"][j * HW:(j + 1) * HW]
+                hits = prim >= 0
+                labels[cam, hits] = scene.attrs.label[prim[hits]]
             for s in range(0, HW, SHADE_CHUNK):
                 sl = slice(j * HW + s, j * HW + min(HW, s + SHADE_CHUNK))
                 images[cam, :, s:s + SHADE_CHUNK] = shade_rays(scene, rays[sl], ok[sl],
                                                                {key: v[sl] for key, v in hit.items()}, sun, shadows)
+    if labels is not None:
+        return images.reshape(n, 3, H, W), depth.reshape(n, H, W), labels.reshape(n, H, W)
     return images.reshape(n, 3, H, W), depth.reshape(n, H, W)
 
 

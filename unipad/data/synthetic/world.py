@@ -272,7 +272,8 @@ class SyntheticWorld:
             out.append(p)
         return out
 
-    def frame(self, seed: int, scene: int, frame: int, cameras: bool = True, images: bool = True) -> dict[str, Any]:
+    def frame(self, seed: int, scene: int, frame: int, cameras: bool = True, images: bool = True,
+              semantics: bool = False) -> dict[str, Any]:
         """Simulate all sensors for one frame.
 
         Returns a dict of numpy arrays (LiDAR frame of this frame, metres):
@@ -290,7 +291,8 @@ class SyntheticWorld:
             timestamp (s, float); scene (str); scene_index, frame, seed (int).
             With ``images=False`` the cameras are not rendered: the calibrations, image_size and
             cam_names are returned, images and depth_maps are not. With ``cameras=False`` every
-            camera key is omitted (LiDAR-only benchmark).
+            camera key is omitted (LiDAR-only benchmark). With ``semantics`` (and images) also
+            semantic_maps [6, H, W] uint8: the lidarseg class 1..16 of each pixel's surface, 0 = sky.
         """
         st = self.frame_state(seed, scene, frame)
         lid = S.cast_lidar(st.scene, self.lidar)
@@ -321,7 +323,10 @@ class SyntheticWorld:
                        lidar2img=self.rig.lidar2img.astype(np.float32), cam_names=list(S.CAMERA_NAMES),
                        image_size=tuple(self.image_size))
             if images:
-                out["images"], out["depth_maps"] = S.render_cameras(st.scene, self.rig, st.sun, self.shadows)
+                rendered = S.render_cameras(st.scene, self.rig, st.sun, self.shadows, semantics=semantics)
+                out["images"], out["depth_maps"] = rendered[:2]
+                if semantics:
+                    out["semantic_maps"] = rendered[2]
         return out
 
 

@@ -1,0 +1,16 @@
+# 2D pre-training of the camera backbone on the synthetic image pool (data=image_pool): the in-project stand-ins
+# for the ImageNet ConvNeXt files the official pipeline starts from. The pretext is the pretext2d group
+# (spark: masked image modelling, the UniPAD pre-training's init; semantic: supervised, the scratch baseline's).
+# Run it through experiment=pretrain2d_spark | pretrain2d_semantic (they pick data=image_pool and the pretext).
+# The export's camera_encoder part is loaded by encoder.init=stage encoder.weights=RUN/pretrained.pt.
+_target_: unipad.tasks.pretrain2d.ImagePretrainTask
+backbone: ${encoder}
+pretext: ${pretext2d}
+optimizer:
+  _target_: torch.optim.AdamW
+  _partial_: true
+  lr: 1.0e-3
+  weight_decay: 0.05
+scheduler: ${scheduler}
+seed: ${seed}
+lr_mult: {}

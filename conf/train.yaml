@@ -18,10 +18,11 @@ defaults:
   - modality: lidar
   - preset: cpu
   - recipe: ${task}_${modality}            # the task's recipe for this modality (loss weights, lrs: conf/recipe/)
-  - preset_modality: ${preset}_${modality}   # sizes of the modality's encoders for this preset
   - preset_data: ${preset}_${data}           # data sizes of this preset for the data source
+  - preset_modality: ${preset}_${modality}   # sizes of the modality's encoders (and, for cameras, images) for this preset
   - preset_head: ${preset}_${head}           # sizes of the detection head for this preset
   - debug: null
+  - pretext2d: null       # the 2D stage's pretext (task=pretrain2d: spark | semantic)
   - decoder_depth: null   # (D_SDF, D_RGB) pairs of the ablation, e.g. decoder_depth=sdf4_rgb3
   - experiment: null      # a named run (conf/experiment/): task, modality [, preset, lrs], e.g. paper_pretrain_lidar
   - override hydra/job_logging: unipad
@@ -31,6 +32,7 @@ seed: 0
 pretrained: null
 pretrained_parts: null     # which exported parts to load, e.g. [lidar_encoder] (null = every part the task has)
 pretrained_strict: true    # a missing key fails the run; false = report it and go on
+allow_frozen_random_init: false  # true: run encoder.frozen_stages >= 0 on random weights (refused by default)
 finetune: null             # overrides of a fine-tune stage run after this one, e.g. [task=segmentation] (unipad/stages.py)
 command_line: null         # set by train.py: this run's overrides (eval.py / predict.py recompose config groups from it)
 # The unified volume every stage shares (paper: 180 x 180 x 5 over [-54,-54,-5, 54,54,3]).

@@ -62,6 +62,7 @@ def check_config(cfg: DictConfig) -> None:
     if "batch_size" in (cfg.get("data") or {}) and not _is_int(cfg.data.batch_size, 1):
         _fail(f"data.batch_size={cfg.data.batch_size}: expected an integer >= 1")
     _check_run_control(cfg)
+    _check_frozen_init(cfg)
     check_memory_budget(cfg)
     data = cfg.get("data") or {}
     if "label_fraction" in data and data.label_fraction is not None and not 0.0 < _number(data.label_fraction) <= 1.0:
@@ -162,6 +163,20 @@ def _check_int(key: str, value, low: int, high: int | None = None, allow_none: b
 # Lightning's accepted values (the first seven are the ones to use)
 PRECISIONS = ("32-true", "bf16-mixed", "16-mixed", "bf16-true", "16-true", "64-true", "transformer-engine",
               "transformer-engine-float16", "32", "64", "16", "bf16")
+
+
+def _check_frozen_init(cfg: DictConfig) -> None:
+    """A ConvNeXt with frozen stages must start from trained weights (``encoder.init`` file or stage, or a
+    ``pretrained=`` hand-off): frozen random layers never learn. ``allow_frozen_random_init=true`` forces it."""
+    enc = cfg.get("encoder") or {}
+    frozen = enc.get("frozen_stages")
+    if frozen is None or int(frozen) < 0 or cfg.get("allow_frozen_random_init", False):
+        return
+    if enc.get("init", "random") == "random" and cfg.get("pretrained") is None:
+        _fail(f"encoder.frozen_stages={frozen} freezes the stem and stages 0..{frozen} at their random "
+              f"initialisation (encoder.init=random, pretrained=null): give encoder.init=file encoder.weights=PATH "
+              f"(the official recipe: an ImageNet-1k ConvNeXt), encoder.init=stage encoder.weights=RUN/pretrained.pt "
+              f"or pretrained=..., or set encoder.frozen_stages=-1 (or allow_frozen_random_init=true to force it)")
 
 
 def _check_run_control(cfg: DictConfig) -> None:

@@ -71,6 +71,20 @@ def compose_config(overrides: list[str], run_dir: Path | None = None, config_nam
     return cfg, choices
 
 
+# a frozen ConvNeXt stem needs trained weights (config_checks refuses a random one): the configs that freeze stages
+# (the paper's camera and fusion presets) are composed with a named ImageNet-style file, as their users run them
+OFFICIAL_INIT = ["encoder.init=file", "encoder.weights=convnext_small_1k.pth"]
+
+
+def compose_with_init(overrides: list[str], run_dir: Path | None = None, with_choices: bool = False):
+    """``compose_config``, adding ``OFFICIAL_INIT`` where the composed encoder freezes stages."""
+    out = compose_config(overrides, run_dir=run_dir, with_choices=with_choices)
+    cfg = out[0] if with_choices else out
+    if int((cfg.get("encoder") or {}).get("frozen_stages", -1)) >= 0:
+        out = compose_config(list(overrides) + OFFICIAL_INIT, run_dir=run_dir, with_choices=with_choices)
+    return out
+
+
 @pytest.fixture
 def test_cfg(tmp_path):
     """``preset=test`` config writing into ``tmp_path``; call with extra overrides."""

@@ -1,5 +1,6 @@
 # @package _global_
-# task=pretrain, modality=camera: RGB + depth loss, the image backbone at 0.1 x the lr (official recipe).
+# task=pretrain, modality=camera: RGB + depth loss, the image backbone at 0.1 x the lr (official recipe)
+# when it starts from trained weights (encoder.init=file|stage, or a pretrained= hand-off), else 1 x.
 # Learning rate: the short schedule of preset=cpu (160 steps: 5x the official rate; the warm-up length is the
 # preset's). Official: lr 2e-4 = experiment=paper_pretrain_camera.
 recipe: {name: pretrain_camera, schedule: short}   # what ran: checked at start (unipad/config_checks.py)
@@ -10,4 +11,4 @@ task:
   optimizer:
     lr: 1.0e-3
   lr_mult:
-    branches.camera.backbone: 0.1
+    branches.camera.backbone: ${unipad.init_lr_mult:${encoder.init},${pretrained},0.1}

@@ -4,7 +4,7 @@ from pathlib import Path
 import pytest
 from omegaconf import OmegaConf, open_dict
 
-from tests.conftest import CONF, ROOT, compose_config
+from tests.conftest import CONF, ROOT, compose_config, compose_with_init
 from unipad.config_checks import check_config
 from unipad.stages import finetune_overrides
 
@@ -28,7 +28,19 @@ def _modality_for(group: str, option: str) -> str:
     return "lidar"
 
 
+# the 2D stage's groups compose within its experiment (it picks data=image_pool and a pretext)
+TWO_D = {("task", "pretrain2d"): ["experiment=pretrain2d_spark"],
+         ("recipe", "pretrain2d_camera"): ["experiment=pretrain2d_spark"],
+         ("data", "image_pool"): ["experiment=pretrain2d_spark"],
+         ("pretext2d", "spark"): ["experiment=pretrain2d_spark"],
+         ("pretext2d", "semantic"): ["experiment=pretrain2d_semantic"]}
+
+
 def _overrides_for(group: str, option: str, tmp_path: Path) -> list[str]:
+    if (group, option) in TWO_D:
+        return TWO_D[group, option] + (["preset=test"] if group == "data" else [])
+    if group == "preset_data" and option.endswith("image_pool"):
+        return ["experiment=pretrain2d_spark", f"preset={option.split('_', 1)[0]}"]
     if group in PAIRED:
         first, rest = option.split("_", 1)
         a, b = PAIRED[group]
@@ -46,7 +58,7 @@ def _overrides_for(group: str, option: str, tmp_path: Path) -> list[str]:
 
 @pytest.mark.parametrize("group,option", OPTIONS, ids=[f"{g}={o}" for g, o in OPTIONS])
 def test_every_option_composes_and_resolves(group, option, tmp_path):
-    cfg = compose_config(_overrides_for(group, option, tmp_path), run_dir=tmp_path)
+    cfg = compose_with_init(_overrides_for(group, option, tmp_path), tmp_path)
     OmegaConf.resolve(cfg)  # every interpolation resolves
     check_config(cfg)
 
@@ -54,7 +66,7 @@ def test_every_option_composes_and_resolves(group, option, tmp_path):
 @pytest.mark.parametrize("preset", ["test", "cpu", "paper"])
 @pytest.mark.parametrize("modality", ["lidar", "camera", "fusion"])
 def test_every_modality_composes_with_every_preset(modality, preset, tmp_path):
-    cfg = compose_config([f"modality={modality}", f"preset={preset}"], run_dir=tmp_path)
+    cfg = compose_with_init([f"modality={modality}", f"preset={preset}"], tmp_path)
     OmegaConf.resolve(cfg)
     check_config(cfg)
     assert set(cfg.branches) == {"lidar": {"lidar"}, "camera": {"camera"}, "fusion": {"lidar", "camera"}}[modality]

@@ -14,6 +14,7 @@ import pytest
 from omegaconf import OmegaConf
 
 from tests.conftest import compose_config
+from unipad.config_checks import check_config
 
 # Shared by every modality: grid, field, renderer, rays, optimisation frame.
 COMMON = [
@@ -119,9 +120,15 @@ DIFFERENCES = {
 TABLES = {"lidar": LIDAR, "camera": CAMERA, "fusion": FUSION}
 
 
-def _cfg(tmp_path, modality: str, *extra: str, task: str = "pretrain"):
+# the official camera init (uvtr_cam_vs0.1_pretrain.py): a SparK self-supervised ImageNet-1k ConvNeXt-S file, which
+# the 0.1 x backbone lr and the frozen stem assume (a random frozen stem is refused: test below)
+OFFICIAL_INIT = ["encoder.init=file", "encoder.weights=convnextS_1kpretrained_official_style.pth"]
+
+
+def _cfg(tmp_path, modality: str, *extra: str, task: str = "pretrain", init: bool = True):
     # the official schedule is the paper experiment's (preset=paper with the plain recipe is refused at start)
-    cfg = compose_config([f"experiment=paper_{task}_{modality}", *extra], run_dir=tmp_path)
+    official = OFFICIAL_INIT if init and modality != "lidar" else []
+    cfg = compose_config([f"experiment=paper_{task}_{modality}", *official, *extra], run_dir=tmp_path)
     OmegaConf.resolve(cfg)
     return cfg
 
@@ -155,6 +162,19 @@ def test_paper_preset_differs_only_where_named(modality, tmp_path):
         assert _equal(_get(cfg, key), ours), f"{key}: expected our named value {ours!r} (official {official!r}: {why})"
 
 
+@pytest.mark.parametrize("modality", ["camera", "fusion"])
+def test_paper_camera_init_is_stated_and_a_random_frozen_stem_refused(modality, tmp_path):
+    cfg = _cfg(tmp_path, modality)
+    assert cfg.encoder.init == "file" and cfg.task.lr_mult["branches.camera.backbone"] == 0.1
+    check_config(cfg)
+    random = _cfg(tmp_path, modality, init=False)
+    assert random.task.lr_mult["branches.camera.backbone"] == 1.0  # random weights train at the full rate
+    with pytest.raises(ValueError, match=r"encoder.frozen_stages=0 freezes the stem and stages 0..0 at their random"):
+        check_config(random)
+    check_config(_cfg(tmp_path, modality, "allow_frozen_random_init=true", init=False))  # forced
+    check_config(_cfg(tmp_path, modality, "pretrained=RUN/pretrained.pt", task="detection", init=False))
+
+
 def test_paper_input_voxels_and_warmup_ratio(tmp_path):
     lidar = _cfg(tmp_path, "lidar")
     input_voxel = [v / s for v, s in zip(lidar.grid.voxel_size, lidar.encoder.input_stride)]
@@ -173,7 +193,7 @@ def test_paper_camera_finetune_adds_volume_convs_and_depth_loss(tmp_path):
 
 def test_paper_lidar_augmentation_on_nuscenes(tmp_path):
     cfg = _cfg(tmp_path, "lidar", "data=nuscenes")
-    (aug,) = [t for t in cfg.data.train_transforms if t._target_.endswith("GlobalRotScaleFlip")]
+    (aug,) = [t for t in cfg.data.train_transforms if t is not None and t._target_.endswith("GlobalRotScaleFlip")]
     assert list(aug.rot_range) == [-0.3925, 0.3925] and list(aug.scale_range) == [0.95, 1.05]
 
 

@@ -17,26 +17,34 @@ layer-by-layer re-masking exactly.)
 Sizes (paper / official): T depths [3,3,9,3] dims [96,192,384,768]; S [3,3,27,3] same dims;
 B [3,3,27,3] [128,256,512,1024]; L [3,3,27,3] [192,384,768,1536].
 
-External weights (``weights=path``): ImageNet-style checkpoints in the official
-facebookresearch naming (``downsample_layers.*``, ``stages.*.gamma``, ``norm{i}``), a raw
-state dict or wrapped in ``{"model": sd}`` / ``{"state_dict": sd}``, with optional
-``module.`` / ``backbone.`` / ``img_backbone.`` prefixes. The classifier's ``norm.*`` and
-``head.*`` have no counterpart here and are reported as unexpected.
+Initialisation (``init``): ``random`` (the official truncated-normal init), ``file`` (an ImageNet ConvNeXt
+checkpoint at ``weights`` in one of the key schemes of ``unipad.encoders.convnext_keys``: ``official``,
+``timm``, ``torchvision``, ``spark`` or ``unipad``; ``weights_scheme=auto`` detects it) or ``stage`` (the
+``camera_encoder`` part of a unipad ``pretrained.pt`` export at ``weights``, every key matched). Every load
+keeps its key report on the module (``init_report``) and logs it.
 """
 from __future__ import annotations
 
 import logging
 import math
 import os
-import pickle
 import re
 from collections.abc import Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import torch
 from torch import nn
 
-from unipad.checkpoint import LoadReport
+from unipad.checkpoint import LoadReport, load_pretrained, non_finite_tensors
+from unipad.encoders.convnext_keys import (
+    WEIGHTS_SCHEMES,
+    detect_scheme,
+    map_state_dict,
+    official_to_unipad_key,
+    read_weights_file,
+    unipad_to_official_key,
+)
 from unipad.encoders.masked_layers import (
     MaskedConv2d,
     MaskedLayerNorm,
@@ -50,6 +58,11 @@ log = logging.getLogger("unipad")
 
 MASK_STRIDE = 32  # the deepest stride: the patch mask's grid
 LN_EPS = 1e-6
+INIT_CHOICES = ("random", "file", "stage")
+PART = "camera_encoder"  # this encoder's part name in a pretrained.pt export
+# re-exported: unipad.interop.official maps the official UniPAD img_backbone keys with these
+__all__ = ["ConvNeXt", "InitResult", "load_convnext_weights", "load_stage_export", "official_to_unipad_key",
+           "unipad_to_official_key"]
 
 
 def drop_path(x: torch.Tensor, p: float, training: bool) -> torch.Tensor:
@@ -117,9 +130,22 @@ class ConvNeXt(nn.Module):
         out_indices: stages to return (each gets an output LayerNorm), ascending in 0..3.
         frozen_stages: freeze the stem, downsampling layers and stages 0..k (-1: nothing).
             Frozen parts get requires_grad=False and stay in eval mode (no drop path there).
-        weights: optional path of ImageNet-style ConvNeXt weights (official key naming).
-        weights_strict: fail when ``weights`` lacks keys of this model or has shape mismatches
-            (otherwise they keep their initialisation; the report is logged either way).
+        init: ``random`` (no file), ``file`` (an ImageNet ConvNeXt checkpoint at ``weights``) or ``stage``
+            (the ``camera_encoder`` part of a unipad ``pretrained.pt`` at ``weights``, loaded strictly).
+        weights: path of the file ``init`` reads (required for ``file`` / ``stage``; must be None for ``random``).
+        weights_scheme: key scheme of an ``init=file`` checkpoint: ``auto`` (detected from its keys and
+            logged), ``official``, ``timm``, ``torchvision``, ``spark`` or ``unipad``
+            (``unipad.encoders.convnext_keys``).
+        weights_strict: ``init=file`` only: fail when the checkpoint lacks a trunk key of this model, has a
+            shape mismatch or trunk tensors this model has no room for (another ConvNeXt size); the per-stage
+            ``out_norms``, which classifiers lack, may be missing. Otherwise missing / mismatched keys keep their
+            initialisation (logged as a warning). ``init=stage`` is always strict.
+
+    Attributes (set by the init):
+        init, init_source: the ``init`` choice and the ``weights`` path (None for ``random``).
+        init_scheme: the key scheme read (``stage`` for an export; None for ``random``).
+        init_report: ``LoadReport`` of the load (part ``camera_encoder``), None for ``random``.
+        init_keymap: our key -> source key for every tensor loaded ({} for ``random``).
     """
 
     def __init__(
@@ -130,10 +156,23 @@ class ConvNeXt(nn.Module):
         layer_scale_init: float = 1e-6,
         out_indices: Sequence[int] = (0, 1, 2, 3),
         frozen_stages: int = -1,
+        init: str = "random",
         weights: str | None = None,
+        weights_scheme: str = "auto",
         weights_strict: bool = False,
     ):
         super().__init__()
+        if init not in INIT_CHOICES:
+            raise ValueError(f"encoder.init={init!r}: expected one of {', '.join(INIT_CHOICES)}")
+        if weights_scheme not in WEIGHTS_SCHEMES:
+            raise ValueError(f"encoder.weights_scheme={weights_scheme!r}: expected one of {', '.join(WEIGHTS_SCHEMES)}")
+        if init == "random" and weights is not None:
+            raise ValueError(f"encoder.weights={weights} is set but encoder.init=random: use encoder.init=file "
+                             f"(an ImageNet checkpoint) or encoder.init=stage (a pretrained.pt export), or drop "
+                             f"encoder.weights")
+        if init != "random" and not weights:
+            what = "an ImageNet ConvNeXt checkpoint" if init == "file" else "a unipad pretrained.pt export"
+            raise ValueError(f"encoder.init={init} needs encoder.weights=PATH ({what}); got {weights!r}")
         depths, dims = [int(d) for d in depths], [int(c) for c in dims]
         if len(depths) != 4 or min(depths) < 0:
             raise ValueError(f"depths={depths}: expected 4 non-negative ints")
@@ -167,16 +206,23 @@ class ConvNeXt(nn.Module):
         self.out_norms = nn.ModuleDict({str(i): MaskedLayerNorm2d(dims[i], eps=LN_EPS) for i in out_indices})
         self.apply(_init_weights)
 
-        if weights is not None:
-            report = load_convnext_weights(self, weights, strict=weights_strict)
-            log.info("ConvNeXt weights %s:\n%s", weights, report.summary())
-        elif self.frozen_stages >= 0:
-            # freezing random weights is almost never wanted (a fine-tune's hand-off may still load them)
-            log.warning(
-                "ConvNeXt: frozen_stages=%d but no encoder.weights loaded: the stem and stages 0..%d are frozen "
-                "at their random initialisation unless a pre-trained hand-off loads them",
-                self.frozen_stages, self.frozen_stages,
-            )
+        self.init, self.init_source = init, (None if weights is None else str(weights))
+        self.init_scheme: str | None = None
+        self.init_report: LoadReport | None = None
+        self.init_keymap: dict[str, str] = {}
+        if init == "random":
+            if self.frozen_stages >= 0:
+                # freezing random weights is almost never wanted (a fine-tune's hand-off may still load them)
+                log.warning(
+                    "ConvNeXt: frozen_stages=%d with encoder.init=random: the stem and stages 0..%d are frozen at "
+                    "their random initialisation unless a pre-trained hand-off loads them",
+                    self.frozen_stages, self.frozen_stages,
+                )
+        else:
+            loader = load_convnext_weights if init == "file" else load_stage_export
+            kwargs = {"scheme": weights_scheme, "strict": weights_strict} if init == "file" else {}
+            result = loader(self, weights, **kwargs)
+            self.init_scheme, self.init_report, self.init_keymap = result.scheme, result.report, result.keymap
         self._freeze()
 
     def _frozen_modules(self) -> list[nn.Module]:
@@ -256,118 +302,136 @@ def _init_weights(m: nn.Module) -> None:
             nn.init.zeros_(m.bias)
 
 
-# --- external weights -------------------------------------------------------------------
-
-_PREFIXES = ("module.", "img_backbone.", "backbone.")
-_OFFICIAL_RULES: list[tuple[re.Pattern[str], str]] = [
-    (re.compile(r"^downsample_layers\.0\.0\.(.+)$"), r"stem.0.\1"),
-    (re.compile(r"^downsample_layers\.0\.1\.(.+)$"), r"stem.1.\1"),
-    (re.compile(r"^downsample_layers\.([1-3])\.0\.(.+)$"), "downsamples.{i}.norm.\\2"),
-    (re.compile(r"^downsample_layers\.([1-3])\.1\.(.+)$"), "downsamples.{i}.conv.\\2"),
-    (re.compile(r"^stages\.(\d+)\.(\d+)\.gamma$"), r"stages.\1.\2.layer_scale"),
-    (re.compile(r"^stages\.(\d+)\.(\d+)\.(.+)$"), r"stages.\1.\2.\3"),
-    (re.compile(r"^norm([0-3])\.(.+)$"), r"out_norms.\1.\2"),
-]
+# --- initialisation from files ---------------------------------------------------------
 
 
-def official_to_unipad_key(key: str) -> str | None:
-    """Map one official ConvNeXt key to this module's name (None: no counterpart,
-    e.g. the classifier's ``norm.*`` / ``head.*``)."""
-    for pattern, repl in _OFFICIAL_RULES:
-        m = pattern.match(key)
-        if m:
-            if "{i}" in repl:  # downsample_layers.k (k >= 1) -> downsamples.(k - 1)
-                repl = repl.replace("{i}", str(int(m.group(1)) - 1))
-            return m.expand(repl)
-    return None
+@dataclass
+class InitResult:
+    """What an ``init=file`` / ``init=stage`` load did.
+
+    Attributes:
+        report: part ``camera_encoder``: missing (our keys the file lacks), unexpected (file keys, prefixes
+            stripped, with no counterpart), mismatched (our keys whose source tensor has another shape; not loaded).
+        scheme: the key scheme read (``stage`` for an export).
+        auto: whether ``scheme`` was detected (``weights_scheme=auto``).
+        keymap: our key -> source key, for every tensor loaded.
+    """
+
+    report: LoadReport
+    scheme: str
+    auto: bool = False
+    keymap: dict[str, str] = field(default_factory=dict)
 
 
-def unipad_to_official_key(key: str) -> str:
-    """Inverse of ``official_to_unipad_key`` (for writing / testing official-style files)."""
-    rules = [
-        (r"^stem\.0\.(.+)$", lambda m: f"downsample_layers.0.0.{m[1]}"),
-        (r"^stem\.1\.(.+)$", lambda m: f"downsample_layers.0.1.{m[1]}"),
-        (r"^downsamples\.(\d)\.norm\.(.+)$", lambda m: f"downsample_layers.{int(m[1]) + 1}.0.{m[2]}"),
-        (r"^downsamples\.(\d)\.conv\.(.+)$", lambda m: f"downsample_layers.{int(m[1]) + 1}.1.{m[2]}"),
-        (r"^stages\.(\d+)\.(\d+)\.layer_scale$", lambda m: f"stages.{m[1]}.{m[2]}.gamma"),
-        (r"^out_norms\.(\d)\.(.+)$", lambda m: f"norm{m[1]}.{m[2]}"),
-    ]
-    for pattern, fn in rules:
-        m = re.match(pattern, key)
-        if m:
-            return fn(m)
-    return key  # stages.i.j.{dwconv,norm,pwconv1,pwconv2}.* are named alike
+def _log_init(model: nn.Module, result: InitResult, path: str | os.PathLike, init: str) -> None:
+    """One summary line (source keys -> encoder keys), then the report, as ``convert.py`` prints its own."""
+    r = result.report
+    n_src = len(result.keymap) + len(r.unexpected[PART]) + len(r.mismatched[PART])
+    detected = "auto-detected" if result.auto else "as set"
+    how = f"part {PART}" if init == "stage" else f"scheme {result.scheme} ({detected})"
+    log.info("ConvNeXt encoder.init=%s from %s, %s: %d of %d source keys -> %d of %d encoder keys\n%s",
+             init, path, how, len(result.keymap), n_src, len(result.keymap), len(model.state_dict()), r.summary())
 
 
-def _unwrap_state_dict(obj: object, path: Path) -> dict[str, torch.Tensor]:
-    if isinstance(obj, dict):
-        for key in ("model", "state_dict"):
-            if key in obj and isinstance(obj[key], dict):
-                obj = obj[key]
-                break
-    if not isinstance(obj, dict) or not all(isinstance(k, str) and torch.is_tensor(v) for k, v in obj.items()):
-        raise ValueError(f"weights={path}: expected a state dict (or {{'model': sd}} / {{'state_dict': sd}})")
-    out = {}
-    for k, v in obj.items():
-        changed = True
-        while changed:  # strip stacked prefixes, e.g. "module.backbone."
-            changed = False
-            for p in _PREFIXES:
-                if k.startswith(p):
-                    k, changed = k[len(p):], True
-        out[k] = v
-    return out
-
-
-def load_convnext_weights(model: ConvNeXt, path: str | os.PathLike, strict: bool = False) -> LoadReport:
-    """Load official-style ConvNeXt weights into ``model``.
-
-    Keys already in this module's naming are accepted as well (e.g. a unipad export).
+def load_convnext_weights(
+    model: ConvNeXt, path: str | os.PathLike, scheme: str = "auto", strict: bool = False
+) -> InitResult:
+    """Load an ImageNet ConvNeXt checkpoint (``init=file``) into ``model`` and log its key report.
 
     Args:
-        path: torch file with a state dict (see module docstring for accepted layouts).
-        strict: raise on missing keys or shape mismatches (unexpected keys are reported only).
+        model: the encoder to fill (its other keys keep their values).
+        path: torch file in one of the key schemes of ``unipad.encoders.convnext_keys``.
+        scheme: ``auto`` (detected from the keys) or one of ``convnext_keys.SCHEMES``.
+        strict: raise when a trunk key is missing, a shape differs, or the file has trunk tensors this model has
+            no room for (more blocks: another ConvNeXt size). Missing ``out_norms.*`` are allowed (classification
+            checkpoints have no per-stage output norms); other unexpected keys (classifiers) are reported only.
 
     Returns:
-        ``LoadReport`` with part name ``camera_encoder``: missing (this model's keys the file
-        lacks), unexpected (file keys, in the file's naming, with no counterpart here),
-        mismatched (same key, different shape; not loaded).
+        ``InitResult`` (report, scheme, keymap).
+
+    Raises:
+        ValueError: one line naming ``encoder.weights`` and the file: unreadable, NaN / Inf tensors, unknown or
+            mixed key layout (with the first keys), no key mapping under an explicit scheme, or (strict) missing,
+            mismatched or extra trunk keys.
+    """
+    if scheme not in WEIGHTS_SCHEMES:
+        raise ValueError(f"encoder.weights_scheme={scheme!r}: expected one of {', '.join(WEIGHTS_SCHEMES)}")
+    src, stripped = read_weights_file(path)
+    first = sorted(src)[:5]
+    bad = non_finite_tensors(src)
+    if bad:
+        raise ValueError(f"encoder.weights={path}: non-finite weights (NaN/Inf) in {sorted(bad)[:3]}; "
+                         f"refusing to load them")
+    auto = scheme == "auto"
+    if auto:
+        found = detect_scheme(src, stripped)
+        if not found:
+            raise ValueError(f"encoder.weights={path}: unknown ConvNeXt key layout (first keys: {first}); expected "
+                             f"the official, timm, torchvision, spark or unipad names (encoder.weights_scheme)")
+        if len(found) > 1:
+            raise ValueError(f"encoder.weights={path}: mixes the key layouts of {' and '.join(found)} (first keys: "
+                             f"{first}); set encoder.weights_scheme to the one to read")
+        scheme = found[0]
+    mapped, unexpected = map_state_dict(src, scheme)
+    own = model.state_dict()
+    absent = sorted(k for k in mapped if k not in own)  # e.g. the blocks of a deeper model, norm2 without out_norms.2
+    extra = [mapped[k][0] for k in absent if not k.startswith("out_norms.")]  # trunk tensors this model has no room for
+    unexpected += [mapped.pop(k)[0] for k in absent]
+    if not mapped:
+        raise ValueError(f"encoder.weights={path}: no key maps to this encoder under encoder.weights_scheme={scheme} "
+                         f"(first keys: {first}); try encoder.weights_scheme=auto")
+    report = LoadReport()
+    report.missing[PART] = sorted(set(own) - set(mapped))
+    report.unexpected[PART] = sorted(unexpected)
+    report.mismatched[PART] = sorted(k for k, (_, v) in mapped.items() if v.shape != own[k].shape)
+    trunk_missing = [k for k in report.missing[PART] if not k.startswith("out_norms.")]
+    gaps = (f"{len(trunk_missing)} missing, {len(report.mismatched[PART])} shape-mismatched and {len(extra)} "
+            f"extra trunk keys")
+    if strict and (trunk_missing or report.mismatched[PART] or extra):
+        bad = trunk_missing + [f"{k} {list(mapped[k][1].shape)} vs {list(own[k].shape)}"
+                               for k in report.mismatched[PART]] + extra
+        raise ValueError(f"encoder.weights={path}: {gaps} under scheme {scheme} (e.g. {bad[:3]}): a checkpoint of "
+                         f"another ConvNeXt size? set encoder.weights_strict=false to load anyway")
+    usable = {k: v for k, (_, v) in mapped.items() if v.shape == own[k].shape}
+    model.load_state_dict(usable, strict=False)
+    report.loaded.append(PART)
+    result = InitResult(report, scheme, auto, {k: mapped[k][0] for k in sorted(usable)})
+    _log_init(model, result, path, "file")
+    if trunk_missing or report.mismatched[PART] or extra:
+        log.warning("ConvNeXt encoder.weights=%s: %s (missing / mismatched keys keep their initialisation, extra "
+                    "ones are not loaded; encoder.weights_strict=true refuses this)", path, gaps)
+    return result
+
+
+def load_stage_export(model: ConvNeXt, path: str | os.PathLike) -> InitResult:
+    """Load the ``camera_encoder`` part of a unipad ``pretrained.pt`` (``init=stage``): every key must match.
+
+    Read with ``unipad.checkpoint.load_pretrained``; a missing, unexpected or shape-mismatched key is refused.
+
+    Raises:
+        ValueError: one line naming ``encoder.weights`` and the file: not found, not a unipad export, no
+            ``camera_encoder`` part, or keys that do not match (the first missing / unexpected / mismatched).
     """
     path = Path(path)
+    where = f"encoder.weights={path} (encoder.init=stage)"
     if not path.is_file():
-        raise FileNotFoundError(f"weights={path}: file not found")
+        raise ValueError(f"{where}: file not found (expected a unipad pretrained.pt export)")
     try:
-        obj = torch.load(path, map_location="cpu", weights_only=True)
-    except (pickle.UnpicklingError, RuntimeError, EOFError) as e:
-        # mmdet-style files may pickle non-tensor metadata: the user named this file, so trust it
-        log.warning("weights=%s: not loadable with weights_only=True (%s); loading the full pickle", path, type(e).__name__)
-        try:
-            obj = torch.load(path, map_location="cpu", weights_only=False)
-        except Exception as e2:
-            msg = str(e2).splitlines()[0][:120] if str(e2) else ""
-            raise ValueError(f"weights={path}: cannot read ({type(e2).__name__}: {msg})") from e2
-    src = _unwrap_state_dict(obj, path)
-    own = model.state_dict()
-    mapped: dict[str, torch.Tensor] = {}
-    unexpected: list[str] = []
-    for k, v in src.items():
-        name = k if k in own else official_to_unipad_key(k)
-        if name is None or name not in own:
-            unexpected.append(k)
-        else:
-            mapped[name] = v
-    part = "camera_encoder"
-    report = LoadReport()
-    report.missing[part] = sorted(set(own) - set(mapped))
-    report.unexpected[part] = sorted(unexpected)
-    report.mismatched[part] = sorted(k for k, v in mapped.items() if v.shape != own[k].shape)
-    if strict and (report.missing[part] or report.mismatched[part]):
-        raise ValueError(
-            f"weights={path}: {len(report.missing[part])} missing and {len(report.mismatched[part])} "
-            f"shape-mismatched keys (e.g. {(report.missing[part] + report.mismatched[part])[:3]}); "
-            f"set weights_strict=false to load anyway"
-        )
-    usable = {k: v for k, v in mapped.items() if v.shape == own[k].shape}
-    model.load_state_dict(usable, strict=False)
-    report.loaded.append(part)
-    return report
+        report = load_pretrained(path, {PART: model}, strict=False)
+    except ValueError as e:
+        raise ValueError(f"{where}: {str(e).removeprefix(f'pretrained={path}: ')}") from e
+    # the output norms of levels this encoder does not return are the only keys it may leave unused (a 2D stage
+    # trains all four levels; the camera pre-training returns fewer)
+    unused_norms = [k for k in report.unexpected[PART] if re.match(r"out_norms\.[0-3]\.", k)
+                    and int(k.split(".")[1]) not in model.out_indices]
+    bad = {"missing": report.missing[PART] + report.fresh.get(PART, []),
+           "unexpected": [k for k in report.unexpected[PART] if k not in unused_norms],
+           "mismatched": report.mismatched[PART]}
+    if any(bad.values()):
+        counts = ", ".join(f"{len(v)} {t}" for t, v in bad.items())
+        first = [f"{t}: {v[:3]}" for t, v in bad.items() if v]
+        raise ValueError(f"{where}: part '{PART}' does not match this encoder ({counts}; {'; '.join(first)}); "
+                         f"the export comes from another encoder size or out_indices")
+    result = InitResult(report, "stage", False, {k: k for k in model.state_dict()})
+    _log_init(model, result, path, "stage")
+    return result

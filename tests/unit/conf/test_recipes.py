@@ -11,7 +11,7 @@ from hydra import initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
 from omegaconf import OmegaConf
 
-from tests.conftest import CONF, ROOT, compose_config
+from tests.conftest import CONF, OFFICIAL_INIT, ROOT, compose_config, compose_with_init
 from unipad.config_checks import check_config, check_recipe, check_recipe_overrides
 from unipad.stages import finetune_overrides
 
@@ -22,15 +22,30 @@ EXPERIMENTS = sorted(str(p.relative_to(CONF / "experiment").with_suffix(""))
 RUN_EXPERIMENTS = [e for e in EXPERIMENTS if not e.startswith("gain/")]
 
 
+# the 2D stage's recipe is run through one experiment per pretext (they pick data=image_pool and the pretext)
+TWO_D = {"pretrain2d_spark": "spark", "pretrain2d_semantic": "semantic"}
+RUN_RECIPES = [r for r in RECIPES if r != "pretrain2d_camera"]
+
+
 def _compose(overrides: list[str], tmp_path):
-    """(config without the hydra node, Hydra's group choices)."""
-    return compose_config(overrides, run_dir=tmp_path, with_choices=True)
+    """(config without the hydra node, Hydra's group choices); a frozen ConvNeXt stem gets a named weights file."""
+    return compose_with_init(overrides, run_dir=tmp_path, with_choices=True)
 
 
-def test_the_seven_recipes_exist():
-    assert RECIPES == ["detection_camera", "detection_fusion", "detection_lidar", "pretrain_camera", "pretrain_fusion",
-                       "pretrain_lidar", "segmentation_lidar"]
-    assert {f"paper_{r}" for r in RECIPES} | set(RECIPES) <= set(EXPERIMENTS)
+def test_the_eight_recipes_exist():
+    assert RECIPES == ["detection_camera", "detection_fusion", "detection_lidar", "pretrain2d_camera",
+                       "pretrain_camera", "pretrain_fusion", "pretrain_lidar", "segmentation_lidar"]
+    assert {f"paper_{r}" for r in RUN_RECIPES} | set(RUN_RECIPES) | set(TWO_D) <= set(EXPERIMENTS)
+
+
+@pytest.mark.parametrize("name,pretext", sorted(TWO_D.items()))
+def test_2d_stage_experiments_equal_their_groups(name, pretext, tmp_path):
+    named, choices = _compose([f"experiment={name}"], tmp_path)
+    pair, pair_choices = _compose(["task=pretrain2d", "modality=camera", "data=image_pool", f"pretext2d={pretext}",
+                                   "trainer.max_epochs=6"], tmp_path)
+    assert OmegaConf.to_container(named) == OmegaConf.to_container(pair)
+    assert choices["recipe"] == "pretrain2d_camera" and named.data.seed == 1000  # the pool's own world seed
+    assert list(named.encoder.out_indices) == [0, 1, 2, 3] and named.callbacks.render_maps is None
 
 
 @pytest.mark.parametrize("name", RUN_EXPERIMENTS)
@@ -45,7 +60,7 @@ def test_every_experiment_composes_and_passes_the_checks(name, tmp_path):
 
 
 @pytest.mark.parametrize("preset", ["cpu"])  # presets set sizes only (test_presets_set_sizes_only): one suffices
-@pytest.mark.parametrize("recipe", RECIPES)
+@pytest.mark.parametrize("recipe", RUN_RECIPES)
 def test_experiment_equals_its_task_modality_pair(recipe, preset, tmp_path):
     task, modality = recipe.split("_")
     named, named_choices = _compose([f"experiment={recipe}", f"preset={preset}"], tmp_path)
@@ -97,7 +112,14 @@ def test_learning_rates_of_each_schedule(schedule, tmp_path):
         assert cfg.task.optimizer.lr == pytest.approx(lr), recipe
         assert cfg.scheduler.get("max_lr") == (None if max_lr is None else pytest.approx(max_lr)), recipe
         if "camera" in recipe or "fusion" in recipe:
-            assert cfg.task.lr_mult == {"branches.camera.backbone": 0.1}
+            # 0.1 x on trained weights only: the paper experiments name an ImageNet-style file, the CPU recipes
+            # start from random weights unless told (encoder.init=file|stage or a pretrained= hand-off)
+            assert cfg.task.lr_mult == {"branches.camera.backbone": 1.0 if schedule == "short" else 0.1}, recipe
+            init, _ = _compose([*overrides, *OFFICIAL_INIT], tmp_path)
+            assert init.task.lr_mult == {"branches.camera.backbone": 0.1}, recipe
+            if task == "detection":
+                tuned, _ = _compose([*overrides, "pretrained=RUN/pretrained.pt"], tmp_path)
+                assert tuned.task.lr_mult == {"branches.camera.backbone": 0.1}, recipe
             assert cfg.scheduler.warmup_steps == (16 if schedule == "short" else 500)  # the preset's warm-up length
 
 

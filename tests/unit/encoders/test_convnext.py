@@ -2,10 +2,12 @@
 from __future__ import annotations
 
 import logging
+from pathlib import Path
 
 import pytest
 import torch
 
+from unipad.checkpoint import export_pretrained
 from unipad.encoders.camera_convnext import (
     ConvNeXt,
     load_convnext_weights,
@@ -164,13 +166,13 @@ def test_freezing_without_weights_warns_once(tmp_path, caplog):
     with caplog.at_level(logging.WARNING, logger="unipad"):
         ConvNeXt(**MICRO, frozen_stages=1)
     warnings = [r for r in caplog.records if r.levelno == logging.WARNING]
-    assert len(warnings) == 1 and "frozen_stages=1 but no encoder.weights" in warnings[0].getMessage()
+    assert len(warnings) == 1 and "frozen_stages=1 with encoder.init=random" in warnings[0].getMessage()
     assert "\n" not in warnings[0].getMessage()  # one line
     caplog.clear()
     path = tmp_path / "w.pth"
     torch.save(ConvNeXt(**MICRO).state_dict(), path)
     with caplog.at_level(logging.WARNING, logger="unipad"):
-        ConvNeXt(**MICRO, frozen_stages=1, weights=str(path))  # weights loaded: frozen on purpose
+        ConvNeXt(**MICRO, frozen_stages=1, init="file", weights=str(path))  # weights loaded: frozen on purpose
         ConvNeXt(**MICRO)  # nothing frozen
     assert not [r for r in caplog.records if r.levelno == logging.WARNING]
 
@@ -248,13 +250,16 @@ def test_weights_round_trip_official_naming(tmp_path, caplog, wrap):
     path = tmp_path / "convnext_official.pth"
     torch.save(obj, path)
     with caplog.at_level(logging.INFO, logger="unipad"):
-        dst = ConvNeXt(**MICRO, weights=str(path), weights_strict=True)
+        dst = ConvNeXt(**MICRO, init="file", weights=str(path), weights_strict=True)
     for k, v in src.state_dict().items():
         assert torch.equal(dst.state_dict()[k], v), k
     assert "4 unexpected" in caplog.text and "convnext_official.pth" in caplog.text
-    report = load_convnext_weights(dst, path)
+    assert "scheme official (auto-detected)" in caplog.text
+    report = dst.init_report
     assert report.unexpected["camera_encoder"] == ["head.bias", "head.weight", "norm.bias", "norm.weight"]
     assert report.missing["camera_encoder"] == [] and report.mismatched["camera_encoder"] == []
+    assert (dst.init, dst.init_source, dst.init_scheme) == ("file", str(path), "official")
+    assert dst.init_keymap["stem.0.weight"] == "downsample_layers.0.0.weight" and len(dst.init_keymap) == len(sd) - 4
 
 
 def test_weights_missing_mismatched_and_strict(tmp_path):
@@ -265,22 +270,99 @@ def test_weights_missing_mismatched_and_strict(tmp_path):
     torch.save({"state_dict": sd}, path)
     dst = ConvNeXt(**MICRO)
     before = dst.out_norms["0"].weight.clone()
-    report = load_convnext_weights(dst, path, strict=False)
+    report = load_convnext_weights(dst, path, strict=False).report
     assert report.missing["camera_encoder"] == ["out_norms.0.bias", "out_norms.0.weight"]
     assert report.mismatched["camera_encoder"] == ["stages.3.0.dwconv.weight"]
     assert torch.equal(dst.out_norms["0"].weight, before)  # kept its initialisation
     assert torch.equal(dst.stages[0][0].pwconv1.weight, src.stages[0][0].pwconv1.weight)
     assert not torch.equal(dst.stages[3][0].dwconv.weight[:, :, :5, :5], sd["stages.3.0.dwconv.weight"])
-    with pytest.raises(ValueError, match="weights=.*2 missing and 1 shape-mismatched"):
-        ConvNeXt(**MICRO, weights=str(path), weights_strict=True)
-    with pytest.raises(FileNotFoundError, match="nope.pth"):
-        ConvNeXt(**MICRO, weights=str(tmp_path / "nope.pth"))
-    (tmp_path / "garbage.pth").write_bytes(b"not a torch file")
-    with pytest.raises(ValueError, match="weights=.*garbage.pth: cannot read"):
-        ConvNeXt(**MICRO, weights=str(tmp_path / "garbage.pth"))
-    torch.save([1, 2], tmp_path / "bad.pth")
-    with pytest.raises(ValueError, match="expected a state dict"):
-        ConvNeXt(**MICRO, weights=str(tmp_path / "bad.pth"))
+    # strict: the missing output norms are allowed (no classifier has them), the trunk mismatch is not
+    with pytest.raises(ValueError, match=r"encoder.weights=.*0 missing, 1 shape-mismatched and 0 extra trunk keys .*\[64, 1, 5, 5\]"):
+        ConvNeXt(**MICRO, init="file", weights=str(path), weights_strict=True)
+    del sd["stages.3.0.dwconv.weight"], sd["stages.2.0.norm.bias"]
+    torch.save(sd, path)
+    with pytest.raises(ValueError, match=r"2 missing, 0 shape-mismatched and 0 extra .*stages.2.0.norm.bias"):
+        ConvNeXt(**MICRO, init="file", weights=str(path), weights_strict=True)
+    del sd["stages.2.0.norm.weight"]  # no trunk key missing once stage 2 gets back what it lacks
+    back = ("stages.2.0.norm.", "stages.3.0.dw")
+    sd.update({k: v for k, v in official_state_dict(src).items() if k.startswith(back)})
+    torch.save(sd, path)
+    ConvNeXt(**MICRO, init="file", weights=str(path), weights_strict=True)
+
+
+def one_line_error(match: str, **kw) -> str:
+    with pytest.raises(ValueError, match=match) as e:
+        ConvNeXt(**MICRO, **kw)
+    assert "\n" not in str(e.value)
+    return str(e.value)
+
+
+def test_init_choice_errors(tmp_path):
+    path = tmp_path / "w.pth"
+    torch.save(ConvNeXt(**MICRO).state_dict(), path)
+    one_line_error(r"encoder.weights=.*w.pth is set but encoder.init=random: use encoder.init=file", weights=str(path))
+    one_line_error(r"encoder.init=file needs encoder.weights=PATH \(an ImageNet ConvNeXt checkpoint\); got None",
+                   init="file")
+    one_line_error(r"encoder.init=stage needs encoder.weights=PATH \(a unipad pretrained.pt export\)", init="stage")
+    one_line_error(r"encoder.init='imagenet': expected one of random, file, stage", init="imagenet")
+    one_line_error(r"encoder.weights_scheme='mmcls': expected one of auto, official, timm, torchvision, spark, unipad",
+                   init="file", weights=str(path), weights_scheme="mmcls")
+    one_line_error(r"encoder.weights=.*nope.pth: file not found", init="file", weights=str(tmp_path / "nope.pth"))
+    one_line_error(r"encoder.weights=.*nope.pt \(encoder.init=stage\): file not found", init="stage",
+                   weights=str(tmp_path / "nope.pt"))
+    m = ConvNeXt(**MICRO)
+    assert (m.init, m.init_source, m.init_scheme, m.init_report, m.init_keymap) == ("random", None, None, None, {})
+
+
+def test_init_stage_loads_the_camera_encoder_part_strictly(tmp_path, caplog):
+    src = make(MICRO, seed=5)
+    path = tmp_path / "pretrained.pt"
+    export_pretrained(path, {"camera_encoder": src, "fpn": torch.nn.Linear(2, 2)}, config={"encoder": {}})
+    with caplog.at_level(logging.INFO, logger="unipad"):
+        dst = ConvNeXt(**MICRO, init="stage", weights=str(path), frozen_stages=0)
+    for k, v in src.state_dict().items():
+        assert torch.equal(dst.state_dict()[k], v), k
+    assert (dst.init, dst.init_source, dst.init_scheme) == ("stage", str(path), "stage")
+    assert dst.init_report.loaded == ["camera_encoder"] and dst.init_keymap == {k: k for k in src.state_dict()}
+    assert "encoder.init=stage from" in caplog.text and "60 of 60 source keys -> 60 of 60 encoder keys" in caplog.text
+    assert not [r for r in caplog.records if r.levelno == logging.WARNING]  # frozen on loaded weights: no warning
+    # every key must match: another size, fewer output norms (unexpected keys), a key the export lacks
+    with pytest.raises(ValueError, match=r"part 'camera_encoder' does not match this encoder \(0 missing, 0 "
+                       r"unexpected, 13 mismatched; mismatched: \['downsamples.2.conv.bias'.*another encoder size"):
+        ConvNeXt(depths=[1, 1, 1, 1], dims=[8, 16, 32, 32], init="stage", weights=str(path))
+    one_line_error(r"\(0 missing, 6 unexpected, 0 mismatched; unexpected: \['out_norms.0.bias'", init="stage",
+                   weights=str(path), out_indices=[3])
+    payload = torch.load(path, weights_only=False)
+    del payload["parts"]["camera_encoder"]["stem.0.bias"]
+    torch.save(payload, path)
+    one_line_error(r"encoder.weights=.*pretrained.pt \(encoder.init=stage\): part 'camera_encoder' does not match "
+                   r"this encoder \(1 missing, 0 unexpected, 0 mismatched; missing: \['stem.0.bias'\]\)",
+                   init="stage", weights=str(path))
+    del payload["parts"]["camera_encoder"]
+    torch.save(payload, path)
+    one_line_error(r"\(encoder.init=stage\): has no part 'camera_encoder' \(it has \['fpn'\]\)", init="stage",
+                   weights=str(path))
+    torch.save(src.state_dict(), path)
+    one_line_error(r"\(encoder.init=stage\): not a unipad export", init="stage", weights=str(path))
+
+
+def test_encoder_configs_name_the_init_choice():
+    import inspect
+
+    from hydra.utils import instantiate
+    from omegaconf import OmegaConf
+
+    conf = Path(__file__).resolve().parents[3] / "conf" / "encoder"
+    params = set(inspect.signature(ConvNeXt).parameters)
+    files = sorted(conf.glob("convnext_*.yaml"))
+    sizes = {"convnext_t", "convnext_s", "convnext_b", "convnext_l", "convnext_nano", "convnext_pico"}
+    assert {f.stem for f in files} >= sizes
+    for f in files:
+        cfg = OmegaConf.load(f)
+        assert cfg.init == "random" and cfg.weights is None and cfg.weights_scheme == "auto", f.name
+        assert set(cfg) - {"_target_"} <= params, f.name
+    m = instantiate(OmegaConf.load(conf / "convnext_pico.yaml"))
+    assert isinstance(m, ConvNeXt) and m.init == "random"
 
 
 # --- masked layers -----------------------------------------------------------------------

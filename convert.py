@@ -7,7 +7,8 @@
 
 ``from-official`` fills the paper preset's parts (``experiment=paper_pretrain_<modality>``) from an official
 UniPAD checkpoint and prints the key report; ``to-mmdet3d`` writes the LiDAR encoder of a unipad export in
-mmdetection3d's key scheme. Bad input: one ``error: ...`` line on stderr, exit code 2.
+mmdetection3d's key scheme. Bad input: one ``error: ...`` line on stderr, exit code 2 (among it: an output
+path that is the input, a checkpoint that fills no encoder part of ``--modality``, NaN/Inf weights).
 """
 from __future__ import annotations
 
@@ -52,8 +53,18 @@ def paper_preset_modules(modality: str, overrides: list[str] | None = None):
 
 
 def from_official_cmd(args) -> int:
-    from unipad.interop.official import from_official, read_official_checkpoint, target_shapes, write_pretrained_parts
+    from unipad.checkpoint import check_not_an_input
+    from unipad.interop.official import (
+        MODALITY_PARTS,
+        from_official,
+        read_official_checkpoint,
+        target_shapes,
+        write_pretrained_parts,
+    )
 
+    check_not_an_input(args.out, [args.official])
+    if args.report:
+        check_not_an_input(args.report, [args.official, args.out], "--report")
     state = read_official_checkpoint(args.official)
     config, modules = paper_preset_modules(args.modality)
     targets = target_shapes(modules)
@@ -62,11 +73,14 @@ def from_official_cmd(args) -> int:
         Path(args.report).parent.mkdir(parents=True, exist_ok=True)
         Path(args.report).write_text(report.text(targets))
     print(report.summary(targets))
-    if not parts:
-        raise ValueError(f"{args.official}: no key maps onto a modality={args.modality} part (not an official UniPAD "
-                         "checkpoint, or the wrong --modality?)")
+    encoders = [p for p in MODALITY_PARTS[args.modality] if p.endswith("_encoder") and p in targets]
+    if not any(p in parts for p in encoders):  # e.g. only the projection: an export that would fake a pre-training
+        unused = sum(len(keys) for keys in report.unused.values())
+        raise ValueError(f"{args.official}: no encoder part of --modality {args.modality} was filled "
+                         f"({', '.join(f'{p}: 0 of {len(targets[p])} keys' for p in encoders)}; {unused} source keys "
+                         "unused); not an official UniPAD checkpoint of that modality (another --modality?)")
     if not args.allow_partial:
-        for part in parts:
+        for part in [p for p in MODALITY_PARTS[args.modality] if p in parts or p in encoders]:
             missing = report.unfilled.get(part, [])
             if missing:
                 raise ValueError(f"{args.official}: part '{part}' lacks {len(missing)} of its {len(targets[part])} keys "

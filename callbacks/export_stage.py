@@ -1,12 +1,16 @@
 """Stage export: write ``pretrained.pt`` (the parts fine-tuning loads) at the end of training."""
 from __future__ import annotations
 
+import logging
 from pathlib import Path
 
 import lightning as L
+import torch
 from lightning.pytorch.utilities import rank_zero_info, rank_zero_only
 
 from unipad.checkpoint import export_pretrained
+
+log = logging.getLogger("unipad")
 
 
 class StageExport(L.Callback):
@@ -39,3 +43,26 @@ class StageExport(L.Callback):
 
     def on_train_end(self, trainer, pl_module):
         self._export(trainer, pl_module)
+
+    def exported_step(self, trainer: L.Trainer) -> int | None:
+        """The ``global_step`` the export on disk was written at (None: no readable export there)."""
+        try:
+            payload = torch.load(self.path(trainer), map_location="cpu", weights_only=False, mmap=True)
+            return int(payload["metrics"]["global_step"])
+        except Exception as e:  # noqa: BLE001 - missing, truncated, foreign or without a step: not this run's export
+            log.debug("no usable export at %s: %s", self.path(trainer), e)
+            return None
+
+    def write_missing(self, trainer: L.Trainer, pl_module: L.LightningModule, metrics: dict) -> Path | None:
+        """Write the export of a run that stopped between its final checkpoint and its export.
+
+        Called for a resumed run that had nothing left to train (``fit`` restored the checkpoint's weights
+        into ``pl_module``). Writes when no export of ``trainer.global_step`` is on disk; ``metrics`` (the
+        last validation's) are stored with the step. Returns the path written, None when it was there.
+        """
+        if not trainer.is_global_zero or self.exported_step(trainer) == trainer.global_step:
+            return None
+        path = export_pretrained(self.path(trainer), pl_module.export_modules(), pl_module.run_config,
+                                 {**metrics, "global_step": trainer.global_step})
+        rank_zero_info(f"exported parts {sorted(pl_module.export_modules())} to {path}")
+        return path

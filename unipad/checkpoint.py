@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import re
 import tempfile
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -27,13 +28,54 @@ from unipad.errors import reason
 FORMAT_VERSION = 1
 
 
+# Temp files of the atomic writers: ".<target name>.<writer pid>.<random>.tmp[<suffix>]" beside the target
+# (older unipad versions wrote ".<target name>.<random>.tmp", without the pid).
+_TEMP = re.compile(r"^\.(?P<target>.+?)\.(?:(?P<pid>\d+)\.)?[a-z0-9_]+\.tmp(\.[^.]+)?$")
+
+
+def _temp_prefix(path: Path) -> str:
+    """mkstemp prefix of a temp file for ``path``: names the writing process, so a later run can tell a dead
+    writer's leftover from a file being written right now."""
+    return f".{path.name}.{os.getpid()}."
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's process
+        return True
+    return True
+
+
+def remove_stale_temps(folder: str | os.PathLike, target: str | None = None) -> list[Path]:
+    """Remove the atomic writers' temp files in ``folder`` (of ``target`` only, if given) whose writer is gone.
+
+    A temp file is left by a process killed (or out of disk space) mid-write; one whose writing process (the
+    pid in its name, on this machine) still runs is kept. Names without a pid (older unipad versions) count
+    as stale. Returns the removed paths.
+    """
+    folder = Path(folder)
+    removed: list[Path] = []
+    for p in sorted(folder.glob(".*.tmp*")) if folder.is_dir() else ():
+        m = _TEMP.match(p.name)
+        if m is None or (target is not None and m["target"] != target) or not p.is_file():
+            continue
+        if m["pid"] is not None and _alive(int(m["pid"])):
+            continue
+        p.unlink(missing_ok=True)
+        removed.append(p)
+    return removed
+
+
 @contextlib.contextmanager
 def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     """A temp path beside ``path`` (same suffix) for the block to write; renamed over ``path`` when the block
     succeeds, removed when it raises. Readers see the old file or the whole new one, never a partial one."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=f".tmp{path.suffix}", dir=path.parent)
+    fd, tmp = tempfile.mkstemp(prefix=_temp_prefix(path), suffix=f".tmp{path.suffix}", dir=path.parent)
     os.close(fd)
     try:
         yield Path(tmp)
@@ -50,7 +92,7 @@ def atomic_torch_save(obj: Any, path: str | os.PathLike) -> None:
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    fd, tmp = tempfile.mkstemp(prefix=_temp_prefix(path), suffix=".tmp", dir=path.parent)
     try:
         with os.fdopen(fd, "wb") as f:
             torch.save(obj, f)
@@ -66,6 +108,29 @@ def atomic_torch_save(obj: Any, path: str | os.PathLike) -> None:
 def non_finite_tensors(state: dict[str, torch.Tensor]) -> list[str]:
     """Names of floating tensors in a state dict that hold NaN or Inf."""
     return [k for k, v in state.items() if torch.is_tensor(v) and v.is_floating_point() and not torch.isfinite(v).all()]
+
+
+def check_not_an_input(out: str | os.PathLike, inputs: list[str | os.PathLike], name: str = "out") -> None:
+    """One ValueError when the output path ``out`` is one of the ``inputs`` (the same path, a symlink to it or
+    a hard link of it): writing it would replace that input. ``name`` is the argument as the user wrote it."""
+    o = Path(out)
+    for i in map(Path, inputs):
+        if o.resolve() == i.resolve() or (o.exists() and i.exists() and os.path.samefile(o, i)):
+            raise ValueError(f"{name}={out}: the same file as the input {i}; expected another path (writing it "
+                             "would replace the input)")
+
+
+def first_keys(keys: list[str], n: int = 3) -> str:
+    """``['a', 'b', 'c'] and 4 more``: the first ``n`` of ``keys`` for a one-line message."""
+    return f"{keys[:n]}" + (f" and {len(keys) - n} more" if len(keys) > n else "")
+
+
+def check_finite(state: dict[str, torch.Tensor], where: str) -> None:
+    """What every reader of weights does: one ValueError naming ``where`` (the file, the part) and the first
+    keys when a floating tensor of ``state`` holds NaN or Inf (a file no unipad writer would have written)."""
+    bad = non_finite_tensors(state)
+    if bad:
+        raise ValueError(f"{where}: non-finite weights (NaN/Inf) in {first_keys(bad)}; refusing to load them")
 
 
 def export_pretrained(path: str | os.PathLike, modules: dict[str, nn.Module], config: dict | None, metrics: dict | None = None) -> Path:
@@ -107,19 +172,22 @@ class LoadReport:
         return "\n".join(lines)
 
 
-def read_pretrained(path: str | os.PathLike) -> dict:
-    """Load and validate a hand-off file (one-line errors naming the file)."""
+def read_pretrained(path: str | os.PathLike, key: str = "pretrained") -> dict:
+    """Load and validate a hand-off file: one-line errors naming ``<key>=<file>`` (a missing, truncated or
+    foreign file; a part with NaN/Inf weights, with its first keys)."""
     path = Path(path)
     if not path.is_file():
-        raise FileNotFoundError(f"pretrained={path}: file not found")
+        raise FileNotFoundError(f"{key}={path}: file not found")
     try:
         payload = torch.load(path, map_location="cpu", weights_only=False)
     except Exception as e:  # truncated / not a torch file
         size = path.stat().st_size
-        raise ValueError(f"pretrained={path}: truncated or corrupt file of {size} bytes, not a readable torch export "
+        raise ValueError(f"{key}={path}: truncated or corrupt file of {size} bytes, not a readable torch export "
                          f"({reason(e)})") from e
     if not isinstance(payload, dict) or payload.get("format_version") != FORMAT_VERSION or "parts" not in payload:
-        raise ValueError(f"pretrained={path}: not a unipad export (expected format_version {FORMAT_VERSION} with 'parts')")
+        raise ValueError(f"{key}={path}: not a unipad export (expected format_version {FORMAT_VERSION} with 'parts')")
+    for name, sd in payload["parts"].items():
+        check_finite(sd, f"{key}={path}: part '{name}'")
     return payload
 
 

@@ -1,8 +1,9 @@
 """Lightning checkpointing for exact resume: atomic I/O, the latest-checkpoint callback, resume state.
 
 ``AtomicCheckpointIO`` (atomic writes, no non-finite weights, one-line read errors),
-``LatestCheckpoint`` (``last.ckpt`` every K steps, at epoch ends and at the end) and
-``ResumeState`` (train-loader position and global RNG states back into a resumed run).
+``LatestCheckpoint`` (``last.ckpt`` every K steps, at epoch ends and at the end),
+``ResumeState`` (train-loader position and global RNG states back into a resumed run) and
+``GracefulStop`` (SIGTERM / SIGINT: ``last.ckpt`` at the step reached, then :class:`TrainingInterrupted`).
 
 ``AtomicCheckpointIO`` is passed through ``trainer.plugins`` (``conf/trainer/default.yaml``), so
 every Lightning checkpoint (``last.ckpt`` every ``checkpoint_every_n_steps`` steps and at each
@@ -13,17 +14,21 @@ from __future__ import annotations
 
 import logging
 import os
+import signal
+import threading
 from collections.abc import Callable
 from pathlib import Path
+from types import FrameType
 from typing import Any
 
 import lightning as L
+import torch
 from lightning.fabric.plugins.io.torch_io import TorchCheckpointIO
 from lightning.fabric.utilities.cloud_io import _load as pl_load
 from lightning.fabric.utilities.seed import _collect_rng_states, _set_rng_states
-from lightning.pytorch.callbacks import ModelCheckpoint
+from lightning.pytorch.callbacks import Checkpoint, ModelCheckpoint
 
-from unipad.checkpoint import atomic_torch_save, non_finite_tensors
+from unipad.checkpoint import atomic_torch_save, check_finite, non_finite_tensors, remove_stale_temps
 
 log = logging.getLogger("unipad")
 
@@ -33,7 +38,7 @@ class AtomicCheckpointIO(TorchCheckpointIO):
 
     Save refuses a checkpoint whose ``state_dict`` holds NaN/Inf (``ValueError``, nothing written).
     Load turns a missing file into ``FileNotFoundError`` and an unreadable one (truncated, not a
-    torch file, no ``state_dict``) into a one-line ``ValueError`` naming the file.
+    torch file, no ``state_dict``, NaN/Inf weights) into a one-line ``ValueError`` naming the file.
     """
 
     def save_checkpoint(self, checkpoint: dict[str, Any], path: str | os.PathLike, storage_options: Any = None) -> None:
@@ -46,9 +51,7 @@ class AtomicCheckpointIO(TorchCheckpointIO):
                 f"checkpoint {path}: non-finite weights in {bad[:3]}{' ...' if len(bad) > 3 else ''}; "
                 "refusing to write it (the previous checkpoint is kept)"
             )
-        # temp files of this target left by a process killed mid-save (only rank 0 writes)
-        for stale in path.parent.glob(f".{path.name}.*.tmp") if path.parent.is_dir() else ():
-            stale.unlink(missing_ok=True)
+        remove_stale_temps(path.parent, path.name)  # left by a process killed mid-save (a live writer's are kept)
         atomic_torch_save(checkpoint, path)
         umask = os.umask(0)  # the temp file was created 0600; give the checkpoint the usual mode
         os.umask(umask)
@@ -72,6 +75,7 @@ class AtomicCheckpointIO(TorchCheckpointIO):
             raise ValueError(f"ckpt_path={path}: cannot read the checkpoint ({type(e).__name__}: {first})") from e
         if not isinstance(checkpoint, dict) or "state_dict" not in checkpoint:
             raise ValueError(f"ckpt_path={path}: not a Lightning checkpoint (no 'state_dict')")
+        check_finite(checkpoint["state_dict"], f"ckpt_path={path}")
         return checkpoint
 
 
@@ -124,6 +128,116 @@ class LatestCheckpoint(ModelCheckpoint):
     def on_train_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         if self.save_last and not self._should_skip_saving_checkpoint(trainer):
             self._save_last_checkpoint(trainer, self._monitor_candidates(trainer))
+
+    def save_latest(self, trainer: L.Trainer) -> None:
+        """Write ``last.ckpt`` at the current step unless it is already there (an interrupted run's last save)."""
+        if self.save_last and self._last_global_step_saved != trainer.global_step:
+            self._save_last_checkpoint(trainer, self._monitor_candidates(trainer))
+
+
+class TrainingInterrupted(Exception):
+    """Training stopped by a signal, with ``last.ckpt`` at ``step``; ``exit_code`` = 128 + the signal number."""
+
+    def __init__(self, signum: int, step: int) -> None:
+        self.signum, self.step = int(signum), int(step)
+        self.exit_code = 128 + self.signum  # the shell's convention: 143 for SIGTERM, 130 for SIGINT
+        super().__init__(f"interrupted by {signal.Signals(self.signum).name} at step {self.step}; "
+                         "resume with resume=auto")
+
+
+class GracefulStop(Checkpoint):
+    """SIGTERM / SIGINT end training at the next step boundary, with ``last.ckpt`` at the step reached.
+
+    :meth:`install` replaces both handlers (the run calls it before building anything; it is repeated at
+    ``on_train_start``, over Lightning's own SIGTERM handler, whose stop exits 0 without a checkpoint). A
+    signal only records a request; the step in progress finishes. Then, after that step's
+    ``on_train_batch_end`` (or, at an epoch's last batch, after the epoch end, so validation and its
+    checkpoint complete), ``last.ckpt`` is written at the current step through :class:`LatestCheckpoint`
+    (when the run has one) and :class:`TrainingInterrupted` is raised: no export is written. A request
+    arriving during the run's final step lets the run finish (its export included); the caller raises it
+    afterwards (:meth:`raise_if_requested`). A second signal stops at once (SIGINT: ``KeyboardInterrupt``,
+    SIGTERM: the default action).
+
+    A ``Checkpoint`` subclass only so that Lightning orders it after the ``ModelCheckpoint`` callbacks
+    (their saves of a step come first); it saves nothing itself. Under DDP the ranks agree at every check
+    (a max-reduce of the signal number), so a signal to any rank stops all of them at the same step.
+    """
+
+    SIGNALS = (signal.SIGTERM, signal.SIGINT)
+
+    def __init__(self) -> None:
+        self.signum: int | None = None
+        self._previous: dict[int, Any] = {}
+
+    def install(self) -> None:
+        """Route SIGTERM and SIGINT here (main thread only; the handlers before the first call are kept)."""
+        if threading.current_thread() is not threading.main_thread():
+            return
+        for s in self.SIGNALS:
+            current = signal.getsignal(s)
+            if s not in self._previous:
+                self._previous[s] = current
+            signal.signal(s, self._handle)
+
+    def restore(self) -> None:
+        """Put back the handlers that were there before :meth:`install`."""
+        if threading.current_thread() is not threading.main_thread():
+            return
+        for s, handler in self._previous.items():
+            signal.signal(s, handler if handler is not None else signal.SIG_DFL)
+        self._previous = {}
+
+    def __getstate__(self) -> dict:  # spawned processes install their own handlers (as Lightning's connector does)
+        return {**self.__dict__, "_previous": {}}
+
+    def _handle(self, signum: int, frame: FrameType | None) -> None:
+        if self.signum is not None:  # the second signal: stop now
+            self.restore()
+            if signum == signal.SIGINT:
+                raise KeyboardInterrupt
+            signal.signal(signum, signal.SIG_DFL)
+            os.kill(os.getpid(), signum)
+            return
+        self.signum = signum
+        log.warning("received %s: stopping after the current step with last.ckpt at it (again: stop at once)",
+                    signal.Signals(signum).name)
+
+    def raise_if_requested(self, trainer: L.Trainer) -> None:
+        """Raise :class:`TrainingInterrupted` at the trainer's step if a signal came."""
+        if self.signum is not None:
+            raise TrainingInterrupted(self.signum, trainer.global_step)
+
+    def _agree(self, trainer: L.Trainer) -> bool:
+        """Whether any rank got a signal (every rank calls this at the same points: a collective under DDP)."""
+        if trainer.world_size > 1:
+            got = trainer.strategy.reduce(torch.tensor(self.signum or 0, device=trainer.strategy.root_device),
+                                          reduce_op="max")
+            self.signum = int(got) or None
+        return self.signum is not None
+
+    def _stop(self, trainer: L.Trainer) -> None:
+        for cb in trainer.callbacks:
+            if isinstance(cb, LatestCheckpoint) and not cb._should_skip_saving_checkpoint(trainer):
+                cb.save_latest(trainer)
+        self.raise_if_requested(trainer)
+
+    def on_train_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        self.install()
+        if self._agree(trainer):  # a signal while the data and model were built: nothing new to save
+            self.raise_if_requested(trainer)
+
+    def on_train_batch_end(self, trainer: L.Trainer, pl_module: L.LightningModule, outputs: Any, batch: Any,
+                           batch_idx: int) -> None:
+        steps_done = 0 < trainer.max_steps <= trainer.global_step
+        if (self._agree(trainer) and not trainer.fit_loop.epoch_loop.batch_progress.is_last_batch
+                and not steps_done):
+            self._stop(trainer)
+
+    def on_train_epoch_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        steps_done = 0 < trainer.max_steps <= trainer.global_step
+        epochs_done = trainer.max_epochs not in (None, -1) and trainer.current_epoch + 1 >= trainer.max_epochs
+        if self._agree(trainer) and not steps_done and not epochs_done:
+            self._stop(trainer)
 
 
 class ResumeState(L.Callback):

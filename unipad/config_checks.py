@@ -199,9 +199,10 @@ def _check_run_control(cfg: DictConfig) -> None:
         v = trainer.get(key)
         if v is not None and (isinstance(v, bool) or not isinstance(v, int) or (v < 0 and v != -1)):
             _fail(f"trainer.{key}={v}: expected a non-negative integer (or -1 = unlimited)")
-    if trainer.get("max_steps") == 0:
-        _fail("trainer.max_steps=0: nothing would train and no export would be written; expected a positive "
-              "number of steps (or -1 = unlimited)")
+    for key, what in (("max_steps", "steps"), ("max_epochs", "epochs")):
+        if trainer.get(key) == 0:
+            _fail(f"trainer.{key}=0: nothing would train and no export would be written; expected a positive "
+                  f"number of {what} (or -1 = unlimited)")
     _check_int("seed", cfg.get("seed", 0), 0, 2**32 - 1)
     _check_int("threads", cfg.get("threads"), 1, allow_none=True)
 

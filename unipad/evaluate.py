@@ -35,7 +35,7 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig, ListConfig, OmegaConf, open_dict
 from torch import nn
 
-from unipad.checkpoint import atomic_path, read_pretrained
+from unipad.checkpoint import atomic_path, check_finite, read_pretrained
 from unipad.config_checks import check_config, model_config_diff
 from unipad.errors import reason
 
@@ -65,7 +65,8 @@ class SavedModel:
 
 
 def read_saved(path: str | os.PathLike) -> SavedModel:
-    """Read a ``.ckpt`` or an export; one-line ``ValueError`` / ``FileNotFoundError`` naming ``ckpt=``."""
+    """Read a ``.ckpt`` or an export; one-line ``ValueError`` / ``FileNotFoundError`` naming ``ckpt=`` (also for
+    NaN/Inf weights, with the part and the first keys)."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"ckpt={path}: file not found")
@@ -75,8 +76,9 @@ def read_saved(path: str | os.PathLike) -> SavedModel:
         raise ValueError(f"ckpt={path}: truncated or corrupt file of {path.stat().st_size} bytes ({reason(e)})") from e
     if isinstance(obj, dict) and "state_dict" in obj:
         kind, config, weights, step = "checkpoint", obj.get("unipad_config"), obj["state_dict"], obj.get("global_step")
+        check_finite(weights, f"ckpt={path}")
     elif isinstance(obj, dict) and "parts" in obj:
-        payload = read_pretrained(path)
+        payload = read_pretrained(path, key="ckpt")
         kind, config, weights = "export", payload.get("config"), payload["parts"]
         step = (payload.get("metrics") or {}).get("global_step")
     else:

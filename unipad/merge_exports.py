@@ -4,7 +4,8 @@
 
 Parts are united by name (e.g. camera_encoder, fpn, view_transform from the first file and
 lidar_encoder from the second). A part present in several inputs is an error unless
-``--prefer first|last`` says which wins; each input's config is kept under its file name.
+``--prefer first|last`` says which wins; each input's config is kept under its file name. Refused with
+one line: an input with NaN/Inf weights, and ``--out`` naming one of the inputs.
 """
 from __future__ import annotations
 
@@ -13,11 +14,12 @@ import sys
 from pathlib import Path
 
 import unipad
-from unipad.checkpoint import FORMAT_VERSION, atomic_torch_save, non_finite_tensors, read_pretrained
+from unipad.checkpoint import FORMAT_VERSION, atomic_torch_save, check_not_an_input, read_pretrained
 
 
 def merge(paths: list[Path], prefer: str | None = None) -> dict:
-    """The merged payload of several exports (same format as ``export_pretrained``)."""
+    """The merged payload of several exports (same format as ``export_pretrained``); ``read_pretrained`` refuses
+    an input with NaN/Inf weights."""
     parts, configs, sources = {}, {}, {}
     for path in paths:
         payload = read_pretrained(path)
@@ -29,9 +31,6 @@ def merge(paths: list[Path], prefer: str | None = None) -> dict:
             if name not in parts or prefer == "last":
                 parts[name], sources[name] = sd, str(path)
         configs[str(path)] = payload.get("config")
-    for name, sd in parts.items():
-        if non_finite_tensors(sd):
-            raise ValueError(f"part '{name}' from {sources[name]} has non-finite weights; refusing to merge")
     return {
         "format_version": FORMAT_VERSION,
         "unipad_version": unipad.__version__,
@@ -49,6 +48,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--prefer", choices=["first", "last"], default=None, help="which input wins a part present twice")
     args = p.parse_args(argv)
     try:
+        check_not_an_input(args.out, args.inputs, "--out")
         payload = merge(args.inputs, args.prefer)
     except (ValueError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)

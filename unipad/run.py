@@ -8,6 +8,12 @@ one. The checkpoint holds the weights, optimizer, LR scheduler, loop counters, c
 (metrics history, non-finite counters, global RNG states) and the train loader's position
 (:mod:`unipad.data.samplers`); masks and rays are seeded by the global step
 (:mod:`unipad.tasks.seeding`), so a resumed run continues exactly where it stopped.
+
+The end of a run: a resume that finds the budget already reached trains nothing and writes what the
+stopped run may have missed (the export, ``summary.json``) from the checkpoint; temp files of the atomic
+writers whose writing process is gone are removed when a run starts. SIGTERM / SIGINT stop after the
+current step with ``last.ckpt`` at it (:class:`unipad.checkpoint_io.GracefulStop`): one line on stderr,
+exit code 143 / 130, and no later stage starts.
 """
 from __future__ import annotations
 
@@ -24,7 +30,8 @@ from hydra.utils import instantiate
 from lightning.pytorch.utilities import rank_zero_only
 from omegaconf import DictConfig, OmegaConf
 
-from unipad.checkpoint import atomic_path
+from unipad.checkpoint import atomic_path, remove_stale_temps
+from unipad.checkpoint_io import GracefulStop, TrainingInterrupted
 from unipad.config_checks import check_config, model_config_diff
 
 log = logging.getLogger("unipad")
@@ -85,17 +92,25 @@ def _write_summary(run_dir: Path, start: dict, end: dict) -> None:
         tmp.write_text(json.dumps({"start": start, "end": end}, indent=2))
 
 
-def check_same_model(ckpt_path: str, resolved: dict) -> None:
+def _peek_checkpoint(ckpt_path: str) -> dict:
+    """The checkpoint's entries, memory-mapped (no weight is read); ``{}`` when it is unreadable here (the
+    checkpoint loader reports that with its reason)."""
+    try:
+        obj = torch.load(ckpt_path, map_location="cpu", weights_only=False, mmap=True)
+    except Exception as e:  # noqa: BLE001
+        log.debug("%s unreadable here: %s", ckpt_path, e)
+        return {}
+    return obj if isinstance(obj, dict) else {}
+
+
+def check_same_model(ckpt_path: str, resolved: dict, peeked: dict | None = None) -> None:
     """One ValueError naming the differing keys when the checkpoint was trained with another model config.
 
     Runs before anything is written, so a refused resume leaves the run folder (its ``config.yaml``
     included) as it was. Checkpoints without a stored config (other tools) are not compared.
+    ``peeked``: the checkpoint as :func:`_peek_checkpoint` read it (read here when not given).
     """
-    try:
-        stored = torch.load(ckpt_path, map_location="cpu", weights_only=False, mmap=True).get("unipad_config")
-    except Exception as e:  # noqa: BLE001 - the loader below reports unreadable files with their reason
-        log.debug("resume check skipped, %s unreadable here: %s", ckpt_path, e)
-        return
+    stored = (peeked if peeked is not None else _peek_checkpoint(ckpt_path)).get("unipad_config")
     if not isinstance(stored, dict):
         return
     diffs = model_config_diff(stored, resolved)
@@ -135,11 +150,61 @@ def train(cfg: DictConfig) -> dict[str, float]:
     ckpt_path = resolve_ckpt_path(cfg)
     run_dir = Path(cfg.paths.run_dir)
     resolved = OmegaConf.to_container(cfg, resolve=True)
+    ckpt_step = None
     if ckpt_path is not None:
-        check_same_model(ckpt_path, resolved)
+        peeked = _peek_checkpoint(ckpt_path)
+        check_same_model(ckpt_path, resolved, peeked)
+        ckpt_step = peeked.get("global_step")
     if rank_zero_only.rank == 0:  # DDP re-runs this function in every rank's process
         check_writable(run_dir)
+        _remove_stale_temps(cfg)
         (run_dir / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
+    stop = GracefulStop()  # from here on, SIGTERM / SIGINT end the run at a step boundary with last.ckpt at it
+    stop.install()
+    try:
+        return _train(cfg, ckpt_path, ckpt_step, resolved, stop)
+    finally:
+        stop.restore()
+
+
+def _remove_stale_temps(cfg: DictConfig) -> None:
+    """The temp files a killed (or out-of-space) earlier run left in the run, checkpoint and export folders."""
+    export = (cfg.get("callbacks") or {}).get("export")
+    folders = {Path(cfg.paths.run_dir), checkpoint_dir(cfg)}
+    if export is not None and export.get("dirpath"):
+        folders.add(Path(export.dirpath))
+    for folder in sorted(folders):
+        for p in remove_stale_temps(folder):
+            log.info("removed %s, a temp file left by a stopped run", p)
+
+
+def _finish_from_checkpoint(trainer: L.Trainer, task: L.LightningModule, run_dir: Path, ckpt_path: str) -> dict:
+    """A resumed run that trained nothing (its budget was reached): write the export it may lack, from the
+    checkpoint's weights (loaded by ``fit``), and return the end metrics for ``summary.json``.
+
+    The end metrics are the stored summary's, else the last validation in the checkpoint's metrics history.
+    """
+    from unipad.callbacks.export_stage import StageExport
+    from unipad.callbacks.metrics_file import MetricsFile
+
+    end = dict(_read_summary(run_dir).get("end") or {})
+    if not end:
+        history = next((cb.history for cb in trainer.callbacks if isinstance(cb, MetricsFile) and cb.history), [])
+        end = {k: v for k, v in (history[-1] if history else {}).items() if k.startswith("val/")}
+    written = [cb.write_missing(trainer, task, end) for cb in trainer.callbacks if isinstance(cb, StageExport)]
+    for path in filter(None, written):
+        log.warning("%s had reached the step / epoch budget, but %s was missing or older: written from the "
+                    "checkpoint (step %d)", ckpt_path, path, trainer.global_step)
+    if not any(written):
+        log.warning("%s had already reached the step / epoch budget: nothing was trained. To evaluate it: "
+                    "python eval.py ckpt=%s; to train on: a larger trainer.max_epochs or trainer.max_steps",
+                    ckpt_path, ckpt_path)
+    return end
+
+
+def _train(cfg: DictConfig, ckpt_path: str | None, ckpt_step: int | None, resolved: dict,
+           stop: GracefulStop) -> dict[str, float]:
+    run_dir = Path(cfg.paths.run_dir)
 
     L.seed_everything(cfg.seed, workers=True, verbose=False)
     datamodule = instantiate(cfg.data)
@@ -147,7 +212,7 @@ def train(cfg: DictConfig) -> dict[str, float]:
     # (a second Trainer, data module, loggers and callbacks)
     task = instantiate(cfg.task)
     task.run_config = resolved  # stored in checkpoints and exports
-    callbacks = [instantiate(c) for c in cfg.callbacks.values() if c is not None]
+    callbacks = [instantiate(c) for c in cfg.callbacks.values() if c is not None] + [stop]
     loggers = [instantiate(c) for c in (cfg.logger or {}).values() if c is not None]
     for logger in loggers:  # hparams.yaml: the resolved run config (the task itself saves no hyper-parameters)
         logger.log_hyperparams(resolved)
@@ -167,11 +232,8 @@ def train(cfg: DictConfig) -> dict[str, float]:
     final = _scalar_metrics(trainer.callback_metrics)
     if trainer.is_global_zero:
         end = {k: v for k, v in final.items() if k.startswith("val/")}
-        if not end and ckpt_path is not None:  # resumed a finished run: nothing ran, keep its numbers
-            end = _read_summary(run_dir).get("end", {})
-            log.warning("%s had already reached the step / epoch budget: nothing was trained. To evaluate it: "
-                        "python eval.py ckpt=%s; to train on: a larger trainer.max_epochs or trainer.max_steps",
-                        ckpt_path, ckpt_path)
+        if ckpt_path is not None and ckpt_step is not None and trainer.global_step == int(ckpt_step):
+            end = _finish_from_checkpoint(trainer, task, run_dir, ckpt_path)  # nothing ran: complete the outputs
         _write_summary(run_dir, start, end)
         if start and "val/loss_depth" in start and "val/loss_depth" in final:
             log.info(
@@ -180,6 +242,7 @@ def train(cfg: DictConfig) -> dict[str, float]:
                 final.get("val/depth_l1", float("nan")),
             )
         log.info("run folder: %s", os.path.abspath(run_dir))
+    stop.raise_if_requested(trainer)  # a signal during the final step: the run finished, the caller still stops
     return final
 
 
@@ -236,8 +299,9 @@ def guarded_train(cfg: DictConfig) -> dict[str, float]:
     """``train`` for the command line.
 
     Bad input (a config value, a data file, a checkpoint) ends with one ``error: ...`` line on
-    stderr and exit code 2; a run stopped by the non-finite guard with one line and exit code 3.
-    Anything else is a bug and keeps its traceback.
+    stderr and exit code 2; a run stopped by the non-finite guard with one line and exit code 3; one
+    stopped by SIGTERM / SIGINT with ``interrupted by SIGTERM at step N; resume with resume=auto`` and
+    exit code 128 + the signal (143 / 130). Anything else is a bug and keeps its traceback.
     """
     from hydra.errors import InstantiationException
 
@@ -246,6 +310,9 @@ def guarded_train(cfg: DictConfig) -> dict[str, float]:
     _logs_to_hydra()
     try:
         return train(cfg)
+    except TrainingInterrupted as e:
+        print(str(e), file=sys.stderr)
+        raise SystemExit(e.exit_code) from None
     except NonFiniteTrainingError as e:
         print(f"error: {one_line_error(e)}", file=sys.stderr)
         raise SystemExit(EXIT_NONFINITE) from None

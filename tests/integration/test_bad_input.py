@@ -337,3 +337,27 @@ def test_unknown_option_or_key_names_it(override, exc, first_line, tmp_path):
     assert str(e.value).splitlines()[0] == first_line
     if exc is MissingConfigException:
         assert "Available options in 'renderer'" in str(e.value) and "neus" in str(e.value)
+
+
+# ----- reliability round 3: a budget that trains nothing, a hand-off file with NaN weights
+def _nan_first_weight(sd):
+    k = next(k for k in sorted(sd) if k.endswith("weight") and sd[k].is_floating_point())
+    sd[k][(0,) * sd[k].ndim] = float("nan")
+
+
+ROUND3_CASES = [
+    Case("max_epochs_zero", ["trainer.max_epochs=0"], r"^trainer\.max_epochs=0: nothing would train and no export "
+         r"would be written; expected a positive number of epochs \(or -1 = unlimited\)$"),
+    Case("pretrained_non_finite", ["task=segmentation", "pretrained={tmp}/export.pt"],
+         r"^task\.pretrained=.*export\.pt: part 'lidar_encoder': non-finite weights \(NaN/Inf\) in \['levels\.0\.0\."
+         r"bn1\.weight'\]; refusing to load them$", breaker=_export(_nan_first_weight)),
+]
+
+
+@pytest.mark.parametrize("case", ROUND3_CASES, ids=[c.id for c in ROUND3_CASES])
+def test_bad_input_round3_is_one_line_exit_2(case, tmp_path, capsys, request):
+    test_bad_input_is_one_line_exit_2(case, tmp_path, capsys, request)
+
+
+def test_max_epochs_zero_on_the_command_line(tmp_path):
+    test_bad_input_on_the_command_line(ROUND3_CASES[0], tmp_path, None)

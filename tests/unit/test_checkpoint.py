@@ -96,3 +96,109 @@ def test_atomic_save_keeps_old_file_on_failure(tmp_path):
     assert torch.load(path)["v"] == 1
     assert [p.name for p in tmp_path.iterdir()] == ["x.pt"]  # no temp file left behind
     assert os.path.getsize(path) > 0
+
+
+# ----- reliability round 3: temp files of dead writers, non-finite files on load, output = input, signals
+def _dead_pid() -> int:
+    import subprocess
+    import sys
+
+    proc = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True,
+                          check=True)
+    return int(proc.stdout)  # exited and reaped: no process has this pid now (pids are not reused at once)
+
+
+def test_remove_stale_temps_keeps_a_live_writers_files(tmp_path):
+    from unipad.checkpoint import atomic_path, remove_stale_temps
+
+    dead = _dead_pid()
+    names = {
+        "dead": f".pretrained.pt.{dead}.k2x_9q.tmp",
+        "dead_with_suffix": f".summary.json.{dead}.ab12cd.tmp.json",
+        "legacy": ".last.ckpt.abc123.tmp",  # an older unipad's name, without the pid: stale
+        "live": f".pretrained.pt.{os.getpid()}.zz99.tmp",
+        "other": "notes.tmp",  # not an atomic writer's temp file
+        "target": "pretrained.pt",
+    }
+    for name in names.values():
+        (tmp_path / name).write_bytes(b"")
+    assert remove_stale_temps(tmp_path, "last.ckpt") == [tmp_path / names["legacy"]]  # only that target's
+    removed = remove_stale_temps(tmp_path)
+    assert sorted(p.name for p in removed) == sorted([names["dead"], names["dead_with_suffix"]])
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted([names["live"], names["other"], names["target"]])
+    with atomic_path(tmp_path / "metrics.json") as tmp:  # the writers name their pid
+        assert tmp.name.startswith(f".metrics.json.{os.getpid()}.") and tmp.name.endswith(".tmp.json")
+        tmp.write_text("{}")
+        assert remove_stale_temps(tmp_path) == [] and tmp.exists()
+    assert remove_stale_temps(tmp_path / "missing") == []
+
+
+def test_every_reader_refuses_non_finite_weights_naming_file_part_and_keys(tmp_path):
+    from unipad.checkpoint_io import AtomicCheckpointIO
+    from unipad.evaluate import read_saved
+
+    good = export_pretrained(tmp_path / "p.pt", {"lidar_encoder": _net(0)}, {"task": {}})
+    payload = torch.load(good, weights_only=False)
+    sd = payload["parts"]["lidar_encoder"]
+    for k in ("0.weight", "0.bias", "1.weight", "2.weight"):
+        sd[k] = sd[k].clone().fill_(float("nan"))
+    bad = tmp_path / "bad.pt"
+    torch.save(payload, bad)
+    msg = "part 'lidar_encoder': non-finite weights (NaN/Inf) in ['0.weight', '0.bias', '1.weight'] and 1 more; " \
+          "refusing to load them"
+    with pytest.raises(ValueError) as e:
+        load_pretrained(bad, {"lidar_encoder": _net(1)})
+    assert str(e.value) == f"pretrained={bad}: {msg}"
+    with pytest.raises(ValueError) as e:
+        read_saved(bad)
+    assert str(e.value) == f"ckpt={bad}: {msg}"
+    ckpt = tmp_path / "last.ckpt"
+    torch.save({"state_dict": {"w": torch.tensor([1.0, float("inf")]), "n": torch.tensor([3])},
+                "unipad_config": {"task": {}}}, ckpt)
+    for read in (AtomicCheckpointIO().load_checkpoint, read_saved):
+        with pytest.raises(ValueError, match=r"^(ckpt_path|ckpt)=.*last\.ckpt: non-finite weights \(NaN/Inf\) in "
+                                             r"\['w'\]; refusing to load them$"):
+            read(ckpt)
+
+
+def test_merge_exports_refuses_out_equal_to_an_input_and_non_finite_inputs(tmp_path, capsys):
+    from unipad.merge_exports import main
+
+    cam = export_pretrained(tmp_path / "cam.pt", {"camera_encoder": nn.Linear(2, 3)}, None)
+    lid = export_pretrained(tmp_path / "lid.pt", {"lidar_encoder": nn.Linear(4, 3)}, None)
+    before = lid.read_bytes()
+    assert main([str(cam), str(lid), "--out", str(lid)]) == 2
+    assert capsys.readouterr().err.strip().splitlines() == [
+        (f"error: --out={lid}: the same file as the input {lid}; expected another path (writing it would replace the "
+         "input)")]
+    assert lid.read_bytes() == before
+    payload = torch.load(cam, weights_only=False)
+    payload["parts"]["camera_encoder"]["weight"][0, 0] = float("nan")
+    torch.save(payload, cam)
+    assert main([str(cam), str(lid), "--out", str(tmp_path / "fused.pt")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [(f"error: pretrained={cam}: part 'camera_encoder': non-finite weights (NaN/Inf) in ['weight']; "
+                    "refusing to load them")]
+    assert not (tmp_path / "fused.pt").exists()
+
+
+def test_graceful_stop_records_the_first_signal_and_a_second_stops_at_once():
+    import signal
+
+    from unipad.checkpoint_io import GracefulStop, TrainingInterrupted
+
+    before = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
+    stop = GracefulStop()
+    stop.install()
+    try:
+        assert signal.getsignal(signal.SIGTERM) == stop._handle
+        os.kill(os.getpid(), signal.SIGINT)  # handled in the main thread before the next bytecode
+        assert stop.signum == signal.SIGINT
+        with pytest.raises(KeyboardInterrupt):
+            os.kill(os.getpid(), signal.SIGINT)
+        assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == before  # given back
+    finally:
+        stop.restore()
+    e = TrainingInterrupted(signal.SIGTERM, 7)
+    assert (str(e), e.exit_code) == ("interrupted by SIGTERM at step 7; resume with resume=auto", 143)
+    assert TrainingInterrupted(signal.SIGINT, 0).exit_code == 130

@@ -18,7 +18,8 @@ spconv 2.x loader of mmdetection3d >= 1.0 converts it) or, with ``sparse_layout=
 
 Refused, with a one-line error naming the key or config value: a multi-scale neck for ``unipad``, a level
 that does not halve every axis (``encoder.input_stride`` must be 2^(levels - 1) on every axis: mmdetection3d
-strides every stage by 2 in z, y and x), or a file without a ``lidar_encoder`` part.
+strides every stage by 2 in z, y and x), a file without a ``lidar_encoder`` part, and an output path that
+is the input file.
 """
 from __future__ import annotations
 
@@ -28,7 +29,7 @@ from pathlib import Path
 import torch
 
 import unipad
-from unipad.checkpoint import atomic_torch_save, read_pretrained
+from unipad.checkpoint import atomic_torch_save, check_not_an_input, read_pretrained
 from unipad.interop.official import to_official
 
 __all__ = ["TARGETS", "export_mmdet3d", "lidar_encoder_to_mmdet3d", "sparse_encoder_config"]
@@ -131,6 +132,7 @@ def export_mmdet3d(
 
     Returns (out path, skipped-key lines, meta).
     """
+    check_not_an_input(out, [pretrained])  # writing it would replace the unipad export
     payload = read_pretrained(pretrained)
     parts = payload["parts"]
     if "lidar_encoder" not in parts:

@@ -38,7 +38,7 @@ import torch
 from torch import nn
 
 import unipad
-from unipad.checkpoint import FORMAT_VERSION, atomic_torch_save, non_finite_tensors
+from unipad.checkpoint import FORMAT_VERSION, atomic_torch_save, check_finite, non_finite_tensors
 from unipad.encoders.camera_convnext import official_to_unipad_key, unipad_to_official_key
 from unipad.errors import reason
 
@@ -128,7 +128,7 @@ class KeyReport:
 
 def read_official_checkpoint(path: str | os.PathLike) -> dict[str, torch.Tensor]:
     """The state dict of an mmcv checkpoint (``{"state_dict": sd, "meta": ...}``, or a bare state dict),
-    ``module.`` prefixes stripped; one-line errors naming the file."""
+    ``module.`` prefixes stripped; one-line errors naming the file (also for NaN/Inf tensors, the first keys named)."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{path}: file not found")
@@ -146,6 +146,7 @@ def read_official_checkpoint(path: str | os.PathLike) -> dict[str, torch.Tensor]
                 break
     if not isinstance(obj, dict) or not obj or not all(isinstance(k, str) and torch.is_tensor(v) for k, v in obj.items()):
         raise ValueError(f"{path}: expected an mmcv checkpoint with a 'state_dict' of tensors (or a bare state dict)")
+    check_finite(obj, str(path))
     return {k.removeprefix("module."): v for k, v in obj.items()}
 
 

@@ -77,3 +77,16 @@ def test_export_file_and_cli(lidar, tmp_path, capsys):
     assert convert.main(["to-mmdet3d", str(cam_only), str(tmp_path / "c.pth")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "lidar_encoder" in err[0] and str(cam_only) in err[0]
+
+
+def test_to_mmdet3d_refuses_to_overwrite_its_input(lidar, tmp_path, capsys):
+    """`to-mmdet3d X X` replaced the unipad export with the mmdet3d file."""
+    config, parts = lidar
+    pre = write_pretrained_parts(tmp_path / "pretrained.pt", parts, config)
+    before = pre.read_bytes()
+    capsys.readouterr()
+    assert convert.main(["to-mmdet3d", str(pre), str(pre)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [(f"error: out={pre}: the same file as the input {pre}; expected another path (writing it would "
+                    "replace the input)")], err
+    assert pre.read_bytes() == before and not list(tmp_path.glob(".*.tmp"))

@@ -135,3 +135,60 @@ def test_cli_bad_file_is_one_line_rc2(tmp_path):
     lines = res.stderr.strip().splitlines()
     assert res.returncode == 2 and len(lines) == 1, res.stderr
     assert lines[0].startswith("error: ") and str(bad) in lines[0]
+
+
+# ----- reliability round 3: refusals that would destroy or fake an export
+def _small_lidar_state() -> dict[str, torch.Tensor]:
+    """The official sparse encoder and render_conv only (2.9 M values; the dense stage alone has 20 M)."""
+    from tests.unit.interop.official_keys import head_shapes, lidar_shapes, make_state
+
+    return make_state(lidar_shapes() | head_shapes(False))
+
+
+def test_cli_refuses_a_modality_whose_encoders_the_checkpoint_lacks(paper, tmp_path, monkeypatch, capsys):
+    """A LiDAR checkpoint converted as --modality camera filled only the projection and exited 0."""
+    config, modules, targets = paper
+    monkeypatch.setattr(convert, "paper_preset_modules", lambda modality: (config, modules))
+    src, out = tmp_path / "official.pth", tmp_path / "pretrained.pt"
+    torch.save({"state_dict": _small_lidar_state()}, src)
+    n_cam = len(targets["camera_encoder"])
+    for extra in ([], ["--allow-partial"]):  # no flag writes an export without an encoder
+        capsys.readouterr()
+        assert convert.main(["from-official", str(src), str(out), "--modality", "camera", *extra]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith(f"error: {src}: no encoder part of --modality camera was filled "
+                                                   f"(camera_encoder: 0 of {n_cam} keys; "), err
+        assert "source keys unused); not an official UniPAD checkpoint of that modality" in err[0]
+        assert not out.exists()
+    # a LiDAR checkpoint without the dense stage: that encoder part is refused as lacking, unless --allow-partial
+    capsys.readouterr()
+    assert convert.main(["from-official", str(src), str(out), "--modality", "lidar"]) == 2
+    n_dense = len(targets["lidar_dense_encoder"])
+    assert f"part 'lidar_dense_encoder' lacks {n_dense} of its {n_dense} keys" in capsys.readouterr().err
+    assert convert.main(["from-official", str(src), str(out), "--modality", "lidar", "--allow-partial"]) == 0
+    assert set(read_pretrained(out)["parts"]) == {"lidar_encoder", "projection"}
+
+
+def test_cli_refuses_output_equal_to_input_and_non_finite_tensors(tmp_path, capsys):
+    src = tmp_path / "official.pth"
+    state = _small_lidar_state()
+    torch.save({"state_dict": state}, src)
+    before = src.read_bytes()
+    link = tmp_path / "link.pth"
+    link.symlink_to(src)
+    for out in (src, link, tmp_path / "." / "official.pth"):
+        capsys.readouterr()
+        assert convert.main(["from-official", str(src), str(out), "--modality", "lidar"]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert err == [(f"error: out={out}: the same file as the input {src}; expected another path (writing it "
+                        "would replace the input)")], err
+    assert convert.main(["from-official", str(src), str(tmp_path / "o.pt"), "--report", str(src)]) == 2
+    assert src.read_bytes() == before
+    key = min(state)
+    state[key] = torch.full_like(state[key].float(), float("inf"))
+    torch.save({"state_dict": state}, src)
+    capsys.readouterr()
+    assert convert.main(["from-official", str(src), str(tmp_path / "o.pt"), "--modality", "lidar"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"error: {src}: non-finite weights (NaN/Inf) in ['{key}']; refusing to load them"], err
+    assert not (tmp_path / "o.pt").exists()

@@ -1,6 +1,6 @@
 # Paper Table 8: backbone scale ConvNeXt S / B / L, scratch vs UniPAD pre-trained.
 #   python train.py -m --config-dir sweeps --config-name backbone_scale [encoder=convnext_nano on CPU] [seed=0,1,2]
-#   python sweeps/collate.py outputs/multirun/backbone_scale_<time> --stage finetune --metric val/nds
+#   python sweeps/collate.py outputs/multirun/backbone_scale_<time> --stage finetune --metric val/NDS
 # Downstream NDS comes from the devkit, so the data must be nuScenes-format: data=nuscenes data.root=... or the
 # exported synthetic world (data=synthetic_nuscenes). Pre-training metrics: collate without --stage.
 defaults:

@@ -1,17 +1,19 @@
 """Collate a Hydra multirun folder into a markdown table (and optionally a plot).
 
     python sweeps/collate.py outputs/multirun/mask_ratio_<time> --metric val/depth_l1 [--out table.md] [--plot plot.png]
-    python sweeps/collate.py outputs/multirun/renderer_<time> --stage finetune --metric val/miou
+    python sweeps/collate.py outputs/multirun/renderer_<time> --stage finetune --metric val/NDS
 
 Each job folder must hold ``.hydra/overrides.yaml`` (written by Hydra) and ``metrics.json``
 (written by unipad.callbacks.metrics_file.MetricsFile); with ``--stage finetune`` the metrics of the
 job's fine-tune stage (``<job>/finetune/metrics.json``, see unipad/stages.py) are read. Rows are grouped by the overrides that
 differ between jobs, excluding ``seed``; with several seeds per group the table shows
-mean ± std and the seed count. Jobs without metrics are listed as failed, never dropped.
+mean ± std and the seed count. Jobs without metrics are listed as failed, never dropped. When no job has
+the metric, stderr names the metric keys the jobs do have (closest match first) and the exit status is 1.
 """
 from __future__ import annotations
 
 import argparse
+import difflib
 import json
 import statistics
 import sys
@@ -21,7 +23,8 @@ import yaml
 
 
 def read_jobs(sweep_dir: Path, metric: str, which: str = "last", stage: str = "pretrain") -> list[dict]:
-    """One dict per job folder: {"dir", "overrides": {key: value}, "value": float | None}."""
+    """One dict per job folder: {"dir", "overrides": {key: value}, "value": float | None,
+    "keys": the metric keys of that validation pass (None without a metrics file)}."""
     jobs = []
     for hydra_dir in sorted(sweep_dir.glob("*/.hydra"), key=lambda p: (len(p.parent.name), p.parent.name)):
         job_dir = hydra_dir.parent
@@ -29,14 +32,42 @@ def read_jobs(sweep_dir: Path, metric: str, which: str = "last", stage: str = "p
         for item in yaml.safe_load((hydra_dir / "overrides.yaml").read_text()) or []:
             key, _, value = item.partition("=")
             overrides[key.lstrip("+~")] = value
-        value = None
+        value, keys = None, None
         metrics_file = (job_dir if stage == "pretrain" else job_dir / stage) / "metrics.json"
         if metrics_file.is_file():
-            value = json.loads(metrics_file.read_text()).get(which, {}).get(metric)
-        jobs.append({"dir": job_dir, "overrides": overrides, "value": value})
+            row = json.loads(metrics_file.read_text()).get(which, {})
+            value, keys = row.get(metric), [k for k in row if k not in ("epoch", "step")]
+        jobs.append({"dir": job_dir, "overrides": overrides, "value": value, "keys": keys})
     if not jobs:
         raise SystemExit(f"error: {sweep_dir}: no job folders with .hydra/overrides.yaml found")
     return jobs
+
+
+def closest_keys(metric: str, keys: list[str] | set[str]) -> list[str]:
+    """``keys`` ordered by closeness to ``metric``, case-insensitively: equal, then one containing the other, then
+    by difflib's similarity ratio (best first); ties by name."""
+    m = metric.lower()
+
+    def rank(key: str) -> tuple[int, float, str]:
+        k = key.lower()
+        return (0 if k == m else 1 if m in k or k in m else 2, -difflib.SequenceMatcher(None, m, k).ratio(), key)
+
+    return sorted(set(keys), key=rank)
+
+
+def missing_metric_hint(jobs: list[dict], metric: str, stage: str = "pretrain", which: str = "last",
+                        shown: int = 12) -> str | None:
+    """One line for stderr when no job has ``metric``: the keys the jobs do have, closest first; else None."""
+    if any(j["value"] is not None for j in jobs):
+        return None
+    where = "metrics.json" if stage == "pretrain" else f"{stage}/metrics.json"
+    keys = {k for j in jobs for k in (j["keys"] or ())}
+    if not keys:
+        return f"error: no job has a {where} with metrics: every job failed or is still running"
+    ordered = closest_keys(metric, keys)
+    more = f", ... ({len(ordered) - shown} more)" if len(ordered) > shown else ""
+    return (f"error: --metric {metric}: in none of the {len(jobs)} jobs' {where} ({which} validation); "
+            f"their metric keys, closest first: {', '.join(ordered[:shown])}{more}")
 
 
 def swept_keys(jobs: list[dict]) -> list[str]:
@@ -95,12 +126,17 @@ def main(argv: list[str] | None = None) -> int:
     if not args.sweep_dir.is_dir():
         print(f"error: {args.sweep_dir}: not a folder", file=sys.stderr)
         return 2
-    text, rows = table(read_jobs(args.sweep_dir, args.metric, args.which, args.stage), args.metric)
+    jobs = read_jobs(args.sweep_dir, args.metric, args.which, args.stage)
+    text, rows = table(jobs, args.metric)
     print(text, end="")
     if args.out:
         args.out.write_text(text)
     if args.plot and rows:
         plot(rows, args.metric, args.plot)
+    hint = missing_metric_hint(jobs, args.metric, args.stage, args.which)
+    if hint:
+        print(hint, file=sys.stderr)
+        return 1
     return 0
 
 

@@ -1,6 +1,6 @@
 # Paper Table 10: decoder depth (D_SDF, D_RGB); each pair is one option of the conf/decoder_depth group.
 #   python train.py -m --config-dir sweeps --config-name decoder_depth [encoder=convnext_nano on CPU] [seed=0,1,2]
-#   python sweeps/collate.py outputs/multirun/decoder_depth_<time> --stage finetune --metric val/nds
+#   python sweeps/collate.py outputs/multirun/decoder_depth_<time> --stage finetune --metric val/NDS
 # Downstream NDS comes from the devkit, so the data must be nuScenes-format: data=nuscenes data.root=... or the
 # exported synthetic world (data=synthetic_nuscenes). Pre-training metrics: collate without --stage.
 defaults:

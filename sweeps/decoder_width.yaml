@@ -1,6 +1,6 @@
 # Paper Table 11: decoder width (SDF and RGB MLPs share the swept width).
 #   python train.py -m --config-dir sweeps --config-name decoder_width [encoder=convnext_nano on CPU] [seed=0,1,2]
-#   python sweeps/collate.py outputs/multirun/decoder_width_<time> --stage finetune --metric val/nds
+#   python sweeps/collate.py outputs/multirun/decoder_width_<time> --stage finetune --metric val/NDS
 # Downstream NDS comes from the devkit, so the data must be nuScenes-format: data=nuscenes data.root=... or the
 # exported synthetic world (data=synthetic_nuscenes). Pre-training metrics: collate without --stage.
 defaults:

@@ -1,6 +1,6 @@
 # Paper Table 9: image-patch mask ratio (camera).
 #   python train.py -m --config-dir sweeps --config-name mask_ratio [encoder=convnext_nano on CPU] [seed=0,1,2]
-#   python sweeps/collate.py outputs/multirun/mask_ratio_<time> --stage finetune --metric val/nds
+#   python sweeps/collate.py outputs/multirun/mask_ratio_<time> --stage finetune --metric val/NDS
 # Downstream NDS comes from the devkit, so the data must be nuScenes-format: data=nuscenes data.root=... or the
 # exported synthetic world (data=synthetic_nuscenes). Pre-training metrics: collate without --stage.
 defaults:

@@ -1,6 +1,6 @@
 # Paper Table 16: pre-trained components loaded into the detector: encoder, + FPN, + view transform.
 #   python train.py -m --config-dir sweeps --config-name pretrained_parts [encoder=convnext_nano on CPU] [seed=0,1,2]
-#   python sweeps/collate.py outputs/multirun/pretrained_parts_<time> --stage finetune --metric val/nds
+#   python sweeps/collate.py outputs/multirun/pretrained_parts_<time> --stage finetune --metric val/NDS
 # Downstream NDS comes from the devkit, so the data must be nuScenes-format: data=nuscenes data.root=... or the
 # exported synthetic world (data=synthetic_nuscenes). Pre-training metrics: collate without --stage.
 defaults:

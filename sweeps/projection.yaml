@@ -1,6 +1,6 @@
 # Paper Table 14: feature projection: with, without in pre-training, without in fine-tuning, shared.
 #   python train.py -m --config-dir sweeps --config-name projection [encoder=convnext_nano on CPU] [seed=0,1,2]
-#   python sweeps/collate.py outputs/multirun/projection_<time> --stage finetune --metric val/nds
+#   python sweeps/collate.py outputs/multirun/projection_<time> --stage finetune --metric val/NDS
 # Downstream NDS comes from the devkit, so the data must be nuScenes-format: data=nuscenes data.root=... or the
 # exported synthetic world (data=synthetic_nuscenes). Pre-training metrics: collate without --stage.
 defaults:

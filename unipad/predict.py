@@ -15,11 +15,14 @@ sample token or ``<scene>_frame<F>`` (files in ``out``, default ``<run folder>/p
 * pre-training: ``<name>_render.npz`` -- rendered depth (and RGB) of one camera view with the validation
   mask, the ground truth and masks (``callbacks.render_maps.RenderMaps.render_arrays``); ``<name>_depth.png``
   (and ``_rgb.png``) -- the panels training logs.
-* ``world=true`` (synthetic data): the frame's LiDAR cloud, scenery and object meshes and GT boxes as PLY in
-  ``world/``, in the same LiDAR frame (:mod:`unipad.data.synthetic.world_export`).
+* ``world=true`` (synthetic data: ``data=synthetic``, or ``data=synthetic_nuscenes``, whose frames are mapped
+  back to the world's scene through the export's ``export_info.json``): the frame's LiDAR cloud, scenery and
+  object meshes and GT boxes as PLY in ``world/``, in the same LiDAR frame
+  (:mod:`unipad.data.synthetic.world_export`).
 """
 from __future__ import annotations
 
+import json
 import logging
 import os
 from collections.abc import Sequence
@@ -83,6 +86,32 @@ def _xy_range(task) -> tuple[float, float, float, float]:
     grid = task.input_grid if isinstance(task, SegmentationTask) else task.grid
     r = grid.pc_range
     return float(r[0]), float(r[1]), float(r[3]), float(r[4])
+
+
+def world_sample(dm: Any, meta: dict) -> tuple[int, int, int]:
+    """``(seed, scene index, frame)`` of a validation frame in the synthetic world (what ``world=true`` exports).
+
+    ``data=synthetic`` frames carry them; ``data=synthetic_nuscenes`` frames carry the exported scene's name and
+    the frame's index in it, mapped back through the export's ``export_info.json`` (in ``dm.root``).
+
+    Raises:
+        ValueError: one line naming the frame or file when the frame cannot be mapped to the world.
+    """
+    if all(k in meta for k in ("seed", "scene_index", "frame")):
+        return int(meta["seed"]), int(meta["scene_index"]), int(meta["frame"])
+    from unipad.data.synthetic.export_nuscenes import EXPORT_INFO
+
+    info_path = Path(str(getattr(dm, "root", ""))) / EXPORT_INFO
+    if not info_path.is_file():
+        raise ValueError(f"world=true: frame {meta.get('sample_token', '?')} carries no synthetic-world seed / scene "
+                         f"and {info_path} does not exist (expected data=synthetic or data=synthetic_nuscenes)")
+    info = json.loads(info_path.read_text())
+    scenes = {sc["name"]: int(sc["scene_index"]) for sc in info.get("scenes", [])}
+    scene = meta.get("scene")
+    if scene not in scenes or meta.get("frame") is None:
+        raise ValueError(f"world=true: scene {scene!r} of frame {meta.get('sample_token', '?')} is not in "
+                         f"{info_path} (scenes: {', '.join(sorted(scenes))})")
+    return int(info["seed"]), scenes[scene], int(meta["frame"])
 
 
 @torch.no_grad()
@@ -165,19 +194,20 @@ def predict(ckpt: str | os.PathLike, overrides: Sequence[str] = (), out: str | o
         meta = batch.meta[0] if batch.meta else {}
         name = frame_name(meta, index)
         if isinstance(task, DetectionTask):
-            written += predict_detection(task, batch, name, out_dir, score)
+            files = predict_detection(task, batch, name, out_dir, score)
         elif isinstance(task, SegmentationTask):
-            written += predict_segmentation(task, batch, name, out_dir)
+            files = predict_segmentation(task, batch, name, out_dir)
         else:
-            written += predict_render(task, batch, name, out_dir)
+            files = predict_render(task, batch, name, out_dir)
         if world:
             from unipad.data.synthetic.world_export import export_world_frame
 
-            written += export_world_frame(dm.world, int(meta["seed"]), int(meta["scene_index"]), int(meta["frame"]),
-                                          out_dir / "world")
-        log.info("frame %d (%s): %s", index, name, ", ".join(p.name for p in written if p.name.startswith(name)))
+            files += export_world_frame(dm.world, *world_sample(dm, meta), out_dir / "world")
+        written += files
+        log.info("frame %d (%s): %s", index, name, ", ".join(p.name for p in files))
     log.info("wrote %d files to %s", len(written), out_dir)
     return written
 
 
-__all__ = ["predict", "parse_frames", "frame_name", "predict_detection", "predict_segmentation", "predict_render"]
+__all__ = ["frame_name", "parse_frames", "predict", "predict_detection", "predict_render", "predict_segmentation",
+           "world_sample"]

@@ -25,6 +25,9 @@ render_maps:   # renders/depth_*.png (GT | rendered | |error|) and rgb_*.png (in
   sparse_fill: 4.0    # sparse GT: pixels within this many rendered pixels of points use their interpolated depth for the mask outline
 metrics:
   _target_: unipad.callbacks.metrics_file.MetricsFile
+progress_log:   # progress bar off (not a terminal): "epoch e/E step s/S loss .. lr .. s/step ETA .." to stdout and train.log
+  _target_: unipad.callbacks.progress_log.ProgressLog
+  every_n_steps: ${trainer.log_every_n_steps}   # steps between lines (0 = none); preset=cpu: 4 (a line every few s)
 lr_monitor:
   _target_: lightning.pytorch.callbacks.LearningRateMonitor
   logging_interval: step

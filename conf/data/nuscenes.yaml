@@ -26,6 +26,7 @@ cache_dir: ${paths.cache_dir}/nuscenes
 info_cache: null               # explicit info cache file (null = auto path under cache_dir)
 progress: true                 # progress bar while building the info cache
 train_transforms:              # unipad.data.transforms, applied per sample after loading (and resizing)
+  - ${oc.select:augment.photometric,null}   # PhotoMetricDistortion in the camera / fusion detection recipes, else dropped
   - _target_: unipad.data.transforms.GlobalRotScaleFlip   # the paper's LiDAR pre-training augmentation
     rot_range: [-0.3925, 0.3925]
     scale_range: [0.95, 1.05]

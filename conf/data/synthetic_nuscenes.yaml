@@ -21,4 +21,5 @@ splits:                        # every export writes its own scenes as custom sp
   v1.0-mini: {train: mini_train, val: mini_val}           # the mini names: at most 8 train and 2 val scenes
   v1.0-trainval: {train: synthetic_train, val: synthetic_val}  # more scenes (LidarSegEval needs a whole split)
 sweeps: 1                      # the export has keyframes only (world.sweeps must stay 1)
-train_transforms: []           # no augmentation: frames equal data=synthetic's
+train_transforms:              # the camera / fusion detection recipes' photometric distortion (else dropped); no
+  - ${oc.select:augment.photometric,null}   # geometric augmentation: frames equal data=synthetic's

@@ -40,3 +40,4 @@ branches:
     fpn: ${fpn}
     view_transform: ${view_transform}
     mask: ${mask}
+    grid_mask: null          # GridMask on the normalised images in training (the camera detection recipes set it)

@@ -5,10 +5,20 @@
 # view_transform=bevformer pass task.loss_weights.depth_net=0).
 # Learning rate: the short schedule of preset=cpu (5x the official rate; the warm-up length is the preset's).
 # Official: lr 2e-4 = experiment=paper_detection_camera.
+# Augmentation as the official camera fine-tune: GridMask on the images in training, photometric distortion.
 recipe: {name: detection_camera, schedule: short}   # what ran: checked at start (unipad/config_checks.py)
 branches:
   camera:
     mask: null
+    grid_mask:                 # official: GridMask(True, True, rotate=1, offset=False, ratio=0.5, mode=1, prob=0.7)
+      _target_: unipad.encoders.grid_mask.GridMask
+      use_h: true
+      use_w: true
+      rotate: 1
+      offset: false
+      ratio: 0.5
+      mode: 1
+      prob: 0.7
 view_transform:
   num_convs: 3
 callbacks:
@@ -20,6 +30,16 @@ task:
   optimizer:
     lr: 1.0e-3
   lr_mult:
-    branches.camera.backbone: 0.1
+    branches.camera.backbone: ${unipad.init_lr_mult:${encoder.init},${pretrained},0.1}   # 0.1 x on trained weights only
   loss_weights:
     depth_net: 1.0
+# The official fine-tunes' photometric augmentation (PhotoMetricDistortionMultiViewImage), per view on the loaded
+# images; it applies where data.train_transforms lists it, e.g. 'data.train_transforms=[${augment.photometric}]'
+# (nuScenes-format data; docs/data.md "Camera augmentation").
+augment:
+  photometric:
+    _target_: unipad.data.transforms.PhotoMetricDistortion
+    brightness_delta: 32
+    contrast_range: [0.5, 1.5]
+    saturation_range: [0.5, 1.5]
+    hue_delta: 18

@@ -17,6 +17,7 @@ global state. Pixel convention: continuous pixel coordinates with pixel (r, c) c
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any, Callable, Sequence
 
 import cv2
@@ -67,15 +68,16 @@ class Compose:
     """Apply ``transforms`` in order, passing the same ``rng`` to each.
 
     Args:
-        transforms: callables ``(sample, rng) -> sample`` (Hydra builds them from a YAML list).
+        transforms: callables ``(sample, rng) -> sample`` (Hydra builds them from a YAML list); None entries are
+            dropped, so a list entry can be switched off by a null (e.g. an interpolation of an unset option).
     """
 
-    def __init__(self, transforms: Sequence[Callable[..., Sample]] = ()) -> None:
+    def __init__(self, transforms: Sequence[Callable[..., Sample] | None] = ()) -> None:
         transforms = list(transforms or [])
         for i, t in enumerate(transforms):
-            if not callable(t):
+            if t is not None and not callable(t):
                 raise ValueError(f"Compose: transforms[{i}]: expected a callable transform, got {type(t).__name__}")
-        self.transforms = transforms
+        self.transforms = [t for t in transforms if t is not None]
 
     def __call__(self, sample: Sample, rng: np.random.Generator | None = None) -> Sample:
         for t in self.transforms:
@@ -350,5 +352,141 @@ class GlobalRotScaleFlip:
                 f"flip_x_prob={self.flip_x_prob}, flip_y_prob={self.flip_y_prob})")
 
 
-__all__ = ["Compose", "ImageResize", "ImageCrop", "PointRangeFilter", "GlobalRotScaleFlip", "box_corners",
-           "point_range_filter", "POINT_KEYS"]
+@dataclass(frozen=True)
+class ViewDistortion:
+    """The draw of :class:`PhotoMetricDistortion` for one view; None = that step skipped.
+
+    Attributes:
+        brightness: added to every channel, in 0..255 pixel levels.
+        contrast_first: True = the contrast step runs before the HSV steps (mmdet3d's mode 1), else after them.
+        contrast: factor multiplying every channel.
+        saturation: factor multiplying the HSV saturation.
+        hue: degrees added to the HSV hue (wrapped into [0, 360)).
+        permutation: new channel order (out[c] = in[permutation[c]]).
+    """
+
+    brightness: float | None = None
+    contrast_first: bool = False
+    contrast: float | None = None
+    saturation: float | None = None
+    hue: float | None = None
+    permutation: tuple[int, int, int] | None = None
+
+
+def _check_range(name: str, values: Sequence[float]) -> tuple[float, float]:
+    r = tuple(float(v) for v in values)
+    if len(r) != 2 or not 0.0 <= r[0] <= r[1] or not all(np.isfinite(r)):
+        raise ValueError(f"PhotoMetricDistortion: {name}={list(r)}: expected (min, max) with 0 <= min <= max")
+    return r
+
+
+class PhotoMetricDistortion:
+    """mmdet3d's ``PhotoMetricDistortionMultiViewImage`` (the official camera fine-tunes), per view, values clipped.
+
+    Each view draws independently from ``rng``, in mmdet3d's order, every step with probability 0.5:
+    brightness (+ uniform(-brightness_delta, brightness_delta) levels); a coin choosing whether the contrast step
+    (x uniform(contrast_range)) comes first or last; RGB -> HSV; saturation (x uniform(saturation_range));
+    hue (+ uniform(-hue_delta, hue_delta) degrees, wrapped); HSV -> RGB; contrast (when last); a random channel
+    permutation. Only ``images`` change (uint8 0..255, or float in [0, 1] as the data sets load them; the dtype is
+    kept); geometry (calibrations, depth maps, boxes, points) is untouched. Unlike mmdet3d, which works on
+    unclipped float 0..255 images, values are clipped to the valid range after every step (saturation to [0, 1]),
+    so the colour conversions see valid colours and the output stays a valid image.
+
+    Args:
+        brightness_delta: in 0..255 pixel levels (official 32).
+        contrast_range: (min, max) factor (official 0.5..1.5).
+        saturation_range: (min, max) factor (official 0.5..1.5).
+        hue_delta: degrees in [0, 180] (official 18).
+    """
+
+    def __init__(
+        self,
+        brightness_delta: float = 32.0,
+        contrast_range: Sequence[float] = (0.5, 1.5),
+        saturation_range: Sequence[float] = (0.5, 1.5),
+        hue_delta: float = 18.0,
+    ) -> None:
+        if not 0.0 <= float(brightness_delta) <= 255.0:
+            raise ValueError(f"PhotoMetricDistortion: brightness_delta={brightness_delta}: expected 0..255 levels")
+        if not 0.0 <= float(hue_delta) <= 180.0:
+            raise ValueError(f"PhotoMetricDistortion: hue_delta={hue_delta}: expected 0..180 degrees")
+        self.brightness_delta, self.hue_delta = float(brightness_delta), float(hue_delta)
+        self.contrast_range = _check_range("contrast_range", contrast_range)
+        self.saturation_range = _check_range("saturation_range", saturation_range)
+
+    def draw_view(self, rng: np.random.Generator) -> ViewDistortion:
+        """One view's draw, in mmdet3d's order (coin, then value, per step)."""
+        if not isinstance(rng, np.random.Generator):
+            raise ValueError(f"PhotoMetricDistortion: rng: expected a numpy.random.Generator, got {type(rng).__name__}")
+
+        def coin() -> bool:  # mmdet3d: random.randint(2)
+            return bool(rng.integers(2))
+
+        brightness = float(rng.uniform(-self.brightness_delta, self.brightness_delta)) if coin() else None
+        contrast_first = coin()
+        contrast = float(rng.uniform(*self.contrast_range)) if contrast_first and coin() else None
+        saturation = float(rng.uniform(*self.saturation_range)) if coin() else None
+        hue = float(rng.uniform(-self.hue_delta, self.hue_delta)) if coin() else None
+        if not contrast_first and coin():
+            contrast = float(rng.uniform(*self.contrast_range))
+        permutation = tuple(int(i) for i in rng.permutation(3)) if coin() else None
+        return ViewDistortion(brightness, contrast_first, contrast, saturation, hue, permutation)
+
+    @staticmethod
+    def apply_view(image: np.ndarray, p: ViewDistortion) -> np.ndarray:
+        """Distort one RGB image [3, H, W] float32 in [0, 1] by the draw ``p``; returns float32 in [0, 1]."""
+        x = np.ascontiguousarray(np.asarray(image, dtype=np.float32).transpose(1, 2, 0))  # [H, W, 3] for cv2
+
+        def contrast(v: np.ndarray) -> np.ndarray:
+            return v if p.contrast is None else np.clip(v * np.float32(p.contrast), 0.0, 1.0)
+
+        if p.brightness is not None:
+            x = np.clip(x + np.float32(p.brightness / 255.0), 0.0, 1.0)
+        if p.contrast_first:
+            x = contrast(x)
+        if p.saturation is not None or p.hue is not None:
+            hsv = cv2.cvtColor(x, cv2.COLOR_RGB2HSV)  # float32: H in [0, 360) degrees, S and V in [0, 1]
+            if p.saturation is not None:
+                hsv[..., 1] = np.clip(hsv[..., 1] * np.float32(p.saturation), 0.0, 1.0)
+            if p.hue is not None:
+                hsv[..., 0] = np.mod(hsv[..., 0] + np.float32(p.hue), np.float32(360.0))
+            x = np.clip(cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB), 0.0, 1.0)
+        if not p.contrast_first:
+            x = contrast(x)
+        if p.permutation is not None:
+            x = x[..., list(p.permutation)]
+        return np.ascontiguousarray(x.transpose(2, 0, 1))
+
+    def __call__(self, sample: Sample, rng: np.random.Generator | None = None) -> Sample:
+        sample = _copy(sample)
+        if sample.get("images") is None:
+            return sample
+        _image_size(sample, "PhotoMetricDistortion")  # [N, 3, H, W] check
+        images = sample["images"]
+        draws = [self.draw_view(rng) for _ in range(images.shape[0])]
+        sample["images"] = self.apply(images, draws)
+        return sample
+
+    def apply(self, images: np.ndarray, draws: Sequence[ViewDistortion]) -> np.ndarray:
+        """Distort images [N, 3, H, W] (uint8, or float in [0, 1]) view by view; same shape and dtype."""
+        if len(draws) != images.shape[0]:
+            raise ValueError(f"PhotoMetricDistortion: {len(draws)} draws for {images.shape[0]} views")
+        if images.dtype == np.uint8:
+            out = np.stack([self.apply_view(im.astype(np.float32) / 255.0, p) for im, p in zip(images, draws)])
+            return np.rint(out * 255.0).astype(np.uint8)
+        if not np.issubdtype(images.dtype, np.floating):
+            raise ValueError(f"PhotoMetricDistortion: sample key 'images': expected uint8 or float, got {images.dtype}")
+        lo, hi = float(images.min(initial=0.0)), float(images.max(initial=0.0))
+        if lo < 0.0 or hi > 1.0:
+            raise ValueError(f"PhotoMetricDistortion: sample key 'images': float values in [{lo:.3g}, {hi:.3g}]; "
+                             "expected [0, 1] (apply it before normalisation)")
+        return np.stack([self.apply_view(im, p) for im, p in zip(images, draws)]).astype(images.dtype, copy=False)
+
+    def __repr__(self) -> str:
+        return (f"PhotoMetricDistortion(brightness_delta={self.brightness_delta}, "
+                f"contrast_range={list(self.contrast_range)}, saturation_range={list(self.saturation_range)}, "
+                f"hue_delta={self.hue_delta})")
+
+
+__all__ = ["Compose", "ImageResize", "ImageCrop", "PointRangeFilter", "GlobalRotScaleFlip", "PhotoMetricDistortion",
+           "ViewDistortion", "box_corners", "point_range_filter", "POINT_KEYS"]

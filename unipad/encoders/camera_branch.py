@@ -62,6 +62,9 @@ class CameraBranch(nn.Module):
         image_mean, image_std: per-channel normalisation applied to [0, 1] images (ImageNet by default).
         pad_divisor: images are zero-padded at the bottom/right to a multiple of this (the backbone's
             deepest stride), which keeps lidar2img valid; the view transform sees the padded size.
+        grid_mask: image augmentation applied in training to the normalised, padded images [B*N, 3, Hp, Wp]
+            before the backbone, called as ``grid_mask(images, generator)`` (``unipad.encoders.grid_mask.GridMask``:
+            the official camera fine-tunes; the identity in eval mode), or None (default).
     """
 
     def __init__(
@@ -74,11 +77,13 @@ class CameraBranch(nn.Module):
         image_mean: list[float] = (0.485, 0.456, 0.406),
         image_std: list[float] = (0.229, 0.224, 0.225),
         pad_divisor: int = 32,
+        grid_mask: nn.Module | None = None,
     ):
         super().__init__()
         self.grid = grid
         self.backbone, self.fpn, self.view_transform = backbone, fpn, view_transform
         self.mask = mask
+        self.grid_mask = grid_mask
         self.pad_divisor = int(pad_divisor)
         self.register_buffer("mean", torch.tensor(image_mean).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("std", torch.tensor(image_std).view(1, 3, 1, 1), persistent=False)
@@ -100,6 +105,10 @@ class CameraBranch(nn.Module):
             if generator is None:
                 raise ValueError("CameraBranch: a torch.Generator is required when masking is enabled")
             visible = self.mask(B * N, (Hp, Wp), generator, device=images.device)
+        if self.grid_mask is not None and self.training:
+            # after the patch mask's draw, so switching it on leaves a run's patch masks unchanged; on the
+            # normalised, padded images as the official detectors (UVTR's extract_img_feat)
+            images = self.grid_mask(images, generator)
         levels = self.fpn(self.backbone(images, visible))
         levels = [lv.view(B, N, *lv.shape[1:]) for lv in levels]
         out = self.view_transform(levels, batch.lidar2img, (Hp, Wp))

@@ -36,6 +36,7 @@ from unipad.heads.base import DetectionHead, Detections
 from unipad.losses.depth import depth_net_loss
 from unipad.tasks.base import VolumeTask
 from unipad.tasks.handoff import load_handoff, resolve_parts
+from unipad.tasks.seeding import step_generator
 from unipad.types import SensorBatch
 
 log = logging.getLogger("unipad")
@@ -59,7 +60,7 @@ class DetectionTask(VolumeTask):
         optimizer: partial ``f(params) -> Optimizer``.
         scheduler: partial ``f(optimizer, total_steps) -> LRScheduler`` stepped per batch, or None.
         loss_weights: {"depth_net": weight} of the BEVDepth-style depth loss (0 = off).
-        seed: base seed (kept for symmetry with pre-training; fine-tuning draws no masks).
+        seed: base seed of the training augmentation drawn in the branches (GridMask; fine-tuning masks nothing).
         fuser: combines branch volumes (SumFusion default, or ConcatFusion).
         lr_mult: learning-rate multiplier per parameter-name prefix, e.g. {"branches.camera.backbone": 0.1}.
         pretrained: path of a pre-training export, or None (scratch).
@@ -152,7 +153,9 @@ class DetectionTask(VolumeTask):
                 labels: list[torch.Tensor] | None = None):
         """Raw head output and the branch outputs; ``boxes`` / ``labels`` feed the head's denoising queries in
         training (the query head), they are not read in evaluation."""
-        volume, outs = self.encode(batch)
+        # training augmentation inside the branches (GridMask) draws from the step's own stream: exact on resume
+        gen = step_generator(self.seed, "train", self.global_step, self.global_rank, "mask") if self.training else None
+        volume, outs = self.encode(batch, gen)
         return self.head(volume, boxes, labels), outs
 
     def training_boxes(self, batch: SensorBatch) -> tuple[list[torch.Tensor], list[torch.Tensor]]:

@@ -10,7 +10,9 @@ from unipad.data.transforms import (
     GlobalRotScaleFlip,
     ImageCrop,
     ImageResize,
+    PhotoMetricDistortion,
     PointRangeFilter,
+    ViewDistortion,
     box_corners,
 )
 
@@ -211,3 +213,119 @@ def test_compose_order_and_errors():
     assert len(Compose([])) == 0 and Compose([])(s) == s
     with pytest.raises(ValueError, match=r"transforms\[1\]: expected a callable"):
         Compose([ImageResize((8, 8)), 3])
+    with pytest.raises(ValueError, match=r"transforms\[2\]: expected a callable"):
+        Compose([None, ImageResize((8, 8)), 3])
+    assert len(Compose([None, ImageResize((8, 8)), None])) == 1  # null entries (a switched-off option) are dropped
+
+
+# ----- photometric distortion (mmdet3d's PhotoMetricDistortionMultiViewImage) -----------------------------------
+def solid(rgb, n: int = 1, hw: tuple[int, int] = (2, 3)) -> np.ndarray:
+    """[n, 3, H, W] float32 images of one colour (values in [0, 1])."""
+    return np.broadcast_to(np.asarray(rgb, np.float32)[None, :, None, None], (n, 3, *hw)).copy()
+
+
+def distort(images: np.ndarray, **draw) -> np.ndarray:
+    return PhotoMetricDistortion().apply(images, [ViewDistortion(**draw)] * len(images))
+
+
+def test_photometric_brightness_and_contrast_known_values_clipped():
+    im = solid([0.2, 0.5, 0.95])
+    np.testing.assert_allclose(distort(im, brightness=25.5)[0, :, 0, 0], [0.3, 0.6, 1.0], atol=1e-6)  # +0.1, clipped
+    np.testing.assert_allclose(distort(im, brightness=-102.0)[0, :, 0, 0], [0.0, 0.1, 0.55], atol=1e-6)
+    np.testing.assert_allclose(distort(im, contrast=1.5)[0, :, 0, 0], [0.3, 0.75, 1.0], atol=1e-6)
+    np.testing.assert_allclose(distort(im, contrast=0.5, contrast_first=True)[0, :, 0, 0], [0.1, 0.25, 0.475],
+                               atol=1e-6)
+    # the contrast step runs before or after the colour steps: clipping makes the order visible
+    first = distort(im, brightness=51.0, contrast=1.5, contrast_first=True)
+    np.testing.assert_allclose(first[0, :, 0, 0], [0.6, 1.0, 1.0], atol=1e-6)  # (x + 0.2) * 1.5, clipped
+    np.testing.assert_array_equal(distort(im), im)  # nothing drawn: unchanged
+
+
+def test_photometric_hue_saturation_and_channel_swap_known_values():
+    red = solid([1.0, 0.0, 0.0])
+    np.testing.assert_allclose(distort(red, hue=120.0)[0, :, 0, 0], [0, 1, 0], atol=1e-6)   # red -> green
+    np.testing.assert_allclose(distort(red, hue=-120.0)[0, :, 0, 0], [0, 0, 1], atol=1e-6)  # wraps: 240 = blue
+    np.testing.assert_allclose(distort(red, saturation=0.0)[0, :, 0, 0], [1, 1, 1], atol=1e-6)  # grey of V = 1
+    half = distort(solid([0.8, 0.4, 0.4]), saturation=2.0)  # S 0.5 -> 1 (clipped at 1 beyond)
+    np.testing.assert_allclose(half[0, :, 0, 0], [0.8, 0.0, 0.0], atol=1e-6)
+    np.testing.assert_allclose(distort(solid([0.8, 0.4, 0.4]), saturation=5.0), half, atol=1e-6)
+    grey = solid([0.4, 0.4, 0.4])  # no hue, no saturation: the colour steps leave it unchanged
+    np.testing.assert_allclose(distort(grey, hue=17.0, saturation=1.4), grey, atol=1e-6)
+    np.testing.assert_array_equal(distort(solid([0.1, 0.2, 0.3]), permutation=(2, 0, 1))[0, :, 0, 0],
+                                  np.float32([0.3, 0.1, 0.2]))
+
+
+def test_photometric_uint8_images_keep_their_dtype():
+    im = (solid([0.2, 0.5, 0.9]) * 255).round().astype(np.uint8)  # 51, 128, 230
+    out = distort(im, brightness=40.0)
+    assert out.dtype == np.uint8
+    np.testing.assert_array_equal(out[0, :, 0, 0], [91, 168, 255])
+
+
+def test_photometric_per_view_seeded_and_geometry_untouched():
+    s = rig_sample()
+    s["images"] = np.random.default_rng(0).random((6, 3, H, W)).astype(np.float32)
+    t = PhotoMetricDistortion()
+    a, b = t(s, np.random.default_rng(5)), t(s, np.random.default_rng(5))
+    np.testing.assert_array_equal(a["images"], b["images"])  # same rng -> same output
+    assert not np.array_equal(t(s, np.random.default_rng(6))["images"], a["images"])
+    assert a["images"].dtype == np.float32 and a["images"].min() >= 0 and a["images"].max() <= 1
+    # the draws are per view, from the rng in order: view k gets the k-th draw
+    rng = np.random.default_rng(5)
+    draws = [t.draw_view(rng) for _ in range(6)]
+    assert len(set(draws)) == 6
+    np.testing.assert_array_equal(a["images"], t.apply(s["images"], draws))
+    for key in ("points", "point_labels", "depth_maps", "intrinsics", "cam2lidar", "lidar2img", "boxes", "box_labels"):
+        assert a[key] is s[key], key
+    np.testing.assert_array_equal(s["images"], np.random.default_rng(0).random((6, 3, H, W)).astype(np.float32))
+
+
+def test_photometric_draw_follows_mmdet3d():
+    t = PhotoMetricDistortion()
+    rng = np.random.default_rng(0)
+    draws = [t.draw_view(rng) for _ in range(4000)]
+    for field in ("brightness", "saturation", "hue", "permutation"):
+        assert abs(np.mean([getattr(d, field) is not None for d in draws]) - 0.5) < 0.03, field
+    assert abs(np.mean([d.contrast is not None for d in draws]) - 0.5) < 0.03
+    assert abs(np.mean([d.contrast_first for d in draws]) - 0.5) < 0.03
+
+    def values(field: str) -> np.ndarray:
+        return np.array([getattr(d, field) for d in draws if getattr(d, field) is not None])
+
+    assert np.abs(values("brightness")).max() <= 32 and np.abs(values("hue")).max() <= 18
+    assert 0.5 <= values("contrast").min() and values("contrast").max() <= 1.5
+    assert 0.5 <= values("saturation").min() and values("saturation").max() <= 1.5
+    # the stream: coin, value per step; the mode coin between brightness and the first contrast
+    rng, ref = np.random.default_rng(7), np.random.default_rng(7)
+    d = t.draw_view(rng)
+    want_brightness = ref.uniform(-32, 32) if ref.integers(2) else None
+    assert d.brightness == want_brightness and d.contrast_first == bool(ref.integers(2))
+
+
+def test_photometric_without_images_is_a_no_op():
+    s = calibration_only(rig_sample())
+    out = PhotoMetricDistortion()(s, np.random.default_rng(0))
+    assert out == s and out is not s
+    assert PhotoMetricDistortion()({"points": np.zeros((3, 6))}, np.random.default_rng(0))["points"].shape == (3, 6)
+
+
+@pytest.mark.parametrize("kwargs,match", [
+    ({"brightness_delta": -1}, "brightness_delta"), ({"hue_delta": 200}, "hue_delta"),
+    ({"contrast_range": [1.5, 0.5]}, "contrast_range"), ({"saturation_range": [-0.1, 1.0]}, "saturation_range"),
+    ({"contrast_range": [1.0]}, "contrast_range"),
+])
+def test_photometric_bad_parameters_are_refused(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        PhotoMetricDistortion(**kwargs)
+
+
+def test_photometric_bad_images_and_rng_are_refused():
+    t = PhotoMetricDistortion()
+    with pytest.raises(ValueError, match=r"float values in \[0, 255\]; expected \[0, 1\]"):
+        t({"images": np.full((1, 3, 2, 2), 255.0, np.float32)}, np.random.default_rng(0))
+    with pytest.raises(ValueError, match="expected uint8 or float"):
+        t({"images": np.zeros((1, 3, 2, 2), np.int32)}, np.random.default_rng(0))
+    with pytest.raises(ValueError, match=r"expected \[N, 3, H, W\]"):
+        t({"images": np.zeros((3, 2, 2), np.float32)}, np.random.default_rng(0))
+    with pytest.raises(ValueError, match="rng: expected a numpy.random.Generator"):
+        t({"images": np.zeros((1, 3, 2, 2), np.float32)}, None)

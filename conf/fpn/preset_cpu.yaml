@@ -1,4 +1,6 @@
-# The default FPN at preset=cpu: stage 3 only, one output (with the LSS view transform; stage 4 of a
-# 96 x 192 px image is a 3 x 6 map). view_transform=uvtr fpn=default is the 4-level alternative.
+# The default FPN at preset=cpu: one stride-8 output fed by stages 2-4 (top-down), lifted by LSS. With the preset's
+# 192 x 352 camera images its frustum reaches >= 90 % of the in-view voxels up to 32 m (docs/benchmarks.md,
+# "Lift coverage"; the earlier stage-3 neck on 96 x 176 images reached 33 %). view_transform=uvtr fpn=default is
+# the 4-level alternative.
 defaults:
-  - stage3
+  - stage2

@@ -29,6 +29,7 @@ CASES = {
     "lidar": ["modality=lidar"],
     "lidar (dense3d=none)": ["modality=lidar", "dense3d=none"],
     "camera (convnext_nano, uvtr)": ["modality=camera", "encoder=convnext_nano", "fpn=default", "view_transform=uvtr"],
+    "camera (convnext_nano, lss_aspp, stride 8: the preset default)": ["modality=camera", "encoder=convnext_nano"],
     "camera (convnext_nano, lss_aspp, stage 3)": ["modality=camera", "encoder=convnext_nano", "fpn=stage3",
                                                  "view_transform=lss_aspp"],
     "camera (convnext_s, uvtr)": ["modality=camera", "encoder=convnext_s", "fpn=default", "view_transform=uvtr"],
@@ -150,6 +151,9 @@ def measure(overrides: list[str], preset: str, repeats: int, device: str = "cpu"
         for attr in ("encoder", "dense", "backbone", "fpn", "view_transform"):
             if isinstance(getattr(branch, attr, None), torch.nn.Module):
                 clock.watch(getattr(branch, attr), f"{bname}.{attr}")
+        depth_net = getattr(getattr(branch, "view_transform", None), "depth_net", None)
+        if isinstance(depth_net, torch.nn.Module):  # LSS-family: the depth net apart from the lift (splat)
+            clock.watch(depth_net, f"{bname}.view_transform: depth net")
     clock.watch(task.projection, "projection")
     clock.watch(task.renderer, "render head")
     clock.wrap(task.renderer.field, "query", "render head: field (lookup + MLPs)")
@@ -182,6 +186,8 @@ def measure(overrides: list[str], preset: str, repeats: int, device: str = "cpu"
         field = fwd.pop("render head: field (lookup + MLPs)")
         fwd["render head"] -= field  # the field's calls happen inside the render head's forward
         fwd["render head: field (lookup + MLPs)"] = field
+        for key in [k for k in fwd if k.endswith(".view_transform: depth net")]:  # called inside the transform
+            fwd[key.removesuffix(": depth net")] -= fwd[key]
         fwd["ray selection"] = sampler_s[0]
         fwd["other forward (voxelise, masks, loss)"] = (t1 - t0) - sum(fwd.values())
         bwd = clock.backward_split(t1, t2)

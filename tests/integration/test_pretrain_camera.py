@@ -96,3 +96,22 @@ def test_fusion_concat_and_depth_supervision_train(test_cfg):
                    "task.loss_weights.depth_net=1.0", *QUICK)
     metrics = train(cfg)
     assert torch.isfinite(torch.tensor(metrics["val/loss_depth_net"])) and metrics["val/loss_depth_net"] > 0
+
+
+@pytest.mark.parametrize("experiment,metric", [("pretrain2d_spark", "val/loss"), ("pretrain2d_semantic", "val/miou")])
+def test_2d_stage_exports_a_backbone_that_init_stage_loads(experiment, metric, test_cfg, tmp_path):
+    """The camera pipeline's first link: a 2D stage's export initialises the camera pre-training's backbone."""
+    stage = test_cfg(f"experiment={experiment}", "encoder=convnext_pico", "logger=none")
+    metrics = train(stage)
+    assert metric in metrics and torch.isfinite(torch.tensor(metrics[metric]))
+    export = tmp_path / "run" / "pretrained.pt"
+    payload = read_pretrained(export)
+    assert set(payload["parts"]) == {"camera_encoder", "pretext"}
+    assert payload["config"]["data"]["seed"] == 1000  # the image pool's own world
+    cam = compose_config(["preset=test", "modality=camera", "encoder=convnext_pico", "encoder.init=stage",
+                          f"encoder.weights={export}", *QUICK], tmp_path / "cam")
+    assert cam.task.lr_mult["branches.camera.backbone"] == 0.1  # trained weights: the official 0.1 x
+    backbone = instantiate(cam.encoder)
+    assert backbone.init == "stage"
+    for k, v in backbone.state_dict().items():  # every tensor from the stage (the output norms of returned levels)
+        assert torch.equal(v, payload["parts"]["camera_encoder"][k]), k

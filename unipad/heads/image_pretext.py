@@ -155,4 +155,4 @@ class SemanticPretext(nn.Module):
         return {"loss": pixel_cross_entropy(logits, semantic), "logits": logits, "confusion": conf}
 
 
-__all__ = ["SparKPretext", "SemanticPretext"]
+__all__ = ["SemanticPretext", "SparKPretext"]

@@ -42,4 +42,4 @@ def pixel_cross_entropy(logits: torch.Tensor, labels: torch.Tensor) -> torch.Ten
     return F.cross_entropy(logits, labels)
 
 
-__all__ = ["patchify", "patch_normalized_l2", "pixel_cross_entropy"]
+__all__ = ["patch_normalized_l2", "patchify", "pixel_cross_entropy"]

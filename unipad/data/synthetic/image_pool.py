@@ -123,4 +123,4 @@ class ImagePoolDataModule(pl.LightningDataModule):
         return DataLoader(self.val_set, shuffle=False, **self._common())
 
 
-__all__ = ["ImagePoolDataset", "ImagePoolDataModule", "POOL_SEED"]
+__all__ = ["POOL_SEED", "ImagePoolDataModule", "ImagePoolDataset"]

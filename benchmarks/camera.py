@@ -1,0 +1,213 @@
+"""The camera pipeline end to end at CPU sizes, as the official one runs: 2D init -> camera pre-training -> detection.
+
+    python benchmarks/camera.py [--work-dir outputs/camera] [--seeds 0] [--fractions 1.0 0.05] [--test-seed 4242]
+        [--jobs spark2d semantic2d pretrain scratch unipad] [--extra threads=1] [--report-only]
+        [--out docs/results/camera.json]
+
+Jobs (each a real ``python train.py`` run in ``<work-dir>/<name>``, reused when its ``summary.json`` exists):
+  spark2d      SparK masked image modelling of the ConvNeXt on the image pool (world seed 1000)
+  semantic2d   the supervised per-pixel stand-in on the same pool
+  pretrain_s{S}   UniPAD camera pre-training from spark2d (``encoder.init=stage``), seed S
+  scratch_f{F}_s{S}  camera detection from semantic2d (the official scratch baseline's supervised init), label
+               fraction F, seed S; unipad_f{F}_s{S}: the same from pretrain_s{S}'s export (``pretrained=``)
+Every pre-training and fine-tune is then scored by ``eval.py`` on the validation scenes of a world seed no
+development run used (``--test-seed``, default 4242; ``<job>/test/metrics.json``): render depth abs-rel (all,
+masked) and RGB PSNR for the pre-training, the devkit's DetectionEval (car AP, mAP, NDS) for the detectors. Each
+finished job's numbers go to ``<results>/<job>.json`` (small; committed), and the report collates them with the
+lift coverage (``docs/results/lift_coverage.json``) into ``--out``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "docs" / "results" / "camera"
+BACKBONE = ["encoder=convnext_nano"]
+# the schedules (steps = epochs x 16 at preset=cpu: 4 scenes x 8 frames, batch 2): pre-training until the
+# validation render loss flattens, fine-tunes chosen from their validation curves (docs/benchmarks.md)
+PRETRAIN_EPOCHS = 40
+FINETUNE_EPOCHS = 50
+TEST_SCENES = {"pretrain": ["data.val_scenes=4", "data.val_frames_per_scene=4"], "detection": []}
+
+
+def job_overrides(name: str, work: Path) -> list[str]:
+    """train.py overrides of job ``name`` (spark2d, semantic2d, pretrain_s0, scratch_f1.0_s0, unipad_f0.05_s1)."""
+    if name == "spark2d":
+        return ["experiment=pretrain2d_spark", *BACKBONE]
+    if name == "semantic2d":
+        return ["experiment=pretrain2d_semantic", *BACKBONE]
+    kind, _, rest = name.partition("_")
+    seed = int(rest.rpartition("s")[2])
+    if kind == "pretrain":
+        spark = work / "spark2d" / "pretrained.pt"
+        return ["modality=camera", *BACKBONE, "encoder.init=stage", f"encoder.weights={spark}",
+                f"trainer.max_epochs={PRETRAIN_EPOCHS}", "callbacks.render_maps.every_n_epochs=10", f"seed={seed}"]
+    fraction = float(rest.partition("_")[0].removeprefix("f"))
+    common = ["task=detection", "modality=camera", "data=synthetic_nuscenes", *BACKBONE, f"seed={seed}",
+              f"data.label_fraction={fraction}", f"trainer.max_epochs={FINETUNE_EPOCHS}",
+              "trainer.check_val_every_n_epoch=5"]
+    if kind == "scratch":
+        return [*common, "encoder.init=stage", f"encoder.weights={work / 'semantic2d' / 'pretrained.pt'}"]
+    if kind == "unipad":
+        return [*common, f"pretrained={work / f'pretrain_s{seed}' / 'pretrained.pt'}"]
+    raise ValueError(f"job {name!r}: unknown kind {kind!r}")
+
+
+def depends_on(name: str) -> list[str]:
+    kind, _, rest = name.partition("_")
+    seed = rest.rpartition("s")[2]
+    return {"pretrain": ["spark2d"], "scratch": ["semantic2d"], "unipad": [f"pretrain_s{seed}"]}.get(kind, [])
+
+
+def export_of(name: str) -> str:
+    return "finetuned.pt" if name.startswith(("scratch", "unipad")) else "pretrained.pt"
+
+
+def run(cmd: list[str], log_path: Path) -> float:
+    t0 = time.perf_counter()
+    out = subprocess.run([sys.executable, *cmd], cwd=ROOT, capture_output=True, text=True, check=False)
+    log_path.write_text(out.stdout + out.stderr)
+    if out.returncode != 0:
+        raise SystemExit(f"error: {cmd[0]} {cmd[1]} failed (exit {out.returncode}); log: {log_path}\n"
+                         + (out.stderr.strip().splitlines() or [""])[-1])
+    return time.perf_counter() - t0
+
+
+def run_job(name: str, work: Path, test_seed: int, extra: list[str] = ()) -> dict:
+    """Train (or reuse) ``name``, score it on the test world, write and return its result JSON. ``extra``: overrides
+    that do not change the job (``threads=1`` when jobs share the cores)."""
+    folder = work / name
+    wall = None
+    if not (folder / "summary.json").is_file():
+        cmd = ["train.py", *job_overrides(name, work), *extra, f"paths.run_dir={folder}", f"hydra.run.dir={folder}",
+               "resume=auto"]
+        wall = run(cmd, work / f"{name}.log")
+    metrics = json.loads((folder / "metrics.json").read_text())
+    curve_keys = ("step", "val/loss", "val/depth_abs_rel", "val/rgb_psnr", "val/NDS", "val/mAP", "val/miou")
+    result = {"job": name, "overrides": job_overrides(name, work), "train_wall_s": wall, "val": metrics.get("last", {}),
+              "curve": [{k: h[k] for k in curve_keys if k in h} for h in metrics.get("history", [])]}
+    if not name.endswith("2d"):  # the 2D stages are scored by their own validation (another world seed)
+        kind = "pretrain" if name.startswith("pretrain") else "detection"
+        test = folder / "test"
+        if not (test / "metrics.json").is_file():
+            run(["eval.py", f"ckpt={folder / export_of(name)}", f"out={test}", f"data.seed={test_seed}",
+                 *TEST_SCENES[kind], *extra], work / f"{name}.test.log")
+        result["test"] = json.loads((test / "metrics.json").read_text())
+        result["test_seed"] = test_seed
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    (RESULTS / f"{name}.json").write_text(json.dumps(result, indent=1, sort_keys=True))
+    return result
+
+
+def _metric(res: dict, *keys: str) -> float | None:
+    test = res.get("test", {})
+    for k in keys:
+        if k in test:
+            return float(test[k])
+    return None
+
+
+def _mean(values: list[float | None]) -> float | None:
+    vals = [v for v in values if v is not None]
+    return statistics.fmean(vals) if vals else None
+
+
+def report(results: dict[str, dict], out: Path) -> dict:
+    """docs/results/camera.json from the per-job results (means over the seeds present)."""
+    pre = [r for n, r in results.items() if n.startswith("pretrain_")]
+    summary: dict = {"pretrain": {"abs_rel": _mean([_metric(r, "val/depth_abs_rel") for r in pre]),
+                                  "abs_rel_masked": _mean([_metric(r, "val/depth_abs_rel_masked") for r in pre]),
+                                  "psnr": _mean([_metric(r, "val/rgb_psnr") for r in pre]),
+                                  "n_seeds": len(pre)}}
+    fractions = sorted({n.split("_")[1] for n in results if n.startswith(("scratch_", "unipad_"))})
+    for f in fractions:
+        tag = f"{round(float(f[1:]) * 100):d}"
+        for arm in ("scratch", "unipad"):
+            runs = [r for n, r in results.items() if n.startswith(f"{arm}_{f}_")]
+            if runs:
+                summary[f"{arm}_{tag}"] = {
+                    "car_ap": _mean([_metric(r, "val/AP_car", "val/car_AP") for r in runs]),
+                    "map": _mean([_metric(r, "val/mAP") for r in runs]),
+                    "nds": _mean([_metric(r, "val/NDS") for r in runs]), "n_seeds": len(runs)}
+        pairs = []
+        for n, r in results.items():
+            if n.startswith(f"unipad_{f}_") and n.replace("unipad", "scratch") in results:
+                s = results[n.replace("unipad", "scratch")]
+                pairs.append((_metric(r, "val/NDS"), _metric(s, "val/NDS")))
+        diffs = [a - b for a, b in pairs if a is not None and b is not None]
+        if diffs:
+            summary[f"gain_{tag}"] = {"nds_diffs": diffs, "mean_nds_diff": statistics.fmean(diffs)}
+    plot_curves(results, out.with_name("camera_curves.png"))
+    cov = ROOT / "docs" / "results" / "lift_coverage.json"
+    summary["coverage_cpu_min_0_32"] = json.loads(cov.read_text()).get("cpu_min_0_32") if cov.is_file() else None
+    out.write_text(json.dumps(summary, indent=1, sort_keys=True))
+    return summary
+
+
+def plot_curves(results: dict[str, dict], path: Path) -> None:
+    """The validation curves the schedules were chosen from: per job kind, its metric against the step."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    panels = [("pretrain", "val/depth_abs_rel", "pre-training: val depth abs-rel"),
+              ("pretrain", "val/rgb_psnr", "pre-training: val RGB PSNR (dB)"),
+              ("scratch", "val/NDS", "detection: val NDS"), ("2d", "val/loss", "2D stages: val loss")]
+    fig, axes = plt.subplots(1, len(panels), figsize=(4.2 * len(panels), 3.4))
+    for ax, (kind, key, title) in zip(axes, panels):
+        for name, res in sorted(results.items()):
+            if (kind == "2d" and name.endswith("2d")) or name.startswith(kind) or (kind == "scratch" and
+                                                                                 name.startswith("unipad")):
+                pts = [(h["step"], h[key]) for h in res.get("curve", []) if key in h]
+                if pts:
+                    ax.plot(*zip(*pts), marker=".", label=name)
+        ax.set_title(title, fontsize=9)
+        ax.set_xlabel("training step")
+        ax.grid(alpha=0.3)
+        if ax.lines:
+            ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--work-dir", type=Path, default=ROOT / "outputs" / "camera")
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0])
+    ap.add_argument("--fractions", type=float, nargs="+", default=[1.0, 0.05])
+    ap.add_argument("--test-seed", type=int, default=4242)
+    ap.add_argument("--jobs", nargs="+", default=["spark2d", "semantic2d", "pretrain", "scratch", "unipad"],
+                    choices=["spark2d", "semantic2d", "pretrain", "scratch", "unipad"])
+    ap.add_argument("--report-only", action="store_true", help="collate the committed job results only")
+    ap.add_argument("--extra", nargs="*", default=[], help="overrides for every train.py / eval.py call, e.g. threads=1")
+    ap.add_argument("--out", type=Path, default=ROOT / "docs" / "results" / "camera.json")
+    args = ap.parse_args(argv)
+    if args.test_seed < 1001 or args.test_seed in args.seeds:
+        ap.error(f"--test-seed={args.test_seed}: expected a seed no development run uses (> 1000, not a --seeds value)")
+    names = [j for j in ("spark2d", "semantic2d") if j in args.jobs]
+    names += [f"pretrain_s{s}" for s in args.seeds if "pretrain" in args.jobs]
+    names += [f"{arm}_f{f}_s{s}" for arm in ("scratch", "unipad") if arm in args.jobs for f in args.fractions
+              for s in args.seeds]
+    if not args.report_only:
+        args.work_dir.mkdir(parents=True, exist_ok=True)
+        for name in names:
+            missing = [d for d in depends_on(name) if not (args.work_dir / d / "summary.json").is_file()]
+            if missing:
+                raise SystemExit(f"error: job {name} needs {missing} first (add them to --jobs)")
+            print(f"job {name}", flush=True)
+            run_job(name, args.work_dir.resolve(), args.test_seed, args.extra)
+    results = {p.stem: json.loads(p.read_text()) for p in sorted(RESULTS.glob("*.json"))}
+    print(json.dumps(report(results, args.out), indent=1, sort_keys=True))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

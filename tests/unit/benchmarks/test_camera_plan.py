@@ -1,0 +1,50 @@
+"""benchmarks/camera.py: the pipeline's jobs compose, follow the official init order, and the report collates
+the committed per-job results."""
+import json
+import sys
+
+import pytest
+
+from tests.conftest import ROOT, compose_with_init
+from unipad.config_checks import check_config
+
+sys.path.insert(0, str(ROOT / "benchmarks"))
+import camera
+
+
+@pytest.mark.parametrize("name", ["spark2d", "semantic2d", "pretrain_s1", "scratch_f0.05_s1", "unipad_f1.0_s2"])
+def test_every_job_composes_and_passes_the_checks(name, tmp_path):
+    overrides = camera.job_overrides(name, tmp_path)
+    cfg = compose_with_init(overrides, run_dir=tmp_path)
+    check_config(cfg)
+    if name.startswith("pretrain"):  # UniPAD pre-training starts from the SparK stage at 0.1 x backbone lr
+        assert cfg.encoder.init == "stage" and cfg.encoder.weights.endswith("spark2d/pretrained.pt")
+        assert cfg.task.lr_mult["branches.camera.backbone"] == 0.1 and cfg.seed == 1
+    if name.startswith("scratch"):  # the scratch baseline from the supervised stand-in
+        assert cfg.encoder.weights.endswith("semantic2d/pretrained.pt") and cfg.pretrained is None
+        assert cfg.data.label_fraction == 0.05
+    if name.startswith("unipad"):
+        assert cfg.pretrained.endswith("pretrain_s2/pretrained.pt") and cfg.encoder.init == "random"
+    assert camera.depends_on(name) == {"spark2d": [], "semantic2d": [], "pretrain_s1": ["spark2d"],
+                                       "scratch_f0.05_s1": ["semantic2d"], "unipad_f1.0_s2": ["pretrain_s2"]}[name]
+
+
+def test_report_collates_means_and_paired_differences(tmp_path, monkeypatch):
+    def res(**test):
+        return {"test": {f"val/{k}": v for k, v in test.items()}}
+
+    results = {"pretrain_s0": res(depth_abs_rel=0.2, depth_abs_rel_masked=0.3, rgb_psnr=20.0),
+               "pretrain_s1": res(depth_abs_rel=0.4, depth_abs_rel_masked=0.5, rgb_psnr=22.0),
+               "scratch_f1.0_s0": res(AP_car=0.3, mAP=0.1, NDS=0.2), "unipad_f1.0_s0": res(AP_car=0.4, mAP=0.2, NDS=0.25),
+               "scratch_f1.0_s1": res(AP_car=0.1, mAP=0.1, NDS=0.3), "unipad_f1.0_s1": res(AP_car=0.2, mAP=0.2, NDS=0.2)}
+    out = camera.report(results, tmp_path / "camera.json")
+    assert json.loads((tmp_path / "camera.json").read_text()) == out
+    assert out["pretrain"]["abs_rel"] == pytest.approx(0.3) and out["pretrain"]["psnr"] == pytest.approx(21.0)
+    assert out["scratch_100"] == {"car_ap": pytest.approx(0.2), "map": pytest.approx(0.1), "nds": pytest.approx(0.25),
+                                  "n_seeds": 2}
+    assert out["gain_100"]["nds_diffs"] == pytest.approx([0.05, -0.1])
+
+
+def test_test_seed_must_be_unused():
+    with pytest.raises(SystemExit):
+        camera.main(["--test-seed", "7", "--report-only"])

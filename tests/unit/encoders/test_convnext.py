@@ -330,8 +330,9 @@ def test_init_stage_loads_the_camera_encoder_part_strictly(tmp_path, caplog):
     with pytest.raises(ValueError, match=r"part 'camera_encoder' does not match this encoder \(0 missing, 0 "
                        r"unexpected, 13 mismatched; mismatched: \['downsamples.2.conv.bias'.*another encoder size"):
         ConvNeXt(depths=[1, 1, 1, 1], dims=[8, 16, 32, 32], init="stage", weights=str(path))
-    one_line_error(r"\(0 missing, 6 unexpected, 0 mismatched; unexpected: \['out_norms.0.bias'", init="stage",
-                   weights=str(path), out_indices=[3])
+    # fewer returned levels: the output norms of the others are the only keys left unused (a 2D stage returns all 4)
+    fewer = ConvNeXt(**{**MICRO, "out_indices": [3]}, init="stage", weights=str(path))
+    assert torch.equal(fewer.out_norms["3"].weight, src.out_norms["3"].weight)
     payload = torch.load(path, weights_only=False)
     del payload["parts"]["camera_encoder"]["stem.0.bias"]
     torch.save(payload, path)

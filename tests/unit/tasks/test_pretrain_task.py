@@ -10,7 +10,11 @@ def _task(tmp_path, *overrides):
 
 
 def test_backbone_lr_multiplier_groups(tmp_path):
-    task = _task(tmp_path, "modality=camera", "encoder=convnext_pico", "task.optimizer.lr=1e-3")
+    # 0.1 x for trained weights (a hand-off here; encoder.init=file|stage too), a single group on random ones
+    random = _task(tmp_path, "modality=camera", "encoder=convnext_pico", "task.optimizer.lr=1e-3")
+    assert [g.get("lr") for g in random.param_groups()] == [None]
+    task = _task(tmp_path, "modality=camera", "encoder=convnext_pico", "task.optimizer.lr=1e-3",
+                 "pretrained=RUN/pretrained.pt")
     groups = task.param_groups()
     backbone = {id(p) for p in task.branches["camera"].backbone.parameters()}
     slow = [g for g in groups if g.get("lr") == pytest.approx(1e-4)]

@@ -48,12 +48,17 @@ def test_detection_adds_three_volume_convs_that_a_hand_off_may_lack(modality, vi
     assert new == {k for k in vt_det.state_dict() if k.startswith(vt_det.handoff_optional_prefixes)}
 
 
-@pytest.mark.parametrize("preset,view_transform,fpn_outs", [("cpu", "lss.LSSViewTransform", 1),
+@pytest.mark.parametrize("preset,view_transform,fpn_outs", [("cpu", "lss.LSSViewTransform", 3),
                                                             ("paper", "lss.LSSViewTransform", 1),
                                                             ("test", "uvtr.UVTRViewTransform", 4)])
 def test_each_preset_picks_its_measured_camera_default(preset, view_transform, fpn_outs):
-    """cpu: LSS on the stage-3 FPN measured better than UVTR (docs/benchmarks.md); test: the cheap UVTR."""
+    """cpu: LSS lifting the stride-8 output of the FPN over stages 2-4 on 192 x 352 images (the lift reaches >= 95 %
+    of the in-view voxels to 32 m, docs/benchmarks.md "Lift coverage"); paper: the official stage 4; test: UVTR."""
     cfg = compose_config([f"preset={preset}", "modality=camera"])
     assert cfg.view_transform._target_ == f"unipad.view_transforms.{view_transform}"
-    assert cfg.fpn.num_outs == fpn_outs
-    assert list(cfg.encoder.out_indices) == {"cpu": [2], "paper": [3], "test": [0, 1, 2, 3]}[preset]
+    assert cfg.fpn.num_outs == fpn_outs and cfg.view_transform.get("level", 0) == 0
+    assert list(cfg.encoder.out_indices) == {"cpu": [1, 2, 3], "paper": [3], "test": [0, 1, 2, 3]}[preset]
+    if preset == "cpu":
+        assert list(cfg.data.world.image_size) == [192, 352]
+        lidar = compose_config(["preset=cpu", "modality=lidar"])
+        assert list(lidar.data.world.image_size) == [96, 176]  # LiDAR runs keep their calibrations (rays)

@@ -32,7 +32,7 @@ BACKBONE = ["encoder=convnext_nano"]
 # the schedules (steps = epochs x 16 at preset=cpu: 4 scenes x 8 frames, batch 2): pre-training until the
 # validation render loss flattens, fine-tunes chosen from their validation curves (docs/benchmarks.md)
 PRETRAIN_EPOCHS = 40
-FINETUNE_EPOCHS = 50
+FINETUNE_EPOCHS = 25
 TEST_SCENES = {"pretrain": ["data.val_scenes=4", "data.val_frames_per_scene=4"], "detection": []}
 
 
@@ -98,7 +98,9 @@ def run_job(name: str, work: Path, test_seed: int, extra: list[str] = ()) -> dic
         if not (test / "metrics.json").is_file():
             run(["eval.py", f"ckpt={folder / export_of(name)}", f"out={test}", f"data.seed={test_seed}",
                  *TEST_SCENES[kind], *extra], work / f"{name}.test.log")
-        result["test"] = json.loads((test / "metrics.json").read_text())
+        scored = json.loads((test / "metrics.json").read_text())
+        result["test"] = scored.get("metrics", scored)
+        result["test_step"] = scored.get("step")
         result["test_seed"] = test_seed
     RESULTS.mkdir(parents=True, exist_ok=True)
     (RESULTS / f"{name}.json").write_text(json.dumps(result, indent=1, sort_keys=True))
@@ -107,6 +109,7 @@ def run_job(name: str, work: Path, test_seed: int, extra: list[str] = ()) -> dic
 
 def _metric(res: dict, *keys: str) -> float | None:
     test = res.get("test", {})
+    test = test.get("metrics", test)  # eval.py's metrics.json nests them
     for k in keys:
         if k in test:
             return float(test[k])

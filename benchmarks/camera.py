@@ -4,7 +4,8 @@
         [--jobs spark2d semantic2d pretrain scratch unipad] [--extra threads=1] [--report-only]
         [--out docs/results/camera.json]
 
-Jobs (each a real ``python train.py`` run in ``<work-dir>/<name>``, reused when its ``summary.json`` exists):
+Jobs (each a real ``python train.py`` run in ``<work-dir>/<name>``, reused when its export exists; an interrupted
+one resumes from its last checkpoint):
   spark2d      SparK masked image modelling of the ConvNeXt on the image pool (world seed 1000)
   semantic2d   the supervised per-pixel stand-in on the same pool
   pretrain_s{S}   UniPAD camera pre-training from spark2d (``encoder.init=stage``), seed S
@@ -84,7 +85,7 @@ def run_job(name: str, work: Path, test_seed: int, extra: list[str] = ()) -> dic
     that do not change the job (``threads=1`` when jobs share the cores)."""
     folder = work / name
     wall = None
-    if not (folder / "summary.json").is_file():
+    if not (folder / export_of(name)).is_file():  # written at the very end of a run (summary.json is at its start)
         cmd = ["train.py", *job_overrides(name, work), *extra, f"paths.run_dir={folder}", f"hydra.run.dir={folder}",
                "resume=auto"]
         wall = run(cmd, work / f"{name}.log")
@@ -202,7 +203,7 @@ def main(argv: list[str] | None = None) -> int:
     if not args.report_only:
         args.work_dir.mkdir(parents=True, exist_ok=True)
         for name in names:
-            missing = [d for d in depends_on(name) if not (args.work_dir / d / "summary.json").is_file()]
+            missing = [d for d in depends_on(name) if not (args.work_dir / d / export_of(d)).is_file()]
             if missing:
                 raise SystemExit(f"error: job {name} needs {missing} first (add them to --jobs)")
             print(f"job {name}", flush=True)

@@ -1,6 +1,7 @@
 """Start-of-run validation of the composed config: one-line errors that name the key."""
 from __future__ import annotations
 
+import difflib
 import itertools
 import math
 import os
@@ -319,6 +320,13 @@ def check_recipe_overrides(overrides: Sequence[str], conf: Path) -> None:
                 values[o.key_or_group] = list(o.sweep_string_iterator())
             except HydraException:  # a glob (needs Hydra's config loader) or an interval: left to Hydra
                 return
+    for group in ("task", "modality"):  # a typo is named as one, before it can look like a missing recipe
+        options = _names(conf / group)
+        for value in values[group]:
+            if value not in (None, "null") and value not in options:
+                close = difflib.get_close_matches(str(value), options, n=1)
+                hint = f"did you mean {close[0]}? " if close else ""
+                _fail(f"unknown {group} '{value}'; {hint}({', '.join(options)})")
     experiments = [e for e in values["experiment"] if e not in (None, "null")]
     for name in experiments:
         if not (conf / "experiment" / f"{name}.yaml").is_file():

@@ -346,6 +346,9 @@ def _nan_first_weight(sd):
 
 
 ROUND3_CASES = [
+    Case("frozen_random_stem", ["modality=camera", "encoder=convnext_pico", "encoder.frozen_stages=0"],
+         r"^encoder\.frozen_stages=0 freezes the stem and stages 0\.\.0 at their random initialisation "
+         r"\(encoder\.init=random, pretrained=null\): give encoder\.init=file"),
     Case("max_epochs_zero", ["trainer.max_epochs=0"], r"^trainer\.max_epochs=0: nothing would train and no export "
          r"would be written; expected a positive number of epochs \(or -1 = unlimited\)$"),
     Case("pretrained_non_finite", ["task=segmentation", "pretrained={tmp}/export.pt"],
@@ -360,4 +363,11 @@ def test_bad_input_round3_is_one_line_exit_2(case, tmp_path, capsys, request):
 
 
 def test_max_epochs_zero_on_the_command_line(tmp_path):
-    test_bad_input_on_the_command_line(ROUND3_CASES[0], tmp_path, None)
+    test_bad_input_on_the_command_line(next(c for c in ROUND3_CASES if c.id == "max_epochs_zero"), tmp_path, None)
+
+
+def test_a_typo_in_a_group_value_is_named_by_train_py(tmp_path):
+    out = subprocess.run([sys.executable, "train.py", "modality=lidr", f"hydra.run.dir={tmp_path}"], cwd=ROOT,
+                         capture_output=True, text=True, timeout=120, check=False)
+    assert out.returncode == 2 and out.stderr.strip() == (
+        "error: unknown modality 'lidr'; did you mean lidar? (camera, fusion, lidar)"), out.stderr

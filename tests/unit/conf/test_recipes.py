@@ -193,8 +193,7 @@ def test_finetune_stage_of_a_paper_experiment_is_checked(tmp_path):
     "args,match",
     [
         (["task=segmentation", "modality=camera"], "task=segmentation modality=camera: no recipe"),
-        (["task=detection", "modality=foo"], "task=detection modality=foo: no recipe"),
-        (["modality=foo"], "task=pretrain modality=foo: no recipe"),  # the default task from conf/train.yaml
+        (["task=pretrain2d", "modality=lidar"], "task=pretrain2d modality=lidar: no recipe"),
         (["-m", "task=pretrain,segmentation", "modality=camera"], "task=segmentation modality=camera"),
         (["experiment=nope"], "experiment=nope: no conf/experiment/nope.yaml"),
     ],
@@ -205,6 +204,16 @@ def test_unsupported_choices_fail_before_hydra(args, match):
     assert "segmentation_lidar" in str(e.value)
 
 
+@pytest.mark.parametrize("args,match", [
+    (["modality=lidr"], r"^unknown modality 'lidr'; did you mean lidar\? \(camera, fusion, lidar\)$"),
+    (["task=detecton", "modality=camera"], r"^unknown task 'detecton'; did you mean detection\? "),
+    (["-m", "modality=lidar,foo"], r"^unknown modality 'foo'; \(camera, fusion, lidar\)$"),
+])
+def test_a_typo_in_a_group_value_is_named_before_the_recipe(args, match):
+    with pytest.raises(ValueError, match=match):
+        check_recipe_overrides(args, CONF)
+
+
 @pytest.mark.parametrize("args", [[], ["task=segmentation"], ["modality=camera", "task=detection"],
                                   ["experiment=gain/quick/seg"], ["experiment=null", "task=segmentation"],
                                   ["--config-dir", "sweeps", "--config-name", "mask_ratio", "modality=foo"],
@@ -213,8 +222,7 @@ def test_supported_choices_pass_before_hydra(args):
     check_recipe_overrides(args, CONF)
 
 
-@pytest.mark.parametrize("args", [["task=segmentation", "modality=camera"], ["task=detection", "modality=foo"],
-                                  ["experiment=nope"]])
+@pytest.mark.parametrize("args", [["task=segmentation", "modality=camera"], ["experiment=nope"]])
 def test_unsupported_pair_is_one_line_from_train_py(args, tmp_path):
     out = subprocess.run([sys.executable, "train.py", *args, f"hydra.run.dir={tmp_path}"], cwd=ROOT,
                          capture_output=True, text=True, timeout=120, check=False)

@@ -155,16 +155,49 @@ def train(cfg: DictConfig) -> dict[str, float]:
         peeked = _peek_checkpoint(ckpt_path)
         check_same_model(ckpt_path, resolved, peeked)
         ckpt_step = peeked.get("global_step")
+    lock = None
     if rank_zero_only.rank == 0:  # DDP re-runs this function in every rank's process
         check_writable(run_dir)
-        _remove_stale_temps(cfg)
-        (run_dir / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
-    stop = GracefulStop()  # from here on, SIGTERM / SIGINT end the run at a step boundary with last.ckpt at it
-    stop.install()
+        lock = lock_run_dir(run_dir)  # before anything in the folder is touched; held until the run ends
     try:
-        return _train(cfg, ckpt_path, ckpt_step, resolved, stop)
+        if lock is not None:
+            _remove_stale_temps(cfg)
+            (run_dir / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
+        stop = GracefulStop()  # from here on, SIGTERM / SIGINT end the run at a step boundary with last.ckpt at it
+        stop.install()
+        try:
+            return _train(cfg, ckpt_path, ckpt_step, resolved, stop)
+        finally:
+            stop.restore()
     finally:
-        stop.restore()
+        if lock is not None:
+            lock.close()  # closing the file releases the lock
+
+
+LOCK_NAME = ".unipad-run.lock"
+
+
+def lock_run_dir(run_dir: Path):
+    """An exclusive lock on the run folder for this process (an open file; closing it releases the lock), or one
+    ValueError naming ``paths.run_dir`` and the PID that holds it: two runs (or resumes) of one folder would
+    delete each other's temp files and interleave their checkpoints and metrics. The kernel drops the lock of a
+    killed process, so a stale lock file never blocks a resume."""
+    import fcntl
+
+    f = open(run_dir / LOCK_NAME, "a+")  # noqa: SIM115 - held open for the run's lifetime
+    try:
+        fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        f.seek(0)
+        holder = f.read().strip() or "?"
+        f.close()
+        raise ValueError(f"paths.run_dir={run_dir} is in use by PID {holder} (another run or resume of this folder); "
+                         "wait for it to end or give another paths.run_dir") from None
+    f.seek(0)
+    f.truncate()
+    f.write(str(os.getpid()))
+    f.flush()
+    return f
 
 
 def _remove_stale_temps(cfg: DictConfig) -> None:

@@ -213,3 +213,32 @@ def test_eval_refuses_a_non_finite_export(reference, tmp_path):
     assert lines == [(f"error: ckpt={bad}: part 'lidar_encoder': non-finite weights (NaN/Inf) in ['{first}']; "
                       "refusing to load them")], lines
     assert not (tmp_path / "eval" / "metrics.json").exists()
+
+
+def test_a_run_folder_in_use_is_refused_and_free_again_after(tmp_path):
+    """Two runs (or resumes) of one folder: the second is refused in one line naming the PID, before it touches
+    anything; a lock left by a process that is gone never blocks (the kernel drops it)."""
+    from unipad.run import LOCK_NAME, lock_run_dir
+
+    run = tmp_path / "run"
+    run.mkdir()
+    holder = subprocess.Popen([sys.executable, "-c", "import sys, time; sys.path.insert(0, sys.argv[1]); "
+                               "from pathlib import Path; from unipad.run import lock_run_dir; "
+                               "f = lock_run_dir(Path(sys.argv[2])); print('locked', flush=True); time.sleep(60)",
+                               str(ROOT), str(run)], stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "locked"
+        (run / ".keep.pt.123.abc.tmp").write_bytes(b"")  # a stale-looking temp file the refused run must not touch
+        out = subprocess.run([sys.executable, "train.py", *COMMON, f"hydra.run.dir={run}", f"paths.run_dir={run}"],
+                             cwd=ROOT, capture_output=True, text=True, timeout=120, check=False)
+        assert out.returncode == 2, out.stderr[-2000:]
+        assert out.stderr.strip().splitlines() == [
+            f"error: paths.run_dir={run} is in use by PID {holder.pid} (another run or resume of this folder); "
+            "wait for it to end or give another paths.run_dir"]
+        assert (run / ".keep.pt.123.abc.tmp").exists() and not (run / "config.yaml").exists()
+    finally:
+        holder.kill()
+        holder.wait()
+    lock = lock_run_dir(run)  # the holder is gone: free again, and this process's PID is recorded
+    assert (run / LOCK_NAME).read_text() == str(os.getpid())
+    lock.close()

@@ -22,6 +22,7 @@ import logging
 import os
 import re
 import sys
+import time
 from pathlib import Path
 
 import lightning as L
@@ -238,6 +239,7 @@ def _finish_from_checkpoint(trainer: L.Trainer, task: L.LightningModule, run_dir
 def _train(cfg: DictConfig, ckpt_path: str | None, ckpt_step: int | None, resolved: dict,
            stop: GracefulStop) -> dict[str, float]:
     run_dir = Path(cfg.paths.run_dir)
+    t_start = time.perf_counter()
 
     L.seed_everything(cfg.seed, workers=True, verbose=False)
     datamodule = instantiate(cfg.data)
@@ -274,9 +276,34 @@ def _train(cfg: DictConfig, ckpt_path: str | None, ckpt_step: int | None, resolv
                 start["val/loss_depth"], final["val/loss_depth"], start.get("val/depth_l1", float("nan")),
                 final.get("val/depth_l1", float("nan")),
             )
+        for line in closing_lines(cfg, start, end, time.perf_counter() - t_start):
+            log.info("%s", line)
         log.info("run folder: %s", os.path.abspath(run_dir))
     stop.raise_if_requested(trainer)  # a signal during the final step: the run finished, the caller still stops
     return final
+
+
+def closing_lines(cfg: DictConfig, start: dict, end: dict, wall_s: float) -> list[str]:
+    """The end of a run's log: its main metric (``optimized_metric``) start -> end, the wall time, the export and
+    what to run next with it."""
+    metric = cfg.get("optimized_metric") or "val/loss"
+    a, b = start.get(metric), end.get(metric)
+    lines = [f"{metric}: {'-' if a is None else f'{a:.4g}'} at start -> {'-' if b is None else f'{b:.4g}'} at end; "
+             f"wall time {int(wall_s // 60)} min {wall_s % 60:.0f} s"]
+    export = (cfg.get("callbacks") or {}).get("export")
+    if export is not None and export.get("dirpath"):
+        path = os.path.abspath(Path(export.dirpath) / export.filename)
+        lines.append(f"export: {path}")
+        task = str((cfg.get("task") or {}).get("_target_", ""))
+        if task.endswith("ImagePretrainTask"):
+            lines.append(f"next: python train.py modality=camera encoder.init=stage encoder.weights={path}")
+        elif task.endswith("PretrainTask"):
+            modality = str((cfg.get("recipe") or {}).get("name", "pretrain_lidar")).rpartition("_")[2]
+            lines.append(f"next: python train.py task=detection modality={modality} pretrained={path} (or "
+                         f"task=segmentation for LiDAR); python eval.py ckpt={path}")
+        else:
+            lines.append(f"next: python eval.py ckpt={path}; python predict.py ckpt={path} frames=0")
+    return lines
 
 
 def one_line_error(e: BaseException) -> str:

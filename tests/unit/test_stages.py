@@ -75,3 +75,23 @@ def test_run_stages_refuses_a_missing_export_and_bad_lists(tmp_path):
     assert trained == []
     with pytest.raises(ValueError, match="expected a list of overrides"):
         run_stages(_cfg(tmp_path, "task=segmentation"), lambda c: {}, lambda n, o: None, "train", [])
+
+
+def test_closing_lines_name_the_metric_wall_time_export_and_next_command(tmp_path):
+    from omegaconf import OmegaConf
+
+    from unipad.run import closing_lines
+
+    cfg = OmegaConf.create({"optimized_metric": "val/loss_depth", "recipe": {"name": "pretrain_camera"},
+                            "task": {"_target_": "unipad.tasks.pretrain.PretrainTask"},
+                            "callbacks": {"export": {"dirpath": str(tmp_path), "filename": "pretrained.pt"}}})
+    lines = closing_lines(cfg, {"val/loss_depth": 0.2}, {"val/loss_depth": 0.05}, 130.4)
+    assert lines[0] == "val/loss_depth: 0.2 at start -> 0.05 at end; wall time 2 min 10 s"
+    assert lines[1] == f"export: {tmp_path / 'pretrained.pt'}"
+    assert lines[2].startswith(f"next: python train.py task=detection modality=camera pretrained={tmp_path}")
+    cfg.task._target_ = "unipad.tasks.detection.DetectionTask"
+    cfg.callbacks.export.filename = "finetuned.pt"
+    assert closing_lines(cfg, {}, {}, 5.0)[0] == "val/loss_depth: - at start -> - at end; wall time 0 min 5 s"
+    assert closing_lines(cfg, {}, {}, 5.0)[2].startswith("next: python eval.py ckpt=")
+    cfg.callbacks.export = None
+    assert len(closing_lines(cfg, {}, {}, 5.0)) == 1

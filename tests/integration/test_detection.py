@@ -50,7 +50,8 @@ def test_camera_and_fusion_run_two_steps(modality, tmp_path):
     cfg = compose_config(["task=detection", f"modality={modality}", "preset=test", "encoder=convnext_pico", *QUICK],
                          run_dir=tmp_path / modality)
     assert cfg.branches.camera.mask is None and cfg.callbacks.render_maps is None
-    assert cfg.task.lr_mult == {"branches.camera.backbone": 0.1}
+    assert cfg.task.lr_mult == {"branches.camera.backbone": 1.0}  # random weights: full rate (0.1 x on trained ones)
+    assert cfg.branches.camera.grid_mask._target_.endswith("GridMask")  # the official fine-tune augmentation
     metrics = train(cfg)
     assert torch.isfinite(torch.tensor(metrics["val/loss"])) and metrics["val/loss_heatmap"] > 0
 

@@ -170,7 +170,20 @@ def saved_run_config(saved: SavedModel, overrides: Sequence[str], out: Path,
     diffs = model_config_diff(stored, OmegaConf.to_container(cfg, resolve=True))
     if diffs:
         raise ValueError(f"ckpt={saved.path}: the overrides change the model it was trained with ({'; '.join(diffs)})")
+    with open_dict(cfg):
+        _no_backbone_init(cfg)
+        cfg.allow_frozen_random_init = True  # frozen stages come from the checkpoint, not from an init file
     return cfg
+
+
+def _no_backbone_init(node: DictConfig) -> None:
+    """Rebuild image backbones without their initialisation file (``encoder.init=file|stage``): every weight comes
+    from the checkpoint, and the training run's init file may have moved since. Its frozen stages are loaded too."""
+    if str(node.get("_target_", "")).endswith("camera_convnext.ConvNeXt") and node.get("init", "random") != "random":
+        node.init, node.weights = "random", None
+    for _, value in node.items_ex(resolve=False):  # not resolving: a '???' value is check_config's to name
+        if isinstance(value, DictConfig):
+            _no_backbone_init(value)
 
 
 def uncovered_keys(task: nn.Module, parts: dict[str, nn.Module]) -> list[str]:

@@ -115,3 +115,13 @@ def test_2d_stage_exports_a_backbone_that_init_stage_loads(experiment, metric, t
     assert backbone.init == "stage"
     for k, v in backbone.state_dict().items():  # every tensor from the stage (the output norms of returned levels)
         assert torch.equal(v, payload["parts"]["camera_encoder"][k]), k
+    if experiment == "pretrain2d_spark":  # the chain's next link, then eval.py once the stage file is gone
+        from unipad.evaluate import load_saved
+
+        train(cam)
+        export.unlink()
+        loaded = load_saved(tmp_path / "cam" / "pretrained.pt", out=tmp_path / "eval")
+        assert loaded.cfg.encoder.init == "random"  # every weight from the export, not the moved init file
+        trained = read_pretrained(tmp_path / "cam" / "pretrained.pt")["parts"]["camera_encoder"]
+        for k, v in loaded.task.branches["camera"].backbone.state_dict().items():
+            assert torch.equal(v, trained[k]), k

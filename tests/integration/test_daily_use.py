@@ -23,7 +23,9 @@ from unipad.predict import world_sample
 
 pytestmark = pytest.mark.slow
 QUICK = ["preset=test", "logger=none", "callbacks.render_maps=null", "validate_before_fit=false", "threads=1"]
-PTH = ROOT / "unipad" / "data" / "unipad_open3d_libusb.pth"
+# the hook's source, and the name the build installs it under (a .pth only in site-packages)
+PTH = ROOT / "unipad" / "data" / "open3d_libusb_hook.pth.in"
+NAME = "unipad_open3d_libusb.pth"
 PROGRESS = re.compile(r"\] epoch 1/1 step 1/1 loss \d\S* lr \S+ \d+\.\d\d s/step ETA \S+$", re.MULTILINE)
 # run in a child: drop the hook the venv's own install may have put on sys.meta_path, make the system libusb
 # "missing" (the soname the preload tries first), then process the .pth the way site does at start-up
@@ -117,13 +119,13 @@ def test_both_wheels_install_the_open3d_hook_at_the_top_of_site_packages(tmp_pat
     assert len(wheels) == 2 and any("editable" in w.name for w in wheels)
     for wheel in wheels:
         with zipfile.ZipFile(wheel) as zf:
-            assert zf.read(PTH.name) == PTH.read_bytes(), wheel.name  # at the wheel root = site-packages
+            assert zf.read(NAME) == PTH.read_bytes(), wheel.name  # at the wheel root = site-packages
             (record,) = [n for n in zf.namelist() if n.endswith(".dist-info/RECORD")]
-            assert f"\n{PTH.name}," in "\n" + zf.read(record).decode(), wheel.name  # uninstall removes it
+            assert f"\n{NAME}," in "\n" + zf.read(record).decode(), wheel.name  # uninstall removes it
 
 
 def test_tensorboard_plugins_load_without_the_system_libusb(tmp_path):
-    shutil.copy(PTH, tmp_path / PTH.name)
+    shutil.copy(PTH, tmp_path / NAME)
     script = NO_SYSTEM_LIBUSB + """
 from tensorboard import default
 names = [p.__name__ for p in default.get_dynamic_plugins()]  # where `tensorboard --logdir` crashed
@@ -139,7 +141,7 @@ def test_docs_open3d_snippet_runs_as_written_without_the_system_libusb(predicted
     first, rest = snippet.split("\n", 1)
     assert first == "import open3d as o3d" and "DIR/syn-0-00000_frame000_lidar_" in rest
     rest = rest.replace("DIR/syn-0-00000_frame000", str(predicted / "world" / "syn-0-10000_frame000"))
-    shutil.copy(PTH, tmp_path / PTH.name)
+    shutil.copy(PTH, tmp_path / NAME)
     # the snippet as written; only the viewer (it needs a display) is replaced by a check of what it is given
     script = NO_SYSTEM_LIBUSB + first + """
 def draw_geometries(geoms):
@@ -154,7 +156,7 @@ o3d.visualization.draw_geometries = draw_geometries
 
 def test_this_environment_has_the_hook_installed():
     """What `make install` / `pip install -e .` set up: the .pth in site-packages, and TensorBoard's plugins load."""
-    installed = Path(sysconfig.get_paths()["purelib"]) / PTH.name
+    installed = Path(sysconfig.get_paths()["purelib"]) / NAME
     assert installed.is_file() and installed.read_bytes() == PTH.read_bytes(), \
         f"{installed}: missing or stale; reinstall (make install, or pip install -e .)"
     out = _run("-c", "from tensorboard import default; import open3d; default.get_dynamic_plugins()")

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import pickle
 import re
 import tempfile
 from collections.abc import Iterator
@@ -103,6 +104,19 @@ def atomic_torch_save(obj: Any, path: str | os.PathLike) -> None:
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
+
+
+def load_user_file(path: Path, name: str) -> Any:
+    """``torch.load`` of a checkpoint the user named: tensors only first, the full pickle when the file also
+    pickles metadata (mmcv / timm / SparK files: argparse namespaces, numpy, config objects), since the user chose
+    it. A file neither can read is one ValueError ``"<name>: cannot read as a torch file (Type: message)"``."""
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except (pickle.UnpicklingError, RuntimeError, EOFError, AttributeError, ModuleNotFoundError):
+        try:
+            return torch.load(path, map_location="cpu", weights_only=False)
+        except Exception as e:
+            raise ValueError(f"{name}: cannot read as a torch file ({reason(e)})") from e
 
 
 def non_finite_tensors(state: dict[str, torch.Tensor]) -> list[str]:

@@ -39,14 +39,13 @@ too). ``detect_scheme`` names the scheme from the keys (see there).
 from __future__ import annotations
 
 import os
-import pickle
 import re
 from collections.abc import Callable, Iterable
 from pathlib import Path
 
 import torch
 
-from unipad.errors import reason
+from unipad.checkpoint import load_user_file
 
 __all__ = [
     "PREFIXES", "SCHEMES", "WEIGHTS_SCHEMES", "detect_scheme", "map_state_dict", "official_to_unipad_key",
@@ -178,13 +177,7 @@ def read_weights_file(
     path = Path(path)
     if not path.is_file():
         raise ValueError(f"{key}={path}: file not found (expected an ImageNet ConvNeXt checkpoint)")
-    try:
-        obj = torch.load(path, map_location="cpu", weights_only=True)
-    except (pickle.UnpicklingError, RuntimeError, EOFError, AttributeError, ModuleNotFoundError):
-        try:  # files that pickle metadata (argparse namespaces, numpy): the user named this file, so trust it
-            obj = torch.load(path, map_location="cpu", weights_only=False)
-        except Exception as e:
-            raise ValueError(f"{key}={path}: cannot read ({reason(e)})") from e
+    obj = load_user_file(path, f"{key}={path}")
     if isinstance(obj, dict) and "format_version" in obj and "parts" in obj:
         raise ValueError(f"{key}={path}: a unipad export (pretrained.pt), not an ImageNet checkpoint; "
                          f"load it with encoder.init=stage")

@@ -28,7 +28,6 @@ built unipad modules (the paper preset's, for the CLI ``convert.py from-official
 from __future__ import annotations
 
 import os
-import pickle
 import re
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -38,9 +37,8 @@ import torch
 from torch import nn
 
 import unipad
-from unipad.checkpoint import FORMAT_VERSION, atomic_torch_save, check_finite, non_finite_tensors
+from unipad.checkpoint import FORMAT_VERSION, atomic_torch_save, check_finite, load_user_file, non_finite_tensors
 from unipad.encoders.camera_convnext import official_to_unipad_key, unipad_to_official_key
-from unipad.errors import reason
 
 __all__ = [
     "CONVERTIBLE_PARTS", "MODALITY_PARTS", "KeyReport", "from_official", "read_official_checkpoint",
@@ -132,13 +130,7 @@ def read_official_checkpoint(path: str | os.PathLike) -> dict[str, torch.Tensor]
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{path}: file not found")
-    try:
-        obj = torch.load(path, map_location="cpu", weights_only=True)
-    except (pickle.UnpicklingError, RuntimeError, EOFError, AttributeError, ModuleNotFoundError):
-        try:  # mmcv checkpoints pickle metadata (numpy, config objects): the user named this file
-            obj = torch.load(path, map_location="cpu", weights_only=False)
-        except Exception as e:
-            raise ValueError(f"{path}: not a readable torch checkpoint ({reason(e)})") from e
+    obj = load_user_file(path, str(path))
     if isinstance(obj, dict):
         for key in ("state_dict", "model"):
             if isinstance(obj.get(key), dict):

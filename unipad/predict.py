@@ -2,13 +2,16 @@
 
     python predict.py ckpt=<run>/finetuned.pt frames=0,3 [out=DIR] [score=0.3] [world=true] [overrides]
 
-``frames`` are indices into the validation set (``all`` = every frame; default 0). Per frame, named by its
-sample token or ``<scene>_frame<F>`` (files in ``out``, default ``<run folder>/predict_<file stem>``):
+``frames`` are indices into the validation set (``all`` = every frame; default 0; a repeated index is refused). Per
+frame, named ``<scene>_frame<F>`` (else by its sample token) (files in ``out``, default ``<run folder>/predict_<file stem>``):
 
 * detection: ``<name>_boxes.json`` -- every predicted box (highest 500 scores) and the ground truth in the
   devkit's result-row format, in the LiDAR frame (``boxes``) and, where the frame knows its pose, in the
   global frame (``boxes_global``: what a nuScenes results file holds; the world frame for synthetic data); ``<name>_bev.png`` -- points,
-  ground truth (green) and the predictions at ``score`` or above (red; the title says how many of how many).
+  ground truth (green) and the predictions at ``score`` or above (red; the title says how many of how many);
+  ``<name>_pred_boxes.ply`` -- those predictions as a line set coloured by class (per-vertex ``score``, ``label``);
+  ``<name>_overlay.ply`` -- the points (grey) with the ground truth (green) and those predictions (red) as line sets,
+  all in the LiDAR frame (open in Open3D: ``o3d.io.read_line_set`` / ``read_point_cloud``).
 * segmentation: ``<name>_labels.npz`` -- ``points`` [P, 3] (LiDAR frame, the points as loaded, i.e. after
   the data's point-range filter), ``pred`` and ``gt`` [P] uint8 lidarseg labels (0 = ignore);
   ``<name>_seg.png`` -- prediction | ground truth | errors, bird's-eye view, with the class legend.
@@ -60,15 +63,19 @@ def parse_frames(spec: str | int | Sequence[int] | None, n: int) -> list[int]:
     bad = [i for i in out if not 0 <= i < n]
     if bad:
         raise ValueError(f"frames={spec}: index {bad[0]} is outside the validation set's {n} frames (0..{n - 1})")
+    repeated = sorted({i for i in out if out.count(i) > 1})
+    if repeated:
+        raise ValueError(f"frames={spec}: index {repeated[0]} is listed twice; expected distinct indices")
     return out
 
 
 def frame_name(meta: dict, index: int) -> str:
-    """A file-name stem for one frame: its sample token, else ``<scene>_frame<F>``, else ``val<index>``."""
-    if meta.get("sample_token"):
-        return str(meta["sample_token"])
+    """A file-name stem for one frame: ``<scene>_frame<F>`` (F = the keyframe's index in its scene), else its
+    sample token, else ``val<index>`` (the validation-set index)."""
     if meta.get("scene") is not None and meta.get("frame") is not None:
         return f"{meta['scene']}_frame{int(meta['frame']):03d}"
+    if meta.get("sample_token"):
+        return str(meta["sample_token"])
     return f"val{index:05d}"
 
 
@@ -130,11 +137,43 @@ def predict_detection(task: DetectionTask, batch: SensorBatch, name: str, out: P
     if pose is not None:
         rows["boxes_global"] = sample_results(token, boxes, scores, labels, _np(pose).astype(np.float64),
                                               task.attribute_rule)
-    paths = [out / f"{name}_boxes.json", out / f"{name}_bev.png"]
+    paths = [out / f"{name}_boxes.json", out / f"{name}_bev.png", out / f"{name}_pred_boxes.ply",
+             out / f"{name}_overlay.ply"]
     write_json(paths[0], rows, indent=1)
     pts = _np(batch.points[batch.points_batch == 0, :3])
     bev_plot(paths[1], pts, gt, gt_labels, boxes, scores, labels, _xy_range(task), score, title=f"{name}")
+    write_box_plys(paths[2], paths[3], name, pts, gt, boxes[scores >= score], labels[scores >= score],
+                   scores[scores >= score], score)
     return paths
+
+
+def write_box_plys(pred_path: Path, overlay_path: Path, name: str, points: np.ndarray, gt: np.ndarray,
+                   boxes: np.ndarray, labels: np.ndarray, scores: np.ndarray, score: float) -> None:
+    """The predicted boxes [N, >=7] at ``score`` or above as a PLY line set coloured by class (per-vertex
+    ``score`` and ``label``), and one PLY of the points [P, 3] (grey) with the ground truth gt [M, >=7] (green)
+    and the predictions (red) as line sets over them; all in the LiDAR frame (x forward, y left, z up, m)."""
+    from unipad.data.classes import DETECTION_TO_LIDARSEG, LIDARSEG_PALETTE
+    from unipad.data.synthetic.world_export import BOX_LINESET_NOTE, box_lineset, write_ply
+
+    comments = [f"frame: LiDAR frame of {name} (x forward, y left, z up, metres)", BOX_LINESET_NOTE]
+    palette = np.asarray(LIDARSEG_PALETTE, dtype=np.uint8)[np.asarray(DETECTION_TO_LIDARSEG, dtype=np.int64)]
+    vertex, edges, edge_rgb = box_lineset(boxes, palette[labels.astype(np.int64)])
+    vertex.update(score=np.repeat(scores.astype(np.float32), 8), label=np.repeat(labels.astype(np.uint8), 8))
+    write_ply(pred_path, vertex, edges=edges, edge_props=edge_rgb,
+              comments=[*comments, f"predicted boxes with score >= {score:g}, coloured by class"])
+    n = len(points)
+    grey, green, red = (np.array([[c] * 3], np.uint8) for c in (160, 0, 0))
+    green[0, 1], red[0, 0] = 200, 230
+    gv, ge, _ = box_lineset(gt, np.repeat(green, len(gt), 0), vertex_offset=n)
+    pv, pe, _ = box_lineset(boxes, np.repeat(red, len(boxes), 0), vertex_offset=n + 8 * len(gt))
+    pts = points.astype(np.float32)
+    cols = {k: np.concatenate([np.full(n, grey[0, i], np.uint8), gv[k], pv[k]])
+            for i, k in enumerate(("red", "green", "blue"))}
+    xyz = {k: np.concatenate([pts[:, i], gv[k], pv[k]]) for i, k in enumerate("xyz")}
+    edges = np.concatenate([ge, pe]).reshape(-1, 2)
+    edge_cols = {k: cols[k][edges[:, 0]] for k in ("red", "green", "blue")}
+    write_ply(overlay_path, {**xyz, **cols}, edges=edges, edge_props=edge_cols,
+              comments=[*comments, "points grey, ground truth green, predictions red"])
 
 
 @torch.no_grad()
@@ -179,6 +218,8 @@ def predict(ckpt: str | os.PathLike, overrides: Sequence[str] = (), out: str | o
         raise ValueError(f"ckpt={ckpt}: predict knows detection, segmentation and pre-training, not {type(task).__name__}")  # noqa: TRY004
     if score is None:
         score = float(getattr(task, "quick_metric_score", 0.3))
+    if not 0.0 <= float(score) <= 1.0:
+        raise ValueError(f"score={score}: expected a detection-score threshold in [0, 1]")
     if world and not hasattr(dm, "world"):
         raise ValueError(f"world=true: the data ({type(dm).__name__}) is not the synthetic world")
     dm.setup("validate")

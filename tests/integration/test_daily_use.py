@@ -75,7 +75,7 @@ def predicted(det_run):
 
 
 def test_predict_world_true_on_a_synthetic_nuscenes_detection_run(predicted):
-    (boxes_file,) = predicted.glob("*_boxes.json")
+    (boxes_file,) = predicted.glob("scene-*_frame000_boxes.json")  # named by scene and frame, not by token
     rows = json.loads(boxes_file.read_text())
     (index_file,) = (predicted / "world").glob("syn-0-10000_frame000_index.json")  # val scene 10000, frame 0
     index = json.loads(index_file.read_text())

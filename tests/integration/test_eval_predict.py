@@ -59,7 +59,8 @@ def test_detection_finetune_evaluates_and_predicts_boxes_and_the_world(tmp_path)
     world = run / "predict_finetuned" / "world" / "syn-0-10000_frame001_index.json"
     index = json.loads(world.read_text())
     assert len(index["boxes"]) == len(boxes["ground_truth"])  # the same frame: the same ground truth
-    assert (run / "predict_finetuned" / "syn-0-10000_frame001_bev.png").is_file()
+    for suffix in ("bev.png", "pred_boxes.ply", "overlay.ply"):
+        assert (run / "predict_finetuned" / f"syn-0-10000_frame001_{suffix}").is_file()
 
 
 def test_segmentation_finetune_evaluates_and_predicts_point_labels(tmp_path):

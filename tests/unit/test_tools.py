@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import importlib.util
 
+import numpy as np
 import pytest
 
 from unipad.cli import parse_bool, parse_float, split_args
@@ -38,9 +39,40 @@ def test_frames_selection():
 
 
 def test_frame_names():
-    assert frame_name({"sample_token": "abc", "scene": "s", "frame": 1}, 0) == "abc"
+    assert frame_name({"sample_token": "abc", "scene": "scene-0061", "frame": 1}, 0) == "scene-0061_frame001"
     assert frame_name({"scene": "syn-0-10000", "frame": 3}, 0) == "syn-0-10000_frame003"
+    assert frame_name({"sample_token": "abc"}, 0) == "abc"
     assert frame_name({}, 12) == "val00012"
+
+
+def test_repeated_frames_are_refused():
+    with pytest.raises(ValueError, match=r"^frames=0,2,0: index 0 is listed twice"):
+        parse_frames("0,2,0", 3)
+
+
+def test_predicted_box_plys_hold_the_boxes_over_the_points(tmp_path):
+    from tests.unit.data.test_world_export import read_ply
+    from unipad.data.transforms import box_corners
+    from unipad.predict import write_box_plys
+
+    points = np.array([[1.0, 2.0, 0.0], [3.0, -1.0, 0.5]], np.float32)
+    gt = np.array([[5.0, 0.0, 0.0, 4.0, 2.0, 1.5, 0.3]])
+    pred = np.array([[5.2, 0.1, 0.0, 4.1, 2.0, 1.5, 0.25], [-8.0, 3.0, 0.2, 0.8, 0.8, 1.7, 1.0]])
+    labels, scores = np.array([0, 8]), np.array([0.9, 0.4])
+    write_box_plys(tmp_path / "p.ply", tmp_path / "o.ply", "f", points, gt, pred, labels, scores, 0.3)
+    _, el = read_ply(tmp_path / "p.ply")
+    v, e = el["vertex"], el["edge"]
+    assert len(v) == 16 and len(e) == 28 and e["vertex2"].max() == 15
+    np.testing.assert_allclose(np.stack([v["x"], v["y"], v["z"]], 1), box_corners(pred).reshape(-1, 3), atol=1e-5)
+    np.testing.assert_allclose(v["score"], np.repeat(scores, 8), atol=1e-6)
+    assert list(v["label"][::8]) == [0, 8]
+    _, el = read_ply(tmp_path / "o.ply")
+    v, e = el["vertex"], el["edge"]
+    assert len(v) == 2 + 24 and len(e) == 42
+    np.testing.assert_allclose(np.stack([v["x"], v["y"], v["z"]], 1)[:2], points)
+    np.testing.assert_allclose(np.stack([v["x"], v["y"], v["z"]], 1)[2:10], box_corners(gt)[0], atol=1e-5)
+    assert e["vertex1"][:14].min() == 2 and e["vertex1"][14:].min() == 10  # gt edges, then the predictions'
+    assert (v["green"][2:10] == 200).all() and (v["red"][10:] == 230).all() and (v["red"][:2] == 160).all()
 
 
 def test_wandb_logger_without_the_package_is_one_line(monkeypatch, tmp_path):

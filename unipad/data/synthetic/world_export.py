@@ -118,6 +118,22 @@ def write_ply(path: str | os.PathLike, vertex: Mapping[str, np.ndarray], faces: 
     return path
 
 
+BOX_LINESET_NOTE = "boxes: 8 corners each, 14 edges (12 + a cross on the front face)"
+
+
+def box_lineset(boxes: np.ndarray, colours: np.ndarray, vertex_offset: int = 0
+                ) -> tuple[dict[str, np.ndarray], np.ndarray, dict[str, np.ndarray]]:
+    """Boxes [N, >=7] (x y z l w h yaw, the frame of the boxes) as a PLY line set: (vertex columns of the 8N
+    corners, edges [14N, 2] indexing them from ``vertex_offset``, edge colour columns); ``colours`` [N, 3] uint8."""
+    boxes = np.asarray(boxes, dtype=np.float64)
+    boxes = boxes.reshape(0, 7) if boxes.size == 0 else boxes
+    colours = np.asarray(colours, dtype=np.uint8).reshape(-1, 3)
+    corners = box_corners(boxes).reshape(-1, 3).astype(np.float32)
+    edges = (np.arange(len(boxes))[:, None, None] * 8 + _BOX_EDGES[None]).reshape(-1, 2) + vertex_offset
+    vertex = {"x": corners[:, 0], "y": corners[:, 1], "z": corners[:, 2], **_rgb(np.repeat(colours, 8, 0))}
+    return vertex, edges, _rgb(np.repeat(colours, len(_BOX_EDGES), 0))
+
+
 def _rgb(colours: np.ndarray) -> dict[str, np.ndarray]:
     c = np.asarray(colours, dtype=np.uint8)
     return {"red": c[:, 0], "green": c[:, 1], "blue": c[:, 2]}
@@ -219,13 +235,10 @@ def export_world_frame(world: SyntheticWorld, seed: int, scene: int, frame: int,
 
     # the ground-truth boxes as a line set
     boxes, blab = f["boxes"].astype(np.float64), f["box_labels"]
-    corners = box_corners(boxes).reshape(-1, 3).astype(np.float32)
-    edges = (np.arange(len(boxes))[:, None, None] * 8 + _BOX_EDGES[None]).reshape(-1, 2)
     box_colour = palette[np.asarray(DETECTION_TO_LIDARSEG, dtype=np.int64)[blab]]
-    path = write_ply(out / f"{stem}_lidar_boxes.ply",
-                     {"x": corners[:, 0], "y": corners[:, 1], "z": corners[:, 2], **_rgb(np.repeat(box_colour, 8, 0))},
-                     edges=edges, edge_props=_rgb(np.repeat(box_colour, len(_BOX_EDGES), 0)),
-                     comments=[*comments, "boxes: 8 corners each, 14 edges (12 + a cross on the front face)"])
+    vertex, edges, edge_props = box_lineset(boxes, box_colour)
+    path = write_ply(out / f"{stem}_lidar_boxes.ply", vertex, edges=edges, edge_props=edge_props,
+                     comments=[*comments, BOX_LINESET_NOTE])
     written.append(path)
     files.append({"file": path.name, "what": "ground-truth boxes as a line set coloured by class",
                   "boxes": len(boxes)})
@@ -325,4 +338,4 @@ if __name__ == "__main__":
     raise SystemExit(main())
 
 
-__all__ = ["FRAME_NOTE", "export_world_frame", "main", "write_ply"]
+__all__ = ["BOX_LINESET_NOTE", "FRAME_NOTE", "box_lineset", "export_world_frame", "main", "write_ply"]

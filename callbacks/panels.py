@@ -8,8 +8,9 @@ A depth row is ``ground truth | rendered | |error|`` with one shared turbo colou
 (metres) under the first two panels and the error's own labelled bar under the third;
 pixels without ground truth are ``NO_DATA`` grey, ground truth beyond the volume (never a
 target) ``OUTSIDE`` light grey, sparse ground truth (projected LiDAR points) is drawn as dots,
-and the masked input region is outlined (and dotted inside) on every panel.
-An RGB row is ``input with mask | rendered | target``.
+the masked input region is outlined (and dotted inside) on the ground-truth panel only, and with dense
+ground truth the rendered pixels that have no target are dimmed.
+An RGB row is ``input with mask | rendered | target``, the masked region outlined on the input only.
 """
 from __future__ import annotations
 
@@ -27,6 +28,7 @@ HATCH = ((25, 25, 25), (110, 110, 110))  # masked image patches: dark fill, ligh
 FONT = cv2.FONT_HERSHEY_SIMPLEX
 GAP = 6  # px between panels
 MASK_DOTS = 6  # px between the dots marking the inside of a masked region
+DIM = 0.4  # rendered pixels without a target keep this share of their colour (the rest: NO_DATA grey)
 
 
 # ----- colours -------------------------------------------------------------------------------
@@ -279,7 +281,8 @@ def depth_row(
         gt: [h, w] ground-truth distance along each pixel's ray, metres (read where ``has_gt``).
         has_gt: [h, w] bool.
         pred: [h, w] rendered distance, metres.
-        masked: [h, w] bool, the pixel's 3D point lies in a masked input region (outlined), or None.
+        masked: [h, w] bool, the pixel's 3D point lies in a masked input region (outlined on the
+            ground-truth panel), or None.
         in_volume: [h, w] bool, the ground-truth point lies inside the volume's box (a training
             target); other ground truth is drawn ``OUTSIDE`` on the ground-truth and error panels.
             None: all inside.
@@ -302,10 +305,12 @@ def depth_row(
     gt_col, err_col = turbo(gt, vmax), turbo(np.abs(pred - gt), emax)
     gt_col[outside] = err_col[outside] = OUTSIDE
     gt_panel, err_panel = paint(gt_col, foot), paint(err_col, foot)
-    pred_panel = upsample(turbo(pred, vmax), k)
-    mask_up = None if masked is None else upsample(masked, k)
-    for p in (gt_panel, pred_panel, err_panel):
-        draw_outline(p, mask_up, dots=MASK_DOTS)
+    pred_col = turbo(pred, vmax)
+    no_target = ~has_gt | outside
+    if not sparse:  # dense ground truth: a rendered pixel without a target (sky, beyond the box) is dimmed
+        pred_col[no_target] = (DIM * pred_col[no_target] + (1 - DIM) * np.asarray(NO_DATA)).astype(np.uint8)
+    pred_panel = upsample(pred_col, k)
+    draw_outline(gt_panel, None if masked is None else upsample(masked, k), dots=MASK_DOTS)
     gt_title = "ground truth (LiDAR points)" if sparse else "ground truth"
     panels = hstack([_titled(gt_panel, gt_title), _titled(pred_panel, "rendered"), _titled(err_panel, "|error|")])
     pw = gt_panel.shape[1]
@@ -315,8 +320,9 @@ def depth_row(
     if outside.any():
         items.append(("ground truth outside the volume (no target)", "outside"))
     if masked is not None:
-        items.insert(0, ("outlined, dotted inside: masked input", "outline"))
-    rows = [panels, bars, legend(panels.shape[1], items)]
+        items.insert(0, ("outlined, dotted inside: masked input (left panel)", "outline"))
+    note = "rendered: dimmed where there is no target" if not sparse and no_target.any() else ""
+    rows = [panels, bars, legend(panels.shape[1], items, note)]
     if caption:
         rows.insert(0, text_strip(panels.shape[1], caption, align="left"))
     return vstack(rows)
@@ -337,7 +343,7 @@ def rgb_row(
         image: [h, w, 3] float in [0, 1], the camera image (the target).
         pred: [h, w, 3] float in [0, 1], the rendered colour.
         visible: [h, w] bool, the encoder saw the pixel (False = masked patch, drawn hatched), or None.
-        masked: [h, w] bool, outlined on every panel (as in the depth row), or None.
+        masked: [h, w] bool, outlined on the input panel (as on the depth row's ground truth), or None.
         min_width, caption: as in :func:`depth_row`.
     """
     k = upscale_factor(image.shape[1], min_width)
@@ -346,9 +352,7 @@ def rgb_row(
     seen = target.copy()
     if visible is not None:
         hatch(seen, ~upsample(visible, k))
-    mask_up = None if masked is None else upsample(masked, k)
-    for p in (seen, rendered, target):
-        draw_outline(p, mask_up, dots=MASK_DOTS)
+    draw_outline(seen, None if masked is None else upsample(masked, k), dots=MASK_DOTS)
     panels = hstack([_titled(seen, "input with mask"), _titled(rendered, "rendered"), _titled(target, "target")])
     items = []
     if visible is not None:

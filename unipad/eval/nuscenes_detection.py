@@ -353,13 +353,20 @@ def bev_plot(
         ax.scatter(p[inside, 0], p[inside, 1], s=0.6, c="0.35", linewidths=0)
     for c, lab in zip(corners(gt_boxes), np.asarray(gt_labels).reshape(-1)):
         ax.fill(c[:, 0], c[:, 1], fill=False, ec="tab:green", lw=1.2)
-        ax.text(c[:, 0].mean(), c[:, 1].mean(), DETECTION_CLASSES[int(lab)][:4], color="tab:green", fontsize=5)
+        ax.text(c[:, 0].mean(), c[:, 1].mean(), DETECTION_CLASSES[int(lab)], color="tab:green", fontsize=5)
     sc = np.asarray(pred_scores).reshape(-1)
     keep = sc >= score_threshold
     pb = np.asarray(pred_boxes).reshape(-1, 9)[keep]
     for c, b, s in zip(corners(pb), pb, sc[keep]):
         ax.fill(c[:, 0], c[:, 1], fill=False, ec="tab:red", lw=1.0, alpha=float(np.clip(s, 0.2, 1.0)))
         ax.plot([b[0], b[0] + 0.5 * b[3] * np.cos(b[6])], [b[1], b[1] + 0.5 * b[3] * np.sin(b[6])], c="tab:red", lw=0.8)
+    from matplotlib.lines import Line2D
+
+    ax.legend(handles=[Line2D([], [], color="tab:green", lw=1.2, label="ground truth (class name inside)"),
+                       Line2D([], [], color="tab:red", lw=1.0, label=f"prediction, score >= {score_threshold:g} "
+                              "(opacity = score, tick = heading)"),
+                       Line2D([], [], color="0.35", marker=".", lw=0, label="LiDAR points")],
+              loc="upper right", fontsize=6, framealpha=0.8)
     ax.set_xlim(x0, x1)
     ax.set_ylim(y0, y1)
     ax.set_aspect("equal")

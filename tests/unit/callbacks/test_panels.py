@@ -96,7 +96,7 @@ def test_outline_of_a_square_is_its_border_only():
     assert P.outline(edge, 1)[:, 0].all() and P.outline(edge, 1)[0, :4].all()
 
 
-def test_depth_row_outlines_masked_square_on_every_panel():
+def test_depth_row_outlines_masked_square_on_the_ground_truth_panel_only():
     h, w = 16, 44  # k = 8
     gt = np.full((h, w), 10.0)
     masked = np.zeros((h, w), bool)
@@ -112,7 +112,25 @@ def test_depth_row_outlines_masked_square_on_every_panel():
     for n in range(3):
         x0 = n * (w * k + P.GAP)
         panel = row[top : top + h * k, x0 : x0 + w * k]
-        assert np.array_equal((panel == P.OUTLINE).all(-1), expected), n
+        assert np.array_equal((panel == P.OUTLINE).all(-1), expected if n == 0 else np.zeros_like(expected)), n
+
+
+def test_dense_depth_row_dims_rendered_pixels_without_a_target():
+    h, w = 16, 44
+    gt = np.full((h, w), 10.0)
+    has = np.ones((h, w), bool)
+    has[:4] = False  # the sky
+    row = P.depth_row(gt, has, gt, min_width=352, max_depth=20.0)
+    k = P.upscale_factor(w, 352)
+    top = next(y for y in range(row.shape[0]) if tuple(row[y, 0]) != P.BACKGROUND)
+    pred = row[top : top + h * k, w * k + P.GAP : 2 * w * k + P.GAP].astype(float)
+    full = P.turbo(np.array(10.0), 20.0).astype(float)
+    np.testing.assert_allclose(pred[4 * k :], np.broadcast_to(full, pred[4 * k :].shape))
+    np.testing.assert_allclose(pred[: 4 * k], np.broadcast_to(P.DIM * full + (1 - P.DIM) * np.array(P.NO_DATA),
+                                                              pred[: 4 * k].shape), atol=1.0)
+    sparse = P.depth_row(gt, has, gt, sparse=True, min_width=352, max_depth=20.0)  # sparse LiDAR targets: no dimming
+    spred = sparse[top : top + h * k, w * k + P.GAP : 2 * w * k + P.GAP].astype(float)
+    np.testing.assert_allclose(spred, np.broadcast_to(full, spred.shape))
 
 
 def test_sparse_points_become_dots_and_nearest_wins():
@@ -264,3 +282,15 @@ def test_ground_truth_outside_the_volume_is_marked_and_left_out_of_the_scale():
     assert not (panels[1] == P.OUTSIDE).all(-1).any()  # the rendered panel shows what was rendered
     # the depth scale comes from the ground truth inside the volume: 10 m is the top colour
     assert tuple(panels[0][0, 0]) == tuple(P.turbo(np.array(1.0), 1.0))
+
+
+def test_rgb_row_outlines_the_mask_on_the_input_panel_only():
+    h, w = 16, 44
+    image = np.full((h, w, 3), 0.5)
+    masked = np.zeros((h, w), bool)
+    masked[4:8, 10:14] = True
+    row = P.rgb_row(image, image, None, masked, min_width=352)
+    k = P.upscale_factor(w, 352)
+    top = next(y for y in range(row.shape[0]) if tuple(row[y, 0]) != P.BACKGROUND)
+    panels = [row[top : top + h * k, n * (w * k + P.GAP) : n * (w * k + P.GAP) + w * k] for n in range(3)]
+    assert [int((p == P.OUTLINE).all(-1).sum() > 0) for p in panels] == [1, 0, 0]

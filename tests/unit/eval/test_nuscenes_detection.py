@@ -81,6 +81,20 @@ def test_bev_plot_writes_png(tmp_path):
     assert (tmp_path / "p.png").stat().st_size > 1000
 
 
+def test_bev_plot_has_a_legend_and_whole_class_names(tmp_path, monkeypatch):
+    import matplotlib.pyplot as plt
+
+    figs = []
+    monkeypatch.setattr(plt, "close", figs.append)
+    box = np.array([[1.0, 2.0, -1.0, 4.0, 2.0, 1.5, 0.25, 0.0, 0.0]])
+    bev_plot(tmp_path / "p.png", None, box, np.array([5]), box, np.array([0.9]), np.array([5]), (-10, -10, 10, 10),
+             score_threshold=0.4)
+    (ax,) = figs[0].axes
+    assert [t.get_text() for t in ax.texts] == ["pedestrian"]  # label 5, not cut to 4 letters
+    legend = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert legend[0].startswith("ground truth") and "score >= 0.4" in legend[1]
+
+
 # ----------------------------------------------------------------------------- devkit on an exported set
 
 

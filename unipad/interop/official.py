@@ -348,7 +348,9 @@ def lidar_key_to_official(key: str, blocks: dict[int, list[int]]) -> tuple[str, 
     if key.startswith("neck_bn."):
         return "conv_out.1." + key[len("neck_bn."):], False
     if key.startswith("neck."):
-        return "a multi-scale neck (neck_scales > 1) has no counterpart in the official single conv_out"
+        return ("a multi-scale neck (encoder.neck_scales > 1, the CPU presets' default) has no counterpart in the "
+                "official single conv_out: export a run trained with encoder.neck_scales=1 (preset=paper does), "
+                "or use --target sparse_encoder, which leaves the neck out")
     return "no counterpart in the official sparse encoder"
 
 

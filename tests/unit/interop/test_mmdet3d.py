@@ -55,7 +55,7 @@ def test_spconv2_layout_and_prefix(lidar):
 def test_refusals_name_the_key(lidar):
     config, parts = lidar
     multi = dict(parts["lidar_encoder"], **{"neck.1.weight": torch.zeros(256, 2, 2, 2, 64)})
-    with pytest.raises(ValueError, match=r"neck\.1\.weight"):
+    with pytest.raises(ValueError, match=r"neck\.1\.weight: a multi-scale neck .* trained with encoder\.neck_scales=1"):
         lidar_encoder_to_mmdet3d(multi, "unipad", config=config)
     coarse = {**config, "encoder": {**config["encoder"], "input_stride": [8, 8, 4]}}
     with pytest.raises(ValueError, match=r"encoder\.input_stride"):

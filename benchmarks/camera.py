@@ -210,6 +210,8 @@ def main(argv: list[str] | None = None) -> int:
             run_job(name, args.work_dir.resolve(), args.test_seed, args.extra)
     results = {p.stem: json.loads(p.read_text()) for p in sorted(RESULTS.glob("*.json"))}
     print(json.dumps(report(results, args.out), indent=1, sort_keys=True))
+    if args.out.resolve() == (ROOT / "docs" / "results" / "camera.json").resolve():
+        subprocess.run([sys.executable, str(ROOT / "benchmarks" / "results_page.py")], check=True)  # docs/results.md
     return 0
 
 

@@ -25,6 +25,7 @@ from torch import nn
 
 import unipad
 from unipad.errors import reason
+from unipad.filelock import follow_umask
 
 FORMAT_VERSION = 1
 
@@ -80,6 +81,7 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     os.close(fd)
     try:
         yield Path(tmp)
+        follow_umask(tmp)  # mkstemp makes 0600; the file gets the mode any other file of the user would
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
@@ -99,6 +101,7 @@ def atomic_torch_save(obj: Any, path: str | os.PathLike) -> None:
             torch.save(obj, f)
             f.flush()
             os.fsync(f.fileno())
+        follow_umask(tmp)
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):

@@ -52,10 +52,7 @@ class AtomicCheckpointIO(TorchCheckpointIO):
                 "refusing to write it (the previous checkpoint is kept)"
             )
         remove_stale_temps(path.parent, path.name)  # left by a process killed mid-save (a live writer's are kept)
-        atomic_torch_save(checkpoint, path)
-        umask = os.umask(0)  # the temp file was created 0600; give the checkpoint the usual mode
-        os.umask(umask)
-        os.chmod(path, 0o666 & ~umask)
+        atomic_torch_save(checkpoint, path)  # (with the umask's mode, not mkstemp's 0600)
 
     def load_checkpoint(
         self,

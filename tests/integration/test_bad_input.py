@@ -371,3 +371,47 @@ def test_a_typo_in_a_group_value_is_named_by_train_py(tmp_path):
                          capture_output=True, text=True, timeout=120, check=False)
     assert out.returncode == 2 and out.stderr.strip() == (
         "error: unknown modality 'lidr'; did you mean lidar? (camera, fusion, lidar)"), out.stderr
+
+
+# ----- reliability round 3, data side: a cache built before the tables changed, bad tables, empty keyframes
+def _negative_size_after_caching(root, tmp):
+    """Issue 35: the cache (keyed by the data root only) hid the bad size until the first devkit evaluation."""
+    from unipad.data.nuscenes import prepare
+
+    prepare.ensure_infos(root, "v1.0-mini", None, str(tmp / "cache"), 0, "error", progress=False)
+    _negative_size(root, tmp)
+
+
+def _table(name: str, content: bytes):
+    def breaker(root, tmp):
+        (root / "v1.0-mini" / f"{name}.json").write_bytes(content)
+    return breaker
+
+
+def _points_outside_the_volume(root, tmp):
+    for p in sorted((root / "samples" / "LIDAR_TOP").glob("syn-0-00000__*.pcd.bin")):  # every train keyframe
+        pts = np.fromfile(p, np.float32).reshape(-1, 5)
+        pts[:, 0] += 1000.0
+        pts.tofile(p)
+
+
+DATA_CASES = [
+    Case("nuscenes_negative_box_size_after_caching", ["data.root={root}"],
+         r"^v1\.0-mini/sample_annotation\.json token \S+: size \[-1\.0, 4\.0, 1\.5\]: expected width, length, height > 0",
+         breaker=_negative_size_after_caching, nuscenes=True),
+    Case("nuscenes_empty_table", ["data.root={root}"],
+         r"^data\.root=\S+/root: table v1\.0-mini/sample\.json is empty \(0 bytes\); expected a JSON list of records$",
+         breaker=_table("sample", b""), nuscenes=True),
+    Case("nuscenes_malformed_table", ["data.root={root}"],
+         r"^data\.root=\S+/root: table v1\.0-mini/scene\.json holds a JSON dict; expected a list of records$",
+         breaker=_table("scene", b"{}"), nuscenes=True),
+    Case("nuscenes_no_point_inside_the_volume", ["data.root={root}"],
+         r"^/\S+/LIDAR_TOP/\S+\.pcd\.bin: sample \S+: no LiDAR point left after the transforms \(point range / "
+         r"augmentation\); expected points inside the volume$", breaker=_points_outside_the_volume, nuscenes=True),
+]
+
+
+@pytest.mark.parametrize("case", DATA_CASES, ids=[c.id for c in DATA_CASES])
+def test_bad_data_round3_is_one_line_exit_2(case, tmp_path, capsys, request):
+    test_bad_input_is_one_line_exit_2(case, tmp_path, capsys, request)
+

@@ -1,7 +1,9 @@
 """prepare_data.py: the synthetic frames of a run rendered into its cache by several processes, under the file
-names the run reads, identical to frames generated on the fly; bad arguments are one line."""
+names the run reads, identical to frames generated on the fly; cached files verified, damaged ones re-rendered;
+bad arguments are one line."""
 from __future__ import annotations
 
+import logging
 import re
 import subprocess
 import sys
@@ -25,9 +27,9 @@ def test_fills_the_cache_the_run_reads_and_counts_what_was_there(tmp_path, monke
     assert first["generated"] == 3 + 2 and first["cached"] == 0 and first["workers"] == 2
     files = sorted(cache.glob("*.npz"))
     assert len(files) == 5 and first["bytes"] == sum(f.stat().st_size for f in files)
-    assert not list(cache.glob(".tmp-*"))  # every file was renamed into place
+    assert not list(cache.glob(".*.tmp*"))  # every file was renamed into place
     again = prepare(args, COMPOSE, workers=2)
-    assert again["generated"] == 0 and again["cached"] == 5
+    assert again["generated"] == 0 and again["repaired"] == 0 and again["cached"] == 5
     # the run's own datasets read these files (no generation) and they equal frames made on the fly
     dm = instantiate(compose_config(args).data)
     dm.setup("fit")
@@ -39,6 +41,24 @@ def test_fills_the_cache_the_run_reads_and_counts_what_was_there(tmp_path, monke
         if isinstance(value, np.ndarray):
             np.testing.assert_array_equal(cached[key], value, err_msg=key)
     assert len(dm.val_set) == 2 and dm.val_set.load_frame(1) is not None
+
+
+def test_damaged_files_are_re_rendered_and_counted(tmp_path, caplog):
+    """A truncated .npz was counted as cached (existence only) and a NaN frame used silently: every file is now read
+    and checked; a damaged one is re-rendered, named in a warning and counted as ``repaired``. A temp file left by a
+    writer that died is removed."""
+    cache = tmp_path / "cache"
+    args = ["preset=test", f"data.cache_dir={cache}", "data.load_images=false"]  # no camera rendering: cheap
+    prepare(args, COMPOSE, workers=1, splits=["val"])
+    [frame] = cache.glob("*.npz")
+    frame.write_bytes(frame.read_bytes()[:1000])
+    dead = cache / f".{frame.name}.999999999.abc123.tmp.npz"  # pid 999999999 does not run
+    dead.write_bytes(b"partial")
+    with caplog.at_level(logging.INFO, logger="unipad"):
+        out = prepare(args, COMPOSE, workers=1, splits=["val"])
+    assert (out["generated"], out["repaired"], out["cached"]) == (0, 1, 0) and out["bytes"] == frame.stat().st_size
+    assert any(m.startswith(f"synthetic frame cache: {frame}: unreadable (BadZipFile") for m in caplog.messages)
+    assert not dead.exists() and "1 damaged ones re-rendered, 0 were cached and valid" in caplog.messages[-1]
 
 
 def test_val_split_only_and_label_fraction_subset(tmp_path):
@@ -58,6 +78,12 @@ def test_synthetic_nuscenes_is_exported_and_real_data_refused(tmp_path):
     with pytest.raises(ValueError, match=r"^prepare_data: data=unipad\.data\.nuscenes\.datamodule\.NuScenesDataModule "
                                          r"reads an existing data set; there is nothing to render"):
         prepare(["preset=test", "data=nuscenes", f"data.root={root}", "data.version=v1.0-mini"], COMPOSE)
+    # with gt_paste the same export's training split gets its object database, built once (the second call reuses it)
+    args = ["preset=test", "data=synthetic_nuscenes", f"data.export_dir={tmp_path}", "gt_paste=official",
+            "augment.object_paste.min_points=1", f"paths.cache_dir={tmp_path / 'cache'}"]
+    (db,) = prepare(args, COMPOSE)["gt_database"]
+    mtime = (tmp_path / "cache").joinpath(db).stat().st_mtime_ns
+    assert prepare(args, COMPOSE)["gt_database"] == [db] and (tmp_path / "cache").joinpath(db).stat().st_mtime_ns == mtime
 
 
 @pytest.mark.parametrize(

@@ -38,3 +38,14 @@ def label_subset(num_frames: int, label_fraction: float, seed: int) -> list[int]
     keep = max(1, math.ceil(f * num_frames - 1e-9))
     order = np.random.default_rng([int(seed), 0x1ABE1]).permutation(num_frames)
     return sorted(int(i) for i in order[:keep])
+
+
+def describe_subset(what: str, num_frames: int, label_fraction: float, kept: int, unit: str = "frames") -> str:
+    """The one log line of a label subset, e.g. ``synthetic train: data.label_fraction=0.5 keeps 4 frames of 8``;
+    where the fraction rounds to fewer than one frame it says that the run trains on the minimum of one."""
+    noun = unit if kept != 1 else unit[:-1]
+    line = f"{what}: data.label_fraction={label_fraction:g} keeps {kept} {noun} of {num_frames}"
+    if label_fraction * num_frames < 1:
+        line += f" ({label_fraction:g} x {num_frames} = {label_fraction * num_frames:.3g} rounds up to 1: " \
+                "training on a single labelled frame)"
+    return line

@@ -3,7 +3,11 @@
 ``trilinear_kernels.c`` is plain C (no torch headers, so it compiles in about a second) built on
 first use with the system C compiler (``$CC``, else ``cc`` / ``gcc``) into a per-user cache
 (``$UNIPAD_CACHE_DIR`` or ``~/.cache/unipad``), keyed by the source, the flags and the CPU's
-instruction-set flags, and written atomically (a temporary file renamed into place). Calls go
+instruction-set flags, and written atomically (a temporary file renamed into place). The file name
+ends with the first 16 hex digits of the library's own SHA-256 (``<stem>-<key>-<digest>.so``), and a
+cached library is loaded only when its bytes still hash to its name: a truncated or damaged one (a
+full disk, a copy cut short) would otherwise kill the process with SIGBUS inside ``dlopen`` or at
+its first call; it is removed and rebuilt instead, with one warning naming the file. Calls go
 through ctypes, which releases the GIL, so the work is split over ``torch.get_num_threads()``
 worker threads (:mod:`unipad.fields.workers`): rows for the blend and the corner weights, channels
 for the splat (no two threads write one cell).
@@ -56,19 +60,36 @@ def _cpu_flags() -> str:
     return platform.processor()
 
 
-def _build(cc: str, out: Path, source: Path = SOURCE, flags: tuple[str, ...] = ()) -> None:
-    """Compile ``source`` into ``out`` atomically; tries ``-march=native`` first."""
-    out.parent.mkdir(parents=True, exist_ok=True)
+def _digest(path: str | os.PathLike) -> str:
+    """First 16 hex digits of the SHA-256 of a file's bytes (the end of a cached library's name)."""
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]
+
+
+def _cached(folder: Path, prefix: str) -> Path | None:
+    """The cached library ``<prefix>-<digest>.so`` whose bytes hash to its name; damaged ones are removed (warned)."""
+    for so in sorted(folder.glob(f"{prefix}-*.so")):
+        if _digest(so) == so.stem.rsplit("-", 1)[-1]:
+            return so
+        log.warning("compiled kernel cache %s: damaged (%d bytes, not matching the checksum in its name); "
+                    "rebuilding it", so, so.stat().st_size)
+        so.unlink(missing_ok=True)
+    return None
+
+
+def _build(cc: str, prefix: Path, source: Path = SOURCE, flags: tuple[str, ...] = ()) -> Path:
+    """Compile ``source`` into ``<prefix>-<digest>.so`` atomically (returned); tries ``-march=native`` first."""
+    prefix.parent.mkdir(parents=True, exist_ok=True)
     errors = []
     for arch in (["-march=native"], []):
-        fd, tmp = tempfile.mkstemp(dir=out.parent, suffix=".so.tmp")
+        fd, tmp = tempfile.mkstemp(dir=prefix.parent, suffix=".so.tmp")
         os.close(fd)
         try:
             res = subprocess.run([cc, *FLAGS, *flags, *arch, str(source), "-o", tmp], capture_output=True, text=True,
                                  check=False, timeout=120)
             if res.returncode == 0:
+                out = prefix.with_name(f"{prefix.name}-{_digest(tmp)}.so")
                 os.replace(tmp, out)
-                return
+                return out
             errors.append(res.stderr.strip().splitlines()[-1:] or [f"exit {res.returncode}"])
         finally:
             if os.path.exists(tmp):
@@ -86,10 +107,9 @@ def load_library(source: Path, flags: tuple[str, ...] = ()) -> ctypes.CDLL:
     key = hashlib.sha256(
         source.read_bytes() + " ".join([cc, *FLAGS, *flags, platform.machine(), _cpu_flags()]).encode()
     ).hexdigest()[:16]
-    so = _cache_dir() / f"{source.stem}-{key}.so"
-    if not so.is_file():
-        _build(cc, so, source, flags)
-    return ctypes.CDLL(str(so))
+    prefix = _cache_dir() / f"{source.stem}-{key}"
+    so = _cached(prefix.parent, prefix.name) if prefix.parent.is_dir() else None
+    return ctypes.CDLL(str(so or _build(cc, prefix, source, flags)))
 
 
 def _load() -> ctypes.CDLL:

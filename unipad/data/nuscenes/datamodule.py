@@ -17,7 +17,7 @@ from unipad.data.checks import check_int
 from unipad.data.datamodule import SensorDataModule
 from unipad.data.nuscenes import prepare, reader
 from unipad.data.nuscenes.dataset import NuScenesDataset
-from unipad.data.subsets import check_label_fraction, label_subset
+from unipad.data.subsets import check_label_fraction, describe_subset, label_subset
 from unipad.data.transforms import Compose, ImageResize, point_range_filter
 
 log = logging.getLogger("unipad")
@@ -221,8 +221,8 @@ class NuScenesDataModule(SensorDataModule):
             records = self.split_records(self.train_split, "train_split")
             if self.label_fraction < 1.0:
                 keep = label_subset(len(records), self.label_fraction, self.subset_seed)
+                log.info(describe_subset("nuScenes train", len(records), self.label_fraction, len(keep), "keyframes"))
                 records = [records[i] for i in keep]
-                log.info("nuScenes train: label_fraction=%g keeps %d keyframes", self.label_fraction, len(records))
             self.train_set = self._dataset(records, self.train_transforms)
         if self.val_set is None and self.val_split is not None:
             self.val_set = self._dataset(self.split_records(self.val_split, "val_split"), self.val_transforms)

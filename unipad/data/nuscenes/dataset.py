@@ -176,7 +176,8 @@ class NuScenesDataset(torch.utils.data.Dataset):
         return pts, None if labels is None else np.concatenate(labels)
 
     def load_sample(self, index: int, epoch: int = 0) -> dict[str, Any]:
-        """The numpy sample of ``index`` after the transform (BadSampleError on a bad file)."""
+        """The numpy sample of ``index`` after the transform (BadSampleError on a bad file, or when no finite point is
+        left after the transform: a keyframe with no point inside the volume is a bad sample too)."""
         rec = self.records[index]
         points, labels = self._points(rec)
         out: dict[str, Any] = {"points": points}
@@ -216,6 +217,11 @@ class NuScenesDataset(torch.utils.data.Dataset):
         )
         if self.transform is not None:
             out = self.transform(out, np.random.default_rng([self.aug_seed, int(epoch), int(index)]))
+        pts = np.asarray(out["points"])
+        if len(pts) == 0 or not np.all(np.isfinite(pts[:, :3])):  # a bad sample like a bad file (skip or error)
+            what = "no LiDAR point left" if len(pts) == 0 else "non-finite point coordinates"
+            raise BadSampleError(f"{self.root / rec['lidar_path']}: sample {rec['sample_token']}: {what} after the "
+                                 f"transforms (point range / augmentation); expected points inside the volume")
         return out
 
     def __getitem__(self, item: int | tuple[int, int]) -> dict[str, Any]:

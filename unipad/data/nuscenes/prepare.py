@@ -4,17 +4,25 @@
         [--max-sweeps 10] [--on-bad-sample skip|error]
 
 The cache is a pickle ``{"header": {...}, "records": [...]}``: the header holds the format name,
-``SCHEMA_VERSION``, the absolute data root, the version, ``max_sweeps``, the devkit version, the
-lidarseg label lookup, the scene names and the list of bad samples (with their problems); the
-records are ``reader.sample_record`` dicts (plain values and numpy arrays), sorted by scene name
-and time, covering every scene of the version (splits are applied at load time).
+``SCHEMA_VERSION``, the absolute data root, the version, ``max_sweeps``, the fingerprint of the table
+files (``tables``: per ``<version>/*.json`` except ``splits.json``, its size, ``mtime_ns`` and the
+BLAKE2b-128 of its bytes), the devkit version, the lidarseg label lookup, the scene names and the
+list of bad samples (with their problems); the records are ``reader.sample_record`` dicts (plain
+values and numpy arrays), sorted by scene name and time, covering every scene of the version
+(splits are applied at load time).
+
+The tables are re-checked on every load: a table whose size and ``mtime_ns`` are those recorded is
+taken as unchanged (no read); otherwise its hash decides (a copy or ``touch`` with the same bytes is
+still the same table). A changed, added or removed table makes the cache stale (``StaleCacheError``,
+naming the table): ``ensure_infos`` (what ``data=nuscenes`` calls) then rebuilds it, with one log line.
 
 Resumable: each finished scene is written to ``<out>.parts/`` (atomically: temp file + rename),
 so a re-run after an interruption continues with the remaining scenes; the final file is also
-written via temp + rename, then the parts folder is removed. A cache is refused, with one line
-naming the file and what differs, if it was written by another schema version, for another data
-root or version, or with fewer sweeps than asked for. Processes that need the same missing cache at
-once build it one at a time (an exclusive lock on ``<out>.lock``); the others then load it.
+written via temp + rename (with the umask's mode), then the parts folder is removed. A cache is refused,
+with one line naming the file and what differs, if it was written by another schema version, for another
+data root or version, or with fewer sweeps than asked for. Every build holds an exclusive lock on
+``<out>.lock`` (``unipad.filelock``): processes that need the same missing or stale cache at once, or two
+``prepare`` commands on one file, build it one at a time, and the ones that waited load what the first wrote.
 
 The default location ``<cache_dir>/<version>-<hash of the root>-s<max_sweeps>-schema<N>.pkl`` with
 ``cache_dir`` = ``$UNIPAD_CACHE/nuscenes`` (default ``.cache/unipad/nuscenes``) is where
@@ -23,7 +31,6 @@ The default location ``<cache_dir>/<version>-<hash of the root>-s<max_sweeps>-sc
 from __future__ import annotations
 
 import argparse
-import fcntl
 import hashlib
 import json
 import logging
@@ -31,7 +38,6 @@ import os
 import pickle
 import shutil
 import sys
-import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -39,16 +45,19 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from unipad.checkpoint import atomic_path
 from unipad.data.nuscenes import reader
 from unipad.data.nuscenes.validate import BadSampleError, check_lidar_file, check_record
+from unipad.filelock import exclusive_lock
 
 log = logging.getLogger("unipad")
 
 FORMAT = "unipad-nuscenes-infos"
-SCHEMA_VERSION = 3  # 2: box length/width order fixed in the reader; 3: lidarseg_lut marks unknown indices
+# 2: box length/width order fixed in the reader; 3: lidarseg_lut marks unknown indices; 4: table fingerprint
+SCHEMA_VERSION = 4
 DEFAULT_MAX_SWEEPS = 10
-HEADER_KEYS = ("format", "schema", "root", "version", "max_sweeps", "devkit", "created", "scenes", "lidarseg_lut",
-               "num_records", "bad_samples", "bad_sweeps")
+HEADER_KEYS = ("format", "schema", "root", "version", "max_sweeps", "tables", "devkit", "created", "scenes",
+               "lidarseg_lut", "num_records", "bad_samples", "bad_sweeps")
 # record key -> (type, shape or None); shapes use -1 for "any length"
 RECORD_SCHEMA: dict[str, tuple[type, tuple[int, ...] | None]] = {
     "sample_token": (str, None), "scene_name": (str, None), "scene_token": (str, None), "frame": (int, None),
@@ -72,6 +81,10 @@ def default_info_path(cache_dir: str | os.PathLike, root: str | os.PathLike, ver
     """Auto cache file for (root, version, max_sweeps) under ``cache_dir`` (schema version in the name)."""
     digest = hashlib.sha256(str(Path(root).resolve()).encode()).hexdigest()[:10]
     return Path(cache_dir) / f"{version}-{digest}-s{int(max_sweeps)}-schema{SCHEMA_VERSION}.pkl"
+
+
+class StaleCacheError(ValueError):
+    """A cache whose table files changed since it was built (one line naming the table); rebuild it."""
 
 
 @dataclass
@@ -100,21 +113,55 @@ class InfoCache:
 
 
 def _atomic_pickle(obj: Any, path: Path) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as fh:
             pickle.dump(obj, fh, protocol=pickle.HIGHEST_PROTOCOL)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
 
 
-def _fingerprint(root: Path, version: str, max_sweeps: int) -> dict[str, Any]:
+def _table_hash(path: Path) -> str:
+    h = hashlib.blake2b(digest_size=16)
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def table_fingerprint(root: Path, version: str) -> dict[str, dict[str, Any]]:
+    """``{table file name: {"size", "mtime_ns", "blake2b"}}`` of ``<root>/<version>/*.json`` (not ``splits.json``,
+    which is read at load time)."""
+    out = {}
+    for p in sorted((root / version).glob("*.json")):
+        if p.name != "splits.json":
+            st = p.stat()
+            out[p.name] = {"size": st.st_size, "mtime_ns": st.st_mtime_ns, "blake2b": _table_hash(p)}
+    return out
+
+
+def table_change(recorded: dict[str, dict[str, Any]], root: Path, version: str) -> str | None:
+    """What changed in the table files since ``recorded`` (one line naming the first table), or None.
+
+    A table with the recorded size and mtime_ns is not read; any other is hashed and compared."""
+    now = {p.name: p for p in (root / version).glob("*.json") if p.name != "splits.json"}
+    changed = []
+    for name in sorted(set(recorded) | set(now)):
+        old, path = recorded.get(name), now.get(name)
+        if old is None:
+            changed.append(f"table {version}/{name} was added")
+        elif path is None:
+            changed.append(f"table {version}/{name} was removed")
+        else:
+            st = path.stat()
+            if (st.st_size, st.st_mtime_ns) != (old["size"], old["mtime_ns"]) and _table_hash(path) != old["blake2b"]:
+                changed.append(f"table {version}/{name} changed ({old['size']} -> {st.st_size} bytes)")
+    if not changed:
+        return None
+    more = f" (+{len(changed) - 1} more)" if len(changed) > 1 else ""
+    return f"{changed[0]}{more} since the cache was built"
+
+
+def _fingerprint(root: Path, version: str, max_sweeps: int, tables: dict[str, Any]) -> dict[str, Any]:
     return {"format": FORMAT, "schema": SCHEMA_VERSION, "root": str(root), "version": version,
-            "max_sweeps": int(max_sweeps)}
+            "max_sweeps": int(max_sweeps), "tables": tables}
 
 
 # ----------------------------------------------------------------------------- checks
@@ -125,9 +172,11 @@ def _differs(path: Path, what: str) -> ValueError:
 
 
 def check_cache(obj: Any, path: Path, root: Path | None, version: str | None, max_sweeps: int = 0) -> InfoCache:
-    """Schema-check a loaded cache object against the expected (root, version, sweeps).
+    """Schema-check a loaded cache object against the expected (root, version, sweeps) and, with ``root``,
+    the root's table files.
 
     Raises:
+        StaleCacheError: a table file changed since the cache was built (one line naming the table).
         ValueError: one line naming the file and what differs.
     """
     if not isinstance(obj, dict) or not isinstance(obj.get("header"), dict) or obj["header"].get("format") != FORMAT:
@@ -142,6 +191,10 @@ def check_cache(obj: Any, path: Path, root: Path | None, version: str | None, ma
         raise _differs(path, f"written for data root {h['root']}, not {root}")
     if version is not None and h["version"] != version:
         raise _differs(path, f"written for version {h['version']}, not {version}")
+    if root is not None:
+        change = table_change(h["tables"], root, h["version"])
+        if change:
+            raise StaleCacheError(f"info cache {path}: {change}")
     if int(h["max_sweeps"]) < max_sweeps:
         raise _differs(path, f"holds {h['max_sweeps']} earlier sweeps per keyframe, {max_sweeps} are needed "
                              f"(rebuild with --max-sweeps {max_sweeps})")
@@ -251,19 +304,30 @@ def build_infos(root: str | os.PathLike, version: str, out: str | os.PathLike | 
         The written cache.
     Raises:
         ValueError: bad root/version, or (``on_bad_sample="error"``) the first bad sample.
+
+    With ``out``, the build holds the lock ``<out>.lock`` (a second build of the same file waits for it).
     """
     if on_bad_sample not in ("skip", "error"):
         raise ValueError(f"on_bad_sample={on_bad_sample!r}: expected 'error' or 'skip'")
     if isinstance(max_sweeps, bool) or int(max_sweeps) != max_sweeps or max_sweeps < 0:
         raise ValueError(f"max_sweeps={max_sweeps!r}: expected an integer >= 0")
     root = reader.check_root(root, version)
-    out = None if out is None else Path(out)
+    if out is None:
+        return _build(root, version, None, max_sweeps, on_bad_sample, progress)
+    with exclusive_lock(f"{out}.lock", f"info cache {out}"):
+        return _build(root, version, Path(out), max_sweeps, on_bad_sample, progress)
+
+
+def _build(root: Path, version: str, out: Path | None, max_sweeps: int, on_bad_sample: str,
+           progress: bool) -> InfoCache:
+    """``build_infos`` once the arguments are checked (and, with ``out``, the lock is held)."""
     from tqdm.auto import tqdm
 
+    tables = table_fingerprint(root, version)  # before the devkit reads them: a later edit makes the cache stale
     nusc = reader.load_devkit(root, version)
     seg_tokens = reader.lidarseg_tokens(nusc)
     scenes = sorted(nusc.scene, key=lambda s: s["name"])
-    fp = _fingerprint(root, version, max_sweeps)
+    fp = _fingerprint(root, version, max_sweeps, tables)
 
     parts_dir = None if out is None else Path(f"{out}.parts")
     done: dict[str, dict[str, Any]] = {}
@@ -287,7 +351,8 @@ def build_infos(root: str | os.PathLike, version: str, out: str | os.PathLike | 
                 log.info("info cache: resuming %s (%d of %d scenes already done)", out, len(done), len(scenes))
     if parts_dir is not None:
         parts_dir.mkdir(parents=True, exist_ok=True)
-        (parts_dir / "fingerprint.json").write_text(json.dumps(fp))
+        with atomic_path(parts_dir / "fingerprint.json") as tmp:
+            tmp.write_text(json.dumps(fp))
 
     total = sum(int(s["nbr_samples"]) for s in scenes)
     initial = sum(len(p["records"]) + len(p["bad"]) for p in done.values())
@@ -331,7 +396,8 @@ def ensure_infos(root: str | os.PathLike, version: str, path: str | os.PathLike 
                  max_sweeps: int, on_bad_sample: str, progress: bool = True) -> InfoCache:
     """Load the cache at ``path`` (or the auto path under ``cache_dir``); build and write it when absent.
 
-    With neither ``path`` nor ``cache_dir`` the index is built in memory and not written.
+    With neither ``path`` nor ``cache_dir`` the index is built in memory and not written. A cache whose table
+    files changed since it was built is rebuilt (one log line naming the table); any other mismatch is refused.
     """
     root = reader.check_root(root, version)
     n_sweeps = max(max_sweeps, DEFAULT_MAX_SWEEPS)
@@ -339,15 +405,20 @@ def ensure_infos(root: str | os.PathLike, version: str, path: str | os.PathLike 
         return build_infos(root, version, None, n_sweeps, on_bad_sample, progress)
     path = Path(path) if path is not None else default_info_path(cache_dir, root, version, n_sweeps)
     if path.is_file():
-        return load_infos(path, root, version, max_sweeps)
-    # one builder at a time: jobs started together (a sweep, parallel benchmark jobs) share the parts folder
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with open(f"{path}.lock", "a") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)
-        if path.is_file():  # built by another process while this one waited
+        try:
             return load_infos(path, root, version, max_sweeps)
-        log.info("info cache %s not found: building it", path)
-        return build_infos(root, version, path, n_sweeps, on_bad_sample, progress)
+        except StaleCacheError:
+            pass  # rebuilt below, under the lock
+    # one builder at a time: jobs started together (a sweep, parallel benchmark jobs) share the parts folder
+    with exclusive_lock(f"{path}.lock", f"info cache {path}"):
+        why = "not found"
+        if path.is_file():  # maybe built (or rebuilt) by another process while this one waited
+            try:
+                return load_infos(path, root, version, max_sweeps)
+            except StaleCacheError as e:
+                why = str(e).split(": ", 1)[1]
+        log.info("info cache %s: %s; building it", path, why)
+        return _build(root, version, path, n_sweeps, on_bad_sample, progress)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -386,5 +457,6 @@ if __name__ == "__main__":
     raise SystemExit(main())
 
 
-__all__ = ["FORMAT", "SCHEMA_VERSION", "DEFAULT_MAX_SWEEPS", "InfoCache", "default_cache_dir", "default_info_path",
-           "check_cache", "load_infos", "build_infos", "ensure_infos", "main"]
+__all__ = ["FORMAT", "SCHEMA_VERSION", "DEFAULT_MAX_SWEEPS", "InfoCache", "StaleCacheError", "default_cache_dir",
+           "default_info_path", "table_fingerprint", "table_change", "check_cache", "load_infos", "build_infos",
+           "ensure_infos", "main"]

@@ -66,7 +66,8 @@ def check_root(root: str | os.PathLike, version: str) -> Path:
 
 
 def load_devkit(root: str | os.PathLike, version: str) -> Any:
-    """``nuscenes.NuScenes`` for (root, version), quiet; devkit assertion errors become one-line ValueErrors."""
+    """``nuscenes.NuScenes`` for (root, version), quiet; devkit errors become one-line ValueErrors, naming the table
+    file where one is missing, empty, not JSON, not a list of records with a ``token``, or (a needed one) empty."""
     path = check_root(root, version)
     try:
         from nuscenes import NuScenes
@@ -74,10 +75,61 @@ def load_devkit(root: str | os.PathLike, version: str) -> Any:
         raise ValueError(f"data=nuscenes needs nuscenes-devkit ({e}); pip install 'unipad[nuscenes]'") from None
     try:
         with contextlib.redirect_stdout(io.StringIO()):
-            return NuScenes(version=version, dataroot=str(path), verbose=False)
-    except (AssertionError, KeyError, IndexError, FileNotFoundError, ValueError) as e:
+            nusc = NuScenes(version=version, dataroot=str(path), verbose=False)
+    except (AssertionError, KeyError, IndexError, FileNotFoundError, ValueError, TypeError, AttributeError) as e:
+        problem = table_problem(path, version)  # the devkit's message rarely names the file
+        if problem:
+            raise ValueError(f"data.root={path}: {problem}") from None
         msg = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
         raise ValueError(f"data.root={path}: the devkit cannot load {version}: {msg}") from None
+    for name in TABLES:  # what the devkit accepted without a word ({} for a list, no scene at all)
+        problem = _rows_problem(getattr(nusc, name, None), f"table {version}/{name}.json", name in NEEDED_TABLES)
+        if problem:
+            raise ValueError(f"data.root={path}: {problem}")
+    return nusc
+
+
+# the tables the devkit reads (lidarseg.json only when present); the first ones must hold records (a test split
+# has no annotations)
+TABLES = ("scene", "sample", "sample_data", "calibrated_sensor", "ego_pose", "sensor", "log", "category",
+          "attribute", "instance", "map", "sample_annotation", "visibility")
+NEEDED_TABLES = TABLES[:8]
+
+
+def _rows_problem(rows: Any, where: str, needed: bool) -> str | None:
+    """Why a parsed table is unusable (not a list of objects with a ``token``, or empty where ``needed``), or None."""
+    if not isinstance(rows, list):
+        return f"{where} holds a JSON {type(rows).__name__}; expected a list of records"
+    bad = next((i for i, r in enumerate(rows) if not isinstance(r, dict) or "token" not in r), None)
+    if bad is not None:
+        return f"{where}: record {bad} is not an object with a 'token'"
+    return f"{where} holds no records" if needed and not rows else None
+
+
+def table_problem(root: Path, version: str) -> str | None:
+    """The first table of ``<root>/<version>`` that is missing, empty, not JSON, or not a list of records with a
+    ``token`` (one line naming it), or None. Run after the devkit failed, to say which file it choked on."""
+    import json
+
+    names = list(TABLES) + (["lidarseg"] if (root / version / "lidarseg.json").is_file() else [])
+    empty = []
+    for name in names:
+        p = root / version / f"{name}.json"
+        where = f"table {version}/{name}.json"
+        if not p.is_file():
+            return f"{where} is missing"
+        if p.stat().st_size == 0:
+            return f"{where} is empty (0 bytes); expected a JSON list of records"
+        try:
+            rows = json.loads(p.read_bytes())
+        except ValueError as e:
+            return f"{where} is not valid JSON ({str(e).splitlines()[0]})"
+        problem = _rows_problem(rows, where, needed=False)
+        if problem:
+            return problem
+        if not rows:
+            empty.append(f"{where} holds no records")
+    return empty[0] if empty else None  # a well-formed but empty table is the next suspect
 
 
 # ----------------------------------------------------------------------------- splits
@@ -365,6 +417,7 @@ def lidarseg_lookup(nusc: Any) -> np.ndarray | None:
     return lut
 
 
-__all__ = ["CAMERA_NAMES", "LIDAR_CHANNEL", "NOT_A_CATEGORY", "POINT_DIM", "VERSIONS", "CalibrationError", "check_root", "load_devkit",
+__all__ = ["CAMERA_NAMES", "LIDAR_CHANNEL", "NOT_A_CATEGORY", "POINT_DIM", "NEEDED_TABLES", "TABLES", "VERSIONS", "CalibrationError",
+           "check_root", "load_devkit", "table_problem",
            "predefined_splits", "resolve_split", "quaternion_matrix", "rigid_transform", "rigid_inverse",
            "check_intrinsic", "sample_record", "scene_samples", "lidarseg_tokens", "lidarseg_lookup"]

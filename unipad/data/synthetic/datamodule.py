@@ -7,16 +7,19 @@ no seeding; shuffling is the train loader's seeded, resumable sampler
 """
 from __future__ import annotations
 
+import logging
 from collections.abc import Sequence
 
 from torch.utils.data import DataLoader, Dataset, Subset
 
 from unipad.data.checks import check_int
 from unipad.data.datamodule import SensorDataModule
-from unipad.data.subsets import check_label_fraction, label_subset
+from unipad.data.subsets import check_label_fraction, describe_subset, label_subset
 from unipad.data.synthetic.dataset import SyntheticDataset
 from unipad.data.synthetic.world import SyntheticWorld
 from unipad.data.transforms import point_range_filter
+
+log = logging.getLogger("unipad")
 
 VAL_SCENE_OFFSET = 10_000
 
@@ -105,8 +108,11 @@ class SyntheticDataModule(SensorDataModule):
     def setup(self, stage: str | None = None) -> None:
         if self.train_set is None:
             full = self._dataset(self.train_scene_ids, self.frames_per_scene)
-            self.train_set = full if self.label_fraction == 1.0 else Subset(
-                full, label_subset(len(full), self.label_fraction, self.seed))
+            self.train_set = full
+            if self.label_fraction < 1.0:
+                keep = label_subset(len(full), self.label_fraction, self.seed)
+                log.info(describe_subset("synthetic train", len(full), self.label_fraction, len(keep)))
+                self.train_set = Subset(full, keep)
         if self.val_set is None and self.val_scenes > 0:
             self.val_set = self._dataset(self.val_scene_ids, self.val_frames_per_scene)
 

@@ -4,21 +4,32 @@ Index i maps to (scene = scenes[i // frames_per_scene], frame = i % frames_per_s
 Generation is a pure function of (world config, seed, scene, frame), so the dataset is
 safe with any number of DataLoader workers and any shuffling. The cache holds the generated
 frames; the per-sample ``transform`` (e.g. the point-range filter) runs after it, on every read.
+
+Every cached frame is checked when it is read, before any transform (``frame_problem``: the keys of
+its mode, each array's shape and dtype, finite points / boxes / calibrations, at least one point, the
+scene and frame it claims): a truncated, damaged or wrong file is re-rendered and rewritten, with one
+warning naming the file. Writes are atomic (``unipad.checkpoint.atomic_path``: temp file named after
+the writing process, renamed into place, with the umask's mode), so any number of processes (DataLoader
+workers, two ``prepare_data.py``) may fill one cache: each file is one writer's whole frame.
 """
 from __future__ import annotations
 
 import hashlib
 import json
+import logging
 import os
-import tempfile
 import zipfile
 from typing import Any, Callable, Sequence
 
 import numpy as np
 import torch
 
+from unipad.checkpoint import atomic_path
 from unipad.data.sample import to_torch
 from unipad.data.synthetic.world import SyntheticWorld
+from unipad.errors import reason
+
+log = logging.getLogger("unipad")
 
 CACHE_FORMAT = 2  # 2: image_size key; calibration-only frames (load_images=False) keyed apart
 _STR_KEYS = ("scene",)
@@ -26,6 +37,17 @@ _LIST_KEYS = ("cam_names",)
 _TUPLE_KEYS = ("image_size",)
 _FLOAT_KEYS = ("timestamp",)
 _INT_KEYS = ("scene_index", "frame", "seed")
+# array key -> (dtype, shape; P points, M boxes, N cameras, H x W image), checked on every cached read
+_ARRAYS: dict[str, tuple[type, tuple[str | int, ...]]] = {
+    "points": (np.float32, ("P", 6)), "point_labels": (np.int64, ("P",)), "point_instances": (np.int64, ("P",)),
+    "boxes": (np.float32, ("M", 9)), "box_labels": (np.int64, ("M",)), "box_instance_ids": (np.int64, ("M",)),
+    "num_lidar_pts": (np.int64, ("M",)), "lidar2world": (np.float64, (4, 4)),
+    "intrinsics": (np.float32, ("N", 3, 3)), "cam2lidar": (np.float32, ("N", 4, 4)),
+    "lidar2img": (np.float32, ("N", 4, 4)),
+}
+_IMAGE_ARRAYS = {"images": (np.uint8, ("N", 3, "H", "W")), "depth_maps": (np.float32, ("N", "H", "W"))}
+_SEMANTIC_ARRAYS = {"semantic_maps": (np.uint8, ("N", "H", "W"))}
+_FINITE = ("points", "boxes", "lidar2world", "intrinsics", "cam2lidar", "lidar2img", "depth_maps")
 
 
 class SyntheticDataset(torch.utils.data.Dataset):
@@ -124,18 +146,15 @@ class SyntheticDataset(torch.utils.data.Dataset):
 
     @staticmethod
     def _write(path: str, frame: dict[str, Any]) -> None:
+        """Write ``frame`` atomically (a ValueError naming the folder when it cannot be written)."""
         arrays = {k: np.asarray(v) for k, v in frame.items()}
-        folder = os.path.dirname(path)
-        os.makedirs(folder, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp-", suffix=".npz")
         try:
-            with os.fdopen(fd, "wb") as fh:
-                np.savez(fh, **arrays)
-            os.replace(tmp, path)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.remove(tmp)
-            raise
+            with atomic_path(path) as tmp:
+                with open(tmp, "wb") as fh:
+                    np.savez(fh, **arrays)
+        except OSError as e:
+            raise ValueError(f"data.cache_dir={os.path.dirname(path)}: cannot write the frame cache "
+                             f"({reason(e)}); expected a writable folder (or data.cache_dir=null)") from None
 
     @staticmethod
     def _read(path: str) -> dict[str, Any]:
@@ -155,19 +174,71 @@ class SyntheticDataset(torch.utils.data.Dataset):
             out[k] = int(out[k])
         return out
 
-    def load_frame(self, index: int) -> dict[str, Any]:
-        """The numpy frame dict of ``index`` (from the cache when present and readable), before ``transform``."""
+    def frame_problem(self, frame: dict[str, Any], scene: int, index_in_scene: int) -> str | None:
+        """What is wrong with a frame read from the cache (one phrase), or None when it is the frame of
+        (``scene``, ``index_in_scene``) in this dataset's mode, with every array of the right shape and dtype."""
+        spec = dict(_ARRAYS)
+        if self.load_images:
+            spec.update(_IMAGE_ARRAYS)
+        if self.load_semantics:
+            spec.update(_SEMANTIC_ARRAYS)
+        missing = [k for k in (*spec, *_STR_KEYS, *_LIST_KEYS, *_TUPLE_KEYS, *_FLOAT_KEYS, *_INT_KEYS)
+                   if k not in frame]
+        if missing:
+            return f"missing keys {missing}"
+        h, w = self.world.image_size
+        rows = {k: frame[k].shape[0] if isinstance(frame[k], np.ndarray) and frame[k].ndim else -1
+                for k in ("points", "boxes")}  # -1: not an array of rows (refused below)
+        sizes = {"P": rows["points"], "M": rows["boxes"], "N": len(self.world.camera_names), "H": h, "W": w}
+        for key, (dtype, shape) in spec.items():
+            a = frame[key]
+            want = tuple(sizes.get(d, d) for d in shape)
+            if not isinstance(a, np.ndarray) or a.dtype != dtype or a.shape != want:
+                got = f"{a.dtype} {list(a.shape)}" if isinstance(a, np.ndarray) else type(a).__name__
+                return f"'{key}' is {got}, expected {np.dtype(dtype)} {list(want)}"
+        if sizes["P"] == 0:
+            return "no LiDAR point (empty 'points')"
+        bad = [k for k in _FINITE if k in spec and not np.all(np.isfinite(frame[k]))]
+        if bad:
+            return f"NaN or Inf in {bad}"
+        if (frame["scene_index"], frame["frame"], frame["seed"]) != (scene, index_in_scene, self.seed):
+            return (f"holds scene {frame['scene_index']} frame {frame['frame']} seed {frame['seed']}, expected "
+                    f"scene {scene} frame {index_in_scene} seed {self.seed}")
+        return None
+
+    def _cached(self, path: str, scene: int, frame: int) -> tuple[dict[str, Any] | None, str | None]:
+        """(frame, None) of a valid cache file, or (None, problem) of a damaged one."""
+        try:
+            out = self._read(path)
+        except (OSError, ValueError, KeyError, TypeError, EOFError, zipfile.BadZipFile) as e:
+            return None, f"unreadable ({reason(e)})"
+        problem = self.frame_problem(out, scene, frame)
+        return (None, problem) if problem else (out, None)
+
+    def _load(self, index: int) -> tuple[dict[str, Any], str]:
+        """(frame, how): how = "cached" (read and valid), "generated" (no file, or no cache) or "repaired"."""
         scene, frame = self.locate(index)
         path = self.cache_path(scene, frame)
+        how = "generated"
         if path is not None and os.path.exists(path):
-            try:
-                return self._read(path)
-            except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):
-                pass  # unreadable file: regenerate and overwrite it
+            out, problem = self._cached(path, scene, frame)
+            if out is not None:
+                return out, "cached"
+            log.warning("synthetic frame cache: %s: %s; re-rendering it", path, problem)
+            how = "repaired"
         out = self.world.frame(self.seed, scene, frame, images=self.load_images, semantics=self.load_semantics)
         if path is not None:
             self._write(path, out)
-        return out
+        return out, how
+
+    def load_frame(self, index: int) -> dict[str, Any]:
+        """The numpy frame dict of ``index`` (from the cache when present and valid, else rendered and written),
+        before ``transform``."""
+        return self._load(index)[0]
+
+    def ensure_cached(self, index: int) -> str:
+        """Make the cache hold a valid file for ``index``: "cached" (it did), "generated" or "repaired"."""
+        return self._load(index)[1]
 
     # -- torch ----------------------------------------------------------------
 
@@ -175,4 +246,9 @@ class SyntheticDataset(torch.utils.data.Dataset):
         frame = self.load_frame(index)
         if self.transform is not None:
             frame = self.transform(frame, None)
+            if len(frame["points"]) == 0:
+                scene, k = self.locate(index)
+                raise ValueError(f"{self.cache_path(scene, k) or 'synthetic frame'}: scene {frame['scene']} frame {k}: "
+                                 "no LiDAR point left after the transforms (point range); expected points inside "
+                                 "the volume")
         return to_torch(frame)

@@ -33,14 +33,14 @@ VAL_NAMES = ["scene-0103"]
 
 
 @pytest.fixture(scope="module")
-def world() -> SyntheticWorld:
-    return SyntheticWorld(image_size=(H, W), lidar_azimuth_steps=128, n_objects=30)
+def world(nuscenes_world) -> SyntheticWorld:
+    assert nuscenes_world.image_size == (H, W)
+    return nuscenes_world
 
 
 @pytest.fixture(scope="module")
-def export_root(world, tmp_path_factory) -> Path:
-    return exporter.export_nuscenes(tmp_path_factory.mktemp("ns") / "root", world, seed=0, train_scenes=2,
-                                    val_scenes=1, frames_per_scene=FRAMES)
+def export_root(nuscenes_export) -> Path:  # conftest.py: 2 train scenes + 1 val scene of FRAMES frames
+    return nuscenes_export
 
 
 @pytest.fixture(scope="module")

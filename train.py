@@ -21,24 +21,41 @@ def _compose_stage(config_name: str, overrides: list[str]) -> DictConfig:
 @hydra.main(config_path="conf", config_name="train", version_base="1.3")
 def main(cfg: DictConfig) -> float | None:
     from hydra.core.hydra_config import HydraConfig
+    from hydra.types import RunMode
 
     from unipad.run import guarded_train
     from unipad.stages import run_stages
+    from unipad.sweep_job import run_sweep_job
 
     hc = HydraConfig.get()
     with open_dict(cfg):
         cfg.command_line = list(hc.overrides.task)  # stored with the run config: eval.py recomposes groups from it
-    try:
+    stages: list[DictConfig] = []  # the fine-tune stage's config, when run_stages composes one
+
+    def compose(config_name: str, overrides: list[str]) -> DictConfig:
+        stages.append(_compose_stage(config_name, overrides))
+        return stages[-1]
+
+    def run() -> tuple[str, str, float | None]:  # (last stage, its optimized metric, the metric's last value)
         check_recipe(cfg, hc.runtime.choices)
-        metrics = run_stages(cfg, guarded_train, _compose_stage, hc.job.config_name, list(hc.overrides.task))
+        metrics = run_stages(cfg, guarded_train, compose, hc.job.config_name, list(hc.overrides.task))
+        metric = (stages[-1] if stages else cfg).get("optimized_metric", "val/loss")
+        return ("finetune" if stages else "pretrain"), metric, metrics.get(metric)
+
+    if hc.mode == RunMode.MULTIRUN:  # a failing job becomes a failed result (job_status.json); the sweep goes on
+        return run_sweep_job(Path(hc.runtime.output_dir), run)
+    try:
+        return run()[2]
     except ValueError as e:  # a recipe mismatch, a bad `finetune` list: one line, like every other bad input
         print(f"error: {e}", file=sys.stderr)
         raise SystemExit(2) from None
-    return metrics.get(cfg.get("optimized_metric", "val/loss"))
 
 
 if __name__ == "__main__":
-    try:  # before Hydra, whose answer to a missing recipe file is a multi-line "Could not find ..."
+    from unipad.resume_args import resume_argv
+
+    try:  # before Hydra: it rewrites a resumed folder's .hydra/ and answers a missing recipe file in many lines
+        sys.argv[1:] = resume_argv(sys.argv[1:], Path(__file__).resolve().parent / "conf")  # resume=auto: recompose
         check_recipe_overrides(sys.argv[1:], Path(__file__).resolve().parent / "conf")
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sweeps import collate
+from unipad import collate
 from tests.conftest import ROOT
 from unipad.data import open3d_import
 from unipad.predict import world_sample

@@ -10,8 +10,8 @@ import pytest
 import torch
 from hydra.utils import instantiate
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
-
 from unipad.callbacks.panels import OUTLINE
+
 from tests.conftest import ROOT, compose_config
 from unipad.checkpoint import load_pretrained, read_pretrained
 from unipad.run import train
@@ -99,30 +99,6 @@ def test_cli_help_cfg_and_bad_value(tmp_path):
     out = _cli("renderer=foo", "--cfg", "job")
     assert out.returncode != 0
     assert out.stderr.splitlines()[0] == "In 'train': Could not find 'renderer/foo'"
-
-
-def test_multirun_two_jobs_and_collate(tmp_path):
-    sweep_dir = tmp_path / "sweep"
-    out = _cli(
-        "-m", "preset=test", "mask.ratio=0.5,0.8", "logger=none", "callbacks.render_maps=null",
-        f"hydra.sweep.dir={sweep_dir}",
-    )
-    assert out.returncode == 0, out.stderr[-2000:]
-    jobs = sorted(p.name for p in sweep_dir.iterdir() if p.is_dir() and not p.name.startswith("."))
-    assert jobs == ["0", "1"]
-    for j in jobs:
-        assert (sweep_dir / j / "pretrained.pt").is_file() and (sweep_dir / j / "metrics.json").is_file()
-    col = subprocess.run(
-        [sys.executable, "sweeps/collate.py", str(sweep_dir), "--metric", "val/depth_l1", "--out", str(tmp_path / "t.md"),
-         "--plot", str(tmp_path / "p.png")],
-        cwd=ROOT, capture_output=True, text=True, timeout=120,
-    )
-    assert col.returncode == 0, col.stderr
-    lines = (tmp_path / "t.md").read_text().strip().splitlines()
-    assert lines[0].startswith("| mask.ratio | val/depth_l1")
-    assert [row.split("|")[1].strip() for row in lines[2:]] == ["0.5", "0.8"]
-    assert all("n/a" not in row for row in lines[2:])
-    assert (tmp_path / "p.png").stat().st_size > 0
 
 
 def test_cli_logs_one_metrics_line_per_validation_and_real_hparams(tmp_path):

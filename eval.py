@@ -1,6 +1,7 @@
-"""Evaluate a saved model: ``python eval.py ckpt=<.ckpt | finetuned.pt | pretrained.pt> [out=DIR] [overrides]``.
+"""Evaluate a saved model: ``python eval.py ckpt=<.ckpt | finetuned.pt | pretrained.pt | folder/> [out=DIR] [overrides]``.
 
-The model is rebuilt from the run config stored in the file and validated; see :mod:`unipad.evaluate`.
+The model is rebuilt from the run config stored in the file and validated; a folder (``RUN/checkpoints/``) scores
+every checkpoint in it, in step order, and collates them; see :mod:`unipad.evaluate`.
 """
 import sys
 from pathlib import Path
@@ -9,10 +10,11 @@ from unipad.cli import compose_train, run_tool
 
 
 def main(argv: list[str]) -> int:
-    from unipad.evaluate import evaluate
+    from unipad.evaluate import evaluate, evaluate_all
 
     def job(args: dict, overrides: list[str]) -> None:
-        evaluate(args["ckpt"], overrides, args.get("out"), compose_train(Path(__file__).resolve().parent / "conf"))
+        score = evaluate_all if Path(args["ckpt"]).is_dir() else evaluate
+        score(args["ckpt"], overrides, args.get("out"), compose_train(Path(__file__).resolve().parent / "conf"))
 
     return run_tool("eval", argv, job, required=("ckpt",), optional=("out",))
 

@@ -3,6 +3,7 @@
     python eval.py ckpt=<run>/checkpoints/last.ckpt            # a Lightning checkpoint: the whole task
     python eval.py ckpt=<run>/finetuned.pt data.root=/data/nuscenes data.version=v1.0-trainval
     python eval.py ckpt=<run>/pretrained.pt data=synthetic_nuscenes out=outputs/eval/pre
+    python eval.py ckpt=<run>/checkpoints/                     # every checkpoint of the folder, in step order
 
 Saved models (:func:`read_saved`): a Lightning ``.ckpt`` holds the task's whole ``state_dict``; an export
 (``pretrained.pt`` of a pre-training, ``finetuned.pt`` of a fine-tune) holds named parts
@@ -19,6 +20,11 @@ weights come from the file). The model nodes must stay those the file was traine
 Outputs in ``out``: ``metrics.json`` (the validation metrics, the file, its kind and step),
 ``config.yaml``, ``eval.log``, and what validation writes (devkit results and ``metrics_summary.json``
 under ``detection/``, lidarseg predictions, BEV plots).
+
+A folder (:func:`evaluate_all`, OpenPCDet's ``--eval_all``): every ``*.ckpt`` in it (``last.ckpt``, the opt-in
+``best.ckpt``, each epoch's with ``callbacks.epochs.every_n_epochs=1``) in step order, each into
+``out/<file stem>/`` (default ``out=<run folder>/eval_checkpoints``), then the collated ``out/checkpoints.json``
+(one row per file: file, step, metrics or the error) and ``out/checkpoints.md`` (a table of the main metrics).
 """
 from __future__ import annotations
 
@@ -273,7 +279,8 @@ def evaluate(ckpt: str | os.PathLike, overrides: Sequence[str] = (), out: str | 
     loaded = load_saved(ckpt, overrides, out, compose_fn, "eval")
     cfg, out_dir = loaded.cfg, loaded.out
     out_dir.mkdir(parents=True, exist_ok=True)
-    (out_dir / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
+    with atomic_path(out_dir / "config.yaml") as tmp:
+        tmp.write_text(OmegaConf.to_yaml(cfg, resolve=True))
     L.seed_everything(cfg.seed, workers=True, verbose=False)
     if cfg.get("threads"):
         torch.set_num_threads(int(cfg.threads))
@@ -290,5 +297,85 @@ def evaluate(ckpt: str | os.PathLike, overrides: Sequence[str] = (), out: str | 
     return metrics
 
 
-__all__ = ["SavedModel", "read_saved", "saved_run_config", "load_weights", "load_saved", "evaluate",
-           "uncovered_keys", "default_out_dir"]
+# the table's columns after the run's optimized_metric, where the task logs them (checkpoints.json has them all)
+HEADLINE_METRICS = ("val/NDS", "val/mAP", "val/miou_devkit", "val/miou", "val/depth_abs_rel", "val/depth_l1",
+                    "val/rgb_psnr", "val/loss")
+
+
+def checkpoints_in(folder: str | os.PathLike) -> list[tuple[Path, int | None, dict]]:
+    """The Lightning checkpoints of ``folder`` (``*.ckpt``; no temp or hidden files) as (file, step, stored run
+    config), in step order, then by name; a file whose step cannot be read (corrupt) comes last.
+
+    The step and config are read without loading the weights. Raises ``ValueError`` (naming ``ckpt=``) when the
+    folder holds no checkpoint.
+    """
+    from unipad.run import peek_checkpoint
+
+    folder = Path(folder)
+    files = sorted(p for p in folder.glob("*.ckpt") if p.is_file() and not p.name.startswith("."))
+    if not files:
+        raise ValueError(f"ckpt={folder}: no checkpoint (*.ckpt) in the folder; expected a run's checkpoints/ "
+                         "folder or one file")
+    rows = []
+    for path in files:
+        peeked = peek_checkpoint(str(path))
+        step = peeked.get("global_step")
+        config = peeked.get("unipad_config")
+        rows.append((path, None if step is None else int(step), config if isinstance(config, dict) else {}))
+    return sorted(rows, key=lambda r: (r[1] is None, r[1] or 0, r[0].name))
+
+
+def collated_table(rows: Sequence[dict], first: str | None = None) -> str:
+    """A Markdown table of ``rows`` (:func:`evaluate_all`'s): file, step, then ``first`` and the
+    ``HEADLINE_METRICS`` any row has (4 decimals; a failed row shows its error)."""
+    present = {k for r in rows for k in r.get("metrics", {})}
+    columns = [k for k in dict.fromkeys([first, *HEADLINE_METRICS]) if k in present]
+    lines = ["| file | step | " + " | ".join(columns) + " |", "|---|---:|" + "---:|" * len(columns)]
+    for r in rows:
+        step = "-" if r.get("step") is None else str(r["step"])
+        cells = ([f"{r['metrics'][k]:.4f}" if k in r["metrics"] else "-" for k in columns] if "metrics" in r
+                 else [f"error: {r['error']}"] + [""] * max(0, len(columns) - 1))
+        lines.append(f"| {r['file']} | {step} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def evaluate_all(folder: str | os.PathLike, overrides: Sequence[str] = (), out: str | os.PathLike | None = None,
+                 compose_fn: ComposeFn | None = None) -> list[dict]:
+    """:func:`evaluate` every checkpoint of ``folder`` (:func:`checkpoints_in`) into ``<out>/<file stem>/``, then
+    write the collated ``<out>/checkpoints.json`` and ``<out>/checkpoints.md`` (module docstring).
+
+    A checkpoint that cannot be scored (bad input: corrupt, another model) becomes a row with its one-line error and
+    the others are scored; then one ``ValueError`` says how many failed. Returns the rows in step order.
+    """
+    from unipad.run import _bad_input_types, one_line_error
+
+    folder = Path(folder)
+    found = checkpoints_in(folder)
+    run_dir = folder.resolve().parent if folder.resolve().name == "checkpoints" else folder.resolve()
+    out_dir = Path(out) if out is not None else run_dir / "eval_checkpoints"
+    log.info("scoring %d checkpoint(s) of %s in step order: %s", len(found), folder,
+             ", ".join(f"{p.name} (step {s})" for p, s, _ in found))
+    rows: list[dict] = []
+    for path, step, _ in found:
+        try:
+            metrics = evaluate(path, overrides, out_dir / path.stem, compose_fn)
+            rows.append({"file": path.name, "step": step, "metrics": metrics})
+        except _bad_input_types() as e:
+            log.error("%s: %s", path, one_line_error(e))
+            rows.append({"file": path.name, "step": step, "error": one_line_error(e)})
+    first = next((c.get("optimized_metric") for _, _, c in found if c.get("optimized_metric")), None)
+    table = collated_table(rows, first)
+    write_json(out_dir / "checkpoints.json", {"folder": str(folder), "rows": rows})
+    with atomic_path(out_dir / "checkpoints.md") as tmp:
+        tmp.write_text(table)
+    log.info("checkpoints of %s:\n%s", folder, table.rstrip())
+    log.info("wrote %s and %s", out_dir / "checkpoints.json", out_dir / "checkpoints.md")
+    failed = [r for r in rows if "error" in r]
+    if failed:
+        raise ValueError(f"ckpt={folder}: {len(failed)} of {len(rows)} checkpoint(s) could not be scored (first: "
+                         f"{failed[0]['file']}: {failed[0]['error']}); the rest are in {out_dir / 'checkpoints.json'}")
+    return rows
+
+
+__all__ = ["SavedModel", "checkpoints_in", "collated_table", "default_out_dir", "evaluate", "evaluate_all", "load_saved",
+           "load_weights", "read_saved", "saved_run_config", "uncovered_keys"]

@@ -93,7 +93,7 @@ def _write_summary(run_dir: Path, start: dict, end: dict) -> None:
         tmp.write_text(json.dumps({"start": start, "end": end}, indent=2))
 
 
-def _peek_checkpoint(ckpt_path: str) -> dict:
+def peek_checkpoint(ckpt_path: str) -> dict:
     """The checkpoint's entries, memory-mapped (no weight is read); ``{}`` when it is unreadable here (the
     checkpoint loader reports that with its reason)."""
     try:
@@ -109,15 +109,54 @@ def check_same_model(ckpt_path: str, resolved: dict, peeked: dict | None = None)
 
     Runs before anything is written, so a refused resume leaves the run folder (its ``config.yaml``
     included) as it was. Checkpoints without a stored config (other tools) are not compared.
-    ``peeked``: the checkpoint as :func:`_peek_checkpoint` read it (read here when not given).
+    ``peeked``: the checkpoint as :func:`peek_checkpoint` read it (read here when not given).
     """
-    stored = (peeked if peeked is not None else _peek_checkpoint(ckpt_path)).get("unipad_config")
+    stored = (peeked if peeked is not None else peek_checkpoint(ckpt_path)).get("unipad_config")
     if not isinstance(stored, dict):
         return
     diffs = model_config_diff(stored, resolved)
     if diffs:
         raise ValueError(f"ckpt_path={ckpt_path}: the checkpoint was trained with another model ({'; '.join(diffs)}); "
                          "resume it with its own config, or start a new run folder (paths.run_dir=...)")
+
+
+def best_checkpoint(dirpath: str, monitor: str | None = None, mode: str | None = None,
+                    filename: str = "best") -> L.Callback | None:
+    """``callbacks.best``: ``<dirpath>/<filename>.ckpt``, rewritten at each validation that improves ``monitor``
+    (a logged metric, e.g. ``val/NDS``) in ``mode`` (``max`` or ``min``); None (off) while ``monitor`` is null.
+
+    A full Lightning checkpoint, written atomically like ``last.ckpt``; its best value so far is in every
+    checkpoint's callback state, so a resumed run keeps it. ``python eval.py ckpt=RUN/checkpoints/`` scores it
+    beside the others.
+    """
+    from lightning.pytorch.callbacks import ModelCheckpoint
+
+    if monitor in (None, ""):
+        return None
+    if mode not in ("max", "min"):
+        raise ValueError(f"callbacks.best.mode={'null' if mode is None else mode}: expected max or min for "
+                         f"callbacks.best.monitor={monitor}")
+    return ModelCheckpoint(dirpath=dirpath, filename=filename, monitor=str(monitor), mode=mode, save_top_k=1,
+                           save_last=False, enable_version_counter=False, auto_insert_metric_name=False)
+
+
+def check_best_monitor(cfg: DictConfig, metrics: dict) -> None:
+    """``callbacks.best.monitor`` is one of the validation ``metrics``, or one ValueError naming them."""
+    best = (cfg.get("callbacks") or {}).get("best")
+    monitor = None if best is None else best.get("monitor")
+    if monitor and metrics and monitor not in metrics:
+        raise ValueError(f"callbacks.best.monitor={monitor}: not a metric this run validates; expected one of "
+                         f"{', '.join(sorted(metrics))}")
+
+
+def _missing_monitor(e: BaseException) -> str | None:
+    """Lightning's "ModelCheckpoint(monitor=...) could not find the monitored key" as one line, else None."""
+    m = re.search(r"monitor='([^']*)'\)` could not find the monitored key in the returned metrics: \[(.*?)\]", str(e))
+    if m is None:
+        return None
+    logged = sorted(k.strip(" '") for k in m.group(2).split(",") if k.strip(" '").startswith("val/"))
+    return (f"callbacks.best.monitor={m.group(1)}: not a metric this run validates; expected one of "
+            f"{', '.join(logged) or '(none logged)'}")
 
 
 def check_writable(run_dir: Path) -> None:
@@ -153,7 +192,7 @@ def train(cfg: DictConfig) -> dict[str, float]:
     resolved = OmegaConf.to_container(cfg, resolve=True)
     ckpt_step = None
     if ckpt_path is not None:
-        peeked = _peek_checkpoint(ckpt_path)
+        peeked = peek_checkpoint(ckpt_path)
         check_same_model(ckpt_path, resolved, peeked)
         ckpt_step = peeked.get("global_step")
     lock = None
@@ -163,7 +202,8 @@ def train(cfg: DictConfig) -> dict[str, float]:
     try:
         if lock is not None:
             _remove_stale_temps(cfg)
-            (run_dir / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
+            with atomic_path(run_dir / "config.yaml") as tmp:  # read by a resume (unipad.resume_args), maybe a DDP rank's
+                tmp.write_text(OmegaConf.to_yaml(cfg, resolve=True))
         stop = GracefulStop()  # from here on, SIGTERM / SIGINT end the run at a step boundary with last.ckpt at it
         stop.install()
         try:
@@ -247,7 +287,8 @@ def _train(cfg: DictConfig, ckpt_path: str | None, ckpt_step: int | None, resolv
     # (a second Trainer, data module, loggers and callbacks)
     task = instantiate(cfg.task)
     task.run_config = resolved  # stored in checkpoints and exports
-    callbacks = [instantiate(c) for c in cfg.callbacks.values() if c is not None] + [stop]
+    callbacks = [cb for cb in (instantiate(c) for c in cfg.callbacks.values() if c is not None) if cb is not None]
+    callbacks.append(stop)  # a factory (best_checkpoint) may answer None: that callback is off
     loggers = [instantiate(c) for c in (cfg.logger or {}).values() if c is not None]
     for logger in loggers:  # hparams.yaml: the resolved run config (the task itself saves no hyper-parameters)
         logger.log_hyperparams(resolved)
@@ -261,6 +302,7 @@ def _train(cfg: DictConfig, ckpt_path: str | None, ckpt_step: int | None, resolv
         start = _read_start_metrics(run_dir)  # measured by the interrupted run before its first step
     elif cfg.get("validate_before_fit", False):
         start = _scalar_metrics(trainer.validate(task, datamodule=datamodule, verbose=False)[0])
+        check_best_monitor(cfg, start)  # a typo named now, not after the first epoch
         if trainer.is_global_zero:
             _write_summary(run_dir, start, {})
     trainer.fit(task, datamodule=datamodule, ckpt_path=ckpt_path)
@@ -288,8 +330,8 @@ def closing_lines(cfg: DictConfig, start: dict, end: dict, wall_s: float) -> lis
     what to run next with it."""
     metric = cfg.get("optimized_metric") or "val/loss"
     a, b = start.get(metric), end.get(metric)
-    lines = [f"{metric}: {'-' if a is None else f'{a:.4g}'} at start -> {'-' if b is None else f'{b:.4g}'} at end; "
-             f"wall time {int(wall_s // 60)} min {wall_s % 60:.0f} s"]
+    lines = [(f"{metric}: {'-' if a is None else f'{a:.4g}'} at start -> {'-' if b is None else f'{b:.4g}'} at end; "
+              f"wall time {int(wall_s // 60)} min {wall_s % 60:.0f} s")]
     export = (cfg.get("callbacks") or {}).get("export")
     if export is not None and export.get("dirpath"):
         path = os.path.abspath(Path(export.dirpath) / export.filename)
@@ -299,8 +341,9 @@ def closing_lines(cfg: DictConfig, start: dict, end: dict, wall_s: float) -> lis
             lines.append(f"next: python train.py modality=camera encoder.init=stage encoder.weights={path}")
         elif task.endswith("PretrainTask"):
             modality = str((cfg.get("recipe") or {}).get("name", "pretrain_lidar")).rpartition("_")[2]
+            scored = "" if (cfg.get("task") or {}).get("pretext") else f"; python eval.py ckpt={path}"  # renders
             lines.append(f"next: python train.py task=detection modality={modality} pretrained={path} (or "
-                         f"task=segmentation for LiDAR); python eval.py ckpt={path}")
+                         f"task=segmentation for LiDAR){scored}")
         else:
             lines.append(f"next: python eval.py ckpt={path}; python predict.py ckpt={path} frames=0")
     return lines
@@ -361,9 +404,11 @@ def guarded_train(cfg: DictConfig) -> dict[str, float]:
     Bad input (a config value, a data file, a checkpoint) ends with one ``error: ...`` line on
     stderr and exit code 2; a run stopped by the non-finite guard with one line and exit code 3; one
     stopped by SIGTERM / SIGINT with ``interrupted by SIGTERM at step N; resume with resume=auto`` and
-    exit code 128 + the signal (143 / 130). Anything else is a bug and keeps its traceback.
+    exit code 128 + the signal (143 / 130); a ``callbacks.best.monitor`` that validation does not log with one line
+    naming the logged metrics (exit code 2). Anything else is a bug and keeps its traceback.
     """
     from hydra.errors import InstantiationException
+    from lightning.fabric.utilities.exceptions import MisconfigurationException
 
     from unipad.callbacks.nonfinite_guard import NonFiniteTrainingError
 
@@ -376,6 +421,12 @@ def guarded_train(cfg: DictConfig) -> dict[str, float]:
     except NonFiniteTrainingError as e:
         print(f"error: {one_line_error(e)}", file=sys.stderr)
         raise SystemExit(EXIT_NONFINITE) from None
+    except MisconfigurationException as e:
+        line = _missing_monitor(e)
+        if line is None:
+            raise
+        print(f"error: {line}", file=sys.stderr)
+        raise SystemExit(EXIT_BAD_INPUT) from None
     except _bad_input_types() as e:
         root = e
         while isinstance(root, InstantiationException) and root.__cause__ is not None:

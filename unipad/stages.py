@@ -53,7 +53,9 @@ def finetune_overrides(
     fixed = [f"pretrained={export}", f"paths.run_dir={run_dir / 'finetune'}", "finetune=null"]
     own = {_key(o) for o in stage}
     fixed = [o for o in fixed if _key(o) not in own]  # e.g. `pretrained=null` in the list: a scratch baseline row
-    taken = own | {_key(o) for o in fixed}
+    # the pre-training's best-checkpoint metric names a pre-training metric: the fine-tune keeps it only when its
+    # own list sets one
+    taken = own | {_key(o) for o in fixed} | {"callbacks.best.monitor", "callbacks.best.mode"}
     return [o for o in job_overrides if _key(o) not in taken] + stage + fixed
 
 

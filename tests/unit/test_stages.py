@@ -95,3 +95,13 @@ def test_closing_lines_name_the_metric_wall_time_export_and_next_command(tmp_pat
     assert closing_lines(cfg, {}, {}, 5.0)[2].startswith("next: python eval.py ckpt=")
     cfg.callbacks.export = None
     assert len(closing_lines(cfg, {}, {}, 5.0)) == 1
+
+
+def test_the_pretraining_best_checkpoint_metric_is_not_carried_into_the_finetune(tmp_path):
+    job = ["callbacks.best.monitor=val/loss_depth", "callbacks.best.mode=min", "seed=1"]
+    out = finetune_overrides(job, ["task=detection"], tmp_path, tmp_path / "p.pt")
+    assert not [o for o in out if o.startswith("callbacks.best.")] and "seed=1" in out
+    own = finetune_overrides(job, ["task=detection", "callbacks.best.monitor=val/NDS", "callbacks.best.mode=max"],
+                             tmp_path, tmp_path / "p.pt")
+    assert [o for o in own if o.startswith("callbacks.best.")] == ["callbacks.best.monitor=val/NDS",
+                                                                   "callbacks.best.mode=max"]

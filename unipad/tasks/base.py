@@ -12,13 +12,14 @@ projection that make the unified volume; the attribute names (``branches``, ``fu
 from __future__ import annotations
 
 import logging
-from typing import Callable
+from collections.abc import Callable
 
 import lightning as L
 import torch
 from torch import nn
 
 from unipad.necks.fusion import SumFusion
+from unipad.tasks.schedules import planned_total_steps, retarget, schedule_total
 from unipad.types import BranchOutput, SensorBatch, VoxelVolume
 
 log = logging.getLogger("unipad")
@@ -71,24 +72,35 @@ class TaskBase(L.LightningModule):
         checkpoint["unipad_config"] = self.run_config
 
     def on_train_start(self) -> None:
-        """A resumed run with a larger step budget: rebuild the restored one-cycle schedule for the new total.
+        """A resumed run: rebuild the restored schedule for the steps this fit will really have made at its end.
 
-        ``OneCycleLR`` keeps its total and phase ends in its state, so the restored schedule would end (and
-        raise) at the old total; the warm-up + cosine schedule is a function of the new total already.
-        The step count is kept: the rate continues from that step of the schedule for the new total.
+        The schedules keep their total in their state, so the restored one would end (``OneCycleLR`` raises
+        "Tried to step N times") at the old total when the step budget or the data size changed since the
+        checkpoint (``data.frames_per_scene``: each epoch has another number of steps). The step count is kept:
+        the rate continues from that step of the schedule for the new total.
         """
         if self.scheduler_factory is None or not self.trainer.lr_scheduler_configs:
             return
         sched = self.trainer.lr_scheduler_configs[0].scheduler
-        total = max(2, int(self.trainer.estimated_stepping_batches))
-        if not isinstance(sched, torch.optim.lr_scheduler.OneCycleLR) or sched.total_steps == total:
+        total, old = planned_total_steps(self.trainer), schedule_total(sched)
+        if isinstance(sched, torch.optim.lr_scheduler.OneCycleLR):
+            total = max(2, total)  # one_cycle's own minimum
+        if old is None or old == total:
             return
-        # the phases depend on the total and the schedule's shape only: build them on a stand-in optimizer
-        dummy = torch.optim.SGD([torch.zeros(1, requires_grad=True)], lr=sched.optimizer.defaults["lr"])
-        fresh = self.scheduler_factory(dummy, total_steps=total)
-        log.info("resume: the one-cycle schedule was built for %d steps; rebuilt for %d (continuing at step %d)",
-                 sched.total_steps, total, sched.last_epoch)
-        sched.total_steps, sched._schedule_phases = fresh.total_steps, fresh._schedule_phases
+        retarget(sched, self.scheduler_factory, total)
+        log.info("resume: the lr schedule was built for %d steps; rebuilt for %d (continuing at step %d)",
+                 old, total, sched.last_epoch)
+
+    def lr_scheduler_step(self, scheduler, metric) -> None:
+        """Step the schedule; past the end of a one-cycle schedule (a step count this fit could not foresee), hold
+        its final rate instead of failing the run."""
+        if isinstance(scheduler, torch.optim.lr_scheduler.OneCycleLR) and scheduler.last_epoch >= scheduler.total_steps:
+            if not getattr(self, "_warned_schedule_end", False):
+                log.warning("the lr schedule ended at step %d; training goes on at its final rate",
+                            scheduler.total_steps)
+                self._warned_schedule_end = True
+            return
+        super().lr_scheduler_step(scheduler, metric)
 
     def plot_due(self, every_n_epochs: int) -> bool:
         """Whether a per-epoch picture is due now: rank 0, not the sanity check, every ``every_n_epochs`` epochs

@@ -1,10 +1,32 @@
-"""Learning-rate schedules as Hydra partials: ``f(optimizer, total_steps) -> LRScheduler`` (stepped per batch)."""
+"""Learning-rate schedules as Hydra partials: ``f(optimizer, total_steps) -> LRScheduler`` (stepped per batch),
+and their total on a resume.
+
+A schedule's shape is fixed by its total step count, which is part of its saved state: a resumed run whose step
+budget or data size changed rebuilds it for :func:`planned_total_steps` with :func:`retarget` (``TaskBase``).
+"""
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import torch
 from torch.optim.lr_scheduler import LambdaLR, LRScheduler, OneCycleLR
+
+
+class WarmupCosineFactor:
+    """The lr factor of :func:`warmup_cosine` at a step. An object, not a closure: ``LambdaLR`` saves and restores
+    its attributes (the total included) with the scheduler state."""
+
+    def __init__(self, total_steps: int, warmup_steps: int, warmup_ratio: float, min_lr_ratio: float) -> None:
+        self.total_steps = int(total_steps)
+        self.warmup_steps = max(0, min(int(warmup_steps), self.total_steps - 1))
+        self.warmup_ratio, self.min_lr_ratio = float(warmup_ratio), float(min_lr_ratio)
+
+    def __call__(self, step: int) -> float:
+        if step < self.warmup_steps:
+            return self.warmup_ratio + (1.0 - self.warmup_ratio) * step / max(1, self.warmup_steps)
+        progress = min(1.0, (step - self.warmup_steps) / max(1, self.total_steps - self.warmup_steps))
+        return self.min_lr_ratio + (1.0 - self.min_lr_ratio) * 0.5 * (1.0 + math.cos(math.pi * progress))
 
 
 def warmup_cosine(
@@ -15,15 +37,7 @@ def warmup_cosine(
     min_lr_ratio: float = 1e-3,
 ) -> LRScheduler:
     """Linear warm-up from ``warmup_ratio * lr`` then cosine decay to ``min_lr_ratio * lr`` (camera recipe)."""
-    warmup_steps = max(0, min(int(warmup_steps), int(total_steps) - 1))
-
-    def factor(step: int) -> float:
-        if step < warmup_steps:
-            return warmup_ratio + (1.0 - warmup_ratio) * step / max(1, warmup_steps)
-        progress = min(1.0, (step - warmup_steps) / max(1, total_steps - warmup_steps))
-        return min_lr_ratio + (1.0 - min_lr_ratio) * 0.5 * (1.0 + math.cos(math.pi * progress))
-
-    return LambdaLR(optimizer, factor)
+    return LambdaLR(optimizer, WarmupCosineFactor(total_steps, warmup_steps, warmup_ratio, min_lr_ratio))
 
 
 def one_cycle(
@@ -50,3 +64,50 @@ def one_cycle(
         final_div_factor=final_div_factor,
         anneal_strategy="cos",
     )
+
+
+def schedule_total(sched: LRScheduler) -> int | None:
+    """The step count a schedule of this module was built for (None for any other scheduler)."""
+    if isinstance(sched, OneCycleLR):
+        return int(sched.total_steps)
+    if isinstance(sched, LambdaLR) and isinstance(sched.lr_lambdas[0], WarmupCosineFactor):
+        return sched.lr_lambdas[0].total_steps
+    return None
+
+
+def retarget(sched: LRScheduler, factory: Callable[..., LRScheduler], total: int) -> None:
+    """Rebuild ``sched`` (made by ``factory``, restored from a checkpoint) in place for ``total`` steps.
+
+    Its step count (``last_epoch``) and the optimizer's current rates are kept: the next step continues at that
+    step of the schedule for the new total. The shape depends on the total and the factory's arguments only, so
+    the new one is built on a stand-in optimizer and its shape copied over.
+    """
+    dummy = torch.optim.SGD([torch.zeros(1, requires_grad=True)], lr=sched.optimizer.defaults["lr"])
+    fresh = factory(dummy, total_steps=total)
+    if isinstance(sched, OneCycleLR):
+        sched.total_steps, sched._schedule_phases = fresh.total_steps, fresh._schedule_phases
+    elif schedule_total(sched) is not None:
+        for fn in sched.lr_lambdas:
+            fn.__dict__.update(fresh.lr_lambdas[0].__dict__)
+    else:
+        raise TypeError(f"retarget: {type(sched).__name__} is not a schedule of unipad.tasks.schedules")
+
+
+def planned_total_steps(trainer) -> int:
+    """The optimizer steps the fit will have made when it ends (at ``on_train_start``: after a resume's restore).
+
+    A fresh run: Lightning's ``estimated_stepping_batches``. A resumed one: the restored ``global_step`` plus what
+    Lightning will still run with this run's data, which may have changed size since the checkpoint: the rest of the
+    current epoch (a whole epoch again when the checkpoint's position in it is at or past this epoch's end: Lightning
+    runs that epoch again then), the later epochs up to ``max_epochs``, all capped by ``max_steps``.
+    """
+    estimate = trainer.estimated_stepping_batches
+    batches = trainer.num_training_batches
+    if trainer.global_step == 0 or math.isinf(batches) or trainer.max_epochs in (None, -1):
+        return max(1, int(min(estimate, trainer.max_steps if trainer.max_steps != -1 else estimate)))
+    accumulate = max(1, int(trainer.accumulate_grad_batches))
+    per_epoch = math.ceil(batches / accumulate)
+    done = math.ceil(trainer.fit_loop.epoch_loop.batch_progress.current.ready / accumulate)
+    left = per_epoch - done if done < per_epoch else per_epoch
+    total = trainer.global_step + left + max(0, trainer.max_epochs - trainer.current_epoch - 1) * per_epoch
+    return int(min(total, trainer.max_steps)) if trainer.max_steps != -1 else int(total)

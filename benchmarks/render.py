@@ -3,7 +3,8 @@
 One step = render the rays through the volume + L1 depth (and RGB) loss + backward, the unit of
 pre-training work (docs/benchmarks.md, "Render head"). Variants: fast vs reference lookup (``reference`` is the
 plain-autograd path; with ``alpha=cos`` it is the official render head's computation, double
-backward included), depth-only vs depth+RGB, sdf_diff vs cos alpha; and the other renderers
+backward included), depth-only vs depth+RGB, sdf_diff vs cos alpha (``cos`` rows use the official settings
+``cos_at=start depth_at=start depth_clip=frame``, as ``experiment=paper_*``, on both lookups); and the other renderers
 (VolSDF with its error-bound sampler, UniSurf) on the fast lookup at the same sample counts, NeuS with the
 other field MLP backends (lookup ``fast:torch`` = the blocked torch Function, ``fast:compile`` = torch.compile of
 the head; ``fast`` = the default, the compiled C kernel on CPU; unipad.fields.fused_mlp), and the Gaussian
@@ -24,6 +25,7 @@ timings are noisy, the minimum is the least disturbed.
 
 Usage: python benchmarks/render.py [--threads 2] [--repeats 3] [--shapes paper cpu] [--quick]
        [--renderers neus gaussian]   (a subset of the renderers; NeuS's reference rows need neus)
+       [--alphas cos]                (NeuS rows of these alphas only; "x official" needs the reference cos rows)
        python benchmarks/render.py --shapes paper --mlp-ab 5   (field MLP backends only, interleaved A/B)
 Writes benchmarks/results/render.json.
 """
@@ -63,6 +65,8 @@ VARIANTS = [
 
 
 RENDERERS = ["neus", "volsdf", "unisurf", "gaussian"]
+# the official render head's NeuS settings (experiment=paper_*): every "cos" row renders with them
+OFFICIAL_COS = {"cos_at": "start", "depth_at": "start", "depth_clip": "frame"}
 
 
 def make_inputs(shape: str, dtype=None, rays: int | None = None, channels: int = 32, seed: int = 0):
@@ -114,7 +118,8 @@ def make_renderer(shape: str, lookup: str, alpha: str, channels: int = 32, rgb_m
     field = SDFField(in_channels=channels, lookup=lookup)
     if kind != "neus":
         return {"volsdf": VolSDFRenderer, "unisurf": UniSurfRenderer}[kind](field, **samples)
-    return NeuSRenderer(field, alpha=alpha, rgb_min_weight=rgb_min_weight, **samples)
+    official = OFFICIAL_COS if alpha == "cos" else {}
+    return NeuSRenderer(field, alpha=alpha, rgb_min_weight=rgb_min_weight, **official, **samples)
 
 
 def step_fn(renderer, volume, rays, need_rgb: bool):
@@ -313,6 +318,8 @@ def main() -> None:
     ap.add_argument("--shapes", nargs="+", default=["paper", "cpu"], choices=list(SHAPES))
     ap.add_argument("--quick", action="store_true", help="fast variants only (no reference), 2 repeats")
     ap.add_argument("--renderers", nargs="+", default=RENDERERS, choices=RENDERERS)
+    ap.add_argument("--alphas", nargs="+", default=None, choices=["sdf_diff", "cos"],
+                    help="NeuS rows of these alphas only (default: all)")
     ap.add_argument("--mlp-ab", type=int, default=0, metavar="ROUNDS",
                     help="only the field MLP backends A/B (auto = C kernel, torch, compile; + official-like "
                     "reference), interleaved in one process for ROUNDS rounds; writes results/render_mlp_ab.json")
@@ -327,7 +334,8 @@ def main() -> None:
         out.write_text(json.dumps({"note": note, "threads": args.threads, "rows": rows}, indent=2))
         print(f"wrote {out}")
         return
-    variants = [v for v in VARIANTS if not (args.quick and v[1] == "reference") and v[0] in args.renderers]
+    variants = [v for v in VARIANTS if not (args.quick and v[1] == "reference") and v[0] in args.renderers
+                and (args.alphas is None or v[0] != "neus" or v[2] in args.alphas)]
     ctx = mp.get_context("spawn")
     t_start = time.time()
     results = []

@@ -127,17 +127,36 @@ class Voxels:
     batch_size: int
 
 
-def voxelize(points: torch.Tensor, points_batch: torch.Tensor, grid: VolumeGrid, batch_size: int) -> Voxels:
+def voxelize(
+    points: torch.Tensor,
+    points_batch: torch.Tensor,
+    grid: VolumeGrid,
+    batch_size: int,
+    max_points: int | None = None,
+    max_voxels: int | None = None,
+) -> Voxels:
     """Average packed points [P, 3+F] into the voxels of ``grid`` (points outside are dropped).
 
     Returns one voxel per occupied cell with the mean of its points' features (all 3+F
     columns, like HardSimpleVFE), coords sorted by (b, z, y, x).
+
+    Caps (None = none), as the official hard voxelisation (mmcv ``Voxelization``, applied per frame):
+    ``max_points`` keeps the first points of each voxel in input order; ``max_voxels`` keeps, per frame,
+    the voxels whose first point comes earliest (the others are dropped with their points). The official
+    pipeline shuffles the points first (``PointShuffle``), so "first" is a random subset there.
     """
+    for key, cap in (("max_points", max_points), ("max_voxels", max_voxels)):
+        if cap is not None and int(cap) < 1:
+            raise ValueError(f"voxelize: {key}={cap}: expected a cap >= 1 (or None)")
     zyx, inside = grid.voxel_coords(points[:, :3])
     points, zyx, b = points[inside], zyx[inside], points_batch[inside]
     Z, Y, X = grid.shape_zyx
     key = ((b * Z + zyx[:, 0]) * Y + zyx[:, 1]) * X + zyx[:, 2]
     uniq, inverse = torch.unique(key, sorted=True, return_inverse=True)
+    if max_points is not None or max_voxels is not None:
+        keep = _capped_points(inverse, uniq // (X * Y * Z), max_points, max_voxels)
+        points, key = points[keep], key[keep]
+        uniq, inverse = torch.unique(key, sorted=True, return_inverse=True)
     sums = points.new_zeros(len(uniq), points.shape[1]).index_add_(0, inverse, points)
     counts = points.new_zeros(len(uniq)).index_add_(0, inverse, torch.ones_like(key, dtype=points.dtype))
     x = uniq % X
@@ -146,6 +165,32 @@ def voxelize(points: torch.Tensor, points_batch: torch.Tensor, grid: VolumeGrid,
     bb = uniq // (X * Y * Z)
     coords = torch.stack([bb, z, y, x], dim=1)
     return Voxels(sums / counts[:, None], coords, (Z, Y, X), batch_size)
+
+
+def _rank_in_groups(group: torch.Tensor, order: torch.Tensor) -> torch.Tensor:
+    """[N] rank of each element within its group (``group`` [N] long), counted along ``order`` (a permutation)."""
+    g = group[order]
+    counts = torch.bincount(g)
+    starts = torch.cumsum(counts, 0) - counts
+    rank = torch.empty_like(order)
+    rank[order] = torch.arange(len(order), device=order.device) - starts[g]
+    return rank
+
+
+def _capped_points(
+    inverse: torch.Tensor, voxel_frame: torch.Tensor, max_points: int | None, max_voxels: int | None
+) -> torch.Tensor:
+    """[P] bool: the points kept by the caps (``inverse`` [P]: voxel of each point, in input order;
+    ``voxel_frame`` [V]: frame of each voxel)."""
+    keep = torch.ones_like(inverse, dtype=torch.bool)
+    n = torch.arange(len(inverse), device=inverse.device)
+    if max_points is not None:  # the first max_points points of each voxel (a stable sort keeps input order)
+        keep &= _rank_in_groups(inverse, torch.sort(inverse, stable=True).indices) < int(max_points)
+    if max_voxels is not None:  # per frame, the voxels in order of their first point
+        first = torch.full_like(voxel_frame, len(inverse)).scatter_reduce(0, inverse, n, reduce="amin")
+        order = torch.sort(voxel_frame * (len(inverse) + 1) + first).indices
+        keep &= (_rank_in_groups(voxel_frame, order) < int(max_voxels))[inverse]
+    return keep
 
 
 def points_in_voxel_mask(

@@ -25,11 +25,11 @@ on_bad_sample: error           # error: one-line error naming the file; skip: dr
 cache_dir: ${paths.cache_dir}/nuscenes
 info_cache: null               # explicit info cache file (null = auto path under cache_dir)
 progress: true                 # progress bar while building the info cache
+cbgs: false                    # class-balanced grouping and sampling of the train frames (official LiDAR fine-tune)
 train_transforms:              # unipad.data.transforms, applied per sample after loading (and resizing)
   - ${oc.select:augment.photometric,null}   # PhotoMetricDistortion in the camera / fusion detection recipes, else dropped
-  - _target_: unipad.data.transforms.GlobalRotScaleFlip   # the paper's LiDAR pre-training augmentation
-    rot_range: [-0.3925, 0.3925]
-    scale_range: [0.95, 1.05]
-    flip_x_prob: 0.5
-    flip_y_prob: 0.5
+  - ${oc.select:augment.object_paste,null}  # GT-paste where set (gt_paste=official), else dropped
+  # the global LiDAR augmentation: augment.lidar where set (conf/augment_lidar/; null = none), else the paper's
+  # pre-training augmentation (rotation +-0.3925 rad, scale 0.95..1.05, both BEV flips at 0.5)
+  - ${oc.select:augment.lidar,${oc.create:{_target_:unipad.data.transforms.GlobalRotScaleFlip,rot_range:[-0.3925,0.3925],scale_range:[0.95,1.05],flip_x_prob:0.5,flip_y_prob:0.5}}}
 val_transforms: []

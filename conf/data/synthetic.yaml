@@ -16,6 +16,7 @@ val_frames_per_scene: null
 label_fraction: 1.0      # fine-tuning: fixed seeded subset of the training frames (0, 1]
 point_range: ${grid.pc_range}  # keep the points inside the volume (train and val); null = all
 load_images: true        # false = camera calibrations only (no camera rendering): LiDAR pre-training
+cbgs: false              # class-balanced grouping and sampling of the train frames (official LiDAR fine-tune)
 batch_size: 1
 num_workers: 2
 cache_dir: ${paths.cache_dir}/synthetic

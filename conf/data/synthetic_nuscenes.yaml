@@ -23,3 +23,5 @@ splits:                        # every export writes its own scenes as custom sp
 sweeps: 1                      # the export has keyframes only (world.sweeps must stay 1)
 train_transforms:              # the camera / fusion detection recipes' photometric distortion (else dropped); no
   - ${oc.select:augment.photometric,null}   # geometric augmentation: frames equal data=synthetic's
+  - ${oc.select:augment.object_paste,null}  # unless set: GT-paste (gt_paste=official)
+  - ${oc.select:augment.lidar,null}         # and the global LiDAR augmentation (augment_lidar=official_finetune)

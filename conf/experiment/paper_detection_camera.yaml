@@ -2,6 +2,7 @@
 # detection_camera with the official schedule at preset=paper: the UVTR query head, lr 2e-4 (backbone 0.1 x), 500 warm-up steps, cosine.
 defaults:
   - detection_camera
+  - override /augment_lidar: none               # the official camera fine-tune has no global 3D augmentation
   - override /preset: paper
   - override /head: uvtr
   - _self_

@@ -2,6 +2,7 @@
 # detection_fusion with the official schedule at preset=paper: the UVTR query head, lr 2e-4 (backbone 0.1 x), 500 warm-up steps, cosine.
 defaults:
   - detection_fusion
+  - override /augment_lidar: official_finetune   # as the official fusion fine-tune (its image-crop GT-paste: not available)
   - override /preset: paper
   - override /head: uvtr
   - _self_

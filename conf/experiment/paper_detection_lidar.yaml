@@ -3,6 +3,8 @@
 # to 1e-3 -> 1e-8 (mmcv cyclic, target ratios 10 and 1e-4, 40 % up), gradient clip 10, 20 epochs.
 defaults:
   - detection_lidar
+  - override /augment_lidar: official_finetune   # rot +-0.785, scale 0.9..1.1, shift std 0.5 m, flips (data=nuscenes)
+  - override /gt_paste: official                 # GT-paste of final_uvtr_lidar_vs0.075_finetune.py (data=nuscenes)
   - override /preset: paper
   - override /head: uvtr
   - _self_
@@ -15,6 +17,8 @@ task:
     lr: 1.0e-4
 scheduler:
   max_lr: 1.0e-3
+data:
+  cbgs: true             # CBGSDataset around the train set (final_uvtr_lidar_vs0.075_finetune.py)
 trainer:
   gradient_clip_val: 10.0
   max_epochs: 20

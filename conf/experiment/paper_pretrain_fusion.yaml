@@ -2,7 +2,9 @@
 # pretrain_fusion with the official schedule at preset=paper: lr 2e-4 (backbone 0.1 x), 500 warm-up steps, cosine.
 defaults:
   - pretrain_fusion
+  - override /augment_lidar: official_pretrain   # the LiDAR pre-training's (no joint official pre-training exists)
   - override /preset: paper
+  - override /renderer: neus_official   # the official render head (conf/renderer/neus_official.yaml)
   - _self_
 
 recipe: {name: pretrain_fusion, schedule: official}   # the task and modality these rates are for

@@ -29,6 +29,8 @@ optimized_metric: val/NDS      # devkit NDS on nuScenes-format data; synthetic d
 task:
   optimizer:
     lr: 1.0e-3
+  tta_flip: false              # flip test-time augmentation in evaluation (eval.py ckpt=... task.tta_flip=true)
+  tta_scales: [1.0]            # point scales of the test-time variants (official test config: [1.0, 1.06, 0.96])
   lr_mult:
     branches.camera.backbone: ${unipad.init_lr_mult:${encoder.init},${pretrained},0.1}   # 0.1 x on trained weights only
   loss_weights:

@@ -9,6 +9,7 @@ in_channels: ${fpn.out_channels}
 out_channels: ${fpn.out_channels}
 depth_bins: [1.0, 60.0, 0.5]   # [min, max, step] metres (camera z-depth)
 level: 0                       # the FPN level lifted
+frustum_anchor: centre         # frustum columns at the feature cells' centres; corner = top-left corners (official)
 num_convs: 0                   # no learnable 3D convs in pre-training (official); fine-tuning sets 3
 depth_net:
   _target_: unipad.view_transforms.aspp_depth.ASPPDepthNet
@@ -19,3 +20,5 @@ depth_net:
   rates: [1, 6, 12, 18]
   global_pool: true
   dropout: 0.5
+  context_from: reduce         # context = 1x1 conv after the 3x3 reduce conv; input_proj = a 1x1 projection of the
+                               # feature, which the depth branch then takes (official UVTRSSL.input_proj)

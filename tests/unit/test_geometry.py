@@ -105,3 +105,25 @@ def test_lidar_depth_image_keeps_the_nearest_point_per_pixel():
     assert depth[0, 0, 48, 64].item() == pytest.approx(5.0) and depth[0, 0, 43, 74].item() == pytest.approx(10.0)
     assert depth[1, 0, 48, 64].item() == pytest.approx(20.0)
     assert int((depth[0] > 0).sum()) == 2 and int((depth[1] > 0).sum()) == 1
+
+
+def test_voxelize_caps_keep_the_first_points_and_voxels_in_input_order():
+    """The official hard-voxelisation caps on a 4 x 1 x 1 grid of 1 m cells, two frames (known answers)."""
+    g = VolumeGrid([0, 0, 0, 4, 1, 1], [1, 1, 1])
+    # x of each point (y = z = 0.5), feature = its input index; frame 0: cells 2, 0, 2, 2, 3, 0; frame 1: 1, 1
+    xs = [2.5, 0.5, 2.2, 2.7, 3.5, 0.1, 1.5, 1.6]
+    pts = torch.tensor([[x, 0.5, 0.5, float(i)] for i, x in enumerate(xs)])
+    batch = torch.tensor([0, 0, 0, 0, 0, 0, 1, 1])
+    full = voxelize(pts, batch, g, batch_size=2)
+    assert full.coords[:, 3].tolist() == [0, 2, 3, 1]
+    assert full.features[:, 3].tolist() == pytest.approx([3.0, 5.0 / 3.0, 4.0, 6.5])
+    v = voxelize(pts, batch, g, batch_size=2, max_points=2)  # cell 2 keeps points 0 and 2, not 3
+    assert v.coords[:, 3].tolist() == [0, 2, 3, 1]
+    assert v.features[:, 3].tolist() == [3.0, 1.0, 4.0, 6.5] and v.features[1, 0].item() == pytest.approx(2.35)
+    # frame 0 keeps the cells of its first two new points (2 from point 0, 0 from point 1) and drops cell 3;
+    # frame 1 has its own budget
+    v = voxelize(pts, batch, g, batch_size=2, max_points=2, max_voxels=2)
+    assert v.coords.tolist() == [[0, 0, 0, 0], [0, 0, 0, 2], [1, 0, 0, 1]]
+    assert v.features[:, 3].tolist() == [3.0, 1.0, 6.5]
+    with pytest.raises(ValueError, match="max_voxels=0"):
+        voxelize(pts, batch, g, batch_size=2, max_voxels=0)

@@ -100,6 +100,29 @@ FUSION = [
     ("neck.in_channels", 256),
 ]
 
+# (key, official value, the official source it comes from): the render head and lift details of issue #32.
+# Paths are relative to the official repository's projects/mmdet3d_plugin/models/ (configs: projects/configs/).
+RENDER = [
+    ("renderer.alpha", "cos", "dense_heads/render_utils/fields/sdf_field.py SDFField.get_alpha"),
+    ("renderer.cos_at", "start", "render_utils/fields/sdf_field.py SDFField.forward (frustums.get_start_positions)"),
+    ("renderer.depth_at", "start", "render_utils/renderers.py DepthRenderer (frustums.starts)"),
+    ("renderer.depth_clip", "frame", ("render_utils/renderers.py DepthRenderer (clip to steps.min() / steps.max() of "
+                                      "the bundle) with dense_heads/render_head.py RenderHead.forward (one bundle per frame)")),
+]
+LIFT = [
+    ("view_transform.frustum_anchor", "corner", ("utils/uni3d_voxelpooldepth.py Uni3DVoxelPoolDepth.frustum "
+                                                 "(arange(0, 1600, 32))")),
+    ("view_transform.depth_net.context_from", "input_proj", ("detectors/uvtr_ssl.py UVTRSSL.input_proj, "
+                                                             "DepthNet(out_channels, out_channels, depth_dim)")),
+]
+SOURCED = {"lidar": RENDER, "camera": RENDER + LIFT, "fusion": RENDER + LIFT}
+# total frames per optimizer step = samples_per_gpu x GPUs (extra_tools/dist_train_ssl.sh: 4 GPUs)
+EFFECTIVE_BATCH = {
+    "lidar": (16, "unipad/uvtr_lidar_vs0.075_pretrain.py samples_per_gpu=4 x 4 GPUs"),
+    "camera": (4, "unipad/uvtr_cam_vs0.075_pretrain.py samples_per_gpu=1 x 4 GPUs"),
+    "fusion": (4, "as camera (the fusion model is fine-tuned from the two pre-trainings)"),
+}
+
 # (key, ours, official, why) — on purpose; the README's preset=paper section lists the same.
 DIFFERENCES = {
     "lidar": [
@@ -153,6 +176,18 @@ def test_paper_preset_equals_the_official_config(modality, tmp_path):
     bad = [f"{k}={_get(cfg, k)!r} (official {v!r})" for k, v in COMMON + TABLES[modality]
            if not _equal(_get(cfg, k), v)]
     assert not bad, f"preset=paper, modality={modality} differs from the official config: " + "; ".join(bad)
+    for key, want, source in SOURCED[modality]:
+        assert _equal(_get(cfg, key), want), f"{key}={_get(cfg, key)!r}: official {want!r} ({source})"
+    want, source = EFFECTIVE_BATCH[modality]
+    got = cfg.data.batch_size * cfg.trainer.devices * cfg.trainer.get("accumulate_grad_batches", 1)
+    assert got == want, f"effective batch {got} (data.batch_size x trainer.devices x accumulation): official {want} ({source})"
+
+
+def test_cpu_defaults_keep_the_project_choices(tmp_path):
+    """The official render / lift details are opt-in outside preset=paper (other studies use these defaults)."""
+    cfg = compose_config(["task=pretrain", "modality=fusion"], run_dir=tmp_path)
+    got = [_get(cfg, k) for k, _, _ in RENDER + LIFT] + [cfg.trainer.get("accumulate_grad_batches", 1)]
+    assert got == ["sdf_diff", "mid", "mid", "ray", "centre", "reduce", 1]
 
 
 @pytest.mark.parametrize("modality", ["lidar", "camera", "fusion"])
@@ -223,3 +258,11 @@ def test_paper_detection_is_the_official_uvtr_fine_tune(tmp_path, modality):
             assert got == want, key
         else:
             assert _equal(got, want) or got == want, f"{key}: {got!r}, official {want!r}"
+
+
+def test_paper_preset_can_swap_the_renderer(tmp_path):
+    """The official NeuS settings are their own renderer option (neus_official): renderer=volsdf on a paper_*
+    experiment gets VolSDF without NeuS-only keys merged into it (the renderer ablation, paper Table 12)."""
+    cfg = _cfg(tmp_path, "lidar", "renderer=volsdf")
+    assert cfg.renderer._target_.endswith("VolSDFRenderer") and "cos_at" not in cfg.renderer
+    check_config(cfg)

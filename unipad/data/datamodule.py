@@ -3,8 +3,19 @@
 A subclass sets ``batch_size`` and ``num_workers`` and provides ``camera_names`` (the order of a
 batch's camera axis N) and ``image_size``; the point columns and class vocabularies are the same
 for every source. Batches are ``collate_frames`` of the data set's samples.
+
+Train-loader options shared by every source, accepted as keyword arguments by every subclass's constructor
+(added here, so ``data.cbgs=true`` works for any ``data`` option):
+
+* ``cbgs`` (default False): class-balanced grouping and sampling (``samplers.CBGSDataset``), as the official
+  LiDAR fine-tunes;
+* GT-paste needs no option here: an ``ObjectPaste`` step in the training set's transform gets its object
+  database (built once from the training set) when the train loader is made.
 """
 from __future__ import annotations
+
+import functools
+import inspect
 
 import lightning.pytorch as pl
 from torch.utils.data import DataLoader, Dataset
@@ -12,7 +23,14 @@ from torch.utils.data import DataLoader, Dataset
 from unipad.data.classes import DETECTION_CLASSES, LIDARSEG_CLASSES
 from unipad.data.collate import collate_frames
 from unipad.data.points import POINT_COLUMNS
-from unipad.data.samplers import ResumableDataLoader
+from unipad.data.samplers import CBGSDataset, ResumableDataLoader
+from unipad.data.transforms import attach_steps
+
+
+def _check_bool(key: str, value: object) -> bool:
+    if not isinstance(value, bool):
+        raise ValueError(f"{key}={value!r}: expected true or false")  # noqa: TRY004
+    return value
 
 
 class SensorDataModule(pl.LightningDataModule):
@@ -20,6 +38,21 @@ class SensorDataModule(pl.LightningDataModule):
 
     batch_size: int
     num_workers: int
+    cbgs: bool = False
+
+    def __init_subclass__(cls, **kwargs) -> None:
+        """Give the subclass's constructor the keyword ``cbgs`` (unless it declares it itself)."""
+        super().__init_subclass__(**kwargs)
+        init = cls.__dict__.get("__init__")
+        if init is None or "cbgs" in inspect.signature(init).parameters:
+            return
+
+        @functools.wraps(init)
+        def __init__(self, *args, cbgs: bool = False, **kw) -> None:
+            init(self, *args, **kw)
+            self.cbgs = _check_bool("data.cbgs", cbgs)
+
+        cls.__init__ = __init__
 
     @property
     def camera_names(self) -> tuple[str, ...]:
@@ -50,10 +83,14 @@ class SensorDataModule(pl.LightningDataModule):
 
     def make_loader(self, dataset: Dataset, train: bool, seed: int = 0, with_epoch: bool = False) -> DataLoader:
         """Train: the seeded, shuffled order whose position is checkpointed (exact mid-epoch resume), sharded
-        over DDP ranks (``with_epoch``: items are (index, epoch)); eval: the data set in order."""
+        over DDP ranks (``with_epoch``: items are (index, epoch)), over the class-balanced frames with ``cbgs``,
+        its GT-paste steps given their database; eval: the data set in order."""
         common = {"batch_size": self.batch_size, "num_workers": self.num_workers, "collate_fn": collate_frames,
                   "persistent_workers": self.num_workers > 0}
         if train:
+            attach_steps(dataset)  # GT-paste's database, before the workers start: they inherit it
+            if self.cbgs:
+                dataset = CBGSDataset(dataset, len(self.detection_classes), seed)
             return ResumableDataLoader(dataset, shuffle=True, seed=seed, with_epoch=with_epoch, **common)
         return DataLoader(dataset, shuffle=False, **common)
 

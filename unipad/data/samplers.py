@@ -19,16 +19,21 @@ and it restores that state before it creates the iterator. :class:`ResumableData
 The sampler is a ``DistributedSampler``, so Lightning does not wrap it under DDP: it shards the
 same permutation over ranks itself (rank and world size are read from ``torch.distributed`` when
 the first iterator is made, after the process group exists).
+
+:class:`CBGSDataset` is the class-balanced grouping and sampling of the official LiDAR fine-tunes
+(mmdet3d ``CBGSDataset``, ``data.cbgs=true``): frames are duplicated so that every class holds about the
+same share of the epoch (:func:`cbgs_indices`); the shuffling loader then runs over the longer list.
 """
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from typing import Any
 
+import numpy as np
 import torch
 import torch.distributed as dist
-from torch.utils.data import DataLoader, Dataset, DistributedSampler
+from torch.utils.data import DataLoader, Dataset, DistributedSampler, Subset
 
 STATE_VERSION = 1
 
@@ -209,3 +214,81 @@ class ResumableDataLoader(DataLoader):
         sampler.set_epoch(epoch)
         sampler.skip_next(min(batches * self.batch_size, sampler.num_samples))  # after set_epoch (it clears)
         self._epoch, self._yielded = epoch, batches
+
+
+def cbgs_indices(frame_labels: Sequence[np.ndarray], num_classes: int, seed: int = 0) -> list[int]:
+    """mmdet3d's ``CBGSDataset`` rule: the frame indices of one class-balanced epoch.
+
+    Every frame is listed once per class it contains (D listings in all); class c, listed by n_c frames,
+    then gets ``int(n_c * (1 / K) / (n_c / D))`` = about D / K frames drawn from its own n_c with replacement,
+    so each class is in about the same number of frames and the epoch has about D frames. K is the number of
+    classes some frame contains: mmdet3d uses all of its classes (the same on nuScenes, where every class
+    occurs; it divides by zero for a class that does not), which would shorten the epoch on data without them.
+
+    Args:
+        frame_labels: per frame, the class indices of its (valid) boxes, any order and repeats.
+        num_classes: number of detection classes (labels must be below it).
+        seed: the draw's seed (mmdet3d draws once, from the global RNG, when the wrapper is built).
+    Returns:
+        indices into ``frame_labels``, class by class (the loader shuffles them).
+    """
+    if int(num_classes) < 1:
+        raise ValueError(f"cbgs: num_classes={num_classes}: expected >= 1")
+    per_class: list[list[int]] = [[] for _ in range(int(num_classes))]
+    for i, labels in enumerate(frame_labels):
+        for c in np.unique(np.asarray(labels, dtype=np.int64).reshape(-1)):
+            if not 0 <= c < num_classes:
+                raise ValueError(f"cbgs: frame {i} has box label {c}; expected 0..{num_classes - 1}")
+            per_class[c].append(i)
+    listed = sum(len(v) for v in per_class)
+    if listed == 0:
+        raise ValueError("data.cbgs=true: no training frame has a box; class balancing needs labelled frames")
+    rng = np.random.default_rng([int(seed), 0xCB65])
+    present = sum(1 for v in per_class if v)
+    out: list[int] = []
+    for frames in per_class:
+        if frames:
+            ratio = (1.0 / present) / (len(frames) / listed)
+            out += rng.choice(frames, int(len(frames) * ratio)).tolist()
+    return out
+
+
+def frame_box_labels(dataset: Dataset, index: int) -> np.ndarray:
+    """The class indices of frame ``index``'s boxes without loading it where the data set has an index.
+
+    nuScenes records: ``box_labels`` of the boxes with LiDAR or radar points (mmdet3d's ``valid_flag``);
+    synthetic frames (``load_frame``) and other data sets: the loaded frame's ``box_labels``.
+    """
+    if isinstance(dataset, Subset):
+        return frame_box_labels(dataset.dataset, int(dataset.indices[index]))
+    records = getattr(dataset, "records", None)
+    if records is not None:
+        rec = records[index]
+        valid = (np.asarray(rec["num_lidar_pts"]) + np.asarray(rec["num_radar_pts"])) > 0
+        return np.asarray(rec["box_labels"])[valid]
+    frame = dataset.load_frame(index) if hasattr(dataset, "load_frame") else dataset[index]
+    labels = frame.get("box_labels")
+    return np.zeros(0, np.int64) if labels is None else np.asarray(labels).reshape(-1)
+
+
+class CBGSDataset(Dataset):
+    """A training set with its frames repeated by :func:`cbgs_indices` (items: ``index`` or ``(index, epoch)``).
+
+    Args:
+        dataset: the training set (map-style; nuScenes items may be ``(index, epoch)`` pairs, passed on).
+        num_classes: number of detection classes.
+        seed: seed of the balancing draw (fixed for the run, as mmdet3d draws once).
+    """
+
+    def __init__(self, dataset: Dataset, num_classes: int, seed: int = 0) -> None:
+        self.balanced_dataset = dataset
+        self.indices = cbgs_indices([frame_box_labels(dataset, i) for i in range(len(dataset))],  # type: ignore[arg-type]
+                                    num_classes, seed)
+
+    def __len__(self) -> int:
+        return len(self.indices)
+
+    def __getitem__(self, item: int | tuple[int, int]) -> Any:
+        if isinstance(item, tuple):
+            return self.balanced_dataset[(self.indices[item[0]], item[1])]
+        return self.balanced_dataset[self.indices[item]]

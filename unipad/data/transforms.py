@@ -64,6 +64,25 @@ def box_corners(boxes: np.ndarray) -> np.ndarray:
     return np.stack([x, y, local[..., 2]], axis=-1) + boxes[:, None, :3]
 
 
+def points_in_boxes(xyz: np.ndarray, boxes: np.ndarray) -> np.ndarray:
+    """[P, M] bool: point p lies in box m (closed faces). xyz [P, >=3] and boxes [M, >=7] in the same frame.
+
+    A point is inside when its offset from the centre, rotated by -yaw, is within (l/2, w/2, h/2).
+    """
+    xyz = np.asarray(xyz, dtype=np.float64)
+    boxes = np.asarray(boxes, dtype=np.float64)
+    if xyz.ndim != 2 or xyz.shape[1] < 3 or boxes.ndim != 2 or boxes.shape[1] < 7:
+        raise ValueError(f"points_in_boxes: expected xyz [P, >=3] and boxes [M, >=7], got {list(xyz.shape)} and "
+                         f"{list(boxes.shape)}")
+    out = np.zeros((len(xyz), len(boxes)), dtype=bool)
+    for m, (x, y, z, length, width, height, yaw) in enumerate(boxes[:, :7]):  # a loop over boxes: [P] memory
+        d = xyz[:, :3] - (x, y, z)
+        c, s = np.cos(yaw), np.sin(yaw)
+        out[:, m] = ((np.abs(c * d[:, 0] + s * d[:, 1]) <= length / 2) & (np.abs(-s * d[:, 0] + c * d[:, 1]) <= width / 2)
+                     & (np.abs(d[:, 2]) <= height / 2))
+    return out
+
+
 class Compose:
     """Apply ``transforms`` in order, passing the same ``rng`` to each.
 
@@ -115,6 +134,22 @@ def _apply_pixel_map(sample: Sample, a3: np.ndarray) -> None:
         a4 = np.eye(4)
         a4[:3, :3] = a3
         sample["lidar2img"] = (a4 @ m.astype(np.float64)).astype(m.dtype)
+
+
+def attach_steps(dataset: Any) -> list:
+    """Call ``attach(dataset)`` on every step of the training set's transform that has one and return what they
+    return: a step that needs the training set itself (GT-paste's object database, unipad/data/gt_database.py)
+    gets it here, before the loader's workers start, so the workers inherit it. ``dataset`` may be wrapped in
+    ``Subset`` / class-balancing wrappers; the step receives it as given."""
+    base = dataset
+    while True:
+        inner = getattr(base, "dataset", None) or getattr(base, "balanced_dataset", None)
+        if inner is None:
+            break
+        base = inner
+    t = getattr(base, "transform", None)
+    steps = t.transforms if isinstance(t, Compose) else [t]
+    return [step.attach(dataset) for step in steps if hasattr(step, "attach")]
 
 
 class ImageResize:
@@ -249,11 +284,13 @@ def point_range_filter(point_range: Sequence[float] | None, key: str = "point_ra
 
 
 class GlobalRotScaleFlip:
-    """The paper's global augmentation: rotate about +z, scale, then mirror x and/or y.
+    """The paper's global augmentation: rotate about +z, scale, translate, then mirror x and/or y.
 
-    With the 3x3 map M = F @ (s * Rz(theta)) (F = diag(+-1, +-1, 1)), applied consistently:
-      - points xyz -> M xyz (features unchanged);
-      - boxes: centre -> M centre, (l, w, h) -> s (l, w, h), yaw -> heading of M's xy block
+    The order is the official ``UnifiedRotScaleTransFlip``'s (rotation, scale, translation, flips). With the
+    3x3 map M = F @ (s * Rz(theta)) (F = diag(+-1, +-1, 1)) and the shift F t (t the drawn translation),
+    the 4x4 map M4 = [[M, F t], [0, 1]] is applied consistently:
+      - points xyz -> M xyz + F t (features unchanged);
+      - boxes: centre -> M centre + F t, (l, w, h) -> s (l, w, h), yaw -> heading of M's xy block
         applied to (cos yaw, sin yaw), velocity (vx, vy) -> M_xy (vx, vy);
       - cameras: cam2lidar -> M4 cam2lidar D with D = diag(1/s, 1/s, 1/s, 1), so its rotation
         part stays orthonormal (det -1 after an odd number of mirrors) and camera-frame
@@ -262,11 +299,17 @@ class GlobalRotScaleFlip:
       - ``aug_matrix`` [4, 4] float64 = M4 @ (previous aug_matrix or identity), to map
         predictions back (p_original = inv(aug_matrix) p).
 
+    Draws from ``rng``: theta, scale, flip x, flip y (always, in this order), then the translation t ~
+    N(0, translation_std) per axis only when some std is non-zero (so the default draws exactly as before).
+
     Args:
-        rot_range: (min, max) rotation angle in radians, uniform (paper: +-0.3925).
-        scale_range: (min, max) isotropic scale factor, uniform (paper: 0.95..1.05).
-        flip_x_prob: probability of mirroring x -> -x.
-        flip_y_prob: probability of mirroring y -> -y.
+        rot_range: (min, max) rotation angle in radians, uniform (paper pre-training: +-0.3925; official
+            LiDAR fine-tune: +-0.785).
+        scale_range: (min, max) isotropic scale factor, uniform (pre-training 0.95..1.05; fine-tune 0.9..1.1).
+        flip_x_prob: probability of mirroring x -> -x (official "vertical" flip; pre-training 0, fine-tune 0.5).
+        flip_y_prob: probability of mirroring y -> -y (official "horizontal" flip).
+        translation_std: (sx, sy, sz) metres, standard deviation of the Gaussian shift per axis (official
+            fine-tune 0.5 each; 0 = no shift).
     """
 
     def __init__(
@@ -275,6 +318,7 @@ class GlobalRotScaleFlip:
         scale_range: Sequence[float] = (0.95, 1.05),
         flip_x_prob: float = 0.5,
         flip_y_prob: float = 0.5,
+        translation_std: Sequence[float] = (0.0, 0.0, 0.0),
     ) -> None:
         rot = tuple(float(v) for v in rot_range)
         scale = tuple(float(v) for v in scale_range)
@@ -285,8 +329,12 @@ class GlobalRotScaleFlip:
         for name, p in (("flip_x_prob", flip_x_prob), ("flip_y_prob", flip_y_prob)):
             if not 0.0 <= float(p) <= 1.0:
                 raise ValueError(f"GlobalRotScaleFlip: {name}={p}: expected a probability in [0, 1]")
+        std = tuple(float(v) for v in translation_std)
+        if len(std) != 3 or not all(np.isfinite(std)) or min(std) < 0:
+            raise ValueError(f"GlobalRotScaleFlip: translation_std={list(std)}: expected (sx, sy, sz) metres >= 0")
         self.rot_range, self.scale_range = rot, scale
         self.flip_x_prob, self.flip_y_prob = float(flip_x_prob), float(flip_y_prob)
+        self.translation_std = std
 
     def draw(self, rng: np.random.Generator) -> tuple[float, float, bool, bool]:
         """(theta, scale, flip_x, flip_y) drawn from ``rng`` (always four draws, in this order)."""
@@ -298,6 +346,12 @@ class GlobalRotScaleFlip:
         fy = bool(rng.random() < self.flip_y_prob)
         return theta, scale, fx, fy
 
+    def draw_translation(self, rng: np.random.Generator) -> np.ndarray:
+        """t [3] float64 ~ N(0, translation_std) (three draws), or zeros without a draw when every std is 0."""
+        if not any(self.translation_std):
+            return np.zeros(3)
+        return rng.normal(0.0, self.translation_std).astype(np.float64)
+
     @staticmethod
     def matrix(theta: float, scale: float, flip_x: bool, flip_y: bool) -> np.ndarray:
         """The 3x3 map M = F @ (scale * Rz(theta)) in float64."""
@@ -306,26 +360,42 @@ class GlobalRotScaleFlip:
         flip = np.diag([-1.0 if flip_x else 1.0, -1.0 if flip_y else 1.0, 1.0])
         return flip @ (scale * rot)
 
+    @classmethod
+    def matrix4(cls, theta: float, scale: float, flip_x: bool, flip_y: bool,
+                translation: Sequence[float] | None = None) -> np.ndarray:
+        """The 4x4 map M4 = [[M, F t], [0, 1]] in float64 (t = 0 when ``translation`` is None)."""
+        m4 = np.eye(4)
+        m4[:3, :3] = cls.matrix(theta, scale, flip_x, flip_y)
+        if translation is not None:
+            t = np.asarray(translation, dtype=np.float64).reshape(3)
+            m4[:3, 3] = cls.matrix(0.0, 1.0, flip_x, flip_y) @ t  # shifted before the flips
+        return m4
+
     def __call__(self, sample: Sample, rng: np.random.Generator | None = None) -> Sample:
         theta, scale, fx, fy = self.draw(rng)
-        return self.apply(sample, theta, scale, fx, fy)
+        return self.apply(sample, theta, scale, fx, fy, self.draw_translation(rng))
 
-    def apply(self, sample: Sample, theta: float, scale: float, flip_x: bool, flip_y: bool) -> Sample:
-        """Apply the augmentation with fixed parameters (see the class docstring)."""
+    def apply(self, sample: Sample, theta: float, scale: float, flip_x: bool, flip_y: bool,
+              translation: Sequence[float] | None = None) -> Sample:
+        """Apply the augmentation with fixed parameters (see the class docstring); ``translation`` t [3] metres."""
         sample = _copy(sample)
-        m = self.matrix(theta, scale, flip_x, flip_y)
-        m4 = np.eye(4)
-        m4[:3, :3] = m
+        m4 = self.matrix4(theta, scale, flip_x, flip_y, translation)
+        m = m4[:3, :3]
+
+        def move(xyz: np.ndarray) -> np.ndarray:  # float64 [K, 3]; no shift added when t = 0 (bit-identical)
+            out = xyz @ m.T
+            return out + m4[:3, 3] if m4[:3, 3].any() else out
+
         if sample.get("points") is not None:
             p = _numpy(sample, "points")
             out = p.copy()
-            out[:, :3] = (p[:, :3].astype(np.float64) @ m.T).astype(p.dtype)
+            out[:, :3] = move(p[:, :3].astype(np.float64)).astype(p.dtype)
             sample["points"] = out
         if sample.get("boxes") is not None:
             b = _numpy(sample, "boxes")
             bd = b.astype(np.float64)
             out = bd.copy()
-            out[:, :3] = bd[:, :3] @ m.T
+            out[:, :3] = move(bd[:, :3])
             out[:, 3:6] = bd[:, 3:6] * scale
             heading = np.stack([np.cos(bd[:, 6]), np.sin(bd[:, 6])], axis=1) @ m[:2, :2].T
             out[:, 6] = _wrap_angle(np.arctan2(heading[:, 1], heading[:, 0]))
@@ -349,7 +419,8 @@ class GlobalRotScaleFlip:
 
     def __repr__(self) -> str:
         return (f"GlobalRotScaleFlip(rot_range={list(self.rot_range)}, scale_range={list(self.scale_range)}, "
-                f"flip_x_prob={self.flip_x_prob}, flip_y_prob={self.flip_y_prob})")
+                f"flip_x_prob={self.flip_x_prob}, flip_y_prob={self.flip_y_prob}, "
+                f"translation_std={list(self.translation_std)})")
 
 
 @dataclass(frozen=True)
@@ -489,4 +560,4 @@ class PhotoMetricDistortion:
 
 
 __all__ = ["Compose", "ImageResize", "ImageCrop", "PointRangeFilter", "GlobalRotScaleFlip", "PhotoMetricDistortion",
-           "ViewDistortion", "box_corners", "point_range_filter", "POINT_KEYS"]
+           "ViewDistortion", "box_corners", "point_range_filter", "points_in_boxes", "POINT_KEYS"]

@@ -77,12 +77,25 @@ class RenderQuery:
         return self.origins[..., None, :] + t[..., None] * self.directions[..., None, :]
 
     def output(
-        self, weights: torch.Tensor, t: torch.Tensor, rgb: torch.Tensor | None, gradients: torch.Tensor | None
+        self,
+        weights: torch.Tensor,
+        t: torch.Tensor,
+        rgb: torch.Tensor | None,
+        gradients: torch.Tensor | None,
+        t_depth: torch.Tensor | None = None,
+        depth_clip: str = "ray",
+        rays: torch.Tensor | None = None,
     ) -> RenderOutput:
         """RenderOutput from weights [B, R, S] (zero on masked rays) at t [B, R, S], with the sample
-        colours [B, R, S, 3] composited and gradients [B, R, S, 3] kept where the query asks for them."""
+        colours [B, R, S, 3] composited and gradients [B, R, S, 3] kept where the query asks for them.
+
+        The depth is composited from ``t_depth`` [B, R, S] (None: t) and clipped per ``depth_clip``
+        ("ray" or "frame", over the rays where ``rays`` [B, R] is True; see
+        :func:`unipad.renderers.compositing.expected_depth`).
+        """
+        t_d = t if t_depth is None else t_depth
         return RenderOutput(
-            depth=expected_depth(weights, t, self.depth_mode),
+            depth=expected_depth(weights, t_d, self.depth_mode, depth_clip, rays),
             weights=weights,
             accumulation=weights.sum(-1),
             t_mid=t,

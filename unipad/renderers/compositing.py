@@ -14,6 +14,7 @@ import torch
 import torch.nn.functional as F
 
 __all__ = [
+    "DEPTH_CLIPS",
     "DEPTH_MODES",
     "composite",
     "expected_depth",
@@ -30,6 +31,9 @@ __all__ = [
 # "normalized": sum(w t) / sum(w), clipped to the ray's sampled range (the official renderer);
 # "sum": the paper's plain sum(w t), which pulls rays whose weights sum below 1 towards t = 0.
 DEPTH_MODES = ("normalized", "sum")
+# range the normalized depth is clipped to: "ray": the ray's own samples; "frame": all samples of the frame's
+# rays (the official DepthRenderer clips to the min / max over the ray bundle it renders: one frame's rays)
+DEPTH_CLIPS = ("ray", "frame")
 
 
 def neus_log_one_minus_alpha(
@@ -144,21 +148,39 @@ def composite(weights: torch.Tensor, values: torch.Tensor) -> torch.Tensor:
     return torch.einsum("...s,...sk->...k", weights, values)
 
 
-def expected_depth(weights: torch.Tensor, t: torch.Tensor, mode: str = "normalized") -> torch.Tensor:
-    """Rendered depth [...] from weights [..., S] and sample distances t [..., S] (metres).
+def expected_depth(
+    weights: torch.Tensor,
+    t: torch.Tensor,
+    mode: str = "normalized",
+    clip: str = "ray",
+    rays: torch.Tensor | None = None,
+) -> torch.Tensor:
+    """Rendered depth [..., R] from weights [..., R, S] and sample distances t [..., R, S] (metres).
 
-    ``mode="normalized"``: sum(w t) / (sum(w) + 1e-10), clipped to [min t, max t] of each ray, so a
-    ray whose weights sum below 1 still renders a depth inside its samples; a ray with no weight at
-    all (padding, or missing the volume) renders 0. ``mode="sum"``: sum(w t) (Eq. 4 of the paper, read
-    literally).
+    ``mode="normalized"``: sum(w t) / (sum(w) + 1e-10), clipped to [min t, max t], so a ray whose weights
+    sum below 1 still renders a depth inside the samples; a ray with no weight at all (padding, or missing
+    the volume) renders 0. ``mode="sum"``: sum(w t) (Eq. 4 of the paper, read literally; never clipped).
+
+    ``clip`` picks the range: ``"ray"`` = the ray's own samples; ``"frame"`` = every sample of the rays of
+    the same frame (the last two dims), restricted to ``rays`` ([..., R] bool, None = all), which is
+    what the official renderer does with the bundle of one frame's rays.
     """
     if mode not in DEPTH_MODES:
         raise ValueError(f"depth_mode={mode!r}: expected one of {DEPTH_MODES}")
+    if clip not in DEPTH_CLIPS:
+        raise ValueError(f"depth_clip={clip!r}: expected one of {DEPTH_CLIPS}")
     raw = composite(weights, t)
     if mode == "sum":
         return raw
     acc = weights.sum(-1)
-    depth = torch.maximum(torch.minimum(raw / (acc + 1e-10), t.amax(-1)), t.amin(-1))
+    if clip == "ray":
+        lo, hi = t.amin(-1), t.amax(-1)
+    else:
+        keep = torch.ones_like(t, dtype=torch.bool) if rays is None else rays[..., None].expand_as(t)
+        big = torch.finfo(t.dtype).max
+        lo = torch.where(keep, t, big).amin((-2, -1))[..., None]  # [..., 1]: one range per frame
+        hi = torch.where(keep, t, -big).amax((-2, -1))[..., None]
+    depth = torch.maximum(torch.minimum(raw / (acc + 1e-10), hi), lo)
     return torch.where(acc > 0, depth, torch.zeros_like(depth))
 
 

@@ -3,7 +3,7 @@
 Per ray: [near, far] = [max(near, box entry), box exit]; ``n_samples`` stratified intervals;
 NeuS importance upsampling adds ``n_importance`` edges near the surface (fixed variance
 64 * 2**step); opacities from the SDF with the learnable sharpness s = exp(10 v); weights
-w = T * alpha; depth = sum w t_mid (metres), colour = sum w c, accumulation = sum w.
+w = T * alpha; depth = sum w t (metres, t: see below), colour = sum w c, accumulation = sum w.
 
 Two opacity estimators (``alpha``):
 
@@ -12,8 +12,19 @@ Two opacity estimators (``alpha``):
   normals entirely; the edges evaluated for upsampling are reused for rendering (each sample is
   evaluated once, with gradients tracked). Colour of an interval = mean of its two edge colours.
 * ``"cos"``: the official NeuS estimator from the SDF and the cosine between ray and SDF gradient
-  at interval midpoints (cos_anneal_ratio = 1); always needs normals. The upsampler's SDF
-  evaluations then run without gradient and the midpoints are evaluated afterwards.
+  (cos_anneal_ratio = 1); always needs normals. The upsampler's SDF evaluations then run without
+  gradient and the field is evaluated afterwards at one point per interval: ``cos_at="mid"`` (default)
+  its midpoint, ``cos_at="start"`` its start, whose SDF and gradient then stand for the interval's
+  midpoint (the official field: SDF, gradient and colour at the sample starts). The log-space
+  opacity is the exact ratio p / c; the official (p + 1e-5) / (c + 1e-5) (c = sig(s prev)) is larger
+  by 1e-5 (1 - alpha) / (c + 1e-5): < 1e-5 in front of a surface (c near 1), and tends to 1 far
+  behind it (c near 0), where the transmittance is already near 0.
+
+Depth (``depth_mode="normalized"``) is composited from the interval midpoints (``depth_at="mid"``,
+default) or starts (``depth_at="start"``, the official ``DepthRenderer``) and clipped to the ray's
+own samples (``depth_clip="ray"``, default) or to all samples of the frame's rays (``depth_clip="frame"``,
+the official clip over the ray bundle of one frame; in :meth:`render_chunked`, of one chunk, as the
+official head's 8192-ray test chunks). ``RenderOutput.t_mid`` holds the midpoints in every case.
 
 Colour (sdf_diff) is by default evaluated at every edge, with the SDF. Opt-in
 ``rgb_min_weight > 0`` evaluates it (and the normals it needs) only at the edges of intervals
@@ -34,6 +45,7 @@ from torch import nn
 from unipad.fields.sdf_field import SDFField
 from unipad.renderers.base import FieldFn, FieldRenderer, RenderQuery
 from unipad.renderers.compositing import (
+    DEPTH_CLIPS,
     interval_midpoints,
     neus_cos_log_one_minus_alpha,
     neus_log_one_minus_alpha,
@@ -47,7 +59,7 @@ from unipad.types import RenderOutput
 __all__ = ["ALPHA_MODES", "NeuSRenderer", "render_neus"]
 
 ALPHA_MODES = ("sdf_diff", "cos")
-
+SAMPLE_POINTS = ("mid", "start")  # where in an interval cos_at / depth_at take their value
 
 
 def render_neus(
@@ -60,6 +72,9 @@ def render_neus(
     near: float = 1.0,
     alpha: str = "sdf_diff",
     rgb_min_weight: float = 0.0,
+    cos_at: str = "mid",
+    depth_at: str = "mid",
+    depth_clip: str = "ray",
 ) -> RenderOutput:
     """Render rays through an SDF field with NeuS sampling and compositing.
 
@@ -70,14 +85,16 @@ def render_neus(
         alpha: "sdf_diff" or "cos".
         rgb_min_weight: 0 = colour at every sample (exact); > 0 = only where the interval weight
             exceeds it (sdf_diff only, see module doc).
+        cos_at: "mid" or "start": the point of each interval where the field is evaluated (cos only).
+        depth_at: "mid" or "start": the distance of each interval the depth is composited from.
+        depth_clip: "ray" or "frame": the range the normalised depth is clipped to (module doc).
 
     Returns:
         RenderOutput: depth [B, R] (metres), weights [B, R, S], accumulation [B, R], t_mid [B, R, S],
         rgb [B, R, 3] or None, gradients [B, R, S, 3] or None, with S = n_samples + n_importance.
         Rays that miss the grid box (or are not valid) have all weights 0.
     """
-    if alpha not in ALPHA_MODES:
-        raise ValueError(f"alpha={alpha!r}: expected one of {ALPHA_MODES}")
+    _check_choices(alpha, cos_at, depth_at)
     field_fn, directions = query.field_fn, query.directions
     need_rgb, need_gradients = query.need_rgb, query.need_gradients
     scale = query.grid.scene_scale
@@ -106,7 +123,8 @@ def render_neus(
 
         edges, _ = neus_upsample(evaluate_sdf(edges0), evaluate_sdf, evaluate_last=False, **up)
         t_mid, deltas = interval_midpoints(edges)
-        out = field_fn(query.points(t_mid), directions, True, need_rgb)
+        t_eval = t_mid if cos_at == "mid" else edges[..., :-1]
+        out = field_fn(query.points(t_eval), directions, True, need_rgb)
         cos = (out.gradients * directions[..., None, :]).sum(-1)
         log1m = neus_cos_log_one_minus_alpha(out.sdf, cos, deltas * scale, inv_s)
         rgb_samples = out.rgb if need_rgb else None
@@ -121,7 +139,17 @@ def render_neus(
             keep = F.pad(keep, (0, 1)) | F.pad(keep, (1, 0))  # -> their edges [B, R, S+1]
             rgb_edges = _colour_at(field_fn, query.origins, directions, edges, keep)
         rgb_samples = 0.5 * (rgb_edges[..., :-1, :] + rgb_edges[..., 1:, :])
-    return query.output(weights, t_mid, rgb_samples if need_rgb else None, grads)
+    t_depth = t_mid if depth_at == "mid" else edges[..., :-1]
+    return query.output(weights, t_mid, rgb_samples if need_rgb else None, grads, t_depth, depth_clip, mask)
+
+
+def _check_choices(alpha: str, cos_at: str, depth_at: str) -> None:
+    """One-line ValueError for an unknown alpha / cos_at / depth_at."""
+    if alpha not in ALPHA_MODES:
+        raise ValueError(f"alpha={alpha!r}: expected one of {ALPHA_MODES}")
+    for key, value in (("cos_at", cos_at), ("depth_at", depth_at)):
+        if value not in SAMPLE_POINTS:
+            raise ValueError(f"{key}={value!r}: expected one of {SAMPLE_POINTS}")
 
 
 def _colour_at(
@@ -165,6 +193,9 @@ class NeuSRenderer(FieldRenderer):
         alpha: "sdf_diff" (paper formula, default) or "cos" (official NeuS estimator).
         rgb_min_weight: 0 (default) = colour at every sample; > 0 = colour (and its normals)
             only for intervals heavier than this (opt-in approximation, sdf_diff only).
+        cos_at: "mid" (default) or "start" (official): where the cos estimator evaluates the field.
+        depth_at: "mid" (default) or "start" (official): the interval distance the depth uses.
+        depth_clip: "ray" (default) or "frame" (official): the depth's clip range (module doc).
     """
 
     def __init__(
@@ -180,17 +211,22 @@ class NeuSRenderer(FieldRenderer):
         single_jitter: bool = True,
         depth_mode: str = "normalized",
         rgb_min_weight: float = 0.0,
+        cos_at: str = "mid",
+        depth_at: str = "mid",
+        depth_clip: str = "ray",
     ):
         if not 0.0 <= rgb_min_weight < 1.0:
             raise ValueError(f"rgb_min_weight={rgb_min_weight}: expected a weight in [0, 1)")
-        if alpha not in ALPHA_MODES:
-            raise ValueError(f"alpha={alpha!r}: expected one of {ALPHA_MODES}")
+        _check_choices(alpha, cos_at, depth_at)
+        if depth_clip not in DEPTH_CLIPS:
+            raise ValueError(f"depth_clip={depth_clip!r}: expected one of {DEPTH_CLIPS}")
         if n_importance > 0 and up_sample_steps < 1:
             raise ValueError(f"up_sample_steps={up_sample_steps}: expected >= 1 when n_importance > 0")
         super().__init__(field, n_samples, n_importance, near, single_jitter, depth_mode)
         self.variance = nn.Parameter(torch.tensor(float(init_variance)))
         self.up_sample_steps, self.base_variance, self.alpha = up_sample_steps, float(base_variance), alpha
         self.rgb_min_weight = float(rgb_min_weight)
+        self.cos_at, self.depth_at, self.depth_clip = cos_at, depth_at, depth_clip
 
     def inv_s(self) -> torch.Tensor:
         """NeuS sharpness s = exp(10 v), clipped to [1e-6, 1e6] (scalar tensor)."""
@@ -206,6 +242,9 @@ class NeuSRenderer(FieldRenderer):
             "base_variance": self.base_variance,
             "alpha": self.alpha,
             "rgb_min_weight": self.rgb_min_weight,
+            "cos_at": self.cos_at,
+            "depth_at": self.depth_at,
+            "depth_clip": self.depth_clip,
         }
 
 

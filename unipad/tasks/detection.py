@@ -15,7 +15,9 @@ Validation: losses, a non-official quick metric (``val/center_hit_rate``, ``val/
 same-class centre within ``quick_metric_distance`` m at score >= ``quick_metric_score``), a BEV plot
 of one frame, and, on nuScenes-format data (``NuScenesDataModule`` with a devkit split), a devkit
 results JSON over exactly the split's samples scored by ``DetectionEval``: ``val/NDS``, ``val/mAP``,
-``val/mATE`` ... ``val/mAAE`` and ``val/AP_<class>``.
+``val/mATE`` ... ``val/mAAE`` and ``val/AP_<class>``. With ``tta_flip`` / ``tta_scales`` the boxes scored
+are those of the original input merged with its mirrored / scaled variants (``unipad.tasks.tta``, the
+official test-time augmentation); the losses stay those of the original input.
 """
 from __future__ import annotations
 
@@ -37,6 +39,7 @@ from unipad.losses.depth import depth_net_loss
 from unipad.tasks.base import VolumeTask
 from unipad.tasks.handoff import load_handoff, resolve_parts
 from unipad.tasks.seeding import step_generator
+from unipad.tasks.tta import tta_detect, variants
 from unipad.types import SensorBatch
 
 log = logging.getLogger("unipad")
@@ -74,6 +77,8 @@ class DetectionTask(VolumeTask):
         quick_metric_distance: centre distance (m) of the quick metric.
         quick_metric_score: score threshold of the quick metric and of the BEV plot.
         plot_every_n_epochs: BEV plot period in epochs (0 = never); with a period, the last epoch always plots.
+        tta_flip: evaluate with flip test-time augmentation (x, y and x+y mirrored inputs merged with the original).
+        tta_scales: point scale factors of the test-time variants (official 1.0, 1.06, 0.96; (1.0,) = none).
         run_config: resolved run config, stored in checkpoints and exports.
     """
 
@@ -99,6 +104,8 @@ class DetectionTask(VolumeTask):
         quick_metric_distance: float = 2.0,
         quick_metric_score: float = 0.3,
         plot_every_n_epochs: int = 1,
+        tta_flip: bool = False,
+        tta_scales: Sequence[float] = (1.0,),
         run_config: dict | None = None,
     ):
         super().__init__(grid, branches, projection, fuser)
@@ -122,6 +129,10 @@ class DetectionTask(VolumeTask):
         self.quick_metric_distance = float(quick_metric_distance)
         self.quick_metric_score = float(quick_metric_score)
         self.plot_every_n_epochs = int(plot_every_n_epochs)
+        if not isinstance(tta_flip, bool):
+            raise ValueError(f"task.tta_flip={tta_flip!r}: expected true or false")  # noqa: TRY004
+        self.tta_flip, self.tta_scales = tta_flip, tuple(float(v) for v in tta_scales)
+        self.tta_variants = variants(self.tta_flip, self.tta_scales)  # checks the scales
         self.share_projection = bool(share_projection)
         self.handoff_report = None
         self.loaded_parts: list[str] = []
@@ -210,6 +221,8 @@ class DetectionTask(VolumeTask):
         for k, v in terms.items():
             self._add(f"loss_{k}", v)
         dets = self.head.decode(out)
+        if self.tta_variants:
+            dets = tta_detect(lambda b: self.head.decode(self(b)[0]), batch, dets, self.tta_flip, self.tta_scales)
         self._quick_metric(dets, boxes, labels)
         evaluator = self.evaluator()
         for i, d in enumerate(dets):

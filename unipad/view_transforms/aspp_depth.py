@@ -6,6 +6,13 @@ Per camera view, from one feature map [BN, C_in, h, w]:
     context = conv1x1(x)                                   C context channels
     depth   = conv1x1(ASPP(BasicBlock^k(x)))               D depth-bin logits
 
+or, with ``context_from="input_proj"`` (the official model: ``UVTRSSL.input_proj`` feeds both the
+view transform's features and its ``DepthNet``):
+
+    context = conv1x1(feature)                             C context channels (with bias)
+    x       = ReLU(BN(conv3x3(context)))                   the depth branch starts from the context
+    depth   = conv1x1(ASPP(BasicBlock^k(x)))
+
 ``ASPP`` runs parallel branches on the same input: a 1x1 conv (rate 1), 3x3 convs dilated by
 each further rate (BEVDepth: 6, 12, 18; a 3x3 tap then reaches ``rate`` pixels away) and a
 global-average-pooling branch broadcast back to every pixel; the branches are concatenated and
@@ -25,6 +32,8 @@ from collections.abc import Sequence
 import torch
 import torch.nn.functional as F
 from torch import nn
+
+CONTEXT_SOURCES = ("reduce", "input_proj")
 
 
 def conv_bn_relu(cin: int, cout: int, kernel: int, dilation: int = 1) -> nn.Sequential:
@@ -115,6 +124,8 @@ class ASPPDepthNet(nn.Module):
         rates: ASPP dilation rates (BEVDepth: 1, 6, 12, 18).
         global_pool: ASPP image-level branch.
         dropout: ASPP dropout.
+        context_from: "reduce" (default): context = 1x1 conv of the reduce conv's output; "input_proj"
+            (official): context = a 1x1 input projection of the feature, which the reduce conv then takes.
     """
 
     def __init__(
@@ -128,8 +139,11 @@ class ASPPDepthNet(nn.Module):
         rates: Sequence[int] = (1, 6, 12, 18),
         global_pool: bool = True,
         dropout: float = 0.5,
+        context_from: str = "reduce",
     ):
         super().__init__()
+        if context_from not in CONTEXT_SOURCES:
+            raise ValueError(f"context_from={context_from!r}: expected one of {CONTEXT_SOURCES}")
         mid = int(mid_channels or in_channels)
         if min(in_channels, depth_channels, context_channels, mid) <= 0:
             raise ValueError(
@@ -139,8 +153,13 @@ class ASPPDepthNet(nn.Module):
         if num_blocks < 0:
             raise ValueError(f"num_blocks={num_blocks}: expected >= 0")
         self.depth_channels, self.context_channels = int(depth_channels), int(context_channels)
-        self.reduce = conv_bn_relu(in_channels, mid, 3)
-        self.context = nn.Conv2d(mid, context_channels, 1)
+        self.context_from = context_from
+        if context_from == "input_proj":
+            self.input_proj = nn.Conv2d(in_channels, context_channels, 1)
+            self.reduce = conv_bn_relu(context_channels, mid, 3)
+        else:
+            self.reduce = conv_bn_relu(in_channels, mid, 3)
+            self.context = nn.Conv2d(mid, context_channels, 1)
         self.depth = nn.Sequential(
             *(BasicBlock(mid) for _ in range(num_blocks)),
             ASPP(mid, int(aspp_mid_channels), rates, global_pool, dropout),
@@ -151,5 +170,8 @@ class ASPPDepthNet(nn.Module):
         """x [BN, C_in, h, w] -> [BN, D + C, h, w]: depth logits, then context."""
         if x.dim() != 4:
             raise ValueError(f"ASPPDepthNet: expected [BN, C_in, h, w], got {list(x.shape)}")
+        if self.context_from == "input_proj":
+            context = self.input_proj(x)
+            return torch.cat([self.depth(self.reduce(context)), context], dim=1)
         r = self.reduce(x)
         return torch.cat([self.depth(r), self.context(r)], dim=1)

@@ -142,17 +142,26 @@ def sample_border(features: torch.Tensor, grid: torch.Tensor) -> torch.Tensor:
     return out[:, :, 0]
 
 
-def make_frustum(feature_hw: tuple[int, int], image_hw: tuple[int, int], depths: torch.Tensor) -> torch.Tensor:
-    """Frustum points (u, v, d) [D, h, w, 3] at the pixel centres of a feature level x depth bins.
+FRUSTUM_ANCHORS = ("centre", "corner")
 
-    u, v are original-image pixel coordinates of each feature pixel's centre ((j + 0.5) * stride);
-    d is camera z-depth in metres.
+
+def make_frustum(
+    feature_hw: tuple[int, int], image_hw: tuple[int, int], depths: torch.Tensor, anchor: str = "centre"
+) -> torch.Tensor:
+    """Frustum points (u, v, d) [D, h, w, 3] at the cells of a feature level x depth bins.
+
+    u, v are original-image pixel coordinates of each feature cell: its centre ((j + 0.5) * stride,
+    ``anchor="centre"``) or its top-left corner (j * stride, ``anchor="corner"``: the official frustum,
+    ``arange(0, W, stride)``); d is camera z-depth in metres.
     """
+    if anchor not in FRUSTUM_ANCHORS:
+        raise ValueError(f"frustum_anchor={anchor!r}: expected one of {FRUSTUM_ANCHORS}")
     h, w = feature_hw
     H, W = image_hw
     dev, dt = depths.device, depths.dtype
-    u = (torch.arange(w, device=dev, dtype=dt) + 0.5) * (W / w)
-    v = (torch.arange(h, device=dev, dtype=dt) + 0.5) * (H / h)
+    offset = 0.5 if anchor == "centre" else 0.0
+    u = (torch.arange(w, device=dev, dtype=dt) + offset) * (W / w)
+    v = (torch.arange(h, device=dev, dtype=dt) + offset) * (H / h)
     D = depths.shape[0]
     uu = u.view(1, 1, w).expand(D, h, w)
     vv = v.view(1, h, 1).expand(D, h, w)

@@ -8,7 +8,8 @@ to the LiDAR frame and its feature is summed into the voxel that contains it (a 
 mass: the volume's total equals the total of the in-grid frustum features.
 
 The frustum has one point column per cell of the lifted feature map (cell = image size /
-feature size, e.g. 32 px for stride-32 stage-4 features) and one point per depth bin. The depth
+feature size, e.g. 32 px for stride-32 stage-4 features), at the cell's centre or, as the official
+code, its top-left corner (``frustum_anchor``), and one point per depth bin. The depth
 net is replaceable: by default a small conv-BN-ReLU-conv head; ``depth_net`` takes a builder,
 e.g. ``unipad.view_transforms.aspp_depth.ASPPDepthNet`` (the paper's lifting:
 ``view_transform=lss_aspp``).
@@ -23,6 +24,7 @@ from torch import nn
 
 from unipad.geometry import VolumeGrid
 from unipad.view_transforms.common import (
+    FRUSTUM_ANCHORS,
     ViewTransformOutput,
     check_inputs,
     check_levels,
@@ -75,6 +77,8 @@ class LSSViewTransform(nn.Module):
         depth_net: optional builder of the depth net, called as ``depth_net(in_channels=C_in,
             depth_channels=D, context_channels=C)``; the module maps [BN, C_in, h, w] to
             [BN, D + C, h, w] (depth logits first, then context). None: the default head.
+        frustum_anchor: "centre" (default) = frustum columns at the feature cells' centres; "corner" = at
+            their top-left corners (the official ``Uni3DVoxelPoolDepth`` frustum, ``arange(0, W, 32)``).
     """
 
     # keys a pre-training hand-off may lack: the volume convs are new at fine-tuning (pre-training has none)
@@ -90,8 +94,12 @@ class LSSViewTransform(nn.Module):
         mid_channels: int | None = None,
         num_convs: int = 0,
         depth_net: Callable[..., nn.Module] | None = None,
+        frustum_anchor: str = "centre",
     ):
         super().__init__()
+        if frustum_anchor not in FRUSTUM_ANCHORS:
+            raise ValueError(f"frustum_anchor={frustum_anchor!r}: expected one of {FRUSTUM_ANCHORS}")
+        self.frustum_anchor = frustum_anchor
         self.grid = grid
         self.level = int(level)
         self.out_channels = int(out_channels)
@@ -137,7 +145,8 @@ class LSSViewTransform(nn.Module):
         # geometry in at least float32 with autocast off: bf16 would misplace points by decimetres
         geo = torch.promote_types(lidar2img.dtype, torch.float32)
         with torch.autocast(depth_logits.device.type, enabled=False):
-            frustum = make_frustum((h, w), image_hw, self.bins.to(device=depth_logits.device, dtype=geo))
+            frustum = make_frustum((h, w), image_hw, self.bins.to(device=depth_logits.device, dtype=geo),
+                                   self.frustum_anchor)
             points = unproject_frustum(frustum, lidar2img.to(geo))  # [B, N, D, h, w, 3]
         return voxel_pool(points, lifted, self.grid)
 

@@ -1,0 +1,699 @@
+"""Gain study v2: does UniPAD pre-training buy label efficiency? Replicated, converged, scored on untouched scenes.
+
+    python benchmarks/gain_v2.py [--study default|quick|PATH.yaml] [--only seg lidar_det_uvtr ...] [--threads N]
+        (run the study)  |  --select-budgets  |  --score-test  |  --report  |  --list
+
+The protocol (docs/gain_study.md) is declared in a study config, benchmarks/studies/gain_v2_<name>.yaml, before anything
+runs: the development world (train pool + validation scenes), the test world (a world seed no other config uses,
+>= 20 scenes), the label fractions, the replicates (pre-training seed, fine-tune seed, label-subset seed: each
+replicate its own pre-training and its own nested subset, ``data.subset_seed``), the fine-tune budgets, the arms
+and, per study, the fine-tune kind, its augmentation and the primary endpoint.
+
+Steps, each resumable job by job (a job is finished when its result JSON exists with the same config hash):
+  1. ``--select-budgets``: per study and fraction, the scratch arm of replicate 0 at B = start, 2 start, ... on the
+     validation scenes; the budget is the smallest B where doubling it moves the primary metric < tolerance
+     (``<results>/<study>/budgets.json``, the curve). Skipped where the config declares the budgets.
+  2. the study (no flag): per replicate one pre-training per kind, then per study, fraction and replicate the arms
+     ``scratch``, ``unipad`` (from that replicate's export) and ``scratch_cm`` (scratch with the pre-training's
+     steps added: compute-matched), all three with the same seeds, subset and augmentation.
+  3. ``--score-test``: refuses unless every job of the selected studies is finished; then scores each fine-tune on
+     the test world (``eval.py`` with the test export) and per test scene (DetectionEval / LidarSegEval run on
+     each scene's samples), ``<results>/<study>/test/<job>.json``.
+  4. ``--report``: collates whatever results exist: tables (``<results>/report.md``), the label-efficiency plot
+     with 95 % intervals (``label_efficiency.png``) and ``summary.json`` (per study: ``primary.endpoint``,
+     ``primary.mean_diff``, ``primary.ci95``, ``primary.n_replicates``, ``scratch_converged``, ...).
+
+Job kinds are the v1 study's experiment files (conf/experiment/gain/<preset>/<kind>.yaml, benchmarks/pretrain_gain.py);
+the world, seeds, fractions, steps and augmentation are overrides from the study config.
+"""
+from __future__ import annotations
+
+import argparse
+import copy
+import hashlib
+import json
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import yaml
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import stats
+from pretrain_gain import experiment, fraction_tag, previous_result, run_job
+
+ROOT = Path(__file__).resolve().parents[1]
+STUDY_DIR = ROOT / "benchmarks" / "studies"
+
+# per-scene metric name -> (the fine-tune's validation key, higher is better)
+METRICS = {"NDS": ("val/NDS", True), "mAP": ("val/mAP", True), "miou": ("val/miou_devkit", True)}
+DETECTION_KINDS = ("lidar_det", "cam_det", "fusion_det")
+KIND_METRICS = {"seg": ("miou",), **{k: ("NDS", "mAP") for k in DETECTION_KINDS}}
+PRETRAIN_KINDS = ("pretrain_lidar", "pretrain_camera", "pretrain_fusion")
+ARMS = ("scratch", "unipad", "scratch_cm")
+SECONDARY = ("mAP", "per_class_AP")
+MIN_REPLICATES, MIN_TEST_SCENES = 3, 20
+
+
+# ----------------------------------------------------------------------------- the study config
+
+
+def study_path(name: str) -> Path:
+    """``default`` -> benchmarks/studies/gain_v2_default.yaml; a path to a .yaml is taken as is."""
+    p = Path(name)
+    return p if p.suffix in (".yaml", ".yml") else STUDY_DIR / f"gain_v2_{name}.yaml"
+
+
+def load_study(name: str) -> dict:
+    """The study config, checked (one-line ValueError naming the file and key otherwise)."""
+    path = study_path(name)
+    if not path.is_file():
+        have = sorted(p.stem.removeprefix("gain_v2_") for p in STUDY_DIR.glob("gain_v2_*.yaml"))
+        raise ValueError(f"--study {name}: {path} not found (have: {', '.join(have)})")
+    cfg = yaml.safe_load(path.read_text())
+    check_study(cfg, str(path))
+    cfg["path"] = str(path)
+    return cfg
+
+
+def check_study(cfg: dict, where: str) -> None:
+    """The protocol's rules: separate worlds, >= 3 replicates with distinct seeds, >= 20 test scenes (a ``smoke``
+    config may have fewer of both), an endpoint per study at a declared fraction, budgets for every fraction."""
+    def fail(key: str, msg: str) -> None:
+        raise ValueError(f"{where}: {key}: {msg}")
+
+    for key in ("name", "preset", "results_dir", "work_dir", "world", "fractions", "replicates", "pretrain_steps",
+                "budgets", "arms", "bootstrap", "studies"):
+        if key not in cfg:
+            fail(key, "missing")
+    smoke = bool(cfg.get("smoke", False))
+    w = cfg["world"]
+    dev, test = w.get("dev") or {}, w.get("test") or {}
+    for k in ("seed", "train_scenes", "val_scenes"):
+        if not isinstance(dev.get(k), int) or dev[k] < 1:
+            fail(f"world.dev.{k}", f"{dev.get(k)!r}: expected an integer >= 1")
+    if not isinstance(test.get("seed"), int) or not isinstance(test.get("val_scenes"), int):
+        fail("world.test", f"{test!r}: expected {{seed: int, val_scenes: int}}")
+    if test["seed"] == dev["seed"]:
+        fail("world.test.seed", f"{test['seed']} is the development world's seed; the test world must be its own")
+    if not smoke and test["val_scenes"] < MIN_TEST_SCENES:
+        fail("world.test.val_scenes", f"{test['val_scenes']}: expected at least {MIN_TEST_SCENES} test scenes")
+    fr = cfg["fractions"]
+    if not fr or not all(isinstance(f, (int, float)) and 0 < f <= 1 for f in fr) or len(set(fr)) != len(fr):
+        fail("fractions", f"{fr!r}: expected distinct label fractions in (0, 1]")
+    reps = cfg["replicates"]
+    need = 1 if smoke else MIN_REPLICATES
+    if not isinstance(reps, list) or len(reps) < need:
+        fail("replicates", f"{len(reps) if isinstance(reps, list) else reps!r}: expected at least {need}")
+    for k in ("pretrain_seed", "finetune_seed", "subset_seed"):
+        seeds = [r.get(k) for r in reps]
+        if not all(isinstance(s, int) and s >= 0 for s in seeds) or len(set(seeds)) != len(seeds):
+            fail(f"replicates[*].{k}", f"{seeds}: expected a distinct integer >= 0 per replicate")
+    arms = cfg["arms"]
+    if not set(arms) <= set(ARMS) or not {"scratch", "unipad"} <= set(arms):
+        fail("arms", f"{arms}: expected scratch, unipad and optionally scratch_cm")
+    b = cfg["budgets"]
+    if b != "select" and not (isinstance(b, dict) and all(float(k) in map(float, fr) for k in b)
+                              and {float(f) for f in fr} <= {float(k) for k in b}
+                              and all(isinstance(v, int) and v >= 1 for v in b.values())):
+        fail("budgets", f"{b!r}: expected 'select' or a map {{fraction: steps >= 1}} over every fraction")
+    if b == "select":
+        s = cfg.get("budget_search") or {}
+        if not (isinstance(s.get("start"), int) and isinstance(s.get("max"), int) and 1 <= 2 * s["start"] <= s["max"]
+                and 0 < float(s.get("tolerance", 0)) < 1):
+            fail("budget_search", f"{s!r}: expected {{start: int, max: int >= 2 start, tolerance in (0, 1)}}")
+    if not cfg["studies"]:
+        fail("studies", "empty")
+    for name, st in cfg["studies"].items():
+        if st.get("kind") not in KIND_METRICS:
+            fail(f"studies.{name}.kind", f"{st.get('kind')!r}: expected one of {sorted(KIND_METRICS)}")
+        if st.get("pretrain") not in PRETRAIN_KINDS:
+            fail(f"studies.{name}.pretrain", f"{st.get('pretrain')!r}: expected one of {list(PRETRAIN_KINDS)}")
+        prim = st.get("primary") or {}
+        if prim.get("metric") not in KIND_METRICS[st["kind"]]:
+            fail(f"studies.{name}.primary.metric", f"{prim.get('metric')!r}: expected one of {KIND_METRICS[st['kind']]}")
+        if prim.get("fraction") not in fr:
+            fail(f"studies.{name}.primary.fraction", f"{prim.get('fraction')!r}: expected one of fractions {fr}")
+        bad = [m for m in st.get("secondary", []) if m not in SECONDARY or st["kind"] == "seg"]
+        if bad:
+            fail(f"studies.{name}.secondary", f"{bad}: expected detection metrics among {list(SECONDARY)}")
+
+
+# ----------------------------------------------------------------------------- jobs
+
+
+@dataclass
+class Job:
+    """One train.py run. ``protocol``: the overrides that define it (hashed; paths replaced by job names);
+    ``overrides``: what train.py gets (the protocol with real paths and the run's thread count)."""
+
+    name: str  # "<study>/<arm>_f5_r0", "<study>/budget_f5_b100" or "pretrain/<kind>_r0"
+    protocol: list[str]
+    overrides: list[str]
+    run_dir: Path
+    study: str | None = None
+    arm: str | None = None
+    fraction: float | None = None
+    replicate: int = 0
+    steps: int = 0
+    seeds: dict = field(default_factory=dict)
+    after: str | None = None
+
+    @property
+    def config_hash(self) -> str:
+        return hashlib.sha256(json.dumps(self.protocol).encode()).hexdigest()[:16]
+
+
+def world_overrides(cfg: dict, which: str = "dev") -> list[str]:
+    """The data overrides of the development world (train pool + validation scenes) or of the test world (its
+    validation scenes; the reader needs a train split, so that export also holds the test world's scene 0 as
+    its one train scene, which nothing reads)."""
+    w = cfg["world"]
+    part = w[which]
+    train = part["train_scenes"] if which == "dev" else 1
+    return [f"data.version={w['version']}", f"data.seed={part['seed']}", f"data.train_scenes={train}",
+            f"data.val_scenes={part['val_scenes']}", f"data.frames_per_scene={w['frames_per_scene']}"]
+
+
+def pretrain_job(cfg: dict, kind: str, rep: int, work: Path, extra: list[str]) -> Job:
+    r = cfg["replicates"][rep]
+    name = f"pretrain/{kind}_r{rep}"
+    protocol = [experiment(cfg["preset"], kind), f"seed={r['pretrain_seed']}", *world_overrides(cfg),
+                f"trainer.max_steps={cfg['pretrain_steps']}"]
+    return Job(name, protocol, protocol + extra, work / name, arm="pretrain", replicate=rep,
+               steps=cfg["pretrain_steps"], seeds={"pretrain": r["pretrain_seed"]})
+
+
+def finetune_job(cfg: dict, study: str, arm: str, fraction: float, rep: int, steps: int, work: Path,
+                 extra: list[str], name: str | None = None) -> Job:
+    """A fine-tune of ``study`` (arm scratch / unipad / scratch_cm) at ``fraction`` for replicate ``rep``: seed,
+    subset and augmentation of the replicate, ``steps`` fine-tune steps (scratch_cm: plus the pre-training's)."""
+    st, r = cfg["studies"][study], cfg["replicates"][rep]
+    pre = f"pretrain/{st['pretrain']}_r{rep}"
+    total = steps + (cfg["pretrain_steps"] if arm == "scratch_cm" else 0)
+    aug = [f"augment_lidar={st['augment_lidar']}"] if st.get("augment_lidar") else []
+    base = [experiment(cfg["preset"], st["kind"]), f"seed={r['finetune_seed']}", *world_overrides(cfg),
+            f"data.subset_seed={r['subset_seed']}", f"data.label_fraction={fraction:g}", *aug,
+            *st.get("overrides", []), f"trainer.max_steps={total}"]
+    name = name or f"{study}/{arm}{fraction_tag(fraction)}_r{rep}"
+    if arm == "unipad":
+        protocol = base + [f"pretrained=<{pre}>"]
+        real = base + [f"pretrained={work / pre / 'pretrained.pt'}"]
+    else:
+        protocol = real = base + ["pretrained=null"]
+    return Job(name, protocol, real + extra, work / name, study, arm, fraction, rep, total,
+               {"finetune": r["finetune_seed"], "subset": r["subset_seed"], "pretrain": r["pretrain_seed"]},
+               pre if arm == "unipad" else None)
+
+
+def plan(cfg: dict, studies: list[str], budgets: dict[str, dict[float, int]], work: Path,
+         extra: list[str]) -> list[Job]:
+    """Every job of the study: the pre-trainings its studies need (one per kind and replicate, shared by the
+    studies of a kind), then per study, fraction, replicate and arm one fine-tune."""
+    pres: dict[str, Job] = {}
+    fines: list[Job] = []
+    for study in studies:
+        for rep in range(len(cfg["replicates"])):
+            job = pretrain_job(cfg, cfg["studies"][study]["pretrain"], rep, work, extra)
+            pres.setdefault(job.name, job)
+            for f in cfg["fractions"]:
+                for arm in cfg["arms"]:
+                    fines.append(finetune_job(cfg, study, arm, f, rep, budgets[study][f], work, extra))
+    return list(pres.values()) + fines
+
+
+# ----------------------------------------------------------------------------- results on disk
+
+
+def results_root(cfg: dict) -> Path:
+    return ROOT / cfg["results_dir"]
+
+
+def result_path(cfg: dict, job: Job, test: bool = False) -> Path:
+    head, _, tail = job.name.rpartition("/")
+    return results_root(cfg) / head / ("test" if test else "") / f"{tail}.json"
+
+
+def result_hash(cfg: dict, job: Job, test: bool = False) -> str:
+    """The hash a result must carry: the job's protocol; a test score also the test world's overrides."""
+    if not test:
+        return job.config_hash
+    return hashlib.sha256(json.dumps([job.config_hash, world_overrides(cfg, "test")]).encode()).hexdigest()[:16]
+
+
+def read_result(cfg: dict, job: Job, test: bool = False) -> dict | None:
+    """The job's result JSON, or None when there is none; a result made under another protocol (config hash)
+    is an error: the study would mix two protocols."""
+    path = result_path(cfg, job, test)
+    if not path.is_file():
+        return None
+    res = json.loads(path.read_text())
+    want = result_hash(cfg, job, test)
+    if res.get("config_hash") != want:
+        raise SystemExit(f"error: {path}: made with config hash {res.get('config_hash')}, this study's job "
+                         f"{job.name} has {want} (the study config changed): delete the file or name a new study")
+    return res
+
+
+def write_result(cfg: dict, job: Job, metrics: dict, wall: float | None) -> dict:
+    from unipad.evaluate import write_json
+
+    res = {"job": job.name, "study": job.study, "arm": job.arm, "fraction": job.fraction, "replicate": job.replicate,
+           "seeds": job.seeds, "steps": job.steps, "config_hash": job.config_hash, "overrides": job.protocol,
+           "wall_s": wall, "finished_at": time.strftime("%Y-%m-%dT%H:%M:%S"),
+           "metrics": {k: float(v) for k, v in metrics.items() if isinstance(v, (int, float))}}
+    write_json(result_path(cfg, job), res)
+    return res
+
+
+def run_jobs(cfg: dict, jobs: list[Job], log) -> dict[str, dict]:
+    """Runs the unfinished jobs one at a time in order (pre-trainings first) and writes each one's result JSON
+    as it finishes; returns every job's result. An interrupted job resumes from its last checkpoint (v1's
+    ``run_job``); a run folder that finished without publishing its result is published, not rerun."""
+    out = {}
+    for i, job in enumerate(jobs):
+        res = read_result(cfg, job)
+        if res is None:
+            earlier = previous_result(job.run_dir)
+            if earlier is None:
+                log(f"[{i + 1}/{len(jobs)}] start {job.name}")
+                earlier = run_job(job.name, job.overrides, job.run_dir, log)
+            res = write_result(cfg, job, *earlier)
+        out[job.name] = res
+    return out
+
+
+# ----------------------------------------------------------------------------- budget selection
+
+
+def budgets_file(cfg: dict, study: str) -> Path:
+    return results_root(cfg) / study / "budgets.json"
+
+
+def select_budget(curve: dict[int, float], start: int, maximum: int, tolerance: float) -> tuple[int | None, bool]:
+    """(budget, converged) from a {steps: metric} curve at start, 2 start, ...: the smallest B whose doubling
+    moves the metric < tolerance (relative); (None, False) while the curve needs a longer budget run; the largest
+    budget run, not converged, once doubling would pass ``maximum``."""
+    b = start
+    while 2 * b <= maximum:
+        if b not in curve or 2 * b not in curve:
+            return None, False
+        if stats.relative_change(curve[b], curve[2 * b]) < tolerance:
+            return b, True
+        b *= 2
+    return b, False
+
+
+def select_budgets(cfg: dict, studies: list[str], work: Path, extra: list[str], log) -> dict:
+    """Runs the scratch arm of replicate 0 at growing budgets on the validation scenes until
+    :func:`select_budget` decides, per study and fraction; writes ``<results>/<study>/budgets.json``."""
+    from unipad.evaluate import write_json
+
+    s = cfg["budget_search"]
+    chosen = {}
+    for study in studies:
+        metric = cfg["studies"][study]["primary"]["metric"]
+        val_key = METRICS[metric][0]
+        table = {}
+        for f in cfg["fractions"]:
+            curve: dict[int, float] = {}
+            budget, converged = None, False
+            b = s["start"]
+            while budget is None:
+                for steps in (b, 2 * b):
+                    if steps not in curve:
+                        job = finetune_job(cfg, study, "scratch", f, 0, steps, work, extra,
+                                           name=f"{study}/budget{fraction_tag(f)}_b{steps}")
+                        got = run_jobs(cfg, [job], log)[job.name]["metrics"]
+                        if val_key not in got:
+                            raise SystemExit(f"error: budget run {job.name}: no {val_key} in its metrics "
+                                             f"({sorted(got)[:6]}...): it must validate at its last step")
+                        curve[steps] = got[val_key]
+                budget, converged = select_budget(curve, s["start"], s["max"], float(s["tolerance"]))
+                b *= 2
+            table[f"{f:g}"] = {"metric": val_key, "curve": [[k, curve[k]] for k in sorted(curve)],
+                               "selected": budget, "converged": converged, "tolerance": s["tolerance"]}
+            log(f"{study} {100 * f:g} % labels: budget {budget} ({'converged' if converged else 'NOT converged'})")
+        write_json(budgets_file(cfg, study), table)
+        chosen[study] = table
+    return chosen
+
+
+def budgets_of(cfg: dict, studies: list[str]) -> tuple[dict[str, dict[float, int]], dict[str, dict | None]]:
+    """Fine-tune steps per study and fraction, and per study the budget selection's record (None where the config
+    declares the budgets). ``budgets: select`` needs ``--select-budgets`` to have run."""
+    steps, records = {}, {}
+    for study in studies:
+        if cfg["budgets"] != "select":
+            steps[study] = {float(k): int(v) for k, v in cfg["budgets"].items()}
+            records[study] = None
+            continue
+        path = budgets_file(cfg, study)
+        if not path.is_file():
+            raise SystemExit(f"error: {path}: no budgets for study {study} (budgets: select): run --select-budgets "
+                             "first")
+        rec = json.loads(path.read_text())
+        missing = [f for f in cfg["fractions"] if f"{f:g}" not in rec]
+        if missing:
+            raise SystemExit(f"error: {path}: no budget for fractions {missing}: run --select-budgets again")
+        steps[study] = {f: int(rec[f"{f:g}"]["selected"]) for f in cfg["fractions"]}
+        records[study] = rec
+    return steps, records
+
+
+# ----------------------------------------------------------------------------- test scenes, per scene
+
+
+def scene_samples(nusc, scene_name: str) -> list[str]:
+    """Sample tokens of one scene, along ``next`` from its first sample."""
+    scene = next(s for s in nusc.scene if s["name"] == scene_name)
+    tokens, token = [], scene["first_sample_token"]
+    while token:
+        tokens.append(token)
+        token = nusc.get("sample", token)["next"]
+    return tokens
+
+
+def per_scene_detection(nusc, eval_set: str, results_path: Path, config_name: str, tmp: Path) -> dict[str, dict]:
+    """{scene: {NDS, mAP, AP_<class>}}: the devkit's DetectionEval on each scene's samples. The split's boxes
+    are loaded and range-filtered once; each scene's evaluation is the devkit's ``evaluate`` on that scene's
+    ground truth and predictions (a class absent from a scene scores the devkit's AP of no ground truth)."""
+    import contextlib
+    import io
+
+    from nuscenes.eval.common.config import config_factory
+    from nuscenes.eval.common.data_classes import EvalBoxes
+    from nuscenes.eval.detection.evaluate import DetectionEval
+
+    from unipad.eval.lidarseg import split_scenes
+
+    # the devkit prints tables and progress bars
+    with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
+        ev = DetectionEval(nusc, config_factory(config_name), str(results_path), eval_set, str(tmp), verbose=False)
+
+    def only(boxes, tokens):
+        sub = EvalBoxes()
+        for t in tokens:
+            sub.add_boxes(t, boxes[t])
+        return sub
+
+    out = {}
+    for scene in split_scenes(nusc, eval_set):
+        tokens = scene_samples(nusc, scene)
+        one = copy.copy(ev)
+        one.gt_boxes, one.pred_boxes, one.sample_tokens = only(ev.gt_boxes, tokens), only(ev.pred_boxes, tokens), tokens
+        with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
+            metrics, _ = one.evaluate()
+        out[scene] = {"NDS": float(metrics.nd_score), "mAP": float(metrics.mean_ap),
+                      **{f"AP_{c}": float(v) for c, v in metrics.mean_dist_aps.items()}}
+    return out
+
+
+def per_scene_segmentation(nusc, eval_set: str, results_dir: Path) -> dict[str, dict]:
+    """{scene: {miou}}: the devkit's LidarSegEval (class mapping, confusion matrix, mIoU) on each scene's samples."""
+    from unittest import mock
+
+    from nuscenes.eval.lidarseg import evaluate as devkit
+    from nuscenes.eval.lidarseg.utils import ConfusionMatrix
+
+    from unipad.eval.lidarseg import check_predictions, eval_samples, split_scenes
+
+    check_predictions(nusc, results_dir, eval_set)
+    with mock.patch.object(devkit, "get_samples_in_eval_set", eval_samples):  # custom splits, as run_lidarseg_eval
+        ev = devkit.LidarSegEval(nusc, str(results_dir), eval_set=eval_set, verbose=False)
+    out = {}
+    for scene in split_scenes(nusc, eval_set):
+        ev.sample_tokens = scene_samples(nusc, scene)
+        ev.global_cm = ConfusionMatrix(ev.num_classes, ev.ignore_idx)
+        out[scene] = {"miou": float(ev.evaluate()["miou"])}
+    return out
+
+
+def test_data_root(eval_cfg: dict) -> Path:
+    """The data root of the export an eval run read (its config.yaml's data node)."""
+    from hydra.utils import instantiate
+
+    from unipad.data.synthetic.nuscenes_datamodule import ensure_export
+
+    d = eval_cfg["data"]
+    return ensure_export(instantiate(d["world"]), d["export_dir"], d["seed"], d["train_scenes"], d["val_scenes"],
+                         d["frames_per_scene"], d["version"])
+
+
+def score_test_job(cfg: dict, job: Job, kind: str, threads: int | None, log) -> dict:
+    """``eval.py`` of the job's fine-tune on the test world, then its per-scene scores; the test result JSON."""
+    from unipad.eval.lidarseg import load_nuscenes
+    from unipad.evaluate import write_json
+
+    out = job.run_dir / f"test_eval_{result_hash(cfg, job, test=True)}"  # another test world: another folder
+    cmd = [sys.executable, "eval.py", f"ckpt={job.run_dir / 'finetuned.pt'}", f"out={out}",
+           *world_overrides(cfg, "test"), *([f"threads={threads}"] if threads else [])]
+    t0 = time.perf_counter()
+    if not (out / "metrics.json").is_file():
+        run = subprocess.run(cmd, check=False, cwd=ROOT, capture_output=True, text=True)
+        (out.parent / f"{out.name}.log").write_text(run.stdout + run.stderr)
+        if run.returncode != 0:
+            raise SystemExit(f"error: test scoring of {job.name} failed (exit {run.returncode}); log: "
+                             f"{out.parent / out.name}.log\n" + (run.stderr.strip().splitlines() or [""])[-1])
+    eval_cfg = yaml.safe_load((out / "config.yaml").read_text())
+    d = eval_cfg["data"]
+    eval_set = d["val_split"] or d["splits"][d["version"]]["val"]
+    nusc = load_nuscenes(test_data_root(eval_cfg), d["version"])
+    if kind == "seg":
+        scenes = per_scene_segmentation(nusc, eval_set, out / "lidarseg_results")
+    else:
+        results = sorted((out / "detection").glob("results_*.json"))
+        if not results:
+            raise SystemExit(f"error: {out / 'detection'}: no results JSON (no box above the score threshold?)")
+        scenes = per_scene_detection(nusc, eval_set, results[-1], eval_cfg["task"].get("eval_config",
+                                     "detection_cvpr_2019"), out / "per_scene")
+    pooled = json.loads((out / "metrics.json").read_text())["metrics"]
+    res = {"job": job.name, "replicate": job.replicate, "config_hash": result_hash(cfg, job, test=True),
+           "test_world": cfg["world"]["test"], "eval_set": eval_set,
+           "pooled": pooled, "per_scene": scenes, "wall_s": time.perf_counter() - t0}
+    write_json(result_path(cfg, job, test=True), res)
+    log(f"  test {job.name}: {len(scenes)} scenes")
+    return res
+
+
+def score_test(cfg: dict, jobs: list[Job], threads: int | None, log) -> None:
+    """Scores every fine-tune on the test scenes; refuses while any job of the study is unfinished."""
+    missing = [j.name for j in jobs if read_result(cfg, j) is None]
+    if missing:
+        raise SystemExit(f"error: --score-test: {len(missing)} of {len(jobs)} jobs of the study are not finished "
+                         f"(e.g. {', '.join(missing[:3])}): the test scenes are scored only by the finished study")
+    for job in jobs:
+        if job.arm in ARMS and read_result(cfg, job, test=True) is None:
+            score_test_job(cfg, job, cfg["studies"][job.study]["kind"], threads, log)
+
+
+# ----------------------------------------------------------------------------- report
+
+
+def scene_table(results: dict[int, dict], metric: str, scenes: list[str] | None = None) -> list[list[float]]:
+    """[R, S] scores of one arm's test results ({replicate: result}, rows in replicate order) over ``scenes``
+    (default: the scenes every replicate has)."""
+    if scenes is None:
+        scenes = sorted(set.intersection(*(set(r["per_scene"]) for r in results.values())))
+    return [[results[k]["per_scene"][s][metric] for s in scenes] for k in sorted(results)]
+
+
+def study_summary(cfg: dict, study: str, jobs: list[Job], record: dict | None) -> tuple[dict, list[str]]:
+    """One study's summary.json entry and its markdown table lines, from whatever results exist."""
+    st = cfg["studies"][study]
+    prim_metric, prim_f = st["primary"]["metric"], float(st["primary"]["fraction"])
+    n_reps = len(cfg["replicates"])
+    boot = cfg["bootstrap"]
+    val: dict[tuple, list] = {}
+    test: dict[tuple, dict[int, dict]] = {}  # (arm, fraction) -> {replicate: test result}
+    for job in jobs:
+        if job.study != study:
+            continue
+        res = read_result(cfg, job)
+        if res is not None:
+            val.setdefault((job.arm, job.fraction), []).append(res)
+            t = read_result(cfg, job, test=True)
+            if t is not None:
+                test.setdefault((job.arm, job.fraction), {})[job.replicate] = t
+    complete = {k: v for k, v in test.items() if len(v) == n_reps}
+    metrics = [prim_metric] + [m for m in st.get("secondary", []) if m in METRICS]
+    endpoint = f"{prim_metric} at {100 * prim_f:g} % labels (unipad - scratch, test scenes)"
+    lines = [f"### {study}: {st['kind']}, pre-training {st['pretrain']}, primary endpoint {endpoint}", "",
+             "validation scenes (development), mean ± std over replicates:", "",
+             "| labels | arm | steps | " + " | ".join(metrics) + " | replicates |", "|---|---|---|" + "---|" * len(metrics) + "---|"]
+    for f in cfg["fractions"]:
+        for arm in cfg["arms"]:
+            rs = val.get((arm, f), [])
+            if not rs:
+                continue
+            cells = []
+            for m in metrics:
+                v = [r["metrics"][METRICS[m][0]] for r in rs if METRICS[m][0] in r["metrics"]]
+                cells.append(f"{sum(v) / len(v):.4f} ± {(stats.as_table(v).std(ddof=1) if len(v) > 1 else 0):.4f}"
+                             if v else "-")
+            lines.append(f"| {100 * f:g} % | {arm} | {rs[0]['steps']} | " + " | ".join(cells) + f" | {len(rs)}/{n_reps} |")
+
+    def compared(control: str, treated: str, f: float, metric: str) -> dict | None:
+        if (control, f) not in complete or (treated, f) not in complete:
+            return None
+        arms = {arm: complete[(arm, f)] for arm in (control, treated)}
+        scenes = sorted(set.intersection(*(set(r["per_scene"]) for rs in arms.values() for r in rs.values())))
+        c, t = (scene_table(arms[a], metric, scenes) for a in (control, treated))
+        row = stats.compare(c, t, METRICS.get(metric, ("", True))[1], boot["n"], boot["seed"])
+        pooled_key = METRICS[metric][0] if metric in METRICS else None
+        if pooled_key and all(pooled_key in r["pooled"] for rs in arms.values() for r in rs.values()):
+            row["pooled_mean_diff"] = float(sum(arms[treated][k]["pooled"][pooled_key]
+                                                - arms[control][k]["pooled"][pooled_key] for k in arms[control]) / n_reps)
+        row.update({"control": control, "treated": treated, "fraction": f, "metric": metric})
+        return row
+
+    primary = compared("scratch", "unipad", prim_f, prim_metric)
+    summary = {"primary": {"endpoint": endpoint, "metric": prim_metric, "fraction": prim_f,
+                           "mean_diff": None, "ci95": None, "n_replicates": 0, "status": "test scenes not scored"}}
+    if primary is not None:
+        primary["relative_gain"] = primary["mean_diff"] / primary["control_mean"] if primary["control_mean"] else None
+        summary["primary"].update(primary, status="scored")
+    summary["scratch_converged"] = (None if record is None else
+                                    {k: v["converged"] for k, v in record.items()})
+    # secondary rows: other fractions and metrics, per-class AP at the primary fraction, the compute-matched arm
+    wanted = [("scratch", "unipad", f, m) for f in cfg["fractions"] for m in metrics if (f, m) != (prim_f, prim_metric)]
+    if "scratch_cm" in cfg["arms"]:
+        wanted += [("scratch_cm", "unipad", f, prim_metric) for f in cfg["fractions"]]
+    if "per_class_AP" in st.get("secondary", []) and ("unipad", prim_f) in complete:
+        first = next(iter(complete[("unipad", prim_f)].values()))
+        classes = sorted(k for k in next(iter(first["per_scene"].values())) if k.startswith("AP_"))
+        wanted += [("scratch", "unipad", prim_f, c) for c in classes]
+    secondary = [row for w in wanted if (row := compared(*w)) is not None]
+    if secondary:
+        adj, rej = stats.holm([r["p"] for r in secondary], float(cfg.get("alpha", 0.05)))
+        for r, a, j in zip(secondary, adj, rej):
+            r.update(p_holm=a, significant_holm=j)
+    summary["secondary"] = secondary
+    summary["label_efficiency"] = {
+        arm: {f"{f:g}": stats.arm_interval(scene_table(complete[(arm, f)], prim_metric), boot["n"], boot["seed"])
+              for f in cfg["fractions"] if (arm, f) in complete} for arm in cfg["arms"]}
+    lines += ["", "test scenes: paired differences, 95 % two-level bootstrap intervals (replicates x scenes)"
+              + ("" if complete else ": not scored yet (--score-test)"), ""]
+    rows = [r for r in [primary, *secondary] if r is not None]
+    if rows:
+        lines += ["| row | labels | metric | control | treated | mean diff | 95 % CI | p | Holm p | replicates favouring |",
+                  "|---|---|---|---|---|---|---|---|---|---|"]
+        for r in rows:
+            holm = "primary" if r is primary else f"{r['p_holm']:.3f}"
+            lines.append(f"| {'**primary**' if r is primary else 'secondary'} | {100 * r['fraction']:g} % | {r['metric']} | "
+                         f"{r['control']} {r['control_mean']:.4f} | {r['treated']} {r['treated_mean']:.4f} | "
+                         f"{r['mean_diff']:+.4f} | [{r['ci95'][0]:+.4f}, {r['ci95'][1]:+.4f}] | {r['p']:.3f} | {holm} | "
+                         f"{r['replicates_favouring']}/{r['n_replicates']} |")
+    if record is not None:
+        lines += ["", "budget selection (scratch, replicate 0, validation scenes): steps -> metric", ""]
+        lines += [f"- {100 * float(k):g} % labels: " + ", ".join(f"{b}: {m:.4f}" for b, m in v["curve"])
+                  + f" -> {v['selected']} ({'converged' if v['converged'] else 'not converged'})" for k, v in record.items()]
+    return summary, lines
+
+
+def plot_label_efficiency(summary: dict, path: Path) -> None:
+    """One panel per study: label fraction (log x) against the primary metric, each arm's mean over replicates
+    and test scenes with its 95 % two-level bootstrap interval."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    studies = [s for s, v in summary.items() if any(v["label_efficiency"].values())]
+    if not studies:
+        return
+    fig, axes = plt.subplots(1, len(studies), figsize=(3.8 * len(studies), 3.2), squeeze=False)
+    colours = {"scratch": "#999999", "unipad": "#4C72B0", "scratch_cm": "#DD8452"}
+    for ax, study in zip(axes[0], studies):
+        ticks = set()
+        for i, (arm, pts) in enumerate(summary[study]["label_efficiency"].items()):
+            if not pts:
+                continue
+            x = [100 * float(f) for f in pts]
+            ticks.update(x)
+            y = [p["mean"] for p in pts.values()]
+            err = [[m - p["ci95"][0] for m, p in zip(y, pts.values())], [p["ci95"][1] - m for m, p in zip(y, pts.values())]]
+            shift = 1.04 ** (i - 1)  # arms side by side, so their intervals do not hide each other
+            ax.errorbar([v * shift for v in x], y, yerr=err, marker="o", capsize=3, color=colours[arm], label=arm)
+        ax.set_xscale("log")
+        ax.set_xticks(sorted(ticks), [f"{v:g}" for v in sorted(ticks)])
+        ax.minorticks_off()
+        ax.set_xlabel("labelled frames (%)")
+        ax.set_title(f"{study}\n{summary[study]['primary']['metric']} (test scenes, 95 % CI)", fontsize=8)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def report(cfg: dict, studies: list[str], jobs: list[Job], records: dict[str, dict | None]) -> dict:
+    """Collates the results into ``summary.json``, ``report.md`` and ``label_efficiency.png`` under results_dir;
+    returns the summary. Studies of an earlier report that are not selected now are kept."""
+    from unipad.evaluate import write_json
+
+    root = results_root(cfg)
+    path = root / "summary.json"
+    summary = json.loads(path.read_text()) if path.is_file() else {}
+    lines = [f"# gain study v2: {cfg['name']} ({Path(cfg['path']).relative_to(ROOT) if Path(cfg['path']).is_relative_to(ROOT) else cfg['path']})", ""]
+    for study in studies:
+        summary[study], more = study_summary(cfg, study, jobs, records[study])
+        lines += more + [""]
+    write_json(path, summary)
+    (root / "report.md").write_text("\n".join(lines))
+    plot_label_efficiency({s: summary[s] for s in studies}, root / "label_efficiency.png")
+    print("\n".join(lines))
+    return summary
+
+
+# ----------------------------------------------------------------------------- command line
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--study", default="default", help="benchmarks/studies/gain_v2_<name>.yaml, or a path to a study config")
+    p.add_argument("--only", nargs="+", default=None, help="studies of the config to run (default: all)")
+    p.add_argument("--threads", type=int, default=None, help="torch threads per job (threads=N)")
+    mode = p.add_mutually_exclusive_group()
+    mode.add_argument("--select-budgets", action="store_true", help="choose the fine-tune budgets on validation")
+    mode.add_argument("--score-test", action="store_true", help="score the finished study on the test scenes")
+    mode.add_argument("--report", action="store_true", help="collate the results there are; run nothing")
+    mode.add_argument("--list", action="store_true", help="print the plan (job, steps, finished or not); run nothing")
+    args = p.parse_args(argv)
+    try:
+        cfg = load_study(args.study)
+    except ValueError as e:
+        raise SystemExit(f"error: {e}") from None
+    studies = args.only or list(cfg["studies"])
+    unknown = [s for s in studies if s not in cfg["studies"]]
+    if unknown:
+        raise SystemExit(f"error: --only {unknown}: not studies of {cfg['path']} ({', '.join(cfg['studies'])})")
+    work = ROOT / cfg["work_dir"]
+    extra = [f"threads={args.threads}"] if args.threads else []
+
+    def log(msg: str) -> None:
+        print(f"[{time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
+
+    if args.select_budgets:
+        if cfg["budgets"] != "select":
+            raise SystemExit(f"error: {cfg['path']}: budgets are declared ({cfg['budgets']}); --select-budgets runs "
+                             "only for budgets: select")
+        select_budgets(cfg, studies, work, extra, log)
+        return 0
+    budgets, records = budgets_of(cfg, studies)
+    jobs = plan(cfg, studies, budgets, work, extra)
+    if args.list:
+        for j in jobs:
+            print(f"{j.name}\t{j.steps} steps\t{'finished' if read_result(cfg, j) else 'to run'}")
+        return 0
+    if args.score_test:
+        score_test(cfg, jobs, args.threads, log)
+    elif not args.report:
+        run_jobs(cfg, jobs, log)
+    report(cfg, studies, jobs, records)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

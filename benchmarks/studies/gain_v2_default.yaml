@@ -1,0 +1,75 @@
+# The gain study v2 (benchmarks/gain_v2.py --study default): does UniPAD pre-training buy label efficiency?
+# Plain YAML read by the runner (not a train.py config group). Everything here is declared before any job runs;
+# docs/gain_study.md gives the protocol. Changing a value changes the config hash of the jobs it touches: their
+# finished results no longer match and the runner refuses to mix them (start a new study name instead).
+name: default
+preset: default                       # the job kinds' experiment files: conf/experiment/gain/<preset>/<kind>.yaml
+results_dir: docs/results/gain_v2     # per-job result JSON (committed, a few KB each) and summary.json
+work_dir: outputs/gain_v2/default     # run folders: checkpoints, logs, exports (never committed)
+
+world:                                # data=synthetic_nuscenes exports (version, frames per scene shared)
+  version: v1.0-trainval
+  frames_per_scene: 8
+  dev:                                # one export: the train pool and the validation scenes
+    seed: 4242                        # world seed of the development world
+    train_scenes: 40                  # scene indices 0..39: the unlabelled pool and the labelled frames
+    val_scenes: 8                     # scene indices 10000..10007: every development choice (budgets)
+  test:                               # scored only by --score-test, once every job of the study is finished
+    seed: 918273                      # no other config uses this world seed (tests/unit/benchmarks/test_gain_v2_splits.py)
+    val_scenes: 24                    # scene indices 10000..10023 of that world (its export: + scene 0, unread)
+
+fractions: [0.05, 0.1, 0.2, 1.0]      # data.label_fraction of the fine-tunes (nested subsets)
+replicates:                           # one pre-training per replicate; its pair of arms shares the other two seeds
+  - {pretrain_seed: 101, finetune_seed: 201, subset_seed: 301}
+  - {pretrain_seed: 102, finetune_seed: 202, subset_seed: 302}
+  - {pretrain_seed: 103, finetune_seed: 203, subset_seed: 303}
+pretrain_steps: 600                   # trainer.max_steps of every pre-training; the compute-matched arm adds them
+budgets: select                       # fine-tune steps per fraction: "select" = budgets.json of --select-budgets,
+                                      # or a map {fraction: steps} declared here
+budget_search:                        # --select-budgets: scratch arm, replicate 0, on the validation scenes
+  start: 100                          # B = start, 2 start, 4 start, ... until doubling B moves the metric < tolerance
+  max: 1600
+  tolerance: 0.10
+arms: [scratch, unipad, scratch_cm]   # scratch_cm: scratch + pretrain_steps extra fine-tune steps (compute-matched)
+bootstrap: {n: 10000, seed: 0}        # two-level bootstrap (replicates, then test scenes) of benchmarks/stats.py
+alpha: 0.05                           # Holm over the secondary rows
+
+# Per study: the fine-tune kind (v1 experiment file), its pre-training kind, the global LiDAR augmentation of the
+# fine-tunes in both arms (conf/augment_lidar/<name>: augment_lidar=<name>, read by data.train_transforms; null =
+# the recipe's own), extra overrides, the primary endpoint and the secondary metrics (per scene, test world).
+studies:
+  seg:
+    kind: seg
+    pretrain: pretrain_lidar
+    augment_lidar: official_finetune
+    overrides: []
+    primary: {metric: miou, fraction: 0.05}
+    secondary: []                     # other fractions and the compute-matched control are always secondary
+  lidar_det_uvtr:                     # the paper's detector
+    kind: lidar_det
+    pretrain: pretrain_lidar
+    augment_lidar: official_finetune
+    overrides: [head=uvtr, "~head.tasks"]
+    primary: {metric: NDS, fraction: 0.05}
+    secondary: [mAP, per_class_AP]
+  lidar_det_centre:
+    kind: lidar_det
+    pretrain: pretrain_lidar
+    augment_lidar: official_finetune
+    overrides: []
+    primary: {metric: NDS, fraction: 0.05}
+    secondary: [mAP, per_class_AP]
+  cam_det:
+    kind: cam_det
+    pretrain: pretrain_camera
+    augment_lidar: null               # the camera recipe's photometric distortion only (official camera fine-tune)
+    overrides: []
+    primary: {metric: NDS, fraction: 0.05}
+    secondary: [mAP, per_class_AP]
+  fusion_det:
+    kind: fusion_det
+    pretrain: pretrain_fusion
+    augment_lidar: official_finetune
+    overrides: []
+    primary: {metric: NDS, fraction: 0.05}
+    secondary: [mAP, per_class_AP]

@@ -1,0 +1,184 @@
+"""benchmarks/gain_v2.py: the plan pairs the arms of a replicate, budgets are chosen by the doubling rule, the
+study resumes job by job from its result JSON, the test scenes wait for the finished study, and the report
+collates per-scene test scores into summary.json."""
+import json
+import sys
+
+import numpy as np
+import pytest
+
+from tests.conftest import ROOT
+
+sys.path.insert(0, str(ROOT / "benchmarks"))
+import gain_v2
+import stats
+
+
+def study(tmp_path, **changes):
+    cfg = gain_v2.load_study("default")
+    cfg.update({"results_dir": str(tmp_path / "results"), "budgets": {0.05: 400, 0.1: 400, 0.2: 800, 1.0: 800},
+                **changes})
+    gain_v2.check_study(cfg, "test")
+    return cfg
+
+
+def value(overrides, key):
+    hits = [o.split("=", 1)[1] for o in overrides if o.split("=", 1)[0] == key]
+    assert len(hits) == 1, (key, overrides)
+    return hits[0]
+
+
+def test_plan_pairs_the_arms_of_each_replicate(tmp_path):
+    cfg = study(tmp_path)
+    budgets, _ = gain_v2.budgets_of(cfg, list(cfg["studies"]))
+    jobs = gain_v2.plan(cfg, list(cfg["studies"]), budgets, tmp_path, ["threads=1"])
+    n_rep, n_frac = len(cfg["replicates"]), len(cfg["fractions"])
+    pres = [j for j in jobs if j.arm == "pretrain"]
+    assert len(pres) == 3 * n_rep  # one per pre-training kind and replicate, shared by the LiDAR studies
+    assert len(jobs) == len(pres) + len(cfg["studies"]) * n_frac * n_rep * 3
+    assert len({value(j.overrides, "seed") for j in pres}) == n_rep
+    by = {(j.study, j.arm, j.fraction, j.replicate): j for j in jobs if j.arm != "pretrain"}
+    dev_seed = cfg["world"]["dev"]["seed"]
+    for (name, arm, f, rep), j in by.items():
+        r = cfg["replicates"][rep]
+        scratch = by[(name, "scratch", f, rep)]
+        assert value(j.overrides, "seed") == str(r["finetune_seed"])
+        assert value(j.overrides, "data.subset_seed") == str(r["subset_seed"])
+        assert value(j.overrides, "data.seed") == str(dev_seed)
+        assert value(j.overrides, "data.label_fraction") == f"{f:g}"
+        # same data, seed, augmentation and recipe in every arm; only the init and (scratch_cm) the steps differ
+        same = [o for o in j.protocol if not o.startswith(("pretrained=", "trainer.max_steps="))]
+        assert same == [o for o in scratch.protocol if not o.startswith(("pretrained=", "trainer.max_steps="))]
+        steps = budgets[name][f] + (cfg["pretrain_steps"] if arm == "scratch_cm" else 0)
+        assert value(j.overrides, "trainer.max_steps") == str(steps) and j.steps == steps
+        if arm == "unipad":
+            pre = f"pretrain/{cfg['studies'][name]['pretrain']}_r{rep}"
+            assert j.after == pre and value(j.overrides, "pretrained") == str(tmp_path / pre / "pretrained.pt")
+        else:
+            assert value(j.overrides, "pretrained") == "null" and j.after is None
+        if cfg["studies"][name]["augment_lidar"]:
+            assert value(j.overrides, "augment_lidar") == "official_finetune"
+    assert value(by[("lidar_det_uvtr", "unipad", 0.05, 0)].overrides, "head") == "uvtr"
+    # the hash is the protocol's: not the machine's paths or thread count, but every protocol value
+    other = gain_v2.plan(cfg, ["seg"], budgets, tmp_path / "elsewhere", [])
+    assert {j.name: j.config_hash for j in other} == {j.name: j.config_hash for j in jobs if j.name in
+                                                        {o.name for o in other}}
+    cfg["replicates"][0]["subset_seed"] = 999
+    changed = {j.name: j.config_hash for j in gain_v2.plan(cfg, ["seg"], budgets, tmp_path, [])}
+    assert changed["seg/scratch_f5_r0"] != by[("seg", "scratch", 0.05, 0)].config_hash
+    assert changed["seg/scratch_f5_r1"] == by[("seg", "scratch", 0.05, 1)].config_hash
+
+
+@pytest.mark.parametrize("curve, want", [
+    ({100: 0.20, 200: 0.21}, (100, True)),                       # doubling moves it 5 %: converged at 100
+    ({100: 0.20, 200: 0.30}, (None, False)),                     # +50 %: needs 400
+    ({100: 0.20, 200: 0.30, 400: 0.32}, (200, True)),
+    ({100: 0.1, 200: 0.2, 400: 0.3, 800: 0.4, 1600: 0.5}, (1600, False)),  # never converged within max
+])
+def test_budget_is_the_smallest_whose_doubling_moves_the_metric_less_than_tolerance(curve, want):
+    assert gain_v2.select_budget(curve, 100, 1600, 0.10) == want
+
+
+def test_select_budgets_runs_the_scratch_arm_on_validation_and_writes_the_curve(tmp_path, monkeypatch):
+    cfg = study(tmp_path, budgets="select", fractions=[0.05], budget_search={"start": 100, "max": 800,
+                                                                             "tolerance": 0.1})
+    ran = []
+
+    def fake(name, overrides, run_dir, log):
+        steps = int(value(overrides, "trainer.max_steps"))
+        ran.append((name, value(overrides, "pretrained"), value(overrides, "data.seed")))
+        return {"val/miou_devkit": {100: 0.2, 200: 0.3, 400: 0.31}[steps]}, 1.0
+
+    monkeypatch.setattr(gain_v2, "run_job", fake)
+    rec = gain_v2.select_budgets(cfg, ["seg"], tmp_path / "work", [], lambda m: None)
+    assert [n for n, _, _ in ran] == ["seg/budget_f5_b100", "seg/budget_f5_b200", "seg/budget_f5_b400"]
+    assert all(p == "null" and s == str(cfg["world"]["dev"]["seed"]) for _, p, s in ran)
+    assert rec["seg"]["0.05"]["selected"] == 200 and rec["seg"]["0.05"]["converged"]
+    saved = json.loads(gain_v2.budgets_file(cfg, "seg").read_text())
+    assert saved["0.05"]["curve"] == [[100, 0.2], [200, 0.3], [400, 0.31]]
+    steps, records = gain_v2.budgets_of(cfg, ["seg"])
+    assert steps == {"seg": {0.05: 200}} and records["seg"]["0.05"]["converged"] is True
+
+
+def test_the_study_resumes_job_by_job_and_refuses_a_changed_protocol(tmp_path, monkeypatch):
+    cfg = study(tmp_path, fractions=[0.05], budgets={0.05: 400})
+    jobs = gain_v2.plan(cfg, ["seg"], {"seg": {0.05: 400}}, tmp_path / "work", [])
+    calls, interrupt = [], [True]
+
+    def fake(name, overrides, run_dir, log):
+        calls.append(name)
+        if len(calls) == 3 and interrupt and interrupt.pop():
+            raise SystemExit("error: interrupted")
+        return {"val/miou_devkit": 0.5, "val/loss": 1.0}, 2.0
+
+    monkeypatch.setattr(gain_v2, "run_job", fake)
+    with pytest.raises(SystemExit):
+        gain_v2.run_jobs(cfg, jobs, lambda m: None)
+    with pytest.raises(SystemExit, match="not finished"):  # test scenes wait for the whole study
+        gain_v2.score_test(cfg, jobs, None, lambda m: None)
+    res = json.loads(gain_v2.result_path(cfg, jobs[0]).read_text())
+    assert res["config_hash"] == jobs[0].config_hash and res["wall_s"] == 2.0 and res["steps"] == 600
+    assert res["metrics"]["val/miou_devkit"] == 0.5
+    calls.clear()
+    gain_v2.run_jobs(cfg, jobs, lambda m: None)
+    assert calls == [j.name for j in jobs[2:]]  # the two finished ones are not rerun
+    cfg["replicates"][0]["finetune_seed"] = 7
+    with pytest.raises(SystemExit, match="config hash"):
+        gain_v2.run_jobs(cfg, gain_v2.plan(cfg, ["seg"], {"seg": {0.05: 400}}, tmp_path / "work", []),
+                         lambda m: None)
+
+
+def test_report_collates_per_scene_test_scores_into_the_summary(tmp_path, monkeypatch):
+    cfg = study(tmp_path, fractions=[0.05, 1.0], budgets={0.05: 400, 1.0: 800}, bootstrap={"n": 200, "seed": 0})
+    cfg["studies"] = {"lidar_det_centre": cfg["studies"]["lidar_det_centre"]}
+    jobs = gain_v2.plan(cfg, ["lidar_det_centre"], {"lidar_det_centre": {0.05: 400, 1.0: 800}}, tmp_path, [])
+    monkeypatch.setattr(gain_v2, "run_job", lambda n, o, d, log: ({"val/NDS": 0.3, "val/mAP": 0.2}, 1.0))
+    plotted = []  # matplotlib costs seconds: the plot's input is checked instead
+    monkeypatch.setattr(gain_v2, "plot_label_efficiency", lambda summary, path: plotted.append(summary))
+    gain_v2.run_jobs(cfg, jobs, lambda m: None)
+    rng = np.random.default_rng(0)
+    base = rng.uniform(0.2, 0.3, size=24)
+    gain = {"scratch": 0.0, "scratch_cm": 0.02, "unipad": 0.05}
+    from unipad.evaluate import write_json
+    for j in jobs:
+        if j.arm == "pretrain":
+            continue
+        if j.fraction == 0.05 and j.replicate == 2 and j.arm == "scratch":
+            continue  # one test score missing: that fraction's rows wait
+        nds = base + gain[j.arm] + 0.01 * j.replicate
+        scenes = {f"scene-{i:04d}": {"NDS": float(v), "mAP": float(v) / 2, "AP_car": 0.5} for i, v in enumerate(nds)}
+        write_json(gain_v2.result_path(cfg, j, test=True),
+                   {"job": j.name, "config_hash": gain_v2.result_hash(cfg, j, test=True), "per_scene": scenes,
+                    "pooled": {"val/NDS": float(nds.mean()), "val/mAP": float(nds.mean()) / 2}})
+    summary = gain_v2.report(cfg, ["lidar_det_centre"], jobs, {"lidar_det_centre": None})
+    s = summary["lidar_det_centre"]
+    assert s["primary"]["mean_diff"] is None and s["primary"]["status"] == "test scenes not scored"
+    assert s["scratch_converged"] is None  # budgets declared, not selected
+    rows = {(r["control"], r["fraction"], r["metric"]): r for r in s["secondary"]}
+    assert rows[("scratch", 1.0, "NDS")]["mean_diff"] == pytest.approx(0.05)
+    assert rows[("scratch", 1.0, "NDS")]["pooled_mean_diff"] == pytest.approx(0.05)
+    assert rows[("scratch", 1.0, "NDS")]["ci95"] == pytest.approx([0.05, 0.05])
+    assert rows[("scratch_cm", 1.0, "NDS")]["mean_diff"] == pytest.approx(0.03)
+    assert rows[("scratch", 1.0, "mAP")]["mean_diff"] == pytest.approx(0.025)
+    adj, _ = stats.holm([r["p"] for r in s["secondary"]])
+    assert [r["p_holm"] for r in s["secondary"]] == pytest.approx(adj)
+    # the missing score arrives: the primary endpoint is scored
+    j = next(j for j in jobs if (j.arm, j.fraction, j.replicate) == ("scratch", 0.05, 2))
+    nds = base + 0.02
+    write_json(gain_v2.result_path(cfg, j, test=True), {"job": j.name, "config_hash": gain_v2.result_hash(cfg, j, True),
+                                                        "pooled": {},
+               "per_scene": {f"scene-{i:04d}": {"NDS": float(v), "mAP": 0.0, "AP_car": 0.5} for i, v in enumerate(nds)}})
+    p = gain_v2.report(cfg, ["lidar_det_centre"], jobs, {"lidar_det_centre": None})["lidar_det_centre"]["primary"]
+    assert p["mean_diff"] == pytest.approx(0.05) and p["n_replicates"] == 3 and p["n_scenes"] == 24
+    assert p["ci95"] == pytest.approx([0.05, 0.05]) and "NDS at 5 % labels" in p["endpoint"]
+    on_disk = json.loads((tmp_path / "results" / "summary.json").read_text())["lidar_det_centre"]
+    assert on_disk["primary"]["mean_diff"] == pytest.approx(0.05)
+    curve = plotted[-1]["lidar_det_centre"]["label_efficiency"]
+    assert curve["unipad"]["0.05"]["mean"] == pytest.approx(base.mean() + 0.06)
+    assert curve["unipad"]["0.05"]["ci95"][0] < curve["unipad"]["0.05"]["mean"] < curve["unipad"]["0.05"]["ci95"][1]
+    assert "**primary**" in (tmp_path / "results" / "report.md").read_text()
+    # a test score belongs to its test world: another test world makes it stale
+    cfg["world"]["test"]["seed"] += 1
+    with pytest.raises(SystemExit, match="config hash"):
+        gain_v2.read_result(cfg, j, test=True)
+    assert gain_v2.read_result(cfg, j) is not None  # the fine-tune itself is still finished

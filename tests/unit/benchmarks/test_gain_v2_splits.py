@@ -1,0 +1,83 @@
+"""The gain study v2's test worlds are untouched: no other config or benchmark default points at them, and the
+study config's rules (separate worlds, >= 20 test scenes, >= 3 replicates with distinct seeds) are enforced."""
+import copy
+import re
+import sys
+
+import pytest
+import yaml
+
+from tests.conftest import ROOT
+
+sys.path.insert(0, str(ROOT / "benchmarks"))
+import gain_v2
+
+STUDIES = sorted(gain_v2.STUDY_DIR.glob("gain_v2_*.yaml"))
+CONFIG_FILES = sorted([*(ROOT / "conf").rglob("*.yaml"), *(ROOT / "sweeps").rglob("*.yaml"), *STUDIES])
+# the command-line defaults: benchmarks, sweeps, the Makefile's targets
+BENCHMARK_FILES = sorted([*(ROOT / "benchmarks").glob("*.py"), *(ROOT / "sweeps").rglob("*.py"), ROOT / "Makefile"])
+
+
+def seed_values(node) -> list:
+    """Every value of a key named ``seed`` or ending in ``_seed`` anywhere in a parsed YAML document."""
+    out = []
+    if isinstance(node, dict):
+        for k, v in node.items():
+            if isinstance(k, str) and (k == "seed" or k.endswith("_seed")) and not isinstance(v, (dict, list)):
+                out.append(v)
+            out += seed_values(v)
+    elif isinstance(node, list):
+        for v in node:
+            out += seed_values(v)
+    return out
+
+
+def test_there_are_study_configs_and_they_pass_the_checks():
+    assert {p.name for p in STUDIES} >= {"gain_v2_default.yaml", "gain_v2_quick.yaml"}
+    for path in STUDIES:
+        gain_v2.load_study(str(path))
+
+
+def test_no_other_config_or_benchmark_default_points_at_a_test_world():
+    loader = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+    texts = {p: p.read_text() for p in [*CONFIG_FILES, *BENCHMARK_FILES]}
+    seeds = {p: [v for doc in yaml.load_all(texts[p], Loader=loader) for v in seed_values(doc)] for p in CONFIG_FILES}
+    dev_seeds = {yaml.safe_load(texts[s])["world"]["dev"]["seed"] for s in STUDIES}
+    for study in STUDIES:
+        test_seed = yaml.safe_load(texts[study])["world"]["test"]["seed"]
+        token = re.compile(rf"(?<![\w.]){test_seed}(?![\w.])")
+        # a world seed of its own: the test scenes (that export's val scenes) are in no development world
+        assert test_seed not in dev_seeds
+        for path, text in texts.items():
+            if path == study:
+                assert len(token.findall(text)) == 1, f"{path}: the test seed must appear once, in world.test"
+                continue
+            assert not token.search(text), f"{path} mentions the test world seed {test_seed} of {study.name}"
+            assert test_seed not in seeds.get(path, []), f"{path}: a seed key is {test_seed}, {study.name}'s test world"
+
+
+def test_the_default_study_declares_the_protocol():
+    cfg = gain_v2.load_study("default")
+    assert cfg["world"]["test"]["val_scenes"] >= 20 and len(cfg["replicates"]) >= 3
+    assert all(st["primary"]["fraction"] == 0.05 for st in cfg["studies"].values())
+    assert {st["primary"]["metric"] for st in cfg["studies"].values()} == {"NDS", "miou"}
+    assert {"seg", "lidar_det", "cam_det", "fusion_det"} == {st["kind"] for st in cfg["studies"].values()}
+    lidar = [st for st in cfg["studies"].values() if st["pretrain"] != "pretrain_camera"]
+    assert all(st["augment_lidar"] == "official_finetune" for st in lidar)  # both arms: one job builder
+    assert (ROOT / "conf" / "augment_lidar" / "official_finetune.yaml").is_file()
+
+
+@pytest.mark.parametrize("change, message", [
+    (lambda c: c["world"]["test"].update(seed=c["world"]["dev"]["seed"]), "world.test.seed"),
+    (lambda c: c["world"]["test"].update(val_scenes=19), "at least 20 test scenes"),
+    (lambda c: c.update(replicates=c["replicates"][:2]), "replicates"),
+    (lambda c: c["replicates"][1].update(subset_seed=c["replicates"][0]["subset_seed"]), "subset_seed"),
+    (lambda c: c["studies"]["seg"]["primary"].update(fraction=0.3), "primary.fraction"),
+    (lambda c: c["studies"]["seg"]["primary"].update(metric="NDS"), "primary.metric"),
+    (lambda c: c.update(budgets={0.05: 100}), "budgets"),
+])
+def test_study_rules_are_enforced(change, message):
+    cfg = copy.deepcopy(yaml.safe_load(gain_v2.study_path("default").read_text()))
+    change(cfg)
+    with pytest.raises(ValueError, match=re.escape(message)):
+        gain_v2.check_study(cfg, "study.yaml")

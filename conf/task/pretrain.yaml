@@ -18,3 +18,4 @@ loss_weights:
   depth_net: 0.0       # BEVDepth-style depth supervision of the view transform (off in pre-training)
 seed: ${seed}
 lr_mult: {}            # lr multiplier per parameter-name prefix
+pretext: null          # another objective in place of rendering: set by the pretext group (conf/pretext/)

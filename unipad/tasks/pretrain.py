@@ -3,6 +3,9 @@
 One step: sample rays -> encode the masked input of each modality branch into the unified
 volume (branches are summed) -> projection convs -> render depth (and RGB) along the rays
 -> L1 losses weighted by ``loss_weights``.
+
+With a ``pretext`` (the ``pretext`` group other than ``render``: occupancy, mae, depth; :mod:`unipad.pretext`)
+the same encoders and volume feed that objective instead of the renderer, and its terms and metrics are logged.
 """
 from __future__ import annotations
 
@@ -14,6 +17,7 @@ from torch import nn
 from unipad.geometry import VolumeGrid
 from unipad.losses.depth import depth_net_loss
 from unipad.losses.render import depth_metrics, render_losses, rgb_metrics
+from unipad.pretext.base import Pretext, PretextInput
 from unipad.tasks.base import VolumeTask
 from unipad.tasks.seeding import step_generator
 from unipad.types import BranchOutput, RayBundle, SensorBatch, VoxelVolume
@@ -28,8 +32,9 @@ class PretrainTask(VolumeTask):
             (SensorBatch, generator) -> BranchOutput on ``grid``; their volumes are summed.
         projection: projection convs on the fused volume (``neck`` group).
         fuser: combines the branch volumes (``necks.fusion``: SumFusion or ConcatFusion); default sum.
-        renderer: volume renderer (``renderer`` group) with forward(volume, rays, need_rgb, generator).
-        rays: ray selection (``rays`` group), called as rays(batch, generator) -> RayBundle.
+        renderer: volume renderer (``renderer`` group) with forward(volume, rays, need_rgb, generator);
+            None with a ``pretext``.
+        rays: ray selection (``rays`` group), called as rays(batch, generator) -> RayBundle; None with a ``pretext``.
         optimizer: partial optimizer ``f(params) -> Optimizer``.
         scheduler: partial ``f(optimizer, total_steps) -> LRScheduler`` stepped per batch, or None.
         loss_weights: weight per loss term, e.g. {"depth": 10, "rgb": 0}.
@@ -37,6 +42,8 @@ class PretrainTask(VolumeTask):
         lr_mult: learning-rate multiplier per parameter-name prefix, e.g.
             {"branches.camera.backbone": 0.1} (the official camera recipe); longest prefix wins.
         run_config: resolved run config, stored in checkpoints and exports.
+        pretext: another objective in place of rendering (:class:`unipad.pretext.base.Pretext`), or None (rendering;
+            ``pretext=render``). Its own weights are ``pretext.loss_weights``; ``loss_weights`` is rendering's.
     """
 
     def __init__(
@@ -44,8 +51,8 @@ class PretrainTask(VolumeTask):
         grid: VolumeGrid,
         branches: dict[str, nn.Module],
         projection: nn.Module,
-        renderer: nn.Module,
-        rays: Callable[[SensorBatch, torch.Generator], RayBundle],
+        renderer: nn.Module | None,
+        rays: Callable[[SensorBatch, torch.Generator], RayBundle] | None,
         optimizer: Callable[..., torch.optim.Optimizer],
         scheduler: Callable[..., Any] | None = None,
         loss_weights: dict[str, float] | None = None,
@@ -53,10 +60,21 @@ class PretrainTask(VolumeTask):
         fuser: nn.Module | None = None,
         lr_mult: dict[str, float] | None = None,
         run_config: dict | None = None,
+        pretext: Pretext | None = None,
     ):
         super().__init__(grid, branches, projection, fuser)
+        if pretext is None and (renderer is None or rays is None):
+            raise ValueError("task.renderer / task.rays: expected both for the rendering objective (pretext=render)")
+        if pretext is not None and renderer is not None:
+            raise ValueError("task.renderer: expected null with a pretext other than render (conf/pretext/ sets it)")
         self.renderer = renderer
         self.rays = rays
+        self.pretext = pretext
+        self._image_levels = _KeepOutput()
+        if pretext is not None and pretext.needs_image_features:
+            for branch in self.branches.values():  # the camera branch's FPN output, kept for the pretext
+                if hasattr(branch, "fpn"):
+                    branch.fpn.register_forward_hook(self._image_levels)
         self.loss_weights = {k: float(v) for k, v in (loss_weights or {"depth": 10.0}).items()}
         unknown = set(self.loss_weights) - {"depth", "rgb", "depth_net"}
         if unknown:
@@ -84,6 +102,8 @@ class PretrainTask(VolumeTask):
 
     def shared_step(self, batch: SensorBatch, stage: str, step: int):
         gen = lambda stream: step_generator(self.seed, stage, step, self.global_rank, stream)  # noqa: E731
+        if self.pretext is not None:
+            return self.pretext_step(batch, gen)
         rays = self.rays(batch, gen("rays"))
         volume, outs = self.encode(batch, gen("mask"))
         need_rgb = self.need_rgb and rays.rgb is not None
@@ -98,34 +118,70 @@ class PretrainTask(VolumeTask):
         total = sum(self.loss_weights.get(k, 0.0) * v for k, v in terms.items())
         return total, terms, rays, render, outs
 
+    def pretext_step(self, batch: SensorBatch, gen: Callable[[str], torch.Generator]):
+        """(total, terms, sums) of the pretext on this batch; its draws (query points, target subsets) use the
+        ``rays`` stream, which the rendering objective would spend on ray selection."""
+        self._image_levels.output = None
+        volume, outs = self.encode(batch, gen("mask"))
+        with torch.autocast(volume.features.device.type, enabled=False):  # float32, as the render head
+            volume = VoxelVolume(volume.features.float(), volume.grid)
+            levels = self._image_levels.output
+            levels = None if levels is None else [lv.float() for lv in levels]
+            res = self.pretext(PretextInput(volume, batch, outs, levels), gen("pretext"))
+        self._image_levels.output = None
+        return self.pretext.total(res.terms), res.terms, res.sums
+
     def export_modules(self) -> dict[str, nn.Module]:
         """The parts handed to fine-tuning, by name (written by the stage-export callback), and the ``renderer``
         (field MLPs) and a weighted fuser, so that the export alone can be evaluated and rendered (fine-tuning
         loads neither by default)."""
+        if self.pretext is not None:  # the objective's decoder instead of the renderer (fine-tuning ignores it)
+            return {**self.volume_parts(), **self.fuser_part(), "pretext": self.pretext}
         return {**self.volume_parts(), **self.fuser_part(), "renderer": self.renderer}
 
     # ----- Lightning hooks ----------------------------------------------------------------
     def training_step(self, batch: SensorBatch, batch_idx: int):
+        if self.pretext is not None:
+            total, terms, _ = self.shared_step(batch, "train", self.global_step)
+            self.log_train(total, terms, batch.batch_size)
+            return total
         total, terms, rays, _, _ = self.shared_step(batch, "train", self.global_step)
+        bs = batch.batch_size
+        self.log_train(total, terms, bs)
+        self.log("train/rays", rays.valid.sum().float() / bs, batch_size=bs, sync_dist=True)
+        return total
+
+    def log_train(self, total: torch.Tensor, terms: dict[str, torch.Tensor], bs: int) -> None:
+        """Log a training step's total and terms."""
         # read by callbacks.nonfinite_guard to name a non-finite term
         self.last_loss_terms = {"total": total.detach(), **{k: v.detach() for k, v in terms.items()}}
-        bs = batch.batch_size
         # sync_dist: the logged train values are means over DDP ranks (a no-op on one process)
         self.log("train/loss", total, prog_bar=True, batch_size=bs, sync_dist=True)
         for k, v in terms.items():
             self.log(f"train/loss_{k}", v, batch_size=bs, sync_dist=True)
-        self.log("train/rays", rays.valid.sum().float() / bs, batch_size=bs, sync_dist=True)
-        return total
 
     def on_validation_epoch_start(self):
         self._val_sums = {}
 
     def validation_step(self, batch: SensorBatch, batch_idx: int):
         # fixed masks and rays per validation batch, so epochs are comparable
-        total, terms, rays, render, outs = self.shared_step(batch, "val", batch_idx)
-        masked = self.ray_masked(rays, outs)
+        if self.pretext is not None:
+            total, terms, extra = self.shared_step(batch, "val", batch_idx)
+        else:
+            total, terms, rays, render, outs = self.shared_step(batch, "val", batch_idx)
         sums = {"loss": total.detach(), "batches": torch.ones((), device=total.device)}
         sums.update({f"loss_{k}": v.detach() for k, v in terms.items()})
+        if self.pretext is not None:
+            sums.update({f"pretext_{k}": v.detach() for k, v in extra.items()})
+        else:
+            sums.update(self.render_sums(rays, render, outs))
+        for k, v in sums.items():
+            self._val_sums[k] = self._val_sums.get(k, 0) + v.double()
+
+    def render_sums(self, rays: RayBundle, render, outs: list[BranchOutput]) -> dict[str, torch.Tensor]:
+        """Validation sums of the rendering objective: depth errors over all / masked / visible rays, colour error."""
+        masked = self.ray_masked(rays, outs)
+        sums = {}
         regions = {"": None}
         if masked is not None:
             regions.update({"_masked": masked, "_visible": ~masked})
@@ -133,8 +189,7 @@ class PretrainTask(VolumeTask):
             for k, v in depth_metrics(render, rays, region).items():
                 sums[f"{k}{suffix}"] = v.detach().double()
         sums.update({k: v.detach().double() for k, v in rgb_metrics(render, rays).items()})
-        for k, v in sums.items():
-            self._val_sums[k] = self._val_sums.get(k, 0) + v.double()
+        return sums
 
     def on_validation_epoch_end(self):
         if not self._val_sums:
@@ -143,6 +198,9 @@ class PretrainTask(VolumeTask):
         n = s["batches"].clamp_min(1)
         metrics = {"val/loss": s["loss"] / n}
         metrics.update({f"val/{k}": s[k] / n for k in s if k.startswith("loss_")})
+        if self.pretext is not None:
+            pooled = {k[len("pretext_"):]: v for k, v in s.items() if k.startswith("pretext_")}
+            metrics.update({f"val/{k}": v for k, v in self.pretext.metrics(pooled).items()})
         for suffix in ("", "_masked", "_visible"):
             if f"count{suffix}" in s:
                 c = s[f"count{suffix}"].clamp_min(1)
@@ -154,3 +212,12 @@ class PretrainTask(VolumeTask):
         for k, v in metrics.items():
             self.log(k, v.float(), prog_bar=k in ("val/loss_depth", "val/depth_l1"), sync_dist=False, rank_zero_only=False)
 
+
+class _KeepOutput:
+    """A forward hook that keeps the module's last output (``output``); a class, so the task stays picklable."""
+
+    def __init__(self):
+        self.output = None
+
+    def __call__(self, module, args, output):
+        self.output = output

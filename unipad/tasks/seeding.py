@@ -9,7 +9,7 @@ from __future__ import annotations
 import torch
 
 _STAGES = {"train": 1, "val": 2, "test": 3, "predict": 4}
-_STREAMS = {"rays": 1, "mask": 2, "render": 3}
+_STREAMS = {"rays": 1, "mask": 2, "render": 3, "pretext": 4}  # pretext: the query draws of unipad/pretext
 
 
 def step_generator(seed: int, stage: str, step: int, rank: int = 0, stream: str = "rays") -> torch.Generator:

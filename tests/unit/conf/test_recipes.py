@@ -238,3 +238,10 @@ def test_paper_preset_is_refused_by_train_py(tmp_path):
     assert out.stderr.strip().splitlines() == [
         ("error: preset=paper runs the official schedule: use experiment=paper_segmentation_lidar "
          "(or give experiment=... explicitly)")]
+
+
+def test_a_pretext_outside_pretraining_is_one_line(tmp_path):
+    cfg, choices = _compose(["task=detection", "pretext=occupancy"], tmp_path)
+    with pytest.raises(ValueError, match=r"^pretext=occupancy is a pre-training objective: expected task=pretrain, "
+                                         r"got task=detection$"):
+        check_recipe(cfg, choices)

@@ -21,11 +21,15 @@ defaults:
   - preset_data: ${preset}_${data}           # data sizes of this preset for the data source
   - preset_modality: ${preset}_${modality}   # sizes of the modality's encoders (and, for cameras, images) for this preset
   - preset_head: ${preset}_${head}           # sizes of the detection head for this preset
+  - pretext: render      # the pre-training objective (task=pretrain): render | occupancy | mae | depth
   - debug: null
+  - augment_lidar: null    # global LiDAR augmentation on nuScenes-format data: official_pretrain | official_finetune | none
+  - gt_paste: null         # GT-paste (object database sampling): official
   - pretext2d: null       # the 2D stage's pretext (task=pretrain2d: spark | semantic)
   - decoder_depth: null   # (D_SDF, D_RGB) pairs of the ablation, e.g. decoder_depth=sdf4_rgb3
   - experiment: null      # a named run (conf/experiment/): task, modality [, preset, lrs], e.g. paper_pretrain_lidar
   - override hydra/job_logging: unipad
+  - override hydra/callbacks: multirun_summary   # the jobs compared (exit 1 if one failed) at the end of a multirun
 
 seed: 0
 # Stage hand-off for fine-tuning tasks: a pretrained.pt from a pre-training run (null = from scratch).

@@ -19,4 +19,21 @@ def _register_resolvers() -> None:
         OmegaConf.register_new_resolver("unipad.init_lr_mult", _init_lr_mult)
 
 
+
+def _quiet_third_party() -> None:
+    """Drop two lines of third-party noise from every run's log: Lightning's advertising tips ("Tip: For
+    seamless cloud ...", logged at every Trainer construction) and Lightning's own use of torch's deprecated
+    ``LeafSpec`` (a warning per run that no user can act on)."""
+    import logging
+    import warnings
+
+    class _NoTips(logging.Filter):
+        def filter(self, record: logging.LogRecord) -> bool:
+            return "Tip: For seamless cloud" not in str(record.msg)
+
+    logging.getLogger("lightning.pytorch.utilities.rank_zero").addFilter(_NoTips())
+    warnings.filterwarnings("ignore", message=r".*isinstance\(treespec, LeafSpec\)` is deprecated")
+
+
 _register_resolvers()
+_quiet_third_party()

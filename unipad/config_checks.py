@@ -81,15 +81,77 @@ BYTES_PER_SAMPLE = {False: 1.4 * 2**10, True: 2.8 * 2**10}
 DEFAULT_MEMORY_FRACTION = 0.5  # of the memory available at start, when budget.max_memory_gb is null
 
 
-def available_memory_bytes() -> float:
-    """Memory available to this process now (Linux MemAvailable; else free physical pages)."""
+_UNLIMITED = 2**60  # cgroup v1 writes "no limit" as 2^63 rounded down to a page
+
+
+def _proc_kib(path: Path, key: str) -> float | None:
+    """Bytes of a ``key: N kB`` line of a /proc file (None when absent)."""
     try:
-        for line in Path("/proc/meminfo").read_text().splitlines():
-            if line.startswith("MemAvailable:"):
+        for line in path.read_text().splitlines():
+            if line.startswith(key + ":"):
                 return float(line.split()[1]) * 1024
-    except OSError:
+    except (OSError, ValueError, IndexError):
         pass
-    return float(os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
+    return None
+
+
+def _read_bytes(path: Path) -> float | None:
+    """A cgroup limit or usage file as bytes (None when absent, "max" or no limit)."""
+    try:
+        text = path.read_text().strip()
+    except OSError:
+        return None
+    if not text.isdigit() or int(text) >= _UNLIMITED:
+        return None
+    return float(text)
+
+
+def _cgroup_limits(proc: Path, cgroup: Path) -> list[tuple[float, str]]:
+    """(limit - usage, name) of this process's cgroup memory limits (v2 memory.max, v1 memory.limit_in_bytes),
+    from its own cgroup up to the mount's root (a container shows its cgroup at the root)."""
+    try:
+        lines = (proc / "self" / "cgroup").read_text().splitlines()
+    except OSError:
+        return []
+    out = []
+    for line in lines:
+        hier, controllers, rel = (line.split(":", 2) + ["", ""])[:3]
+        if hier == "0" and controllers == "":
+            base, limit_name, usage_name = cgroup, "memory.max", "memory.current"
+        elif "memory" in controllers.split(","):
+            base, limit_name, usage_name = cgroup / "memory", "memory.limit_in_bytes", "memory.usage_in_bytes"
+        else:
+            continue
+        parts = [p for p in rel.strip().split("/") if p]
+        for depth in range(len(parts), -1, -1):
+            folder = base.joinpath(*parts[:depth])
+            limit = _read_bytes(folder / limit_name)
+            if limit is not None:
+                used = _read_bytes(folder / usage_name) or 0.0
+                out.append((max(limit - used, 0.0), f"the cgroup limit {folder / limit_name}"))
+    return out
+
+
+def memory_limits(proc: Path = Path("/proc"), cgroup: Path = Path("/sys/fs/cgroup")) -> list[tuple[float, str]]:
+    """(bytes this process may still use, where the bound comes from) for every bound that applies: the machine's
+    MemAvailable (else its free pages), the address-space limit RLIMIT_AS less the address space in use, and each
+    cgroup memory limit less the cgroup's usage."""
+    import resource
+
+    free = _proc_kib(proc / "meminfo", "MemAvailable")
+    if free is None:
+        free = float(os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
+    out = [(free, "the available memory")]
+    soft, _ = resource.getrlimit(resource.RLIMIT_AS)
+    if soft != resource.RLIM_INFINITY:
+        used = _proc_kib(proc / "self" / "status", "VmSize") or 0.0
+        out.append((max(float(soft) - used, 0.0), "the address space left under RLIMIT_AS (ulimit -v)"))
+    return out + _cgroup_limits(proc, cgroup)
+
+
+def available_memory_bytes() -> float:
+    """Memory this process may still use now: the smallest of ``memory_limits``."""
+    return min(memory_limits())[0]
 
 
 def render_memory_estimate(cfg: DictConfig) -> tuple[float, str]:
@@ -99,7 +161,7 @@ def render_memory_estimate(cfg: DictConfig) -> tuple[float, str]:
     = renderer.n_samples + n_importance + 1. (0, "") for tasks without a render head.
     """
     task, rend, budget = cfg.get("task") or {}, cfg.get("renderer") or {}, cfg.get("budget") or {}
-    if "renderer" not in task or "n_samples" not in rend:
+    if task.get("renderer") is None or "n_samples" not in rend:  # no render head (a pretext run, a fine-tune)
         return 0.0, ""
     cams = len((cfg.get("data") or {}).get("cameras") or []) or 6
     per_frame = max(int(budget.get("rays_per_frame", 0)), int(budget.get("rays_per_view", 0)) * cams)
@@ -116,7 +178,8 @@ def check_memory_budget(cfg: DictConfig) -> None:
     """Refuse a run whose render head alone would exceed ``budget.max_memory_gb`` (one line with the estimate)."""
     limit_gb = (cfg.get("budget") or {}).get("max_memory_gb")
     if limit_gb is None:
-        limit, what = DEFAULT_MEMORY_FRACTION * available_memory_bytes(), "half the available memory"
+        free, source = min(memory_limits())
+        limit, what = DEFAULT_MEMORY_FRACTION * free, f"half {source}"
     else:
         if not _number(limit_gb) > 0:
             _fail(f"budget.max_memory_gb={limit_gb}: expected a number of GiB > 0 (or null = half the available memory)")
@@ -213,7 +276,8 @@ def _check_run_control(cfg: DictConfig) -> None:
 MODEL_NODES = ("grid", "encoder", "lidar_encoder", "dense3d", "lidar_dense", "fpn", "view_transform", "neck", "fuser",
                "renderer", "head", "branches")
 TRAINING_ONLY_TASK_KEYS = {"optimizer", "scheduler", "lr_mult", "loss_weights", "seed", "rays", "pretrained",
-                           "pretrained_parts", "pretrained_strict", "results_dir", "devkit_eval", "class_weighting"}
+                           "pretrained_parts", "pretrained_strict", "results_dir", "devkit_eval", "class_weighting",
+                           "tta_flip", "tta_scales"}  # test-time augmentation: an evaluation choice
 
 
 def _flatten(node, prefix: str = "") -> dict[str, object]:
@@ -238,7 +302,7 @@ def model_config_diff(old: Mapping, new: Mapping, limit: int = 4) -> list[str]:
                 flat.update(_flatten(cfg[name], name))
         task = {k: v for k, v in (cfg.get("task") or {}).items() if k not in TRAINING_ONLY_TASK_KEYS}
         flat.update({k: v for k, v in _flatten(task, "task").items()
-                     if k.split(".")[1] not in MODEL_NODES})  # the task repeats the nodes above
+                     if "." in k and k.split(".")[1] not in MODEL_NODES})  # the task repeats the nodes above
         return flat
 
     a, b = model(old), model(new)
@@ -275,6 +339,9 @@ def check_recipe(cfg: DictConfig, choices: Mapping[str, str | None]) -> None:
     if choices.get("preset") == "paper" and not choices.get("experiment"):
         _fail(f"preset=paper runs the official schedule: use experiment=paper_{pair} "
               "(or give experiment=... explicitly)")
+    if choices.get("pretext") not in (None, "render") and choices.get("task") != "pretrain":
+        _fail(f"pretext={choices['pretext']} is a pre-training objective: expected task=pretrain, got "
+              f"task={choices.get('task')}")
 
 
 def _names(folder: Path) -> list[str]:

@@ -7,6 +7,18 @@ checkpoint:   # a ModelCheckpoint that also rewrites last.ckpt every K steps and
   every_n_epochs: 1
   every_n_steps: ${checkpoint_every_n_steps}   # latest checkpoint every K optimizer steps (0 = epochs only)
   enable_version_counter: false   # always overwrite checkpoints/last.ckpt (what resume=auto reads)
+best:         # opt-in: checkpoints/best.ckpt at the best validation of a logged metric so far, e.g.
+  _target_: unipad.run.best_checkpoint   # callbacks.best.monitor=val/NDS callbacks.best.mode=max (null monitor = off)
+  dirpath: ${paths.run_dir}/checkpoints
+  monitor: null
+  mode: null          # max | min
+epochs:       # opt-in: checkpoints/epoch=E-step=S.ckpt kept every K epochs (callbacks.epochs.every_n_epochs=1; 0 = off)
+  _target_: lightning.pytorch.callbacks.ModelCheckpoint   # eval.py ckpt=RUN/checkpoints/ scores them all
+  dirpath: ${paths.run_dir}/checkpoints
+  every_n_epochs: 0
+  save_top_k: -1
+  save_last: false
+  enable_version_counter: false
 export:
   _target_: unipad.callbacks.export_stage.StageExport
   filename: pretrained.pt
@@ -37,3 +49,8 @@ nonfinite_guard:
   check_gradients: ${guard.check_gradients}
 resume_state:   # train-loader position and RNG states for an exact resume (keep it)
   _target_: unipad.checkpoint_io.ResumeState
+effective_batch:   # at the start of training: "effective batch N = data.batch_size x processes x accumulation" (warns when != expected)
+  _target_: unipad.callbacks.effective_batch.EffectiveBatch
+  expected: null
+model_size:   # one line with the parameter count per part at the start of training (Lightning's table is off)
+  _target_: unipad.callbacks.model_size.ModelSize

@@ -17,23 +17,28 @@ ROOT = Path(__file__).resolve().parents[2]
 
 LAYERS: list[list[str]] = [
     # 0 core: the grid, the data contracts, the checkpoint format
-    ["unipad", "unipad.geometry", "unipad.types", "unipad.checkpoint", "unipad.errors"],
+    ["unipad", "unipad.geometry", "unipad.types", "unipad.checkpoint", "unipad.errors", "unipad.filelock"],
     # 1 data sources (nuScenes, the synthetic world) and the class tables
     ["unipad.data"],
     # 2 building blocks: sparse convs, the dense Conv3d, the field and its lookup, boxes, masks, ray selection, metrics,
     #   along-ray sampling, compositing and splatting (the renderers' lowest layer)
+    #   GT-paste's object database (a data transform that needs box overlaps; the data modules reach it through
+    #   unipad.data.transforms.attach_steps, without importing it)
     ["unipad.sparse", "unipad.dense_conv", "unipad.fields", "unipad.boxes", "unipad.masking", "unipad.rays", "unipad.metrics",
+     "unipad.data.gt_database",
      "unipad.renderers.compositing", "unipad.renderers.sampling", "unipad.renderers.splatting"],
     # 3 losses
     ["unipad.losses"],
     # 4 model components and devkit evaluation
-    ["unipad.encoders", "unipad.view_transforms", "unipad.necks", "unipad.heads", "unipad.renderers", "unipad.eval"],
+    ["unipad.encoders", "unipad.view_transforms", "unipad.necks", "unipad.heads", "unipad.renderers", "unipad.eval",
+     "unipad.pretext"],
     # 5 LightningModules
     ["unipad.tasks"],
     # 6 the application: callbacks, run assembly, stages, tools
     ["unipad.callbacks", "unipad.run", "unipad.stages", "unipad.merge_exports", "unipad.checkpoint_io",
      "unipad.config_checks", "unipad.csv_logger", "unipad.interop", "unipad.evaluate", "unipad.predict", "unipad.cli",
-     "unipad.wandb_logger", "unipad.prepare_data"],
+     "unipad.wandb_logger", "unipad.prepare_data", "unipad.collate", "unipad.sweep_job",
+     "unipad.resume_args", "unipad.multirun_summary"],
 ]
 LAYER_OF = {node: i for i, nodes in enumerate(LAYERS) for node in nodes}
 

@@ -13,6 +13,11 @@
    workers, and the time to read a cached frame (``SyntheticDataset`` with ``cache_dir``). Writes
    ``benchmarks/results/data_full_res.json``.
 
+5. ``--prepare-ab OLD_CHECKOUT``: ``prepare_data.py``'s cache fill (the paper preset's camera frames, ``--ab-frames``
+   fresh frames on ``--ab-workers`` processes) run alternately from an older checkout (e.g. ``git archive fe3bda2 |
+   tar -x -C /tmp/old``) and this one, ``--ab-repeats`` times each: frames/s and the workers' CPU seconds per
+   frame, medians and new/old ratios. Writes ``benchmarks/results/data_prepare_ab.json``.
+
 Run: ``python benchmarks/data.py`` (a few minutes on 2 cores). Prints a table and writes
 ``benchmarks/results/data.json``. Timings are single-threaded (``raycast_threads=1``, the
 DataLoader-worker setting) unless ``--threads`` says otherwise; each number is the median
@@ -133,6 +138,10 @@ STAGES = (
     (S.CameraRig, "camera_rays", "camera rays"),
     (S.CameraRig, "pixel_rays", "camera rays"),  # the render path before 2026-12-18
     (S.MeshScene, "cast_rays", "raycast"),
+    (S, "cast_cameras", "raster raycast"),  # camera_raycaster=raster (2026-12-24)
+    (S, "shade_camera", "shade camera"),  # compiled shading (2026-12-24)
+    (getattr(S, "SunGrid", None), "__init__", "sun grid build"),
+    (getattr(S, "SunGrid", None), "occluded_rays", "shadow raycast (sun grid)"),
     (S, "shade_rays", "shade rays"),
     (S, "sky_colour", "sky"),
     (S, "shade_hits", "shade hits"),
@@ -155,7 +164,7 @@ def stage_breakdown(world: SyntheticWorld, frames: list[int]) -> dict:
     for fr in frames[1:]:
         timer = StageTimer()
         for owner, name, label in STAGES:
-            if hasattr(owner, name):  # older revisions lack some steps
+            if owner is not None and hasattr(owner, name):  # older revisions lack some steps
                 timer.wrap(owner, name, label)
         t0, c0 = time.perf_counter(), time.process_time()
         try:
@@ -228,6 +237,56 @@ def full_res(args) -> None:
     print(f"wrote {out}")
 
 
+# one prepare_data.py fill from the checkout argv[1] (its own unipad) into the fresh cache argv[2]: a JSON line
+_PREPARE_RUN = r"""
+import json, os, resource, shutil, sys
+from pathlib import Path
+repo, cache, frames, workers = sys.argv[1], sys.argv[2], int(sys.argv[3]), int(sys.argv[4])
+sys.path.insert(0, repo)
+from unipad.cli import compose_train
+from unipad.prepare_data import prepare
+import unipad
+assert os.path.realpath(unipad.__file__).startswith(os.path.realpath(repo)), unipad.__file__
+shutil.rmtree(cache, ignore_errors=True)
+ov = ["preset=paper", "data=synthetic", "modality=camera", f"data.cache_dir={cache}", "data.train_scenes=1",
+      f"data.frames_per_scene={frames}", "data.val_scenes=0", f"paths.run_dir={cache}-run"]
+load, c0 = os.getloadavg()[0], resource.getrusage(resource.RUSAGE_CHILDREN)
+s = prepare(ov, compose_train(Path(repo) / "conf"), workers=workers)
+c1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+n = s["generated"]
+print(json.dumps({"frames": n, "seconds": s["seconds"], "fps": n / s["seconds"], "load_start": load,
+                  "worker_cpu_s_per_frame": (c1.ru_utime + c1.ru_stime - c0.ru_utime - c0.ru_stime) / n}))
+shutil.rmtree(cache, ignore_errors=True)
+shutil.rmtree(f"{cache}-run", ignore_errors=True)
+"""
+
+
+def prepare_ab(old: str, frames: int, workers: int, repeats: int, work: str) -> dict:
+    """Interleaved A/B of ``prepare_data.py``'s fill: old checkout, this one, ``repeats`` times (one process each)."""
+    import subprocess
+
+    arms = {"old": os.path.abspath(old), "new": ROOT}
+    runs: dict[str, list[dict]] = {"old": [], "new": []}
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    for i in range(repeats):
+        for arm, repo in arms.items():
+            cache = os.path.join(work, f"prepare-ab-{arm}")
+            res = subprocess.run([sys.executable, "-c", _PREPARE_RUN, repo, cache, str(frames), str(workers)],
+                                 capture_output=True, text=True, env=env, cwd=repo, check=False)
+            lines = [ln for ln in res.stdout.splitlines() if ln.startswith("{")]
+            if res.returncode or not lines:
+                raise RuntimeError(f"prepare_data fill of {repo} failed: {(res.stderr or res.stdout)[-2000:]}")
+            runs[arm].append(json.loads(lines[-1]))
+            r = runs[arm][-1]
+            print(f"run {i + 1} {arm}: {r['fps']:.3f} frames/s, worker CPU {r['worker_cpu_s_per_frame']:.2f} s/frame "
+                  f"(load {r['load_start']:.1f})")
+    med = {arm: {k: statistics.median(r[k] for r in rs) for k in ("fps", "worker_cpu_s_per_frame")}
+           for arm, rs in runs.items()}
+    return {"old": arms["old"], "frames": frames, "workers": workers, "repeats": repeats, "runs": runs,
+            "median": med, "fps_ratio": med["new"]["fps"] / med["old"]["fps"],
+            "cpu_ratio": med["old"]["worker_cpu_s_per_frame"] / med["new"]["worker_cpu_s_per_frame"]}
+
+
 def bench_nuscenes(name: str, image_size: tuple[int, int], azimuth_steps: int, repeats: int, work: str) -> list[dict]:
     """Frames/s of the nuScenes reader on a 1-scene export (LiDAR only, and with the 6 cameras)."""
     from unipad.data.nuscenes.datamodule import NuScenesDataModule
@@ -291,10 +350,31 @@ def main() -> None:
                     "breakdown, DataLoader workers, cached read (--full-repeats frames in the breakdown)")
     ap.add_argument("--workers", type=int, nargs="+", default=[0, 1, 2], help="--full-res: DataLoader workers")
     ap.add_argument("--loader-frames", type=int, default=4, help="--full-res: frames timed per DataLoader")
+    ap.add_argument("--prepare-ab", metavar="OLD_CHECKOUT", help="only the interleaved prepare_data.py A/B between "
+                    "OLD_CHECKOUT and this checkout (paper preset, camera frames)")
+    ap.add_argument("--ab-frames", type=int, default=12, help="--prepare-ab: fresh frames per fill")
+    ap.add_argument("--ab-workers", type=int, default=2, help="--prepare-ab: prepare_data.py workers")
+    ap.add_argument("--ab-repeats", type=int, default=3, help="--prepare-ab: fills per checkout (interleaved)")
     ap.add_argument("--work", default="/tmp/unipad-bench-data", help="folder for the nuScenes-layout exports")
     ap.add_argument("--out", default=os.path.join(os.path.dirname(os.path.abspath(__file__)), "results", "data.json"))
     args = ap.parse_args()
     torch.set_num_threads(1)
+    if args.prepare_ab:
+        if not os.path.isfile(os.path.join(args.prepare_ab, "prepare_data.py")):
+            raise SystemExit(f"error: --prepare-ab {args.prepare_ab}: expected a checkout with prepare_data.py")
+        ab = prepare_ab(args.prepare_ab, args.ab_frames, args.ab_workers, args.ab_repeats, args.work)
+        m = ab["median"]
+        print(f"median frames/s: old {m['old']['fps']:.3f}, new {m['new']['fps']:.3f} ({ab['fps_ratio']:.2f}x); "
+              f"worker CPU s/frame: old {m['old']['worker_cpu_s_per_frame']:.2f}, new "
+              f"{m['new']['worker_cpu_s_per_frame']:.2f} ({ab['cpu_ratio']:.2f}x)")
+        from unipad.checkpoint import atomic_path
+
+        out = os.path.join(os.path.dirname(args.out), "data_prepare_ab.json")
+        meta = {"cpu_count": os.cpu_count(), "platform": platform.platform(), "load_average": os.getloadavg()}
+        with atomic_path(out) as tmp:
+            tmp.write_text(json.dumps({"meta": meta, **ab}, indent=2))
+        print(f"wrote {out}")
+        return
     if args.full_res:
         os.makedirs(os.path.dirname(args.out), exist_ok=True)
         full_res(args)

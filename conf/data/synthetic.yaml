@@ -8,6 +8,7 @@ world:
   max_range: 70.0
   sweeps: 1              # LiDAR sweeps per frame incl. the keyframe (paper preset: 10), sweep_dt apart
   sweep_dt: 0.05         # s between sweeps (nuScenes' LiDAR: 20 Hz)
+  camera_raycaster: raster   # raster (compiled C, ~2.5x faster) | open3d (Embree): who casts the camera and shadow rays
 seed: ${seed}
 train_scenes: 8
 val_scenes: 2

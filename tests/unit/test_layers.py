@@ -17,7 +17,10 @@ ROOT = Path(__file__).resolve().parents[2]
 
 LAYERS: list[list[str]] = [
     # 0 core: the grid, the data contracts, the checkpoint format
-    ["unipad", "unipad.geometry", "unipad.types", "unipad.checkpoint", "unipad.errors", "unipad.filelock"],
+    #   and the speed layer's compiled-kernel build cache and worker pool (used by the fields, the view transforms
+    #   and the synthetic world's camera raycaster; they still live under fields/)
+    ["unipad", "unipad.geometry", "unipad.types", "unipad.checkpoint", "unipad.errors", "unipad.filelock",
+     "unipad.fields.native", "unipad.fields.workers"],
     # 1 data sources (nuScenes, the synthetic world) and the class tables
     ["unipad.data"],
     # 2 building blocks: sparse convs, the dense Conv3d, the field and its lookup, boxes, masks, ray selection, metrics,

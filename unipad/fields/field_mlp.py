@@ -44,7 +44,7 @@ def _load() -> ctypes.CDLL:
     return lib
 
 
-_LIB = native.LazyLibrary(_load, "compiled field MLP kernel")
+_LIB = native.LazyLibrary(_load, "compiled field MLP kernel (the torch kernels instead)")
 available = _LIB.available
 usable = _LIB.usable
 

@@ -142,7 +142,7 @@ class LazyLibrary:
                 try:
                     self.lib = self._load()
                 except (OSError, RuntimeError, subprocess.SubprocessError) as err:
-                    log.warning("%s unavailable, using the torch kernels: %s", self.what, err)
+                    log.warning("%s unavailable: %s", self.what, err)
         return self.lib is not None
 
     def usable(self, *tensors: torch.Tensor) -> bool:
@@ -150,7 +150,7 @@ class LazyLibrary:
         return all(t.device.type == "cpu" and t.dtype in _SUFFIX for t in tensors) and self.available()
 
 
-_LIB = LazyLibrary(_load, "compiled trilinear kernels")
+_LIB = LazyLibrary(_load, "compiled trilinear kernels (the torch kernels instead)")
 available = _LIB.available
 usable = _LIB.usable
 

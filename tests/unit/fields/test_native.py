@@ -132,7 +132,7 @@ def test_failed_build_warns_and_falls_back_to_torch_kernels(tmp_path):
     out = _run_python(code, UNIPAD_CACHE_DIR=str(tmp_path), CC="/bin/false")
     assert out.returncode == 0, out.stderr
     assert "fallback ok" in out.stdout
-    assert "compiled trilinear kernels unavailable" in out.stderr and "/bin/false" in out.stderr
+    assert "compiled trilinear kernels (the torch kernels instead) unavailable" in out.stderr and "/bin/false" in out.stderr
     assert not list((tmp_path / "kernels").glob("*.so*"))  # nothing half-written left behind
 
 

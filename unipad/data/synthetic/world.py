@@ -26,7 +26,8 @@ from unipad.data.synthetic.layout import SceneLayout, generate_layout
 
 # bump when the generated data changes (invalidates on-disk caches and exports)
 # 2: points in the unipad.data.points layout (x, y, z, intensity, time_lag, ring); LiDAR sweeps
-GENERATOR_VERSION = 2
+# 3: camera and shadow rays cast by the compiled kernels (camera_raycaster=raster, the default)
+GENERATOR_VERSION = 3
 SWEEP_MIN_DISTANCE = 1.0  # m: sweep points with |x| and |y| below it (sweep's own sensor frame) are dropped
 # SyntheticWorld arguments that change how frames are computed, not what they hold (left out of its config)
 _RUNTIME_ARGS = ("raycast_threads", "layout_cache_size")
@@ -83,6 +84,10 @@ class SyntheticWorld:
         sweep_dt: time between LiDAR sweeps in seconds (nuScenes' LiDAR spins at 20 Hz: 0.05).
         box_range: boxes whose centre is within this xy distance of the LiDAR are returned.
         shadows: cast shadow rays towards the sun for camera shading.
+        camera_raycaster: who casts the camera and shadow rays: ``"raster"`` (the compiled kernels of
+            ``sensors``, ~3-4x faster) or ``"open3d"`` (Embree); the images differ by float32 rounding and where
+            coincident surfaces tie (``sensors.render_cameras``). Without a C compiler ``"raster"`` renders
+            with Open3D.
         raycast_threads: Open3D threads per cast (0 = all cores; 1 suits DataLoader workers).
         layout_cache_size: scene layouts kept in memory (per process).
     """
@@ -106,6 +111,7 @@ class SyntheticWorld:
     sweep_dt: float = 0.05
     box_range: float = 60.0
     shadows: bool = True
+    camera_raycaster: str = "raster"
     raycast_threads: int = 1
     layout_cache_size: int = 8
 
@@ -152,6 +158,8 @@ class SyntheticWorld:
         if not 0 <= self.curvature_max <= 0.02:
             raise ValueError(f"curvature_max={self.curvature_max}: expected 0 <= curvature_max <= 0.02 1/m "
                              f"(gentle curves)")
+        if self.camera_raycaster not in S.RAYCASTERS:
+            raise ValueError(f"camera_raycaster={self.camera_raycaster!r}: expected one of {list(S.RAYCASTERS)}")
         if not 0 <= self.straight_prob <= 1:
             raise ValueError(f"straight_prob={self.straight_prob}: expected a probability in [0, 1]")
 
@@ -323,7 +331,8 @@ class SyntheticWorld:
                        lidar2img=self.rig.lidar2img.astype(np.float32), cam_names=list(S.CAMERA_NAMES),
                        image_size=tuple(self.image_size))
             if images:
-                rendered = S.render_cameras(st.scene, self.rig, st.sun, self.shadows, semantics=semantics)
+                rendered = S.render_cameras(st.scene, self.rig, st.sun, self.shadows, semantics=semantics,
+                                            raycaster=self.camera_raycaster)
                 out["images"], out["depth_maps"] = rendered[:2]
                 if semantics:
                     out["semantic_maps"] = rendered[2]

@@ -212,14 +212,14 @@ def predict(ckpt: str | os.PathLike, overrides: Sequence[str] = (), out: str | o
             frames: str | None = None, score: float | None = None, world: bool = False,
             compose_fn: ComposeFn | None = None) -> list[Path]:
     """Write the predictions and pictures of ``frames`` (see the module docstring); returns the files."""
+    if score is not None and not 0.0 <= float(score) <= 1.0:  # before the (slow) load
+        raise ValueError(f"score={score}: expected a detection-score threshold in [0, 1]")
     loaded = load_saved(ckpt, overrides, out, compose_fn, "predict")
     task, dm, out_dir = loaded.task, loaded.datamodule, loaded.out
     if not isinstance(task, (DetectionTask, SegmentationTask, PretrainTask)):
         raise ValueError(f"ckpt={ckpt}: predict knows detection, segmentation and pre-training, not {type(task).__name__}")  # noqa: TRY004
     if score is None:
         score = float(getattr(task, "quick_metric_score", 0.3))
-    if not 0.0 <= float(score) <= 1.0:
-        raise ValueError(f"score={score}: expected a detection-score threshold in [0, 1]")
     if world and not hasattr(dm, "world"):
         raise ValueError(f"world=true: the data ({type(dm).__name__}) is not the synthetic world")
     dm.setup("validate")

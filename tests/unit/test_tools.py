@@ -45,6 +45,13 @@ def test_frame_names():
     assert frame_name({}, 12) == "val00012"
 
 
+def test_a_score_outside_0_1_is_refused_before_loading(tmp_path):
+    from unipad.predict import predict
+
+    with pytest.raises(ValueError, match=r"^score=5\.0: expected a detection-score threshold in \[0, 1\]$"):
+        predict(tmp_path / "missing.pt", score=5.0)
+
+
 def test_repeated_frames_are_refused():
     with pytest.raises(ValueError, match=r"^frames=0,2,0: index 0 is listed twice"):
         parse_frames("0,2,0", 3)

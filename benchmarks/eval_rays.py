@@ -97,15 +97,15 @@ def main(argv: list[str] | None = None) -> int:
     # `sampler` -> `rays` rename store it as task.sampler, with targets in the removed unipad.samplers.rays
     cfg.task.pop("sampler", None)
     cfg.task.rays = None
-    task = instantiate(cfg.task, run_config=None)
+    budget = cfg.get("budget", {})
+    per_view = args.rays_per_view or budget.get("rays_per_view", 256)
+    per_frame = args.rays_per_frame or budget.get("rays_per_frame", 2048)
+    task = instantiate(cfg.task, run_config=None, rays=ray_set(args.rays[0], cfg, per_view, per_frame))
     state = torch.load(args.run / "checkpoints" / "last.ckpt", weights_only=False, map_location="cpu")["state_dict"]
     task.load_state_dict(state)
     task.eval()
     datamodule = instantiate(cfg.data)
     datamodule.setup()
-    budget = cfg.get("budget", {})
-    per_view = args.rays_per_view or budget.get("rays_per_view", 256)
-    per_frame = args.rays_per_frame or budget.get("rays_per_frame", 2048)
     results = {kind: evaluate(task, datamodule, ray_set(kind, cfg, per_view, per_frame)) for kind in args.rays}
     out = args.out or args.run / "eval_rays.json"
     out.write_text(json.dumps(results, indent=2))

@@ -88,7 +88,7 @@ def _cli(*args: str, cwd=ROOT) -> subprocess.CompletedProcess:
 
 def test_cli_help_cfg_and_bad_value(tmp_path):
     out = _cli("--help")
-    assert out.returncode == 0 and "renderer: gaussian, neus, unisurf, volsdf" in out.stdout
+    assert out.returncode == 0 and "renderer: gaussian, neus, neus_official, unisurf, volsdf" in out.stdout
     assert "preset: cpu, paper, test" in out.stdout
     out = _cli("modality=lidar", "renderer=neus", "--cfg", "job")
     assert out.returncode == 0 and "NeuSRenderer" in out.stdout and "LidarVoxelEncoder" in out.stdout

@@ -7,6 +7,7 @@ composes but fails when it runs) the integration tests run at ``preset=test``: t
 """
 from __future__ import annotations
 
+import re
 import shlex
 from pathlib import Path
 
@@ -41,7 +42,7 @@ def train_commands() -> list[tuple[str, list[str]]]:
     cmds = []
     for path in DOCS:
         for n, line in bash_lines(path):
-            words = shlex.split(line, comments=True)
+            words = shlex.split(re.sub(r"\$\{?[A-Z_][A-Z0-9_]*\}?", "/tmp/RUN/", line), comments=True)  # the shell expands $RUN
             if words[:2] == ["python", "train.py"]:
                 cmds.append((f"{path.relative_to(ROOT)}:{n}", words[2:]))
     return cmds

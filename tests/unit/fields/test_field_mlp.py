@@ -105,7 +105,7 @@ def test_failed_build_warns_once_and_renders(tmp_path):
                          env={**os.environ, "UNIPAD_CACHE_DIR": str(tmp_path), "CC": "/bin/false"}, check=False)
     assert out.returncode == 0, out.stderr
     assert "fallback ok" in out.stdout
-    assert out.stderr.count("compiled field MLP kernel unavailable") == 1
+    assert out.stderr.count("compiled field MLP kernel (the torch kernels instead) unavailable") == 1
 
 
 def test_unknown_backend_rejected():

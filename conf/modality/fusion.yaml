@@ -33,6 +33,8 @@ branches:
     point_features: ${lidar_encoder.in_channels}
     dense: ${lidar_dense}
     zero_masked: false
+    max_points_per_voxel: null   # the official hard voxelisation's caps (preset=paper: 10 and [120000, 160000])
+    max_voxels: null             # [training, evaluation] input voxels per frame
   camera:
     _target_: unipad.encoders.camera_branch.CameraBranch
     grid: ${grid}

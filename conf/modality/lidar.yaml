@@ -19,6 +19,8 @@ branches:
     point_features: ${encoder.in_channels}
     dense: ${dense3d}
     zero_masked: false       # true: masked blocks set to zero in the branch output (ablation)
+    max_points_per_voxel: null   # the official hard voxelisation's caps (preset=paper: 10 and [120000, 160000])
+    max_voxels: null             # [training, evaluation] input voxels per frame
 # LiDAR pre-training renders camera rays but never looks at the images: load calibrations only
 data:
   load_images: false

@@ -13,3 +13,7 @@ encoder:
   frozen_stages: 0        # image backbone: stem + stage 0 frozen = the official frozen_stages=1 (see paper_camera)
 fpn:
   out_channels: 256       # 768 -> 256 (official)
+branches:   # the official pts_voxel_layer (uvtr_lidar_vs0.075_pretrain.py): 10 points per voxel, 120k / 160k voxels
+  lidar:
+    max_points_per_voxel: 10
+    max_voxels: [120000, 160000]

@@ -10,3 +10,7 @@ encoder:
   blocks_per_stage: 2
   neck_scales: 1
   out_channels: 256
+branches:   # the official pts_voxel_layer (uvtr_lidar_vs0.075_pretrain.py): 10 points per voxel, 120k / 160k voxels
+  lidar:
+    max_points_per_voxel: 10
+    max_voxels: [120000, 160000]

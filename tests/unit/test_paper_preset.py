@@ -115,7 +115,11 @@ LIFT = [
     ("view_transform.depth_net.context_from", "input_proj", ("detectors/uvtr_ssl.py UVTRSSL.input_proj, "
                                                              "DepthNet(out_channels, out_channels, depth_dim)")),
 ]
-SOURCED = {"lidar": RENDER, "camera": RENDER + LIFT, "fusion": RENDER + LIFT}
+VOXEL_CAPS = [
+    ("branches.lidar.max_points_per_voxel", 10, "unipad/uvtr_lidar_vs0.075_pretrain.py pts_voxel_layer max_num_points"),
+    ("branches.lidar.max_voxels", [120000, 160000], "unipad/uvtr_lidar_vs0.075_pretrain.py pts_voxel_layer max_voxels"),
+]
+SOURCED = {"lidar": RENDER + VOXEL_CAPS, "camera": RENDER + LIFT, "fusion": RENDER + LIFT + VOXEL_CAPS}
 # total frames per optimizer step = samples_per_gpu x GPUs (extra_tools/dist_train_ssl.sh: 4 GPUs)
 EFFECTIVE_BATCH = {
     "lidar": (16, "unipad/uvtr_lidar_vs0.075_pretrain.py samples_per_gpu=4 x 4 GPUs"),

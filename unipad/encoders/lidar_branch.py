@@ -9,6 +9,8 @@ output, so only the projection and the field can fill them.
 """
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import torch
 from torch import nn
 
@@ -45,8 +47,16 @@ class LidarBranch(nn.Module):
         point_features: int = 4,
         dense: nn.Module | None = None,
         zero_masked: bool = False,
+        max_points_per_voxel: int | None = None,
+        max_voxels: Sequence[int] | None = None,
     ):
         super().__init__()
+        # the official hard voxelisation's caps (None = none): points per input voxel, and input voxels per frame
+        # as [training, evaluation] (geometry.voxelize)
+        if max_voxels is not None and len(max_voxels) != 2:
+            raise ValueError(f"max_voxels={list(max_voxels)}: expected [training, evaluation] caps, e.g. [120000, 160000]")
+        self.max_points_per_voxel = max_points_per_voxel
+        self.max_voxels = None if max_voxels is None else [int(v) for v in max_voxels]
         self.grid = grid
         self.input_grid = grid.scaled(input_stride)
         self.encoder = encoder
@@ -91,7 +101,9 @@ class LidarBranch(nn.Module):
             raise ValueError(
                 f"points have {batch.points.shape[1]} columns; encoder expects point_features={self.point_features}"
             )
-        voxels = voxelize(batch.points[:, : self.point_features], batch.points_batch, self.input_grid, batch.batch_size)
+        cap = None if self.max_voxels is None else self.max_voxels[0 if self.training else 1]
+        voxels = voxelize(batch.points[:, : self.point_features], batch.points_batch, self.input_grid, batch.batch_size,
+                          max_points=self.max_points_per_voxel, max_voxels=cap)
         masked = None
         if self.mask is not None:
             if generator is None:

@@ -15,6 +15,23 @@ def _fail(msg: str) -> None:
     raise ValueError(msg)
 
 
+def _check_machine(cfg: DictConfig) -> None:
+    """``threads`` within what the machine can use, and a GPU accelerator only where torch sees one."""
+    import os
+
+    threads, cores = cfg.get("threads"), os.cpu_count() or 1
+    if threads is not None and not 1 <= _number(threads) <= 4 * cores:
+        _fail(f"threads={threads}: expected 1..{4 * cores} intra-op threads (this machine has {cores} cores)")
+    accelerator = str((cfg.get("trainer") or {}).get("accelerator", "auto")).lower()
+    if accelerator in ("gpu", "cuda"):
+        import torch
+
+        if not torch.cuda.is_available():
+            _fail(f"trainer.accelerator={accelerator}: torch sees no CUDA device here "
+                  f"(torch {torch.__version__}, CUDA build: {torch.version.cuda or 'no'}); use trainer.accelerator=auto "
+                  "or cpu, or install a CUDA build of torch (README: GPUs and clusters)")
+
+
 def check_config(cfg: DictConfig) -> None:
     """Check values whose failure would otherwise surface deep inside a run.
 
@@ -46,6 +63,11 @@ def check_config(cfg: DictConfig) -> None:
         mask = cfg.get(name)
         if mask is not None and "ratio" in mask and not 0.0 < _number(mask.ratio) < 1.0:
             _fail(f"{name}.ratio={mask.ratio}: expected a value in (0, 1)")
+    _check_machine(cfg)
+    lidar_mask = OmegaConf.select(cfg, "branches.lidar.mask")  # the LiDAR branch masks points in blocks
+    if lidar_mask is not None and str(lidar_mask.get("_target_", "")).endswith("ImagePatchMask"):
+        _fail("mask=image_patches masks camera images: the LiDAR branch expects a point mask (mask=point_blocks; "
+              "modality=fusion has lidar_mask for its LiDAR side)")
     for key in ("rays_per_frame", "rays_per_view"):
         if key in (cfg.get("budget") or {}) and not _is_int(cfg.budget[key], 1):
             _fail(f"budget.{key}={cfg.budget[key]}: expected a positive number of rays")

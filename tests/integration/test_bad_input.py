@@ -156,6 +156,10 @@ CASES = [
     # ---- config values (checked before anything is built)
     Case("mask_ratio_above_1", ["mask.ratio=1.5"], r"^mask\.ratio=1\.5: expected a value in \(0, 1\)$"),  # CLI: test_pretrain.py
     Case("mask_ratio_zero", ["mask.ratio=0"], r"^mask\.ratio=0: expected a value in \(0, 1\)$"),
+    Case("threads_beyond_the_machine", ["threads=100000"], r"^threads=100000: expected 1\.\.\d+ intra-op threads"),
+    *([] if torch.cuda.is_available() else  # (a machine with a GPU runs it)
+      [Case("gpu_without_cuda", ["trainer.accelerator=gpu"], r"^trainer\.accelerator=gpu: torch sees no CUDA device")]),
+    Case("image_mask_on_lidar", ["mask=image_patches"], r"^mask=image_patches masks camera images: the LiDAR branch"),
     Case("progress_bar_not_a_choice", ["trainer.enable_progress_bar=maybe"],
          r"^trainer\.enable_progress_bar=maybe: expected true, false or auto$"),
     Case("required_value_missing", ["data=nuscenes"], r"^data\.root: a value is required \(the config has '\?\?\?'\); "

@@ -2,6 +2,7 @@
 from pathlib import Path
 
 import pytest
+import torch
 from omegaconf import OmegaConf, open_dict
 
 from tests.conftest import CONF, ROOT, compose_config, compose_with_init
@@ -60,6 +61,10 @@ def _overrides_for(group: str, option: str, tmp_path: Path) -> list[str]:
 def test_every_option_composes_and_resolves(group, option, tmp_path):
     cfg = compose_with_init(_overrides_for(group, option, tmp_path), tmp_path)
     OmegaConf.resolve(cfg)  # every interpolation resolves
+    if (group, option) == ("trainer", "ddp") and not torch.cuda.is_available():  # DDP over GPUs, on a CPU machine
+        with pytest.raises(ValueError, match=r"^trainer\.accelerator=gpu: torch sees no CUDA device"):
+            check_config(cfg)
+        return
     check_config(cfg)
 
 

@@ -52,9 +52,10 @@ def main(cfg: DictConfig) -> float | None:
 
 
 if __name__ == "__main__":
-    from unipad.resume_args import resume_argv
+    from unipad.resume_args import resume_argv, run_dir_argv
 
     try:  # before Hydra: it rewrites a resumed folder's .hydra/ and answers a missing recipe file in many lines
+        sys.argv[1:] = run_dir_argv(sys.argv[1:])  # paths.run_dir alone: Hydra's log goes there too
         sys.argv[1:] = resume_argv(sys.argv[1:], Path(__file__).resolve().parent / "conf")  # resume=auto: recompose
         check_recipe_overrides(sys.argv[1:], Path(__file__).resolve().parent / "conf")
     except ValueError as e:

@@ -209,6 +209,20 @@ def check_resumable(compose: ComposeFn, stored: Sequence[str], given: Sequence[s
                      f"{run / 'config.yaml'}), or train the changed model in a new folder (paths.run_dir=...)")
 
 
+def run_dir_argv(argv: Sequence[str]) -> list[str]:
+    """``paths.run_dir=X`` without ``hydra.run.dir``: add ``hydra.run.dir=X``, so that Hydra's ``train.log`` and
+    ``.hydra/`` land in the run folder too (``paths.run_dir`` follows ``hydra.run.dir``, not the reverse). A
+    multirun or another flag is left alone (its jobs' folders are Hydra's sweep folders)."""
+    split = split_argv(argv)
+    if split is None:
+        return list(argv)
+    _, overrides = split
+    keys = {o.split("=", 1)[0].lstrip("+~"): o.split("=", 1)[1] for o in overrides if "=" in o}
+    if "paths.run_dir" in keys and "hydra.run.dir" not in keys:
+        return [*argv, f"hydra.run.dir={keys['paths.run_dir']}"]
+    return list(argv)
+
+
 def resume_argv(argv: Sequence[str], conf_dir: Path, compose: ComposeFn | None = None) -> list[str]:
     """``train.py``'s arguments with a resumed folder's stored overrides under the given ones (module docstring).
 
@@ -239,4 +253,5 @@ def resume_argv(argv: Sequence[str], conf_dir: Path, compose: ComposeFn | None =
     return flags + merged
 
 
-__all__ = ["check_resumable", "merge_overrides", "resume_argv", "resumed_folder", "split_argv", "stored_command_line"]
+__all__ = ["check_resumable", "merge_overrides", "resume_argv", "resumed_folder", "run_dir_argv", "split_argv",
+           "stored_command_line"]

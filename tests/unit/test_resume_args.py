@@ -151,3 +151,11 @@ def test_past_the_end_of_a_one_cycle_schedule_the_rate_is_held():
     last = sched.get_last_lr()
     TaskBase().lr_scheduler_step(sched, None)  # OneCycleLR.step() itself raises here
     assert sched.last_epoch == 4 and sched.get_last_lr() == last
+
+
+def test_paths_run_dir_alone_also_names_hydras_folder():
+    from unipad.resume_args import run_dir_argv
+
+    assert run_dir_argv(["preset=test", "paths.run_dir=/r"]) == ["preset=test", "paths.run_dir=/r", "hydra.run.dir=/r"]
+    assert run_dir_argv(["paths.run_dir=/r", "hydra.run.dir=/h"]) == ["paths.run_dir=/r", "hydra.run.dir=/h"]
+    assert run_dir_argv(["-m", "paths.run_dir=/r"]) == ["-m", "paths.run_dir=/r"]  # a sweep's jobs: Hydra's folders

@@ -20,7 +20,7 @@ def _check_machine(cfg: DictConfig) -> None:
     import os
 
     threads, cores = cfg.get("threads"), os.cpu_count() or 1
-    if threads is not None and not 1 <= _number(threads) <= 4 * cores:
+    if isinstance(threads, int) and threads > 4 * cores:  # (not a positive integer: _check_int names it)
         _fail(f"threads={threads}: expected 1..{4 * cores} intra-op threads (this machine has {cores} cores)")
     accelerator = str((cfg.get("trainer") or {}).get("accelerator", "auto")).lower()
     if accelerator in ("gpu", "cuda"):

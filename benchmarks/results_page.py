@@ -7,7 +7,7 @@ Reads (each written by the benchmark named beside it; a missing file leaves its 
   docs/results/quickstart.json        benchmarks/quickstart.py: the README quickstart run as written
   docs/results/camera.json            benchmarks/camera.py: the camera pipeline (per-job files in docs/results/camera/)
   docs/results/lift_coverage.json     benchmarks/lift_coverage.py
-  benchmarks/results/step.json        benchmarks/step.py: step time per job kind
+  docs/results/step.json              benchmarks/step.py --out docs/results/step.json: step time per job kind
   docs/results/gain_v2/summary.json   the gain study v2 (when it exists)
 ``--check`` exits 1 when docs/results.md differs from what the files give (the test suite runs it).
 """
@@ -25,7 +25,7 @@ SOURCES = {
     "quickstart": ROOT / "docs" / "results" / "quickstart.json",
     "camera": ROOT / "docs" / "results" / "camera.json",
     "coverage": ROOT / "docs" / "results" / "lift_coverage.json",
-    "step": ROOT / "benchmarks" / "results" / "step.json",
+    "step": ROOT / "docs" / "results" / "step.json",
     "gain_v2": ROOT / "docs" / "results" / "gain_v2" / "summary.json",
 }
 
@@ -98,7 +98,8 @@ def camera_section(cam: dict | None, cov: dict | None) -> list[str]:
 
 
 def step_section(step: dict | None) -> list[str]:
-    out = [f"## Step time per job kind (`python benchmarks/step.py`, preset={(step or {}).get('preset', 'cpu')})", ""]
+    out = [f"## Step time per job kind (`python benchmarks/step.py --out docs/results/step.json`, preset="
+           f"{(step or {}).get('preset', 'cpu')})", ""]
     if step is None:
         return out + _missing("step")
     out += ["| job | s / step | forward | backward | parameters |", "|---|---|---|---|---|"]

@@ -2,7 +2,8 @@
 
     python benchmarks/step.py [--preset cpu] [--repeats 3] [--device cpu|cuda] [--only CASE ...] [--no-data]
 
-Prints tables last and writes benchmarks/results/step.json. Uses the real composed config (`conf/`, the preset's
+Prints tables last and writes benchmarks/results/step.json (``--out docs/results/step.json``: the committed rows
+that docs/results.md shows). Uses the real composed config (`conf/`, the preset's
 own data settings: workers, on-disk cache) and one real batch of the synthetic world. Breakdown, on the best of
 the repeats: forward time per stage from module hooks (LiDAR sparse encoder and dense 3D stage, image backbone,
 FPN, view transform, projection, render head without its field = sampling and compositing, the field = trilinear
@@ -211,6 +212,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--only", nargs="*", help="case names to run (default: all)")
     p.add_argument("--device", default="cpu", help="cpu or cuda[:i]")
     p.add_argument("--no-data", action="store_true", help="skip timing the train loader")
+    p.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "step.json",
+                   help="JSON of the rows (docs/results/step.json: the committed one docs/results.md shows)")
     args = p.parse_args(argv)
     rows = {}
     for name, overrides in CASES.items():
@@ -218,7 +221,7 @@ def main(argv: list[str] | None = None) -> int:
             continue
         rows[name] = measure(overrides, args.preset, args.repeats, args.device, data=not args.no_data)
         print(f"done {name}: {rows[name]['step_s']:.2f} s", file=sys.stderr)
-    out = ROOT / "benchmarks" / "results" / "step.json"
+    out = args.out
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps({"preset": args.preset, "threads": torch.get_num_threads(), "rows": rows}, indent=2))
     print(f"\npre-training step (forward + backward), preset={args.preset}, {torch.get_num_threads()} threads")

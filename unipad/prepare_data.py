@@ -81,7 +81,7 @@ def prepare(overrides: Sequence[str], compose: Callable[[list[str]], DictConfig]
         if isinstance(dm, SyntheticNuScenesDataModule):
             log.info("prepare_data: nuScenes-format export ready at %s (%.1f s)", dm.root, summary["seconds"])
         if paste:  # built once from the training split (atomic, under a lock; reused when its key matches)
-            from unipad.data.gt_database import attach_object_paste
+            from unipad.augment.gt_database import attach_object_paste
 
             dm.setup("fit")
             summary["gt_database"] = [str(db.path) for db in attach_object_paste(dm.train_set)]

@@ -25,10 +25,10 @@ LAYERS: list[list[str]] = [
     ["unipad.data"],
     # 2 building blocks: sparse convs, the dense Conv3d, the field and its lookup, boxes, masks, ray selection, metrics,
     #   along-ray sampling, compositing and splatting (the renderers' lowest layer)
-    #   GT-paste's object database (a data transform that needs box overlaps; the data modules reach it through
+    #   augmentations that need box overlaps (GT-paste's object database; the data modules reach it through
     #   unipad.data.transforms.attach_steps, without importing it)
     ["unipad.sparse", "unipad.dense_conv", "unipad.fields", "unipad.boxes", "unipad.masking", "unipad.rays", "unipad.metrics",
-     "unipad.data.gt_database",
+     "unipad.augment",
      "unipad.renderers.compositing", "unipad.renderers.sampling", "unipad.renderers.splatting"],
     # 3 losses
     ["unipad.losses"],

@@ -15,7 +15,7 @@ from hydra.utils import instantiate
 from omegaconf import OmegaConf
 
 from tests.conftest import CONF, compose_config
-from unipad.data.gt_database import OFFICIAL_MIN_POINTS, OFFICIAL_SAMPLE_GROUPS, ObjectPaste
+from unipad.augment.gt_database import OFFICIAL_MIN_POINTS, OFFICIAL_SAMPLE_GROUPS, ObjectPaste
 from unipad.data.transforms import GlobalRotScaleFlip
 from unipad.tasks import tta
 

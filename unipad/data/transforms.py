@@ -138,7 +138,7 @@ def _apply_pixel_map(sample: Sample, a3: np.ndarray) -> None:
 
 def attach_steps(dataset: Any) -> list:
     """Call ``attach(dataset)`` on every step of the training set's transform that has one and return what they
-    return: a step that needs the training set itself (GT-paste's object database, unipad/data/gt_database.py)
+    return: a step that needs the training set itself (GT-paste's object database, unipad/augment/gt_database.py)
     gets it here, before the loader's workers start, so the workers inherit it. ``dataset`` may be wrapped in
     ``Subset`` / class-balancing wrappers; the step receives it as given."""
     base = dataset

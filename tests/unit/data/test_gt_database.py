@@ -7,9 +7,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from unipad.data import gt_database as gdb
+from unipad.augment import gt_database as gdb
 from unipad.data.classes import DETECTION_CLASSES
-from unipad.data.gt_database import ObjectPaste, build_gt_database
+from unipad.augment.gt_database import ObjectPaste, build_gt_database
 from unipad.data.transforms import Compose
 
 CAR, PED = DETECTION_CLASSES.index("car"), DETECTION_CLASSES.index("pedestrian")
@@ -154,7 +154,7 @@ def test_paste_fills_up_to_the_target_count_only(tmp_path):
 
 
 def test_the_data_module_attaches_the_database_to_the_train_set(tmp_path):
-    from unipad.data.gt_database import attach_object_paste
+    from unipad.augment.gt_database import attach_object_paste
 
     ds = Frames(_frames())
     paste = ObjectPaste(cache_dir=str(tmp_path))

@@ -17,7 +17,7 @@ overlaps a box of the frame or one pasted before, removes the frame's points ins
 appends the objects' points (at their own recorded position: objects are not moved). The data module binds
 it to its training set (:func:`attach_object_paste`), which builds or loads the database.
 
-    from unipad.data.gt_database import build_gt_database
+    from unipad.augment.gt_database import build_gt_database
     db = build_gt_database(datamodule, cache_dir=".cache/unipad/gt_database")   # or a Dataset, or out_path=FILE
 """
 from __future__ import annotations

@@ -44,6 +44,7 @@ from hydra.utils import get_class, instantiate
 from omegaconf import DictConfig, OmegaConf, open_dict
 from omegaconf.errors import OmegaConfBaseException
 
+from unipad.checkpoint import atomic_path
 from unipad.encoders.camera_branch import CameraBranch
 from unipad.geometry import VolumeGrid, project_points
 from unipad.view_transforms.bevformer import BEVFormerViewTransform
@@ -351,10 +352,8 @@ def main(argv: Sequence[str] | None = None) -> dict:
         "rows": rows,
         "wall_s": round(time.perf_counter() - t0, 1),
     }
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = args.out.with_suffix(args.out.suffix + ".tmp")
-    tmp.write_text(json.dumps(result, indent=1) + "\n")
-    tmp.replace(args.out)
+    with atomic_path(args.out) as tmp:
+        tmp.write_text(json.dumps(result, indent=1) + "\n")
     print()
     print(table(rows))
     print(f"\ncpu_min_0_32 = {_pct(result['cpu_min_0_32'])} ({cpu_default['view_transform']}, stride "

@@ -21,6 +21,8 @@ import sys
 import time
 from pathlib import Path
 
+from unipad.checkpoint import atomic_path
+
 ROOT = Path(__file__).resolve().parents[1]
 KEEP = ("val/depth_abs_rel", "val/depth_abs_rel_masked", "val/depth_l1", "val/NDS", "val/mAP", "val/AP_car",
         "val/mATE", "val/loss")
@@ -79,10 +81,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{name:9s} {'-' if wall is None else f'{wall:7.1f} s'}  python {' '.join(shown)}")
     report = {"steps": rows, "extra": args.extra, "date": time.strftime("%Y-%m-%d"),
               "total_wall_s": sum(r["wall_s"] or 0.0 for r in rows)}
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = args.out.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(report, indent=1, sort_keys=True) + "\n")
-    tmp.replace(args.out)
+    with atomic_path(args.out) as tmp:
+        tmp.write_text(json.dumps(report, indent=1, sort_keys=True) + "\n")
     print(f"wrote {args.out}")
     if args.out.resolve() == (ROOT / "docs" / "results" / "quickstart.json").resolve():
         subprocess.run([sys.executable, str(ROOT / "benchmarks" / "results_page.py")], check=True)  # docs/results.md

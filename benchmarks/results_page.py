@@ -18,6 +18,8 @@ import json
 import sys
 from pathlib import Path
 
+from unipad.checkpoint import atomic_path
+
 ROOT = Path(__file__).resolve().parents[1]
 PAGE = ROOT / "docs" / "results.md"
 SOURCES = {
@@ -152,9 +154,8 @@ def main(argv: list[str] | None = None) -> int:
                   file=sys.stderr)
             return 1
         return 0
-    tmp = PAGE.with_suffix(".md.tmp")
-    tmp.write_text(page)
-    tmp.replace(PAGE)
+    with atomic_path(PAGE) as tmp:
+        tmp.write_text(page)
     print(f"wrote {PAGE.relative_to(ROOT)}")
     return 0
 

@@ -27,6 +27,8 @@ import torch.nn.functional as F
 from hydra import compose, initialize_config_dir
 from hydra.utils import instantiate
 
+from unipad.checkpoint import atomic_path
+
 ROOT = Path(__file__).resolve().parents[1]
 BLOCKS = (4, 8, 12, 16, 24, 32)
 
@@ -87,10 +89,8 @@ def main(argv: list[str] | None = None) -> int:
           f"{report['psnr_of_the_mean_colour']:.2f} dB")
     for k, r in report["block_psnr"].items():
         print(f"  {k:>2} px blocks: PSNR {r['psnr_depth_pixels']:.2f} dB at depth pixels, {r['psnr_all_pixels']:.2f} all")
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = args.out.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(report, indent=1, sort_keys=True) + "\n")
-    tmp.replace(args.out)
+    with atomic_path(args.out) as tmp:
+        tmp.write_text(json.dumps(report, indent=1, sort_keys=True) + "\n")
     return 0
 
 

@@ -13,20 +13,10 @@ import pytest
 from unipad.data.synthetic import sensors as S
 from unipad.data.synthetic.world import SyntheticWorld
 
-H, W = 48, 80
+# the render-path tests' world and scene states (every texture in view)
+from .test_render_path import H, W, states, world  # noqa: F401
 
 pytestmark = pytest.mark.skipif(not S.KERNELS.available(), reason="no C compiler for the camera kernels")
-
-
-@pytest.fixture(scope="module")
-def world() -> SyntheticWorld:
-    return SyntheticWorld(image_size=(H, W), lidar_azimuth_steps=256, n_objects=60)
-
-
-@pytest.fixture(scope="module")
-def states(world):
-    """Scene states with roads, buildings, vegetation and objects in view (every texture: test_render_path)."""
-    return [world.frame_state(0, s, f) for s, f in ((0, 0), (1, 3), (2, 5), (3, 1))]
 
 
 def _without_kernels(monkeypatch) -> None:

@@ -53,7 +53,7 @@ def paper_preset_modules(modality: str, overrides: list[str] | None = None):
 
 
 def from_official_cmd(args) -> int:
-    from unipad.checkpoint import check_not_an_input
+    from unipad.artifacts.checkpoint import check_not_an_input
     from unipad.interop.official import (
         MODALITY_PARTS,
         from_official,

@@ -1,16 +1,16 @@
 """Evaluate a saved model: ``python eval.py ckpt=<.ckpt | finetuned.pt | pretrained.pt | folder/> [out=DIR] [overrides]``.
 
 The model is rebuilt from the run config stored in the file and validated; a folder (``RUN/checkpoints/``) scores
-every checkpoint in it, in step order, and collates them; see :mod:`unipad.evaluate`.
+every checkpoint in it, in step order, and collates them; see :mod:`unipad.app.evaluate`.
 """
 import sys
 from pathlib import Path
 
-from unipad.cli import compose_train, run_tool
+from unipad.app.cli import compose_train, run_tool
 
 
 def main(argv: list[str]) -> int:
-    from unipad.evaluate import evaluate, evaluate_all
+    from unipad.app.evaluate import evaluate, evaluate_all
 
     def job(args: dict, overrides: list[str]) -> None:
         score = evaluate_all if Path(args["ckpt"]).is_dir() else evaluate

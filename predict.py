@@ -2,16 +2,16 @@
 [world=true] [overrides]``.
 
 Writes per-frame predictions (boxes JSON, per-point labels, rendered depth/RGB) and pictures; see
-:mod:`unipad.predict`. For the synthetic world alone: ``python -m unipad.data.synthetic.world_export --out DIR``.
+:mod:`unipad.app.predict`. For the synthetic world alone: ``python -m unipad.data.synthetic.world_export --out DIR``.
 """
 import sys
 from pathlib import Path
 
-from unipad.cli import compose_train, parse_bool, parse_float, run_tool
+from unipad.app.cli import compose_train, parse_bool, parse_float, run_tool
 
 
 def main(argv: list[str]) -> int:
-    from unipad.predict import predict
+    from unipad.app.predict import predict
 
     def job(args: dict, overrides: list[str]) -> None:
         predict(args["ckpt"], overrides, args.get("out"), args.get("frames"), parse_float("score", args.get("score")),

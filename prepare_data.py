@@ -1,15 +1,15 @@
 """Render a run's synthetic data first: ``python prepare_data.py [workers=N] [splits=train,val] [overrides]``.
 
-The overrides are train.py's (``preset=paper data=synthetic``); see :mod:`unipad.prepare_data`.
+The overrides are train.py's (``preset=paper data=synthetic``); see :mod:`unipad.app.prepare_data`.
 """
 import sys
 from pathlib import Path
 
-from unipad.cli import compose_train, run_tool
+from unipad.app.cli import compose_train, run_tool
 
 
 def main(argv: list[str]) -> int:
-    from unipad.prepare_data import prepare
+    from unipad.app.prepare_data import prepare
 
     def job(args: dict, overrides: list[str]) -> None:
         workers = args.get("workers")

@@ -5,11 +5,11 @@ from pathlib import Path
 import hydra
 from omegaconf import DictConfig, open_dict
 
-from unipad.config_checks import check_recipe, check_recipe_overrides
+from unipad.app.config_checks import check_recipe, check_recipe_overrides
 
 
 def _compose_stage(config_name: str, overrides: list[str]) -> DictConfig:
-    """A later stage's config (unipad/stages.py), its recipe checked as the command line's is."""
+    """A later stage's config (unipad/app/stages.py), its recipe checked as the command line's is."""
     cfg = hydra.compose(config_name=config_name, overrides=overrides, return_hydra_config=True)
     check_recipe(cfg, cfg.hydra.runtime.choices)
     with open_dict(cfg):
@@ -23,9 +23,9 @@ def main(cfg: DictConfig) -> float | None:
     from hydra.core.hydra_config import HydraConfig
     from hydra.types import RunMode
 
-    from unipad.run import guarded_train
-    from unipad.stages import run_stages
-    from unipad.sweep_job import run_sweep_job
+    from unipad.app.run import guarded_train
+    from unipad.app.stages import run_stages
+    from unipad.sweeps.sweep_job import run_sweep_job
 
     hc = HydraConfig.get()
     with open_dict(cfg):
@@ -52,7 +52,7 @@ def main(cfg: DictConfig) -> float | None:
 
 
 if __name__ == "__main__":
-    from unipad.resume_args import resume_argv, run_dir_argv
+    from unipad.app.resume_args import resume_argv, run_dir_argv
 
     try:  # before Hydra: it rewrites a resumed folder's .hydra/ and answers a missing recipe file in many lines
         sys.argv[1:] = run_dir_argv(sys.argv[1:])  # paths.run_dir alone: Hydra's log goes there too

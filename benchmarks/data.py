@@ -243,8 +243,8 @@ import json, os, resource, shutil, sys
 from pathlib import Path
 repo, cache, frames, workers = sys.argv[1], sys.argv[2], int(sys.argv[3]), int(sys.argv[4])
 sys.path.insert(0, repo)
-from unipad.cli import compose_train
-from unipad.prepare_data import prepare
+from unipad.app.cli import compose_train
+from unipad.app.prepare_data import prepare
 import unipad
 assert os.path.realpath(unipad.__file__).startswith(os.path.realpath(repo)), unipad.__file__
 shutil.rmtree(cache, ignore_errors=True)
@@ -367,7 +367,7 @@ def main() -> None:
         print(f"median frames/s: old {m['old']['fps']:.3f}, new {m['new']['fps']:.3f} ({ab['fps_ratio']:.2f}x); "
               f"worker CPU s/frame: old {m['old']['worker_cpu_s_per_frame']:.2f}, new "
               f"{m['new']['worker_cpu_s_per_frame']:.2f} ({ab['cpu_ratio']:.2f}x)")
-        from unipad.checkpoint import atomic_path
+        from unipad.artifacts.checkpoint import atomic_path
 
         out = os.path.join(os.path.dirname(args.out), "data_prepare_ab.json")
         meta = {"cpu_count": os.cpu_count(), "platform": platform.platform(), "load_average": os.getloadavg()}

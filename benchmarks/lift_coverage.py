@@ -44,7 +44,7 @@ from hydra.utils import get_class, instantiate
 from omegaconf import DictConfig, OmegaConf, open_dict
 from omegaconf.errors import OmegaConfBaseException
 
-from unipad.checkpoint import atomic_path
+from unipad.artifacts.checkpoint import atomic_path
 from unipad.encoders.camera_branch import CameraBranch
 from unipad.geometry import VolumeGrid, project_points
 from unipad.view_transforms.bevformer import BEVFormerViewTransform

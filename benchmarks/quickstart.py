@@ -21,7 +21,7 @@ import sys
 import time
 from pathlib import Path
 
-from unipad.checkpoint import atomic_path
+from unipad.artifacts.checkpoint import atomic_path
 
 ROOT = Path(__file__).resolve().parents[1]
 KEEP = ("val/depth_abs_rel", "val/depth_abs_rel_masked", "val/depth_l1", "val/NDS", "val/mAP", "val/AP_car",

@@ -18,7 +18,7 @@ import json
 import sys
 from pathlib import Path
 
-from unipad.checkpoint import atomic_path
+from unipad.artifacts.checkpoint import atomic_path
 
 ROOT = Path(__file__).resolve().parents[1]
 PAGE = ROOT / "docs" / "results.md"

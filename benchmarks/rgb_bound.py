@@ -27,7 +27,7 @@ import torch.nn.functional as F
 from hydra import compose, initialize_config_dir
 from hydra.utils import instantiate
 
-from unipad.checkpoint import atomic_path
+from unipad.artifacts.checkpoint import atomic_path
 
 ROOT = Path(__file__).resolve().parents[1]
 BLOCKS = (4, 8, 12, 16, 24, 32)

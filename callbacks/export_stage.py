@@ -8,7 +8,7 @@ import lightning as L
 import torch
 from lightning.pytorch.utilities import rank_zero_info, rank_zero_only
 
-from unipad.checkpoint import export_pretrained
+from unipad.artifacts.checkpoint import export_pretrained
 
 log = logging.getLogger("unipad")
 

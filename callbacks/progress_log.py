@@ -1,6 +1,6 @@
 """One progress line every N optimizer steps when the progress bar is off (a job not on a terminal).
 
-``trainer.enable_progress_bar=auto`` (unipad/run.py) turns the bar off when stdout is not a terminal, e.g. a
+``trainer.enable_progress_bar=auto`` (unipad/app/run.py) turns the bar off when stdout is not a terminal, e.g. a
 cluster job or ``python train.py > out.txt``; between validations such a run would print nothing. This callback
 then logs, to the ``unipad`` logger (stdout and ``train.log``), every ``every_n_steps`` optimizer steps::
 
@@ -89,7 +89,7 @@ class ProgressLog(L.Callback):
         self._last_step = 0
 
     def on_train_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
-        # the bar's state is what unipad.run decided (trainer.enable_progress_bar=auto: a terminal or not)
+        # the bar's state is what unipad.app.run decided (trainer.enable_progress_bar=auto: a terminal or not)
         self.active = self.every_n_steps > 0 and trainer.progress_bar_callback is None and trainer.is_global_zero
         self._last_step = trainer.global_step
         self._seconds, self._steps = 0.0, 0

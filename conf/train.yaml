@@ -37,7 +37,7 @@ pretrained: null
 pretrained_parts: null     # which exported parts to load, e.g. [lidar_encoder] (null = every part the task has)
 pretrained_strict: true    # a missing key fails the run; false = report it and go on
 allow_frozen_random_init: false  # true: run encoder.frozen_stages >= 0 on random weights (refused by default)
-finetune: null             # overrides of a fine-tune stage run after this one, e.g. [task=segmentation] (unipad/stages.py)
+finetune: null             # overrides of a fine-tune stage run after this one, e.g. [task=segmentation] (unipad/app/stages.py)
 command_line: null         # set by train.py: this run's overrides (eval.py / predict.py recompose config groups from it)
 # The unified volume every stage shares (paper: 180 x 180 x 5 over [-54,-54,-5, 54,54,3]).
 grid:

@@ -39,10 +39,10 @@ def one_thread():
 
 
 def add_trainer_callback(monkeypatch, callback) -> None:
-    """Make ``unipad.run`` put ``callback`` first on the Trainer it instantiates (to observe a real run)."""
+    """Make ``unipad.app.run`` put ``callback`` first on the Trainer it instantiates (to observe a real run)."""
     import lightning as L
 
-    from unipad import run
+    from unipad.app import run
 
     real = run.instantiate
 

@@ -4,7 +4,7 @@ tensorboard:
   name: tb
   version: ""
 csv:
-  _target_: unipad.csv_logger.AppendingCSVLogger   # CSVLogger that appends across resumes
+  _target_: unipad.loggers.csv_logger.AppendingCSVLogger   # CSVLogger that appends across resumes
   save_dir: ${paths.run_dir}
   name: csv
   version: ""

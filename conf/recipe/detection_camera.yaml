@@ -6,7 +6,7 @@
 # Learning rate: the short schedule of preset=cpu (5x the official rate; the warm-up length is the preset's).
 # Official: lr 2e-4 = experiment=paper_detection_camera.
 # Augmentation as the official camera fine-tune: GridMask on the images in training, photometric distortion.
-recipe: {name: detection_camera, schedule: short}   # what ran: checked at start (unipad/config_checks.py)
+recipe: {name: detection_camera, schedule: short}   # what ran: checked at start (unipad/app/config_checks.py)
 branches:
   camera:
     mask: null

@@ -3,7 +3,7 @@
 # Learning rate: the short schedule of preset=cpu (5x the official rate; the warm-up length is the preset's).
 # Official: lr 2e-4 = experiment=paper_detection_fusion.
 # Augmentation as the official fusion fine-tune: GridMask on the images in training, photometric distortion.
-recipe: {name: detection_fusion, schedule: short}   # what ran: checked at start (unipad/config_checks.py)
+recipe: {name: detection_fusion, schedule: short}   # what ran: checked at start (unipad/app/config_checks.py)
 branches:
   lidar:
     mask: null

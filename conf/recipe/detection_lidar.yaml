@@ -6,7 +6,7 @@
 # Augmentation: none on data=synthetic; the official fine-tune set on nuScenes-format data with
 # augment_lidar=official_finetune, GT-paste with gt_paste=official, class balancing with data.cbgs=true
 # (all three: experiment=paper_detection_lidar).
-recipe: {name: detection_lidar, schedule: short}   # what ran: checked at start (unipad/config_checks.py)
+recipe: {name: detection_lidar, schedule: short}   # what ran: checked at start (unipad/app/config_checks.py)
 branches:
   lidar:
     mask: null

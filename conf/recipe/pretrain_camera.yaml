@@ -3,7 +3,7 @@
 # when it starts from trained weights (encoder.init=file|stage, or a pretrained= hand-off), else 1 x.
 # Learning rate: the short schedule of preset=cpu (160 steps: 5x the official rate; the warm-up length is the
 # preset's). Official: lr 2e-4 = experiment=paper_pretrain_camera.
-recipe: {name: pretrain_camera, schedule: short}   # what ran: checked at start (unipad/config_checks.py)
+recipe: {name: pretrain_camera, schedule: short}   # what ran: checked at start (unipad/app/config_checks.py)
 task:
   loss_weights:
     depth: 10.0

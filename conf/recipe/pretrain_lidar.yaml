@@ -3,7 +3,7 @@
 # Learning rates: the short schedule of preset=cpu (few steps: 10x the official rates; peak 4e-3 = the measured
 # best of 2e-3 / 4e-3 / 8e-3 at 160 steps, docs/benchmarks.md).
 # Official: lr 2e-5, one-cycle to 2e-4 = experiment=paper_pretrain_lidar.
-recipe: {name: pretrain_lidar, schedule: short}   # what ran: checked at start (unipad/config_checks.py)
+recipe: {name: pretrain_lidar, schedule: short}   # what ran: checked at start (unipad/app/config_checks.py)
 task:
   loss_weights:
     depth: 10.0

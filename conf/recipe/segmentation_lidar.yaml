@@ -2,7 +2,7 @@
 # task=segmentation, modality=lidar: fine-tune the whole cloud (no mask), AdamW + one-cycle.
 # Learning rates: the short schedule of preset=cpu (lr 2e-4, one-cycle to 4e-3, as measured in docs/benchmarks.md).
 # The paper-preset schedule: lr 2e-3, one-cycle to 2e-3 = experiment=paper_segmentation_lidar.
-recipe: {name: segmentation_lidar, schedule: short}   # what ran: checked at start (unipad/config_checks.py)
+recipe: {name: segmentation_lidar, schedule: short}   # what ran: checked at start (unipad/app/config_checks.py)
 branches:
   lidar:
     mask: null

@@ -1,6 +1,6 @@
 """The bad-input catalogue (docs/bad_input.md): every case ends with one ``error:`` line, exit code 2, nothing half written.
 
-Each case is run through ``unipad.run.guarded_train`` (what ``python train.py`` calls), a few through the CLI
+Each case is run through ``unipad.app.run.guarded_train`` (what ``python train.py`` calls), a few through the CLI
 in a subprocess. Config cases fail before anything is built; data cases at the data module's setup or at the
 first bad sample; checkpoint / hand-off cases when the file is opened.
 """
@@ -23,8 +23,8 @@ from hydra.errors import ConfigCompositionException, MissingConfigException
 from hydra.utils import instantiate
 
 from tests.conftest import ROOT, compose_config
-from unipad.checkpoint import FORMAT_VERSION, atomic_torch_save
-from unipad.run import EXIT_BAD_INPUT, guarded_train
+from unipad.artifacts.checkpoint import FORMAT_VERSION, atomic_torch_save
+from unipad.app.run import EXIT_BAD_INPUT, guarded_train
 
 pytestmark = pytest.mark.slow
 

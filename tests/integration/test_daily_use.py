@@ -16,10 +16,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from unipad import collate
+from unipad.sweeps import collate
 from tests.conftest import ROOT
 from unipad.data import open3d_import
-from unipad.predict import world_sample
+from unipad.app.predict import world_sample
 
 pytestmark = pytest.mark.slow
 QUICK = ["preset=test", "logger=none", "callbacks.render_maps=null", "validate_before_fit=false", "threads=1"]

@@ -11,9 +11,9 @@ import pytest
 import torch
 
 from tests.conftest import ROOT, compose_config
-from unipad.evaluate import evaluate, read_saved, saved_run_config
-from unipad.predict import predict
-from unipad.run import train
+from unipad.app.evaluate import evaluate, read_saved, saved_run_config
+from unipad.app.predict import predict
+from unipad.app.run import train
 
 pytestmark = [pytest.mark.slow, pytest.mark.usefixtures("one_thread")]
 QUICK = ["preset=test", "logger=none", "callbacks.render_maps=null", "validate_before_fit=false", "threads=1"]
@@ -118,7 +118,7 @@ def test_saved_run_config_redirects_the_run_folder_and_drops_the_handoff(tmp_pat
                          run_dir=tmp_path / "old")
     from omegaconf import OmegaConf
 
-    from unipad.evaluate import SavedModel
+    from unipad.app.evaluate import SavedModel
 
     saved = SavedModel(tmp_path / "x.pt", "export", OmegaConf.to_container(cfg, resolve=True), {}, None)
     new = saved_run_config(saved, ["data.batch_size=2"], tmp_path / "new")

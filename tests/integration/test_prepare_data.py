@@ -13,8 +13,8 @@ import pytest
 from hydra.utils import instantiate
 
 from tests.conftest import ROOT, compose_config
-from unipad.cli import compose_train
-from unipad.prepare_data import prepare
+from unipad.app.cli import compose_train
+from unipad.app.prepare_data import prepare
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 COMPOSE = compose_train(ROOT / "conf")

@@ -13,8 +13,8 @@ from tensorboard.backend.event_processing.event_accumulator import EventAccumula
 from unipad.callbacks.panels import OUTLINE
 
 from tests.conftest import ROOT, compose_config
-from unipad.checkpoint import load_pretrained, read_pretrained
-from unipad.run import train
+from unipad.artifacts.checkpoint import load_pretrained, read_pretrained
+from unipad.app.run import train
 
 pytestmark = pytest.mark.slow
 
@@ -126,7 +126,7 @@ def test_cli_logs_one_metrics_line_per_validation_and_real_hparams(tmp_path):
 
 
 def test_logger_csv_writes_csv_only(tmp_path):
-    from unipad.run import train
+    from unipad.app.run import train
 
     cfg = compose_config(["preset=test", "logger=csv", "callbacks.render_maps=null"], run_dir=tmp_path / "run")
     train(cfg)
@@ -137,7 +137,7 @@ def test_one_trainer_per_run(tmp_path, monkeypatch):
     """The task is built without the run config passing through instantiate (which built a second Trainer)."""
     import lightning as L
 
-    from unipad.run import train
+    from unipad.app.run import train
 
     built = []
     init = L.Trainer.__init__

@@ -9,10 +9,10 @@ import torch
 from hydra.utils import instantiate
 
 from unipad.callbacks.panels import HATCH
-from unipad.checkpoint import load_pretrained, read_pretrained
+from unipad.artifacts.checkpoint import load_pretrained, read_pretrained
 from tests.conftest import compose_config
-from unipad.merge_exports import main as merge_main
-from unipad.run import train
+from unipad.artifacts.merge_exports import main as merge_main
+from unipad.app.run import train
 
 pytestmark = pytest.mark.slow
 QUICK = ["logger=none", "callbacks.render_maps=null", "validate_before_fit=false", "data.frames_per_scene=1"]
@@ -116,7 +116,7 @@ def test_2d_stage_exports_a_backbone_that_init_stage_loads(experiment, metric, t
     for k, v in backbone.state_dict().items():  # every tensor from the stage (the output norms of returned levels)
         assert torch.equal(v, payload["parts"]["camera_encoder"][k]), k
     if experiment == "pretrain2d_spark":  # the chain's next link, then eval.py once the stage file is gone
-        from unipad.evaluate import load_saved
+        from unipad.app.evaluate import load_saved
 
         train(cam)
         export.unlink()

@@ -14,7 +14,7 @@ import lightning as L
 import pytest
 import torch
 
-from unipad.checkpoint_io import AtomicCheckpointIO
+from unipad.artifacts.checkpoint_io import AtomicCheckpointIO
 
 # The helper callbacks below are imported by the `python train.py` subprocesses: this module must
 # not import tests.conftest at import time (it sets torch's thread count, which changes float sums).
@@ -70,7 +70,7 @@ def _order(path: Path) -> list[tuple[int, list]]:
 @pytest.mark.slow
 def test_sigkill_then_resume_auto_is_bit_identical(tmp_path):
     from tests.conftest import compose_config
-    from unipad.run import train
+    from unipad.app.run import train
 
     # uninterrupted reference, in-process
     ref_dir = tmp_path / "ref"
@@ -230,7 +230,7 @@ class LatestAt(L.Callback):
 
 def test_latest_checkpoint_at_epoch_ends_every_k_steps_and_the_end(tmp_path, monkeypatch):
     from tests.conftest import add_trainer_callback, compose_config
-    from unipad import run
+    from unipad.app import run
 
     probe = LatestAt(tmp_path / "run" / "checkpoints" / "last.ckpt")
     add_trainer_callback(monkeypatch, probe)
@@ -247,7 +247,7 @@ def test_resume_with_a_larger_budget_extends_the_schedule_and_keeps_the_csv_rows
     import csv
 
     from tests.conftest import compose_config
-    from unipad.run import train
+    from unipad.app.run import train
 
     over = ["preset=test", "logger=csv", "callbacks.render_maps=null", "trainer.max_steps=-1"]
     run = tmp_path / "run"
@@ -282,7 +282,7 @@ def test_resume_from_an_epoch_end_checkpoint_with_a_step_budget_is_exact(tmp_pat
     """last.ckpt written at an epoch end, resumed with max_steps set: the next epoch is trained (Lightning alone
     counted the finished epoch twice and skipped one), and the weights equal those of the uninterrupted run."""
     from tests.conftest import add_trainer_callback, compose_config
-    from unipad import run
+    from unipad.app import run
 
     over = [o for o in COMMON if not o.startswith("checkpoint_every_n_steps")] + ["checkpoint_every_n_steps=0"]
     first, second = tmp_path / "first", tmp_path / "second"
@@ -306,7 +306,7 @@ def test_a_run_stopped_by_max_steps_at_an_epoch_end_extends(tmp_path, caplog):
     """preset=test stops by max_steps=2 at the last batch of epoch 0; the same budget again trains nothing (and
     says how to evaluate or extend); max_steps=4 max_epochs=2 trains epoch 1."""
     from tests.conftest import compose_config
-    from unipad.run import train
+    from unipad.app.run import train
 
     over = ["preset=test", "logger=none", "callbacks.render_maps=null"]
     run = tmp_path / "run"
@@ -322,7 +322,7 @@ def test_a_run_stopped_by_max_steps_at_an_epoch_end_extends(tmp_path, caplog):
 
 
 def test_close_finished_epoch_marks_only_an_epoch_end_state():
-    from unipad.checkpoint_io import close_finished_epoch
+    from unipad.artifacts.checkpoint_io import close_finished_epoch
 
     def state(processed, completed, batch, last):
         ep = {"ready": 1, "started": 1, "processed": processed, "completed": completed}

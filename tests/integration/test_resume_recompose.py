@@ -22,8 +22,8 @@ OVER = ["preset=test", "logger=none", "callbacks.render_maps=null", "validate_be
 
 
 def test_eval_all_recompose_and_a_resume_with_other_data(tmp_path, monkeypatch):
-    from unipad import run as run_module
-    from unipad.resume_args import resume_argv
+    from unipad.app import run as run_module
+    from unipad.app.resume_args import resume_argv
 
     first, mid = tmp_path / "first", tmp_path / "step3.ckpt"
     cfg = compose_config(OVER, run_dir=first)

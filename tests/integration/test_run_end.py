@@ -37,7 +37,7 @@ class DieInExport(L.Callback):
     i.e. after the final ``last.ckpt``, as a kill or a full disk at the very end of a run."""
 
     def on_train_start(self, trainer, pl_module):
-        from unipad import checkpoint
+        from unipad.artifacts import checkpoint
 
         def dying_save(obj, path):
             path = Path(path)
@@ -77,7 +77,7 @@ class SignalAfterStep(L.Callback):
 def _resume_in_process(run: Path) -> None:
     """``python train.py <COMMON> resume=auto`` in this process (as test_resume.py does; no interpreter start-up)."""
     from tests.conftest import compose_config
-    from unipad.run import guarded_train
+    from unipad.app.run import guarded_train
 
     guarded_train(compose_config([*COMMON, "resume=auto"], run_dir=run))
 
@@ -98,7 +98,7 @@ def _finish(proc: subprocess.Popen, timeout: float = 240) -> tuple[int, str]:
 def reference(tmp_path_factory) -> Path:
     """The uninterrupted run folder (in-process, as `python train.py` with the same overrides)."""
     from tests.conftest import compose_config
-    from unipad.run import train
+    from unipad.app.run import train
 
     run = tmp_path_factory.mktemp("reference") / "run"
     train(compose_config(COMMON, run_dir=run))
@@ -183,7 +183,7 @@ def test_sigterm_keeps_last_ckpt_exits_143_skips_the_next_stage_and_resumes_exac
 def test_sigint_keeps_last_ckpt_and_exits_130(tmp_path, capsys):
     """Ctrl-C (in this process: the same guarded_train as train.py; the handlers are given back afterwards)."""
     from tests.conftest import compose_config
-    from unipad.run import guarded_train
+    from unipad.app.run import guarded_train
 
     run = tmp_path / "run"
     before = signal.getsignal(signal.SIGINT)
@@ -218,12 +218,12 @@ def test_eval_refuses_a_non_finite_export(reference, tmp_path):
 def test_a_run_folder_in_use_is_refused_and_free_again_after(tmp_path):
     """Two runs (or resumes) of one folder: the second is refused in one line naming the PID, before it touches
     anything; a lock left by a process that is gone never blocks (the kernel drops it)."""
-    from unipad.run import LOCK_NAME, lock_run_dir
+    from unipad.app.run import LOCK_NAME, lock_run_dir
 
     run = tmp_path / "run"
     run.mkdir()
     holder = subprocess.Popen([sys.executable, "-c", "import sys, time; sys.path.insert(0, sys.argv[1]); "
-                               "from pathlib import Path; from unipad.run import lock_run_dir; "
+                               "from pathlib import Path; from unipad.app.run import lock_run_dir; "
                                "f = lock_run_dir(Path(sys.argv[2])); print('locked', flush=True); time.sleep(60)",
                                str(ROOT), str(run)], stdout=subprocess.PIPE, text=True)
     try:

@@ -8,7 +8,7 @@ import torch
 
 from unipad.necks.projection import VolumeProjection
 from unipad.renderers.neus import NeuSRenderer
-from unipad.run import train
+from unipad.app.run import train
 
 FAST = ["logger=none", "callbacks.render_maps=null", "validate_before_fit=false", "trainer.enable_progress_bar=false",
         "trainer.precision=bf16-mixed", "trainer.max_steps=2"]

@@ -4,7 +4,7 @@ import pytest
 import torch
 from torch import nn
 
-from unipad.checkpoint import atomic_torch_save, export_pretrained, load_pretrained, read_pretrained
+from unipad.artifacts.checkpoint import atomic_torch_save, export_pretrained, load_pretrained, read_pretrained
 
 
 def _net(seed=0):
@@ -109,7 +109,7 @@ def _dead_pid() -> int:
 
 
 def test_remove_stale_temps_keeps_a_live_writers_files(tmp_path):
-    from unipad.checkpoint import atomic_path, remove_stale_temps
+    from unipad.artifacts.checkpoint import atomic_path, remove_stale_temps
 
     dead = _dead_pid()
     names = {
@@ -134,8 +134,8 @@ def test_remove_stale_temps_keeps_a_live_writers_files(tmp_path):
 
 
 def test_every_reader_refuses_non_finite_weights_naming_file_part_and_keys(tmp_path):
-    from unipad.checkpoint_io import AtomicCheckpointIO
-    from unipad.evaluate import read_saved
+    from unipad.artifacts.checkpoint_io import AtomicCheckpointIO
+    from unipad.app.evaluate import read_saved
 
     good = export_pretrained(tmp_path / "p.pt", {"lidar_encoder": _net(0)}, {"task": {}})
     payload = torch.load(good, weights_only=False)
@@ -162,7 +162,7 @@ def test_every_reader_refuses_non_finite_weights_naming_file_part_and_keys(tmp_p
 
 
 def test_merge_exports_refuses_out_equal_to_an_input_and_non_finite_inputs(tmp_path, capsys):
-    from unipad.merge_exports import main
+    from unipad.artifacts.merge_exports import main
 
     cam = export_pretrained(tmp_path / "cam.pt", {"camera_encoder": nn.Linear(2, 3)}, None)
     lid = export_pretrained(tmp_path / "lid.pt", {"lidar_encoder": nn.Linear(4, 3)}, None)
@@ -185,7 +185,7 @@ def test_merge_exports_refuses_out_equal_to_an_input_and_non_finite_inputs(tmp_p
 def test_graceful_stop_records_the_first_signal_and_a_second_stops_at_once():
     import signal
 
-    from unipad.checkpoint_io import GracefulStop, TrainingInterrupted
+    from unipad.artifacts.checkpoint_io import GracefulStop, TrainingInterrupted
 
     before = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
     stop = GracefulStop()

@@ -1,5 +1,5 @@
-"""Sweeps that survive a failing job: a job's outcome file (unipad/sweep_job.py), its collation with failed jobs
-(sweeps/collate.py) and the multirun-end summary (unipad.multirun_summary), on hand-made sweep folders."""
+"""Sweeps that survive a failing job: a job's outcome file (unipad/sweeps/sweep_job.py), its collation with failed jobs
+(sweeps/collate.py) and the multirun-end summary (unipad.sweeps.multirun_summary), on hand-made sweep folders."""
 from __future__ import annotations
 
 import json
@@ -8,10 +8,10 @@ from pathlib import Path
 
 import pytest
 from omegaconf import OmegaConf
-from unipad.multirun_summary import MultirunSummary
+from unipad.sweeps.multirun_summary import MultirunSummary
 
-from unipad import collate
-from unipad.sweep_job import read_job_status, run_sweep_job
+from unipad.sweeps import collate
+from unipad.sweeps.sweep_job import read_job_status, run_sweep_job
 
 
 def _job(sweep: Path, num: int, ratio: str, status: dict | None, value: float | None = None) -> Path:
@@ -50,7 +50,7 @@ def test_run_sweep_job_turns_each_failure_into_a_result(tmp_path, capsys):
     assert read_job_status(tmp_path) == {"status": "failed", "error": "error: finetune=3: expected a list",
                                          "exit_code": 2}
 
-    def bad_input():  # unipad.run.guarded_train: its one line on stderr, then SystemExit(2)
+    def bad_input():  # unipad.app.run.guarded_train: its one line on stderr, then SystemExit(2)
         print("warming up", file=sys.stderr)
         print("error: data.root=/x: not a folder", file=sys.stderr)
         raise SystemExit(2)

@@ -6,8 +6,8 @@ import torch
 from omegaconf import OmegaConf, open_dict
 
 from tests.conftest import CONF, ROOT, compose_config, compose_with_init
-from unipad.config_checks import check_config
-from unipad.stages import finetune_overrides
+from unipad.app.config_checks import check_config
+from unipad.app.stages import finetune_overrides
 
 GROUPS = sorted(p.name for p in CONF.iterdir() if p.is_dir() and p.name != "hydra")
 OPTIONS = [(g, f.stem) for g in GROUPS for f in sorted((CONF / g).glob("*.yaml"))]
@@ -166,7 +166,7 @@ def test_model_config_diff_names_model_keys_and_ignores_training_ones(tmp_path):
     """A resume may change schedules, budgets, data and loss weights, not the model."""
     from omegaconf import OmegaConf
 
-    from unipad.config_checks import model_config_diff
+    from unipad.app.config_checks import model_config_diff
 
     def resolved(*overrides):
         return OmegaConf.to_container(compose_config(["preset=test", *overrides], run_dir=tmp_path), resolve=True)
@@ -182,7 +182,7 @@ def test_model_config_diff_names_model_keys_and_ignores_training_ones(tmp_path):
 
 def test_render_memory_estimate_and_budget(tmp_path):
     """rays x samples x bytes per sample; refused above budget.max_memory_gb with the estimate in the line."""
-    from unipad.config_checks import BYTES_PER_SAMPLE, check_memory_budget, render_memory_estimate
+    from unipad.app.config_checks import BYTES_PER_SAMPLE, check_memory_budget, render_memory_estimate
 
     cfg = compose_config(["preset=test", "budget.rays_per_frame=1000", "data.batch_size=2"], run_dir=tmp_path)
     est, how = render_memory_estimate(cfg)

@@ -1,9 +1,9 @@
-"""unipad.dense_conv.Conv3d: nn.Conv3d's values and gradients, its z-sliced weight gradient where it applies."""
+"""unipad.ops.dense_conv.Conv3d: nn.Conv3d's values and gradients, its z-sliced weight gradient where it applies."""
 import pytest
 import torch
 from torch import nn
 
-from unipad.dense_conv import Conv3d, conv3d_weight_grad
+from unipad.ops.dense_conv import Conv3d, conv3d_weight_grad
 
 
 def _pair(seed=0, **kw):

@@ -14,7 +14,7 @@ from pathlib import Path
 from hydra import compose, initialize_config_dir
 
 import unipad  # noqa: F401  (config resolvers)
-from unipad.config_checks import check_recipe, check_recipe_overrides
+from unipad.app.config_checks import check_recipe, check_recipe_overrides
 
 ROOT = Path(__file__).resolve().parents[2]
 DOCS = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]

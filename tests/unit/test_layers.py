@@ -16,18 +16,18 @@ import pytest
 ROOT = Path(__file__).resolve().parents[2]
 
 LAYERS: list[list[str]] = [
-    # 0 core: the grid, the data contracts, the checkpoint format
-    #   and the speed layer's compiled-kernel build cache and worker pool (used by the fields, the view transforms
-    #   and the synthetic world's camera raycaster; they still live under fields/)
-    ["unipad", "unipad.geometry", "unipad.types", "unipad.checkpoint", "unipad.errors", "unipad.filelock",
+    # 0 core: the grid, the data contracts, the run artifacts (checkpoint format, atomic writes, locks, exports,
+    #   merges) and the speed layer (compiled-kernel build cache, worker pool, hand-written kernels; the synthetic
+    #   world's camera raycaster uses them, so they sit below the data)
+    ["unipad", "unipad.geometry", "unipad.types", "unipad.errors", "unipad.artifacts", "unipad.ops",
      "unipad.fields.native", "unipad.fields.workers"],
     # 1 data sources (nuScenes, the synthetic world) and the class tables
     ["unipad.data"],
-    # 2 building blocks: sparse convs, the dense Conv3d, the field and its lookup, boxes, masks, ray selection, metrics,
+    # 2 building blocks: sparse convs, the field and its lookup, boxes, masks, ray selection, metrics,
     #   along-ray sampling, compositing and splatting (the renderers' lowest layer)
     #   augmentations that need box overlaps (GT-paste's object database; the data modules reach it through
     #   unipad.data.transforms.attach_steps, without importing it)
-    ["unipad.sparse", "unipad.dense_conv", "unipad.fields", "unipad.boxes", "unipad.masking", "unipad.rays", "unipad.metrics",
+    ["unipad.sparse", "unipad.fields", "unipad.boxes", "unipad.masking", "unipad.rays", "unipad.metrics",
      "unipad.augment",
      "unipad.renderers.compositing", "unipad.renderers.sampling", "unipad.renderers.splatting"],
     # 3 losses
@@ -37,11 +37,8 @@ LAYERS: list[list[str]] = [
      "unipad.pretext"],
     # 5 LightningModules
     ["unipad.tasks"],
-    # 6 the application: callbacks, run assembly, stages, tools
-    ["unipad.callbacks", "unipad.run", "unipad.stages", "unipad.merge_exports", "unipad.checkpoint_io",
-     "unipad.config_checks", "unipad.csv_logger", "unipad.interop", "unipad.evaluate", "unipad.predict", "unipad.cli",
-     "unipad.wandb_logger", "unipad.prepare_data", "unipad.collate", "unipad.sweep_job",
-     "unipad.resume_args", "unipad.multirun_summary"],
+    # 6 the application: callbacks, run assembly, stages and tools, loggers, sweeps, converters
+    ["unipad.callbacks", "unipad.app", "unipad.loggers", "unipad.sweeps", "unipad.interop"],
 ]
 LAYER_OF = {node: i for i, nodes in enumerate(LAYERS) for node in nodes}
 

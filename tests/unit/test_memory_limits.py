@@ -8,8 +8,8 @@ from pathlib import Path
 import pytest
 from omegaconf import OmegaConf
 
-from unipad import config_checks
-from unipad.config_checks import memory_limits
+from unipad.app import config_checks
+from unipad.app.config_checks import memory_limits
 
 GIB = 2**30
 

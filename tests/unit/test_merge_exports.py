@@ -2,8 +2,8 @@ import pytest
 import torch
 from torch import nn
 
-from unipad.checkpoint import export_pretrained, load_pretrained
-from unipad.merge_exports import main, merge
+from unipad.artifacts.checkpoint import export_pretrained, load_pretrained
+from unipad.artifacts.merge_exports import main, merge
 
 
 def test_merge_unites_parts_and_refuses_clashes(tmp_path):

@@ -14,7 +14,7 @@ import pytest
 from omegaconf import OmegaConf
 
 from tests.conftest import compose_config
-from unipad.config_checks import check_config
+from unipad.app.config_checks import check_config
 
 # Shared by every modality: grid, field, renderer, rays, optimisation frame.
 COMMON = [

@@ -1,4 +1,4 @@
-"""What a resume recomposes: the run folder's command line (unipad.resume_args) and the lr schedule's total
+"""What a resume recomposes: the run folder's command line (unipad.app.resume_args) and the lr schedule's total
 (unipad.tasks.schedules.planned_total_steps / retarget)."""
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import torch
 import yaml
 from omegaconf import OmegaConf
 
-from unipad.resume_args import merge_overrides, resume_argv
+from unipad.app.resume_args import merge_overrides, resume_argv
 from unipad.tasks.schedules import one_cycle, planned_total_steps, retarget, schedule_total, warmup_cosine
 
 STORED = ["preset=test", "task=detection", "paths.run_dir=/old/run", "resume=auto", "ckpt_path=/old/x.ckpt",
@@ -154,7 +154,7 @@ def test_past_the_end_of_a_one_cycle_schedule_the_rate_is_held():
 
 
 def test_paths_run_dir_alone_also_names_hydras_folder():
-    from unipad.resume_args import run_dir_argv
+    from unipad.app.resume_args import run_dir_argv
 
     assert run_dir_argv(["preset=test", "paths.run_dir=/r"]) == ["preset=test", "paths.run_dir=/r", "hydra.run.dir=/r"]
     assert run_dir_argv(["paths.run_dir=/r", "hydra.run.dir=/h"]) == ["paths.run_dir=/r", "hydra.run.dir=/h"]

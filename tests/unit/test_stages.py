@@ -3,7 +3,7 @@ from pathlib import Path
 import pytest
 from omegaconf import OmegaConf
 
-from unipad.stages import finetune_overrides, run_stages
+from unipad.app.stages import finetune_overrides, run_stages
 
 
 def test_finetune_overrides_later_stage_wins(tmp_path):
@@ -80,7 +80,7 @@ def test_run_stages_refuses_a_missing_export_and_bad_lists(tmp_path):
 def test_closing_lines_name_the_metric_wall_time_export_and_next_command(tmp_path):
     from omegaconf import OmegaConf
 
-    from unipad.run import closing_lines
+    from unipad.app.run import closing_lines
 
     cfg = OmegaConf.create({"optimized_metric": "val/loss_depth", "recipe": {"name": "pretrain_camera"},
                             "task": {"_target_": "unipad.tasks.pretrain.PretrainTask"},

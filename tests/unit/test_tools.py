@@ -6,8 +6,8 @@ import importlib.util
 import numpy as np
 import pytest
 
-from unipad.cli import parse_bool, parse_float, split_args
-from unipad.predict import frame_name, parse_frames
+from unipad.app.cli import parse_bool, parse_float, split_args
+from unipad.app.predict import frame_name, parse_frames
 
 
 def test_split_args_separates_own_names_from_overrides():
@@ -46,7 +46,7 @@ def test_frame_names():
 
 
 def test_a_score_outside_0_1_is_refused_before_loading(tmp_path):
-    from unipad.predict import predict
+    from unipad.app.predict import predict
 
     with pytest.raises(ValueError, match=r"^score=5\.0: expected a detection-score threshold in \[0, 1\]$"):
         predict(tmp_path / "missing.pt", score=5.0)
@@ -60,7 +60,7 @@ def test_repeated_frames_are_refused():
 def test_predicted_box_plys_hold_the_boxes_over_the_points(tmp_path):
     from tests.unit.data.test_world_export import read_ply
     from unipad.data.transforms import box_corners
-    from unipad.predict import write_box_plys
+    from unipad.app.predict import write_box_plys
 
     points = np.array([[1.0, 2.0, 0.0], [3.0, -1.0, 0.5]], np.float32)
     gt = np.array([[5.0, 0.0, 0.0, 4.0, 2.0, 1.5, 0.3]])
@@ -83,7 +83,7 @@ def test_predicted_box_plys_hold_the_boxes_over_the_points(tmp_path):
 
 
 def test_wandb_logger_without_the_package_is_one_line(monkeypatch, tmp_path):
-    from unipad import wandb_logger as wl
+    from unipad.loggers import wandb_logger as wl
 
     monkeypatch.setattr(wl.importlib.util, "find_spec", lambda name: None)
     with pytest.raises(ValueError, match=r"^the wandb package is not installed \(logger=wandb\); pip install wandb"):
@@ -92,7 +92,7 @@ def test_wandb_logger_without_the_package_is_one_line(monkeypatch, tmp_path):
 
 @pytest.mark.skipif(importlib.util.find_spec("wandb") is None, reason="the optional wandb package is not installed")
 def test_wandb_logger_is_offline_by_default(tmp_path, monkeypatch):
-    from unipad.wandb_logger import wandb_logger
+    from unipad.loggers.wandb_logger import wandb_logger
 
     monkeypatch.setenv("WANDB_SILENT", "true")
     logger = wandb_logger(save_dir=str(tmp_path))
@@ -104,7 +104,7 @@ def test_wandb_logger_is_offline_by_default(tmp_path, monkeypatch):
 def test_progress_bar_auto_follows_the_terminal(monkeypatch):
     import sys
 
-    from unipad.run import progress_bar
+    from unipad.app.run import progress_bar
 
     monkeypatch.setattr(sys.stdout, "isatty", lambda: False, raising=False)
     assert progress_bar("auto") is False and progress_bar(True) is True and progress_bar(False) is False

@@ -37,10 +37,10 @@ from torch.utils.data import Subset
 
 from unipad.boxes.coder import box_corners_bev
 from unipad.boxes.iou import convex_intersection_area
-from unipad.checkpoint import atomic_path
+from unipad.artifacts.checkpoint import atomic_path
 from unipad.data.classes import DETECTION_CLASSES
 from unipad.data.transforms import Compose, points_in_boxes
-from unipad.filelock import exclusive_lock, follow_umask
+from unipad.artifacts.filelock import exclusive_lock, follow_umask
 
 log = logging.getLogger("unipad")
 

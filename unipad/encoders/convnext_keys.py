@@ -45,7 +45,7 @@ from pathlib import Path
 
 import torch
 
-from unipad.checkpoint import load_user_file
+from unipad.artifacts.checkpoint import load_user_file
 
 __all__ = [
     "PREFIXES", "SCHEMES", "WEIGHTS_SCHEMES", "detect_scheme", "map_state_dict", "official_to_unipad_key",

@@ -24,7 +24,7 @@ from collections.abc import Sequence
 import torch
 from torch import nn
 
-from unipad.dense_conv import Conv3d
+from unipad.ops.dense_conv import Conv3d
 from unipad.encoders.lidar_voxelnet import set_bn_momentum
 
 __all__ = ["DenseStage3D"]

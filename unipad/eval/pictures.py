@@ -12,7 +12,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from unipad.checkpoint import atomic_path
+from unipad.artifacts.checkpoint import atomic_path
 from unipad.data.classes import LIDARSEG_CLASSES, LIDARSEG_IGNORE, LIDARSEG_PALETTE, NUM_LIDARSEG_CLASSES
 
 WRONG_RGB = (230, 0, 0)  # error panel: a wrongly classified point

@@ -37,7 +37,7 @@ import torch
 from torch import nn
 
 import unipad
-from unipad.checkpoint import FORMAT_VERSION, atomic_torch_save, check_finite, load_user_file, non_finite_tensors
+from unipad.artifacts.checkpoint import FORMAT_VERSION, atomic_torch_save, check_finite, load_user_file, non_finite_tensors
 from unipad.encoders.camera_convnext import official_to_unipad_key, unipad_to_official_key
 
 __all__ = [

@@ -4,7 +4,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from unipad.dense_conv import Conv3d
+from unipad.ops.dense_conv import Conv3d
 
 
 class SumFusion(nn.Module):

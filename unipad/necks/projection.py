@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from torch import nn
 
-from unipad.dense_conv import Conv3d
+from unipad.ops.dense_conv import Conv3d
 from unipad.types import VoxelVolume
 
 

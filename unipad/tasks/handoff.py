@@ -12,7 +12,7 @@ from typing import Sequence
 
 from torch import nn
 
-from unipad.checkpoint import LoadReport, load_pretrained
+from unipad.artifacts.checkpoint import LoadReport, load_pretrained
 
 log = logging.getLogger("unipad")
 

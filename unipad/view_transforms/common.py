@@ -19,7 +19,7 @@ import torch.nn.functional as F
 from torch import nn
 from torch.autograd.function import once_differentiable
 
-from unipad.dense_conv import Conv3d
+from unipad.ops.dense_conv import Conv3d
 from unipad.fields import native
 from unipad.geometry import project_points
 

@@ -6,7 +6,7 @@ import sys
 import pytest
 
 from tests.conftest import ROOT, compose_with_init
-from unipad.config_checks import check_config
+from unipad.app.config_checks import check_config
 
 sys.path.insert(0, str(ROOT / "benchmarks"))
 import camera

@@ -139,7 +139,7 @@ def test_report_collates_per_scene_test_scores_into_the_summary(tmp_path, monkey
     rng = np.random.default_rng(0)
     base = rng.uniform(0.2, 0.3, size=24)
     gain = {"scratch": 0.0, "scratch_cm": 0.02, "unipad": 0.05}
-    from unipad.evaluate import write_json
+    from unipad.app.evaluate import write_json
     for j in jobs:
         if j.arm == "pretrain":
             continue

@@ -11,7 +11,7 @@ from hydra import compose, initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
 
 from tests.conftest import CONF, ROOT
-from unipad.config_checks import check_recipe
+from unipad.app.config_checks import check_recipe
 
 sys.path.insert(0, str(ROOT / "benchmarks"))
 import pretrain_gain  # noqa: E402

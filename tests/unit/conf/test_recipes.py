@@ -12,8 +12,8 @@ from hydra.core.global_hydra import GlobalHydra
 from omegaconf import OmegaConf
 
 from tests.conftest import CONF, OFFICIAL_INIT, ROOT, compose_config, compose_with_init
-from unipad.config_checks import check_config, check_recipe, check_recipe_overrides
-from unipad.stages import finetune_overrides
+from unipad.app.config_checks import check_config, check_recipe, check_recipe_overrides
+from unipad.app.stages import finetune_overrides
 
 RECIPES = sorted(p.stem for p in (CONF / "recipe").glob("*.yaml"))
 EXPERIMENTS = sorted(str(p.relative_to(CONF / "experiment").with_suffix(""))

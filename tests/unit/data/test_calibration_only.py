@@ -111,7 +111,7 @@ def test_collate_checks_the_image_size(world):
 def test_lidar_pretraining_with_camera_rays_runs_without_images(tmp_path, no_rendering):
     """preset=test pre-training with rays from the camera centres (rays=depth_aware) on calibration-only data."""
     from tests.conftest import compose_config
-    from unipad.run import train
+    from unipad.app.run import train
 
     cfg = compose_config(["preset=test", "data.load_images=false", "rays=depth_aware", "logger=none",
                           "callbacks.render_maps=null", "trainer.max_steps=2"], run_dir=tmp_path / "run")

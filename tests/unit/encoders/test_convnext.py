@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from unipad.checkpoint import export_pretrained
+from unipad.artifacts.checkpoint import export_pretrained
 from unipad.encoders.camera_convnext import (
     ConvNeXt,
     load_convnext_weights,

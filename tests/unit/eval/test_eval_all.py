@@ -1,5 +1,5 @@
-"""Checkpoints users expect: the opt-in best one (``callbacks.best``, unipad.run) and ``eval.py ckpt=RUN/checkpoints/``,
-every checkpoint of a folder scored in step order and collated (unipad.evaluate)."""
+"""Checkpoints users expect: the opt-in best one (``callbacks.best``, unipad.app.run) and ``eval.py ckpt=RUN/checkpoints/``,
+every checkpoint of a folder scored in step order and collated (unipad.app.evaluate)."""
 from __future__ import annotations
 
 import json
@@ -7,7 +7,7 @@ import json
 import pytest
 import torch
 
-from unipad import evaluate as ev
+from unipad.app import evaluate as ev
 
 
 def _ckpt(path, step):
@@ -66,7 +66,7 @@ def test_evaluate_all_scores_each_then_collates(folder, monkeypatch):
 def test_the_best_checkpoint_is_off_until_a_metric_is_named():
     from lightning.pytorch.callbacks import ModelCheckpoint
 
-    from unipad.run import _missing_monitor, best_checkpoint
+    from unipad.app.run import _missing_monitor, best_checkpoint
 
     assert best_checkpoint("ckpts", monitor=None, mode="max") is None
     cb = best_checkpoint("ckpts", monitor="val/NDS", mode="max")

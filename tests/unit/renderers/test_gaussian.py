@@ -299,7 +299,7 @@ def test_gsplat_backend_matches_the_torch_path_on_cuda():
 @pytest.mark.slow
 @pytest.mark.parametrize("modality", ["lidar", "camera"])
 def test_train_smoke_with_gaussians(test_cfg, modality):
-    from unipad.run import train
+    from unipad.app.run import train
 
     metrics = train(test_cfg(f"modality={modality}", "renderer=gaussian", "logger=none"))
     assert math.isfinite(metrics["val/loss_depth"])

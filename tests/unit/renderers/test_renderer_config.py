@@ -6,7 +6,7 @@ from hydra.utils import instantiate
 from omegaconf import OmegaConf
 
 from tests.conftest import ROOT, compose_config
-from unipad.config_checks import check_config
+from unipad.app.config_checks import check_config
 from unipad.fields.sdf_field import SDFField
 from unipad.fields.gaussian_field import GaussianField
 from unipad.renderers.gaussian import GaussianRenderer

@@ -261,7 +261,7 @@ def test_renderer_bad_arguments():
 # ----- a real run ----------------------------------------------------------------------
 @pytest.mark.slow
 def test_train_smoke_with_unisurf(test_cfg):
-    from unipad.run import train
+    from unipad.app.run import train
 
     metrics = train(test_cfg("renderer=unisurf", "renderer.n_secant=4", "logger=none"))
     assert math.isfinite(metrics["val/loss_depth"])

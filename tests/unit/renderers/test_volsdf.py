@@ -274,7 +274,7 @@ def test_renderer_bad_arguments():
 # ----- a real run ----------------------------------------------------------------------
 @pytest.mark.slow
 def test_train_smoke_with_volsdf(test_cfg):
-    from unipad.run import train
+    from unipad.app.run import train
 
     # a lighter sampler (the default's 3 x 32 no-gradient evaluations per ray triple the field work)
     cfg = test_cfg("renderer=volsdf", "renderer.n_eval_samples=16", "renderer.upsample_iters=1", "logger=none")

@@ -7,7 +7,7 @@ from hydra.errors import InstantiationException
 from hydra.utils import instantiate
 
 from tests.conftest import compose_config
-from unipad.checkpoint import export_pretrained, read_pretrained
+from unipad.artifacts.checkpoint import export_pretrained, read_pretrained
 from unipad.data.collate import collate_frames
 
 pytestmark = pytest.mark.usefixtures("one_thread")  # conftest: small ops run faster on one thread
@@ -157,7 +157,7 @@ def test_training_boxes_drop_boxes_without_points(tmp_path):
 @pytest.mark.parametrize("modality,extra", [("lidar", ()), ("fusion", ("fuser=concat",)), ("lidar", ("head=uvtr",))])
 def test_the_finetuned_export_holds_every_model_weight(tmp_path, modality, extra):
     """eval.py / predict.py rebuild a fine-tune from finetuned.pt alone: no weight may be left out."""
-    from unipad.evaluate import uncovered_keys
+    from unipad.app.evaluate import uncovered_keys
 
     task = instantiate(_cfg(tmp_path, modality, *extra).task)
     assert uncovered_keys(task, task.export_modules()) == []

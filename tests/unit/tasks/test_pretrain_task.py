@@ -38,7 +38,7 @@ def test_export_parts_per_modality(tmp_path):
 @pytest.mark.parametrize("overrides", [(), ("modality=fusion", "encoder=convnext_pico", "fuser=concat")])
 def test_the_export_holds_every_model_weight(tmp_path, overrides):
     """eval.py / predict.py rebuild a pre-training from its export alone: no weight may be left out."""
-    from unipad.evaluate import uncovered_keys
+    from unipad.app.evaluate import uncovered_keys
 
     task = _task(tmp_path, *overrides)
     assert uncovered_keys(task, task.export_modules()) == []

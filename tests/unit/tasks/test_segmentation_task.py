@@ -7,7 +7,7 @@ from hydra.errors import InstantiationException
 from hydra.utils import instantiate
 from omegaconf import OmegaConf
 
-from unipad.checkpoint import atomic_torch_save, export_pretrained, read_pretrained
+from unipad.artifacts.checkpoint import atomic_torch_save, export_pretrained, read_pretrained
 from unipad.data.collate import collate_frames
 from unipad.tasks.segmentation import SegmentationTask
 
@@ -143,7 +143,7 @@ def test_devkit_predictions_are_the_keyframe_points_and_their_count_is_checked(t
 
 def test_the_finetuned_export_holds_every_model_weight(test_cfg):
     """eval.py / predict.py rebuild a segmentation fine-tune from finetuned.pt alone (class weights only weigh the loss)."""
-    from unipad.evaluate import uncovered_keys
+    from unipad.app.evaluate import uncovered_keys
 
     task = _task(test_cfg)
     assert uncovered_keys(task, task.export_modules()) == []

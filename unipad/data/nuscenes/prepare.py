@@ -21,7 +21,7 @@ so a re-run after an interruption continues with the remaining scenes; the final
 written via temp + rename (with the umask's mode), then the parts folder is removed. A cache is refused,
 with one line naming the file and what differs, if it was written by another schema version, for another
 data root or version, or with fewer sweeps than asked for. Every build holds an exclusive lock on
-``<out>.lock`` (``unipad.filelock``): processes that need the same missing or stale cache at once, or two
+``<out>.lock`` (``unipad.artifacts.filelock``): processes that need the same missing or stale cache at once, or two
 ``prepare`` commands on one file, build it one at a time, and the ones that waited load what the first wrote.
 
 The default location ``<cache_dir>/<version>-<hash of the root>-s<max_sweeps>-schema<N>.pkl`` with
@@ -45,10 +45,10 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from unipad.checkpoint import atomic_path
+from unipad.artifacts.checkpoint import atomic_path
 from unipad.data.nuscenes import reader
 from unipad.data.nuscenes.validate import BadSampleError, check_lidar_file, check_record
-from unipad.filelock import exclusive_lock
+from unipad.artifacts.filelock import exclusive_lock
 
 log = logging.getLogger("unipad")
 

@@ -8,7 +8,7 @@ frames; the per-sample ``transform`` (e.g. the point-range filter) runs after it
 Every cached frame is checked when it is read, before any transform (``frame_problem``: the keys of
 its mode, each array's shape and dtype, finite points / boxes / calibrations, at least one point, the
 scene and frame it claims): a truncated, damaged or wrong file is re-rendered and rewritten, with one
-warning naming the file. Writes are atomic (``unipad.checkpoint.atomic_path``: temp file named after
+warning naming the file. Writes are atomic (``unipad.artifacts.checkpoint.atomic_path``: temp file named after
 the writing process, renamed into place, with the umask's mode), so any number of processes (DataLoader
 workers, two ``prepare_data.py``) may fill one cache: each file is one writer's whole frame.
 """
@@ -24,7 +24,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 import torch
 
-from unipad.checkpoint import atomic_path
+from unipad.artifacts.checkpoint import atomic_path
 from unipad.data.sample import to_torch
 from unipad.data.synthetic.world import SyntheticWorld
 from unipad.errors import reason

@@ -41,7 +41,7 @@ from typing import Any
 
 import numpy as np
 
-from unipad.checkpoint import atomic_path
+from unipad.artifacts.checkpoint import atomic_path
 from unipad.data.classes import DETECTION_CLASSES, DETECTION_TO_LIDARSEG, LIDARSEG_CLASSES, LIDARSEG_PALETTE
 from unipad.data.points import INTENSITY, RING, TIME_LAG
 from unipad.data.synthetic.world import SyntheticWorld

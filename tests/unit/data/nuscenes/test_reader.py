@@ -542,7 +542,7 @@ def test_lazy_checks_at_load(export_root, tmp_path, caplog):
 @pytest.mark.slow
 def test_pretrain_smoke_on_nuscenes(export_root, tmp_path):
     from tests.conftest import compose_config
-    from unipad.run import train
+    from unipad.app.run import train
 
     # preset=test's data sizes for this source come from conf/preset_data/test_nuscenes.yaml
     cfg = compose_config(["preset=test", "data=nuscenes", f"data.root={export_root}",

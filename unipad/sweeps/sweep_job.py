@@ -7,11 +7,11 @@ train.py runs each job of a multirun (``python train.py -m ...``) through :func:
     {"status": "interrupted", "error": "interrupted by SIGTERM at step 40; resume with resume=auto", "exit_code": 143}
 
 ``stage`` is the job's last stage (``pretrain``, or ``finetune`` when the config has a ``finetune`` list,
-unipad/stages.py), ``metric`` that stage's ``optimized_metric`` and ``value`` its last value (null when the
+unipad/app/stages.py), ``metric`` that stage's ``optimized_metric`` and ``value`` its last value (null when the
 stage did not log it). ``error`` is the job's one line as a single run prints it (its ``error: ...`` line; for
 a bug, ``error: <exception type>: <message>`` after the traceback on stderr) and ``exit_code`` the status a
 single run would exit with. sweeps/collate.py and the
-multirun-end summary (unipad.multirun_summary) read it; a job folder without one is still running,
+multirun-end summary (unipad.sweeps.multirun_summary) read it; a job folder without one is still running,
 was killed, or comes from a version before this file.
 """
 from __future__ import annotations
@@ -30,7 +30,7 @@ FAILED = ("failed", "interrupted")  # the statuses of a job that did not finish
 
 def write_job_status(job_dir: Path, status: str, **fields) -> None:
     """``{"status": status, **fields}`` as ``job_dir/job_status.json``, atomically."""
-    from unipad.checkpoint import atomic_path
+    from unipad.artifacts.checkpoint import atomic_path
 
     with atomic_path(Path(job_dir) / STATUS_FILE) as tmp:
         tmp.write_text(json.dumps({"status": status, **fields}, indent=2))
@@ -52,7 +52,7 @@ def read_job_status(job_dir: Path) -> dict | None:
 
 class _LastErrorLine:
     """A stderr stand-in that passes everything through and remembers the last ``error:`` line written
-    (how unipad.run.guarded_train reports bad input before its SystemExit)."""
+    (how unipad.app.run.guarded_train reports bad input before its SystemExit)."""
 
     def __init__(self, stream: TextIO) -> None:
         self._stream, self._pending, self.line = stream, "", None
@@ -72,11 +72,11 @@ class _LastErrorLine:
 
 def run_sweep_job(job_dir: Path, run: Callable[[], tuple[str, str, float | None]]) -> float | None:
     """Run one multirun job; ``run()`` returns (stage, metric name, value) and may fail as train.py's single run
-    does: a ``ValueError`` (train.py's own checks), ``SystemExit`` after an ``error:`` line (unipad.run), or any
+    does: a ``ValueError`` (train.py's own checks), ``SystemExit`` after an ``error:`` line (unipad.app.run), or any
     other exception (a bug). A failure is printed as one line on stderr, recorded in ``job_status.json`` and
     returned as None, so the sweep goes on. A run stopped by a signal (exit code 128 + N) is recorded as
     ``interrupted`` and its SystemExit re-raised: SIGTERM / Ctrl-C stop the whole sweep."""
-    from unipad.run import _logs_to_hydra, one_line_error
+    from unipad.app.run import _logs_to_hydra, one_line_error
 
     (Path(job_dir) / STATUS_FILE).unlink(missing_ok=True)  # a job run again in its folder: running, not done
     _logs_to_hydra()  # while sys.stderr is still itself: it drops Lightning's stderr handler by identity

@@ -1,6 +1,6 @@
 """Merge separately pre-trained exports into one hand-off file (the official fusion recipe).
 
-    python -m unipad.merge_exports camera/pretrained.pt lidar/pretrained.pt --out fusion_pretrained.pt
+    python -m unipad.artifacts.merge_exports camera/pretrained.pt lidar/pretrained.pt --out fusion_pretrained.pt
 
 Parts are united by name (e.g. camera_encoder, fpn, view_transform from the first file and
 lidar_encoder from the second). A part present in several inputs is an error unless
@@ -14,7 +14,7 @@ import sys
 from pathlib import Path
 
 import unipad
-from unipad.checkpoint import FORMAT_VERSION, atomic_torch_save, check_not_an_input, read_pretrained
+from unipad.artifacts.checkpoint import FORMAT_VERSION, atomic_torch_save, check_not_an_input, read_pretrained
 
 
 def merge(paths: list[Path], prefer: str | None = None) -> dict:

@@ -5,14 +5,14 @@
 
 Each job folder must hold ``.hydra/overrides.yaml`` (written by Hydra) and ``metrics.json``
 (written by unipad.callbacks.metrics_file.MetricsFile); with ``--stage finetune`` the metrics of the
-job's fine-tune stage (``<job>/finetune/metrics.json``, see unipad/stages.py) are read. Rows are grouped by the overrides that
+job's fine-tune stage (``<job>/finetune/metrics.json``, see unipad/app/stages.py) are read. Rows are grouped by the overrides that
 differ between jobs, excluding ``seed``; with several seeds per group the table shows
 mean ± std and the seed count. Jobs without the metric are listed in the table's ``failed`` column, never
-dropped, and below the table every job whose ``job_status.json`` (unipad/sweep_job.py) says it failed is
+dropped, and below the table every job whose ``job_status.json`` (unipad/sweeps/sweep_job.py) says it failed is
 listed with its swept values and its one error line. When no job has the metric, stderr names the metric
 keys the jobs do have (closest match first). The exit status is 1 then, or when any job failed (one
 ``error: K of N jobs failed: ...`` line on stderr). At the end of a multirun the same table and plot are
-written into the sweep folder and printed by unipad.multirun_summary.
+written into the sweep folder and printed by unipad.sweeps.multirun_summary.
 """
 from __future__ import annotations
 
@@ -25,13 +25,13 @@ from pathlib import Path
 
 import yaml
 
-from unipad.sweep_job import FAILED, read_job_status
+from unipad.sweeps.sweep_job import FAILED, read_job_status
 
 
 def read_jobs(sweep_dir: Path, metric: str, which: str = "last", stage: str = "pretrain") -> list[dict]:
     """One dict per job folder: {"dir", "overrides": {key: value}, "value": float | None,
     "keys": the metric keys of that validation pass (None without a metrics file),
-    "status": its job_status.json (unipad/sweep_job.py) or None}."""
+    "status": its job_status.json (unipad/sweeps/sweep_job.py) or None}."""
     jobs = []
     for hydra_dir in sorted(sweep_dir.glob("*/.hydra"), key=lambda p: (len(p.parent.name), p.parent.name)):
         job_dir = hydra_dir.parent
@@ -160,7 +160,7 @@ def write_outputs(jobs: list[dict], metric: str, text: str, rows: list, out: Pat
     """``text`` to ``out`` and the rows' plot to ``plot_path`` (each when given; the plot only with rows), atomically."""
     if not out and not (plot_path and rows):
         return
-    from unipad.checkpoint import atomic_path  # (imports torch: only when something is written)
+    from unipad.artifacts.checkpoint import atomic_path  # (imports torch: only when something is written)
 
     if out:
         with atomic_path(out) as tmp:

@@ -25,7 +25,7 @@ from torch import nn
 
 import unipad
 from unipad.errors import reason
-from unipad.filelock import follow_umask
+from unipad.artifacts.filelock import follow_umask
 
 FORMAT_VERSION = 1
 

@@ -7,7 +7,7 @@
 
 ``AtomicCheckpointIO`` is passed through ``trainer.plugins`` (``conf/trainer/default.yaml``), so
 every Lightning checkpoint (``last.ckpt`` every ``checkpoint_every_n_steps`` steps and at each
-epoch end) is written by :func:`unipad.checkpoint.atomic_torch_save`: a kill during a save leaves
+epoch end) is written by :func:`unipad.artifacts.checkpoint.atomic_torch_save`: a kill during a save leaves
 the previous file, never a partial one.
 """
 from __future__ import annotations
@@ -28,7 +28,7 @@ from lightning.fabric.utilities.cloud_io import _load as pl_load
 from lightning.fabric.utilities.seed import _collect_rng_states, _set_rng_states
 from lightning.pytorch.callbacks import Checkpoint, ModelCheckpoint
 
-from unipad.checkpoint import atomic_torch_save, check_finite, non_finite_tensors, remove_stale_temps
+from unipad.artifacts.checkpoint import atomic_torch_save, check_finite, non_finite_tensors, remove_stale_temps
 
 log = logging.getLogger("unipad")
 

@@ -3,7 +3,7 @@
 ``exclusive_lock(path)`` holds an ``flock`` on ``path`` (created if absent, its content = the holder's PID) for
 the block. The kernel drops the lock of a process that dies, so a lock file left behind never blocks anyone;
 the lock is per open file, so one process must not nest two locks on the same path (it would wait on itself).
-Used by the caches (the nuScenes info cache while it is built); ``unipad.run.lock_run_dir`` is the run folder's
+Used by the caches (the nuScenes info cache while it is built); ``unipad.app.run.lock_run_dir`` is the run folder's
 non-blocking twin.
 
 ``follow_umask(path)`` gives a file the mode a plain ``open(path, "w")`` would have (``0o666 & ~umask``):

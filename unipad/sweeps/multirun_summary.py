@@ -13,8 +13,8 @@ and writes::
 The metric and stage default to what the jobs report in their job_status.json (the last stage's
 ``optimized_metric``: ``val/NDS`` of a detection fine-tune, ``val/loss_depth`` of a pre-training); ``metric`` /
 ``stage`` set them. When any job failed, one ``error:`` line on stderr and SystemExit(1) make the multirun's exit
-status non-zero (a job's own failure only ends that job: unipad/sweep_job.py).
-The collation is :mod:`unipad.collate` (``sweeps/collate.py`` is its command line).
+status non-zero (a job's own failure only ends that job: unipad/sweeps/sweep_job.py).
+The collation is :mod:`unipad.sweeps.collate` (``sweeps/collate.py`` is its command line).
 """
 from __future__ import annotations
 
@@ -45,7 +45,7 @@ class MultirunSummary(Callback):
         return self.metric or metric, self.stage or stage
 
     def on_multirun_end(self, config: DictConfig, **kwargs: Any) -> None:
-        from unipad import collate
+        from unipad.sweeps import collate
 
         sweep_dir = Path(config.hydra.sweep.dir)
         try:

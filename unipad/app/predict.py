@@ -1,4 +1,4 @@
-"""Predict and draw single frames with a saved model (any ``.ckpt`` or export, see :mod:`unipad.evaluate`).
+"""Predict and draw single frames with a saved model (any ``.ckpt`` or export, see :mod:`unipad.app.evaluate`).
 
     python predict.py ckpt=<run>/finetuned.pt frames=0,3 [out=DIR] [score=0.3] [world=true] [overrides]
 
@@ -36,11 +36,11 @@ import cv2
 import numpy as np
 import torch
 
-from unipad.checkpoint import atomic_path
+from unipad.artifacts.checkpoint import atomic_path
 from unipad.data.collate import collate_frames
 from unipad.eval.nuscenes_detection import bev_plot, sample_results
 from unipad.eval.pictures import segmentation_picture
-from unipad.evaluate import ComposeFn, load_saved, write_json
+from unipad.app.evaluate import ComposeFn, load_saved, write_json
 from unipad.tasks.detection import DetectionTask
 from unipad.tasks.pretrain import PretrainTask
 from unipad.tasks.segmentation import SegmentationTask

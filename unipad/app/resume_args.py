@@ -24,7 +24,7 @@ from pathlib import Path
 
 from omegaconf import DictConfig
 
-# compose(overrides) -> conf/train.yaml composed with them (no hydra node), as unipad.cli.compose_train makes
+# compose(overrides) -> conf/train.yaml composed with them (no hydra node), as unipad.app.cli.compose_train makes
 ComposeFn = Callable[[list[str]], DictConfig]
 
 VALUE_FLAGS = ("-c", "--cfg", "-p", "--package")     # flags that print the config: kept, with their value
@@ -153,7 +153,7 @@ def _model_diffs(cfg: DictConfig | None, trained: dict) -> list[str] | None:
     resolve, which check_config names when the run starts)."""
     from omegaconf import OmegaConf
 
-    from unipad.config_checks import model_config_diff
+    from unipad.app.config_checks import model_config_diff
 
     if cfg is None:
         return None
@@ -168,7 +168,7 @@ def _checkpoint_config(cfg: DictConfig) -> tuple[Path, dict] | None:
     """(the checkpoint the run resumes, its stored run config), or None (no checkpoint, or one without a config)."""
     from omegaconf import OmegaConf
 
-    from unipad.run import checkpoint_dir, peek_checkpoint
+    from unipad.app.run import checkpoint_dir, peek_checkpoint
 
     given = OmegaConf.select(cfg, "ckpt_path")
     ckpt = Path(str(given)) if given not in (None, "last") else checkpoint_dir(cfg) / "last.ckpt"
@@ -226,7 +226,7 @@ def run_dir_argv(argv: Sequence[str]) -> list[str]:
 def resume_argv(argv: Sequence[str], conf_dir: Path, compose: ComposeFn | None = None) -> list[str]:
     """``train.py``'s arguments with a resumed folder's stored overrides under the given ones (module docstring).
 
-    ``compose``: how to compose ``conf/train.yaml`` for the model check (default: :func:`unipad.cli.compose_train`
+    ``compose``: how to compose ``conf/train.yaml`` for the model check (default: :func:`unipad.app.cli.compose_train`
     on ``conf_dir``). Returns ``argv`` unchanged when it resumes no folder with a stored command line.
 
     Raises:
@@ -243,7 +243,7 @@ def resume_argv(argv: Sequence[str], conf_dir: Path, compose: ComposeFn | None =
     stored = stored_command_line(run) or []
     merged = merge_overrides(stored, given) if stored else list(given)
     if compose is None:
-        from unipad.cli import compose_train
+        from unipad.app.cli import compose_train
 
         compose = compose_train(Path(conf_dir).resolve())
     check_resumable(compose, stored, given, merged, run)

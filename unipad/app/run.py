@@ -12,7 +12,7 @@ one. The checkpoint holds the weights, optimizer, LR scheduler, loop counters, c
 The end of a run: a resume that finds the budget already reached trains nothing and writes what the
 stopped run may have missed (the export, ``summary.json``) from the checkpoint; temp files of the atomic
 writers whose writing process is gone are removed when a run starts. SIGTERM / SIGINT stop after the
-current step with ``last.ckpt`` at it (:class:`unipad.checkpoint_io.GracefulStop`): one line on stderr,
+current step with ``last.ckpt`` at it (:class:`unipad.artifacts.checkpoint_io.GracefulStop`): one line on stderr,
 exit code 143 / 130, and no later stage starts.
 """
 from __future__ import annotations
@@ -31,9 +31,9 @@ from hydra.utils import instantiate
 from lightning.pytorch.utilities import rank_zero_only
 from omegaconf import DictConfig, OmegaConf
 
-from unipad.checkpoint import atomic_path, remove_stale_temps
-from unipad.checkpoint_io import GracefulStop, TrainingInterrupted
-from unipad.config_checks import check_config, model_config_diff
+from unipad.artifacts.checkpoint import atomic_path, remove_stale_temps
+from unipad.artifacts.checkpoint_io import GracefulStop, TrainingInterrupted
+from unipad.app.config_checks import check_config, model_config_diff
 
 log = logging.getLogger("unipad")
 
@@ -202,7 +202,7 @@ def train(cfg: DictConfig) -> dict[str, float]:
     try:
         if lock is not None:
             _remove_stale_temps(cfg)
-            with atomic_path(run_dir / "config.yaml") as tmp:  # read by a resume (unipad.resume_args), maybe a DDP rank's
+            with atomic_path(run_dir / "config.yaml") as tmp:  # read by a resume (unipad.app.resume_args), maybe a DDP rank's
                 tmp.write_text(OmegaConf.to_yaml(cfg, resolve=True))
         stop = GracefulStop()  # from here on, SIGTERM / SIGINT end the run at a step boundary with last.ckpt at it
         stop.install()

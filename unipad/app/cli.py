@@ -1,7 +1,7 @@
 """What the tools beside ``train.py`` share (``eval.py``, ``predict.py``): argument split, logging, one-line errors.
 
 Arguments are ``name=value`` for the tool's own names (``ckpt=``, ``out=``, ...); every other argument is a
-config override (``key=value`` / ``group=option``) passed on to :mod:`unipad.evaluate`.
+config override (``key=value`` / ``group=option``) passed on to :mod:`unipad.app.evaluate`.
 """
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ from pathlib import Path
 
 from omegaconf import DictConfig
 
-from unipad.run import EXIT_BAD_INPUT, _bad_input_types, one_line_error
+from unipad.app.run import EXIT_BAD_INPUT, _bad_input_types, one_line_error
 
 LOG_FORMAT = "[%(asctime)s][%(name)s][%(levelname)s] %(message)s"
 

@@ -28,7 +28,7 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 from torch.utils.data import Subset
 
-from unipad.checkpoint import remove_stale_temps
+from unipad.artifacts.checkpoint import remove_stale_temps
 from unipad.data.synthetic.datamodule import SyntheticDataModule
 from unipad.data.synthetic.dataset import SyntheticDataset
 from unipad.data.synthetic.nuscenes_datamodule import SyntheticNuScenesDataModule

@@ -41,8 +41,8 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig, ListConfig, OmegaConf, open_dict
 from torch import nn
 
-from unipad.checkpoint import atomic_path, check_finite, read_pretrained
-from unipad.config_checks import check_config, model_config_diff
+from unipad.artifacts.checkpoint import atomic_path, check_finite, read_pretrained
+from unipad.app.config_checks import check_config, model_config_diff
 from unipad.errors import reason
 
 log = logging.getLogger("unipad")
@@ -90,7 +90,7 @@ def read_saved(path: str | os.PathLike) -> SavedModel:
     else:
         raise ValueError(f"ckpt={path}: neither a Lightning checkpoint ('state_dict') nor a unipad export ('parts')")
     if isinstance(config, dict) and "merged_from" in config:
-        raise ValueError(f"ckpt={path}: a merged export (unipad.merge_exports) has no single model to rebuild; "
+        raise ValueError(f"ckpt={path}: a merged export (unipad.artifacts.merge_exports) has no single model to rebuild; "
                          "fine-tune it, then evaluate the fine-tune's finetuned.pt")
     if not isinstance(config, dict) or "task" not in config:
         raise ValueError(f"ckpt={path}: holds no unipad run config (written by another tool?); expected a .ckpt or "
@@ -309,7 +309,7 @@ def checkpoints_in(folder: str | os.PathLike) -> list[tuple[Path, int | None, di
     The step and config are read without loading the weights. Raises ``ValueError`` (naming ``ckpt=``) when the
     folder holds no checkpoint.
     """
-    from unipad.run import peek_checkpoint
+    from unipad.app.run import peek_checkpoint
 
     folder = Path(folder)
     files = sorted(p for p in folder.glob("*.ckpt") if p.is_file() and not p.name.startswith("."))
@@ -347,7 +347,7 @@ def evaluate_all(folder: str | os.PathLike, overrides: Sequence[str] = (), out: 
     A checkpoint that cannot be scored (bad input: corrupt, another model) becomes a row with its one-line error and
     the others are scored; then one ``ValueError`` says how many failed. Returns the rows in step order.
     """
-    from unipad.run import _bad_input_types, one_line_error
+    from unipad.app.run import _bad_input_types, one_line_error
 
     folder = Path(folder)
     found = checkpoints_in(folder)

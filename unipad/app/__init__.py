@@ -1,0 +1,1 @@
+"""The application: run assembly, stages, the tools' shared command line, evaluation and prediction."""

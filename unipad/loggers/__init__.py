@@ -1,0 +1,1 @@
+"""Lightning loggers: the CSV metrics file and the optional Weights & Biases logger."""

@@ -1,0 +1,1 @@
+"""Hand-written speed kernels and autograd Functions, each beside its reference."""

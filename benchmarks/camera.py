@@ -3,6 +3,7 @@
     python benchmarks/camera.py [--work-dir outputs/camera] [--seeds 0] [--fractions 1.0 0.05] [--test-seed 4242]
         [--jobs spark2d semantic2d pretrain scratch unipad] [--extra threads=1] [--report-only]
         [--out docs/results/camera.json]
+    python benchmarks/camera.py --collect-ablation NAME RUN_DIR   # one-variable runs, see below
 
 Jobs (each a real ``python train.py`` run in ``<work-dir>/<name>``, reused when its export exists; an interrupted
 one resumes from its last checkpoint):
@@ -16,6 +17,11 @@ development run used (``--test-seed``, default 4242; ``<job>/test/metrics.json``
 masked) and RGB PSNR for the pre-training, the devkit's DetectionEval (car AP, mAP, NDS) for the detectors. Each
 finished job's numbers go to ``<results>/<job>.json`` (small; committed), and the report collates them with the
 lift coverage (``docs/results/lift_coverage.json``) into ``--out``.
+
+One-variable ablations (a hand-run ``train.py`` that changes one thing against a study job) are collected with
+``--collect-ablation NAME RUN_DIR``: the run's stored overrides, its validation curve, and the scores ``eval.py``
+wrote under ``RUN_DIR/<split>/metrics.json`` (``test``: the test world; ``train_eval``: its own training scenes)
+go to ``<results>/ablation_NAME.json``.
 """
 from __future__ import annotations
 
@@ -108,6 +114,32 @@ def run_job(name: str, work: Path, test_seed: int, extra: list[str] = ()) -> dic
     return result
 
 
+def collect_ablation(name: str, folder: Path) -> dict:
+    """``<results>/ablation_<name>.json`` from a finished run folder (see the module docstring)."""
+    from omegaconf import OmegaConf
+
+    from unipad.artifacts.checkpoint import atomic_path
+
+    cfg = folder / "config.yaml"
+    if not cfg.is_file():
+        raise SystemExit(f"error: {cfg}: not found (expected a finished train.py run folder)")
+    metrics = json.loads((folder / "metrics.json").read_text())
+    curve_keys = ("step", "val/loss", "val/depth_abs_rel", "val/rgb_psnr", "val/NDS", "val/mAP", "val/AP_car")
+    result = {"job": f"ablation_{name}", "run_dir": folder.name,
+              "overrides": list(OmegaConf.load(cfg).get("command_line") or []), "val": metrics.get("last", {}),
+              "curve": [{k: h[k] for k in curve_keys if k in h} for h in metrics.get("history", [])]}
+    for split in ("test", "train_eval"):
+        scored = folder / split / "metrics.json"
+        if scored.is_file():
+            data = json.loads(scored.read_text())
+            result[split] = data.get("metrics", data)
+            result[f"{split}_step"] = data.get("step")
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    with atomic_path(RESULTS / f"ablation_{name}.json") as tmp:
+        Path(tmp).write_text(json.dumps(result, indent=1, sort_keys=True))
+    return result
+
+
 def _metric(res: dict, *keys: str) -> float | None:
     test = res.get("test", {})
     test = test.get("metrics", test)  # eval.py's metrics.json nests them
@@ -193,7 +225,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--report-only", action="store_true", help="collate the committed job results only")
     ap.add_argument("--extra", nargs="*", default=[], help="overrides for every train.py / eval.py call, e.g. threads=1")
     ap.add_argument("--out", type=Path, default=ROOT / "docs" / "results" / "camera.json")
+    ap.add_argument("--collect-ablation", nargs=2, metavar=("NAME", "RUN_DIR"),
+                    help="write <results>/ablation_NAME.json from a finished one-variable run folder, then stop")
     args = ap.parse_args(argv)
+    if args.collect_ablation:
+        name, folder = args.collect_ablation
+        res = collect_ablation(name, Path(folder))
+        print(json.dumps({k: res[k] for k in ("job", "val", "test", "train_eval") if k in res}, indent=1)[:3000])
+        return 0
     if args.test_seed < 1001 or args.test_seed in args.seeds:
         ap.error(f"--test-seed={args.test_seed}: expected a seed no development run uses (> 1000, not a --seeds value)")
     names = [j for j in ("spark2d", "semantic2d") if j in args.jobs]

@@ -84,6 +84,9 @@ class DepthAwareRays:
         self.fill_pixels = bool(fill_pixels)
 
     def __call__(self, batch: SensorBatch, generator: torch.Generator) -> RayBundle:
+        if self.fill_pixels and batch.images is None:  # colour-only rays without colour would supervise nothing
+            raise ValueError("rays.fill_pixels=true (rays=depth_aware_rgb) tops views up with colour-only rays, but the "
+                             "batch has no images: expected data.load_images=true, or rays=depth_aware")
         centres, _ = camera_frames(batch)
         B, N = batch.lidar2img.shape[:2]
         H, W = batch.image_hw

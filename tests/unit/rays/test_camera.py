@@ -35,6 +35,14 @@ def test_depth_aware_fill_pixels_colour_only():
     assert rays.has_depth[0, :40].all() and not rays.has_depth[0, 40:].any()
 
 
+def test_depth_aware_fill_pixels_without_images_is_refused():
+    batch = make_batch()
+    batch.image_size, batch.images = tuple(batch.images.shape[-2:]), None  # calibrated cameras, images not loaded
+    with pytest.raises(ValueError, match=r"rays.fill_pixels=true .* no images: expected data.load_images=true"):
+        DepthAwareRays(rays_per_view=40, fill_pixels=True)(batch, gen())
+    assert DepthAwareRays(rays_per_view=40)(batch, gen()).rgb is None  # depth-only rays need no images
+
+
 def test_dilation_counts_and_depth_conversion():
     batch = make_batch()
     rays = DilationRays(interval=8)(batch, gen(3))

@@ -94,7 +94,10 @@ class CameraBranch(nn.Module):
 
     def forward(self, batch: SensorBatch, generator: torch.Generator | None = None) -> CameraBranchOutput:
         if batch.images is None or batch.lidar2img is None:
-            raise ValueError("modality=camera needs images and lidar2img in the batch (data without cameras?)")
+            raise ValueError("the camera branch (modality=camera or fusion) needs images and lidar2img in the batch: "
+                             f"expected data.load_images=true and data with cameras (got images="
+                             f"{'None' if batch.images is None else 'loaded'}, lidar2img="
+                             f"{'None' if batch.lidar2img is None else 'set'})")
         B, N, _, H, W = batch.images.shape
         images = (batch.images.flatten(0, 1) - self.mean) / self.std
         d = self.pad_divisor

@@ -76,7 +76,8 @@ def read_image(path: Path, width: int, height: int) -> np.ndarray:
             im.load()
             rgb = np.asarray(im.convert("RGB"))
     except FileNotFoundError:
-        raise BadSampleError(f"{path}: missing camera image") from None
+        raise BadSampleError(f"{path}: missing camera image (a LiDAR-only copy of nuScenes? a LiDAR run reads "
+                            "no image with data.load_images=false)") from None
     except Exception as e:  # PIL raises OSError, SyntaxError, UnidentifiedImageError ...
         msg = str(e).splitlines()[0] if str(e) else ""
         raise BadSampleError(f"{path}: unreadable image ({type(e).__name__}: {msg})") from None

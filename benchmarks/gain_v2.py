@@ -15,7 +15,10 @@ Steps, each resumable job by job (a job is finished when its result JSON exists 
      (``<results>/<study>/budgets.json``, the curve). Skipped where the config declares the budgets.
   2. the study (no flag): per replicate one pre-training per kind, then per study, fraction and replicate the arms
      ``scratch``, ``unipad`` (from that replicate's export) and ``scratch_cm`` (scratch with the pre-training's
-     steps added: compute-matched), all three with the same seeds, subset and augmentation.
+     steps added: compute-matched), all three with the same seeds, subset and augmentation; a study's
+     ``pretext_arms`` (the competing objectives of the paper's Tables 3-4: occupancy, mae, depth) add, per replicate,
+     one pre-training with ``pretext=<arm>`` (same seed, data and steps as the rendering one) and its fine-tunes,
+     compared with scratch and with unipad as secondary rows.
   3. ``--score-test``: refuses unless every job of the selected studies is finished; then scores each fine-tune on
      the test world (``eval.py`` with the test export) and per test scene (DetectionEval / LidarSegEval run on
      each scene's samples), ``<results>/<study>/test/<job>.json``.
@@ -53,6 +56,8 @@ DETECTION_KINDS = ("lidar_det", "cam_det", "fusion_det")
 KIND_METRICS = {"seg": ("miou",), **{k: ("NDS", "mAP") for k in DETECTION_KINDS}}
 PRETRAIN_KINDS = ("pretrain_lidar", "pretrain_camera", "pretrain_fusion")
 ARMS = ("scratch", "unipad", "scratch_cm")
+# competing pre-training objectives (conf/pretext/<arm>.yaml) -> the pre-training kinds they apply to
+PRETEXT_ARMS = {"occupancy": ("pretrain_lidar",), "mae": ("pretrain_lidar",), "depth": ("pretrain_camera",)}
 SECONDARY = ("mAP", "per_class_AP")
 MIN_REPLICATES, MIN_TEST_SCENES = 3, 20
 
@@ -136,6 +141,13 @@ def check_study(cfg: dict, where: str) -> None:
             fail(f"studies.{name}.primary.metric", f"{prim.get('metric')!r}: expected one of {KIND_METRICS[st['kind']]}")
         if prim.get("fraction") not in fr:
             fail(f"studies.{name}.primary.fraction", f"{prim.get('fraction')!r}: expected one of fractions {fr}")
+        for arm in st.get("pretext_arms", []):
+            if arm == "contrast":
+                fail(f"studies.{name}.pretext_arms", "contrast: its 2D network stage is not a job of the study "
+                     "runner yet; expected occupancy, mae or depth")
+            if st["pretrain"] not in PRETEXT_ARMS.get(arm, ()):
+                fail(f"studies.{name}.pretext_arms", f"{arm!r}: expected one of "
+                     f"{[a for a, kinds in PRETEXT_ARMS.items() if st['pretrain'] in kinds]} for {st['pretrain']}")
         bad = [m for m in st.get("secondary", []) if m not in SECONDARY or st["kind"] == "seg"]
         if bad:
             fail(f"studies.{name}.secondary", f"{bad}: expected detection metrics among {list(SECONDARY)}")
@@ -177,35 +189,47 @@ def world_overrides(cfg: dict, which: str = "dev") -> list[str]:
             f"data.val_scenes={part['val_scenes']}", f"data.frames_per_scene={w['frames_per_scene']}"]
 
 
-def pretrain_job(cfg: dict, kind: str, rep: int, work: Path, extra: list[str]) -> Job:
+def study_arms(cfg: dict, study: str) -> list[str]:
+    """The arms of ``study``: the study config's ``arms``, then the study's ``pretext_arms``."""
+    return [*cfg["arms"], *cfg["studies"][study].get("pretext_arms", [])]
+
+
+def pretrain_name(kind: str, rep: int, pretext: str | None = None) -> str:
+    return f"pretrain/{kind}_r{rep}" if pretext is None else f"pretrain/{kind}_{pretext}_r{rep}"
+
+
+def pretrain_job(cfg: dict, kind: str, rep: int, work: Path, extra: list[str], pretext: str | None = None) -> Job:
+    """The pre-training of ``kind`` for replicate ``rep``: rendering, or the competing objective ``pretext``."""
     r = cfg["replicates"][rep]
-    name = f"pretrain/{kind}_r{rep}"
+    name = pretrain_name(kind, rep, pretext)
     protocol = [experiment(cfg["preset"], kind), f"seed={r['pretrain_seed']}", *world_overrides(cfg),
-                f"trainer.max_steps={cfg['pretrain_steps']}"]
+                f"trainer.max_steps={cfg['pretrain_steps']}", *([f"pretext={pretext}"] if pretext else [])]
     return Job(name, protocol, protocol + extra, work / name, arm="pretrain", replicate=rep,
                steps=cfg["pretrain_steps"], seeds={"pretrain": r["pretrain_seed"]})
 
 
 def finetune_job(cfg: dict, study: str, arm: str, fraction: float, rep: int, steps: int, work: Path,
                  extra: list[str], name: str | None = None) -> Job:
-    """A fine-tune of ``study`` (arm scratch / unipad / scratch_cm) at ``fraction`` for replicate ``rep``: seed,
-    subset and augmentation of the replicate, ``steps`` fine-tune steps (scratch_cm: plus the pre-training's)."""
+    """A fine-tune of ``study`` (arm scratch / unipad / scratch_cm, or a pretext arm: from that objective's
+    pre-training) at ``fraction`` for replicate ``rep``: seed, subset and augmentation of the replicate, ``steps``
+    fine-tune steps (scratch_cm: plus the pre-training's)."""
     st, r = cfg["studies"][study], cfg["replicates"][rep]
-    pre = f"pretrain/{st['pretrain']}_r{rep}"
+    pretrained = arm == "unipad" or arm in PRETEXT_ARMS
+    pre = pretrain_name(st["pretrain"], rep, arm if arm in PRETEXT_ARMS else None)
     total = steps + (cfg["pretrain_steps"] if arm == "scratch_cm" else 0)
     aug = [f"augment_lidar={st['augment_lidar']}"] if st.get("augment_lidar") else []
     base = [experiment(cfg["preset"], st["kind"]), f"seed={r['finetune_seed']}", *world_overrides(cfg),
             f"data.subset_seed={r['subset_seed']}", f"data.label_fraction={fraction:g}", *aug,
             *st.get("overrides", []), f"trainer.max_steps={total}"]
     name = name or f"{study}/{arm}{fraction_tag(fraction)}_r{rep}"
-    if arm == "unipad":
+    if pretrained:
         protocol = base + [f"pretrained=<{pre}>"]
         real = base + [f"pretrained={work / pre / 'pretrained.pt'}"]
     else:
         protocol = real = base + ["pretrained=null"]
     return Job(name, protocol, real + extra, work / name, study, arm, fraction, rep, total,
                {"finetune": r["finetune_seed"], "subset": r["subset_seed"], "pretrain": r["pretrain_seed"]},
-               pre if arm == "unipad" else None)
+               pre if pretrained else None)
 
 
 def plan(cfg: dict, studies: list[str], budgets: dict[str, dict[float, int]], work: Path,
@@ -216,10 +240,12 @@ def plan(cfg: dict, studies: list[str], budgets: dict[str, dict[float, int]], wo
     fines: list[Job] = []
     for study in studies:
         for rep in range(len(cfg["replicates"])):
-            job = pretrain_job(cfg, cfg["studies"][study]["pretrain"], rep, work, extra)
-            pres.setdefault(job.name, job)
+            kind = cfg["studies"][study]["pretrain"]
+            for pretext in [None, *cfg["studies"][study].get("pretext_arms", [])]:
+                job = pretrain_job(cfg, kind, rep, work, extra, pretext)
+                pres.setdefault(job.name, job)
             for f in cfg["fractions"]:
-                for arm in cfg["arms"]:
+                for arm in study_arms(cfg, study):
                     fines.append(finetune_job(cfg, study, arm, f, rep, budgets[study][f], work, extra))
     return list(pres.values()) + fines
 
@@ -485,7 +511,7 @@ def score_test(cfg: dict, jobs: list[Job], threads: int | None, log) -> None:
         raise SystemExit(f"error: --score-test: {len(missing)} of {len(jobs)} jobs of the study are not finished "
                          f"(e.g. {', '.join(missing[:3])}): the test scenes are scored only by the finished study")
     for job in jobs:
-        if job.arm in ARMS and read_result(cfg, job, test=True) is None:
+        if job.arm not in (None, "pretrain") and read_result(cfg, job, test=True) is None:
             score_test_job(cfg, job, cfg["studies"][job.study]["kind"], threads, log)
 
 
@@ -523,8 +549,9 @@ def study_summary(cfg: dict, study: str, jobs: list[Job], record: dict | None) -
     lines = [f"### {study}: {st['kind']}, pre-training {st['pretrain']}, primary endpoint {endpoint}", "",
              "validation scenes (development), mean ± std over replicates:", "",
              "| labels | arm | steps | " + " | ".join(metrics) + " | replicates |", "|---|---|---|" + "---|" * len(metrics) + "---|"]
+    arms_here = study_arms(cfg, study)
     for f in cfg["fractions"]:
-        for arm in cfg["arms"]:
+        for arm in arms_here:
             rs = val.get((arm, f), [])
             if not rs:
                 continue
@@ -561,6 +588,9 @@ def study_summary(cfg: dict, study: str, jobs: list[Job], record: dict | None) -
     wanted = [("scratch", "unipad", f, m) for f in cfg["fractions"] for m in metrics if (f, m) != (prim_f, prim_metric)]
     if "scratch_cm" in cfg["arms"]:
         wanted += [("scratch_cm", "unipad", f, prim_metric) for f in cfg["fractions"]]
+    for arm in st.get("pretext_arms", []):  # does the objective help, and does rendering beat it (Tables 3-4)
+        wanted += [("scratch", arm, f, prim_metric) for f in cfg["fractions"]]
+        wanted += [(arm, "unipad", f, prim_metric) for f in cfg["fractions"]]
     if "per_class_AP" in st.get("secondary", []) and ("unipad", prim_f) in complete:
         first = next(iter(complete[("unipad", prim_f)].values()))
         classes = sorted(k for k in next(iter(first["per_scene"].values())) if k.startswith("AP_"))
@@ -573,7 +603,7 @@ def study_summary(cfg: dict, study: str, jobs: list[Job], record: dict | None) -
     summary["secondary"] = secondary
     summary["label_efficiency"] = {
         arm: {f"{f:g}": stats.arm_interval(scene_table(complete[(arm, f)], prim_metric), boot["n"], boot["seed"])
-              for f in cfg["fractions"] if (arm, f) in complete} for arm in cfg["arms"]}
+              for f in cfg["fractions"] if (arm, f) in complete} for arm in arms_here}
     lines += ["", "test scenes: paired differences, 95 % two-level bootstrap intervals (replicates x scenes)"
               + ("" if complete else ": not scored yet (--score-test)"), ""]
     rows = [r for r in [primary, *secondary] if r is not None]
@@ -616,7 +646,7 @@ def plot_label_efficiency(summary: dict, path: Path) -> None:
             y = [p["mean"] for p in pts.values()]
             err = [[m - p["ci95"][0] for m, p in zip(y, pts.values())], [p["ci95"][1] - m for m, p in zip(y, pts.values())]]
             shift = 1.04 ** (i - 1)  # arms side by side, so their intervals do not hide each other
-            ax.errorbar([v * shift for v in x], y, yerr=err, marker="o", capsize=3, color=colours[arm], label=arm)
+            ax.errorbar([v * shift for v in x], y, yerr=err, marker="o", capsize=3, color=colours.get(arm), label=arm)
         ax.set_xscale("log")
         ax.set_xticks(sorted(ticks), [f"{v:g}" for v in sorted(ticks)])
         ax.minorticks_off()

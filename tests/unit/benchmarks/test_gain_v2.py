@@ -182,3 +182,43 @@ def test_report_collates_per_scene_test_scores_into_the_summary(tmp_path, monkey
     with pytest.raises(SystemExit, match="config hash"):
         gain_v2.read_result(cfg, j, test=True)
     assert gain_v2.read_result(cfg, j) is not None  # the fine-tune itself is still finished
+
+
+def test_pretext_arms_add_their_own_pretraining_and_rows_against_scratch_and_unipad(tmp_path, monkeypatch):
+    cfg = study(tmp_path, fractions=[0.05], budgets={0.05: 400}, bootstrap={"n": 200, "seed": 0})
+    cfg["studies"] = {"seg": {**cfg["studies"]["seg"], "pretext_arms": ["occupancy", "mae"]}}
+    gain_v2.check_study(cfg, "test")
+    jobs = gain_v2.plan(cfg, ["seg"], {"seg": {0.05: 400}}, tmp_path, [])
+    pres = {j.name: j for j in jobs if j.arm == "pretrain"}
+    assert set(pres) == {f"pretrain/pretrain_lidar{p}_r{r}" for p in ("", "_occupancy", "_mae") for r in range(3)}
+    render, occ = pres["pretrain/pretrain_lidar_r0"], pres["pretrain/pretrain_lidar_occupancy_r0"]
+    assert occ.protocol == render.protocol + ["pretext=occupancy"]  # same seed, data and steps; only the objective
+    fine = {(j.arm, j.replicate): j for j in jobs if j.arm != "pretrain"}
+    assert fine[("mae", 1)].after == "pretrain/pretrain_lidar_mae_r1"
+    assert value(fine[("mae", 1)].overrides, "pretrained") == str(tmp_path / "pretrain/pretrain_lidar_mae_r1/pretrained.pt")
+    same = lambda j: [o for o in j.protocol if not o.startswith("pretrained=")]  # noqa: E731
+    assert same(fine[("mae", 1)]) == same(fine[("unipad", 1)]) == same(fine[("scratch", 1)])
+    # the report: each objective against scratch and against rendering (unipad)
+    monkeypatch.setattr(gain_v2, "run_job", lambda n, o, d, log: ({"val/miou_devkit": 0.3}, 1.0))
+    monkeypatch.setattr(gain_v2, "plot_label_efficiency", lambda summary, path: None)
+    gain_v2.run_jobs(cfg, jobs, lambda m: None)
+    from unipad.app.evaluate import write_json
+    gain = {"scratch": 0.0, "scratch_cm": 0.01, "unipad": 0.05, "occupancy": 0.02, "mae": 0.03}
+    for j in jobs:
+        if j.arm != "pretrain":
+            scenes = {f"scene-{i:04d}": {"miou": 0.3 + gain[j.arm] + 0.001 * i} for i in range(24)}
+            write_json(gain_v2.result_path(cfg, j, test=True), {"job": j.name, "per_scene": scenes, "pooled": {},
+                                                                "config_hash": gain_v2.result_hash(cfg, j, True)})
+    s = gain_v2.report(cfg, ["seg"], jobs, {"seg": None})["seg"]
+    rows = {(r["control"], r["treated"]): r["mean_diff"] for r in s["secondary"]}
+    assert rows[("scratch", "occupancy")] == pytest.approx(0.02) and rows[("mae", "unipad")] == pytest.approx(0.02)
+    assert set(s["label_efficiency"]) == {"scratch", "unipad", "scratch_cm", "occupancy", "mae"}
+
+
+@pytest.mark.parametrize("arm, message", [("depth", r"'depth': expected one of \['occupancy', 'mae'\] for pretrain_lidar"),
+                                          ("contrast", "contrast: its 2D network stage is not a job")])
+def test_a_pretext_arm_must_fit_the_studys_pretraining(tmp_path, arm, message):
+    cfg = study(tmp_path)
+    cfg["studies"]["seg"]["pretext_arms"] = [arm]
+    with pytest.raises(ValueError, match=message):
+        gain_v2.check_study(cfg, "test")

@@ -112,3 +112,15 @@ def test_progress_bar_auto_follows_the_terminal(monkeypatch):
     assert progress_bar("auto") is True
     with pytest.raises(ValueError, match=r"^trainer\.enable_progress_bar=maybe: expected true, false or auto$"):
         progress_bar("maybe")
+
+
+@pytest.mark.parametrize("override, message", [
+    ("renderer=foo", r"^In 'train': Could not find 'renderer/foo'; expected one of gaussian, neus, .*volsdf$"),
+    ("trainer.max_step=3", r"^Could not override 'trainer.max_step'. To append to your config use \+trainer"),
+])
+def test_the_tools_compose_errors_are_one_line(override, message):
+    from tests.conftest import CONF
+    from unipad.app.cli import compose_train
+
+    with pytest.raises(ValueError, match=message):
+        compose_train(CONF)([override])

@@ -25,9 +25,17 @@ def compose_train(conf_dir: Path) -> Callable[[list[str]], DictConfig]:
         from hydra import initialize_config_dir
         from hydra.core.global_hydra import GlobalHydra
 
+        from hydra.errors import HydraException, MissingConfigException
+
         GlobalHydra.instance().clear()
-        with initialize_config_dir(config_dir=str(conf_dir), version_base="1.3"):
-            return hydra_compose(config_name="train", overrides=list(overrides))
+        try:
+            with initialize_config_dir(config_dir=str(conf_dir), version_base="1.3"):
+                return hydra_compose(config_name="train", overrides=list(overrides))
+        except MissingConfigException as e:  # an unknown group option: name it and the options there are
+            opts = sorted(getattr(e, "options", None) or [])
+            raise ValueError(str(e).strip().splitlines()[0] + (f"; expected one of {', '.join(opts)}" if opts else "")) from None
+        except HydraException as e:  # a malformed override, an unknown key
+            raise ValueError(" ".join(str(e).strip().splitlines()[:2])) from None
 
     return compose
 

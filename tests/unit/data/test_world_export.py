@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 
@@ -191,10 +192,14 @@ def test_cli(tmp_path, capsys):
     for argv, expect in ((["--out", str(tmp_path), "--frame", "x"], "argument --frame: expected a non-negative"),
                          (["--frame", "1"], "argument --out: expected an output folder"),
                          (["--out", str(tmp_path), "--radius", "0"], "argument --radius: expected a positive float"),
-                         (["--out", str(tmp_path), "--frame", "100000"], "frame=100000")):
+                         (["--out", str(tmp_path), "--frame", "100000"], "frame=100000"),
+                         (["--out", str(tmp_path / "new" / "deeper"), "--frame", "100000"], "frame=100000"),
+                         (["--out", str(tmp_path / "syn-0-00002_frame000_index.json" / "x")],
+                          r"--out=.*: cannot create the output folder \(NotADirectoryError")):
         assert X.main(argv) == 2
         err = capsys.readouterr().err
-        assert err.startswith(f"error: {expect}") and err.count("\n") == 1, err
+        assert re.match(f"error: {expect}", err) and err.count("\n") == 1, err
+    assert not (tmp_path / "new").exists()  # the folders a refused export made are removed again
 
 
 def test_cli_bad_input_subprocess(tmp_path):

@@ -25,7 +25,7 @@ import torch
 from torch import nn
 
 from unipad.fields.sdf_field import PreparedVolume
-from unipad.fields.trilinear import TrilinearLookup, trilinear_reference
+from unipad.ops.trilinear import TrilinearLookup, trilinear_reference
 from unipad.types import VoxelVolume
 
 __all__ = ["GaussianField", "GaussianParams"]

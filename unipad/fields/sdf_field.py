@@ -16,15 +16,16 @@ normalised position x_n = x * grid.scene_scale, SDF values are in normalised uni
 
 Two execution paths with the same parameters and (up to rounding) the same outputs:
 
-* ``lookup="fast"``: the fast lookup of :mod:`unipad.fields.trilinear` plus one hand-written
-  autograd Function for both MLPs (:mod:`unipad.fields.fused_mlp`). Composed weights (each
+* ``lookup="fast"``: the fast lookup of :mod:`unipad.ops.trilinear` plus one hand-written
+  autograd Function for both MLPs (:mod:`unipad.ops.fused_mlp`). Composed weights (each
   feature injection multiplied into the layer that consumes it) turn all injections of an MLP
   into one matmul.
   The SDF gradient is computed analytically: the SDF MLP's vector-Jacobian product written as
   forward ops (d sdf / d f and the direct position term) contracted with the lookup Jacobian of
   the same 8 corners; the backward contains the second-order terms, so training never runs a
-  double backward, and the normal's volume gradient is merged into the lookup's single splat.
-  On CPU the head runs in a compiled C kernel (:mod:`unipad.fields.field_mlp`), else in blocks of
+  double backward, and the normal's volume gradient is merged into the lookup's single splat (it
+  travels as the gradient of the lookup's splat slot, :class:`unipad.ops.trilinear.SplatSlot`).
+  On CPU the head runs in a compiled C kernel (:mod:`unipad.ops.field_mlp`), else in blocks of
   ``fused_mlp.CHUNK_ROWS`` with preallocated scratch; ``fused_mlp.set_backend("compile")`` runs it
   as ``torch.compile``-d torch ops instead (the GPU path).
 * ``lookup="reference"``: the plain official-style modules, the gather-based lookup and
@@ -38,27 +39,13 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from unipad.fields.fused_mlp import FusedConfig, FusedFieldFn, compiled_head, composed_weights, resolve_backend
-from unipad.fields.trilinear import Corners, PaddedVolume, ValuesFn, trilinear_reference
 from unipad.geometry import VolumeGrid
+from unipad.ops.fused_mlp import FusedConfig, FusedFieldFn, compiled_head, composed_weights, resolve_backend
+from unipad.ops.permute_rows import permute_rows
+from unipad.ops.trilinear import Corners, PaddedVolume, ValuesFn, trilinear_reference
 from unipad.types import FieldOutput, VoxelVolume
 
 __all__ = ["PreparedVolume", "SDFField"]
-
-
-class _PermuteRowsFn(torch.autograd.Function):
-    """x.index_select(0, idx) for a permutation idx with inverse inv; the backward gathers with inv
-    (autograd's x[idx] backward scatters with index_put, several times slower on CPU)."""
-
-    @staticmethod
-    def forward(ctx, x, idx, inv):
-        ctx.save_for_backward(inv)
-        return x.index_select(0, idx)
-
-    @staticmethod
-    def backward(ctx, grad):
-        (inv,) = ctx.saved_tensors
-        return grad.index_select(0, inv), None, None
 
 
 class PreparedVolume:
@@ -226,13 +213,13 @@ class SDFField(nn.Module):
             f, jac = fj if cfg.normals else (fj, None)
             outs = compiled_head()(cfg, f, x, jac, dirs, *params)
         else:
-            f = ValuesFn.apply(table, pts, corners, False)
-            outs = FusedFieldFn.apply(cfg, corners, table, f, x, dirs, *params)
+            f, *slot = ValuesFn.apply(table, pts, corners, False, True)  # slot: the normal's volume gradient
+            outs = FusedFieldFn.apply(cfg, corners, table, f, *slot, x, dirs, *params)
         inverse = torch.empty_like(order)
         inverse[order] = torch.arange(order.numel(), device=order.device)
-        sdf = _PermuteRowsFn.apply(outs[0], inverse, order).view(B, R, S)
-        grad = _PermuteRowsFn.apply(outs[1], inverse, order).view(B, R, S, 3) if need_gradients else None
-        rgb = _PermuteRowsFn.apply(outs[-1], inverse, order).view(B, R, S, 3) if need_rgb else None
+        sdf = permute_rows(outs[0], inverse, order).view(B, R, S)
+        grad = permute_rows(outs[1], inverse, order).view(B, R, S, 3) if need_gradients else None
+        rgb = permute_rows(outs[-1], inverse, order).view(B, R, S, 3) if need_rgb else None
         return FieldOutput(sdf=sdf, rgb=rgb, gradients=grad)
 
     def _sdf_reference(self, x: torch.Tensor, f: torch.Tensor) -> torch.Tensor:

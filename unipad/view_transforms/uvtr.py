@@ -19,6 +19,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from unipad.geometry import VolumeGrid
+from unipad.ops.border_sample import sample_border
 from unipad.view_transforms.common import (
     ViewTransformOutput,
     check_inputs,
@@ -26,7 +27,6 @@ from unipad.view_transforms.common import (
     conv3d_stack,
     depth_bin_values,
     project_to_sampling_grid,
-    sample_border,
 )
 
 

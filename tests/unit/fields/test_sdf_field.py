@@ -2,9 +2,9 @@
 import pytest
 import torch
 
-from unipad.fields import fused_mlp
 from unipad.fields.sdf_field import SDFField
 from unipad.geometry import VolumeGrid
+from unipad.ops import fused_mlp
 from unipad.types import VoxelVolume
 
 D = torch.float64
@@ -88,7 +88,7 @@ def test_gradients_match_finite_differences():
 
 def test_no_gradient_work_when_not_needed(monkeypatch):
     calls = []
-    from unipad.fields import trilinear
+    from unipad.ops import trilinear
 
     orig = trilinear.Corners.dw_rows
     monkeypatch.setattr(trilinear.Corners, "dw_rows", lambda self, sl: calls.append(sl) or orig(self, sl))

@@ -1,4 +1,4 @@
-"""A pool of CPU worker threads for the compiled lookup kernels (:mod:`unipad.fields.native`).
+"""A pool of CPU worker threads for the compiled kernels (:mod:`unipad.ops.native`, :mod:`unipad.ops.field_mlp`).
 
 ctypes calls (and torch ops) release the GIL, so Python threads run them in parallel. Work submitted
 from inside a worker runs inline there (a nested submit could wait on its own saturated pool).

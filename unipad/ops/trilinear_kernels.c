@@ -1,4 +1,4 @@
-/* CPU kernels of the fast trilinear lookup (unipad/fields/native.py compiles and loads this file).
+/* CPU kernels of the fast trilinear lookup (unipad/ops/native.py binds this file; unipad/ops/build_cache.py compiles it).
  *
  * Plain C, no torch headers: tensors arrive as raw pointers to contiguous row-major buffers,
  * corner indices as int64. Each kernel works on a caller-given range so that Python threads

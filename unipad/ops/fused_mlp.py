@@ -4,9 +4,11 @@
 (one matmul for all injections); :class:`FusedFieldFn` runs the SDF MLP, its analytic normal and
 the RGB MLP on looked-up features with a hand-written backward that includes the second-order
 terms (training never runs a double backward). Used by :class:`unipad.fields.sdf_field.SDFField`
-(``lookup="fast"``). Backends (:func:`set_backend`, or ``$UNIPAD_FIELD_MLP``), same values up to rounding:
+(``lookup="fast"``). Reference: :func:`field_head` and the field's ``lookup="reference"`` path
+(tests/unit/ops/test_field_mlp.py, tests/unit/fields/test_sdf_field.py).
+Backends (:func:`set_backend`, or ``$UNIPAD_FIELD_MLP``), same values up to rounding:
 
-* ``"c"``: the compiled C kernel of :mod:`unipad.fields.field_mlp` (CPU; the default there where it
+* ``"c"``: the compiled C kernel of :mod:`unipad.ops.field_mlp` (CPU; the default there where it
   builds): the whole head per block of 64 rows in cache, forward recomputed in the backward.
 * ``"torch"``: FusedFieldFn's blocked torch code, rows in blocks of ``CHUNK_ROWS`` with preallocated
   scratch (the CPU fallback; the default on other devices).
@@ -25,8 +27,8 @@ import torch.nn.functional as F
 from torch import nn
 from torch.autograd.function import once_differentiable
 
-from unipad.fields import field_mlp
-from unipad.fields.trilinear import Corners
+from unipad.ops import field_mlp
+from unipad.ops.trilinear import Corners
 
 __all__ = [
     "BACKENDS",
@@ -203,11 +205,18 @@ class FusedFieldFn(torch.autograd.Function):
     RGB: u = [dir, n, geo]; a = f Mf^T + u Mu^T + c; a_0 += x Pr^T; a_l += relu(a_{l-1}) Hr_l^T;
     rgb = sigmoid(a_last).
     Backward: RGB, then the normal (second-order terms with softplus'' = beta s (1 - s)), then the
-    SDF; the volume gradient of the normal is handed to the lookup's splat (corners.stash).
+    SDF. The normal's volume gradient (d n / d table through J, as a splat source (g, u) with
+    u = sum_a gn_a dw_a / scale) is returned as the gradient of the lookup's splat slot, so the
+    lookup's backward splats it together with the values' gradient.
+
+    ``apply(cfg, corners, table, f, slot_values, slot_weights, x, dirs, *params)``: table is the
+    lookup's padded volume (for the Jacobian), f [N, C] its values and (slot_values, slot_weights)
+    its :class:`unipad.ops.trilinear.SplatSlot` (``ValuesFn.apply(..., with_slot=True)``), or
+    ``None, None`` when no volume gradient is wanted.
     """
 
     @staticmethod
-    def forward(ctx, cfg: FusedConfig, corners: Corners, table, f, x, dirs, *params):
+    def forward(ctx, cfg: FusedConfig, corners: Corners, table, f, slot_values, slot_weights, x, dirs, *params):
         ctx.native = resolve_backend(f, cfg.n_sdf) == "c"
         if ctx.native:
             return _native_forward(ctx, cfg, corners, table, f, x, dirs, params)
@@ -314,7 +323,6 @@ class FusedFieldFn(torch.autograd.Function):
             return _native_backward(ctx, grads)
         cfg: FusedConfig = ctx.cfg
         W, O, nh, beta, normals, rgb_on, Wr, nr, scale = cfg
-        corners: Corners = ctx.corners
         saved = ctx.saved_tensors
         ns = ctx.n_saved
         f, x, dirs, hs, ss, out = saved[:6]
@@ -357,10 +365,10 @@ class FusedFieldFn(torch.autograd.Function):
             dabuf, rhbuf = f.new_empty(ch, Mf.shape[0]), f.new_empty(ch, Wr)
             ubuf, dubuf = f.new_empty(ch, Mu.shape[1]), f.new_empty(ch, Mu.shape[1])
         has_normal_grad = normals and (g_n is not None or rgb_grad)
-        want_stash = has_normal_grad and ctx.needs_input_grad[2]
+        want_source = has_normal_grad and ctx.needs_input_grad[4]  # the slot: the normal's volume gradient
         if has_normal_grad and nh:
             Dbuf, secbuf = f.new_empty(ch, nh * W), f.new_empty(nh, ch, W)
-        if want_stash:
+        if want_source:
             u_all = f.new_empty(n, 8)
         for block, c0 in enumerate(range(0, n, ch)):
             sl = slice(c0, min(n, c0 + ch))
@@ -405,7 +413,7 @@ class FusedFieldFn(torch.autograd.Function):
                 jc = jac[block]
                 g_g = torch.mul(jc[:, 0], gn[:, 0:1])  # d loss / d g = J gn / scale
                 g_g.addcmul_(jc[:, 1], gn[:, 1:2]).addcmul_(jc[:, 2], gn[:, 2:3]).mul_(1.0 / scale)
-                if want_stash:
+                if want_source:
                     torch.sum(ctx.dws[block] * gn[:, :, None], dim=1, out=u_all[sl])
                     u_all[sl].mul_(1.0 / scale)
                 if nh == 0:
@@ -465,12 +473,11 @@ class FusedFieldFn(torch.autograd.Function):
                 gf.addmm_(dq, M)
             else:
                 torch.mm(dq, M, out=gf)
-        if want_stash:
-            corners.stash.append((g, u_all))
+        slot_v, slot_w = (g, u_all) if want_source else (None, None)
         grads_params = [dM, db, dPt.t(), *dH]
         if rgb_on:
             grads_params += [dMf, dMu, dc, dPrt.t(), *dHr]
-        return (None, None, None, grad_f, None, None, *grads_params)
+        return (None, None, None, grad_f, slot_v, slot_w, None, None, *grads_params)
 
 
 def _native_forward(ctx, cfg: FusedConfig, corners: Corners, table, f, x, dirs, params):
@@ -501,14 +508,12 @@ def _native_backward(ctx, grads):
     g_rgb = grads[-1] if cfg.rgb else None
     g_n = g_n.contiguous() if g_n is not None else None
     g_rgb = g_rgb.contiguous() if g_rgb is not None else None
-    want_stash = cfg.normals and (g_n is not None or g_rgb is not None) and ctx.needs_input_grad[2]
-    dw = corners.dw.contiguous() if want_stash else None
+    want_source = cfg.normals and (g_n is not None or g_rgb is not None) and ctx.needs_input_grad[4]
+    dw = corners.dw.contiguous() if want_source else None  # dw None: no splat source (g, u None)
     grad_f, dprm, g, u = field_mlp.backward(cfg, prm, f, x, jac, dirs, ctx.U, g_sdf, g_n, g_rgb, dw)
-    if want_stash:
-        corners.stash.append((g, u))
     grads_params, i = [], 0
     for shape in ctx.shapes:
         k = shape.numel()
         grads_params.append(dprm[i : i + k].view(shape))
         i += k
-    return (None, None, None, grad_f, None, None, *grads_params)
+    return (None, None, None, grad_f, g, u, None, None, *grads_params)

@@ -4,8 +4,8 @@ import torch
 import torch.nn.functional as F
 
 from tests.conftest import torch_threads
-from unipad.fields import native
-from unipad.view_transforms.common import sample_border
+from unipad.ops import native
+from unipad.ops.border_sample import sample_border
 
 needs_kernels = pytest.mark.skipif(not native.available(), reason="no C compiler: kernels not built")
 

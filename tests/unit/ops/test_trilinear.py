@@ -2,8 +2,8 @@
 import pytest
 import torch
 
-from unipad.fields.trilinear import PaddedVolume, TrilinearLookup, trilinear, trilinear_reference
 from unipad.geometry import VolumeGrid
+from unipad.ops.trilinear import PaddedVolume, TrilinearLookup, trilinear, trilinear_reference
 
 D = torch.float64
 GRID = VolumeGrid([-4.0, -3.0, -2.0, 4.0, 3.0, 2.0], [1.0, 1.5, 2.0])  # X, Y, Z = 8, 4, 2
@@ -169,3 +169,17 @@ def test_bad_inputs_raise():
         trilinear(vol[:, :, :1], GRID, torch.zeros(2, 5, 3, dtype=D))
     with pytest.raises(ValueError, match="points"):
         trilinear_reference(vol, GRID, torch.zeros(3, 5, 3, dtype=D))
+
+
+def test_merged_contraction_needs_its_own_values_call():
+    """contract(merge=True) takes the slot of the last values() call: none before it, or a second merge, is refused."""
+    vol = _volume(b=1, c=3, requires_grad=True)
+    look = TrilinearLookup(PaddedVolume(vol, GRID), _points(b=1, m=4))
+    g = torch.randn(1, 4, 3, dtype=D)
+    with pytest.raises(ValueError, match=r"contract\(merge=True\): expected one values\(\) call before it"):
+        look.contract(g)
+    look.values()
+    look.contract(g)
+    with pytest.raises(ValueError, match="each slot serves one contraction"):
+        look.contract(g)
+    look.contract(g, merge=False)  # an independent contraction needs no slot

@@ -1,9 +1,9 @@
 """Compiled CPU kernel of the SDF field's whole MLP head (forward and backward), ``field_mlp_kernels.c``.
 
-Built on first use like the trilinear kernels (:func:`unipad.fields.native.load_library`: system C
+Built on first use like the trilinear kernels (:func:`unipad.ops.build_cache.load_library`: system C
 compiler, ``-march=native`` then without, per-user cache, atomic), called through ctypes with the rows
 split over ``torch.get_num_threads()`` worker threads. :func:`available` is False after one warning
-where it cannot be built (or ``UNIPAD_NATIVE=0``); :class:`unipad.fields.fused_mlp.FusedFieldFn` then
+where it cannot be built (or ``UNIPAD_NATIVE=0``); :class:`unipad.ops.fused_mlp.FusedFieldFn` then
 runs its blocked torch kernels (the same values up to rounding). CPU float32 / float64 only.
 
 The kernel's math is FusedFieldFn's (see there); its backward recomputes the forward per block of 64
@@ -17,22 +17,22 @@ from pathlib import Path
 
 import torch
 
-from unipad.fields import native
-from unipad.fields.workers import map_on_workers
+from unipad.ops.build_cache import DTYPE_SUFFIX as _SUFFIX
+from unipad.ops.build_cache import LazyLibrary, load_library
+from unipad.ops.workers import map_on_workers
 
 __all__ = ["available", "backward", "forward", "usable"]
 
 log = logging.getLogger(__name__)
 
 SOURCE = Path(__file__).with_name("field_mlp_kernels.c")
-_SUFFIX = {torch.float32: "_f32", torch.float64: "_f64"}
 BLOCK = 64  # rows per kernel block (BR in the C file); thread ranges are multiples of it
 
 
 def _load() -> ctypes.CDLL:
     # -fno-trapping-math lets the compiler if-convert the selects around divisions (values unchanged);
     # -ffp-contract=fast: FMAs (ISO -std=c99 turns contraction off)
-    lib = native.load_library(SOURCE, ("-fno-trapping-math", "-ffp-contract=fast"))
+    lib = load_library(SOURCE, ("-fno-trapping-math", "-ffp-contract=fast"))
     p, i64, dbl = ctypes.c_void_p, ctypes.c_int64, ctypes.c_double
     for sfx in _SUFFIX.values():
         fwd = getattr(lib, "field_mlp_forward" + sfx)
@@ -44,7 +44,7 @@ def _load() -> ctypes.CDLL:
     return lib
 
 
-_LIB = native.LazyLibrary(_load, "compiled field MLP kernel (the torch kernels instead)")
+_LIB = LazyLibrary(_load, "compiled field MLP kernel (the torch kernels instead)")
 available = _LIB.available
 usable = _LIB.usable
 

@@ -4,8 +4,8 @@ import threading
 import torch
 
 from tests.conftest import torch_threads
-from unipad.fields import workers
-from unipad.fields.workers import map_on_workers
+from unipad.ops import workers
+from unipad.ops.workers import map_on_workers
 
 
 def test_items_run_on_worker_threads_and_nested_calls_inline():

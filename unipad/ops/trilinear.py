@@ -9,7 +9,7 @@ Two implementations with identical values:
 
 * **fast** (:func:`trilinear`, :class:`TrilinearLookup`): custom autograd Functions on a
   zero-padded channels-last copy of the volume. The corner gathers and the splat run in compiled
-  C kernels (:mod:`unipad.fields.native`) where a C compiler is available; the torch kernels
+  C kernels (:mod:`unipad.ops.native`) where a C compiler is available; the torch kernels
   described next are the fallback. Values, the spatial Jacobian d f / d x and the
   contraction J^T g needed for analytic SDF normals all come from the same 8 corner indices and
   weights with ``F.embedding_bag`` (a fused gather-weighted-sum: no [N, 8, C] intermediate).
@@ -20,24 +20,30 @@ Two implementations with identical values:
   process the points in base-voxel order anyway (the SDF field does: better cache locality)
   build the lookup with ``sort=True`` and the splat needs no sort of its own.
   When the normal contraction feeds on the values (the SDF field), its volume gradient is merged
-  into the values' splat, so one splat serves both. Backward passes are once-differentiable:
-  normals never need a double backward because they are computed analytically.
+  into the values' splat, so one splat serves both: the values' Function has two placeholder
+  outputs, a *splat slot* (:class:`SplatSlot`), and the Function that consumes the slot returns its
+  splat source (values [N, C], corner weights [N, 8]) as their gradient; autograd hands it to the
+  values' backward, which runs after (the consumer takes the values as input). Backward passes are
+  once-differentiable: normals never need a double backward because they are computed analytically.
 * **reference** (:func:`trilinear_reference`): plain autograd gather-and-blend (like the official
   pure-PyTorch ``grid_sample_3d`` but with zero padding), differentiable to any order. Used for
   correctness tests and as the speed baseline.
 """
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import torch
 import torch.nn.functional as F
 from torch.autograd.function import once_differentiable
 
-from unipad.fields import native
 from unipad.geometry import VolumeGrid
+from unipad.ops import native
 
 __all__ = [
     "Corners",
     "PaddedVolume",
+    "SplatSlot",
     "TrilinearLookup",
     "ValuesFn",
     "trilinear",
@@ -137,9 +143,8 @@ MIXED_D_WEIGHTS = (3, 5, 6)  # (x, y), (x, z), (y, z)
 class Corners:
     """Corner indices and weights of N points on a :class:`PaddedVolume` (no autograd inside).
 
-    Also carries lazily built pieces shared between the Functions of one lookup: the Jacobian,
-    the sort of base voxels used by the splat, and the stash through which the normal
-    contraction hands its volume gradient to the values' backward.
+    Also carries lazily built pieces shared between the Functions of one lookup: the Jacobian and
+    the sort of base voxels used by the splat (caches of values that depend on the points only).
     """
 
     def __init__(self, volume: PaddedVolume, points: torch.Tensor, sort: bool = False):
@@ -179,7 +184,6 @@ class Corners:
         self._dw: torch.Tensor | None = None
         self._axes_last: tuple[torch.Tensor, torch.Tensor] | None = None
         self.jac: torch.Tensor | None = None  # [N, 3, C] metric Jacobian once computed
-        self.stash: list[tuple[torch.Tensor, torch.Tensor]] = []
 
     def weights(self, selections: tuple[int, ...]) -> torch.Tensor:
         """Corner weights and their derivatives, [N, G, 8]: set g is the product over the axes of the
@@ -254,7 +258,7 @@ class Corners:
         base voxel, G[s, k] = sum_{n in segment s} weights[n, k] * values[n] is one embedding_bag
         over the sorted points (bags k-major, plus one empty bag per k that reads as zero), and
         every table row r then sums G[segment of base r - offset_k, k] over k with a second one.
-        The compiled kernel (:mod:`unipad.fields.native`), where available, scatters directly.
+        The compiled kernel (:mod:`unipad.ops.native`), where available, scatters directly.
         """
         vol = self.volume
         if native.usable(sources[0][0]):
@@ -293,11 +297,27 @@ class Corners:
         return F.embedding_bag(idx2, seg, mode="sum")
 
 
+class SplatSlot(NamedTuple):
+    """Two placeholder outputs of :class:`ValuesFn` ([N, C] and [N, 8], zero-stride, never read) through which
+    one later Function adds a splat source (values [N, C], corner weights [N, 8]) to the values' volume gradient:
+    it takes the slot as inputs and returns the source as their gradient. One consumer per slot (autograd would
+    sum two consumers' values and weights separately, which is not the sum of their splats)."""
+
+    values: torch.Tensor
+    weights: torch.Tensor
+
+
 class ValuesFn(torch.autograd.Function):
-    """f = sum_k w_k v_k (and optionally J = df/dx); backward merges stashed contraction grads."""
+    """f = sum_k w_k v_k (and optionally J = df/dx, and a :class:`SplatSlot`); the backward splats grad f, grad J
+    and the slot's source in one splat.
+
+    ``apply(table, points, corners, with_jacobian, with_slot=False)`` -> f [N, C], then J [N, 3, C] if
+    ``with_jacobian``, then the slot's two tensors if ``with_slot`` (a tuple when more than f).
+    """
 
     @staticmethod
-    def forward(ctx, table, points, corners: Corners, with_jacobian: bool):
+    def forward(ctx, table, points, corners: Corners, with_jacobian: bool, with_slot: bool = False):
+        ctx.set_materialize_grads(False)  # unused outputs (the slot, J) get no zero gradient
         if with_jacobian:
             out = corners.blend(table, corners.weights(WEIGHTS + D_WEIGHTS))  # [N, 4, C]
             f, jac = out[:, 0], out[:, 1:]
@@ -305,16 +325,22 @@ class ValuesFn(torch.autograd.Function):
         else:
             f, jac = corners.blend(table, corners.w[:, None])[:, 0], None
         ctx.corners = corners
-        ctx.with_jacobian = with_jacobian
+        ctx.with_jacobian, ctx.with_slot = with_jacobian, with_slot
         ctx.points_shape = points.shape
         ctx.save_for_backward(table)
-        return (f, jac) if with_jacobian else f
+        outs = (f,) + ((jac,) if with_jacobian else ())
+        if with_slot:
+            zero = table.new_zeros(())
+            outs += (zero.expand(corners.n, table.shape[1]), zero.expand(corners.n, 8))
+        return outs if len(outs) > 1 else f
 
     @staticmethod
     @once_differentiable
-    def backward(ctx, grad_f, grad_jac=None):
+    def backward(ctx, grad_f, *rest):
         corners: Corners = ctx.corners
         (table,) = ctx.saved_tensors
+        grad_jac = rest[0] if ctx.with_jacobian else None
+        slot = rest[-2:] if ctx.with_slot else (None, None)
         grad_table = grad_points = None
         if grad_f is None:
             grad_f = torch.zeros(corners.n, table.shape[1], dtype=table.dtype, device=table.device)
@@ -324,18 +350,16 @@ class ValuesFn(torch.autograd.Function):
             if grad_jac is not None:
                 dw = corners.dw
                 sources += [(grad_jac[:, a].contiguous(), dw[:, a]) for a in range(3)]
-            sources += corners.stash
-            corners.stash = []
+            if slot[0] is not None and slot[1] is not None:
+                sources.append((slot[0].contiguous(), slot[1].contiguous()))
             grad_table = corners.splat(sources)
-        else:
-            corners.stash = []
         if ctx.needs_input_grad[1]:
             jac = corners.jacobian(table)  # [N, 3, C]
             gp = torch.einsum("nac,nc->na", jac, grad_f)
             if grad_jac is not None:
                 gp = gp + _second_order_points(corners, table, grad_jac)
             grad_points = gp.view(ctx.points_shape)
-        return grad_table, grad_points, None, None
+        return grad_table, grad_points, None, None, None
 
 
 def _second_order_points(corners: Corners, table: torch.Tensor, grad_jac: torch.Tensor) -> torch.Tensor:
@@ -354,12 +378,17 @@ def _second_order_points(corners: Corners, table: torch.Tensor, grad_jac: torch.
 
 
 class _ContractFn(torch.autograd.Function):
-    """n = J^T g = sum_c g_c d f_c / d x  -> [N, 3] (metric), from the lookup's corners."""
+    """n = J^T g = sum_c g_c d f_c / d x  -> [N, 3] (metric), from the lookup's corners.
+
+    ``apply(table, points, g, corners, slot_values, slot_weights)``: with a slot (the values' :class:`SplatSlot`)
+    the volume gradient goes back through it, merged into the values' splat; with ``None, None`` it is splatted
+    here.
+    """
 
     @staticmethod
-    def forward(ctx, table, points, g, corners: Corners, merge: bool):
+    def forward(ctx, table, points, g, corners: Corners, slot_values, slot_weights):
         jac = corners.jacobian(table)  # [N, 3, C]
-        ctx.corners, ctx.merge = corners, merge
+        ctx.corners, ctx.merge = corners, slot_values is not None
         ctx.points_shape = points.shape
         ctx.save_for_backward(table, g)
         return torch.einsum("nac,nc->na", jac, g)
@@ -370,19 +399,19 @@ class _ContractFn(torch.autograd.Function):
         corners: Corners = ctx.corners
         table, g = ctx.saved_tensors
         grad_n = grad_n.contiguous()
-        grad_table = grad_points = grad_g = None
+        grad_table = grad_points = grad_g = slot_v = slot_w = None
         if ctx.needs_input_grad[2]:
             grad_g = torch.einsum("nac,na->nc", corners.jacobian(table), grad_n)
-        if ctx.needs_input_grad[0]:
+        if ctx.needs_input_grad[4] if ctx.merge else ctx.needs_input_grad[0]:  # merged: back through the slot
             u = torch.einsum("nak,na->nk", corners.dw, grad_n)  # per-corner weight of g
             if ctx.merge:
-                corners.stash.append((g.contiguous(), u))  # summed into the values' splat
+                slot_v, slot_w = g.contiguous(), u  # summed into the values' splat
             else:
                 grad_table = corners.splat([(g.contiguous(), u)])
         if ctx.needs_input_grad[1]:
             outer = grad_n[:, :, None] * g[:, None, :]  # d n_a / d J_a = g
             grad_points = _second_order_points(corners, table, outer).view(ctx.points_shape)
-        return grad_table, grad_points, grad_g, None, None
+        return grad_table, grad_points, grad_g, None, slot_v, slot_w
 
 
 class TrilinearLookup:
@@ -394,7 +423,7 @@ class TrilinearLookup:
 
     Use :meth:`values` first, then optionally :meth:`contract` with a g that depends on those
     values (the SDF field's d sdf / d f); the contraction's volume gradient is then merged into
-    the values' splat (one splat for both).
+    the values' splat (one splat for both) through the values' :class:`SplatSlot`.
     """
 
     def __init__(self, volume: PaddedVolume, points: torch.Tensor):
@@ -404,25 +433,32 @@ class TrilinearLookup:
         self.points = points
         self.shape = points.shape[:2]
         self.corners = Corners(volume, points)
+        self._slot: SplatSlot | None = None  # the last values() call's slot, until a merged contract() takes it
 
     def values(self, with_jacobian: bool = False):
         """Features [B, M, C] (and the metric Jacobian d f / d x [B, M, C, 3] if requested)."""
         b, m = self.shape
-        out = ValuesFn.apply(self.volume.table, self.points, self.corners, with_jacobian)
+        *out, slot_v, slot_w = ValuesFn.apply(self.volume.table, self.points, self.corners, with_jacobian, True)
+        self._slot = SplatSlot(slot_v, slot_w)
         if with_jacobian:
             f, jac = out
             return f.view(b, m, -1), jac.view(b, m, 3, -1).transpose(-1, -2)
-        return out.view(b, m, -1)
+        return out[0].view(b, m, -1)
 
     def contract(self, g: torch.Tensor, merge: bool = True) -> torch.Tensor:
         """J^T g: sum over channels of g [B, M, C] times d f / d x -> [B, M, 3] (metric units).
 
-        ``merge=True`` hands the volume gradient to the values' backward (valid when g is a
-        function of :meth:`values`' output, so that backward runs after this one); use
-        ``merge=False`` for an independent g.
+        ``merge=True`` hands the volume gradient to the values' backward through the slot of the last
+        :meth:`values` call (once per values call); ``merge=False`` splats it here.
         """
         b, m = self.shape
-        n = _ContractFn.apply(self.volume.table, self.points, g.reshape(b * m, -1), self.corners, merge)
+        slot = (None, None)
+        if merge:
+            if self._slot is None:
+                raise ValueError("contract(merge=True): expected one values() call before it (its slot merges the "
+                                 "splats; each slot serves one contraction), or merge=False")
+            slot, self._slot = self._slot, None
+        n = _ContractFn.apply(self.volume.table, self.points, g.reshape(b * m, -1), self.corners, *slot)
         return n.view(b, m, 3)
 
 

@@ -7,9 +7,9 @@ import pytest
 import torch
 
 from tests.conftest import ROOT, torch_threads
-from unipad.fields import field_mlp, fused_mlp
 from unipad.fields.sdf_field import SDFField
 from unipad.geometry import VolumeGrid
+from unipad.ops import field_mlp, fused_mlp
 from unipad.types import VoxelVolume
 
 needs_kernel = pytest.mark.skipif(not field_mlp.available(), reason="no C compiler: field MLP kernel not built")
@@ -94,7 +94,7 @@ def test_unavailable_kernel_falls_back_with_same_values(backend, monkeypatch):
 
 def test_failed_build_warns_once_and_renders(tmp_path):
     code = (
-        "import torch; from unipad.fields import field_mlp, fused_mlp; from unipad.fields.sdf_field import SDFField\n"
+        "import torch; from unipad.ops import field_mlp, fused_mlp; from unipad.fields.sdf_field import SDFField\n"
         "from unipad.geometry import VolumeGrid; from unipad.types import VoxelVolume\n"
         "g = VolumeGrid([-2., -2., -1., 2., 2., 1.], [1., 1., 1.])\n"
         "v = VoxelVolume(torch.randn(1, 4, *g.shape_zyx), g)\n"

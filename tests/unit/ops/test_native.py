@@ -8,9 +8,9 @@ import torch
 import torch.nn.functional as F
 
 from tests.conftest import ROOT, torch_threads
-from unipad.fields import native
 from unipad.fields.sdf_field import SDFField
 from unipad.geometry import VolumeGrid
+from unipad.ops import native
 from unipad.types import VoxelVolume
 
 pytestmark = pytest.mark.skipif(not native.available(), reason="no C compiler: kernels not built")
@@ -73,7 +73,7 @@ def test_corner_weights_known_answer_and_equal_to_torch(dtype, threads, monkeypa
             f = [(dax if s >> a & 1 else ax)[:, a, d[a]] for a in range(3)]
             torch.testing.assert_close(out[:, g, k], (f[2] * f[1]) * f[0], rtol=0, atol=0)
     # the lookup's torch fallback gives the same bits
-    from unipad.fields.trilinear import Corners
+    from unipad.ops.trilinear import Corners
 
     corners = Corners.__new__(Corners)
     corners.ax, corners.dax = ax, dax
@@ -113,7 +113,7 @@ def _run_python(code: str, **env) -> subprocess.CompletedProcess:
 
 
 def test_build_lands_in_the_cache_atomically(tmp_path):
-    code = "from unipad.fields import native; print(native.available())"
+    code = "from unipad.ops import native; print(native.available())"
     out = _run_python(code, UNIPAD_CACHE_DIR=str(tmp_path))
     assert out.returncode == 0 and out.stdout.strip() == "True", out.stderr
     files = sorted(p.name for p in (tmp_path / "kernels").iterdir())
@@ -122,7 +122,7 @@ def test_build_lands_in_the_cache_atomically(tmp_path):
 
 def test_failed_build_warns_and_falls_back_to_torch_kernels(tmp_path):
     code = (
-        "import torch; from unipad.fields import native; from unipad.fields.trilinear import trilinear, "
+        "import torch; from unipad.ops import native; from unipad.ops.trilinear import trilinear, "
         "trilinear_reference; from unipad.geometry import VolumeGrid\n"
         "g = VolumeGrid([-2., -2., -1., 2., 2., 1.], [1., 1., 1.])\n"
         "v = torch.randn(1, 3, *g.shape_zyx, dtype=torch.float64); p = torch.rand(1, 30, 3, dtype=torch.float64) * 3 - 1.5\n"
@@ -137,6 +137,6 @@ def test_failed_build_warns_and_falls_back_to_torch_kernels(tmp_path):
 
 
 def test_disabled_by_environment(tmp_path):
-    out = _run_python("from unipad.fields import native; print(native.available())",
+    out = _run_python("from unipad.ops import native; print(native.available())",
                       UNIPAD_NATIVE="0", UNIPAD_CACHE_DIR=str(tmp_path))
     assert out.stdout.strip() == "False" and not (tmp_path / "kernels").exists()

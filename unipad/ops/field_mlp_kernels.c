@@ -1,8 +1,8 @@
-/* CPU kernels of the SDF field's fused MLP head (unipad/fields/field_mlp.py compiles and loads this file).
+/* CPU kernels of the SDF field's fused MLP head (unipad/ops/field_mlp.py compiles and loads this file).
  *
  * One call runs the whole head for rows [r0, r1): SDF MLP (Softplus(beta) layers), its analytic normal
  * n = J g / scale + P^T d_0 and the RGB MLP (ReLU layers, sigmoid out); the backward recomputes the
- * forward block by block and then runs the hand-written backward of unipad/fields/fused_mlp.py (second-order
+ * forward block by block and then runs the hand-written backward of unipad/ops/fused_mlp.py (second-order
  * terms of the normal included). Rows go in blocks of BR, transposed to [unit][BR] so that every loop
  * runs over BR contiguous rows (vectorised, trip count fixed: a tail block is zero-padded and its
  * gradients are exactly zero). exp and log1p are written out as polynomials so that they vectorise.

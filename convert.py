@@ -53,14 +53,9 @@ def paper_preset_modules(modality: str, overrides: list[str] | None = None):
 
 
 def from_official_cmd(args) -> int:
-    from unipad.artifacts.checkpoint import check_not_an_input
-    from unipad.interop.official import (
-        MODALITY_PARTS,
-        from_official,
-        read_official_checkpoint,
-        target_shapes,
-        write_pretrained_parts,
-    )
+    from unipad.artifacts.checkpoint import atomic_path, check_not_an_input
+    from unipad.artifacts.export import write_export
+    from unipad.interop.official import MODALITY_PARTS, from_official, read_official_checkpoint, target_shapes
 
     check_not_an_input(args.out, [args.official])
     if args.report:
@@ -70,8 +65,8 @@ def from_official_cmd(args) -> int:
     targets = target_shapes(modules)
     parts, report = from_official(state, targets, args.modality, args.sparse_layout)
     if args.report:
-        Path(args.report).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.report).write_text(report.text(targets))
+        with atomic_path(args.report) as tmp:
+            tmp.write_text(report.text(targets))
     print(report.summary(targets))
     encoders = [p for p in MODALITY_PARTS[args.modality] if p.endswith("_encoder") and p in targets]
     if not any(p in parts for p in encoders):  # e.g. only the projection: an export that would fake a pre-training
@@ -90,7 +85,7 @@ def from_official_cmd(args) -> int:
             raise ValueError(f"{args.official}: {src} -> {dst} has shape {list(got)}, expected {list(want)} "
                              f"({len(report.mismatched)} mismatches); --allow-partial leaves them out")
     source = {"file": str(args.official), "format": "official UniPAD (mmdet3d 0.17)", "modality": args.modality}
-    write_pretrained_parts(args.out, parts, config, source)
+    write_export(args.out, parts, config, converted_from=source)
     print(f"wrote {args.out}: parts {sorted(parts)}")
     return 0
 

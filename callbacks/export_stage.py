@@ -5,10 +5,9 @@ import logging
 from pathlib import Path
 
 import lightning as L
-import torch
 from lightning.pytorch.utilities import rank_zero_info, rank_zero_only
 
-from unipad.artifacts.checkpoint import export_pretrained
+from unipad.artifacts.export import export_pretrained, exported_step
 
 log = logging.getLogger("unipad")
 
@@ -46,12 +45,7 @@ class StageExport(L.Callback):
 
     def exported_step(self, trainer: L.Trainer) -> int | None:
         """The ``global_step`` the export on disk was written at (None: no readable export there)."""
-        try:
-            payload = torch.load(self.path(trainer), map_location="cpu", weights_only=False, mmap=True)
-            return int(payload["metrics"]["global_step"])
-        except Exception as e:  # noqa: BLE001 - missing, truncated, foreign or without a step: not this run's export
-            log.debug("no usable export at %s: %s", self.path(trainer), e)
-            return None
+        return exported_step(self.path(trainer))
 
     def write_missing(self, trainer: L.Trainer, pl_module: L.LightningModule, metrics: dict) -> Path | None:
         """Write the export of a run that stopped between its final checkpoint and its export.

@@ -1,13 +1,13 @@
 """After each validation: append its metrics to ``metrics.json`` in the run folder (atomic) and log them as one line."""
 from __future__ import annotations
 
-import json
 import logging
-import os
 from pathlib import Path
 
 import lightning as L
 from lightning.pytorch.utilities import rank_zero_only
+
+from unipad.artifacts.run_folder import write_metrics
 
 log = logging.getLogger("unipad")
 
@@ -45,9 +45,4 @@ class MetricsFile(L.Callback):
         row.update(epoch=trainer.current_epoch, step=trainer.global_step)
         log.info(metrics_line(row))  # one readable line per validation in train.log (the progress bar is not)
         self.history.append(row)
-        out = {"history": self.history, "first": self.history[0], "last": self.history[-1]}
-        path = Path(trainer.default_root_dir) / self.filename
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(".json.tmp")
-        tmp.write_text(json.dumps(out, indent=2))
-        os.replace(tmp, path)
+        write_metrics(Path(trainer.default_root_dir) / self.filename, self.history)  # atomic

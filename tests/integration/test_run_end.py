@@ -47,6 +47,21 @@ class DieInExport(L.Callback):
         checkpoint.atomic_torch_save = dying_save  # what export_pretrained calls; last.ckpt has its own reference
 
 
+class DiskFullInExport(L.Callback):
+    """Test helper: the disk is full when the export is written (after the final ``last.ckpt``): the write raises
+    what ``atomic_torch_save`` raises on a full disk, ``OSError(ENOSPC)`` naming the file, its temp file removed."""
+
+    def on_train_start(self, trainer, pl_module):
+        import errno
+
+        from unipad.artifacts import checkpoint
+
+        def full_disk(obj, path):
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path))
+
+        checkpoint.atomic_torch_save = full_disk
+
+
 class WaitAfterStep(L.Callback):
     """Test helper: after step ``step`` (before the run's own end-of-batch hooks), write ``marker`` and wait (at
     most 120 s) until ``go`` exists: the test sends its signal in between."""
@@ -148,6 +163,19 @@ def test_killed_between_last_ckpt_and_export_then_resume_writes_the_export(refer
     _assert_same_weights(reference / "checkpoints" / "last.ckpt", run / "checkpoints" / "last.ckpt")
 
 
+def test_a_full_disk_at_the_export_is_one_line_and_resume_writes_it(reference, tmp_path):
+    run = tmp_path / "run"
+    code, err = _finish(_train_cli([f"+callbacks.full._target_={__name__}.DiskFullInExport"], run))
+    lines = err.strip().splitlines()
+    assert code == 2 and len(lines) == 1, err[-3000:]
+    assert lines[0] == (f"error: No space left on device writing {run / 'pretrained.pt'}: the run stopped; no file "
+                        "is half-written (free space, then resume with resume=auto)")
+    assert torch.load(run / "checkpoints" / "last.ckpt", weights_only=False)["global_step"] == 3
+    assert not (run / "pretrained.pt").exists() and not list(run.rglob("*.tmp"))
+    _resume_in_process(run)  # space again: the resume writes the export the full disk refused
+    _assert_same_export(reference / "pretrained.pt", run / "pretrained.pt")
+
+
 def _interrupt_after_step_1(run: Path, tmp: Path, sig: int, extra: list[str] = ()) -> tuple[int, str]:
     marker, go = tmp / f"at_step_{sig}", tmp / f"go_{sig}"
     proc = _train_cli([*extra, f"+callbacks.wait._target_={__name__}.WaitAfterStep", "+callbacks.wait.step=1",
@@ -218,12 +246,12 @@ def test_eval_refuses_a_non_finite_export(reference, tmp_path):
 def test_a_run_folder_in_use_is_refused_and_free_again_after(tmp_path):
     """Two runs (or resumes) of one folder: the second is refused in one line naming the PID, before it touches
     anything; a lock left by a process that is gone never blocks (the kernel drops it)."""
-    from unipad.app.run import LOCK_NAME, lock_run_dir
+    from unipad.artifacts.run_folder import LOCK_NAME, lock_run_dir
 
     run = tmp_path / "run"
     run.mkdir()
     holder = subprocess.Popen([sys.executable, "-c", "import sys, time; sys.path.insert(0, sys.argv[1]); "
-                               "from pathlib import Path; from unipad.app.run import lock_run_dir; "
+                               "from pathlib import Path; from unipad.artifacts.run_folder import lock_run_dir; "
                                "f = lock_run_dir(Path(sys.argv[2])); print('locked', flush=True); time.sleep(60)",
                                str(ROOT), str(run)], stdout=subprocess.PIPE, text=True)
     try:

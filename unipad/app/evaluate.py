@@ -5,7 +5,7 @@
     python eval.py ckpt=<run>/pretrained.pt data=synthetic_nuscenes out=outputs/eval/pre
     python eval.py ckpt=<run>/checkpoints/                     # every checkpoint of the folder, in step order
 
-Saved models (:func:`read_saved`): a Lightning ``.ckpt`` holds the task's whole ``state_dict``; an export
+Saved models (:func:`unipad.artifacts.saved.read_saved`): a Lightning ``.ckpt`` holds the task's whole ``state_dict``; an export
 (``pretrained.pt`` of a pre-training, ``finetuned.pt`` of a fine-tune) holds named parts
 (``export_modules`` of the task: encoders, FPN, view transform, projection, renderer or head). Both hold
 the resolved run config, so no config has to be given.
@@ -28,7 +28,6 @@ A folder (:func:`evaluate_all`, OpenPCDet's ``--eval_all``): every ``*.ckpt`` in
 """
 from __future__ import annotations
 
-import json
 import logging
 import os
 from collections.abc import Callable, Sequence
@@ -41,61 +40,15 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig, ListConfig, OmegaConf, open_dict
 from torch import nn
 
-from unipad.artifacts.checkpoint import atomic_path, check_finite, read_pretrained
 from unipad.app.config_checks import check_config, model_config_diff
-from unipad.errors import reason
+from unipad.artifacts.checkpoint import atomic_path, peek_checkpoint, write_json
+from unipad.artifacts.run_folder import write_run_config
+from unipad.artifacts.saved import SavedModel, read_saved
 
 log = logging.getLogger("unipad")
 
 # compose(overrides) -> the composed train config (conf/train.yaml), as `python train.py <overrides>` would see it
 ComposeFn = Callable[[list[str]], DictConfig]
-
-
-@dataclass
-class SavedModel:
-    """A saved model as read from disk.
-
-    Attributes:
-        path: the file.
-        kind: ``checkpoint`` (Lightning ``.ckpt``: ``weights`` = the task's state_dict) or ``export``
-            (``pretrained.pt`` / ``finetuned.pt``: ``weights`` = {part name: state_dict}).
-        config: the resolved run config it was trained with.
-        step: the global step it was saved at (None when unknown).
-    """
-
-    path: Path
-    kind: str
-    config: dict
-    weights: dict
-    step: int | None
-
-
-def read_saved(path: str | os.PathLike) -> SavedModel:
-    """Read a ``.ckpt`` or an export; one-line ``ValueError`` / ``FileNotFoundError`` naming ``ckpt=`` (also for
-    NaN/Inf weights, with the part and the first keys)."""
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"ckpt={path}: file not found")
-    try:
-        obj = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as e:  # truncated zip, not a torch file
-        raise ValueError(f"ckpt={path}: truncated or corrupt file of {path.stat().st_size} bytes ({reason(e)})") from e
-    if isinstance(obj, dict) and "state_dict" in obj:
-        kind, config, weights, step = "checkpoint", obj.get("unipad_config"), obj["state_dict"], obj.get("global_step")
-        check_finite(weights, f"ckpt={path}")
-    elif isinstance(obj, dict) and "parts" in obj:
-        payload = read_pretrained(path, key="ckpt")
-        kind, config, weights = "export", payload.get("config"), payload["parts"]
-        step = (payload.get("metrics") or {}).get("global_step")
-    else:
-        raise ValueError(f"ckpt={path}: neither a Lightning checkpoint ('state_dict') nor a unipad export ('parts')")
-    if isinstance(config, dict) and "merged_from" in config:
-        raise ValueError(f"ckpt={path}: a merged export (unipad.artifacts.merge_exports) has no single model to rebuild; "
-                         "fine-tune it, then evaluate the fine-tune's finetuned.pt")
-    if not isinstance(config, dict) or "task" not in config:
-        raise ValueError(f"ckpt={path}: holds no unipad run config (written by another tool?); expected a .ckpt or "
-                         "export written by unipad's train.py")
-    return SavedModel(path, kind, config, weights, None if step is None else int(step))
 
 
 def default_out_dir(saved: SavedModel, what: str = "eval") -> Path:
@@ -265,12 +218,6 @@ def load_saved(ckpt: str | os.PathLike, overrides: Sequence[str] = (), out: str 
     return Loaded(saved, cfg, task, datamodule, out_dir)
 
 
-def write_json(path: Path, obj: Any, indent: int = 2) -> None:
-    """``obj`` as JSON at ``path``, atomically."""
-    with atomic_path(path) as tmp:
-        tmp.write_text(json.dumps(obj, indent=indent))
-
-
 def evaluate(ckpt: str | os.PathLike, overrides: Sequence[str] = (), out: str | os.PathLike | None = None,
              compose_fn: ComposeFn | None = None) -> dict[str, float]:
     """Validate the saved model on its (or the overridden) validation data; writes ``<out>/metrics.json``."""
@@ -279,8 +226,7 @@ def evaluate(ckpt: str | os.PathLike, overrides: Sequence[str] = (), out: str | 
     loaded = load_saved(ckpt, overrides, out, compose_fn, "eval")
     cfg, out_dir = loaded.cfg, loaded.out
     out_dir.mkdir(parents=True, exist_ok=True)
-    with atomic_path(out_dir / "config.yaml") as tmp:
-        tmp.write_text(OmegaConf.to_yaml(cfg, resolve=True))
+    write_run_config(out_dir, cfg)
     L.seed_everything(cfg.seed, workers=True, verbose=False)
     if cfg.get("threads"):
         torch.set_num_threads(int(cfg.threads))
@@ -309,8 +255,6 @@ def checkpoints_in(folder: str | os.PathLike) -> list[tuple[Path, int | None, di
     The step and config are read without loading the weights. Raises ``ValueError`` (naming ``ckpt=``) when the
     folder holds no checkpoint.
     """
-    from unipad.app.run import peek_checkpoint
-
     folder = Path(folder)
     files = sorted(p for p in folder.glob("*.ckpt") if p.is_file() and not p.name.startswith("."))
     if not files:
@@ -377,5 +321,5 @@ def evaluate_all(folder: str | os.PathLike, overrides: Sequence[str] = (), out: 
     return rows
 
 
-__all__ = ["SavedModel", "checkpoints_in", "collated_table", "default_out_dir", "evaluate", "evaluate_all", "load_saved",
-           "load_weights", "read_saved", "saved_run_config", "uncovered_keys"]
+__all__ = ["checkpoints_in", "collated_table", "default_out_dir", "evaluate", "evaluate_all", "load_saved",
+           "load_weights", "saved_run_config", "uncovered_keys"]

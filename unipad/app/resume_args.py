@@ -81,33 +81,6 @@ def resumed_folder(overrides: Sequence[str]) -> Path | None:
     return None if folder is None else Path(str(folder))
 
 
-def stored_command_line(run: Path) -> list[str] | None:
-    """``command_line`` of ``run/config.yaml`` (None when the file or the entry is absent).
-
-    Raises:
-        ValueError: the file is not a YAML mapping or its ``command_line`` is not a list of strings.
-    """
-    import yaml
-
-    path = run / "config.yaml"
-    if not path.is_file():
-        return None
-    try:
-        cfg = yaml.safe_load(path.read_text())
-    except (OSError, yaml.YAMLError) as e:
-        raise ValueError(f"{path}: unreadable run config ({type(e).__name__}); expected the config.yaml train.py "
-                         "writes (delete it to resume with the command line as given)") from None
-    if not isinstance(cfg, dict):
-        raise ValueError(  # noqa: TRY004 - bad input: one "error:" line, like every other
-            f"{path}: expected the run config train.py writes (a mapping), got {type(cfg).__name__}")
-    line = cfg.get("command_line")
-    if line is None:
-        return None
-    if not isinstance(line, list) or not all(isinstance(o, str) for o in line):
-        raise ValueError(f"{path}: command_line={line!r}: expected a list of override strings")
-    return line
-
-
 def merge_overrides(stored: Sequence[str], given: Sequence[str]) -> list[str]:
     """``stored`` without what ``given`` sets (and without ``DROPPED`` keys), then ``given``: the given ones win.
 
@@ -168,7 +141,8 @@ def _checkpoint_config(cfg: DictConfig) -> tuple[Path, dict] | None:
     """(the checkpoint the run resumes, its stored run config), or None (no checkpoint, or one without a config)."""
     from omegaconf import OmegaConf
 
-    from unipad.app.run import checkpoint_dir, peek_checkpoint
+    from unipad.app.run import checkpoint_dir
+    from unipad.artifacts.checkpoint import peek_checkpoint
 
     given = OmegaConf.select(cfg, "ckpt_path")
     ckpt = Path(str(given)) if given not in (None, "last") else checkpoint_dir(cfg) / "last.ckpt"
@@ -240,6 +214,8 @@ def resume_argv(argv: Sequence[str], conf_dir: Path, compose: ComposeFn | None =
     run = resumed_folder(given)
     if run is None:
         return list(argv)
+    from unipad.artifacts.run_folder import stored_command_line  # (imports torch: only for a resume)
+
     stored = stored_command_line(run) or []
     merged = merge_overrides(stored, given) if stored else list(given)
     if compose is None:
@@ -253,5 +229,4 @@ def resume_argv(argv: Sequence[str], conf_dir: Path, compose: ComposeFn | None =
     return flags + merged
 
 
-__all__ = ["check_resumable", "merge_overrides", "resume_argv", "resumed_folder", "run_dir_argv", "split_argv",
-           "stored_command_line"]
+__all__ = ["check_resumable", "merge_overrides", "resume_argv", "resumed_folder", "run_dir_argv", "split_argv"]

@@ -17,7 +17,6 @@ exit code 143 / 130, and no later stage starts.
 """
 from __future__ import annotations
 
-import json
 import logging
 import os
 import re
@@ -31,9 +30,10 @@ from hydra.utils import instantiate
 from lightning.pytorch.utilities import rank_zero_only
 from omegaconf import DictConfig, OmegaConf
 
-from unipad.artifacts.checkpoint import atomic_path, remove_stale_temps
-from unipad.artifacts.checkpoint_io import GracefulStop, TrainingInterrupted
 from unipad.app.config_checks import check_config, model_config_diff
+from unipad.artifacts.checkpoint import peek_checkpoint, remove_stale_temps
+from unipad.artifacts.checkpoint_io import GracefulStop, TrainingInterrupted
+from unipad.artifacts.run_folder import lock_run_dir, read_summary, write_run_config, write_summary
 
 log = logging.getLogger("unipad")
 
@@ -51,6 +51,14 @@ def checkpoint_dir(cfg: DictConfig) -> Path:
     if ckpt is not None and ckpt.get("dirpath"):
         return Path(ckpt.dirpath)
     return Path(cfg.paths.run_dir) / "checkpoints"
+
+
+def export_path(cfg: DictConfig) -> Path | None:
+    """Where this run's export goes (``callbacks.export``: ``<dirpath>/<filename>``); None when it writes none."""
+    export = (cfg.get("callbacks") or {}).get("export")
+    if export is None or not export.get("dirpath"):
+        return None
+    return Path(export.dirpath) / export.filename
 
 
 def resolve_ckpt_path(cfg: DictConfig) -> str | None:
@@ -75,33 +83,6 @@ def resolve_ckpt_path(cfg: DictConfig) -> str | None:
             return str(last)
         log.info("resume=auto: no checkpoint at %s, starting fresh", last)
     return None
-
-
-def _read_summary(run_dir: Path) -> dict:
-    try:
-        return dict(json.loads((run_dir / "summary.json").read_text()))
-    except (OSError, ValueError):
-        return {}
-
-
-def _read_start_metrics(run_dir: Path) -> dict[str, float]:
-    return dict(_read_summary(run_dir).get("start", {}))
-
-
-def _write_summary(run_dir: Path, start: dict, end: dict) -> None:
-    with atomic_path(run_dir / "summary.json") as tmp:
-        tmp.write_text(json.dumps({"start": start, "end": end}, indent=2))
-
-
-def peek_checkpoint(ckpt_path: str) -> dict:
-    """The checkpoint's entries, memory-mapped (no weight is read); ``{}`` when it is unreadable here (the
-    checkpoint loader reports that with its reason)."""
-    try:
-        obj = torch.load(ckpt_path, map_location="cpu", weights_only=False, mmap=True)
-    except Exception as e:  # noqa: BLE001
-        log.debug("%s unreadable here: %s", ckpt_path, e)
-        return {}
-    return obj if isinstance(obj, dict) else {}
 
 
 def check_same_model(ckpt_path: str, resolved: dict, peeked: dict | None = None) -> None:
@@ -202,8 +183,7 @@ def train(cfg: DictConfig) -> dict[str, float]:
     try:
         if lock is not None:
             _remove_stale_temps(cfg)
-            with atomic_path(run_dir / "config.yaml") as tmp:  # read by a resume (unipad.app.resume_args), maybe a DDP rank's
-                tmp.write_text(OmegaConf.to_yaml(cfg, resolve=True))
+            write_run_config(run_dir, cfg)  # read by a resume (unipad.app.resume_args), maybe a DDP rank's
         stop = GracefulStop()  # from here on, SIGTERM / SIGINT end the run at a step boundary with last.ckpt at it
         stop.install()
         try:
@@ -215,38 +195,12 @@ def train(cfg: DictConfig) -> dict[str, float]:
             lock.close()  # closing the file releases the lock
 
 
-LOCK_NAME = ".unipad-run.lock"
-
-
-def lock_run_dir(run_dir: Path):
-    """An exclusive lock on the run folder for this process (an open file; closing it releases the lock), or one
-    ValueError naming ``paths.run_dir`` and the PID that holds it: two runs (or resumes) of one folder would
-    delete each other's temp files and interleave their checkpoints and metrics. The kernel drops the lock of a
-    killed process, so a stale lock file never blocks a resume."""
-    import fcntl
-
-    f = open(run_dir / LOCK_NAME, "a+")  # noqa: SIM115 - held open for the run's lifetime
-    try:
-        fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except BlockingIOError:
-        f.seek(0)
-        holder = f.read().strip() or "?"
-        f.close()
-        raise ValueError(f"paths.run_dir={run_dir} is in use by PID {holder} (another run or resume of this folder); "
-                         "wait for it to end or give another paths.run_dir") from None
-    f.seek(0)
-    f.truncate()
-    f.write(str(os.getpid()))
-    f.flush()
-    return f
-
-
 def _remove_stale_temps(cfg: DictConfig) -> None:
     """The temp files a killed (or out-of-space) earlier run left in the run, checkpoint and export folders."""
-    export = (cfg.get("callbacks") or {}).get("export")
+    export = export_path(cfg)
     folders = {Path(cfg.paths.run_dir), checkpoint_dir(cfg)}
-    if export is not None and export.get("dirpath"):
-        folders.add(Path(export.dirpath))
+    if export is not None:
+        folders.add(export.parent)
     for folder in sorted(folders):
         for p in remove_stale_temps(folder):
             log.info("removed %s, a temp file left by a stopped run", p)
@@ -261,7 +215,7 @@ def _finish_from_checkpoint(trainer: L.Trainer, task: L.LightningModule, run_dir
     from unipad.callbacks.export_stage import StageExport
     from unipad.callbacks.metrics_file import MetricsFile
 
-    end = dict(_read_summary(run_dir).get("end") or {})
+    end = dict(read_summary(run_dir).get("end") or {})
     if not end:
         history = next((cb.history for cb in trainer.callbacks if isinstance(cb, MetricsFile) and cb.history), [])
         end = {k: v for k, v in (history[-1] if history else {}).items() if k.startswith("val/")}
@@ -299,19 +253,19 @@ def _train(cfg: DictConfig, ckpt_path: str | None, ckpt_step: int | None, resolv
 
     start: dict[str, float] = {}
     if ckpt_path is not None:
-        start = _read_start_metrics(run_dir)  # measured by the interrupted run before its first step
+        start = dict(read_summary(run_dir).get("start", {}))  # measured by the interrupted run before its first step
     elif cfg.get("validate_before_fit", False):
         start = _scalar_metrics(trainer.validate(task, datamodule=datamodule, verbose=False)[0])
         check_best_monitor(cfg, start)  # a typo named now, not after the first epoch
         if trainer.is_global_zero:
-            _write_summary(run_dir, start, {})
+            write_summary(run_dir, start, {})
     trainer.fit(task, datamodule=datamodule, ckpt_path=ckpt_path)
     final = _scalar_metrics(trainer.callback_metrics)
     if trainer.is_global_zero:
         end = {k: v for k, v in final.items() if k.startswith("val/")}
         if ckpt_path is not None and ckpt_step is not None and trainer.global_step == int(ckpt_step):
             end = _finish_from_checkpoint(trainer, task, run_dir, ckpt_path)  # nothing ran: complete the outputs
-        _write_summary(run_dir, start, end)
+        write_summary(run_dir, start, end)
         if start and "val/loss_depth" in start and "val/loss_depth" in final:
             log.info(
                 "val/loss_depth: %.4f at start -> %.4f at end (val/depth_l1 %.3f m -> %.3f m)",
@@ -332,9 +286,9 @@ def closing_lines(cfg: DictConfig, start: dict, end: dict, wall_s: float) -> lis
     a, b = start.get(metric), end.get(metric)
     lines = [(f"{metric}: {'-' if a is None else f'{a:.4g}'} at start -> {'-' if b is None else f'{b:.4g}'} at end; "
               f"wall time {int(wall_s // 60)} min {wall_s % 60:.0f} s")]
-    export = (cfg.get("callbacks") or {}).get("export")
-    if export is not None and export.get("dirpath"):
-        path = os.path.abspath(Path(export.dirpath) / export.filename)
+    export = export_path(cfg)
+    if export is not None:
+        path = os.path.abspath(export)
         lines.append(f"export: {path}")
         task = str((cfg.get("task") or {}).get("_target_", ""))
         if task.endswith("ImagePretrainTask"):
@@ -435,3 +389,21 @@ def guarded_train(cfg: DictConfig) -> dict[str, float]:
             raise  # an instantiation failure that is not a bad value: a bug, keep the traceback
         print(f"error: {one_line_error(e)}", file=sys.stderr)
         raise SystemExit(EXIT_BAD_INPUT) from None
+    except OSError as e:
+        line = _disk_full(e)
+        if line is None:
+            raise  # another OS error: a bug or the machine's, keep the traceback
+        print(f"error: {line}", file=sys.stderr)
+        raise SystemExit(EXIT_BAD_INPUT) from None
+
+
+def _disk_full(e: OSError) -> str | None:
+    """One line for a write the disk refused (full, over quota, read-only), else None. Every writer is atomic,
+    so what was written before stays whole and the failed file was never renamed into place."""
+    import errno
+
+    if e.errno not in (errno.ENOSPC, errno.EDQUOT, errno.EROFS):
+        return None
+    where = f" writing {e.filename}" if e.filename else ""
+    return (f"{os.strerror(e.errno)}{where}: the run stopped; no file is half-written (free space, then resume "
+            "with resume=auto)")

@@ -14,8 +14,8 @@ gives the scratch baseline of an ablation row). The job folder then holds the pr
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Callable, Sequence
 
 from omegaconf import DictConfig, ListConfig, OmegaConf
 
@@ -75,8 +75,10 @@ def run_stages(
         raise ValueError(f"finetune={stage!r}: expected a list of overrides, e.g. [task=segmentation]")
     if not stage:
         return train_fn(cfg)
+    from unipad.app.run import export_path
+
     run_dir = Path(cfg.paths.run_dir)
-    export = Path(cfg.callbacks.export.dirpath) / cfg.callbacks.export.filename if cfg.callbacks.get("export") else None
+    export = export_path(cfg)
     recipe = OmegaConf.select(cfg, "recipe.name")
     overrides = finetune_overrides(job_overrides, OmegaConf.to_container(stage), run_dir, export, recipe)
     # composed (and its recipe checked) before pre-training: a bad fine-tune list fails in seconds, not after hours

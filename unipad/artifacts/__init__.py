@@ -1,1 +1,28 @@
-"""Every file a run writes and reads: the checkpoint format, atomic writes and locks, exports, merges."""
+"""Every file a run writes and reads, one module per kind, each with its one writer and its one reader.
+
+========================================  ==================  ==========================  ===========================
+file                                      module              writer                      reader
+========================================  ==================  ==========================  ===========================
+any file, atomically (temp + rename)      ``checkpoint``      ``atomic_path``,            ``read_torch_file`` (a torch
+                                                              ``atomic_torch_save``,      file unipad wrote),
+                                                              ``write_json``              ``load_user_file`` (foreign)
+``checkpoints/last.ckpt``, ``best.ckpt``  ``checkpoint``,     ``AtomicCheckpointIO``      ``read_checkpoint``,
+epoch checkpoints (Lightning)             ``checkpoint_io``   (Lightning's plugin)        ``peek_checkpoint`` (mmap)
+``pretrained.pt``, ``finetuned.pt``,      ``export``          ``write_export``            ``read_pretrained``,
+converted and merged exports                                  (``export_pretrained``)     ``exported_step`` (mmap)
+parts of an export into modules           ``handoff``         --                          ``load_pretrained``
+either kind, for ``eval.py`` /            ``saved``           --                          ``read_saved``
+``predict.py ckpt=``
+merged exports                            ``merge_exports``   ``write_export``            ``read_pretrained``
+``config.yaml``, ``summary.json``,        ``run_folder``      ``write_run_config``,       ``stored_command_line``,
+``metrics.json``, ``.unipad-run.lock``                        ``write_summary``,          ``read_summary``,
+                                                              ``write_metrics``,          ``read_metrics``
+                                                              ``lock_run_dir``
+lock files of shared caches               ``filelock``        ``exclusive_lock``          --
+========================================  ==================  ==========================  ===========================
+
+The converters (``unipad.interop``, ``convert.py``) read unipad files through ``read_pretrained`` and write them
+through ``write_export``; their foreign files (official UniPAD / mmdetection3d ``.pth``) through ``load_user_file``
+and ``atomic_torch_save``. Layer 0: torch, the standard library, omegaconf and ``unipad.errors`` only
+(``checkpoint_io`` also subclasses Lightning's checkpoint plugin and callbacks).
+"""

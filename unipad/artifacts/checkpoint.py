@@ -1,33 +1,37 @@
-"""Atomic writes and the pre-training -> fine-tuning hand-off file (``pretrained.pt``).
+"""Atomic writes, the torch-file reader, and the Lightning checkpoint (``*.ckpt``) as a file.
 
-Format (``format_version`` 1)::
+Writers: :func:`atomic_path` (any file: the block writes a temp path, renamed over the target), :func:`atomic_torch_save`
+(``torch.save`` + fsync) and :func:`write_json`; :func:`remove_stale_temps` removes what a killed writer left. The files
+get the mode a plain ``open(path, "w")`` would give (:func:`follow_umask`: ``0o666 & ~umask``), not mkstemp's 0600.
 
-    {"format_version": 1, "parts": {name: state_dict}, "config": resolved run config (dict),
-     "metrics": {...}, "unipad_version": str}
+Readers: :func:`read_torch_file` is the one ``torch.load`` of a file unipad wrote (CPU, full pickle: the files hold the
+resolved run config), with the one-line errors naming the key that gave the path; :func:`read_checkpoint` (a whole
+Lightning checkpoint, validated) and :func:`peek_checkpoint` (its entries, memory-mapped, for the step and the stored
+config) use it. :func:`load_user_file` reads a foreign file the user named (ImageNet / mmcv checkpoints).
 
-Part names: ``lidar_encoder`` (sparse backbone + multi-scale neck), ``projection`` (the
-pre-training projection convs), later ``camera_encoder`` / ``fpn`` / ``view_transform``.
+A Lightning checkpoint is the dict Lightning saves, with unipad's ``unipad_config`` (the resolved run config) beside
+``state_dict``, ``global_step``, the loops and the callback states (``unipad.artifacts.checkpoint_io`` writes it).
 """
 from __future__ import annotations
 
 import contextlib
+import errno
+import json
+import logging
 import os
 import pickle
 import re
+import shutil
 import tempfile
 from collections.abc import Iterator
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import torch
-from torch import nn
 
-import unipad
 from unipad.errors import reason
-from unipad.artifacts.filelock import follow_umask
 
-FORMAT_VERSION = 1
+log = logging.getLogger("unipad")
 
 
 # Temp files of the atomic writers: ".<target name>.<writer pid>.<random>.tmp[<suffix>]" beside the target
@@ -49,6 +53,25 @@ def _alive(pid: int) -> bool:
     except PermissionError:  # another user's process
         return True
     return True
+
+
+def current_umask() -> int:
+    """The process umask, read from ``/proc/self/status`` (no change of the umask, which is process-wide and
+    would race with other threads creating files); elsewhere set and restored at once."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("Umask:"):
+                return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def follow_umask(path: str | os.PathLike) -> None:
+    """chmod ``path`` to ``0o666 & ~umask`` (call on a temp file before renaming it into place)."""
+    os.chmod(path, 0o666 & ~current_umask())
 
 
 def remove_stale_temps(folder: str | os.PathLike, target: str | None = None) -> list[Path]:
@@ -103,10 +126,76 @@ def atomic_torch_save(obj: Any, path: str | os.PathLike) -> None:
             os.fsync(f.fileno())
         follow_umask(tmp)
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as e:
+        full = isinstance(e, RuntimeError) and _nearly_full(path.parent)  # torch's writer hides the errno
         if os.path.exists(tmp):
             os.unlink(tmp)
+        if full:
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path)) from e
         raise
+
+
+def _nearly_full(folder: Path, margin: int = 1 << 20) -> bool:
+    """Less than ``margin`` bytes free where ``folder`` lives (a torch.save that failed there ran out of space)."""
+    try:
+        return shutil.disk_usage(folder).free < margin
+    except OSError:
+        return False
+
+
+def write_json(path: str | os.PathLike, obj: Any, indent: int = 2) -> None:
+    """``obj`` as JSON at ``path``, atomically."""
+    with atomic_path(path) as tmp:
+        tmp.write_text(json.dumps(obj, indent=indent))
+
+
+def _first_sentence(e: BaseException) -> str:
+    """``"TypeName: the first sentence of its message"`` (160 characters at most)."""
+    return f"{type(e).__name__}: {(str(e).strip().splitlines() or [''])[0].split('. ')[0][:160]}"
+
+
+def read_torch_file(path: str | os.PathLike, key: str, missing: str = "file not found",
+                    corrupt: str = "truncated or corrupt file of {size} bytes ({reason})", **load: Any) -> Any:
+    """``torch.load`` of a file unipad wrote (an export, a checkpoint): on the CPU, the full pickle (the files hold
+    the resolved run config), ``load`` passed on (``mmap=True``, ``map_location``, ``weights_only``).
+
+    ``key`` is how the user named the file (``ckpt``, ``pretrained``, ``ckpt_path``): a missing file is a
+    ``FileNotFoundError`` ``"<key>=<path>: <missing>"``, an unreadable one (truncated, not a torch file) a ValueError
+    ``"<key>=<path>: <corrupt>"``, ``corrupt`` formatted with ``size`` (bytes), ``reason`` (``Type: first line``) and
+    ``sentence`` (``Type: first sentence``).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{key}={path}: {missing}")
+    load = {"map_location": "cpu", "weights_only": False, **load}
+    try:
+        return torch.load(path, **load)
+    except Exception as e:  # truncated zip, not a torch file, unpickling error
+        raise ValueError(f"{key}={path}: " + corrupt.format(size=path.stat().st_size, reason=reason(e),
+                                                            sentence=_first_sentence(e))) from e
+
+
+def read_checkpoint(path: str | os.PathLike, key: str = "ckpt_path", **load: Any) -> dict[str, Any]:
+    """A whole Lightning checkpoint, validated: one-line errors naming ``<key>=<path>`` for a missing file
+    (``FileNotFoundError``), an unreadable one, one without ``state_dict`` and NaN/Inf weights (``ValueError``)."""
+    path = Path(path)
+    checkpoint = read_torch_file(path, key, "checkpoint file not found", "cannot read the checkpoint ({sentence})",
+                                 **load)
+    if not isinstance(checkpoint, dict) or "state_dict" not in checkpoint:
+        raise ValueError(f"{key}={path}: not a Lightning checkpoint (no 'state_dict')")
+    check_finite(checkpoint["state_dict"], f"{key}={path}")
+    return checkpoint
+
+
+def peek_checkpoint(path: str | os.PathLike) -> dict:
+    """A checkpoint's entries, memory-mapped (no weight is read): ``global_step``, ``unipad_config``, ...; ``{}`` when
+    it is unreadable here (:func:`read_checkpoint` reports that with its reason when the run loads it)."""
+    try:
+        obj = read_torch_file(path, "ckpt", mmap=True)
+    except (OSError, ValueError) as e:
+        log.debug("%s unreadable here: %s", path, e)
+        return {}
+    return obj if isinstance(obj, dict) else {}
 
 
 def load_user_file(path: Path, name: str) -> Any:
@@ -148,100 +237,3 @@ def check_finite(state: dict[str, torch.Tensor], where: str) -> None:
     bad = non_finite_tensors(state)
     if bad:
         raise ValueError(f"{where}: non-finite weights (NaN/Inf) in {first_keys(bad)}; refusing to load them")
-
-
-def export_pretrained(path: str | os.PathLike, modules: dict[str, nn.Module], config: dict | None, metrics: dict | None = None) -> Path:
-    """Write the hand-off file atomically; refuses weights with NaN/Inf."""
-    parts = {name: {k: v.detach().cpu() for k, v in m.state_dict().items()} for name, m in modules.items()}
-    for name, sd in parts.items():
-        bad = non_finite_tensors(sd)
-        if bad:
-            raise ValueError(f"export {path}: part '{name}' has non-finite weights in {bad[:3]}; refusing to export")
-    payload = {
-        "format_version": FORMAT_VERSION,
-        "unipad_version": unipad.__version__,
-        "parts": parts,
-        "config": config,
-        "metrics": metrics or {},
-    }
-    atomic_torch_save(payload, path)
-    return Path(path)
-
-
-@dataclass
-class LoadReport:
-    """What a hand-off load did, per part: missing and unexpected keys, shape mismatches, and the keys
-    that are new at fine-tuning (``fresh``: missing but named optional by the module, kept at their init)."""
-
-    loaded: list[str] = field(default_factory=list)
-    missing: dict[str, list[str]] = field(default_factory=dict)
-    fresh: dict[str, list[str]] = field(default_factory=dict)
-    unexpected: dict[str, list[str]] = field(default_factory=dict)
-    mismatched: dict[str, list[str]] = field(default_factory=dict)
-
-    def summary(self) -> str:
-        lines = [f"loaded parts: {', '.join(self.loaded) or 'none'}"]
-        for title, d in (("missing", self.missing), ("new at fine-tuning (kept at init)", self.fresh),
-                         ("unexpected", self.unexpected), ("shape mismatch", self.mismatched)):
-            for part, keys in d.items():
-                if keys:
-                    lines.append(f"  {part}: {len(keys)} {title} key(s), e.g. {keys[:3]}")
-        return "\n".join(lines)
-
-
-def read_pretrained(path: str | os.PathLike, key: str = "pretrained") -> dict:
-    """Load and validate a hand-off file: one-line errors naming ``<key>=<file>`` (a missing, truncated or
-    foreign file; a part with NaN/Inf weights, with its first keys)."""
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"{key}={path}: file not found")
-    try:
-        payload = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as e:  # truncated / not a torch file
-        size = path.stat().st_size
-        raise ValueError(f"{key}={path}: truncated or corrupt file of {size} bytes, not a readable torch export "
-                         f"({reason(e)})") from e
-    if not isinstance(payload, dict) or payload.get("format_version") != FORMAT_VERSION or "parts" not in payload:
-        raise ValueError(f"{key}={path}: not a unipad export (expected format_version {FORMAT_VERSION} with 'parts')")
-    for name, sd in payload["parts"].items():
-        check_finite(sd, f"{key}={path}: part '{name}'")
-    return payload
-
-
-def load_pretrained(
-    path: str | os.PathLike, modules: dict[str, nn.Module], parts: list[str] | None = None, strict: bool = True
-) -> LoadReport:
-    """Load selected parts of a hand-off file into ``modules`` (name -> module).
-
-    A module may name key prefixes that exist only at fine-tuning (``handoff_optional_prefixes``, e.g. the
-    view transforms' volume convs: ``("convs.",)``); such keys are reported as ``fresh``, never as missing.
-
-    Args:
-        parts: part names to load (default: every name in ``modules``).
-        strict: fail on missing keys or shape mismatches (unexpected keys are reported only).
-    """
-    payload = read_pretrained(path)
-    report = LoadReport()
-    for name in parts if parts is not None else list(modules):
-        if name not in modules:
-            raise ValueError(f"pretrained.parts: unknown part '{name}'; this model has {sorted(modules)}")
-        if name not in payload["parts"]:
-            raise ValueError(f"pretrained={path}: has no part '{name}' (it has {sorted(payload['parts'])})")
-        src, module = payload["parts"][name], modules[name]
-        own = module.state_dict()
-        optional = tuple(getattr(module, "handoff_optional_prefixes", ()))
-        absent = sorted(set(own) - set(src))
-        report.fresh[name] = [k for k in absent if optional and k.startswith(optional)]
-        report.missing[name] = [k for k in absent if not (optional and k.startswith(optional))]
-        report.unexpected[name] = sorted(set(src) - set(own))
-        report.mismatched[name] = sorted(k for k in set(own) & set(src) if own[k].shape != src[k].shape)
-        if strict and (report.missing[name] or report.mismatched[name]):
-            raise ValueError(
-                f"pretrained={path}: part '{name}' has {len(report.missing[name])} missing and "
-                f"{len(report.mismatched[name])} shape-mismatched keys (e.g. "
-                f"{(report.missing[name] + report.mismatched[name])[:3]}); set pretrained_strict=false to load anyway"
-            )
-        usable = {k: v for k, v in src.items() if k in own and own[k].shape == v.shape}
-        module.load_state_dict(usable, strict=False)
-        report.loaded.append(name)
-    return report

@@ -24,11 +24,10 @@ from typing import Any
 import lightning as L
 import torch
 from lightning.fabric.plugins.io.torch_io import TorchCheckpointIO
-from lightning.fabric.utilities.cloud_io import _load as pl_load
 from lightning.fabric.utilities.seed import _collect_rng_states, _set_rng_states
 from lightning.pytorch.callbacks import Checkpoint, ModelCheckpoint
 
-from unipad.artifacts.checkpoint import atomic_torch_save, check_finite, non_finite_tensors, remove_stale_temps
+from unipad.artifacts.checkpoint import atomic_torch_save, non_finite_tensors, read_checkpoint, remove_stale_temps
 
 log = logging.getLogger("unipad")
 
@@ -37,8 +36,9 @@ class AtomicCheckpointIO(TorchCheckpointIO):
     """``TorchCheckpointIO`` with atomic local writes and validation on both sides.
 
     Save refuses a checkpoint whose ``state_dict`` holds NaN/Inf (``ValueError``, nothing written).
-    Load turns a missing file into ``FileNotFoundError`` and an unreadable one (truncated, not a
-    torch file, no ``state_dict``, NaN/Inf weights) into a one-line ``ValueError`` naming the file.
+    Load is :func:`unipad.artifacts.checkpoint.read_checkpoint`: a missing file is a ``FileNotFoundError``, an
+    unreadable one (truncated, not a torch file, no ``state_dict``, NaN/Inf weights) a one-line ``ValueError``,
+    both naming ``ckpt_path=<file>``.
     """
 
     def save_checkpoint(self, checkpoint: dict[str, Any], path: str | os.PathLike, storage_options: Any = None) -> None:
@@ -60,20 +60,9 @@ class AtomicCheckpointIO(TorchCheckpointIO):
         map_location: Callable | Any = lambda storage, loc: storage,
         weights_only: bool | None = None,
     ) -> dict[str, Any]:
-        path = Path(path)
-        if not path.is_file():
-            raise FileNotFoundError(f"ckpt_path={path}: checkpoint file not found")
-        try:
-            # unipad checkpoints hold plain containers plus the resolved config: weights_only=False
-            checkpoint = pl_load(path, map_location=map_location, weights_only=False if weights_only is None
-                                 else weights_only)
-        except Exception as e:  # truncated zip, not a torch file, unpickling error
-            first = (str(e).strip().splitlines() or [""])[0].split(". ")[0][:160]
-            raise ValueError(f"ckpt_path={path}: cannot read the checkpoint ({type(e).__name__}: {first})") from e
-        if not isinstance(checkpoint, dict) or "state_dict" not in checkpoint:
-            raise ValueError(f"ckpt_path={path}: not a Lightning checkpoint (no 'state_dict')")
-        check_finite(checkpoint["state_dict"], f"ckpt_path={path}")
-        return checkpoint
+        # unipad checkpoints hold plain containers plus the resolved config: weights_only=False
+        return read_checkpoint(path, "ckpt_path", map_location=map_location,
+                               weights_only=False if weights_only is None else weights_only)
 
 
 class LatestCheckpoint(ModelCheckpoint):

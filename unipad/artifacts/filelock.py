@@ -1,14 +1,10 @@
-"""Files shared between processes: an exclusive lock file, and the umask mode for atomically written files.
+"""An exclusive lock file shared between processes.
 
 ``exclusive_lock(path)`` holds an ``flock`` on ``path`` (created if absent, its content = the holder's PID) for
 the block. The kernel drops the lock of a process that dies, so a lock file left behind never blocks anyone;
 the lock is per open file, so one process must not nest two locks on the same path (it would wait on itself).
-Used by the caches (the nuScenes info cache while it is built); ``unipad.app.run.lock_run_dir`` is the run folder's
-non-blocking twin.
-
-``follow_umask(path)`` gives a file the mode a plain ``open(path, "w")`` would have (``0o666 & ~umask``):
-``tempfile.mkstemp`` creates its files 0600, so a temp file renamed into place would otherwise stay
-private to its owner.
+Used by the caches (the nuScenes info cache while it is built); ``unipad.artifacts.run_folder.lock_run_dir`` is the run
+folder's non-blocking twin.
 """
 from __future__ import annotations
 
@@ -20,7 +16,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import IO
 
-__all__ = ["current_umask", "exclusive_lock", "follow_umask"]
+__all__ = ["exclusive_lock"]
 
 log = logging.getLogger("unipad")
 
@@ -47,22 +43,3 @@ def exclusive_lock(path: str | os.PathLike, what: str = "") -> Iterator[IO[str]]
         f.write(str(os.getpid()))
         f.flush()
         yield f  # closing the file releases the lock
-
-
-def current_umask() -> int:
-    """The process umask, read from ``/proc/self/status`` (no change of the umask, which is process-wide and
-    would race with other threads creating files); elsewhere set and restored at once."""
-    try:
-        for line in Path("/proc/self/status").read_text().splitlines():
-            if line.startswith("Umask:"):
-                return int(line.split()[1], 8)
-    except (OSError, ValueError, IndexError):
-        pass
-    mask = os.umask(0o022)
-    os.umask(mask)
-    return mask
-
-
-def follow_umask(path: str | os.PathLike) -> None:
-    """chmod ``path`` to ``0o666 & ~umask`` (call on a temp file before renaming it into place)."""
-    os.chmod(path, 0o666 & ~current_umask())

@@ -13,13 +13,13 @@ import argparse
 import sys
 from pathlib import Path
 
-import unipad
-from unipad.artifacts.checkpoint import FORMAT_VERSION, atomic_torch_save, check_not_an_input, read_pretrained
+from unipad.artifacts.checkpoint import check_not_an_input
+from unipad.artifacts.export import export_payload, read_pretrained, write_export
 
 
 def merge(paths: list[Path], prefer: str | None = None) -> dict:
-    """The merged payload of several exports (same format as ``export_pretrained``); ``read_pretrained`` refuses
-    an input with NaN/Inf weights."""
+    """The merged export of several (:mod:`unipad.artifacts.export`'s format, ``sources``: part -> input file);
+    ``read_pretrained`` refuses an input with NaN/Inf weights."""
     parts, configs, sources = {}, {}, {}
     for path in paths:
         payload = read_pretrained(path)
@@ -31,14 +31,7 @@ def merge(paths: list[Path], prefer: str | None = None) -> dict:
             if name not in parts or prefer == "last":
                 parts[name], sources[name] = sd, str(path)
         configs[str(path)] = payload.get("config")
-    return {
-        "format_version": FORMAT_VERSION,
-        "unipad_version": unipad.__version__,
-        "parts": parts,
-        "config": {"merged_from": configs},
-        "metrics": {},
-        "sources": sources,
-    }
+    return export_payload(parts, {"merged_from": configs}, {}, sources=sources)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -53,7 +46,7 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    atomic_torch_save(payload, args.out)
+    write_export(args.out, payload["parts"], payload["config"], sources=payload["sources"])
     print(f"wrote {args.out}: " + ", ".join(f"{k} <- {v}" for k, v in payload["sources"].items()))
     return 0
 

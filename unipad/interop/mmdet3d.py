@@ -29,7 +29,8 @@ from pathlib import Path
 import torch
 
 import unipad
-from unipad.artifacts.checkpoint import atomic_torch_save, check_not_an_input, read_pretrained
+from unipad.artifacts.checkpoint import atomic_torch_save, check_not_an_input
+from unipad.artifacts.export import read_pretrained
 from unipad.interop.official import to_official
 
 __all__ = ["TARGETS", "export_mmdet3d", "lidar_encoder_to_mmdet3d", "sparse_encoder_config"]

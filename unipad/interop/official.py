@@ -23,7 +23,9 @@ projection lacks; it is folded into the BatchNorm's running mean (``running_mean
 the same outputs in training and evaluation mode.
 
 Everything here works on state dicts; :func:`target_shapes` reads the expected keys and shapes from
-built unipad modules (the paper preset's, for the CLI ``convert.py from-official``).
+built unipad modules (the paper preset's, for the CLI ``convert.py from-official``). The official file is read by
+:func:`read_official_checkpoint`; the converted parts are written as a unipad export by
+:func:`unipad.artifacts.export.write_export` (with ``converted_from``).
 """
 from __future__ import annotations
 
@@ -36,13 +38,12 @@ from pathlib import Path
 import torch
 from torch import nn
 
-import unipad
-from unipad.artifacts.checkpoint import FORMAT_VERSION, atomic_torch_save, check_finite, load_user_file, non_finite_tensors
+from unipad.artifacts.checkpoint import check_finite, load_user_file
 from unipad.encoders.camera_convnext import official_to_unipad_key, unipad_to_official_key
 
 __all__ = [
     "CONVERTIBLE_PARTS", "MODALITY_PARTS", "KeyReport", "from_official", "read_official_checkpoint",
-    "target_shapes", "to_official", "write_pretrained_parts",
+    "target_shapes", "to_official",
 ]
 
 # parts that have an official counterpart, per modality (the view transform has none, see the module doc)
@@ -398,24 +399,3 @@ def _part_key_to_official(part: str, key: str, t: torch.Tensor, sd: Mapping, lay
             return fn(m), t
     raise ValueError(f"{part} key {key}: no counterpart in the official model"
                      + (" (the official render_conv has one layer)" if part == "projection" else ""))
-
-
-# --- writing --------------------------------------------------------------------------------------
-
-def write_pretrained_parts(
-    path: str | os.PathLike, parts: Mapping[str, Mapping[str, torch.Tensor]], config: dict | None,
-    source: dict | None = None,
-) -> Path:
-    """Write a unipad hand-off file (``format_version`` 1) from state dicts, atomically; refuses NaN/Inf.
-
-    ``source`` (provenance, e.g. the official file) is stored under ``converted_from``.
-    """
-    clean = {name: {k: v.detach().cpu() for k, v in sd.items()} for name, sd in parts.items()}
-    for name, sd in clean.items():
-        bad = non_finite_tensors(sd)
-        if bad:
-            raise ValueError(f"{path}: part '{name}' has non-finite weights in {bad[:3]}; refusing to write")
-    payload = {"format_version": FORMAT_VERSION, "unipad_version": unipad.__version__, "parts": clean,
-               "config": config, "metrics": {}, "converted_from": source or {}}
-    atomic_torch_save(payload, path)
-    return Path(path)

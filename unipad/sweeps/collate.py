@@ -18,13 +18,13 @@ from __future__ import annotations
 
 import argparse
 import difflib
-import json
 import statistics
 import sys
 from pathlib import Path
 
 import yaml
 
+from unipad.artifacts.run_folder import read_metrics
 from unipad.sweeps.sweep_job import FAILED, read_job_status
 
 
@@ -41,8 +41,9 @@ def read_jobs(sweep_dir: Path, metric: str, which: str = "last", stage: str = "p
             overrides[key.lstrip("+~")] = value
         value, keys = None, None
         metrics_file = (job_dir if stage == "pretrain" else job_dir / stage) / "metrics.json"
-        if metrics_file.is_file():
-            row = json.loads(metrics_file.read_text()).get(which, {})
+        data = read_metrics(metrics_file)  # None: the job never validated; a corrupt file is one line naming it
+        if data is not None:
+            row = data.get(which, {})
             value, keys = row.get(metric), [k for k in row if k not in ("epoch", "step")]
         jobs.append({"dir": job_dir, "overrides": overrides, "value": value, "keys": keys,
                      "status": read_job_status(job_dir)})
@@ -182,7 +183,11 @@ def main(argv: list[str] | None = None) -> int:
     if not args.sweep_dir.is_dir():
         print(f"error: {args.sweep_dir}: not a folder", file=sys.stderr)
         return 2
-    jobs = read_jobs(args.sweep_dir, args.metric, args.which, args.stage)
+    try:
+        jobs = read_jobs(args.sweep_dir, args.metric, args.which, args.stage)
+    except ValueError as e:  # a corrupt metrics.json, named
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     text, rows = report(jobs, args.metric)
     print(text, end="")
     write_outputs(jobs, args.metric, text, rows, args.out, args.plot)

@@ -6,8 +6,9 @@ import torch
 
 import convert
 from tests.unit.interop.official_keys import dense_shapes, lidar_shapes, official_state
+from unipad.artifacts.export import write_export
 from unipad.interop.mmdet3d import export_mmdet3d, lidar_encoder_to_mmdet3d
-from unipad.interop.official import from_official, target_shapes, write_pretrained_parts
+from unipad.interop.official import from_official, target_shapes
 
 
 @pytest.fixture(scope="module")
@@ -64,7 +65,7 @@ def test_refusals_name_the_key(lidar):
 
 def test_export_file_and_cli(lidar, tmp_path, capsys):
     config, parts = lidar
-    pre = write_pretrained_parts(tmp_path / "pretrained.pt", parts, config)
+    pre = write_export(tmp_path / "pretrained.pt", parts, config)
     out, _, meta = export_mmdet3d(pre, tmp_path / "mmdet3d.pth")
     ckpt = torch.load(out, map_location="cpu", weights_only=False)
     assert set(ckpt) == {"state_dict", "meta"} and meta["target"] == "sparse_encoder"
@@ -72,7 +73,7 @@ def test_export_file_and_cli(lidar, tmp_path, capsys):
     assert mc["encoder_channels"] == ((16, 16, 32), (32, 32, 64), (64, 64, 128), (128, 128))
     assert mc["sparse_shape"] == [40, 1440, 1440] and mc["in_channels"] == 5
     assert convert.main(["to-mmdet3d", str(pre), str(tmp_path / "b.pth"), "--target", "unipad"]) == 0
-    cam_only = write_pretrained_parts(tmp_path / "cam.pt", {"fpn": {"w": torch.zeros(1)}}, None)
+    cam_only = write_export(tmp_path / "cam.pt", {"fpn": {"w": torch.zeros(1)}}, None)
     capsys.readouterr()
     assert convert.main(["to-mmdet3d", str(cam_only), str(tmp_path / "c.pth")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
@@ -82,7 +83,7 @@ def test_export_file_and_cli(lidar, tmp_path, capsys):
 def test_to_mmdet3d_refuses_to_overwrite_its_input(lidar, tmp_path, capsys):
     """`to-mmdet3d X X` replaced the unipad export with the mmdet3d file."""
     config, parts = lidar
-    pre = write_pretrained_parts(tmp_path / "pretrained.pt", parts, config)
+    pre = write_export(tmp_path / "pretrained.pt", parts, config)
     before = pre.read_bytes()
     capsys.readouterr()
     assert convert.main(["to-mmdet3d", str(pre), str(pre)]) == 2

@@ -11,7 +11,7 @@ import torch
 import convert
 from tests.conftest import ROOT
 from tests.unit.interop.official_keys import camera_shapes, dense_shapes, lidar_shapes, official_state
-from unipad.artifacts.checkpoint import read_pretrained
+from unipad.artifacts.export import read_pretrained
 from unipad.interop.official import from_official, target_shapes, to_official
 
 PROJ_BIAS, PROJ_MEAN = "pts_bbox_head.render_conv.0.bias", "pts_bbox_head.render_conv.1.running_mean"

@@ -12,7 +12,7 @@ mask, and writes one PNG per row under ``<run>/renders/`` (and to TensorBoard as
 
 Pixels whose 3D point (ground-truth depth where known -- for sparse LiDAR ground truth the
 points' depth interpolated within ``sparse_fill`` pixels -- else the rendered depth) falls in a masked input
-region are outlined on every panel. Drawing lives in :mod:`unipad.callbacks.panels`.
+region are outlined on every panel. Drawing lives in :mod:`unipad.plotting.render_panels`.
 """
 from __future__ import annotations
 
@@ -25,12 +25,12 @@ import cv2
 import lightning as L
 import numpy as np
 import torch
-from lightning.pytorch.loggers import TensorBoardLogger
 from lightning.pytorch.utilities import rank_zero_only
 
-from unipad.callbacks.panels import depth_row, smooth_fill, rgb_row
+from unipad.callbacks.pictures import log_image, picture_due
 from unipad.geometry import inside_box
 from unipad.masking.image_patches import upsample_mask
+from unipad.plotting.render_panels import depth_row, rgb_row, smooth_fill
 from unipad.rays.full_image import full_image_rays
 from unipad.tasks.seeding import step_generator
 from unipad.types import RayBundle, SensorBatch
@@ -98,23 +98,18 @@ class RenderMaps(L.Callback):
 
     @rank_zero_only
     def on_validation_epoch_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
-        if trainer.sanity_checking or self._batch is None or self._batch.lidar2img is None:
-            return
-        last = trainer.max_epochs is not None and trainer.current_epoch >= trainer.max_epochs - 1
-        if trainer.current_epoch % self.every_n_epochs and not last:
+        if self._batch is None or self._batch.lidar2img is None or not picture_due(trainer, self.every_n_epochs):
             return
         start = time.perf_counter()
         caption = f"validation frame {self.frame}, camera {self.camera}, epoch {trainer.current_epoch}, step {trainer.global_step}"
         panels = self.render(pl_module, self._batch, caption)
         out_dir = Path(trainer.default_root_dir) / self.dirname
         out_dir.mkdir(parents=True, exist_ok=True)
-        tb = next((lg for lg in trainer.loggers if isinstance(lg, TensorBoardLogger)), None)
         for name, img in panels.items():
             path = out_dir / f"{name}_epoch{trainer.current_epoch:03d}_step{trainer.global_step:06d}.png"
             cv2.imwrite(str(path), img[..., ::-1], [cv2.IMWRITE_PNG_COMPRESSION, 3])
             self.written.append(path)
-            if tb is not None:
-                tb.experiment.add_image(f"render/{name}", img, trainer.global_step, dataformats="HWC")
+            log_image(trainer, f"render/{name}", img)
         self.seconds.append(time.perf_counter() - start)
         log.debug("render_maps: %s in %.2f s", ", ".join(panels), self.seconds[-1])
         self._batch = None

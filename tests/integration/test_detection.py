@@ -38,7 +38,7 @@ def test_cli_uvtr_head_runs_and_exports_the_head(tmp_path):
     for key in ("val/loss", "val/loss_cls", "val/loss_bbox", "val/loss_iou", "val/center_hit_rate"):
         assert key in metrics, key
     assert "val/loss_heatmap" not in metrics and "val/loss_dn_cls" not in metrics  # no denoising in validation
-    from unipad.artifacts.checkpoint import read_pretrained
+    from unipad.artifacts.export import read_pretrained
 
     parts = read_pretrained(run / "finetuned.pt")["parts"]
     assert "head" in parts and any(k.startswith("layers.1.cross_attn.") for k in parts["head"])

@@ -11,9 +11,10 @@ import pytest
 import torch
 
 from tests.conftest import ROOT, compose_config
-from unipad.app.evaluate import evaluate, read_saved, saved_run_config
+from unipad.app.evaluate import evaluate, saved_run_config
 from unipad.app.predict import predict
 from unipad.app.run import train
+from unipad.artifacts.saved import read_saved
 
 pytestmark = [pytest.mark.slow, pytest.mark.usefixtures("one_thread")]
 QUICK = ["preset=test", "logger=none", "callbacks.render_maps=null", "validate_before_fit=false", "threads=1"]
@@ -118,12 +119,12 @@ def test_saved_run_config_redirects_the_run_folder_and_drops_the_handoff(tmp_pat
                          run_dir=tmp_path / "old")
     from omegaconf import OmegaConf
 
-    from unipad.app.evaluate import SavedModel
+    from unipad.artifacts.saved import SavedModel
 
     saved = SavedModel(tmp_path / "x.pt", "export", OmegaConf.to_container(cfg, resolve=True), {}, None)
     new = saved_run_config(saved, ["data.batch_size=2"], tmp_path / "new")
     assert new.paths.run_dir == str(tmp_path / "new")
-    assert new.task.results_dir == str(tmp_path / "new" / "lidarseg_results")
+    assert new.task.evaluator.results_dir == str(tmp_path / "new" / "lidarseg_results")
     assert new.trainer.default_root_dir == str(tmp_path / "new")
     assert new.task.pretrained is None and new.data.batch_size == 2
     with pytest.raises(ValueError, match="stores no command line"):

@@ -10,10 +10,11 @@ import pytest
 import torch
 from hydra.utils import instantiate
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
-from unipad.callbacks.panels import OUTLINE
+from unipad.plotting.render_panels import OUTLINE
 
 from tests.conftest import ROOT, compose_config
-from unipad.artifacts.checkpoint import load_pretrained, read_pretrained
+from unipad.artifacts.export import read_pretrained
+from unipad.artifacts.handoff import load_pretrained
 from unipad.app.run import train
 
 pytestmark = pytest.mark.slow
@@ -89,7 +90,9 @@ def _cli(*args: str, cwd=ROOT) -> subprocess.CompletedProcess:
 def test_cli_help_cfg_and_bad_value(tmp_path):
     out = _cli("--help")
     assert out.returncode == 0 and "renderer: gaussian, neus, neus_official, unisurf, volsdf" in out.stdout
-    assert "preset: cpu, paper, test" in out.stdout
+    folders = sorted(p.name for p in (ROOT / "conf" / "preset").iterdir() if p.is_dir())
+    named = __import__("re").search(r"Sizes: preset=([a-z |]+) \(default cpu\)", out.stdout)
+    assert named and sorted(named.group(1).split(" | ")) == folders == ["cpu", "paper", "test"], out.stdout[:600]
     out = _cli("modality=lidar", "renderer=neus", "--cfg", "job")
     assert out.returncode == 0 and "NeuSRenderer" in out.stdout and "LidarVoxelEncoder" in out.stdout
     out = _cli("preset=test", "mask.ratio=1.5", f"hydra.run.dir={tmp_path / 'bad'}")

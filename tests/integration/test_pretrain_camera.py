@@ -8,8 +8,9 @@ import pytest
 import torch
 from hydra.utils import instantiate
 
-from unipad.callbacks.panels import HATCH
-from unipad.artifacts.checkpoint import load_pretrained, read_pretrained
+from unipad.plotting.render_panels import HATCH
+from unipad.artifacts.export import read_pretrained
+from unipad.artifacts.handoff import load_pretrained
 from tests.conftest import compose_config
 from unipad.artifacts.merge_exports import main as merge_main
 from unipad.app.run import train

@@ -12,12 +12,12 @@ import torch
 from hydra.utils import instantiate
 
 from tests.conftest import ROOT, compose_config
-from unipad.artifacts.checkpoint import read_pretrained
+from unipad.app.run import train
+from unipad.artifacts.export import read_pretrained
 from unipad.data.classes import NUM_LIDARSEG_CLASSES
 from unipad.data.collate import collate_frames
 from unipad.losses.segmentation import inverse_sqrt_frequency_weights
 from unipad.metrics.segmentation import confusion_matrix, mean_iou
-from unipad.app.run import train
 
 pytestmark = pytest.mark.slow
 
@@ -134,7 +134,7 @@ def test_devkit_eval_is_skipped_when_the_split_is_incomplete(tmp_path, caplog):
 def test_a_failed_devkit_eval_removes_its_predictions(tmp_path, monkeypatch, capsys):
     """The devkit failing on the written predictions: one error line, exit 2, no prediction files left."""
     pytest.importorskip("nuscenes")
-    import unipad.tasks.segmentation as seg
+    import unipad.eval.segmentation_evaluator as seg
     from unipad.app.run import EXIT_BAD_INPUT, guarded_train
 
     def fail(*args, **kwargs):

@@ -36,11 +36,12 @@ import cv2
 import numpy as np
 import torch
 
-from unipad.artifacts.checkpoint import atomic_path
+from unipad.app.evaluate import ComposeFn, load_saved
+from unipad.artifacts.checkpoint import atomic_path, write_json
 from unipad.data.collate import collate_frames
-from unipad.eval.nuscenes_detection import bev_plot, sample_results
-from unipad.eval.pictures import segmentation_picture
-from unipad.app.evaluate import ComposeFn, load_saved, write_json
+from unipad.eval.nuscenes_detection import sample_results
+from unipad.plotting.detection import bev_plot
+from unipad.plotting.segmentation import segmentation_picture
 from unipad.tasks.detection import DetectionTask
 from unipad.tasks.pretrain import PretrainTask
 from unipad.tasks.segmentation import SegmentationTask
@@ -130,13 +131,13 @@ def predict_detection(task: DetectionTask, batch: SensorBatch, name: str, out: P
     boxes, scores, labels = _np(d.boxes), _np(d.scores), _np(d.labels)
     gt, gt_labels = _np(batch.boxes[0]), _np(batch.box_labels[0])
     token = str(meta.get("sample_token", name))
+    rule = task.evaluator.attribute_rule
     rows = {"frame": "LiDAR (x forward, y left, z up, m)", "sample_token": token, "score_threshold": score,
-            "boxes": sample_results(token, boxes, scores, labels, np.eye(4), task.attribute_rule),
-            "ground_truth": sample_results(token, gt, np.ones(len(gt)), gt_labels, np.eye(4), task.attribute_rule)}
+            "boxes": sample_results(token, boxes, scores, labels, np.eye(4), rule),
+            "ground_truth": sample_results(token, gt, np.ones(len(gt)), gt_labels, np.eye(4), rule)}
     pose = meta.get("lidar2global", meta.get("lidar2world"))  # nuScenes' global frame / the synthetic world's
     if pose is not None:
-        rows["boxes_global"] = sample_results(token, boxes, scores, labels, _np(pose).astype(np.float64),
-                                              task.attribute_rule)
+        rows["boxes_global"] = sample_results(token, boxes, scores, labels, _np(pose).astype(np.float64), rule)
     paths = [out / f"{name}_boxes.json", out / f"{name}_bev.png", out / f"{name}_pred_boxes.ply",
              out / f"{name}_overlay.ply"]
     write_json(paths[0], rows, indent=1)
@@ -219,7 +220,7 @@ def predict(ckpt: str | os.PathLike, overrides: Sequence[str] = (), out: str | o
     if not isinstance(task, (DetectionTask, SegmentationTask, PretrainTask)):
         raise ValueError(f"ckpt={ckpt}: predict knows detection, segmentation and pre-training, not {type(task).__name__}")  # noqa: TRY004
     if score is None:
-        score = float(getattr(task, "quick_metric_score", 0.3))
+        score = float(task.evaluator.quick_metric_score) if isinstance(task, DetectionTask) else 0.3
     if world and not hasattr(dm, "world"):
         raise ValueError(f"world=true: the data ({type(dm).__name__}) is not the synthetic world")
     dm.setup("validate")

@@ -1,1 +1,2 @@
-"""Official-format result writers and devkit evaluation runners (nuScenes detection and lidarseg)."""
+"""Scoring: the tasks' evaluators (``evaluator`` protocol, detection / segmentation / rendering) and the
+official-format result writers and devkit runners they use (nuScenes detection and lidarseg)."""

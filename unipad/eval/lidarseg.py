@@ -26,6 +26,7 @@ from unittest import mock
 import numpy as np
 import torch
 
+from unipad.artifacts.checkpoint import write_json
 from unipad.data.classes import LIDARSEG_CLASSES, NUM_LIDARSEG_CLASSES
 
 SUBMISSION_META_KEYS = ("use_camera", "use_lidar", "use_radar", "use_map", "use_external")
@@ -97,8 +98,7 @@ class LidarsegResultsWriter:
     def write_submission(self) -> Path:
         """``results_dir/<eval_set>/submission.json`` with the meta flags."""
         path = self.results_dir / self.eval_set / "submission.json"
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps({"meta": self.meta}, indent=2))
+        write_json(path, {"meta": self.meta})  # atomic
         return path
 
 

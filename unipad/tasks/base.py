@@ -2,8 +2,10 @@
 
 :class:`TaskBase` (every task): a task calls :meth:`TaskBase.set_optimisation` at the end of its
 constructor (once every parameter exists) and gets ``configure_optimizers`` with per-prefix
-learning-rate multipliers, the per-step schedule, the resolved run config in every checkpoint, and
-:meth:`TaskBase.reduce_sums` for validation sums over DDP ranks.
+learning-rate multipliers, the per-step schedule, the resolved run config in every checkpoint,
+:meth:`TaskBase.reduce_sums` for validation sums over DDP ranks, and the picture callbacks the task was handed
+(``configure_callbacks``). Scoring is the task's evaluator (:mod:`unipad.eval.evaluator`); drawing is the
+callbacks'.
 
 :class:`VolumeTask` (pre-training and detection): the modality branches, their fuser and the
 projection that make the unified volume; the attribute names (``branches``, ``fuser``,
@@ -12,7 +14,7 @@ projection that make the unified volume; the attribute names (``branches``, ``fu
 from __future__ import annotations
 
 import logging
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 
 import lightning as L
 import torch
@@ -102,13 +104,15 @@ class TaskBase(L.LightningModule):
             return
         super().lr_scheduler_step(scheduler, metric)
 
-    def plot_due(self, every_n_epochs: int) -> bool:
-        """Whether a per-epoch picture is due now: rank 0, not the sanity check, every ``every_n_epochs`` epochs
-        and at the last epoch (0 = never)."""
-        if self.trainer.sanity_checking or not self.trainer.is_global_zero or every_n_epochs <= 0:
-            return False
-        last = self.trainer.max_epochs is not None and self.current_epoch >= self.trainer.max_epochs - 1
-        return last or self.current_epoch % every_n_epochs == 0
+    def set_pictures(self, pictures) -> None:
+        """The picture callbacks (``callbacks/pictures.py``) this task brings to every trainer it runs in (train.py and
+        eval.py alike): Lightning merges :meth:`configure_callbacks` into the trainer's callbacks. ``pictures``: a
+        list, or a mapping name -> callback whose None entries are dropped (``task.pictures.bev=null``)."""
+        items = pictures.values() if isinstance(pictures, Mapping) else (pictures or [])
+        self.pictures = [cb for cb in items if cb is not None]
+
+    def configure_callbacks(self) -> list:
+        return list(getattr(self, "pictures", []))
 
     def reduce_sums(self, sums: dict[str, torch.Tensor | float]) -> dict[str, torch.Tensor]:
         """Per-key float64 sums added over DDP ranks (every rank gets the totals)."""

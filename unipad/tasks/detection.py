@@ -11,30 +11,26 @@ what is loaded (``[encoder]``, ``[encoder, fpn]``, ``[encoder, fpn, view_transfo
 Table 16; null = every exported part the model has except the projection). ``share_projection``
 also loads the pre-training projection (the paper's shared-projection ablation).
 
-Validation: losses, a non-official quick metric (``val/center_hit_rate``, ``val/center_precision``:
-same-class centre within ``quick_metric_distance`` m at score >= ``quick_metric_score``), a BEV plot
-of one frame, and, on nuScenes-format data (``NuScenesDataModule`` with a devkit split), a devkit
-results JSON over exactly the split's samples scored by ``DetectionEval``: ``val/NDS``, ``val/mAP``,
-``val/mATE`` ... ``val/mAAE`` and ``val/AP_<class>``. With ``tta_flip`` / ``tta_scales`` the boxes scored
-are those of the original input merged with its mirrored / scaled variants (``unipad.tasks.tta``, the
-official test-time augmentation); the losses stay those of the original input.
+Validation: the losses, and the scores of the evaluator (``evaluator``: ``unipad.eval.detection_evaluator``, a
+non-official quick metric on any data and the devkit's NDS / mAP on nuScenes-format data). With ``tta_flip`` /
+``tta_scales`` the boxes scored are those of the original input merged with its mirrored / scaled variants
+(``unipad.tasks.tta``, the official test-time augmentation); the losses stay those of the original input.
+``validation_step`` returns ``{"detections", "boxes", "labels"}`` per frame for the picture callbacks
+(``pictures``: ``callbacks.pictures.DetectionPicture``, the BEV picture of frame 0).
 """
 from __future__ import annotations
 
 import logging
 from collections.abc import Callable, Sequence
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
-from lightning.pytorch.loggers import TensorBoardLogger
 from torch import nn
 
-from unipad.data.nuscenes.datamodule import NuScenesDataModule
-from unipad.eval.nuscenes_detection import ATTRIBUTE_RULES, NuScenesDetectionEvaluator, bev_plot, score_results
+from unipad.eval.detection_evaluator import DetectionEvaluator
 from unipad.geometry import VolumeGrid
-from unipad.heads.base import DetectionHead, Detections
+from unipad.heads.base import DetectionHead
 from unipad.losses.depth import depth_net_loss
 from unipad.tasks.base import VolumeTask
 from unipad.tasks.handoff import load_handoff, resolve_parts
@@ -45,10 +41,6 @@ from unipad.types import SensorBatch
 log = logging.getLogger("unipad")
 
 LOSS_TERMS = ("depth_net",)  # the head's own terms are weighted by the head (``head.loss_weights``)
-
-
-def _np(x: Any) -> np.ndarray:
-    return x.detach().cpu().numpy() if torch.is_tensor(x) else np.asarray(x)
 
 
 class DetectionTask(VolumeTask):
@@ -70,13 +62,12 @@ class DetectionTask(VolumeTask):
         pretrained_parts: exported parts to load (``encoder`` = every ``*_encoder``), None = all but projection.
         pretrained_strict: fail on missing / shape-mismatched keys.
         share_projection: also load the pre-training projection into this task's projection.
-        attribute_rule: "velocity" (from predicted speed) or "default" (one per class) for the results file.
-        eval_config: devkit detection config name.
+        evaluator: scores validation (``unipad.eval.detection_evaluator.DetectionEvaluator``, ``task.evaluator``);
+            None = one with its defaults.
+        pictures: picture callbacks run with this task (``callbacks.pictures.DetectionPicture``, ``task.pictures``);
+            None = none.
         min_box_points: ground-truth boxes with fewer LiDAR points (``meta["num_lidar_pts"]``) are not
             trained on nor counted by the quick metric (the devkit drops boxes with no points).
-        quick_metric_distance: centre distance (m) of the quick metric.
-        quick_metric_score: score threshold of the quick metric and of the BEV plot.
-        plot_every_n_epochs: BEV plot period in epochs (0 = never); with a period, the last epoch always plots.
         tta_flip: evaluate with flip test-time augmentation (x, y and x+y mirrored inputs merged with the original).
         tta_scales: point scale factors of the test-time variants (official 1.0, 1.06, 0.96; (1.0,) = none).
         run_config: resolved run config, stored in checkpoints and exports.
@@ -98,15 +89,12 @@ class DetectionTask(VolumeTask):
         pretrained_parts: Sequence[str] | None = None,
         pretrained_strict: bool = True,
         share_projection: bool = False,
-        attribute_rule: str = "velocity",
-        eval_config: str = "detection_cvpr_2019",
         min_box_points: int = 1,
-        quick_metric_distance: float = 2.0,
-        quick_metric_score: float = 0.3,
-        plot_every_n_epochs: int = 1,
         tta_flip: bool = False,
         tta_scales: Sequence[float] = (1.0,),
         run_config: dict | None = None,
+        evaluator: DetectionEvaluator | None = None,
+        pictures: list | None = None,
     ):
         super().__init__(grid, branches, projection, fuser)
         for name, b in self.branches.items():
@@ -117,18 +105,13 @@ class DetectionTask(VolumeTask):
         unknown = set(self.loss_weights) - set(LOSS_TERMS)
         if unknown:
             raise ValueError(f"task.loss_weights: unknown term(s) {sorted(unknown)}; expected {', '.join(LOSS_TERMS)}")
-        if attribute_rule not in ATTRIBUTE_RULES:
-            raise ValueError(f"task.attribute_rule={attribute_rule!r}: expected one of {ATTRIBUTE_RULES}")
+        self.evaluator = evaluator if evaluator is not None else DetectionEvaluator()
         if min_box_points < 0:
             raise ValueError(f"task.min_box_points={min_box_points}: expected >= 0")
         self.seed = int(seed)
         self.set_optimisation(optimizer, scheduler, lr_mult, run_config)
-        self.attribute_rule = attribute_rule
-        self.eval_config = eval_config
         self.min_box_points = int(min_box_points)
-        self.quick_metric_distance = float(quick_metric_distance)
-        self.quick_metric_score = float(quick_metric_score)
-        self.plot_every_n_epochs = int(plot_every_n_epochs)
+        self.set_pictures(pictures)
         if not isinstance(tta_flip, bool):
             raise ValueError(f"task.tta_flip={tta_flip!r}: expected true or false")  # noqa: TRY004
         self.tta_flip, self.tta_scales = tta_flip, tuple(float(v) for v in tta_scales)
@@ -145,11 +128,7 @@ class DetectionTask(VolumeTask):
             self.loaded_parts = list(self.handoff_report.loaded)
         elif pretrained_parts is not None or self.share_projection:
             log.info("pretrained=null: training from scratch (pretrained_parts / share_projection ignored)")
-        self._evaluator: NuScenesDetectionEvaluator | None = None
-        self._evaluator_checked = False
         self._val_sums: dict[str, torch.Tensor] = {}
-        self._val_results: dict[str, list[dict]] = {}
-        self._plot_frame: dict[str, np.ndarray] | None = None
 
     # ----- model -------------------------------------------------------------------------
     def handoff_modules(self) -> dict[str, nn.Module]:
@@ -207,8 +186,7 @@ class DetectionTask(VolumeTask):
 
     def on_validation_epoch_start(self):
         self._val_sums = {}
-        self._val_results = {}
-        self._plot_frame = None
+        self.evaluator.reset(self)
 
     def _add(self, key: str, value: torch.Tensor | float) -> None:
         v = torch.as_tensor(value, dtype=torch.float64, device=self.device).detach()
@@ -223,66 +201,8 @@ class DetectionTask(VolumeTask):
         dets = self.head.decode(out)
         if self.tta_variants:
             dets = tta_detect(lambda b: self.head.decode(self(b)[0]), batch, dets, self.tta_flip, self.tta_scales)
-        self._quick_metric(dets, boxes, labels)
-        evaluator = self.evaluator()
-        for i, d in enumerate(dets):
-            meta = batch.meta[i] if i < len(batch.meta) else {}
-            if evaluator is not None:
-                self._collect(evaluator, d, meta)
-        if self._plot_frame is None and dets:
-            pts = batch.points[batch.points_batch == 0, :3]
-            self._plot_frame = {"points": _np(pts), "gt_boxes": _np(boxes[0]), "gt_labels": _np(labels[0]),
-                                "boxes": _np(dets[0].boxes), "scores": _np(dets[0].scores), "labels": _np(dets[0].labels)}
-
-    def _quick_metric(self, dets: list[Detections], boxes: list[torch.Tensor], labels: list[torch.Tensor]) -> None:
-        """Accumulate GT boxes hit / predictions confirmed at a centre distance (non-official, any data)."""
-        lo = self.grid.pc_range
-        hits = gts = confirmed = preds = 0
-        for d, gb, gl in zip(dets, boxes, labels):
-            inside = (gb[:, 0] >= lo[0]) & (gb[:, 0] < lo[3]) & (gb[:, 1] >= lo[1]) & (gb[:, 1] < lo[4])
-            gb, gl = gb[inside], gl[inside]
-            keep = d.scores >= self.quick_metric_score
-            pb, pl = d.boxes[keep], d.labels[keep]
-            gts += len(gb)
-            preds += len(pb)
-            if len(gb) and len(pb):
-                close = (torch.cdist(gb[:, :2].float(), pb[:, :2].float()) <= self.quick_metric_distance)
-                close &= gl[:, None] == pl[None]
-                hits += int(close.any(1).sum())
-                confirmed += int(close.any(0).sum())
-        self._add("gt_boxes", gts)
-        self._add("gt_hit", hits)
-        self._add("pred_boxes", preds)
-        self._add("pred_confirmed", confirmed)
-        self._add("frames", len(dets))
-        self._add("detections", sum(len(d.scores) for d in dets))
-
-    def evaluator(self) -> NuScenesDetectionEvaluator | None:
-        """The devkit evaluator when the validation data is a nuScenes data root with a devkit split."""
-        if self._evaluator_checked:
-            return self._evaluator
-        self._evaluator_checked = True
-        trainer = getattr(self, "_trainer", None)
-        dm = getattr(trainer, "datamodule", None) if trainer is not None else None
-        if isinstance(dm, NuScenesDataModule):
-            if not isinstance(dm.val_split, str):
-                log.warning("data.val_split is a list of scenes: the devkit scores only named splits; no NDS/mAP")
-            else:
-                use = set(self.branches)
-                self._evaluator = NuScenesDetectionEvaluator(
-                    dm.root, dm.version, dm.val_split, self.eval_config, self.attribute_rule,
-                    meta={"use_lidar": "lidar" in use, "use_camera": "camera" in use})
-        return self._evaluator
-
-    def _collect(self, evaluator: NuScenesDetectionEvaluator, d: Detections, meta: dict) -> None:
-        token, l2g = meta.get("sample_token"), meta.get("lidar2global")
-        if token is None or l2g is None:
-            raise ValueError("nuScenes evaluation needs meta sample_token and lidar2global in every validation frame")
-        aug = meta.get("aug_matrix")
-        if aug is not None and not np.allclose(_np(aug), np.eye(4)):
-            raise ValueError("validation frames are augmented (meta aug_matrix); set data.val_transforms=[] to evaluate")
-        self._val_results[str(token)] = evaluator.results(str(token), _np(d.boxes), _np(d.scores), _np(d.labels),
-                                                          _np(l2g).astype(np.float64))
+        self.evaluator.update(self, batch, dets, boxes, labels)
+        return {"detections": dets, "boxes": boxes, "labels": labels}  # for the picture callbacks
 
     def on_validation_epoch_end(self):
         if not self._val_sums:
@@ -291,56 +211,10 @@ class DetectionTask(VolumeTask):
         n = s["batches"].clamp_min(1)
         metrics = {"val/loss": s["loss"] / n}
         metrics.update({f"val/{k}": s[k] / n for k in s if k.startswith("loss_")})
-        metrics["val/center_hit_rate"] = s["gt_hit"] / s["gt_boxes"].clamp_min(1)
-        metrics["val/center_precision"] = s["pred_confirmed"] / s["pred_boxes"].clamp_min(1)
-        metrics["val/detections_per_frame"] = s["detections"] / s["frames"].clamp_min(1)
-        if self.evaluator() is not None and not self.trainer.sanity_checking:
-            metrics.update({k: torch.tensor(v, dtype=torch.float64) for k, v in self._devkit_metrics().items()})
+        metrics.update(self.evaluator.compute(self))
         for k, v in metrics.items():
             self.log(k, torch.as_tensor(v).float(), prog_bar=k in ("val/NDS", "val/mAP", "val/loss"), sync_dist=False,
                      rank_zero_only=False)
-        self._plot()
-
-    def _run_folder(self) -> Path:
-        return Path(self.trainer.default_root_dir)
-
-    def _devkit_metrics(self) -> dict[str, float]:
-        """Gather per-sample results (all ranks), write the JSON and score it on rank 0; broadcast the metrics."""
-        results = self._val_results
-        if self.trainer.world_size > 1:
-            import torch.distributed as dist
-
-            parts: list = [None] * self.trainer.world_size
-            dist.all_gather_object(parts, results)
-            results = {k: v for p in parts for k, v in p.items()}
-        metrics: dict[str, float] = {}
-        if self.trainer.is_global_zero:
-            tag = f"epoch{self.current_epoch:03d}_step{self.global_step:06d}"
-            folder = self._run_folder() / "detection"
-            path = folder / f"results_{tag}.json"
-            _, flat = score_results(self._evaluator, path, results, folder / f"eval_{tag}")
-            if flat is None:
-                log.warning("detection: no box above the score threshold in any validation sample; no devkit metrics")
-            else:
-                metrics = {f"val/{k.replace('AP/', 'AP_')}": v for k, v in flat.items()}
-                log.info("devkit %s: NDS %.4f  mAP %.4f (%s)", self._evaluator.eval_set, flat["NDS"], flat["mAP"], path)
-        if self.trainer.world_size > 1:
-            metrics = self.trainer.strategy.broadcast(metrics, src=0)
-        return metrics
-
-    def _plot(self) -> None:
-        if self._plot_frame is None or not self.plot_due(self.plot_every_n_epochs):
-            return
-        f = self._plot_frame
-        r = self.grid.pc_range
-        path = self._run_folder() / "detection" / f"bev_epoch{self.current_epoch:03d}_step{self.global_step:06d}.png"
-        img = bev_plot(path, f["points"], f["gt_boxes"], f["gt_labels"], f["boxes"], f["scores"], f["labels"],
-                       (r[0], r[1], r[3], r[4]), self.quick_metric_score,
-                       title=f"validation frame 0, epoch {self.current_epoch}")
-        for lg in self.trainer.loggers:
-            if isinstance(lg, TensorBoardLogger):
-                lg.experiment.add_image("detection/bev", img, self.global_step, dataformats="HWC")
-
 
 
 __all__ = ["DetectionTask"]

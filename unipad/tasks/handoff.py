@@ -1,4 +1,7 @@
-"""Loading a pre-training export into a fine-tuning model (the stage hand-off).
+"""Loading a pre-training export into a fine-tuning model (the stage hand-off), as the tasks ask for it.
+
+The file and the key-by-key load are :mod:`unipad.artifacts.handoff`'s; here the tasks' ``pretrained_parts`` are
+expanded and the report is logged.
 
 Part names are those of the export (``lidar_encoder``, ``camera_encoder``, ``fpn``,
 ``view_transform``, ``projection``). ``encoder`` is accepted as shorthand for every
@@ -8,11 +11,11 @@ Part names are those of the export (``lidar_encoder``, ``camera_encoder``, ``fpn
 from __future__ import annotations
 
 import logging
-from typing import Sequence
+from collections.abc import Sequence
 
 from torch import nn
 
-from unipad.artifacts.checkpoint import LoadReport, load_pretrained
+from unipad.artifacts.handoff import LoadReport, load_pretrained
 
 log = logging.getLogger("unipad")
 

@@ -4,6 +4,9 @@ One step: sample rays -> encode the masked input of each modality branch into th
 volume (branches are summed) -> projection convs -> render depth (and RGB) along the rays
 -> L1 losses weighted by ``loss_weights``.
 
+Validation of rendering: the losses and the scores of the evaluator (``evaluator``:
+:class:`unipad.eval.render_evaluator.RenderEvaluator`: depth errors over all / masked / visible rays, colour PSNR).
+
 With a ``pretext`` (the ``pretext`` group other than ``render``: occupancy, mae, depth; :mod:`unipad.pretext`)
 the same encoders and volume feed that objective instead of the renderer, and its terms and metrics are logged.
 """
@@ -14,9 +17,10 @@ from typing import Any, Callable
 import torch
 from torch import nn
 
+from unipad.eval.render_evaluator import RenderEvaluator
 from unipad.geometry import VolumeGrid
 from unipad.losses.depth import depth_net_loss
-from unipad.losses.render import depth_metrics, render_losses, rgb_metrics
+from unipad.losses.render import render_losses
 from unipad.pretext.base import Pretext, PretextInput
 from unipad.tasks.base import VolumeTask
 from unipad.tasks.seeding import step_generator
@@ -44,6 +48,8 @@ class PretrainTask(VolumeTask):
         run_config: resolved run config, stored in checkpoints and exports.
         pretext: another objective in place of rendering (:class:`unipad.pretext.base.Pretext`), or None (rendering;
             ``pretext=render``). Its own weights are ``pretext.loss_weights``; ``loss_weights`` is rendering's.
+        evaluator: scores the rendering validation (``RenderEvaluator``); None = ``RenderEvaluator()``. Not used with
+            a ``pretext`` (the pretext scores itself: ``pretext.metrics``).
     """
 
     def __init__(
@@ -61,6 +67,7 @@ class PretrainTask(VolumeTask):
         lr_mult: dict[str, float] | None = None,
         run_config: dict | None = None,
         pretext: Pretext | None = None,
+        evaluator: RenderEvaluator | None = None,
     ):
         super().__init__(grid, branches, projection, fuser)
         if pretext is None and (renderer is None or rays is None):
@@ -81,6 +88,7 @@ class PretrainTask(VolumeTask):
             raise ValueError(f"task.loss_weights: unknown term(s) {sorted(unknown)}; expected depth, rgb, depth_net")
         self.seed = int(seed)
         self.set_optimisation(optimizer, scheduler, lr_mult, run_config)
+        self.evaluator = evaluator if evaluator is not None else RenderEvaluator()
         self._val_sums: dict[str, torch.Tensor] = {}
 
     # ----- model -------------------------------------------------------------------------
@@ -162,6 +170,7 @@ class PretrainTask(VolumeTask):
 
     def on_validation_epoch_start(self):
         self._val_sums = {}
+        self.evaluator.reset(self)
 
     def validation_step(self, batch: SensorBatch, batch_idx: int):
         # fixed masks and rays per validation batch, so epochs are comparable
@@ -174,22 +183,9 @@ class PretrainTask(VolumeTask):
         if self.pretext is not None:
             sums.update({f"pretext_{k}": v.detach() for k, v in extra.items()})
         else:
-            sums.update(self.render_sums(rays, render, outs))
+            self.evaluator.update(self, rays, render, self.ray_masked(rays, outs))
         for k, v in sums.items():
             self._val_sums[k] = self._val_sums.get(k, 0) + v.double()
-
-    def render_sums(self, rays: RayBundle, render, outs: list[BranchOutput]) -> dict[str, torch.Tensor]:
-        """Validation sums of the rendering objective: depth errors over all / masked / visible rays, colour error."""
-        masked = self.ray_masked(rays, outs)
-        sums = {}
-        regions = {"": None}
-        if masked is not None:
-            regions.update({"_masked": masked, "_visible": ~masked})
-        for suffix, region in regions.items():
-            for k, v in depth_metrics(render, rays, region).items():
-                sums[f"{k}{suffix}"] = v.detach().double()
-        sums.update({k: v.detach().double() for k, v in rgb_metrics(render, rays).items()})
-        return sums
 
     def on_validation_epoch_end(self):
         if not self._val_sums:
@@ -201,14 +197,8 @@ class PretrainTask(VolumeTask):
         if self.pretext is not None:
             pooled = {k[len("pretext_"):]: v for k, v in s.items() if k.startswith("pretext_")}
             metrics.update({f"val/{k}": v for k, v in self.pretext.metrics(pooled).items()})
-        for suffix in ("", "_masked", "_visible"):
-            if f"count{suffix}" in s:
-                c = s[f"count{suffix}"].clamp_min(1)
-                metrics[f"val/depth_l1{suffix}"] = s[f"l1_sum{suffix}"] / c
-                metrics[f"val/depth_abs_rel{suffix}"] = s[f"absrel_sum{suffix}"] / c
-        if "rgb_count" in s:  # PSNR of the pooled MSE over all validation rays ([0, 1] colours)
-            mse = s["rgb_se_sum"] / s["rgb_count"].clamp_min(1)
-            metrics["val/rgb_psnr"] = -10.0 * torch.log10(mse.clamp_min(1e-10))
+        else:
+            metrics.update(self.evaluator.compute(self))
         for k, v in metrics.items():
             self.log(k, v.float(), prog_bar=k in ("val/loss_depth", "val/depth_l1"), sync_dist=False, rank_zero_only=False)
 

@@ -1,5 +1,4 @@
 import torch.nn as nn
-
 from unipad.callbacks.model_size import model_size_line
 
 

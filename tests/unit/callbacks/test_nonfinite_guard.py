@@ -6,11 +6,11 @@ import dataclasses
 import lightning as L
 import pytest
 import torch
+from unipad.callbacks.nonfinite_guard import NonFiniteGuard
 
 from tests.conftest import add_trainer_callback
-from unipad.callbacks.nonfinite_guard import NonFiniteGuard
-from unipad.renderers.neus import NeuSRenderer
 from unipad.app.run import EXIT_NONFINITE, guarded_train, train
+from unipad.renderers.neus import NeuSRenderer
 
 BASE = ["logger=none", "callbacks.render_maps=null", "validate_before_fit=false", "checkpoint_every_n_steps=1",
         "trainer.enable_progress_bar=false", "trainer.max_epochs=5"]

@@ -1,4 +1,4 @@
-"""Known answers of the render-panel drawing functions (callbacks/panels.py) and the callback on a tiny model."""
+"""Known answers of the render-panel drawing functions (unipad/plotting/render_panels.py) and the callback on a tiny model."""
 from __future__ import annotations
 
 import dataclasses
@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from hydra.utils import instantiate
 
-from unipad.callbacks import panels as P
+from unipad.plotting import render_panels as P
 from unipad.callbacks.render_maps import RenderMaps
 from tests.conftest import torch_threads
 

@@ -8,9 +8,9 @@ import re
 import lightning as L
 import pytest
 import torch
+from unipad.callbacks.progress_log import ProgressLog, format_duration, progress_line
 
 from tests.conftest import compose_config
-from unipad.callbacks.progress_log import ProgressLog, format_duration, progress_line
 
 LINE = re.compile(r"^epoch (\d+)/(\d+) step (\d+)/(\d+) loss (\S+) lr (\S+) (\S+) s/step ETA (\S+)$")
 

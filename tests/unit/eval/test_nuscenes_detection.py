@@ -9,13 +9,13 @@ import pytest
 
 from unipad.eval.nuscenes_detection import (
     NuScenesDetectionEvaluator,
-    bev_plot,
     box_attributes,
     boxes_to_global,
     matrix_to_quaternion,
     sample_results,
     write_results,
 )
+from unipad.plotting.detection import bev_plot
 
 
 def _rz(a: float) -> np.ndarray:

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from unipad.data.classes import LIDARSEG_CLASSES, LIDARSEG_PALETTE, SEG_INDEX
-from unipad.eval import pictures as P
+from unipad.plotting import segmentation as P
 
 CAR, TRUCK, VEG, BUS = SEG_INDEX["car"], SEG_INDEX["truck"], SEG_INDEX["vegetation"], SEG_INDEX["bus"]
 RANGE = (-20.0, -20.0, 20.0, 20.0)

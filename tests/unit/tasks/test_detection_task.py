@@ -7,7 +7,7 @@ from hydra.errors import InstantiationException
 from hydra.utils import instantiate
 
 from tests.conftest import compose_config
-from unipad.artifacts.checkpoint import export_pretrained, read_pretrained
+from unipad.artifacts.export import export_pretrained, read_pretrained
 from unipad.data.collate import collate_frames
 
 pytestmark = pytest.mark.usefixtures("one_thread")  # conftest: small ops run faster on one thread
@@ -161,3 +161,28 @@ def test_the_finetuned_export_holds_every_model_weight(tmp_path, modality, extra
 
     task = instantiate(_cfg(tmp_path, modality, *extra).task)
     assert uncovered_keys(task, task.export_modules()) == []
+
+
+def test_the_evaluator_and_pictures_are_handed_in_and_hold_no_weights(tmp_path):
+    """Scoring and drawing are objects the config hands to the task (task.evaluator, task.pictures); neither adds a
+    state-dict key, so checkpoints of earlier runs keep loading."""
+    from unipad.callbacks.pictures import DetectionPicture
+
+    from unipad.eval.detection_evaluator import DetectionEvaluator
+
+    cfg = _cfg(tmp_path, "lidar", "task.evaluator.quick_metric_score=0.4", "task.pictures.bev.every_n_epochs=3",
+               "task.evaluator.attribute_rule=default")
+    default = instantiate(cfg.task)
+    ev = default.evaluator
+    assert isinstance(ev, DetectionEvaluator) and (ev.quick_metric_score, ev.attribute_rule) == (0.4, "default")
+    (pic,) = default.configure_callbacks()
+    assert isinstance(pic, DetectionPicture) and (pic.every_n_epochs, pic.score_threshold) == (3, 0.4)
+    mine, pics = DetectionEvaluator(quick_metric_score=0.1), [DetectionPicture(every_n_epochs=0)]
+    handed = instantiate(cfg.task, evaluator=mine, pictures={"bev": pics[0]})
+    assert handed.evaluator is mine and handed.configure_callbacks() == pics
+    handed.set_pictures({"bev": pics[0], "dropped": None})  # the config's mapping form; null drops an entry
+    assert handed.configure_callbacks() == pics
+    assert set(handed.state_dict()) == set(default.state_dict())
+    assert not any(k.startswith(("evaluator", "pictures")) for k in default.state_dict())
+    with pytest.raises(BAD, match="attribute_rule='fast'"):
+        instantiate(_cfg(tmp_path, "lidar", "task.evaluator.attribute_rule=fast").task)

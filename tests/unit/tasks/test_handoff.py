@@ -2,7 +2,7 @@ import pytest
 import torch
 from torch import nn
 
-from unipad.artifacts.checkpoint import export_pretrained
+from unipad.artifacts.export import export_pretrained
 from unipad.tasks.handoff import load_handoff, resolve_parts
 
 AVAILABLE = ["lidar_encoder", "camera_encoder", "fpn", "view_transform", "projection"]

@@ -7,7 +7,8 @@ from hydra.errors import InstantiationException
 from hydra.utils import instantiate
 from omegaconf import OmegaConf
 
-from unipad.artifacts.checkpoint import atomic_torch_save, export_pretrained, read_pretrained
+from unipad.artifacts.checkpoint import atomic_torch_save
+from unipad.artifacts.export import export_pretrained, read_pretrained
 from unipad.data.collate import collate_frames
 from unipad.tasks.segmentation import SegmentationTask
 
@@ -117,33 +118,37 @@ def test_label_fraction_subset_is_the_same_for_scratch_and_pretrained(test_cfg, 
     assert set(dm.train_set.indices) < set(subsets[0])  # nested: the 0.2 frames are among the 0.5 frames
 
 
-def test_devkit_predictions_are_the_keyframe_points_and_their_count_is_checked(test_cfg, tmp_path):
-    """Sweep points (time lag > 0) carry no lidarseg label: only keyframe points are written, and a frame whose
-    keyframe count differs from its label file (e.g. a point-range filter dropped some) stops with one line."""
-    from types import SimpleNamespace
-
-    from unipad.types import SensorBatch
-
-    task = _task(test_cfg)
-    (tmp_path / "lidarseg").mkdir()
-    (tmp_path / "lidarseg" / "a.bin").write_bytes(b"\0" * 3)  # 3 labels, one byte each
-    written = {}
-    task._nusc = SimpleNamespace(dataroot=str(tmp_path), get=lambda table, tok: {"filename": "lidarseg/a.bin"})
-    task._devkit = {"writer": SimpleNamespace(write=lambda tok, lab: written.__setitem__(tok, lab.tolist()))}
-    pts = torch.zeros(5, 6)
-    pts[[1, 3], 4] = 0.05  # rows 1 and 3 are sweep points
-    batch = SensorBatch(points=pts, points_batch=torch.zeros(5, dtype=torch.long),
-                        meta=[{"lidar_token": "tok", "sample_token": "s0"}])
-    task._write_predictions(batch, torch.tensor([7, 8, 9, 10, 11]))
-    assert written == {"tok": [7, 9, 11]}
-    pts[4, 4] = 0.05  # now only 2 keyframe points for 3 labels
-    with pytest.raises(ValueError, match="sample s0: 2 keyframe points in the batch, but its lidarseg file has 3"):
-        task._write_predictions(batch, torch.tensor([7, 8, 9, 10, 11]))
-
-
 def test_the_finetuned_export_holds_every_model_weight(test_cfg):
     """eval.py / predict.py rebuild a segmentation fine-tune from finetuned.pt alone (class weights only weigh the loss)."""
     from unipad.app.evaluate import uncovered_keys
 
     task = _task(test_cfg)
     assert uncovered_keys(task, task.export_modules()) == []
+
+
+def test_the_unet_is_handed_in_and_the_state_dict_stays_that_of_the_default(test_cfg):
+    """A partial U-Net gets the lidar branch's encoder: same keys and (same seed) same weights as the default, so
+    checkpoints of either load into the other; a built one is used as given; anything else fails naming the key."""
+    import functools
+
+    from unipad.callbacks.pictures import SegmentationPicture
+
+    from unipad.encoders.spunet import SparseUNet
+
+    cfg = test_cfg("task=segmentation")
+    torch.manual_seed(0)
+    default = instantiate(cfg.task)
+    torch.manual_seed(0)
+    handed = instantiate(cfg.task, unet=functools.partial(SparseUNet, decoder_channels=None, decoder_blocks=1))
+    a, b = default.state_dict(), handed.state_dict()
+    assert list(a) == list(b) and all(torch.equal(a[k], b[k]) for k in a)
+    branches = instantiate(cfg.branches)
+    unet = SparseUNet(branches["lidar"].encoder, decoder_blocks=2)
+    built = instantiate(cfg.task, branches=branches, unet=unet, pictures={"seg": None})
+    assert built.unet is unet and built.export_modules()["lidar_encoder"] is branches["lidar"].encoder
+    assert built.configure_callbacks() == []
+    (pic,) = default.configure_callbacks()  # the config's picture, at its period
+    assert isinstance(pic, SegmentationPicture) and pic.every_n_epochs == cfg.task.pictures.seg.every_n_epochs
+    with pytest.raises(InstantiationException) as err:
+        instantiate(cfg.task, unet=torch.nn.Linear(2, 2))
+    assert "task.unet: expected an encoders.spunet.SparseUNet" in str(err.value.__cause__)

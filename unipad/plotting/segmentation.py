@@ -1,7 +1,7 @@
 """Pictures of LiDAR segmentation results: one frame's points in bird's-eye view, by class.
 
 Frame: the points' own frame (the LiDAR frame of the sample for the package's data), drawn with x to
-the right and y up, like ``unipad.eval.nuscenes_detection.bev_plot``. Colours are
+the right and y up, like ``unipad.plotting.detection.bev_plot``. Colours are
 ``unipad.data.classes.LIDARSEG_PALETTE`` (the one used by the PLY exports of the synthetic world);
 ignore-label (0) points are grey.
 """

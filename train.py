@@ -11,7 +11,7 @@ from unipad.app.config_checks import check_recipe, check_recipe_overrides
 def _compose_stage(config_name: str, overrides: list[str]) -> DictConfig:
     """A later stage's config (unipad/app/stages.py), its recipe checked as the command line's is."""
     cfg = hydra.compose(config_name=config_name, overrides=overrides, return_hydra_config=True)
-    check_recipe(cfg, cfg.hydra.runtime.choices)
+    check_recipe(cfg, cfg.hydra.runtime.choices, overrides)
     with open_dict(cfg):
         del cfg["hydra"]
         cfg.command_line = list(overrides)
@@ -37,18 +37,27 @@ def main(cfg: DictConfig) -> float | None:
         return stages[-1]
 
     def run() -> tuple[str, str, float | None]:  # (last stage, its optimized metric, the metric's last value)
-        check_recipe(cfg, hc.runtime.choices)
+        check_recipe(cfg, hc.runtime.choices, list(hc.overrides.task))
         metrics = run_stages(cfg, guarded_train, compose, hc.job.config_name, list(hc.overrides.task))
         metric = (stages[-1] if stages else cfg).get("optimized_metric", "val/loss")
         return ("finetune" if stages else "pretrain"), metric, metrics.get(metric)
 
     if hc.mode == RunMode.MULTIRUN:  # a failing job becomes a failed result (job_status.json); the sweep goes on
         return run_sweep_job(Path(hc.runtime.output_dir), run)
+    folder = Path(hc.runtime.output_dir)
+    fresh = not (folder / "config.yaml").exists()  # not a run that started before (a resume keeps its folder)
     try:
-        return run()[2]
-    except ValueError as e:  # a recipe mismatch, a bad `finetune` list: one line, like every other bad input
-        print(f"error: {e}", file=sys.stderr)
-        raise SystemExit(2) from None
+        try:
+            return run()[2]
+        except ValueError as e:  # a recipe mismatch, a bad `finetune` list: one line, like every other bad input
+            print(f"error: {e}", file=sys.stderr)
+            raise SystemExit(2) from None
+    except SystemExit as stop:
+        if stop.code == 2 and fresh:  # refused at its start: no stub folder (.hydra/, train.log) is left behind
+            from unipad.artifacts.run_folder import remove_stub
+
+            remove_stub(folder)
+        raise
 
 
 if __name__ == "__main__":

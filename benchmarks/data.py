@@ -7,8 +7,8 @@
 3. Data share of a pre-training step: ``lightning``'s SimpleProfiler on a short real ``preset=cpu`` run
    (DataLoader workers as configured): time the loop waits for the next batch / time per training step.
 
-4. ``--full-res``: only the paper preset's synthetic data (``conf/data/synthetic.yaml`` + ``conf/preset_data/
-   paper_synthetic.yaml``: 6 x 900 x 1600 cameras, 1088 azimuth steps, 10 sweeps): a per-stage breakdown of one
+4. ``--full-res``: only the paper preset's synthetic data (``conf/data/synthetic.yaml`` + ``conf/preset/
+   paper/data_synthetic.yaml``: 6 x 900 x 1600 cameras, 1088 azimuth steps, 10 sweeps): a per-stage breakdown of one
    frame (self time of each step of the render path), frames/s through a torch DataLoader with 0, 1 and 2
    workers, and the time to read a cached frame (``SyntheticDataset`` with ``cache_dir``). Writes
    ``benchmarks/results/data_full_res.json``.
@@ -89,7 +89,7 @@ def paper_world(**overrides) -> SyntheticWorld:
     from omegaconf import OmegaConf
 
     base = OmegaConf.load(os.path.join(ROOT, "conf", "data", "synthetic.yaml")).world
-    preset = OmegaConf.load(os.path.join(ROOT, "conf", "preset_data", "paper_synthetic.yaml")).data.world
+    preset = OmegaConf.load(os.path.join(ROOT, "conf", "preset", "paper", "data_synthetic.yaml")).world
     cfg = OmegaConf.to_container(OmegaConf.merge(base, preset))
     cfg.pop("_target_")
     return SyntheticWorld(**{**cfg, **overrides})

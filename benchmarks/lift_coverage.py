@@ -187,7 +187,7 @@ def transform_coverage(vt: torch.nn.Module, lidar2img: torch.Tensor, image_hw: t
 
 def compose_camera(overrides: Sequence[str]) -> tuple[DictConfig, dict]:
     """The composed ``train`` config for ``modality=camera`` plus ``overrides`` (as ``python train.py`` sees it)
-    and Hydra's group choices (e.g. ``{"view_transform": "preset_cpu", "fpn": "preset_cpu", ...}``)."""
+    and Hydra's group choices (e.g. ``{"view_transform": "lss_aspp", "fpn": "stage2", ...}``)."""
     GlobalHydra.instance().clear()
     with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
         cfg = compose("train", overrides=["modality=camera", *overrides], return_hydra_config=True)
@@ -288,7 +288,10 @@ def min_target_bands(row: dict) -> float | None:
 
 def cases(presets: Sequence[str], transforms: Sequence[str], candidates: bool) -> list[tuple[str, list[str]]]:
     """(preset label, overrides) of every row: presets x transforms, then the CPU candidates."""
-    out = [(p, [f"preset={p}", f"view_transform={t}"]) for p in presets for t in transforms]
+    # the paper's lift is the paper experiment's (a preset sets sizes only); UVTR reads the 4-level FPN (fpn=default)
+    base = {p: ["experiment=paper_pretrain_camera"] if p == "paper" else [] for p in presets}
+    out = [(p, [f"preset={p}", *base[p], f"view_transform={t}", *(["fpn=default"] if t == "uvtr" else [])])
+           for p in presets for t in transforms]
     if candidates:
         out += [("cpu candidate", ["preset=cpu", f"data.world.image_size=[{h},{w}]", f"fpn={f}",
                                    "view_transform=lss_aspp"])

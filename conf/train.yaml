@@ -1,5 +1,6 @@
-# One run = this file + one option per group. `python train.py --help` lists the options,
-# `python train.py --cfg job` prints the composed config. Group values override the keys below.
+# One run = this file + one option per component group + the files of one preset folder + one experiment
+# (docs/configs.md). `python train.py --help` lists the options, `python train.py --cfg job` prints the composed
+# config, `python train.py --info defaults` the files. Group values override the keys below.
 defaults:
   - _self_
   - paths: default
@@ -16,18 +17,20 @@ defaults:
   - callbacks: default
   - logger: tensorboard
   - modality: lidar
-  - preset: cpu
-  - recipe: ${task}_${modality}            # the task's recipe for this modality (loss weights, lrs: conf/recipe/)
-  - preset_data: ${preset}_${data}           # data sizes of this preset for the data source
-  - preset_modality: ${preset}_${modality}   # sizes of the modality's encoders (and, for cameras, images) for this preset
-  - preset_head: ${preset}_${head}           # sizes of the detection head for this preset
+  # The sizes: the files of one folder conf/preset/<preset>/ (test | cpu | paper; sizes only, never a component).
+  - optional preset: cpu                      # the folder's name (no conf/preset/<preset>.yaml: `optional` skips it)
+  - preset@data: ${preset}/data_${data}       # data sizes of the data source
+  - preset@_global_: ${preset}/${modality}    # encoder sizes of the modality (+ the folder's common.yaml; camera image sizes)
+  - optional preset@head: ${preset}/head_${head}   # detection-head sizes (absent: the head group's own)
   - pretext: render      # the pre-training objective (task=pretrain): render | occupancy | mae | depth
   - debug: null
   - augment_lidar: null    # global LiDAR augmentation on nuScenes-format data: official_pretrain | official_finetune | none
   - gt_paste: null         # GT-paste (object database sampling): official
   - pretext2d: null       # the 2D stage's pretext (task=pretrain2d: spark | semantic)
   - decoder_depth: null   # (D_SDF, D_RGB) pairs of the ablation, e.g. decoder_depth=sdf4_rgb3
-  - experiment: null      # a named run (conf/experiment/): task, modality [, preset, lrs], e.g. paper_pretrain_lidar
+  # The recipe: one file conf/experiment/<name>.yaml holding every value of it (lrs, schedule, loss weights,
+  # parts); by default the one of the task and modality, else a named run, e.g. experiment=paper_pretrain_lidar.
+  - experiment: ${task}_${modality}
   - override hydra/job_logging: unipad
   - override hydra/callbacks: multirun_summary   # the jobs compared (exit 1 if one failed) at the end of a multirun
 
@@ -69,3 +72,9 @@ hydra:
     subdir: ${hydra.job.num}
   job:
     chdir: false
+  help:  # the preset folders are not a group of files: --help names them here (tests/integration/test_pretrain.py)
+    header: |
+      ${hydra.help.app_name} is powered by Hydra.
+
+      Sizes: preset=test | cpu | paper (default cpu): the files of conf/preset/<preset>/, sizes only (the
+      preset/<preset> groups below are those files; preset=, data=, modality= and head= choose them for you).

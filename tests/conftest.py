@@ -58,7 +58,7 @@ def add_trainer_callback(monkeypatch, callback) -> None:
 def compose_config(overrides: list[str], run_dir: Path | None = None, config_name: str = "train", config_dir: Path = CONF,
                    with_choices: bool = False):
     """The composed run config, as ``python train.py <overrides>`` would see it (without the hydra node);
-    ``with_choices``: (config, Hydra's group choices, e.g. {"recipe": "pretrain_lidar", "experiment": None})."""
+    ``with_choices``: (config, Hydra's group choices, e.g. {"experiment": "pretrain_lidar", "preset": "cpu"})."""
     GlobalHydra.instance().clear()
     extra = [f"paths.run_dir={run_dir}", f"paths.output_dir={run_dir}"] if run_dir is not None else []
     with initialize_config_dir(config_dir=str(config_dir), version_base="1.3"):

@@ -1,7 +1,49 @@
 # @package _global_
-# task=detection, modality=camera with its recipe, conf/recipe/detection_camera.yaml (the short schedule of preset=cpu):
-# the same run as `python train.py task=detection modality=camera`.
-# The official schedule at preset=paper: experiment=paper_detection_camera.
-defaults:
-  - override /task: detection
-  - override /modality: camera
+# The recipe of task=detection modality=camera: every value of it (`python train.py task=detection modality=camera`
+# composes it by default). No defaults list: a file chosen by the task and modality may not override groups.
+# task=detection, modality=camera: unmasked branches, no render panels, the image backbone at 0.1 x the lr
+# (the camera recipe). As the official camera fine-tune: 3 Conv3d after the view transform (new at fine-tuning)
+# and the BEVDepth-style depth-net loss at weight 1 (needs a view transform that predicts depth: with
+# view_transform=bevformer pass task.loss_weights.depth_net=0).
+# Learning rate: the short schedule of preset=cpu (5x the official rate; the warm-up length is the preset's).
+# Official: lr 2e-4 = experiment=paper_detection_camera.
+# Augmentation as the official camera fine-tune: GridMask on the images in training, photometric distortion.
+recipe: {name: detection_camera, schedule: short}   # what ran: checked at start (unipad/app/config_checks.py)
+branches:
+  camera:
+    mask: null
+    grid_mask:                 # official: GridMask(True, True, rotate=1, offset=False, ratio=0.5, mode=1, prob=0.7)
+      _target_: unipad.encoders.grid_mask.GridMask
+      use_h: true
+      use_w: true
+      rotate: 1
+      offset: false
+      ratio: 0.5
+      mode: 1
+      prob: 0.7
+view_transform:
+  num_convs: 3
+callbacks:
+  render_maps: null
+  export:
+    filename: finetuned.pt     # the fine-tuned parts (not a pre-training export)
+optimized_metric: val/NDS      # devkit NDS on nuScenes-format data; synthetic data has val/center_hit_rate
+task:
+  optimizer:
+    lr: 1.0e-3
+  tta_flip: false              # flip test-time augmentation in evaluation (eval.py ckpt=... task.tta_flip=true)
+  tta_scales: [1.0]            # point scales of the test-time variants (official test config: [1.0, 1.06, 0.96])
+  lr_mult:
+    branches.camera.backbone: ${unipad.init_lr_mult:${encoder.init},${pretrained},0.1}   # 0.1 x on trained weights only
+  loss_weights:
+    depth_net: 1.0
+# The official fine-tunes' photometric augmentation (PhotoMetricDistortionMultiViewImage), per view on the loaded
+# images; it applies where data.train_transforms lists it, e.g. 'data.train_transforms=[${augment.photometric}]'
+# (nuScenes-format data; docs/data.md "Camera augmentation").
+augment:
+  photometric:
+    _target_: unipad.data.transforms.PhotoMetricDistortion
+    brightness_delta: 32
+    contrast_range: [0.5, 1.5]
+    saturation_range: [0.5, 1.5]
+    hue_delta: 18

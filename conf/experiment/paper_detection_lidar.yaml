@@ -2,7 +2,9 @@
 # detection_lidar with the official UVTR-L fine-tune at preset=paper: the UVTR query head, lr 1e-4, one-cycle
 # to 1e-3 -> 1e-8 (mmcv cyclic, target ratios 10 and 1e-4, 40 % up), gradient clip 10, 20 epochs.
 defaults:
-  - detection_lidar
+  - detection_lidar                              # the recipe; below: where the paper's differs
+  - override /task: detection
+  - override /modality: lidar
   - override /augment_lidar: official_finetune   # rot +-0.785, scale 0.9..1.1, shift std 0.5 m, flips (data=nuscenes)
   - override /gt_paste: official                 # GT-paste of final_uvtr_lidar_vs0.075_finetune.py (data=nuscenes)
   - override /preset: paper

@@ -1,7 +1,11 @@
 # @package _global_
 # pretrain_fusion with the official schedule at preset=paper: lr 2e-4 (backbone 0.1 x), 500 warm-up steps, cosine.
 defaults:
-  - pretrain_fusion
+  - pretrain_fusion                              # the recipe; below: where the paper's differs
+  - override /task: pretrain
+  - override /modality: fusion
+  - override /fpn: stage4                      # stage 4 only, one output (official)
+  - override /view_transform: lss_aspp_official   # the official lift details
   - override /augment_lidar: official_pretrain   # the LiDAR pre-training's (no joint official pre-training exists)
   - override /preset: paper
   - override /renderer: neus_official   # the official render head (conf/renderer/neus_official.yaml)
@@ -11,3 +15,9 @@ recipe: {name: pretrain_fusion, schedule: official}   # the task and modality th
 task:
   optimizer:
     lr: 2.0e-4
+encoder:
+  frozen_stages: 0        # stem + stage 0 frozen = the official frozen_stages=1 (mmcls counts stages to freeze;
+                          # ours names the last frozen stage). The official init, which this freeze assumes:
+                          # pre-training from a SparK self-supervised ImageNet-1k ConvNeXt-S, the scratch detector
+                          # from a supervised ImageNet-1k ConvNeXt-S: encoder.init=file encoder.weights=PATH (or
+                          # init=stage with an in-project 2D stage's export). A random frozen stem is refused.

@@ -1,7 +1,9 @@
 # @package _global_
 # pretrain_lidar with the official schedule at preset=paper: lr 2e-5, one-cycle to 2e-4 -> 2e-9.
 defaults:
-  - pretrain_lidar
+  - pretrain_lidar                              # the recipe; below: where the paper's differs
+  - override /task: pretrain
+  - override /modality: lidar
   - override /augment_lidar: official_pretrain   # rotation and scale, no flips (uvtr_lidar_vs0.075_pretrain.py)
   - override /preset: paper
   - override /renderer: neus_official   # the official render head (conf/renderer/neus_official.yaml)

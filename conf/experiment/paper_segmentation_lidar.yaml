@@ -1,7 +1,9 @@
 # @package _global_
 # segmentation_lidar with the paper-preset schedule: lr 2e-3, one-cycle to 2e-3.
 defaults:
-  - segmentation_lidar
+  - segmentation_lidar                              # the recipe; below: where the paper's differs
+  - override /task: segmentation
+  - override /modality: lidar
   - override /preset: paper
   - _self_
 

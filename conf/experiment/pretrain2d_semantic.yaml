@@ -5,10 +5,9 @@
 # then: python train.py task=detection modality=camera data=synthetic_nuscenes encoder=convnext_nano \
 #   encoder.init=stage encoder.weights=RUN/pretrained.pt
 defaults:
+  - pretrain2d_camera          # the 2D stage's recipe
   - override /task: pretrain2d
   - override /modality: camera
   - override /data: image_pool
   - override /pretext2d: semantic
   - _self_
-trainer:
-  max_epochs: 6

@@ -4,10 +4,9 @@
 #   python train.py experiment=pretrain2d_spark encoder=convnext_nano
 # then: python train.py modality=camera encoder=convnext_nano encoder.init=stage encoder.weights=RUN/pretrained.pt
 defaults:
+  - pretrain2d_camera          # the 2D stage's recipe
   - override /task: pretrain2d
   - override /modality: camera
   - override /data: image_pool
   - override /pretext2d: spark
   - _self_
-trainer:
-  max_epochs: 6

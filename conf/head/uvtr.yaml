@@ -2,7 +2,7 @@
 # Learned queries with 3D reference points, decoder layers (self-attention -> norm -> one trilinear sample of
 # the volume per query -> norm -> FFN -> norm), box refinement, Hungarian matching, focal + L1 + IoU losses,
 # denoising queries, no NMS. The values are the official fine-tune configs' (UVTRDNHead); the CPU and test
-# presets shrink the widths (conf/preset_head/).
+# presets shrink the widths (conf/preset/<preset>/head_uvtr.yaml).
 #   python train.py task=detection head=uvtr
 _target_: unipad.heads.uvtr_head.UVTRHead
 volume_channels: ${neck.out_channels}

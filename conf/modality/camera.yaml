@@ -2,8 +2,8 @@
 # Camera pre-training: 6 masked views -> ConvNeXt + FPN -> view transform -> volume; RGB + depth loss.
 # For a quick CPU run pick a small backbone: modality=camera encoder=convnext_nano.
 defaults:
-  - /fpn: preset_${preset}             # the preset's default (paper: stage4; see conf/fpn/preset_*.yaml)
-  - /view_transform: preset_${preset}  # the preset's default (paper: lss_aspp)
+  - /fpn: stage2             # one stride-8 output for the LSS lift (experiment=paper_*: stage4, official)
+  - /view_transform: lss_aspp   # the paper's LSS lift (experiment=paper_*: lss_aspp_official)
   - override /encoder: convnext_s
   - override /mask: image_patches
   - override /rays: depth_aware_rgb

@@ -7,8 +7,8 @@ defaults:
   - /encoder@lidar_encoder: voxelnet
   - /dense3d@lidar_dense: second3d
   - /mask@lidar_mask: point_blocks
-  - /fpn: preset_${preset}             # the preset's default (paper: stage4; see conf/fpn/preset_*.yaml)
-  - /view_transform: preset_${preset}  # the preset's default (paper: lss_aspp)
+  - /fpn: stage2             # one stride-8 output for the LSS lift (experiment=paper_*: stage4, official)
+  - /view_transform: lss_aspp   # the paper's LSS lift (experiment=paper_*: lss_aspp_official)
   - /fuser: sum          # or fuser=concat
   - override /encoder: convnext_s
   - override /mask: image_patches

@@ -9,13 +9,15 @@ rays: ${rays}
 optimizer:
   _target_: torch.optim.AdamW
   _partial_: true
-  lr: 2.0e-5
+  lr: ???            # the experiment's (conf/experiment/<task>_<modality>.yaml)
   weight_decay: 0.01
 scheduler: ${scheduler}   # the scheduler group
 loss_weights:
-  depth: 10.0
-  rgb: 0.0
+  depth: ???           # the experiment's
+  rgb: ???
   depth_net: 0.0       # BEVDepth-style depth supervision of the view transform (off in pre-training)
 seed: ${seed}
 lr_mult: {}            # lr multiplier per parameter-name prefix
+evaluator:             # render metrics of validation: depth L1 / abs-rel (all, masked, visible rays), RGB PSNR
+  _target_: unipad.eval.render_evaluator.RenderEvaluator
 pretext: null          # another objective in place of rendering: set by the pretext group (conf/pretext/)

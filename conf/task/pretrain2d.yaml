@@ -9,7 +9,7 @@ pretext: ${pretext2d}
 optimizer:
   _target_: torch.optim.AdamW
   _partial_: true
-  lr: 1.0e-3
+  lr: ???            # the experiment's (conf/experiment/pretrain2d_camera.yaml)
   weight_decay: 0.05
 scheduler: ${scheduler}
 seed: ${seed}

@@ -4,8 +4,11 @@
 _target_: unipad.tasks.segmentation.SegmentationTask
 branches: ${branches}            # the modality's branches; only `lidar` is used (its mask must be null)
 num_classes: 16
-decoder_channels: null           # per encoder level 0..L-2 (fine to coarse); null = the encoder's channels
-decoder_blocks: 1                # residual SubM blocks per decoder stage
+unet:                            # the sparse U-Net, given the LiDAR branch's encoder as its down path
+  _target_: unipad.encoders.spunet.SparseUNet
+  _partial_: true
+  decoder_channels: null         # per encoder level 0..L-2 (fine to coarse); null = the encoder's channels
+  decoder_blocks: 1              # residual SubM blocks per decoder stage
 head_hidden: null                # hidden width of the point head; null = one linear layer
 head_dropout: 0.0
 bn_momentum: 0.1                 # every BN of the U-Net (the encoder's own 0.01 lags in short fine-tunes); null = keep
@@ -16,14 +19,19 @@ class_weighting: null            # null | inverse_sqrt_frequency (CE weights fro
 optimizer:
   _target_: torch.optim.AdamW
   _partial_: true
-  lr: 2.0e-3
+  lr: ???            # the experiment's (conf/experiment/<task>_<modality>.yaml)
   weight_decay: 0.01
 scheduler: ${scheduler}          # the scheduler group (one-cycle for modality=lidar)
 lr_mult: {}                      # lr multiplier per parameter-name prefix, e.g. {unet.encoder: 0.1}
 pretrained: ${pretrained}
 pretrained_parts: ${pretrained_parts}
 pretrained_strict: ${pretrained_strict}
-results_dir: ${paths.run_dir}/lidarseg_results   # devkit-format predictions (nuScenes-format data only)
-devkit_eval: true                # score nuScenes-format validation data with nuscenes-devkit's LidarSegEval
+evaluator:                       # scores validation: confusion-matrix mIoU always, LidarSegEval on nuScenes-format data
+  _target_: unipad.eval.segmentation_evaluator.SegmentationEvaluator
+  results_dir: ${paths.run_dir}/lidarseg_results   # devkit-format predictions (nuScenes-format data only)
+  devkit_eval: true              # score nuScenes-format validation data with nuscenes-devkit's LidarSegEval
 seed: ${seed}
-plot_every_n_epochs: 1           # <run>/segmentation/seg_*.png: validation frame 0, prediction | ground truth | errors
+pictures:                        # <run>/segmentation/seg_*.png: validation frame 0, prediction | ground truth | errors
+  seg:
+    _target_: unipad.callbacks.pictures.SegmentationPicture
+    every_n_epochs: 1            # 0 = never (the last epoch always draws)

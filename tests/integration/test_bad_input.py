@@ -23,14 +23,16 @@ from hydra.errors import ConfigCompositionException, MissingConfigException
 from hydra.utils import instantiate
 
 from tests.conftest import ROOT, compose_config
-from unipad.artifacts.checkpoint import FORMAT_VERSION, atomic_torch_save
 from unipad.app.run import EXIT_BAD_INPUT, guarded_train
+from unipad.artifacts.checkpoint import atomic_torch_save
+from unipad.artifacts.export import FORMAT_VERSION
+from unipad.artifacts.run_folder import STUB_ENTRIES
 
 pytestmark = pytest.mark.slow
 
 QUICK = ["logger=none", "callbacks.render_maps=null", "validate_before_fit=false", "trainer.enable_progress_bar=false",
          "threads=1"]
-NUSCENES = ["data=nuscenes", "data.train_transforms=[]"]  # + preset_data/test_nuscenes
+NUSCENES = ["data=nuscenes", "data.train_transforms=[]"]  # + preset/test/data_nuscenes
 
 
 @dataclass
@@ -299,6 +301,8 @@ def test_bad_input_on_the_command_line(case, tmp_path, request):
     assert len(lines) == 1 and lines[0].startswith("error: "), lines[-5:]
     assert re.search(case.message, lines[0][len("error: "):]), lines[0]
     _nothing_half_written(run)
+    left = sorted(p.name for p in run.iterdir()) if run.exists() else []
+    assert not left or set(left) - STUB_ENTRIES, f"the refused run left a stub folder: {left}"
 
 
 def test_a_huge_ray_budget_is_refused_within_the_memory_budget(tmp_path):

@@ -11,12 +11,14 @@ from unipad.app.stages import finetune_overrides
 
 GROUPS = sorted(p.name for p in CONF.iterdir() if p.is_dir() and p.name != "hydra")
 OPTIONS = [(g, f.stem) for g in GROUPS for f in sorted((CONF / g).glob("*.yaml"))]
+# the preset folders' files (conf/preset/<size>/<file>.yaml), each composed by the choices that select it
+OPTIONS += [("preset", f"{f.parent.name}/{f.stem}") for f in sorted((CONF / "preset").glob("*/*.yaml"))]
 CAMERA_ONLY = {"fpn", "view_transform"}
 FUSION_ONLY = {"fuser"}  # groups the camera/fusion modalities bring in
 
 
-# groups chosen by interpolation of two other groups (`${preset}_${modality}` ...): option "a_b" = those choices
-PAIRED = {"preset_modality": ("preset", "modality"), "recipe": ("task", "modality"), "preset_data": ("preset", "data")}
+# the experiments chosen by the task and modality (`${task}_${modality}`): option "a_b" = those choices
+PAIRED = {f"{t}_{m}" for t in ("pretrain", "detection", "segmentation") for m in ("lidar", "camera", "fusion")}
 # groups a renderer pulls in below its own node: the override names the group at that package
 NESTED = {"field": "field@renderer.field"}
 
@@ -31,7 +33,7 @@ def _modality_for(group: str, option: str) -> str:
 
 # the 2D stage's groups compose within its experiment (it picks data=image_pool and a pretext)
 TWO_D = {("task", "pretrain2d"): ["experiment=pretrain2d_spark"],
-         ("recipe", "pretrain2d_camera"): ["experiment=pretrain2d_spark"],
+         ("experiment", "pretrain2d_camera"): ["experiment=pretrain2d_spark"],
          ("data", "image_pool"): ["experiment=pretrain2d_spark"],
          ("pretext2d", "spark"): ["experiment=pretrain2d_spark"],
          ("pretext2d", "semantic"): ["experiment=pretrain2d_semantic"]}
@@ -40,12 +42,18 @@ TWO_D = {("task", "pretrain2d"): ["experiment=pretrain2d_spark"],
 def _overrides_for(group: str, option: str, tmp_path: Path) -> list[str]:
     if (group, option) in TWO_D:
         return TWO_D[group, option] + (["preset=test"] if group == "data" else [])
-    if group == "preset_data" and option.endswith("image_pool"):
-        return ["experiment=pretrain2d_spark", f"preset={option.split('_', 1)[0]}"]
-    if group in PAIRED:
-        first, rest = option.split("_", 1)
-        a, b = PAIRED[group]
-        out = [f"{a}={first}", f"{b}={rest}"]  # which selects exactly this option file
+    if group == "preset":  # <size>/<file>: the size and the choice that selects the file
+        size, name = option.split("/")
+        if name == "data_image_pool":
+            return ["experiment=pretrain2d_spark", f"preset={size}"]
+        choice = {"common": [], "lidar": [], "camera": ["modality=camera"], "fusion": ["modality=fusion"]}.get(name)
+        if choice is None:
+            kind, value = name.split("_", 1)
+            choice = [f"data={value}"] if kind == "data" else ["task=detection", f"head={value}"]
+        out = [f"preset={size}", *choice]
+    elif group == "experiment" and option in PAIRED:
+        task, modality = option.split("_")
+        out = [f"task={task}", f"modality={modality}"]  # which selects exactly this experiment file
     elif group in ("modality", "experiment"):  # an experiment sets its own task and modality
         out = [f"{group}={option}"]
     elif group in NESTED:

@@ -24,7 +24,6 @@ def compose_train(conf_dir: Path) -> Callable[[list[str]], DictConfig]:
         from hydra import compose as hydra_compose
         from hydra import initialize_config_dir
         from hydra.core.global_hydra import GlobalHydra
-
         from hydra.errors import HydraException, MissingConfigException
 
         GlobalHydra.instance().clear()

@@ -298,7 +298,8 @@ def _check_run_control(cfg: DictConfig) -> None:
 MODEL_NODES = ("grid", "encoder", "lidar_encoder", "dense3d", "lidar_dense", "fpn", "view_transform", "neck", "fuser",
                "renderer", "head", "branches")
 TRAINING_ONLY_TASK_KEYS = {"optimizer", "scheduler", "lr_mult", "loss_weights", "seed", "rays", "pretrained",
-                           "pretrained_parts", "pretrained_strict", "results_dir", "devkit_eval", "class_weighting",
+                           "pretrained_parts", "pretrained_strict", "class_weighting",
+                           "evaluator", "pictures",  # scoring and drawing: no weights
                            "tta_flip", "tta_scales"}  # test-time augmentation: an evaluation choice
 
 
@@ -327,7 +328,9 @@ def model_config_diff(old: Mapping, new: Mapping, limit: int = 4) -> list[str]:
                      if "." in k and k.split(".")[1] not in MODEL_NODES})  # the task repeats the nodes above
         return flat
 
-    a, b = model(old), model(new)
+    from unipad.artifacts.run_folder import upgrade_run_config  # here: train.py imports this module before torch
+
+    a, b = model(upgrade_run_config(old)), model(new)  # a config stored by an older unipad, as read today
     missing = object()
     keys = [k for k in sorted(set(a) | set(b)) if a.get(k, missing) != b.get(k, missing)]
     # branches.* and task.* repeat the group nodes by interpolation: name the group keys when they differ
@@ -336,29 +339,35 @@ def model_config_diff(old: Mapping, new: Mapping, limit: int = 4) -> list[str]:
     return diffs[:limit] + ([f"... {len(diffs) - limit} more"] if len(diffs) > limit else [])
 
 
-# The recipe of a run: conf/recipe/<task>_<modality>.yaml, chosen by the task and modality groups (directly, or
-# through an experiment file that sets them); conf/experiment/paper_<recipe>.yaml adds the official schedule.
+# The recipe of a run: conf/experiment/<task>_<modality>.yaml, chosen by the task and modality groups (or a named
+# experiment that sets them, e.g. paper_<task>_<modality> with the official schedule); its recipe.name says which.
 
 
-def check_recipe(cfg: DictConfig, choices: Mapping[str, str | None]) -> None:
+def check_recipe(cfg: DictConfig, choices: Mapping[str, str | None], overrides: Sequence[str] | None = None) -> None:
     """The composed run uses the recipe of its task and modality, and ``preset=paper`` runs its official schedule.
 
     ``choices`` are Hydra's group choices of the run (``HydraConfig.get().runtime.choices``): ``task``,
-    ``modality``, ``preset`` and ``experiment`` (None unless given). The recipe files and the paper experiments
-    name the task and modality their values are for in ``recipe.name``.
+    ``modality``, ``preset`` and ``experiment``. ``overrides``: the command line's (None: an ``experiment`` other than
+    the task and modality's own counts as given). The experiment files name the task and modality their values are
+    for in ``recipe.name``.
 
     Raises:
         ValueError: a recipe for another task or modality (an experiment whose task or modality was overridden), or
-            preset=paper with the short-schedule recipe that no experiment chose.
+            preset=paper with the short-schedule recipe that no experiment= chose.
     """
     pair = f"{choices.get('task')}_{choices.get('modality')}"
     recipe = cfg.get("recipe") or {}
     official = recipe.get("schedule") == "official"
     if recipe.get("name") not in (None, pair):
-        given = f"experiment={choices['experiment']}" if choices.get("experiment") else f"recipe={recipe.name}"
-        _fail(f"{given} is the {recipe.get('schedule')}-schedule recipe of {recipe.name}, not of task="
-              f"{choices.get('task')} modality={choices.get('modality')}: use experiment={'paper_' * official}{pair}")
-    if choices.get("preset") == "paper" and not choices.get("experiment"):
+        task, modality = choices.get("task"), choices.get("modality")
+        use = f"experiment=paper_{pair}" if official else f"task={task} modality={modality} (the recipe follows them)"
+        _fail(f"experiment={choices.get('experiment')} is the {recipe.get('schedule')}-schedule recipe of {recipe.name}, "
+              f"not of task={task} modality={modality}: use {use}")
+    if overrides is None:
+        given = choices.get("experiment") not in (None, pair)
+    else:
+        given = any(o.split("=")[0].lstrip("+~") == "experiment" for o in overrides)
+    if choices.get("preset") == "paper" and not official and not given:
         _fail(f"preset=paper runs the official schedule: use experiment=paper_{pair} "
               "(or give experiment=... explicitly)")
     if choices.get("pretext") not in (None, "render") and choices.get("task") != "pretrain":
@@ -366,12 +375,20 @@ def check_recipe(cfg: DictConfig, choices: Mapping[str, str | None]) -> None:
               f"task={choices.get('task')}")
 
 
+# Config groups of the earlier layout and their spelling now (one line instead of Hydra's "Could not find").
+RENAMED_GROUPS = {"recipe": "the recipe is the experiment: experiment=NAME (conf/experiment/NAME.yaml)",
+                  "preset_modality": "the sizes are the files of conf/preset/<preset>/: preset=test|cpu|paper",
+                  "preset_data": "the sizes are the files of conf/preset/<preset>/: preset=test|cpu|paper",
+                  "preset_head": "the sizes are the files of conf/preset/<preset>/: preset=test|cpu|paper"}
+
+
 def _names(folder: Path) -> list[str]:
     return sorted(p.stem for p in folder.glob("*.yaml"))
 
 
 def check_recipe_overrides(overrides: Sequence[str], conf: Path) -> None:
-    """Before composition: the command line's task / modality / experiment choices name an existing recipe.
+    """Before composition: the command line's task / modality / preset / experiment choices name an existing recipe
+    (conf/experiment/<task>_<modality>.yaml) or experiment, and no group of the earlier layout (``RENAMED_GROUPS``).
 
     Hydra answers a missing recipe or experiment with a multi-line "Could not find ..."; this names the supported
     ones in one line. Sweeps (``task=a,b``) check every combination. What this cannot read (another primary
@@ -387,9 +404,9 @@ def check_recipe_overrides(overrides: Sequence[str], conf: Path) -> None:
     if any(a.split("=")[0] in other_primary for a in overrides):
         return
     listed = OmegaConf.to_container(OmegaConf.load(conf / "train.yaml").defaults)  # unresolved: ${task}_${modality}
-    defaults = {k: v for d in listed if isinstance(d, dict) for k, v in d.items()}
+    defaults = {k.removeprefix("optional "): v for d in listed if isinstance(d, dict) for k, v in d.items()}
     values: dict[str, list[str | None]] = {"task": [defaults["task"]], "modality": [defaults["modality"]],
-                                           "experiment": [None]}
+                                           "preset": [defaults["preset"]], "experiment": [None]}
     parser = OverridesParser.create()
     for arg in overrides:
         if arg.startswith("-") or "=" not in arg and not arg.startswith("~"):
@@ -398,6 +415,8 @@ def check_recipe_overrides(overrides: Sequence[str], conf: Path) -> None:
             (o,) = parser.parse_overrides([arg])
         except HydraException:  # a syntax error: Hydra reports it
             return
+        if (old_group := o.key_or_group.lstrip("+")) in RENAMED_GROUPS:
+            _fail(f"{arg}: no config group {old_group} any more; {RENAMED_GROUPS[old_group]}")
         if o.key_or_group not in values or o.package is not None:
             continue
         if o.is_delete():
@@ -409,8 +428,9 @@ def check_recipe_overrides(overrides: Sequence[str], conf: Path) -> None:
                 values[o.key_or_group] = list(o.sweep_string_iterator())
             except HydraException:  # a glob (needs Hydra's config loader) or an interval: left to Hydra
                 return
-    for group in ("task", "modality"):  # a typo is named as one, before it can look like a missing recipe
-        options = _names(conf / group)
+    for group in ("task", "modality", "preset"):  # a typo is named as one, before it can look like a missing recipe
+        options = sorted(d.name for d in (conf / group).iterdir() if d.is_dir()) if group == "preset" \
+            else _names(conf / group)
         for value in values[group]:
             if value not in (None, "null") and value not in options:
                 close = difflib.get_close_matches(str(value), options, n=1)
@@ -422,9 +442,16 @@ def check_recipe_overrides(overrides: Sequence[str], conf: Path) -> None:
             folders = sorted(f"{d.name}/..." for d in (conf / "experiment").iterdir() if d.is_dir())
             _fail(f"experiment={name}: no conf/experiment/{name}.yaml; the experiments are "
                   f"{', '.join(_names(conf / 'experiment') + folders)}")
+    recipes = [f"{t}_{m}" for t, m in itertools.product(_names(conf / "task"), _names(conf / "modality"))
+               if (conf / "experiment" / f"{t}_{m}.yaml").is_file()]  # the task and modality pairs with a recipe
+    pairs = {f"{t}_{m}" for t, m in itertools.product(values["task"], values["modality"])}
+    for name in experiments:  # a task and modality's own recipe is chosen by them (it cannot set them itself)
+        if name in recipes and pairs != {name}:
+            task, modality = name.split("_")
+            _fail(f"experiment={name} is the recipe that task={task} modality={modality} choose: give "
+                  f"task={task} modality={modality} instead")
     if experiments:
         return  # the experiment sets the task and modality
-    recipes = _names(conf / "recipe")
     for task, modality in itertools.product(values["task"], values["modality"]):
         if f"{task}_{modality}" not in recipes:
             _fail(f"task={task} modality={modality}: no recipe for this pair; the supported task_modality recipes are "

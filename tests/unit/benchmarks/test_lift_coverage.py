@@ -118,8 +118,8 @@ def test_main_at_the_test_preset_writes_json(tmp_path):
     assert data == json.loads(json.dumps(result))
     assert [r["view_transform_option"] for r in data["rows"]] == ["lss_aspp", "uvtr"]
     lss, uvtr = data["rows"]
-    assert lss["image_size"] == [32, 56] and lss["padded_size"] == [32, 64] and lss["strides"] == [4]
-    assert lss["feature_hw"] == [[8, 16]] and uvtr["strides"] == [4, 8, 16, 32]
+    assert lss["image_size"] == [32, 56] and lss["padded_size"] == [32, 64] and lss["strides"] == [8]
+    assert lss["feature_hw"] == [[4, 8]] and uvtr["strides"] == [4, 8, 16, 32]
     assert uvtr["overall"]["fraction"] == 1.0 and 0 < lss["overall"]["fraction"] <= 1
     assert set(lss["bands"]) == {"0-10", "10-20", "20-32", "32-54"}
     assert 0 < data["cpu_min_0_32"] <= 1

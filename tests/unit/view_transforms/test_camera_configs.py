@@ -50,14 +50,16 @@ def test_detection_adds_three_volume_convs_that_a_hand_off_may_lack(modality, vi
 
 @pytest.mark.parametrize("preset,view_transform,fpn_outs", [("cpu", "lss.LSSViewTransform", 3),
                                                             ("paper", "lss.LSSViewTransform", 1),
-                                                            ("test", "uvtr.UVTRViewTransform", 4)])
+                                                            ("test", "lss.LSSViewTransform", 3)])
 def test_each_preset_picks_its_measured_camera_default(preset, view_transform, fpn_outs):
-    """cpu: LSS lifting the stride-8 output of the FPN over stages 2-4 on 192 x 352 images (the lift reaches >= 95 %
-    of the in-view voxels to 32 m, docs/benchmarks.md "Lift coverage"); paper: the official stage 4; test: UVTR."""
-    cfg = compose_config([f"preset={preset}", "modality=camera"])
+    """cpu and test (the same architecture, smaller): LSS lifting the stride-8 output of the FPN over stages 2-4
+    (on 192 x 352 images at cpu, the lift reaches >= 95 % of the in-view voxels to 32 m, docs/benchmarks.md "Lift
+    coverage"); paper: the official stage 4, chosen by the paper experiment (a preset sets sizes only)."""
+    extra = ["experiment=paper_pretrain_camera"] if preset == "paper" else ["modality=camera"]
+    cfg = compose_config([f"preset={preset}", *extra])
     assert cfg.view_transform._target_ == f"unipad.view_transforms.{view_transform}"
     assert cfg.fpn.num_outs == fpn_outs and cfg.view_transform.get("level", 0) == 0
-    assert list(cfg.encoder.out_indices) == {"cpu": [1, 2, 3], "paper": [3], "test": [0, 1, 2, 3]}[preset]
+    assert list(cfg.encoder.out_indices) == {"cpu": [1, 2, 3], "paper": [3], "test": [1, 2, 3]}[preset]
     if preset == "cpu":
         assert list(cfg.data.world.image_size) == [192, 352]
         lidar = compose_config(["preset=cpu", "modality=lidar"])

@@ -6,6 +6,8 @@
 defaults:
   - /experiment/gain/default/common
   - /experiment/detection_camera
+  - override /task: detection
+  - override /modality: camera
   - override /encoder: convnext_nano
   - _self_
 

@@ -6,6 +6,8 @@
 defaults:
   - /experiment/gain/default/common
   - /experiment/detection_fusion
+  - override /task: detection
+  - override /modality: fusion
   - override /encoder: convnext_nano
   - _self_
 

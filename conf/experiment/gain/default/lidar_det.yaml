@@ -6,6 +6,8 @@
 defaults:
   - /experiment/gain/default/common
   - /experiment/detection_lidar
+  - override /task: detection
+  - override /modality: lidar
   - _self_
 
 head:

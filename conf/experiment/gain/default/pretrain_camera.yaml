@@ -4,6 +4,8 @@
 defaults:
   - /experiment/gain/default/common
   - /experiment/pretrain_camera
+  - override /task: pretrain
+  - override /modality: camera
   - override /encoder: convnext_nano
   - _self_
 

@@ -4,6 +4,8 @@
 defaults:
   - /experiment/gain/default/common
   - /experiment/pretrain_fusion
+  - override /task: pretrain
+  - override /modality: fusion
   - override /encoder: convnext_nano
   - _self_
 

@@ -4,6 +4,8 @@
 defaults:
   - /experiment/gain/default/common
   - /experiment/pretrain_lidar
+  - override /task: pretrain
+  - override /modality: lidar
   - _self_
 
 trainer:

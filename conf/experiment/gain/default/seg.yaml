@@ -4,6 +4,8 @@
 defaults:
   - /experiment/gain/default/common
   - /experiment/segmentation_lidar
+  - override /task: segmentation
+  - override /modality: lidar
   - _self_
 
 trainer:

@@ -4,5 +4,7 @@
 defaults:
   - /experiment/gain/quick/common
   - /experiment/detection_camera
+  - override /task: detection
+  - override /modality: camera
   - override /encoder: convnext_pico
   - _self_

@@ -4,5 +4,7 @@
 defaults:
   - /experiment/gain/quick/common
   - /experiment/detection_fusion
+  - override /task: detection
+  - override /modality: fusion
   - override /encoder: convnext_pico
   - _self_

@@ -4,4 +4,6 @@
 defaults:
   - /experiment/gain/quick/common
   - /experiment/detection_lidar
+  - override /task: detection
+  - override /modality: lidar
   - _self_

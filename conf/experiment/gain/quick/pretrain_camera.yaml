@@ -4,5 +4,7 @@
 defaults:
   - /experiment/gain/quick/common
   - /experiment/pretrain_camera
+  - override /task: pretrain
+  - override /modality: camera
   - override /encoder: convnext_pico
   - _self_

@@ -4,5 +4,7 @@
 defaults:
   - /experiment/gain/quick/common
   - /experiment/pretrain_fusion
+  - override /task: pretrain
+  - override /modality: fusion
   - override /encoder: convnext_pico
   - _self_

@@ -4,4 +4,6 @@
 defaults:
   - /experiment/gain/quick/common
   - /experiment/pretrain_lidar
+  - override /task: pretrain
+  - override /modality: lidar
   - _self_

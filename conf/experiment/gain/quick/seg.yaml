@@ -4,4 +4,6 @@
 defaults:
   - /experiment/gain/quick/common
   - /experiment/segmentation_lidar
+  - override /task: segmentation
+  - override /modality: lidar
   - _self_

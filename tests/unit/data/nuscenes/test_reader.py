@@ -544,7 +544,7 @@ def test_pretrain_smoke_on_nuscenes(export_root, tmp_path):
     from tests.conftest import compose_config
     from unipad.app.run import train
 
-    # preset=test's data sizes for this source come from conf/preset_data/test_nuscenes.yaml
+    # preset=test's data sizes for this source come from conf/preset/test/data_nuscenes.yaml
     cfg = compose_config(["preset=test", "data=nuscenes", f"data.root={export_root}",
                           f"data.cache_dir={tmp_path / 'cache'}", "data.train_split=[scene-0061]",
                           "logger=none", "callbacks.render_maps=null"], run_dir=tmp_path / "run")

@@ -1,3 +1,0 @@
-# The default FPN at preset=paper: stage 4 only, one output (official).
-defaults:
-  - stage4

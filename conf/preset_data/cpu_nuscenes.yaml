@@ -1,6 +1,0 @@
-# @package _global_
-# preset=cpu, data=nuscenes: loader sizes and image resize (a few minutes on 2 CPU cores).
-data:
-  batch_size: 2
-  num_workers: 1
-  image_size: [96, 176]

@@ -1,9 +1,0 @@
-# @package _global_
-# preset=test, data=nuscenes: loader sizes and image resize (tiny and fast, for tests).
-data:
-  batch_size: 1
-  num_workers: 0
-  cache_dir: null
-  image_size: [32, 56]
-  sweeps: 1
-  progress: false

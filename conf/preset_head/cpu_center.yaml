@@ -1,2 +1,0 @@
-# @package _global_
-# preset=cpu: the head group's values.

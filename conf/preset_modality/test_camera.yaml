@@ -1,6 +1,0 @@
-# @package _global_
-# preset=test, modality=camera: FPN width (the backbone is the encoder= choice).
-fpn:
-  out_channels: 8
-scheduler:
-  warmup_steps: 1

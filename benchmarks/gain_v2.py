@@ -284,7 +284,7 @@ def read_result(cfg: dict, job: Job, test: bool = False) -> dict | None:
 
 
 def write_result(cfg: dict, job: Job, metrics: dict, wall: float | None) -> dict:
-    from unipad.app.evaluate import write_json
+    from unipad.artifacts.checkpoint import write_json
 
     res = {"job": job.name, "study": job.study, "arm": job.arm, "fraction": job.fraction, "replicate": job.replicate,
            "seeds": job.seeds, "steps": job.steps, "config_hash": job.config_hash, "overrides": job.protocol,
@@ -335,7 +335,7 @@ def select_budget(curve: dict[int, float], start: int, maximum: int, tolerance: 
 def select_budgets(cfg: dict, studies: list[str], work: Path, extra: list[str], log) -> dict:
     """Runs the scratch arm of replicate 0 at growing budgets on the validation scenes until
     :func:`select_budget` decides, per study and fraction; writes ``<results>/<study>/budgets.json``."""
-    from unipad.app.evaluate import write_json
+    from unipad.artifacts.checkpoint import write_json
 
     s = cfg["budget_search"]
     chosen = {}
@@ -470,8 +470,8 @@ def test_data_root(eval_cfg: dict) -> Path:
 
 def score_test_job(cfg: dict, job: Job, kind: str, threads: int | None, log) -> dict:
     """``eval.py`` of the job's fine-tune on the test world, then its per-scene scores; the test result JSON."""
+    from unipad.artifacts.checkpoint import write_json
     from unipad.eval.lidarseg import load_nuscenes
-    from unipad.app.evaluate import write_json
 
     out = job.run_dir / f"test_eval_{result_hash(cfg, job, test=True)}"  # another test world: another folder
     cmd = [sys.executable, "eval.py", f"ckpt={job.run_dir / 'finetuned.pt'}", f"out={out}",
@@ -661,7 +661,7 @@ def plot_label_efficiency(summary: dict, path: Path) -> None:
 def report(cfg: dict, studies: list[str], jobs: list[Job], records: dict[str, dict | None]) -> dict:
     """Collates the results into ``summary.json``, ``report.md`` and ``label_efficiency.png`` under results_dir;
     returns the summary. Studies of an earlier report that are not selected now are kept."""
-    from unipad.app.evaluate import write_json
+    from unipad.artifacts.checkpoint import write_json
 
     root = results_root(cfg)
     path = root / "summary.json"

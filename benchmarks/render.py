@@ -7,7 +7,7 @@ backward included), depth-only vs depth+RGB, sdf_diff vs cos alpha (``cos`` rows
 ``cos_at=start depth_at=start depth_clip=frame``, as ``experiment=paper_*``, on both lookups); and the other renderers
 (VolSDF with its error-bound sampler, UniSurf) on the fast lookup at the same sample counts, NeuS with the
 other field MLP backends (lookup ``fast:torch`` = the blocked torch Function, ``fast:compile`` = torch.compile of
-the head; ``fast`` = the default, the compiled C kernel on CPU; unipad.fields.fused_mlp), and the Gaussian
+the head; ``fast`` = the default, the compiled C kernel on CPU; unipad.ops.fused_mlp), and the Gaussian
 splatting head (``renderer=gaussian``: one Gaussian per sample, K = n_samples + n_importance anchors per ray; its
 "alpha" column is the recompute mode, "-" = the default ``recompute=splat``) with its time and memory as a fraction
 of NeuS's (fast, sdf_diff, same loss) in the same run. Shapes:
@@ -99,9 +99,9 @@ def make_renderer(shape: str, lookup: str, alpha: str, channels: int = 32, rgb_m
                   kind: str = "neus"):
     import torch
 
-    from unipad.fields import fused_mlp
     from unipad.fields.gaussian_field import GaussianField
     from unipad.fields.sdf_field import SDFField
+    from unipad.ops import fused_mlp
     from unipad.renderers.gaussian import GaussianRenderer
     from unipad.renderers.neus import NeuSRenderer
     from unipad.renderers.unisurf import UniSurfRenderer
@@ -276,7 +276,7 @@ def mlp_backend_ab(shape: str, threads: int, rounds: int, backends: list[str]) -
     alike) next to the official-like reference (``reference``/cos): min and median step time per loss."""
     import torch
 
-    from unipad.fields import fused_mlp
+    from unipad.ops import fused_mlp
 
     torch.set_num_threads(threads)
     volume, rays = make_inputs(shape)

@@ -1,4 +1,4 @@
-"""A/B of the fast render head with and without the compiled trilinear kernels (``unipad.fields.native``)
+"""A/B of the fast render head with and without the compiled trilinear kernels (``unipad.ops.native``)
 at the paper shape.
 
     python benchmarks/render_ab.py [--threads 1 2] [--repeats 5]
@@ -28,7 +28,7 @@ def case(threads: int, use_native: bool, repeats: int) -> dict:
     sys.path.insert(0, str(HERE.parent))
     from render import make_inputs, make_renderer, step_fn
 
-    from unipad.fields import native
+    from unipad.ops import native
 
     torch.set_num_threads(threads)
     if not use_native:

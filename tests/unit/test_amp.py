@@ -6,9 +6,9 @@ import math
 import pytest
 import torch
 
+from unipad.app.run import train
 from unipad.necks.projection import VolumeProjection
 from unipad.renderers.neus import NeuSRenderer
-from unipad.app.run import train
 
 FAST = ["logger=none", "callbacks.render_maps=null", "validate_before_fit=false", "trainer.enable_progress_bar=false",
         "trainer.precision=bf16-mixed", "trainer.max_steps=2"]

@@ -17,14 +17,14 @@ ROOT = Path(__file__).resolve().parents[2]
 
 LAYERS: list[list[str]] = [
     # 0 core: the grid, the data contracts, the run artifacts (checkpoint format, atomic writes, locks, exports,
-    #   merges) and the speed layer (compiled-kernel build cache, worker pool, hand-written kernels; the synthetic
-    #   world's camera raycaster uses them, so they sit below the data)
-    ["unipad", "unipad.geometry", "unipad.types", "unipad.errors", "unipad.artifacts", "unipad.ops",
-     "unipad.fields.native", "unipad.fields.workers"],
+    #   merges) and the speed layer unipad.ops (compiled-kernel build cache, worker pool, C kernels, hand-written
+    #   autograd Functions beside their references; the synthetic world's camera raycaster uses the build cache,
+    #   so it sits below the data)
+    ["unipad", "unipad.geometry", "unipad.types", "unipad.errors", "unipad.artifacts", "unipad.ops"],
     # 1 data sources (nuScenes, the synthetic world) and the class tables
     ["unipad.data"],
-    # 2 building blocks: sparse convs, the field and its lookup, boxes, masks, ray selection, metrics,
-    #   along-ray sampling, compositing and splatting (the renderers' lowest layer)
+    # 2 building blocks: sparse convs, the fields (SDF, Gaussian; their lookup is in ops), boxes, masks, ray
+    #   selection, metrics, along-ray sampling, compositing and splatting (the renderers' lowest layer)
     #   augmentations that need box overlaps (GT-paste's object database; the data modules reach it through
     #   unipad.data.transforms.attach_steps, without importing it)
     ["unipad.sparse", "unipad.fields", "unipad.boxes", "unipad.masking", "unipad.rays", "unipad.metrics",
@@ -32,9 +32,9 @@ LAYERS: list[list[str]] = [
      "unipad.renderers.compositing", "unipad.renderers.sampling", "unipad.renderers.splatting"],
     # 3 losses
     ["unipad.losses"],
-    # 4 model components and devkit evaluation
+    # 4 model components, the evaluators (devkit scoring, render metrics) and the pictures of results
     ["unipad.encoders", "unipad.view_transforms", "unipad.necks", "unipad.heads", "unipad.renderers", "unipad.eval",
-     "unipad.pretext"],
+     "unipad.pretext", "unipad.plotting"],
     # 5 LightningModules
     ["unipad.tasks"],
     # 6 the application: callbacks, run assembly, stages and tools, loggers, sweeps, converters

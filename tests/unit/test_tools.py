@@ -59,8 +59,8 @@ def test_repeated_frames_are_refused():
 
 def test_predicted_box_plys_hold_the_boxes_over_the_points(tmp_path):
     from tests.unit.data.test_world_export import read_ply
-    from unipad.data.transforms import box_corners
     from unipad.app.predict import write_box_plys
+    from unipad.data.transforms import box_corners
 
     points = np.array([[1.0, 2.0, 0.0], [3.0, -1.0, 0.5]], np.float32)
     gt = np.array([[5.0, 0.0, 0.0, 4.0, 2.0, 1.5, 0.3]])

@@ -35,12 +35,12 @@ import numpy as np
 import torch
 from torch.utils.data import Subset
 
+from unipad.artifacts.checkpoint import atomic_path, follow_umask
+from unipad.artifacts.filelock import exclusive_lock
 from unipad.boxes.coder import box_corners_bev
 from unipad.boxes.iou import convex_intersection_area
-from unipad.artifacts.checkpoint import atomic_path
 from unipad.data.classes import DETECTION_CLASSES
 from unipad.data.transforms import Compose, points_in_boxes
-from unipad.artifacts.filelock import exclusive_lock, follow_umask
 
 log = logging.getLogger("unipad")
 

@@ -36,7 +36,8 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from unipad.artifacts.checkpoint import LoadReport, load_pretrained, non_finite_tensors
+from unipad.artifacts.checkpoint import non_finite_tensors
+from unipad.artifacts.handoff import LoadReport, load_pretrained
 from unipad.encoders.convnext_keys import (
     WEIGHTS_SCHEMES,
     detect_scheme,
@@ -406,7 +407,7 @@ def load_convnext_weights(
 def load_stage_export(model: ConvNeXt, path: str | os.PathLike) -> InitResult:
     """Load the ``camera_encoder`` part of a unipad ``pretrained.pt`` (``init=stage``): every key must match.
 
-    Read with ``unipad.artifacts.checkpoint.load_pretrained``; a missing, unexpected or shape-mismatched key is refused.
+    Read with ``unipad.artifacts.handoff.load_pretrained``; a missing, unexpected or shape-mismatched key is refused.
 
     Raises:
         ValueError: one line naming ``encoder.weights`` and the file: not found, not a unipad export, no

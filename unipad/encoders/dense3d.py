@@ -24,8 +24,8 @@ from collections.abc import Sequence
 import torch
 from torch import nn
 
-from unipad.ops.dense_conv import Conv3d
 from unipad.encoders.lidar_voxelnet import set_bn_momentum
+from unipad.ops.dense_conv import Conv3d
 
 __all__ = ["DenseStage3D"]
 

@@ -21,8 +21,8 @@ import torch.nn.functional as F
 from torch import nn
 
 from unipad.data.points import INTENSITY
-from unipad.fields.trilinear import trilinear
 from unipad.geometry import VolumeGrid, inside_box
+from unipad.ops.trilinear import trilinear
 from unipad.pretext.base import Pretext, PretextInput, PretextOutput
 from unipad.rays.bundle import choose
 

@@ -139,7 +139,7 @@ def test_report_collates_per_scene_test_scores_into_the_summary(tmp_path, monkey
     rng = np.random.default_rng(0)
     base = rng.uniform(0.2, 0.3, size=24)
     gain = {"scratch": 0.0, "scratch_cm": 0.02, "unipad": 0.05}
-    from unipad.app.evaluate import write_json
+    from unipad.artifacts.checkpoint import write_json
     for j in jobs:
         if j.arm == "pretrain":
             continue
@@ -202,7 +202,7 @@ def test_pretext_arms_add_their_own_pretraining_and_rows_against_scratch_and_uni
     monkeypatch.setattr(gain_v2, "run_job", lambda n, o, d, log: ({"val/miou_devkit": 0.3}, 1.0))
     monkeypatch.setattr(gain_v2, "plot_label_efficiency", lambda summary, path: None)
     gain_v2.run_jobs(cfg, jobs, lambda m: None)
-    from unipad.app.evaluate import write_json
+    from unipad.artifacts.checkpoint import write_json
     gain = {"scratch": 0.0, "scratch_cm": 0.01, "unipad": 0.05, "occupancy": 0.02, "mae": 0.03}
     for j in jobs:
         if j.arm != "pretrain":

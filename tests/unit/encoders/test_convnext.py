@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from unipad.artifacts.checkpoint import export_pretrained
+from unipad.artifacts.export import export_pretrained
 from unipad.encoders.camera_convnext import (
     ConvNeXt,
     load_convnext_weights,

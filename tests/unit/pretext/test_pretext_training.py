@@ -9,7 +9,7 @@ from hydra.utils import instantiate
 
 from tests.conftest import compose_config
 from tests.unit.rays.scene import make_batch
-from unipad.artifacts.checkpoint import export_pretrained
+from unipad.artifacts.export import export_pretrained
 from unipad.geometry import VolumeGrid
 from unipad.pretext.base import PretextInput
 from unipad.pretext.depth import ImageDepthPretext

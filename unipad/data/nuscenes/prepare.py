@@ -46,9 +46,9 @@ from typing import Any, Sequence
 import numpy as np
 
 from unipad.artifacts.checkpoint import atomic_path
+from unipad.artifacts.filelock import exclusive_lock
 from unipad.data.nuscenes import reader
 from unipad.data.nuscenes.validate import BadSampleError, check_lidar_file, check_record
-from unipad.artifacts.filelock import exclusive_lock
 
 log = logging.getLogger("unipad")
 

@@ -45,8 +45,8 @@ from unipad.data.cameras import CAMERA_NAMES
 from unipad.data.classes import SEG_INDEX
 from unipad.data.open3d_import import import_open3d
 from unipad.data.points import INTENSITY, NUM_POINT_COLUMNS, RING, TIME_LAG
-from unipad.fields.native import LazyLibrary, load_library
 from unipad.geometry import make_lidar2img
+from unipad.ops.build_cache import LazyLibrary, load_library
 
 # yaw (deg, about +z from +x) and mount offset from the LiDAR (x, y, z metres), nuScenes-like.
 CAMERA_YAWS_DEG: tuple[float, ...] = (0.0, -55.0, 55.0, 180.0, 110.0, -110.0)
@@ -673,7 +673,7 @@ def surface_colour(q: np.ndarray, attrs: SurfaceAttributes, prim: np.ndarray, no
 # ----------------------------------------------------------------------------- compiled kernels
 
 def _load_kernels() -> ctypes.CDLL:
-    """Build (once per user, cached by ``unipad.fields.native.load_library``) and load ``_KERNEL_SOURCE``.
+    """Build (once per user, cached by ``unipad.ops.build_cache.load_library``) and load ``_KERNEL_SOURCE``.
     No FP contraction: the shading must round exactly as the numpy float32 code does."""
     with tempfile.TemporaryDirectory(prefix="unipad-synthetic-") as tmp:
         source = Path(tmp) / "synthetic_camera_kernels.c"

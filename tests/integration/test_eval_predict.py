@@ -131,6 +131,28 @@ def test_saved_run_config_redirects_the_run_folder_and_drops_the_handoff(tmp_pat
         saved_run_config(saved, ["data=nuscenes"], tmp_path / "new")
 
 
+def test_groups_without_a_node_recompose_the_run_and_must_keep_its_model(tmp_path):
+    """eval.py ckpt=... preset=test (the run's own preset) or modality=lidar is accepted (it was refused as "not a
+    key of the run config"); a preset that builds another model is refused naming the keys."""
+    from omegaconf import OmegaConf
+
+    from unipad.app.cli import compose_train
+    from unipad.artifacts.saved import SavedModel
+
+    line = ["preset=test", "task=detection"]
+    cfg = compose_config(line, run_dir=tmp_path / "old")
+    stored = {**OmegaConf.to_container(cfg, resolve=True), "command_line": line}
+    saved = SavedModel(tmp_path / "x.pt", "export", stored, {}, None)
+    compose = compose_train(ROOT / "conf")
+    same = saved_run_config(saved, ["preset=test", "modality=lidar", "data.batch_size=2"], tmp_path / "new", compose)
+    assert same.data.batch_size == 2 and same.paths.run_dir == str(tmp_path / "new")
+    assert OmegaConf.to_container(same.grid) == stored["grid"] and list(same.command_line) == line
+    with pytest.raises(ValueError, match=r"the overrides change the model it was trained with \(dense3d"):
+        saved_run_config(saved, ["preset=cpu"], tmp_path / "new", compose)
+    with pytest.raises(ValueError, match=r"^In 'train': Could not find 'preset/tst/"):
+        saved_run_config(saved, ["preset=tst"], tmp_path / "new", compose)
+
+
 def test_an_export_without_a_model_part_is_refused(tmp_path):
     """An export of an older unipad (no renderer part) cannot be evaluated: the field would be random."""
     run = tmp_path / "pre"

@@ -90,18 +90,23 @@ def saved_run_config(saved: SavedModel, overrides: Sequence[str], out: Path,
         parsed = OverridesParser.create().parse_overrides([str(o) for o in overrides])
     except HydraException as e:
         raise ValueError(f"overrides {list(overrides)}: {str(e).splitlines()[0]}") from None
-    groups = [o for o in parsed if "." not in o.key_or_group and isinstance(stored.get(o.key_or_group), dict)
-              and isinstance(o.value(), str) and not o.is_delete()]
+    plain = [o for o in parsed if "." not in o.key_or_group and isinstance(o.value(), str) and not o.is_delete()
+             and not o.is_add()]
+    groups = [o for o in plain if isinstance(stored.get(o.key_or_group), dict)]  # a group stored as a node: data=...
+    whole = [o for o in plain if o.key_or_group not in stored]  # a group with no node of its own: preset=, modality=
     config = dict(stored)
-    if groups:
+    if groups or whole:
         line = stored.get("command_line")
         if line is None or compose_fn is None:
-            g = groups[0].key_or_group
-            raise ValueError(f"{g}={groups[0].value()}: this file stores no command line to recompose the '{g}' "
-                             f"group from (written before command_line was stored); set its keys instead ({g}.KEY=...)")
-        mine = {o.key_or_group for o in groups}
-        fresh = compose_fn([o for o in line if _key(o) not in mine] + [o.input_line for o in groups]
+            g = (groups or whole)[0]
+            raise ValueError(f"{g.key_or_group}={g.value()}: this file stores no command line to recompose the "
+                             f"'{g.key_or_group}' group from (written before command_line was stored); set its keys "
+                             f"instead ({g.key_or_group}.KEY=...)")
+        mine = {o.key_or_group for o in groups + whole}
+        fresh = compose_fn([o for o in line if _key(o) not in mine] + [o.input_line for o in groups + whole]
                            + [f"paths.run_dir={out}"])
+        if whole:  # the run recomposed as a whole; the model check below refuses one that another model would be
+            config = {**OmegaConf.to_container(fresh, resolve=True), "command_line": line}
         for o in groups:
             config[o.key_or_group] = OmegaConf.to_container(fresh[o.key_or_group], resolve=True)
     old_run = str(stored.get("paths", {}).get("run_dir", ""))
@@ -110,7 +115,7 @@ def saved_run_config(saved: SavedModel, overrides: Sequence[str], out: Path,
     cfg = OmegaConf.create(config)
     OmegaConf.set_struct(cfg, True)
     for o in parsed:
-        if any(o is g for g in groups):
+        if any(o is g for g in groups + whole):
             continue
         key = o.key_or_group
         if o.is_delete():

@@ -205,3 +205,18 @@ def test_render_memory_estimate_and_budget(tmp_path):
     seg = compose_config(["preset=test", "task=segmentation", "budget.max_memory_gb=1e-9"], run_dir=tmp_path)
     assert render_memory_estimate(seg) == (0.0, "")  # no render head: nothing to bound
     check_memory_budget(seg)
+
+
+def test_more_cpu_ranks_than_cores_is_said(tmp_path, caplog, monkeypatch):
+    import os
+
+    cfg = compose_with_init(["trainer=ddp_cpu", "trainer.devices=4", "threads=1"], tmp_path)
+    monkeypatch.setattr(os, "cpu_count", lambda: 2)
+    with caplog.at_level("WARNING", logger="unipad"):
+        check_config(cfg)
+    assert "trainer.devices=4: 4 DDP ranks as CPU processes on a machine with 2 cores share them" in caplog.text
+    caplog.clear()
+    cfg.trainer.devices = 2
+    with caplog.at_level("WARNING", logger="unipad"):
+        check_config(cfg)
+    assert "DDP ranks" not in caplog.text

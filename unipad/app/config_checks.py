@@ -30,6 +30,14 @@ def _check_machine(cfg: DictConfig) -> None:
             _fail(f"trainer.accelerator={accelerator}: torch sees no CUDA device here "
                   f"(torch {torch.__version__}, CUDA build: {torch.version.cuda or 'no'}); use trainer.accelerator=auto "
                   "or cpu, or install a CUDA build of torch (README: GPUs and clusters)")
+    devices = (cfg.get("trainer") or {}).get("devices", "auto")
+    on_cpu = accelerator == "cpu" or (accelerator == "auto" and not __import__("torch").cuda.is_available())
+    if on_cpu and isinstance(devices, int) and devices > cores:  # DDP ranks as CPU processes: it runs, slowly
+        import logging
+
+        logging.getLogger("unipad").warning(
+            "trainer.devices=%d: %d DDP ranks as CPU processes on a machine with %d cores share them; each step "
+            "will be slower than with trainer.devices=%d (and threads=1 each)", devices, devices, cores, cores)
 
 
 def check_config(cfg: DictConfig) -> None:

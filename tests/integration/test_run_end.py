@@ -168,8 +168,8 @@ def test_a_full_disk_at_the_export_is_one_line_and_resume_writes_it(reference, t
     code, err = _finish(_train_cli([f"+callbacks.full._target_={__name__}.DiskFullInExport"], run))
     lines = err.strip().splitlines()
     assert code == 2 and len(lines) == 1, err[-3000:]
-    assert lines[0] == (f"error: No space left on device writing {run / 'pretrained.pt'}: the run stopped; no file "
-                        "is half-written (free space, then resume with resume=auto)")
+    assert lines[0] == (f"error: No space left on device writing {run / 'pretrained.pt'}: stopped; no file "
+                        "is half-written (free space or give a writable place, then resume with resume=auto)")
     assert torch.load(run / "checkpoints" / "last.ckpt", weights_only=False)["global_step"] == 3
     assert not (run / "pretrained.pt").exists() and not list(run.rglob("*.tmp"))
     _resume_in_process(run)  # space again: the resume writes the export the full disk refused

@@ -159,3 +159,32 @@ def test_paths_run_dir_alone_also_names_hydras_folder():
     assert run_dir_argv(["preset=test", "paths.run_dir=/r"]) == ["preset=test", "paths.run_dir=/r", "hydra.run.dir=/r"]
     assert run_dir_argv(["paths.run_dir=/r", "hydra.run.dir=/h"]) == ["paths.run_dir=/r", "hydra.run.dir=/h"]
     assert run_dir_argv(["-m", "paths.run_dir=/r"]) == ["-m", "paths.run_dir=/r"]  # a sweep's jobs: Hydra's folders
+
+
+def test_a_run_folder_that_cannot_be_made_is_refused_before_hydra(tmp_path, monkeypatch):
+    import os
+
+    import pytest
+
+    from unipad.app import resume_args
+
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(ValueError, match=r"^hydra.run.dir=.*/file/run: .*/file is a file, not a folder; expected"):
+        resume_args.run_dir_argv(["preset=test", f"hydra.run.dir={tmp_path / 'file' / 'run'}"])
+    monkeypatch.setattr(os, "access", lambda p, mode: False)  # as a read-only mount answers, for root too
+    monkeypatch.setattr(resume_args, "_read_only_mount", lambda p: True)
+    with pytest.raises(ValueError, match=r"^paths.run_dir=.*/new/run: .* is a read-only file system; expected"):
+        resume_args.run_dir_argv([f"paths.run_dir={tmp_path / 'new' / 'run'}"])
+    assert not (tmp_path / "new").exists()  # nothing is created by the check
+    monkeypatch.undo()
+    assert resume_args.run_dir_argv([f"paths.run_dir={tmp_path / 'ok'}"])[-1] == f"hydra.run.dir={tmp_path / 'ok'}"
+
+
+def test_a_storage_error_is_one_line_naming_the_file():
+    import errno
+
+    from unipad.errors import storage_error
+
+    line = storage_error(OSError(errno.EROFS, "Read-only file system", "/x/out"))
+    assert line == "Read-only file system writing /x/out: stopped; no file is half-written"
+    assert storage_error(OSError(errno.EACCES, "denied", "/x")) is None and storage_error(ValueError("v")) is None

@@ -14,6 +14,7 @@ from pathlib import Path
 from omegaconf import DictConfig
 
 from unipad.app.run import EXIT_BAD_INPUT, _bad_input_types, one_line_error
+from unipad.errors import storage_error
 
 LOG_FORMAT = "[%(asctime)s][%(name)s][%(levelname)s] %(message)s"
 
@@ -97,6 +98,12 @@ def run_tool(tool: str, argv: Sequence[str], job: Callable[[dict, list[str]], No
         job(own, overrides)
     except _bad_input_types() as e:
         print(f"error: {one_line_error(e)}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except OSError as e:  # out= on a read-only or full file system, a file on the way
+        line = storage_error(e)
+        if line is None:
+            raise
+        print(f"error: {line}", file=sys.stderr)
         return EXIT_BAD_INPUT
     return 0
 

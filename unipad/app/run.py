@@ -34,6 +34,7 @@ from unipad.app.config_checks import check_config, model_config_diff
 from unipad.artifacts.checkpoint import peek_checkpoint, remove_stale_temps
 from unipad.artifacts.checkpoint_io import GracefulStop, TrainingInterrupted
 from unipad.artifacts.run_folder import lock_run_dir, read_summary, write_run_config, write_summary
+from unipad.errors import storage_error
 
 log = logging.getLogger("unipad")
 
@@ -390,20 +391,8 @@ def guarded_train(cfg: DictConfig) -> dict[str, float]:
         print(f"error: {one_line_error(e)}", file=sys.stderr)
         raise SystemExit(EXIT_BAD_INPUT) from None
     except OSError as e:
-        line = _disk_full(e)
+        line = storage_error(e)
         if line is None:
             raise  # another OS error: a bug or the machine's, keep the traceback
-        print(f"error: {line}", file=sys.stderr)
+        print(f"error: {line} (free space or give a writable place, then resume with resume=auto)", file=sys.stderr)
         raise SystemExit(EXIT_BAD_INPUT) from None
-
-
-def _disk_full(e: OSError) -> str | None:
-    """One line for a write the disk refused (full, over quota, read-only), else None. Every writer is atomic,
-    so what was written before stays whole and the failed file was never renamed into place."""
-    import errno
-
-    if e.errno not in (errno.ENOSPC, errno.EDQUOT, errno.EROFS):
-        return None
-    where = f" writing {e.filename}" if e.filename else ""
-    return (f"{os.strerror(e.errno)}{where}: the run stopped; no file is half-written (free space, then resume "
-            "with resume=auto)")

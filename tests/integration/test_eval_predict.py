@@ -47,6 +47,15 @@ def test_pretraining_export_and_checkpoint_evaluate_to_the_runs_final_numbers(tm
     assert arrays["masked"].any() and arrays["has_gt"].any()
 
 
+def test_a_pretext_export_evaluates_to_its_final_numbers_and_predict_refuses_it(tmp_path):
+    run = tmp_path / "occ"
+    final = train(compose_config([*QUICK, "pretext=occupancy"], run_dir=run))
+    _close(evaluate(run / "pretrained.pt"), final, ["val/loss", "val/loss_occupancy", "val/occupancy_acc"])
+    with pytest.raises(ValueError, match=r"another objective than rendering \(its pretext: OccupancyPretext\) has no "
+                                         r"renderer to draw depth with; score it with eval.py"):
+        predict(run / "pretrained.pt", frames="0")
+
+
 def test_detection_finetune_evaluates_and_predicts_boxes_and_the_world(tmp_path):
     run = tmp_path / "det"
     final = train(compose_config([*QUICK, "task=detection"], run_dir=run))

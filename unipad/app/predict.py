@@ -219,6 +219,10 @@ def predict(ckpt: str | os.PathLike, overrides: Sequence[str] = (), out: str | o
     task, dm, out_dir = loaded.task, loaded.datamodule, loaded.out
     if not isinstance(task, (DetectionTask, SegmentationTask, PretrainTask)):
         raise ValueError(f"ckpt={ckpt}: predict knows detection, segmentation and pre-training, not {type(task).__name__}")  # noqa: TRY004
+    if isinstance(task, PretrainTask) and task.renderer is None:  # pretext=occupancy | mae | contrast | depth
+        raise ValueError(f"ckpt={ckpt}: a pre-training with another objective than rendering (its pretext: "
+                         f"{type(task.pretext).__name__}) has no renderer to draw depth with; score it with eval.py, "
+                         f"or fine-tune it and predict with the fine-tune's finetuned.pt")
     if score is None:
         score = float(task.evaluator.quick_metric_score) if isinstance(task, DetectionTask) else 0.3
     if world and not hasattr(dm, "world"):

@@ -1,4 +1,7 @@
-"""Pre-training step time per modality at a preset, and where it goes (one batch, forward + backward + optimizer).
+"""Step time of every job kind at a preset, and where it goes (one batch, forward + backward + optimizer).
+
+Pre-training per modality (the cases of ``CASES``) and the gain study's fine-tunes (``FINETUNE_CASES``: LiDAR,
+camera and fusion detection with the centre head, LiDAR detection with the UVTR head, segmentation).
 
     python benchmarks/step.py [--preset cpu] [--repeats 3] [--device cpu|cuda] [--only CASE ...] [--no-data]
 
@@ -39,6 +42,15 @@ CASES = {
     "camera (convnext_nano, bevdet)": ["modality=camera", "encoder=convnext_nano", "fpn=default",
                                        "view_transform=bevdet"],
     "fusion (convnext_nano)": ["modality=fusion", "encoder=convnext_nano"],
+}
+# the gain study's fine-tune kinds (conf/experiment/gain/default/<kind>.yaml; their head and data choices)
+FINETUNE_CASES = {
+    "finetune: lidar detection (center, gain lidar_det)": ["experiment=gain/default/lidar_det"],
+    "finetune: lidar detection (uvtr, the paper's head)": ["task=detection", "modality=lidar", "data=synthetic_nuscenes",
+                                                        "head=uvtr"],
+    "finetune: camera detection (center, gain cam_det)": ["experiment=gain/default/cam_det"],
+    "finetune: fusion detection (center, gain fusion_det)": ["experiment=gain/default/fusion_det"],
+    "finetune: lidar segmentation (gain seg)": ["experiment=gain/default/seg"],
 }
 
 
@@ -113,7 +125,7 @@ class StageClock:
 
     def backward_split(self, t_start: float, t_end: float) -> dict[str, float]:
         order = sorted(self.arrival.items(), key=lambda kv: kv[1])
-        out = {"before the render head's outputs (loss)": (order[0][1] if order else t_end) - t_start}
+        out = {"loss, to the first stage's outputs": (order[0][1] if order else t_end) - t_start}
         for i, (name, t) in enumerate(order):
             nxt = order[i + 1][1] if i + 1 < len(order) else t_end
             out[name] = out.get(name, 0.0) + nxt - t
@@ -135,6 +147,22 @@ def data_seconds(dm, batches: int = 4) -> float:
     return (time.perf_counter() - t0) / max(n, 1)
 
 
+def step_loss(task, batch, i: int) -> torch.Tensor:
+    """The training loss of one batch, as each task's ``training_step`` computes it (without its logging)."""
+    from unipad.tasks.detection import DetectionTask
+    from unipad.tasks.pretrain import PretrainTask
+    from unipad.tasks.segmentation import SegmentationTask
+
+    if isinstance(task, PretrainTask):
+        return task.shared_step(batch, "train", i)[0]
+    if isinstance(task, DetectionTask):
+        return task.shared_step(batch)[0]
+    if isinstance(task, SegmentationTask):
+        logits = task(batch.points, batch.points_batch, batch.batch_size)
+        return task.losses(logits, task.targets(batch))[0]
+    raise ValueError(f"step.py: no training loss for {type(task).__name__}")
+
+
 def measure(overrides: list[str], preset: str, repeats: int, device: str = "cpu", data: bool = True) -> dict:
     """Best-of-``repeats`` step time of the composed task on one real batch, and its breakdown."""
     from lightning.fabric.utilities.apply_func import move_data_to_device
@@ -148,17 +176,24 @@ def measure(overrides: list[str], preset: str, repeats: int, device: str = "cpu"
     batch = move_data_to_device(next(iter(dm.train_dataloader())), device)
     task = instantiate(cfg.task).train().to(device)
     clock = StageClock(device)
-    for bname, branch in task.branches.items():
+    for bname, branch in getattr(task, "branches", {}).items():
         for attr in ("encoder", "dense", "backbone", "fpn", "view_transform"):
             if isinstance(getattr(branch, attr, None), torch.nn.Module):
                 clock.watch(getattr(branch, attr), f"{bname}.{attr}")
         depth_net = getattr(getattr(branch, "view_transform", None), "depth_net", None)
         if isinstance(depth_net, torch.nn.Module):  # LSS-family: the depth net apart from the lift (splat)
             clock.watch(depth_net, f"{bname}.view_transform: depth net")
-    clock.watch(task.projection, "projection")
-    clock.watch(task.renderer, "render head")
-    clock.wrap(task.renderer.field, "query", "render head: field (lookup + MLPs)")
-    sampler = task.rays
+    if isinstance(getattr(task, "projection", None), torch.nn.Module):
+        clock.watch(task.projection, "projection")
+    renderer = getattr(task, "renderer", None)
+    if renderer is not None:
+        clock.watch(renderer, "render head")
+        clock.wrap(renderer.field, "query", "render head: field (lookup + MLPs)")
+    if isinstance(getattr(task, "unet", None), torch.nn.Module):  # segmentation: the U-Net (it calls the encoder's
+        clock.watch(task.unet, "unet (encoder + decoder)")       # layers itself, so the two are not apart)
+    if isinstance(getattr(task, "head", None), torch.nn.Module):
+        clock.watch(task.head, "head")
+    sampler = getattr(task, "rays", None)
     sampler_s = [0.0]
 
     def timed_sampler(*a, **k):
@@ -167,7 +202,8 @@ def measure(overrides: list[str], preset: str, repeats: int, device: str = "cpu"
         sampler_s[0] += _sync(device) - t0
         return out
 
-    task.rays = timed_sampler
+    if sampler is not None:
+        task.rays = timed_sampler
     optimizer = task.optimizer_factory(params=task.param_groups())
     times, breakdowns = [], []
     for i in range(repeats + 1):  # first step warms up
@@ -176,7 +212,7 @@ def measure(overrides: list[str], preset: str, repeats: int, device: str = "cpu"
         if device.startswith("cuda"):
             torch.cuda.reset_peak_memory_stats()
         t0 = _sync(device)
-        total, *_ = task.shared_step(batch, "train", i)
+        total = step_loss(task, batch, i)
         t1 = _sync(device)
         total.backward()
         t2 = _sync(device)
@@ -184,13 +220,15 @@ def measure(overrides: list[str], preset: str, repeats: int, device: str = "cpu"
         optimizer.zero_grad(set_to_none=True)
         t3 = _sync(device)
         fwd = dict(clock.forward)
-        field = fwd.pop("render head: field (lookup + MLPs)")
-        fwd["render head"] -= field  # the field's calls happen inside the render head's forward
-        fwd["render head: field (lookup + MLPs)"] = field
+        if "render head" in fwd:
+            field = fwd.pop("render head: field (lookup + MLPs)")
+            fwd["render head"] -= field  # the field's calls happen inside the render head's forward
+            fwd["render head: field (lookup + MLPs)"] = field
         for key in [k for k in fwd if k.endswith(".view_transform: depth net")]:  # called inside the transform
             fwd[key.removesuffix(": depth net")] -= fwd[key]
-        fwd["ray selection"] = sampler_s[0]
-        fwd["other forward (voxelise, masks, loss)"] = (t1 - t0) - sum(fwd.values())
+        if sampler is not None:
+            fwd["ray selection"] = sampler_s[0]
+        fwd["other forward (voxelise, masks, targets, loss)"] = (t1 - t0) - sum(fwd.values())
         bwd = clock.backward_split(t1, t2)
         times.append(t3 - t0)
         breakdowns.append({"forward": fwd, "backward": bwd, "optimizer": t3 - t2, "forward_s": t1 - t0,
@@ -210,13 +248,15 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--preset", default="cpu")
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--only", nargs="*", help="case names to run (default: all)")
+    p.add_argument("--finetunes", action="store_true", help="also the gain study's fine-tune kinds (FINETUNE_CASES)")
     p.add_argument("--device", default="cpu", help="cpu or cuda[:i]")
     p.add_argument("--no-data", action="store_true", help="skip timing the train loader")
     p.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "step.json",
                    help="JSON of the rows (docs/results/step.json: the committed one docs/results.md shows)")
     args = p.parse_args(argv)
     rows = {}
-    for name, overrides in CASES.items():
+    cases = {**CASES, **(FINETUNE_CASES if args.finetunes or args.only else {})}
+    for name, overrides in cases.items():
         if args.only and name not in args.only:
             continue
         rows[name] = measure(overrides, args.preset, args.repeats, args.device, data=not args.no_data)
@@ -224,7 +264,7 @@ def main(argv: list[str] | None = None) -> int:
     out = args.out
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps({"preset": args.preset, "threads": torch.get_num_threads(), "rows": rows}, indent=2))
-    print(f"\npre-training step (forward + backward), preset={args.preset}, {torch.get_num_threads()} threads")
+    print(f"\ntraining step (forward + backward + optimizer), preset={args.preset}, {torch.get_num_threads()} threads")
     print(f"{'case':42s} {'batch':>5s} {'step s':>8s} {'params M':>9s} {'peak RSS GiB':>13s}")
     for name, r in rows.items():
         print(f"{name:42s} {r['batch_size']:5d} {r['step_s']:8.2f} {r['params_m']:9.2f} {r['peak_rss_gib']:13.2f}")

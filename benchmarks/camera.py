@@ -21,7 +21,8 @@ lift coverage (``docs/results/lift_coverage.json``) into ``--out``.
 One-variable ablations (a hand-run ``train.py`` that changes one thing against a study job) are collected with
 ``--collect-ablation NAME RUN_DIR``: the run's stored overrides, its validation curve, and the scores ``eval.py``
 wrote under ``RUN_DIR/<split>/metrics.json`` (``test``: the test world; ``train_eval``: its own training scenes)
-go to ``<results>/ablation_NAME.json``.
+go to ``<results>/ablation_NAME.json`` (also ``RUN_DIR/test_step<N>`` / ``train_eval_step<N>``: an earlier
+checkpoint of the run scored the same way).
 """
 from __future__ import annotations
 
@@ -128,7 +129,8 @@ def collect_ablation(name: str, folder: Path) -> dict:
     result = {"job": f"ablation_{name}", "run_dir": folder.name,
               "overrides": list(OmegaConf.load(cfg).get("command_line") or []), "val": metrics.get("last", {}),
               "curve": [{k: h[k] for k in curve_keys if k in h} for h in metrics.get("history", [])]}
-    for split in ("test", "train_eval"):
+    splits = sorted(d.name for d in folder.iterdir() if d.is_dir() and d.name.startswith(("test", "train_eval")))
+    for split in splits:  # test, train_eval and their _step<N> variants (an earlier checkpoint scored the same way)
         scored = folder / split / "metrics.json"
         if scored.is_file():
             data = json.loads(scored.read_text())

@@ -233,6 +233,13 @@ def project_points(points: torch.Tensor, lidar2img: torch.Tensor) -> tuple[torch
     return uv, z
 
 
+def in_image(uv: torch.Tensor, z: torch.Tensor, image_hw: tuple[int, int]) -> torch.Tensor:
+    """[..., M] bool: the projection (``project_points``' uv [..., M, 2], z [..., M]) is in front of the camera and
+    inside its H x W image."""
+    H, W = image_hw
+    return (z > 0) & (uv[..., 0] >= 0) & (uv[..., 0] < W) & (uv[..., 1] >= 0) & (uv[..., 1] < H)
+
+
 def make_lidar2img(intrinsics: torch.Tensor, cam2lidar: torch.Tensor) -> torch.Tensor:
     """lidar2img [..., 4, 4] from pinhole intrinsics [..., 3, 3] and cam2lidar [..., 4, 4]."""
     k = torch.eye(4, dtype=intrinsics.dtype, device=intrinsics.device).expand(*intrinsics.shape[:-2], 4, 4).clone()

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-from unipad.geometry import VolumeGrid, project_points
+from unipad.geometry import VolumeGrid, in_image, project_points
 from unipad.masking.image_patches import ImagePatchMask
 from unipad.types import BranchOutput, SensorBatch, VoxelVolume
 
@@ -42,12 +42,20 @@ class CameraBranchOutput(BranchOutput):
         H, W = self.image_hw
         h, w = self.visible.shape[-2:]
         uv, z = project_points(xyz[:, None].expand(B, N, *xyz.shape[1:]), self.lidar2img)
-        inside = (z > 0) & (uv[..., 0] >= 0) & (uv[..., 0] < W) & (uv[..., 1] >= 0) & (uv[..., 1] < H)
+        inside = in_image(uv, z, (H, W))
         col = (uv[..., 0] * w / W).floor().long().clamp(0, w - 1)
         row = (uv[..., 1] * h / H).floor().long().clamp(0, h - 1)
         vis = self.visible[:, :, 0].flatten(2)  # [B, N, h*w]
         patch_visible = vis.gather(2, row * w + col)
         return (inside & ~patch_visible).any(1)
+
+
+def prepare_images(images: torch.Tensor, mean: torch.Tensor, std: torch.Tensor, divisor: int) -> torch.Tensor:
+    """[BN, 3, H, W] in [0, 1] -> ``(images - mean) / std`` zero-padded at the bottom / right to multiples of
+    ``divisor`` (a backbone's deepest stride): [BN, 3, Hp, Wp]."""
+    H, W = images.shape[-2:]
+    pad_h, pad_w = -(-H // divisor) * divisor - H, -(-W // divisor) * divisor - W
+    return nn.functional.pad((images - mean) / std, (0, pad_w, 0, pad_h))
 
 
 class CameraBranch(nn.Module):
@@ -98,11 +106,9 @@ class CameraBranch(nn.Module):
                              f"expected data.load_images=true and data with cameras (got images="
                              f"{'None' if batch.images is None else 'loaded'}, lidar2img="
                              f"{'None' if batch.lidar2img is None else 'set'})")
-        B, N, _, H, W = batch.images.shape
-        images = (batch.images.flatten(0, 1) - self.mean) / self.std
-        d = self.pad_divisor
-        Hp, Wp = -(-H // d) * d, -(-W // d) * d
-        images = nn.functional.pad(images, (0, Wp - W, 0, Hp - H))
+        B, N = batch.images.shape[:2]
+        images = prepare_images(batch.images.flatten(0, 1), self.mean, self.std, self.pad_divisor)
+        Hp, Wp = images.shape[-2:]
         visible = None
         if self.mask is not None:
             if generator is None:

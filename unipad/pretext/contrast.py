@@ -15,7 +15,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from unipad.geometry import inside_box, project_points
+from unipad.encoders.camera_branch import prepare_images
+from unipad.geometry import in_image, inside_box, project_points
 from unipad.ops.trilinear import trilinear
 from unipad.pretext.base import Pretext, PretextInput, PretextOutput
 from unipad.rays.bundle import choose
@@ -43,7 +44,6 @@ def point_pixel_pairs(
         (K = pairs_per_frame; padding where valid is False).
     """
     B, N = lidar2img.shape[:2]
-    H, W = image_hw
     K = int(pairs_per_frame)
     xyz_out = points.new_zeros(B, K, 3)
     cam_out = torch.zeros(B, K, dtype=torch.long, device=points.device)
@@ -52,8 +52,7 @@ def point_pixel_pairs(
     for b in range(B):
         pts = points[points_batch == b, :3]
         uv, z = project_points(pts[None].expand(N, -1, -1), lidar2img[b])  # [N, P_b, 2], [N, P_b]
-        ok = (z > 0) & (uv[..., 0] >= 0) & (uv[..., 0] < W) & (uv[..., 1] >= 0) & (uv[..., 1] < H)
-        ok &= inside_box(grid, pts)[None]
+        ok = in_image(uv, z, image_hw) & inside_box(grid, pts)[None]
         idx, valid = choose(ok.reshape(-1), K, generator)  # over (camera, point) pairs
         cam, pt = idx // pts.shape[0], idx % pts.shape[0]
         xyz_out[b], cam_out[b], valid_out[b] = pts[pt], cam, valid
@@ -142,10 +141,9 @@ class PixelPointContrast(Pretext):
         Returns:
             [B, K, C] bilinear samples of the chosen level (its map covers the padded image).
         """
-        B, N, _, H, W = images.shape
-        d = self.pad_divisor
-        Hp, Wp = -(-H // d) * d, -(-W // d) * d
-        x = F.pad((images.flatten(0, 1) - self.mean) / self.std, (0, Wp - W, 0, Hp - H))
+        B, N = images.shape[:2]
+        x = prepare_images(images.flatten(0, 1), self.mean, self.std, self.pad_divisor)
+        Hp, Wp = x.shape[-2:]
         fmap = self.image_net(x)[self.image_level]  # [BN, C, h, w]
         norm = torch.stack([uv[..., 0] / Wp, uv[..., 1] / Hp], -1) * 2 - 1  # align_corners=False: map edge = pad edge
         # every camera map of a frame sampled at that frame's K pixels (B N C K values, small), then the pair's camera

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import torch
 
-from unipad.geometry import VolumeGrid, inside_box, project_points
+from unipad.geometry import VolumeGrid, in_image, inside_box, project_points
 from unipad.rays.bundle import check_positive, choose, padded_bundle
 from unipad.rays.pixels import camera_frames, gather_pixels, pixel_rays, rays_at_pixels
 from unipad.types import RayBundle, SensorBatch
@@ -85,8 +85,8 @@ class DepthAwareRays:
 
     def __call__(self, batch: SensorBatch, generator: torch.Generator) -> RayBundle:
         if self.fill_pixels and batch.images is None:  # colour-only rays without colour would supervise nothing
-            raise ValueError("rays.fill_pixels=true (rays=depth_aware_rgb) tops views up with colour-only rays, but the "
-                             "batch has no images: expected data.load_images=true, or rays=depth_aware")
+            raise ValueError("rays.fill_pixels=true (rays=depth_aware_rgb) tops views up with colour-only rays, but "
+                             "the batch has no images: expected data.load_images=true, or rays=depth_aware")
         centres, _ = camera_frames(batch)
         B, N = batch.lidar2img.shape[:2]
         H, W = batch.image_hw
@@ -103,8 +103,7 @@ class DepthAwareRays:
             xy = pts[:, :2].norm(dim=-1)
             near_ok = (xy > self.close_radius) & (xy < self.far_radius) & inside_box(self.grid, pts)
             uv, z = project_points(pts[None].expand(N, -1, -1), batch.lidar2img[b])
-            ok = near_ok[None] & (z > 0) & (z <= self.max_depth)
-            ok &= (uv[..., 0] >= 0) & (uv[..., 0] < W) & (uv[..., 1] >= 0) & (uv[..., 1] < H)
+            ok = near_ok[None] & in_image(uv, z, (H, W)) & (z <= self.max_depth)
             for n in range(N):
                 i, v = choose(ok[n], K, generator)
                 vec = pts[i] - centres[b, n]

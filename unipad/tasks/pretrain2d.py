@@ -13,6 +13,7 @@ from typing import Any
 import torch
 from torch import nn
 
+from unipad.encoders.camera_branch import prepare_images
 from unipad.tasks.base import TaskBase
 from unipad.tasks.seeding import step_generator
 
@@ -55,10 +56,7 @@ class ImagePretrainTask(TaskBase):
         """[B, 3, H, W] in [0, 1] -> normalised, zero-padded to multiples of ``pad_divisor``."""
         if images.dim() != 4 or images.shape[1] != 3:
             raise ValueError(f"images: expected [B, 3, H, W], got {list(images.shape)}")
-        d = self.pad_divisor
-        H, W = images.shape[-2:]
-        x = (images - self.mean) / self.std
-        return nn.functional.pad(x, (0, -(-W // d) * d - W, 0, -(-H // d) * d - H))
+        return prepare_images(images, self.mean, self.std, self.pad_divisor)
 
     def shared_step(self, batch: dict[str, Any], stage: str, step: int) -> dict[str, torch.Tensor]:
         images = self.prepare(batch["image"])

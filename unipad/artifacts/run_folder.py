@@ -145,25 +145,27 @@ def remove_stub(folder: Path) -> bool:
     shutil.rmtree(folder, ignore_errors=True)
     return not folder.exists()
 
-# The task keys that became task.evaluator / task.pictures / task.unet (2026-12-24): old key -> (node, new key)
+# The task keys that became task.evaluator / task.pictures / task.unet (2026-12-24): old key -> where its value
+# goes now (node path; the quick-metric score is also the BEV picture's threshold, as the config files say)
 _MOVED = {
-    "DetectionTask": {"eval_config": ("evaluator", "eval_config"), "attribute_rule": ("evaluator", "attribute_rule"),
-                      "quick_metric_distance": ("evaluator", "quick_metric_distance"),
-                      "quick_metric_score": ("evaluator", "quick_metric_score"),
-                      "plot_every_n_epochs": ("pictures", "every_n_epochs")},
-    "SegmentationTask": {"decoder_channels": ("unet", "decoder_channels"), "decoder_blocks": ("unet", "decoder_blocks"),
-                         "results_dir": ("evaluator", "results_dir"), "devkit_eval": ("evaluator", "devkit_eval"),
-                         "plot_every_n_epochs": ("pictures", "every_n_epochs")},
+    "DetectionTask": {"eval_config": [("evaluator", "eval_config")], "attribute_rule": [("evaluator", "attribute_rule")],
+                      "quick_metric_distance": [("evaluator", "quick_metric_distance")],
+                      "quick_metric_score": [("evaluator", "quick_metric_score"), ("pictures", "bev", "score_threshold")],
+                      "plot_every_n_epochs": [("pictures", "bev", "every_n_epochs")]},
+    "SegmentationTask": {"decoder_channels": [("unet", "decoder_channels")], "decoder_blocks": [("unet", "decoder_blocks")],
+                         "results_dir": [("evaluator", "results_dir")], "devkit_eval": [("evaluator", "devkit_eval")],
+                         "plot_every_n_epochs": [("pictures", "seg", "every_n_epochs")]},
     "PretrainTask": {},
 }
-_NODES = {  # the node an old config gets (the values the config files give today, with the moved keys on top)
+_NODES = {  # the nodes an old config gets: today's config-file values, the moved keys written over them
     "DetectionTask": {
         "evaluator": {"_target_": "unipad.eval.detection_evaluator.DetectionEvaluator"},
-        "pictures": {"_target_": "unipad.callbacks.pictures.DetectionPicture", "every_n_epochs": 1}},
+        "pictures": {"bev": {"_target_": "unipad.callbacks.pictures.DetectionPicture", "every_n_epochs": 1,
+                             "score_threshold": 0.3}}},
     "SegmentationTask": {
         "unet": {"_target_": "unipad.encoders.spunet.SparseUNet", "_partial_": True},
         "evaluator": {"_target_": "unipad.eval.segmentation_evaluator.SegmentationEvaluator"},
-        "pictures": {"_target_": "unipad.callbacks.pictures.SegmentationPicture", "every_n_epochs": 1}},
+        "pictures": {"seg": {"_target_": "unipad.callbacks.pictures.SegmentationPicture", "every_n_epochs": 1}}},
     "PretrainTask": {"evaluator": {"_target_": "unipad.eval.render_evaluator.RenderEvaluator"}},
 }
 
@@ -172,21 +174,22 @@ def upgrade_run_config(config: dict) -> dict:
     """A resolved run config as today's code builds it: a config stored before the tasks were handed their
     evaluator, pictures and U-Net (its task node has ``attribute_rule``, ``decoder_channels``, ...) gets those
     nodes from its own values; any other config is returned as it is. Returns a new dict (``config`` unchanged)."""
+    import copy
+
     task = config.get("task")
-    kind = str((task or {}).get("_target_", "")).rpartition(".")[2] if isinstance(task, dict) else ""
+    kind = str(task.get("_target_", "")).rpartition(".")[2] if isinstance(task, dict) else ""
     if kind not in _NODES or all(node in task for node in _NODES[kind]):
         return config
     task = dict(task)
-    nodes = {name: dict(default) for name, default in _NODES[kind].items() if name not in task}
-    for old, (node, key) in _MOVED[kind].items():
-        if old in task:
-            value = task.pop(old)
-            if node in nodes:
-                nodes[node][key] = value
-    if kind == "DetectionTask" and "pictures" in nodes:
-        nodes["pictures"]["score_threshold"] = nodes.get("evaluator", task.get("evaluator", {})).get(
-            "quick_metric_score", 0.3)
-    for name in ("pictures",):  # pictures are a mapping of callbacks in the config files
-        if name in nodes:
-            nodes[name] = {"bev" if kind == "DetectionTask" else "seg": nodes[name]}
+    nodes = {name: copy.deepcopy(default) for name, default in _NODES[kind].items() if name not in task}
+    for old, targets in _MOVED[kind].items():
+        if old not in task:
+            continue
+        value = task.pop(old)
+        for node, *keys in targets:
+            if node in nodes:  # a node the old config already had keeps its own values
+                parent = nodes[node]
+                for key in keys[:-1]:
+                    parent = parent[key]
+                parent[keys[-1]] = value
     return {**config, "task": {**task, **nodes}}

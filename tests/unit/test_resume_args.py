@@ -167,12 +167,13 @@ def test_a_run_folder_that_cannot_be_made_is_refused_before_hydra(tmp_path, monk
     import pytest
 
     from unipad.app import resume_args
+    from unipad.artifacts import places
 
     (tmp_path / "file").write_text("x")
     with pytest.raises(ValueError, match=r"^hydra.run.dir=.*/file/run: .*/file is a file, not a folder; expected"):
         resume_args.run_dir_argv(["preset=test", f"hydra.run.dir={tmp_path / 'file' / 'run'}"])
     monkeypatch.setattr(os, "access", lambda p, mode: False)  # as a read-only mount answers, for root too
-    monkeypatch.setattr(resume_args, "_read_only_mount", lambda p: True)
+    monkeypatch.setattr(places, "_read_only_mount", lambda p: True)
     with pytest.raises(ValueError, match=r"^paths.run_dir=.*/new/run: .* is a read-only file system; expected"):
         resume_args.run_dir_argv([f"paths.run_dir={tmp_path / 'new' / 'run'}"])
     assert not (tmp_path / "new").exists()  # nothing is created by the check

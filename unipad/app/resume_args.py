@@ -24,6 +24,8 @@ from pathlib import Path
 
 from omegaconf import DictConfig
 
+from unipad.artifacts.places import check_writable_folder
+
 # compose(overrides) -> conf/train.yaml composed with them (no hydra node), as unipad.app.cli.compose_train makes
 ComposeFn = Callable[[list[str]], DictConfig]
 
@@ -192,37 +194,12 @@ def run_dir_argv(argv: Sequence[str]) -> list[str]:
         return list(argv)
     _, overrides = split
     keys = {o.split("=", 1)[0].lstrip("+~"): o.split("=", 1)[1] for o in overrides if "=" in o}
-    for key in ("hydra.run.dir", "paths.run_dir"):  # before Hydra creates it (its answer is a traceback)
+    for key in ("hydra.run.dir", "paths.run_dir"):
         if key in keys and "${" not in keys[key]:
-            check_writable_folder(key, keys[key])
+            check_writable_folder(key, keys[key])  # before Hydra creates it (its answer is a traceback)
     if "paths.run_dir" in keys and "hydra.run.dir" not in keys:
         return [*argv, f"hydra.run.dir={keys['paths.run_dir']}"]
     return list(argv)
-
-
-def check_writable_folder(key: str, value: str) -> None:
-    """``ValueError`` naming ``key=value`` when the folder cannot be made or written: a file on its path, a
-    read-only file system or folder. Nothing is created."""
-    import os
-
-    path = Path(value).expanduser().absolute()
-    here = path
-    while not here.exists():  # the nearest existing ancestor is the one that must take the new folders
-        here = here.parent
-    if not here.is_dir():
-        raise ValueError(f"{key}={value}: {here} is a file, not a folder; expected a writable folder")
-    if not os.access(here, os.W_OK | os.X_OK):  # also answers a read-only mount (EROFS), for root too
-        why = "a read-only file system" if _read_only_mount(here) else "not writable by this user"
-        raise ValueError(f"{key}={value}: {here} is {why}; expected a writable folder")
-
-
-def _read_only_mount(path: Path) -> bool:
-    import os
-
-    try:
-        return bool(os.statvfs(path).f_flag & os.ST_RDONLY)
-    except OSError:
-        return False
 
 
 def resume_argv(argv: Sequence[str], conf_dir: Path, compose: ComposeFn | None = None) -> list[str]:

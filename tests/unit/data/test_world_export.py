@@ -195,11 +195,11 @@ def test_cli(tmp_path, capsys):
                          (["--out", str(tmp_path), "--frame", "100000"], "frame=100000"),
                          (["--out", str(tmp_path / "new" / "deeper"), "--frame", "100000"], "frame=100000"),
                          (["--out", str(tmp_path / "syn-0-00002_frame000_index.json" / "x")],
-                          r"--out=.*: cannot create the output folder \(NotADirectoryError")):
+                          r"--out=.*/x: .*_index.json is a file, not a folder; expected a writable folder")):
         assert X.main(argv) == 2
         err = capsys.readouterr().err
         assert re.match(f"error: {expect}", err) and err.count("\n") == 1, err
-    assert not (tmp_path / "new").exists()  # the folders a refused export made are removed again
+    assert not (tmp_path / "new").exists()  # a refused export creates no folder
 
 
 def test_cli_bad_input_subprocess(tmp_path):

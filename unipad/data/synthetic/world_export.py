@@ -42,10 +42,12 @@ from typing import Any
 import numpy as np
 
 from unipad.artifacts.checkpoint import atomic_path
+from unipad.artifacts.places import check_writable_folder
 from unipad.data.classes import DETECTION_CLASSES, DETECTION_TO_LIDARSEG, LIDARSEG_CLASSES, LIDARSEG_PALETTE
 from unipad.data.points import INTENSITY, RING, TIME_LAG
 from unipad.data.synthetic.world import SyntheticWorld
 from unipad.data.transforms import box_corners
+from unipad.errors import storage_error
 
 FRAME_NOTE = "LiDAR frame of the sample (x forward, y left, z up, metres; road at z = -lidar_height)"
 _PLY_TYPES = {"f4": "float", "f8": "double", "u1": "uchar", "i1": "char", "u2": "ushort", "i2": "short",
@@ -323,24 +325,18 @@ def main(argv: Sequence[str] | None = None) -> int:
         kwargs["lidar_azimuth_steps"] = args.azimuth_steps
     if args.sweeps is not None:
         kwargs["sweeps"] = args.sweeps
-    out = Path(args.out)
-    created = [d for d in (out, *out.parents) if not d.exists()]  # removed again if nothing gets written
     try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as err:  # a file on the way, a read-only place, a full disk: before any frame is rendered
-        print(f"error: --out={args.out}: cannot create the output folder ({type(err).__name__}: "
-              f"{err.strerror or err}); expected a writable folder", file=sys.stderr)
-        return 2
-    try:
+        check_writable_folder("--out", args.out)  # a file on the way, a read-only place: before any frame is rendered
         paths = export_world_frame(SyntheticWorld(**kwargs), args.seed, args.scene, args.frame, args.out,
                                    albedo=args.albedo, radius=args.radius)
-    except (ValueError, OSError) as err:  # OSError: the disk filled up while writing (each PLY is atomic)
-        for d in created:  # innermost first; only the folders this call made, and only while empty
-            if d.is_dir() and not any(d.iterdir()):
-                d.rmdir()
-        why = err if isinstance(err, ValueError) else (f"--out={args.out}: cannot write the PLY files "
-                                                        f"({type(err).__name__}: {err.strerror or err})")
-        print(f"error: {why}", file=sys.stderr)
+    except ValueError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    except OSError as err:  # the disk filled up while writing (each PLY is written atomically)
+        line = storage_error(err)
+        if line is None:
+            raise
+        print(f"error: {line}", file=sys.stderr)
         return 2
     print(f"wrote {len(paths)} files to {Path(args.out)} (LiDAR frame of the sample): "
           + ", ".join(q.name for q in paths))

@@ -23,6 +23,7 @@ lock files of shared caches               ``filelock``        ``exclusive_lock``
 
 The converters (``unipad.interop``, ``convert.py``) read unipad files through ``read_pretrained`` and write them
 through ``write_export``; their foreign files (official UniPAD / mmdetection3d ``.pth``) through ``load_user_file``
-and ``atomic_torch_save``. Layer 0: torch, the standard library, omegaconf and ``unipad.errors`` only
+and ``atomic_torch_save``. ``places.check_writable_folder`` answers whether a folder can take files before anything
+is created (a run folder before Hydra makes it, ``world_export --out``). Layer 0: torch, the standard library, omegaconf and ``unipad.errors`` only
 (``checkpoint_io`` also subclasses Lightning's checkpoint plugin and callbacks).
 """

@@ -16,22 +16,23 @@ def _fail(msg: str) -> None:
 
 
 def _check_machine(cfg: DictConfig) -> None:
-    """``threads`` within what the machine can use, and a GPU accelerator only where torch sees one."""
+    """``threads`` within what the machine can use, a GPU accelerator only where torch sees one, and a word when
+    there are more CPU DDP ranks than cores."""
     import os
 
     threads, cores = cfg.get("threads"), os.cpu_count() or 1
     if isinstance(threads, int) and threads > 4 * cores:  # (not a positive integer: _check_int names it)
         _fail(f"threads={threads}: expected 1..{4 * cores} intra-op threads (this machine has {cores} cores)")
+    import torch  # run.train has it loaded already; train.py's pre-Hydra checks never come here
+
     accelerator = str((cfg.get("trainer") or {}).get("accelerator", "auto")).lower()
     if accelerator in ("gpu", "cuda"):
-        import torch
-
         if not torch.cuda.is_available():
             _fail(f"trainer.accelerator={accelerator}: torch sees no CUDA device here "
                   f"(torch {torch.__version__}, CUDA build: {torch.version.cuda or 'no'}); use trainer.accelerator=auto "
                   "or cpu, or install a CUDA build of torch (README: GPUs and clusters)")
     devices = (cfg.get("trainer") or {}).get("devices", "auto")
-    on_cpu = accelerator == "cpu" or (accelerator == "auto" and not __import__("torch").cuda.is_available())
+    on_cpu = accelerator == "cpu" or (accelerator == "auto" and not torch.cuda.is_available())
     if on_cpu and isinstance(devices, int) and devices > cores:  # DDP ranks as CPU processes: it runs, slowly
         import logging
 

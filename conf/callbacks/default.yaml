@@ -1,6 +1,6 @@
 # Each entry is one Lightning callback; set an entry to null to drop it (callbacks.render_maps=null).
 checkpoint:   # a ModelCheckpoint that also rewrites last.ckpt every K steps and at the end of training
-  _target_: unipad.artifacts.checkpoint_io.LatestCheckpoint
+  _target_: unipad.callbacks.checkpointing.LatestCheckpoint
   dirpath: ${paths.run_dir}/checkpoints
   save_last: true
   save_top_k: 0
@@ -48,7 +48,7 @@ nonfinite_guard:
   max_consecutive: ${guard.max_consecutive}
   check_gradients: ${guard.check_gradients}
 resume_state:   # train-loader position and RNG states for an exact resume (keep it)
-  _target_: unipad.artifacts.checkpoint_io.ResumeState
+  _target_: unipad.callbacks.checkpointing.ResumeState
 effective_batch:   # at the start of training: "effective batch N = data.batch_size x processes x accumulation" (warns when != expected)
   _target_: unipad.callbacks.effective_batch.EffectiveBatch
   expected: null

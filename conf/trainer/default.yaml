@@ -16,4 +16,4 @@ precision: 32-true
 default_root_dir: ${paths.run_dir}
 # Checkpoints are written atomically (temp file + fsync + rename) and never with NaN/Inf weights.
 plugins:
-  - _target_: unipad.artifacts.checkpoint_io.AtomicCheckpointIO
+  - _target_: unipad.callbacks.checkpointing.AtomicCheckpointIO

@@ -14,7 +14,7 @@ import lightning as L
 import pytest
 import torch
 
-from unipad.artifacts.checkpoint_io import AtomicCheckpointIO
+from unipad.callbacks.checkpointing import AtomicCheckpointIO
 
 # The helper callbacks below are imported by the `python train.py` subprocesses: this module must
 # not import tests.conftest at import time (it sets torch's thread count, which changes float sums).
@@ -322,7 +322,7 @@ def test_a_run_stopped_by_max_steps_at_an_epoch_end_extends(tmp_path, caplog):
 
 
 def test_close_finished_epoch_marks_only_an_epoch_end_state():
-    from unipad.artifacts.checkpoint_io import close_finished_epoch
+    from unipad.callbacks.checkpointing import close_finished_epoch
 
     def state(processed, completed, batch, last):
         ep = {"ready": 1, "started": 1, "processed": processed, "completed": completed}

@@ -137,6 +137,35 @@ def test_the_check_finds_an_upward_import_and_a_cycle():
     assert any(p.startswith("cycle:") and "unipad.encoders" in p and "unipad.heads" in p for p in found)
 
 
+# what layer 0 may import besides itself: the core must load without Lightning, Hydra or the data libraries
+CORE_THIRD_PARTY = {"torch", "numpy", "omegaconf", "yaml"}  # yaml: omegaconf's own dependency
+
+
+def outside_imports(path: Path) -> set[str]:
+    """Top-level names of the non-unipad, non-standard-library packages a file imports (anywhere in it)."""
+    import sys
+
+    names = set()
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Import):
+            names.update(a.name.partition(".")[0] for a in node.names)
+        elif isinstance(node, ast.ImportFrom) and not node.level and node.module:
+            names.add(node.module.partition(".")[0])
+    return {n for n in names if n not in sys.stdlib_module_names and n not in ("unipad", "__future__")}
+
+
+def test_layer_0_imports_only_torch_numpy_omegaconf_yaml():
+    mods = source_modules()
+    found = {m: sorted(outside_imports(p) - CORE_THIRD_PARTY) for m, p in mods.items() if LAYER_OF.get(node_of(m)) == 0}
+    assert found and {m: names for m, names in found.items() if names} == {}
+
+
+def test_outside_imports_sees_lightning(tmp_path):
+    f = tmp_path / "m.py"
+    f.write_text("import os\nimport torch.nn\ndef f():\n    from lightning.pytorch import Callback\n")
+    assert outside_imports(f) == {"torch", "lightning"}
+
+
 @pytest.mark.parametrize("module", sorted(source_modules()))
 def test_every_module_imports(module):
     importlib.import_module(module)

@@ -12,7 +12,7 @@ one. The checkpoint holds the weights, optimizer, LR scheduler, loop counters, c
 The end of a run: a resume that finds the budget already reached trains nothing and writes what the
 stopped run may have missed (the export, ``summary.json``) from the checkpoint; temp files of the atomic
 writers whose writing process is gone are removed when a run starts. SIGTERM / SIGINT stop after the
-current step with ``last.ckpt`` at it (:class:`unipad.artifacts.checkpoint_io.GracefulStop`): one line on stderr,
+current step with ``last.ckpt`` at it (:class:`unipad.callbacks.checkpointing.GracefulStop`): one line on stderr,
 exit code 143 / 130, and no later stage starts.
 """
 from __future__ import annotations
@@ -32,7 +32,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from unipad.app.config_checks import check_config, model_config_diff
 from unipad.artifacts.checkpoint import peek_checkpoint, remove_stale_temps
-from unipad.artifacts.checkpoint_io import GracefulStop, TrainingInterrupted
+from unipad.callbacks.checkpointing import GracefulStop, TrainingInterrupted
 from unipad.artifacts.run_folder import lock_run_dir, read_summary, write_run_config, write_summary
 from unipad.errors import storage_error
 

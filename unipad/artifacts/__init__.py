@@ -6,8 +6,9 @@ file                                      module              writer            
 any file, atomically (temp + rename)      ``checkpoint``      ``atomic_path``,            ``read_torch_file`` (a torch
                                                               ``atomic_torch_save``,      file unipad wrote),
                                                               ``write_json``              ``load_user_file`` (foreign)
-``checkpoints/last.ckpt``, ``best.ckpt``  ``checkpoint``,     ``AtomicCheckpointIO``      ``read_checkpoint``,
-epoch checkpoints (Lightning)             ``checkpoint_io``   (Lightning's plugin)        ``peek_checkpoint`` (mmap)
+``checkpoints/last.ckpt``, ``best.ckpt``  ``checkpoint``      ``atomic_torch_save``       ``read_checkpoint``,
+epoch checkpoints (Lightning)                                 (through Lightning's        ``peek_checkpoint`` (mmap)
+                                                              plugin, below)
 ``pretrained.pt``, ``finetuned.pt``,      ``export``          ``write_export``            ``read_pretrained``,
 converted and merged exports                                  (``export_pretrained``)     ``exported_step`` (mmap)
 parts of an export into modules           ``handoff``         --                          ``load_pretrained``
@@ -24,6 +25,8 @@ lock files of shared caches               ``filelock``        ``exclusive_lock``
 The converters (``unipad.interop``, ``convert.py``) read unipad files through ``read_pretrained`` and write them
 through ``write_export``; their foreign files (official UniPAD / mmdetection3d ``.pth``) through ``load_user_file``
 and ``atomic_torch_save``. ``places.check_writable_folder`` answers whether a folder can take files before anything
-is created (a run folder before Hydra makes it, ``world_export --out``). Layer 0: torch, the standard library, omegaconf and ``unipad.errors`` only
-(``checkpoint_io`` also subclasses Lightning's checkpoint plugin and callbacks).
+is created (a run folder before Hydra makes it, ``world_export --out``). Layer 0: torch, numpy, the standard library, omegaconf and ``unipad.errors`` only
+(``tests/unit/test_layers.py``). Lightning's side of the checkpoints (the plugin ``AtomicCheckpointIO`` that
+writes through ``atomic_torch_save``, ``last.ckpt``'s callback, resume state, SIGTERM) is
+``unipad.callbacks.checkpointing``.
 """

@@ -65,7 +65,7 @@ def test_remove_stale_temps_keeps_a_live_writers_files(tmp_path):
 
 
 def test_every_reader_refuses_non_finite_weights_naming_file_part_and_keys(tmp_path):
-    from unipad.artifacts.checkpoint_io import AtomicCheckpointIO
+    from unipad.callbacks.checkpointing import AtomicCheckpointIO
     from unipad.artifacts.saved import read_saved
 
     good = export_pretrained(tmp_path / "p.pt", {"lidar_encoder": _net(0)}, {"task": {}})

@@ -79,7 +79,7 @@ def test_ddp_trainer_configs_compose():
     cfg = _hydra_cfg("trainer=ddp_cpu")
     t = cfg.trainer
     assert (t.accelerator, t.devices, t.strategy.process_group_backend) == ("cpu", 2, "gloo")
-    assert t.plugins[0]._target_ == "unipad.artifacts.checkpoint_io.AtomicCheckpointIO"  # inherited from default
+    assert t.plugins[0]._target_ == "unipad.callbacks.checkpointing.AtomicCheckpointIO"  # inherited from default
 
 
 @pytest.mark.slow

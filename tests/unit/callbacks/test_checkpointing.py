@@ -7,7 +7,7 @@ import pytest
 def test_graceful_stop_records_the_first_signal_and_a_second_stops_at_once():
     import signal
 
-    from unipad.artifacts.checkpoint_io import GracefulStop, TrainingInterrupted
+    from unipad.callbacks.checkpointing import GracefulStop, TrainingInterrupted
 
     before = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
     stop = GracefulStop()

@@ -9,8 +9,11 @@ unet:                            # the sparse U-Net, given the LiDAR branch's en
   _partial_: true
   decoder_channels: null         # per encoder level 0..L-2 (fine to coarse); null = the encoder's channels
   decoder_blocks: 1              # residual SubM blocks per decoder stage
-head_hidden: null                # hidden width of the point head; null = one linear layer
-head_dropout: 0.0
+head:                            # the per-point classifier, given the U-Net's output channels and the class count
+  _target_: unipad.heads.segmentation.PointSegHead
+  _partial_: true
+  hidden_channels: null          # width of one hidden Linear-BN-ReLU layer; null = one linear layer
+  dropout: 0.0                   # dropout before the classifier
 bn_momentum: 0.1                 # every BN of the U-Net (the encoder's own 0.01 lags in short fine-tunes); null = keep
 loss_weights:
   ce: 1.0

@@ -154,7 +154,8 @@ _MOVED = {
                       "plot_every_n_epochs": [("pictures", "bev", "every_n_epochs")]},
     "SegmentationTask": {"decoder_channels": [("unet", "decoder_channels")], "decoder_blocks": [("unet", "decoder_blocks")],
                          "results_dir": [("evaluator", "results_dir")], "devkit_eval": [("evaluator", "devkit_eval")],
-                         "plot_every_n_epochs": [("pictures", "seg", "every_n_epochs")]},
+                         "plot_every_n_epochs": [("pictures", "seg", "every_n_epochs")],
+                         "head_hidden": [("head", "hidden_channels")], "head_dropout": [("head", "dropout")]},
     "PretrainTask": {},
 }
 _NODES = {  # the nodes an old config gets: today's config-file values, the moved keys written over them
@@ -164,6 +165,7 @@ _NODES = {  # the nodes an old config gets: today's config-file values, the move
                              "score_threshold": 0.3}}},
     "SegmentationTask": {
         "unet": {"_target_": "unipad.encoders.spunet.SparseUNet", "_partial_": True},
+        "head": {"_target_": "unipad.heads.segmentation.PointSegHead", "_partial_": True},
         "evaluator": {"_target_": "unipad.eval.segmentation_evaluator.SegmentationEvaluator"},
         "pictures": {"seg": {"_target_": "unipad.callbacks.pictures.SegmentationPicture", "every_n_epochs": 1}}},
     "PretrainTask": {"evaluator": {"_target_": "unipad.eval.render_evaluator.RenderEvaluator"}},

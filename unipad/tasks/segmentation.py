@@ -5,8 +5,9 @@ One step: points (clamped into the grid) -> input voxels -> sparse U-Net (the pr
 point takes its voxel's logits -> cross-entropy (optionally class-weighted) + Lovász-softmax over
 the labelled points (lidarseg label 0 = ignore; logit k is label k + 1).
 
-The U-Net is handed in (``unet``: ``encoders.spunet.SparseUNet``, or a partial of it that gets the LiDAR
-branch's encoder). Validation: the losses, and the scores of the evaluator (``evaluator``:
+The U-Net and the point head are handed in (``unet``: ``encoders.spunet.SparseUNet``, or a partial of it that
+gets the LiDAR branch's encoder; ``head``: ``heads.segmentation.PointSegHead``, or a partial of it that gets the
+U-Net's output channels and the class count). Validation: the losses, and the scores of the evaluator (``evaluator``:
 ``unipad.eval.segmentation_evaluator``: ``val/miou``, ``val/acc``, ``val/fwiou``, ``val/iou_<class>``, and on
 nuScenes-format data the devkit's ``val/miou_devkit`` / ``val/fwiou_devkit``). ``validation_step`` returns
 ``{"pred": [P] class index}`` for the picture callbacks (``pictures``: ``callbacks.pictures.SegmentationPicture``).
@@ -44,13 +45,6 @@ class SegmentationTask(TaskBase):
         optimizer: partial optimizer ``f(params) -> Optimizer``.
         scheduler: partial ``f(optimizer, total_steps) -> LRScheduler`` stepped per batch, or None.
         num_classes: K evaluated classes (16: nuScenes lidarseg labels 1..16).
-        unet: the sparse U-Net (``encoders.spunet.SparseUNet``) whose down path is the LiDAR encoder, or a partial
-            ``f(encoder) -> SparseUNet`` called with the lidar branch's encoder; None = ``SparseUNet(encoder,
-            decoder_channels, decoder_blocks)``.
-        decoder_channels: decoder channels at encoder levels 0..L-2 of the default U-Net (None = the encoder's).
-        decoder_blocks: residual SubM blocks per decoder stage of the default U-Net.
-        head_hidden: hidden width of the point head (None = one linear layer).
-        head_dropout: dropout before the classifier.
         bn_momentum: momentum of every BatchNorm in the U-Net and head (None = keep the modules' own;
             the encoder is built with SECOND's 0.01, whose running statistics lag far behind in a
             short fine-tune from scratch, so eval-mode predictions are poor; 0.1 settles in ~50 steps).
@@ -65,6 +59,9 @@ class SegmentationTask(TaskBase):
         run_config: resolved run config, stored in checkpoints and exports.
         unet: the sparse U-Net (``task.unet``): a ``SparseUNet`` on the LiDAR branch's encoder, or a partial of it
             called with that encoder (the config's form); None = ``SparseUNet(encoder)`` with its defaults.
+        head: the per-point classifier (``task.head``): a ``PointSegHead`` on the U-Net's ``out_channels`` and
+            ``num_classes``, or a partial ``f(in_channels, num_classes)`` of it (the config's form); None =
+            ``PointSegHead(out_channels, num_classes)`` (one linear layer).
         evaluator: scores validation (``unipad.eval.segmentation_evaluator.SegmentationEvaluator``,
             ``task.evaluator``); None = one with its defaults (no devkit results folder).
         pictures: picture callbacks run with this task (``callbacks.pictures.SegmentationPicture``, ``task.pictures``);
@@ -77,8 +74,6 @@ class SegmentationTask(TaskBase):
         optimizer: Callable[..., torch.optim.Optimizer],
         scheduler: Callable[..., Any] | None = None,
         num_classes: int = NUM_LIDARSEG_CLASSES,
-        head_hidden: int | None = None,
-        head_dropout: float = 0.0,
         bn_momentum: float | None = 0.1,
         loss_weights: dict[str, float] | None = None,
         class_weighting: str | None = None,
@@ -91,6 +86,7 @@ class SegmentationTask(TaskBase):
         unet: nn.Module | Callable[[nn.Module], nn.Module] | None = None,
         evaluator: SegmentationEvaluator | None = None,
         pictures: list | None = None,
+        head: nn.Module | Callable[[int, int], nn.Module] | None = None,
     ):
         super().__init__()
         branches = {k: v for k, v in dict(branches or {}).items() if v is not None}
@@ -121,7 +117,14 @@ class SegmentationTask(TaskBase):
             msg = f"task.unet: expected an encoders.spunet.SparseUNet (or a partial of it), got {type(unet).__name__}"
             raise ValueError(msg)  # noqa: TRY004 - bad config values are ValueErrors in this project
         self.unet = unet
-        self.head = PointSegHead(self.unet.out_channels, self.num_classes, head_hidden, float(head_dropout))
+        if head is None:
+            head = PointSegHead(self.unet.out_channels, self.num_classes)
+        elif not isinstance(head, nn.Module):  # a partial: the U-Net's width and the class count
+            head = head(self.unet.out_channels, self.num_classes)
+        if not isinstance(head, PointSegHead):
+            msg = f"task.head: expected a heads.segmentation.PointSegHead (or a partial of it), got {type(head).__name__}"
+            raise ValueError(msg)  # noqa: TRY004
+        self.head = head
         if bn_momentum is not None:
             if not 0.0 < float(bn_momentum) <= 1.0:
                 raise ValueError(f"task.bn_momentum={bn_momentum}: expected a value in (0, 1] or null")

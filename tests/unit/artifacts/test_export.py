@@ -58,7 +58,8 @@ def test_write_export_keeps_the_format_and_its_provenance_and_exported_step_read
 
 def _old_form(task: dict, moved: dict) -> dict:
     """The task node as a unipad before task.evaluator / pictures / unet stored it."""
-    old = {k: v for k, v in task.items() if k not in ("evaluator", "pictures", "unet")}
+    nodes = {node for node, _, _ in moved.values()}
+    old = {k: v for k, v in task.items() if k not in nodes}
     for key, (node, sub, inner) in moved.items():
         src = task[node] if inner is None else task[node][inner]
         old[key] = src[sub]
@@ -78,10 +79,12 @@ def test_a_run_config_stored_before_the_evaluators_reads_as_today(tmp_path):
           "quick_metric_distance": ("evaluator", "quick_metric_distance", None),
           "quick_metric_score": ("evaluator", "quick_metric_score", None),
           "plot_every_n_epochs": ("pictures", "every_n_epochs", "bev")}),
-        (["task=segmentation", "task.unet.decoder_blocks=2", "task.evaluator.devkit_eval=false"],
+        (["task=segmentation", "task.unet.decoder_blocks=2", "task.evaluator.devkit_eval=false",
+          "task.head.hidden_channels=8"],
          {"decoder_channels": ("unet", "decoder_channels", None), "decoder_blocks": ("unet", "decoder_blocks", None),
           "results_dir": ("evaluator", "results_dir", None), "devkit_eval": ("evaluator", "devkit_eval", None),
-          "plot_every_n_epochs": ("pictures", "every_n_epochs", "seg")}),
+          "plot_every_n_epochs": ("pictures", "every_n_epochs", "seg"),
+          "head_hidden": ("head", "hidden_channels", None), "head_dropout": ("head", "dropout", None)}),
         ([], {}),
     ]:
         now = OmegaConf.to_container(compose_config(["preset=test", *overrides], run_dir=tmp_path), resolve=True)

@@ -152,3 +152,22 @@ def test_the_unet_is_handed_in_and_the_state_dict_stays_that_of_the_default(test
     with pytest.raises(InstantiationException) as err:
         instantiate(cfg.task, unet=torch.nn.Linear(2, 2))
     assert "task.unet: expected an encoders.spunet.SparseUNet" in str(err.value.__cause__)
+
+
+def test_the_point_head_is_handed_in(test_cfg):
+    """The config's head partial gets the U-Net's width and the class count (its options reach the module); the
+    default (None) is the config's default head, key for key; anything else fails naming the key."""
+    from unipad.heads.segmentation import PointSegHead
+
+    cfg = test_cfg("task=segmentation", "task.head.hidden_channels=8", "task.head.dropout=0.25")
+    task = instantiate(cfg.task)
+    linears = [m for m in task.head.modules() if isinstance(m, torch.nn.Linear)]
+    assert [(m.in_features, m.out_features) for m in linears] == [(task.unet.out_channels, 8), (8, 16)]
+    assert any(isinstance(m, torch.nn.Dropout) and m.p == 0.25 for m in task.head.modules())
+    plain = instantiate(test_cfg("task=segmentation").task)
+    assert list(instantiate(test_cfg("task=segmentation").task, head=None).head.state_dict()) == list(
+        plain.head.state_dict())
+    assert isinstance(plain.head, PointSegHead)
+    with pytest.raises(InstantiationException) as err:
+        instantiate(cfg.task, head=torch.nn.Linear(2, 2))
+    assert "task.head: expected a heads.segmentation.PointSegHead" in str(err.value.__cause__)

@@ -13,6 +13,7 @@ of a ray is the distance t along it, never camera z.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import torch
 
@@ -168,3 +169,15 @@ class RenderOutput:
     t_mid: torch.Tensor
     rgb: torch.Tensor | None = None
     gradients: torch.Tensor | None = None
+
+
+@dataclass(frozen=True)
+class DevkitData:
+    """Where a data module's nuScenes-format validation frames come from (``SensorDataModule.devkit_data``):
+    ``root`` / ``version`` (devkit ``dataroot`` and table folder, e.g. ``v1.0-mini``) and ``val_split`` (a devkit
+    split name, a list of scene names, or None). The evaluators score with nuscenes-devkit only when they get one."""
+
+    root: Any
+    version: str
+    val_split: Any
+

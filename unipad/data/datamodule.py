@@ -25,6 +25,7 @@ from unipad.data.collate import collate_frames
 from unipad.data.points import POINT_COLUMNS
 from unipad.data.samplers import CBGSDataset, ResumableDataLoader
 from unipad.data.transforms import attach_steps
+from unipad.types import DevkitData
 
 
 def _check_bool(key: str, value: object) -> bool:
@@ -53,6 +54,11 @@ class SensorDataModule(pl.LightningDataModule):
             self.cbgs = _check_bool("data.cbgs", cbgs)
 
         cls.__init__ = __init__
+
+    def devkit_data(self) -> DevkitData | None:
+        """Where the validation frames sit in a nuScenes-format data root, for devkit scoring; None (this base and
+        plain synthetic data): the frames have no nuScenes tables, so the evaluators' devkit scoring is off."""
+        return None
 
     @property
     def camera_names(self) -> tuple[str, ...]:

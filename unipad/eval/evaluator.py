@@ -11,17 +11,17 @@ An evaluator scores one task's validation epoch; the task is handed it (``task.e
 ``task`` gives the evaluator the trainer (``task.trainer``) and the DDP reductions (``task.reduce_sums``,
 ``task.all_gather``); evaluators hold no weights (not ``nn.Module``), so no checkpoint key depends on them.
 
-Data protocol (:func:`devkit_data`): a data module whose frames come from a nuScenes-format data root
-(``NuScenesDataModule``, ``SyntheticNuScenesDataModule``) has the attributes ``root`` (the data root),
-``version`` (the table folder, e.g. ``v1.0-mini``) and ``val_split`` (a devkit split name, or a list of
-scenes); any other data module (plain synthetic data) lacks them, and the devkit scoring is off.
+Data protocol (:func:`devkit_data`): a data module answers ``devkit_data() -> DevkitData | None``
+(``unipad.data.datamodule.SensorDataModule``): where its validation frames sit in a nuScenes-format data root
+(``NuScenesDataModule``, ``SyntheticNuScenesDataModule``), or None (plain synthetic data: devkit scoring off).
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import Any, Protocol
 
 import torch
+
+from unipad.types import DevkitData
 
 
 class Evaluator(Protocol):
@@ -32,22 +32,11 @@ class Evaluator(Protocol):
     def compute(self, task: Any) -> dict[str, torch.Tensor]: ...
 
 
-@dataclass(frozen=True)
-class DevkitData:
-    """Where nuScenes-format validation frames come from: ``root`` / ``version`` (devkit ``dataroot`` and
-    table folder) and ``val_split`` (a devkit split name, a list of scene names, or None)."""
-
-    root: Any
-    version: str
-    val_split: Any
-
-
 def devkit_data(datamodule: Any) -> DevkitData | None:
-    """The nuScenes data root of ``datamodule`` (the module docstring's protocol), or None (no devkit scoring)."""
-    root, version = getattr(datamodule, "root", None), getattr(datamodule, "version", None)
-    if root is None or version is None:
-        return None
-    return DevkitData(root, version, getattr(datamodule, "val_split", None))
+    """``datamodule.devkit_data()`` (the module docstring's protocol), or None (no data module, or one that is not a
+    ``SensorDataModule`` and so has no nuScenes tables: no devkit scoring)."""
+    answer = getattr(datamodule, "devkit_data", None)
+    return answer() if callable(answer) else None
 
 
 def trainer_datamodule(task: Any) -> Any:

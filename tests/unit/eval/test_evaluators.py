@@ -24,19 +24,31 @@ def _task(datamodule=None, branches=("lidar",)):
                            reduce_sums=lambda s: {k: torch.as_tensor(v, dtype=torch.float64) for k, v in s.items()})
 
 
-def test_the_data_protocol_is_root_version_and_val_split():
-    nus = SimpleNamespace(root="/data/nus", version="v1.0-mini", val_split="mini_val")
+def _nuscenes_like(root, version, val_split=None):
+    """A data module that answers the protocol as NuScenesDataModule does."""
+    return SimpleNamespace(devkit_data=lambda: DevkitData(root, version, val_split))
+
+
+def test_the_data_protocol_is_the_data_modules_devkit_data():
+    from unipad.data.nuscenes.datamodule import NuScenesDataModule
+    from unipad.data.synthetic.datamodule import SyntheticDataModule
+
+    nus = _nuscenes_like("/data/nus", "v1.0-mini", "mini_val")
     assert devkit_data(nus) == DevkitData("/data/nus", "v1.0-mini", "mini_val")
-    assert devkit_data(SimpleNamespace(frames_per_scene=4)) is None  # plain synthetic data: no devkit
+    plain = SyntheticDataModule.__new__(SyntheticDataModule)  # the base's answer: no nuScenes tables
+    assert devkit_data(plain) is None
+    table = NuScenesDataModule.__new__(NuScenesDataModule)
+    table.root, table.version, table.val_split = "/r", "v1.0-mini", ["scene-0001"]
+    assert devkit_data(table) == DevkitData("/r", "v1.0-mini", ["scene-0001"])
+    assert devkit_data(SimpleNamespace(root="/r", version="v1.0-mini")) is None  # attributes alone are not the protocol
     assert devkit_data(None) is None
-    assert devkit_data(SimpleNamespace(root="/r", version="v1.0-mini")).val_split is None
 
 
 def test_detection_devkit_is_off_on_plain_data_and_on_a_scene_list(caplog):
     assert DetectionEvaluator().devkit(_task(SimpleNamespace())) is None
     ev = DetectionEvaluator()
     with caplog.at_level(logging.WARNING, logger="unipad"):
-        assert ev.devkit(_task(SimpleNamespace(root="/r", version="v1.0-mini", val_split=["scene-0001"]))) is None
+        assert ev.devkit(_task(_nuscenes_like("/r", "v1.0-mini", ["scene-0001"]))) is None
     assert "list of scenes" in caplog.text
     with pytest.raises(ValueError, match="task.evaluator.attribute_rule='fast'"):
         DetectionEvaluator(attribute_rule="fast")

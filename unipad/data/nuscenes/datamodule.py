@@ -19,6 +19,7 @@ from unipad.data.nuscenes import prepare, reader
 from unipad.data.nuscenes.dataset import NuScenesDataset
 from unipad.data.subsets import check_label_fraction, describe_subset, label_subset
 from unipad.data.transforms import Compose, ImageResize, point_range_filter
+from unipad.types import DevkitData
 
 log = logging.getLogger("unipad")
 
@@ -164,6 +165,10 @@ class NuScenesDataModule(SensorDataModule):
         return int(cam["height"]), int(cam["width"])
 
     # -- cache / splits -------------------------------------------------------
+
+    def devkit_data(self) -> DevkitData:
+        """The data root, table folder and validation split, for the evaluators' devkit scoring."""
+        return DevkitData(self.root, self.version, self.val_split)
 
     def _cache_path(self) -> Path | None:
         return None if self.info_cache is None else Path(self.info_cache)

@@ -45,6 +45,7 @@ import yaml
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import stats
+from camera import job_overrides as camera_job_overrides
 from pretrain_gain import experiment, fraction_tag, previous_result, run_job
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -59,6 +60,9 @@ ARMS = ("scratch", "unipad", "scratch_cm")
 # competing pre-training objectives (conf/pretext/<arm>.yaml) -> the pre-training kinds they apply to
 PRETEXT_ARMS = {"occupancy": ("pretrain_lidar",), "mae": ("pretrain_lidar",), "depth": ("pretrain_camera",)}
 SECONDARY = ("mAP", "per_class_AP")
+# the job kinds with a ConvNeXt image encoder (``encoder``), which ``camera_init`` starts from a 2D stage
+CAMERA_KINDS = ("pretrain_camera", "pretrain_fusion", "cam_det", "fusion_det")
+STAGES_2D = ("spark2d", "semantic2d")  # benchmarks/camera.py's 2D stand-ins of the official ImageNet checkpoints
 MIN_REPLICATES, MIN_TEST_SCENES = 3, 20
 
 
@@ -129,6 +133,14 @@ def check_study(cfg: dict, where: str) -> None:
         if not (isinstance(s.get("start"), int) and isinstance(s.get("max"), int) and 1 <= 2 * s["start"] <= s["max"]
                 and 0 < float(s.get("tolerance", 0)) < 1):
             fail("budget_search", f"{s!r}: expected {{start: int, max: int >= 2 start, tolerance in (0, 1)}}")
+    init = cfg.get("camera_init")
+    if init is not None:
+        if not isinstance(init, dict) or set(init) - {"pretrain", "scratch", "overrides"} or not all(
+                init.get(k) in STAGES_2D for k in ("pretrain", "scratch")):
+            fail("camera_init", f"{init!r}: expected {{pretrain: spark2d|semantic2d, scratch: spark2d|semantic2d, "
+                 "overrides: [...]}}")
+        if not isinstance(init.get("overrides", []), list):
+            fail("camera_init.overrides", f"{init.get('overrides')!r}: expected a list of overrides")
     if not cfg["studies"]:
         fail("studies", "empty")
     for name, st in cfg["studies"].items():
@@ -194,6 +206,29 @@ def study_arms(cfg: dict, study: str) -> list[str]:
     return [*cfg["arms"], *cfg["studies"][study].get("pretext_arms", [])]
 
 
+def init_name(stage: str) -> str:
+    return f"init2d/{stage}"
+
+
+def init_job(cfg: dict, stage: str, work: Path, extra: list[str]) -> Job:
+    """A 2D stage (``spark2d`` / ``semantic2d``: benchmarks/camera.py's jobs on its own image pool), the start of
+    every camera encoder of the study (``camera_init``); one per study config, shared by its replicates as the
+    official ImageNet checkpoints are."""
+    protocol = [*camera_job_overrides(stage, work), *cfg["camera_init"].get("overrides", [])]
+    return Job(init_name(stage), protocol, protocol + extra, work / init_name(stage), arm="init2d")
+
+
+def camera_init(cfg: dict, kind: str, start: str, work: Path) -> tuple[list[str], list[str]]:
+    """(protocol, real) overrides that start ``kind``'s image encoder from the 2D stage of ``start`` (``pretrain``
+    or ``scratch``: ``camera_init``'s keys); none where the study has no ``camera_init`` or the kind no camera."""
+    init = cfg.get("camera_init")
+    if not init or kind not in CAMERA_KINDS:
+        return [], []
+    name = init_name(init[start])
+    return (["encoder.init=stage", f"encoder.weights=<{name}>"],
+            ["encoder.init=stage", f"encoder.weights={work / name / 'pretrained.pt'}"])
+
+
 def pretrain_name(kind: str, rep: int, pretext: str | None = None) -> str:
     return f"pretrain/{kind}_r{rep}" if pretext is None else f"pretrain/{kind}_{pretext}_r{rep}"
 
@@ -204,7 +239,8 @@ def pretrain_job(cfg: dict, kind: str, rep: int, work: Path, extra: list[str], p
     name = pretrain_name(kind, rep, pretext)
     protocol = [experiment(cfg["preset"], kind), f"seed={r['pretrain_seed']}", *world_overrides(cfg),
                 f"trainer.max_steps={cfg['pretrain_steps']}", *([f"pretext={pretext}"] if pretext else [])]
-    return Job(name, protocol, protocol + extra, work / name, arm="pretrain", replicate=rep,
+    init, real = camera_init(cfg, kind, "pretrain", work)
+    return Job(name, protocol + init, protocol + real + extra, work / name, arm="pretrain", replicate=rep,
                steps=cfg["pretrain_steps"], seeds={"pretrain": r["pretrain_seed"]})
 
 
@@ -225,8 +261,9 @@ def finetune_job(cfg: dict, study: str, arm: str, fraction: float, rep: int, ste
     if pretrained:
         protocol = base + [f"pretrained=<{pre}>"]
         real = base + [f"pretrained={work / pre / 'pretrained.pt'}"]
-    else:
-        protocol = real = base + ["pretrained=null"]
+    else:  # from scratch: random, or the 2D stage of camera_init for an image encoder
+        init, init_real = camera_init(cfg, st["kind"], "scratch", work)
+        protocol, real = base + ["pretrained=null", *init], base + ["pretrained=null", *init_real]
     return Job(name, protocol, real + extra, work / name, study, arm, fraction, rep, total,
                {"finetune": r["finetune_seed"], "subset": r["subset_seed"], "pretrain": r["pretrain_seed"]},
                pre if pretrained else None)
@@ -235,9 +272,15 @@ def finetune_job(cfg: dict, study: str, arm: str, fraction: float, rep: int, ste
 def plan(cfg: dict, studies: list[str], budgets: dict[str, dict[float, int]], work: Path,
          extra: list[str]) -> list[Job]:
     """Every job of the study: the pre-trainings its studies need (one per kind and replicate, shared by the
-    studies of a kind), then per study, fraction, replicate and arm one fine-tune."""
+    studies of a kind; before them the 2D stages of ``camera_init`` when a study has an image encoder), then per
+    study, fraction, replicate and arm one fine-tune."""
     pres: dict[str, Job] = {}
     fines: list[Job] = []
+    init = cfg.get("camera_init")
+    if init and any(cfg["studies"][s][k] in CAMERA_KINDS for s in studies for k in ("kind", "pretrain")):
+        for stage in dict.fromkeys((init["pretrain"], init["scratch"])):  # the 2D stages first
+            job = init_job(cfg, stage, work, extra)
+            pres[job.name] = job
     for study in studies:
         for rep in range(len(cfg["replicates"])):
             kind = cfg["studies"][study]["pretrain"]
@@ -511,7 +554,7 @@ def score_test(cfg: dict, jobs: list[Job], threads: int | None, log) -> None:
         raise SystemExit(f"error: --score-test: {len(missing)} of {len(jobs)} jobs of the study are not finished "
                          f"(e.g. {', '.join(missing[:3])}): the test scenes are scored only by the finished study")
     for job in jobs:
-        if job.arm not in (None, "pretrain") and read_result(cfg, job, test=True) is None:
+        if job.study is not None and read_result(cfg, job, test=True) is None:
             score_test_job(cfg, job, cfg["studies"][job.study]["kind"], threads, log)
 
 

@@ -31,6 +31,10 @@ budget_search:                        # --select-budgets: scratch arm, replicate
   max: 1600
   tolerance: 0.10
 arms: [scratch, unipad, scratch_cm]   # scratch_cm: scratch + pretrain_steps extra fine-tune steps (compute-matched)
+camera_init:                          # every image encoder starts from a 2D stage, as the official ones start from
+  pretrain: spark2d                   # ImageNet: camera / fusion pre-trainings from the SparK stand-in (self-supervised),
+  scratch: semantic2d                 # scratch and scratch_cm camera / fusion fine-tunes from the supervised stand-in
+  overrides: []                       # (benchmarks/camera.py's jobs spark2d / semantic2d, one each, on their own pool)
 bootstrap: {n: 10000, seed: 0}        # two-level bootstrap (replicates, then test scenes) of benchmarks/stats.py
 alpha: 0.05                           # Holm over the secondary rows
 

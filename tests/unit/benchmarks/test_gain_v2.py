@@ -35,9 +35,15 @@ def test_plan_pairs_the_arms_of_each_replicate(tmp_path):
     n_rep, n_frac = len(cfg["replicates"]), len(cfg["fractions"])
     pres = [j for j in jobs if j.arm == "pretrain"]
     assert len(pres) == 3 * n_rep  # one per pre-training kind and replicate, shared by the LiDAR studies
-    assert len(jobs) == len(pres) + len(cfg["studies"]) * n_frac * n_rep * 3
+    assert [j.name for j in jobs[:2]] == ["init2d/spark2d", "init2d/semantic2d"]  # camera_init: the 2D stages first
+    assert len(jobs) == 2 + len(pres) + len(cfg["studies"]) * n_frac * n_rep * 3
     assert len({value(j.overrides, "seed") for j in pres}) == n_rep
-    by = {(j.study, j.arm, j.fraction, j.replicate): j for j in jobs if j.arm != "pretrain"}
+    for j in pres:  # camera and fusion pre-trainings start from SparK; the LiDAR one has no image encoder
+        want = "<init2d/spark2d>" if "lidar" not in j.name else None
+        assert ("encoder.weights=" + str(want) in j.protocol) == (want is not None), j.protocol
+        if want:
+            assert value(j.overrides, "encoder.weights") == str(tmp_path / "init2d/spark2d/pretrained.pt")
+    by = {(j.study, j.arm, j.fraction, j.replicate): j for j in jobs if j.study is not None}
     dev_seed = cfg["world"]["dev"]["seed"]
     for (name, arm, f, rep), j in by.items():
         r = cfg["replicates"][rep]
@@ -47,8 +53,15 @@ def test_plan_pairs_the_arms_of_each_replicate(tmp_path):
         assert value(j.overrides, "data.seed") == str(dev_seed)
         assert value(j.overrides, "data.label_fraction") == f"{f:g}"
         # same data, seed, augmentation and recipe in every arm; only the init and (scratch_cm) the steps differ
-        same = [o for o in j.protocol if not o.startswith(("pretrained=", "trainer.max_steps="))]
-        assert same == [o for o in scratch.protocol if not o.startswith(("pretrained=", "trainer.max_steps="))]
+        init = ("pretrained=", "trainer.max_steps=", "encoder.init=", "encoder.weights=")
+        same = [o for o in j.protocol if not o.startswith(init)]
+        assert same == [o for o in scratch.protocol if not o.startswith(init)]
+        camera = cfg["studies"][name]["kind"] in ("cam_det", "fusion_det")
+        if arm != "unipad" and camera:  # scratch arms start their image encoder from the supervised 2D stand-in
+            assert value(j.protocol, "encoder.weights") == "<init2d/semantic2d>"
+            assert value(j.overrides, "encoder.init") == "stage"
+        else:
+            assert not any(o.startswith("encoder.") for o in j.protocol)
         steps = budgets[name][f] + (cfg["pretrain_steps"] if arm == "scratch_cm" else 0)
         assert value(j.overrides, "trainer.max_steps") == str(steps) and j.steps == steps
         if arm == "unipad":

@@ -75,6 +75,8 @@ def test_the_default_study_declares_the_protocol():
     (lambda c: c["studies"]["seg"]["primary"].update(fraction=0.3), "primary.fraction"),
     (lambda c: c["studies"]["seg"]["primary"].update(metric="NDS"), "primary.metric"),
     (lambda c: c.update(budgets={0.05: 100}), "budgets"),
+    (lambda c: c["camera_init"].update(scratch="imagenet"), "camera_init"),
+    (lambda c: c["camera_init"].update(overrides="threads=1"), "camera_init.overrides"),
 ])
 def test_study_rules_are_enforced(change, message):
     cfg = copy.deepcopy(yaml.safe_load(gain_v2.study_path("default").read_text()))

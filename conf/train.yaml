@@ -37,7 +37,7 @@ defaults:
 seed: 0
 # Stage hand-off for fine-tuning tasks: a pretrained.pt from a pre-training run (null = from scratch).
 pretrained: null
-pretrained_parts: null     # which exported parts to load, e.g. [lidar_encoder] (null = every part the task has)
+pretrained_parts: null     # which exported parts to load, e.g. [lidar_encoder]; null = every part but projection and head; all = every part
 pretrained_strict: true    # a missing key fails the run; false = report it and go on
 allow_frozen_random_init: false  # true: run encoder.frozen_stages >= 0 on random weights (refused by default)
 finetune: null             # overrides of a fine-tune stage run after this one, e.g. [task=segmentation] (unipad/app/stages.py)

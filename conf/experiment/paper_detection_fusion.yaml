@@ -1,5 +1,11 @@
 # @package _global_
-# detection_fusion with the official schedule at preset=paper: the UVTR query head, lr 2e-4 (backbone 0.1 x), 500 warm-up steps, cosine.
+# detection_fusion with the official schedule at preset=paper (final_uvtr_fusion_vs0.075_finetune.py): the UVTR query
+# head; lr 4e-5 cyclic (one-cycle 4e-5 -> 4e-4 -> 4e-9, 40 % up), every pre-trained part at 0.1 x, 20 epochs; started
+# as the official one is, from the merged fine-tuned camera and LiDAR detectors:
+#   python -m unipad.artifacts.merge_exports CAM/finetuned.pt LIDAR/finetuned.pt --prefer last --out merged.pt
+#   python train.py task=detection modality=fusion experiment=paper_detection_fusion pretrained=merged.pt pretrained_parts=all
+# (camera first, the LiDAR detector's projection and head win, as the official dict union; a fusion pre-training
+# export, pretrained=PATH without pretrained_parts, also works: the paper route is the merge).
 defaults:
   - detection_fusion                              # the recipe; below: where the paper's differs
   - override /task: detection
@@ -9,6 +15,7 @@ defaults:
   - override /augment_lidar: official_finetune   # as the official fusion fine-tune (its image-crop GT-paste: not available)
   - override /preset: paper
   - override /head: uvtr
+  - override /scheduler: one_cycle               # official lr_config policy=cyclic, target_ratio (10, 1e-4), step_ratio_up 0.4
   - _self_
 
 neck:
@@ -16,7 +23,19 @@ neck:
 recipe: {name: detection_fusion, schedule: official}   # the task and modality these rates are for
 task:
   optimizer:
-    lr: 2.0e-4
+    lr: 4.0e-5
+  lr_mult:                # official paramwise custom_keys at 0.1 x: img_backbone, img_neck, view_trans, input_proj,
+                          # depth_net (our camera branch), pts_middle_encoder, pts_backbone, pts_neck (our LiDAR branch);
+                          # the projection and the head train at 1 x. Trained weights only (a random part keeps 1 x);
+                          # branches.camera.backbone: the recipe's (0.1 x).
+    branches.camera.fpn: ${unipad.init_lr_mult:random,${pretrained},0.1}
+    branches.camera.view_transform: ${unipad.init_lr_mult:random,${pretrained},0.1}
+    branches.lidar.encoder: ${unipad.init_lr_mult:random,${pretrained},0.1}
+    branches.lidar.dense: ${unipad.init_lr_mult:random,${pretrained},0.1}
+scheduler:
+  max_lr: 4.0e-4          # 10 x the base rate at 40 % of the steps, then down to 4e-9
+trainer:
+  max_epochs: 20          # official runner max_epochs=20 (its ablation fine-tune: 12)
 encoder:
   frozen_stages: 0        # stem + stage 0 frozen = the official frozen_stages=1 (mmcls counts stages to freeze;
                           # ours names the last frozen stage). The official init, which this freeze assumes:

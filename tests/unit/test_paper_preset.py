@@ -251,17 +251,36 @@ UVTR_HEAD = [
 ]
 UVTR_LIDAR = [("task.optimizer.lr", 1e-4), ("scheduler.max_lr", 1e-3), ("trainer.gradient_clip_val", 10.0),
               ("trainer.max_epochs", 20), ("neck.num_layers", 3)]
+# final_uvtr_fusion_vs0.075_finetune.py: AdamW lr 4e-5, cyclic (10, 1e-4) 40 % up, grad clip 35, 20 epochs
+UVTR_FUSION = [("task.optimizer.lr", 4e-5), ("scheduler.max_lr", 4e-4), ("scheduler.div_factor", 10.0),
+               ("scheduler.final_div_factor", 1e4), ("scheduler.pct_start", 0.4), ("trainer.gradient_clip_val", 35.0),
+               ("trainer.max_epochs", 20)]
 
 
 @pytest.mark.parametrize("modality", ["lidar", "camera", "fusion"])
 def test_paper_detection_is_the_official_uvtr_fine_tune(tmp_path, modality):
     cfg = _cfg(tmp_path, modality, task="detection")
-    for key, want in UVTR_HEAD + (UVTR_LIDAR if modality == "lidar" else []):
+    for key, want in UVTR_HEAD + {"lidar": UVTR_LIDAR, "fusion": UVTR_FUSION}.get(modality, []):
         got = _get(cfg, key)
         if isinstance(want, dict):
             assert got == want, key
         else:
             assert _equal(got, want) or got == want, f"{key}: {got!r}, official {want!r}"
+
+
+def test_paper_fusion_fine_tune_trains_every_pretrained_part_at_a_tenth(tmp_path):
+    """final_uvtr_fusion_vs0.075_finetune.py's paramwise custom_keys: the camera backbone, neck, view transform
+    (input_proj, depth_net inside) and the LiDAR encoder, 3D backbone and neck at 0.1 x from the merged detectors;
+    the projection and the head at 1 x; a random part (pretrained=null) keeps 1 x."""
+    want = {"branches.camera.backbone", "branches.camera.fpn", "branches.camera.view_transform",
+            "branches.lidar.encoder", "branches.lidar.dense"}
+    cfg = _cfg(tmp_path, "fusion", "pretrained=merged.pt", "pretrained_parts=all", task="detection")
+    mult = dict(cfg.task.lr_mult)
+    assert set(mult) == want and all(v == 0.1 for v in mult.values())
+    assert cfg.scheduler._target_.endswith("one_cycle") and cfg.pretrained_parts == "all"
+    scratch = _cfg(tmp_path, "fusion", task="detection", init=False)
+    assert all(v == 1.0 for v in dict(scratch.task.lr_mult).values())
+    # each prefix names real weights: tests/unit/tasks/test_handoff.py builds a fusion detector with these multipliers
 
 
 def test_paper_preset_can_swap_the_renderer(tmp_path):

@@ -120,8 +120,10 @@ class DetectionTask(VolumeTask):
         self.handoff_report = None
         self.loaded_parts: list[str] = []
         if pretrained is not None:
-            modules = self.handoff_modules()
-            parts = resolve_parts(None if pretrained_parts is None else list(pretrained_parts), list(modules))
+            modules = {**self.handoff_modules(), "head": self.head}  # the head: only when asked (resolve_parts)
+            given = pretrained_parts if pretrained_parts is None or isinstance(pretrained_parts, str) else list(
+                pretrained_parts)  # one name (pretrained_parts=all) or a list
+            parts = resolve_parts(given, list(modules))
             if self.share_projection and "projection" not in parts:
                 parts.append("projection")
             self.handoff_report = load_handoff(str(pretrained), modules, parts, strict=bool(pretrained_strict))

@@ -6,7 +6,10 @@ expanded and the report is logged.
 Part names are those of the export (``lidar_encoder``, ``camera_encoder``, ``fpn``,
 ``view_transform``, ``projection``). ``encoder`` is accepted as shorthand for every
 ``*_encoder`` part the model has, so the paper's Table 16 rows read
-``pretrained_parts=[encoder]``, ``[encoder,fpn]``, ``[encoder,fpn,view_transform]``.
+``pretrained_parts=[encoder]``, ``[encoder,fpn]``, ``[encoder,fpn,view_transform]``. ``all`` loads every part the
+model has, ``projection`` and a detector's ``head`` included: the official fusion fine-tune's start, a merge of the
+fine-tuned LiDAR and camera detectors (``python -m unipad.artifacts.merge_exports cam/finetuned.pt
+lidar/finetuned.pt --prefer last --out merged.pt``, then ``pretrained=merged.pt pretrained_parts=all``).
 """
 from __future__ import annotations
 
@@ -20,16 +23,22 @@ from unipad.artifacts.handoff import LoadReport, load_pretrained
 log = logging.getLogger("unipad")
 
 
+FINETUNE_ONLY = ("projection", "head")  # parts a plain hand-off leaves fresh
+
+
 def resolve_parts(parts: Sequence[str] | None, available: Sequence[str]) -> list[str]:
-    """Expand the ``encoder`` shorthand; None = every available part except ``projection``.
+    """Expand the ``encoder`` and ``all`` shorthands; None = every available part except ``projection`` and ``head``.
 
     The pre-training projection is not loaded by default: the fine-tune has its own (paper),
-    and ``share_projection`` / an explicit ``projection`` part asks for it.
+    and ``share_projection`` / an explicit ``projection`` part asks for it; a detector's ``head`` comes only from a
+    fine-tuned export, asked for by name or by ``all``.
     """
     if parts is None:
-        return [p for p in available if p != "projection"]
+        return [p for p in available if p not in FINETUNE_ONLY]
     if isinstance(parts, str):
         parts = [parts]
+    if list(parts) == ["all"]:
+        return list(available)
     out: list[str] = []
     for p in parts:
         names = [a for a in available if a.endswith("_encoder")] if p == "encoder" else [p]

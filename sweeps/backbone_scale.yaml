@@ -6,7 +6,7 @@
 defaults:
   - train
   - init_variant: unipad
-  - override /modality: camera
+  - override /experiment: paper_abl_pretrain_camera   # the vs0.1 ablation pipeline the paper's tables ran on
   - _self_
 
 

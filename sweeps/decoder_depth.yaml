@@ -5,10 +5,10 @@
 # exported synthetic world (data=synthetic_nuscenes). Pre-training metrics: collate without --stage.
 defaults:
   - train
-  - override /modality: camera
+  - override /experiment: paper_abl_pretrain_camera   # the vs0.1 ablation pipeline the paper's tables ran on
   - _self_
 
-finetune: [task=detection, data.label_fraction=0.5]   # the paper: 12 epochs on 50 % of the image data
+finetune: [experiment=paper_abl_detection_camera]   # abl_uvtr_cam_vs0.1_finetune.py: 12 epochs on 50 %
 
 hydra:
   sweep:

@@ -1,3 +1,3 @@
 # @package _global_
 # the baseline: the same fine-tune from random initialisation (the job's pre-training stage still runs)
-finetune: [task=detection, data.label_fraction=0.5, pretrained=null]
+finetune: [experiment=paper_abl_detection_camera, pretrained=null]

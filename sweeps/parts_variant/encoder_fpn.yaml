@@ -1,3 +1,3 @@
 # @package _global_
 # load encoder + FPN
-finetune: [task=detection, data.label_fraction=0.5, 'pretrained_parts=[encoder,fpn]']
+finetune: [experiment=paper_abl_detection_camera, 'pretrained_parts=[encoder,fpn]']

@@ -1,3 +1,3 @@
 # @package _global_
 # the fine-tune loads and keeps the pre-training projection (shared between stages)
-finetune: [task=detection, data.label_fraction=0.5, task.share_projection=true]
+finetune: [experiment=paper_abl_detection_camera, task.share_projection=true]

@@ -1,3 +1,3 @@
 # @package _global_
 # projection layer in both stages, each stage its own (the default)
-finetune: [task=detection, data.label_fraction=0.5]
+finetune: [experiment=paper_abl_detection_camera]

@@ -1,3 +1,3 @@
 # @package _global_
 # projection in pre-training only; the fine-tune reads the encoder volume directly
-finetune: [task=detection, data.label_fraction=0.5, neck=identity]
+finetune: [experiment=paper_abl_detection_camera, neck=identity]

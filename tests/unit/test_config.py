@@ -5,7 +5,7 @@ import pytest
 import torch
 from omegaconf import OmegaConf, open_dict
 
-from tests.conftest import CONF, ROOT, compose_config, compose_with_init
+from tests.conftest import CONF, OFFICIAL_INIT, ROOT, compose_config, compose_with_init
 from unipad.app.config_checks import check_config
 from unipad.app.stages import finetune_overrides
 
@@ -134,6 +134,8 @@ def compose_sweep(sweep: Path, overrides: list[str], run_dir: Path):
 def test_every_sweep_composes_and_sweeps_existing_keys(sweep, tmp_path):
     """A renamed parameter must fail here: every swept key exists in the composed config."""
     cfg = compose_sweep(sweep, [], tmp_path)
+    # the ablation pipeline (experiment=paper_abl_*) freezes the ConvNeXt stem: its users give trained weights
+    init = OFFICIAL_INIT if int((cfg.get("encoder") or {}).get("frozen_stages", -1)) >= 0 else []
     params = cfg.hydra.sweeper.params
     assert params, f"{sweep.name} sweeps nothing"
     for key, values in params.items():
@@ -143,7 +145,7 @@ def test_every_sweep_composes_and_sweeps_existing_keys(sweep, tmp_path):
                 f"{sweep.name}: swept key {key} is not in the composed config"
             )
         for value in str(values).split(","):
-            job = compose_sweep(sweep, [f"{key}={value}"], tmp_path)
+            job = compose_sweep(sweep, [f"{key}={value}", *init], tmp_path)
             if is_group:
                 assert job.hydra.runtime.choices[key] == value
             else:
@@ -152,7 +154,7 @@ def test_every_sweep_composes_and_sweeps_existing_keys(sweep, tmp_path):
                 del job["hydra"]
             check_config(job)
             if job.get("finetune"):  # the fine-tune stage of this job composes and passes the checks too
-                ft = compose_sweep(sweep, finetune_overrides([f"{key}={value}"], list(job.finetune), tmp_path,
+                ft = compose_sweep(sweep, finetune_overrides([f"{key}={value}", *init], list(job.finetune), tmp_path,
                                                              tmp_path / "pretrained.pt"), tmp_path)
                 assert ft.finetune is None and ft.pretrained in (str(tmp_path / "pretrained.pt"), None)
                 with open_dict(ft):

@@ -20,6 +20,8 @@ PAIRS = ["pretrain_lidar", "pretrain_camera", "pretrain_fusion", "detection_lida
 # every experiment (plain ones through their task and modality), the query head, at every preset
 RUNS = ([[f"task={p.split('_')[0]}", f"modality={p.split('_')[1]}"] for p in PAIRS]
         + [[f"experiment=paper_{p}"] for p in PAIRS]
+        + [[f"experiment=paper_abl_{p}"] for p in ("pretrain_camera", "detection_camera", "detection_lidar",
+                                                    "detection_fusion")]
         + [["experiment=pretrain2d_spark"], ["experiment=pretrain2d_semantic"]]
         + [["task=detection", f"modality={m}", "head=uvtr"] for m in ("lidar", "camera", "fusion")])
 PRESETS = ["test", "cpu", "paper"]
@@ -50,6 +52,12 @@ ALLOWED = {
     "callbacks.effective_batch.expected": "paper LiDAR pre-training",
     "data.world.image_size": "preset/cpu/camera|fusion: camera runs' images over the data file's (LiDAR runs')",
     "branches.lidar.max_": "preset/paper/*: the official voxel caps over the modality's null",
+    # the vs0.1 ablation pipeline over the final configs (experiment/paper_abl_* over paper_*)
+    "grid.": "experiment/paper_abl_*: the vs0.1 volume (±51.2 m, 0.8 m)",
+    "fpn.out_channels": "experiment/paper_abl_*: the vs0.1 neck's 128",
+    "head.": "experiment/paper_abl_detection_camera: the UVTR head without denoising or IoU branch, 128 wide",
+    "rays.far_radius": "rays/depth_aware_rgb_abl over depth_aware",
+    "data.label_fraction": "experiment/paper_abl_detection_*: the official load_interval",
 }
 
 
@@ -139,7 +147,7 @@ def test_the_scan_finds_a_key_set_twice(hydra_conf):
     paper = keys_set_twice(["experiment=paper_pretrain_lidar"])
     assert paper["task.optimizer.lr"] == ["experiment/pretrain_lidar", "experiment/paper_pretrain_lidar"]
     assert not _allowed("task.loss_weights.depth", ["task/pretrain", "experiment/pretrain_lidar"])
-    assert not _allowed("grid.pc_range", ["experiment/x", "preset/cpu/common"])  # a preset over a recipe: refused
+    assert not _allowed("mask.ratio", ["experiment/x", "preset/cpu/common"])  # a preset over a recipe: refused
 
 
 def test_a_run_composes_components_one_preset_folder_and_one_experiment(hydra_conf):

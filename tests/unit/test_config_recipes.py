@@ -113,7 +113,7 @@ SHORT = [("pretrain_lidar", 2e-4, 4e-3), ("pretrain_camera", 1e-3, None), ("pret
          ("detection_lidar", 2e-4, 4e-3), ("detection_camera", 1e-3, None), ("detection_fusion", 1e-3, None),
          ("segmentation_lidar", 2e-4, 4e-3)]
 OFFICIAL = [("pretrain_lidar", 2e-5, 2e-4), ("pretrain_camera", 2e-4, None), ("pretrain_fusion", 2e-4, None),
-            ("detection_lidar", 1e-4, 1e-3), ("detection_camera", 2e-4, None), ("detection_fusion", 2e-4, None),
+            ("detection_lidar", 1e-4, 1e-3), ("detection_camera", 2e-4, None), ("detection_fusion", 4e-5, 4e-4),
             ("segmentation_lidar", 2e-3, 2e-3)]
 
 
@@ -129,13 +129,16 @@ def test_learning_rates_of_each_schedule(schedule, tmp_path):
         if "camera" in recipe or "fusion" in recipe:
             # 0.1 x on trained weights only: the paper experiments name an ImageNet-style file, the CPU recipes
             # start from random weights unless told (encoder.init=file|stage or a pretrained= hand-off)
-            assert cfg.task.lr_mult == {"branches.camera.backbone": 1.0 if schedule == "short" else 0.1}, recipe
+            # (the paper fusion fine-tune also lowers its other pre-trained parts: test_paper_preset.py)
+            assert cfg.task.lr_mult["branches.camera.backbone"] == (1.0 if schedule == "short" else 0.1), recipe
             init, _ = _compose([*overrides, *OFFICIAL_INIT], tmp_path)
-            assert init.task.lr_mult == {"branches.camera.backbone": 0.1}, recipe
+            assert init.task.lr_mult["branches.camera.backbone"] == 0.1, recipe
+            assert set(init.task.lr_mult) == {"branches.camera.backbone"} or recipe == "detection_fusion", recipe
             if task == "detection":
                 tuned, _ = _compose([*overrides, "pretrained=RUN/pretrained.pt"], tmp_path)
-                assert tuned.task.lr_mult == {"branches.camera.backbone": 0.1}, recipe
-            assert cfg.scheduler.warmup_steps == (16 if schedule == "short" else 500)  # the preset's warm-up length
+                assert set(tuned.task.lr_mult.values()) == {0.1}, recipe  # every listed part is trained
+            if max_lr is None:  # warm-up + cosine (the paper fusion fine-tune is one-cycle, as the official cyclic)
+                assert cfg.scheduler.warmup_steps == (16 if schedule == "short" else 500)  # the preset's warm-up
 
 
 @pytest.mark.parametrize("modality", ["lidar", "camera", "fusion"])

@@ -171,3 +171,6 @@ def test_an_export_without_a_model_part_is_refused(tmp_path):
     torch.save(payload, tmp_path / "old.pt")
     with pytest.raises(ValueError, match=r"the model's \['renderer'\] would stay at their random initial weights"):
         evaluate(tmp_path / "old.pt")
+    (tmp_path / "a_file").write_text("")  # out= an existing file: one line before any work (eval and predict)
+    with pytest.raises(ValueError, match=r"^out=.*a_file: .*a_file is a file, not a folder; expected a writable"):
+        evaluate(run / "pretrained.pt", out=tmp_path / "a_file")

@@ -1,12 +1,15 @@
 """prepare_data.py: the synthetic frames of a run rendered into its cache by several processes, under the file
 names the run reads, identical to frames generated on the fly; cached files verified, damaged ones re-rendered;
-bad arguments are one line."""
+two at once on one frame cache or one nuScenes export leave it whole, written once; bad arguments are one line."""
 from __future__ import annotations
 
 import logging
+import multiprocessing as mp
+import os
 import re
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -15,6 +18,7 @@ from hydra.utils import instantiate
 from tests.conftest import ROOT, compose_config
 from unipad.app.cli import compose_train
 from unipad.app.prepare_data import prepare
+from unipad.data.synthetic import export_nuscenes as exporter
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 COMPOSE = compose_train(ROOT / "conf")
@@ -101,3 +105,60 @@ def test_bad_arguments_are_one_line(args, message, tmp_path):
     assert res.returncode == 2, res.stderr
     lines = res.stderr.strip().splitlines()
     assert len(lines) == 1 and re.match(message, lines[0]), res.stderr
+
+
+def _twice_at_once(args: list[str], log: Path | None = None) -> list[int]:
+    """``prepare(args)`` in two forked processes released at the same moment (two ``prepare_data.py`` on one cache):
+    their exit codes. With ``log``, each nuScenes export a process writes appends its PID to that file."""
+    ctx = mp.get_context("fork")
+    start = ctx.Barrier(2)
+    cfg = COMPOSE(list(args))  # composed once, before the fork
+
+    def one() -> None:
+        if log is not None:
+            real = exporter.export_nuscenes
+
+            def counted(*a, **k):
+                with open(log, "a") as f:
+                    f.write(f"{os.getpid()}\n")
+                return real(*a, **k)
+
+            exporter.export_nuscenes = counted
+        start.wait(timeout=60)
+        prepare(args, lambda _: cfg, workers=1)
+
+    procs = [ctx.Process(target=one) for _ in range(2)]
+    for p in procs:
+        p.start()
+    for p in procs:
+        p.join(timeout=120)
+    return [p.exitcode for p in procs]
+
+
+def test_two_at_once_on_one_frame_cache_leave_every_frame_whole_once(tmp_path):
+    cache = tmp_path / "cache"
+    args = ["preset=test", f"data.cache_dir={cache}", "data.load_images=false", "data.frames_per_scene=1"]
+    assert _twice_at_once(args) == [0, 0]
+    files = sorted(cache.iterdir())
+    assert len(files) == 1 + 1 and all(f.suffix == ".npz" for f in files), files  # no temp file, no extra file
+    again = prepare(args, COMPOSE, workers=1)  # every file read and checked: all cached and valid
+    assert (again["generated"], again["repaired"], again["cached"]) == (0, 0, 2)
+
+
+def test_two_at_once_on_one_nuscenes_export_write_it_once_and_both_read_it(tmp_path):
+    """The second waits on the export's lock and reads the first's (was: both exported, and the later rename
+    moved the first's folder aside while it was being read)."""
+    exports = tmp_path / "exports"
+    args = ["preset=test", "data=synthetic_nuscenes", f"data.export_dir={exports}", f"data.cache_dir={tmp_path}",
+            "data.frames_per_scene=1"]
+    assert _twice_at_once(args, log=tmp_path / "exports.log") == [0, 0]
+    assert len((tmp_path / "exports.log").read_text().split()) == 1
+    [root] = [p for p in exports.iterdir() if p.is_dir()]  # no .partial-* / .old-* folder left
+    assert not [p.name for p in exports.iterdir() if p.name.startswith(".") and not p.name.endswith(".lock")]
+    [infos] = tmp_path.rglob("*.pkl")  # one info cache, no temp file or parts folder beside it
+    assert not list(tmp_path.rglob("*.tmp*")) and not list(tmp_path.rglob("*.parts"))
+    built = infos.stat().st_mtime_ns
+    dm = instantiate(compose_config(args).data)
+    assert dm.root == root
+    dm.prepare_data()  # a run's set-up: loads the cache they built (whole, matching the tables), rebuilds nothing
+    assert len(dm.infos.records) == 2 and dm.infos.path == infos and infos.stat().st_mtime_ns == built

@@ -42,6 +42,7 @@ from torch import nn
 
 from unipad.app.config_checks import check_config, model_config_diff
 from unipad.artifacts.checkpoint import atomic_path, peek_checkpoint, write_json
+from unipad.artifacts.places import check_writable_folder
 from unipad.artifacts.run_folder import write_run_config
 from unipad.artifacts.saved import SavedModel, read_saved
 
@@ -213,6 +214,7 @@ def load_saved(ckpt: str | os.PathLike, overrides: Sequence[str] = (), out: str 
     """Read ``ckpt``, build its config with ``overrides``, the data module and the task; load the weights."""
     saved = read_saved(ckpt)
     out_dir = Path(out) if out is not None else default_out_dir(saved, what)
+    check_writable_folder("out", str(out_dir))  # a file there, or a read-only place: one line, before any work
     cfg = saved_run_config(saved, overrides, out_dir, compose_fn)
     check_config(cfg)
     datamodule = instantiate(cfg.data)

@@ -10,11 +10,14 @@ and instantiated exactly as the run will, so the frames land under the cache fil
   :class:`unipad.data.synthetic.dataset.SyntheticDataset`; temp files of writers that died are removed first.
   A full-resolution frame takes ~3.5 s of one core here, a cached one ~0.05 s to read and check: filling the cache
   on all cores first keeps a GPU run from waiting on the first epoch's frames (docs/benchmarks.md, "Data").
-* ``data=synthetic_nuscenes``: the nuScenes-format export is written (once per configuration; in this process).
+* ``data=synthetic_nuscenes``: the nuScenes-format export is written (once per configuration; in this process) and
+  its info cache built (when ``data.cache_dir`` or ``data.info_cache`` keeps it), each under a lock (two processes
+  on one export: one writes, the other waits and reads it).
 
 Nothing is skipped silently: the summary counts frames generated, frames re-rendered because the cached file was
 damaged (each also named in a warning) and valid frames already cached, the bytes written and the frames per second.
-Two ``prepare_data.py`` on one cache are safe (each file is renamed into place whole), only slower.
+Two ``prepare_data.py`` on one cache are safe: a frame cache's files are each renamed into place whole (both
+processes may render a frame, neither reads a partial one); an export and its info cache are written once.
 """
 from __future__ import annotations
 
@@ -79,6 +82,9 @@ def prepare(overrides: Sequence[str], compose: Callable[[list[str]], DictConfig]
     if isinstance(dm, SyntheticNuScenesDataModule) or (paste and not isinstance(dm, SyntheticDataModule)):
         summary: dict = {"root": str(dm.root), "seconds": time.perf_counter() - t0}
         if isinstance(dm, SyntheticNuScenesDataModule):
+            if dm.cache_dir is not None or dm.info_cache is not None:  # kept on disk: build it now, under its lock
+                dm.prepare_data()
+            summary["seconds"] = time.perf_counter() - t0
             log.info("prepare_data: nuScenes-format export ready at %s (%.1f s)", dm.root, summary["seconds"])
         if paste:  # built once from the training split (atomic, under a lock; reused when its key matches)
             from unipad.augment.gt_database import attach_object_paste

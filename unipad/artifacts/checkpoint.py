@@ -10,7 +10,7 @@ Lightning checkpoint, validated) and :func:`peek_checkpoint` (its entries, memor
 config) use it. :func:`load_user_file` reads a foreign file the user named (ImageNet / mmcv checkpoints).
 
 A Lightning checkpoint is the dict Lightning saves, with unipad's ``unipad_config`` (the resolved run config) beside
-``state_dict``, ``global_step``, the loops and the callback states (``unipad.artifacts.checkpoint_io`` writes it).
+``state_dict``, ``global_step``, the loops and the callback states (``unipad.callbacks.checkpointing`` writes it).
 """
 from __future__ import annotations
 
@@ -29,7 +29,7 @@ from typing import Any
 
 import torch
 
-from unipad.errors import reason
+from unipad.errors import STORAGE_ERRNOS, reason
 
 log = logging.getLogger("unipad")
 
@@ -94,20 +94,30 @@ def remove_stale_temps(folder: str | os.PathLike, target: str | None = None) -> 
     return removed
 
 
+def _temp_file(path: Path, suffix: str) -> tuple[int, str]:
+    """``mkstemp`` beside ``path`` for its atomic write (a full or read-only disk raises naming ``path``)."""
+    try:
+        return tempfile.mkstemp(prefix=_temp_prefix(path), suffix=suffix, dir=path.parent)
+    except OSError as e:
+        _raise_naming(e, path, e.filename)
+        raise
+
+
 @contextlib.contextmanager
 def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     """A temp path beside ``path`` (same suffix) for the block to write; renamed over ``path`` when the block
     succeeds, removed when it raises. Readers see the old file or the whole new one, never a partial one."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=_temp_prefix(path), suffix=f".tmp{path.suffix}", dir=path.parent)
+    fd, tmp = _temp_file(path, f".tmp{path.suffix}")
     os.close(fd)
     try:
         yield Path(tmp)
         follow_umask(tmp)  # mkstemp makes 0600; the file gets the mode any other file of the user would
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as e:
         Path(tmp).unlink(missing_ok=True)
+        _raise_naming(e, path, tmp)
         raise
 
 
@@ -118,7 +128,7 @@ def atomic_torch_save(obj: Any, path: str | os.PathLike) -> None:
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=_temp_prefix(path), suffix=".tmp", dir=path.parent)
+    fd, tmp = _temp_file(path, ".tmp")
     try:
         with os.fdopen(fd, "wb") as f:
             torch.save(obj, f)
@@ -132,7 +142,15 @@ def atomic_torch_save(obj: Any, path: str | os.PathLike) -> None:
             os.unlink(tmp)
         if full:
             raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path)) from e
+        _raise_naming(e, path, tmp)
         raise
+
+
+def _raise_naming(e: BaseException, path: Path, tmp: str | os.PathLike | None) -> None:
+    """A full / read-only disk while ``tmp`` was written: raise it again naming ``path``, the file the user knows
+    (``write()``, ``flush()`` and ``fsync()`` errors name no file; ``open()``'s names the removed temp file)."""
+    if isinstance(e, OSError) and e.errno in STORAGE_ERRNOS and (e.filename is None or str(e.filename) == str(tmp)):
+        raise OSError(e.errno, e.strerror or os.strerror(e.errno), str(path)) from e
 
 
 def _nearly_full(folder: Path, margin: int = 1 << 20) -> bool:

@@ -13,6 +13,7 @@ import logging
 from pathlib import Path
 from typing import Any
 
+from unipad.artifacts.filelock import exclusive_lock
 from unipad.data.nuscenes.datamodule import NuScenesDataModule
 from unipad.data.synthetic import export_nuscenes as exporter
 from unipad.data.synthetic.world import GENERATOR_VERSION, SyntheticWorld
@@ -31,19 +32,21 @@ def export_key(world: SyntheticWorld, seed: int, train_scenes: int, val_scenes: 
 
 def ensure_export(world: SyntheticWorld, export_dir: str | Path, seed: int, train_scenes: int, val_scenes: int,
                   frames_per_scene: int, version: str) -> Path:
-    """The data root of this export, writing it first if it does not exist yet (safe across processes:
-    the exporter renames a finished folder into place; a process that loses the race reuses the winner's)."""
+    """The data root of this export, writing it first if it does not exist yet.
+
+    Safe across processes (two ``prepare_data.py``, the jobs of a sweep): the export is written under the lock
+    ``<export_dir>/.<version>-<key>.lock`` (:func:`unipad.artifacts.filelock.exclusive_lock`), so one process
+    writes it and the others wait and read it; the exporter renames the finished folder into place.
+    """
     key = export_key(world, seed, train_scenes, val_scenes, frames_per_scene, version)
     root = Path(export_dir) / f"{version}-{key}"
     if (root / exporter.EXPORT_INFO).is_file():
         return root
-    log.info("exporting the synthetic world as nuScenes %s into %s", version, root)
-    try:
-        exporter.export_nuscenes(root, world, seed=seed, train_scenes=train_scenes, val_scenes=val_scenes,
-                                 frames_per_scene=frames_per_scene, version=version)
-    except (OSError, ValueError):
-        if not (root / exporter.EXPORT_INFO).is_file():  # a real failure, not a lost race
-            raise
+    with exclusive_lock(root.parent / f".{root.name}.lock", f"synthetic nuScenes export {root}"):
+        if not (root / exporter.EXPORT_INFO).is_file():  # (written by the process this one waited for)
+            log.info("exporting the synthetic world as nuScenes %s into %s", version, root)
+            exporter.export_nuscenes(root, world, seed=seed, train_scenes=train_scenes, val_scenes=val_scenes,
+                                     frames_per_scene=frames_per_scene, version=version)
     return root
 
 

@@ -17,7 +17,8 @@ Steps, each resumable job by job (a job is finished when its result JSON exists 
      ``scratch``, ``unipad`` (from that replicate's export) and ``scratch_cm`` (scratch with the pre-training's
      steps added: compute-matched), all three with the same seeds, subset and augmentation; a study's
      ``pretext_arms`` (the competing objectives of the paper's Tables 3-4: occupancy, mae, depth) add, per replicate,
-     one pre-training with ``pretext=<arm>`` (same seed, data and steps as the rendering one) and its fine-tunes,
+     one pre-training with ``pretext=<arm>`` (same seed, data and steps as the rendering one; contrast's frozen 2D
+     network is camera_init's supervised 2D stage) and its fine-tunes,
      compared with scratch and with unipad as secondary rows.
   3. ``--score-test``: refuses unless every job of the selected studies is finished; then scores each fine-tune on
      the test world (``eval.py`` with the test export) and per test scene (DetectionEval / LidarSegEval run on
@@ -58,7 +59,8 @@ KIND_METRICS = {"seg": ("miou",), **{k: ("NDS", "mAP") for k in DETECTION_KINDS}
 PRETRAIN_KINDS = ("pretrain_lidar", "pretrain_camera", "pretrain_fusion")
 ARMS = ("scratch", "unipad", "scratch_cm")
 # competing pre-training objectives (conf/pretext/<arm>.yaml) -> the pre-training kinds they apply to
-PRETEXT_ARMS = {"occupancy": ("pretrain_lidar",), "mae": ("pretrain_lidar",), "depth": ("pretrain_camera",)}
+PRETEXT_ARMS = {"occupancy": ("pretrain_lidar",), "mae": ("pretrain_lidar",), "contrast": ("pretrain_lidar",),
+                "depth": ("pretrain_camera",)}
 SECONDARY = ("mAP", "per_class_AP")
 # the job kinds with a ConvNeXt image encoder (``encoder``), which ``camera_init`` starts from a 2D stage
 CAMERA_KINDS = ("pretrain_camera", "pretrain_fusion", "cam_det", "fusion_det")
@@ -154,9 +156,9 @@ def check_study(cfg: dict, where: str) -> None:
         if prim.get("fraction") not in fr:
             fail(f"studies.{name}.primary.fraction", f"{prim.get('fraction')!r}: expected one of fractions {fr}")
         for arm in st.get("pretext_arms", []):
-            if arm == "contrast":
-                fail(f"studies.{name}.pretext_arms", "contrast: its 2D network stage is not a job of the study "
-                     "runner yet; expected occupancy, mae or depth")
+            if arm == "contrast" and not cfg.get("camera_init"):
+                fail(f"studies.{name}.pretext_arms", "contrast: its frozen 2D network is camera_init's supervised "
+                     "stage (init2d/<scratch>); declare camera_init")
             if st["pretrain"] not in PRETEXT_ARMS.get(arm, ()):
                 fail(f"studies.{name}.pretext_arms", f"{arm!r}: expected one of "
                      f"{[a for a, kinds in PRETEXT_ARMS.items() if st['pretrain'] in kinds]} for {st['pretrain']}")
@@ -240,6 +242,10 @@ def pretrain_job(cfg: dict, kind: str, rep: int, work: Path, extra: list[str], p
     protocol = [experiment(cfg["preset"], kind), f"seed={r['pretrain_seed']}", *world_overrides(cfg),
                 f"trainer.max_steps={cfg['pretrain_steps']}", *([f"pretext={pretext}"] if pretext else [])]
     init, real = camera_init(cfg, kind, "pretrain", work)
+    if pretext == "contrast":  # PPKT's frozen 2D network: the supervised 2D stand-in (as PPKT's ImageNet one)
+        stage = init_name(cfg["camera_init"]["scratch"])
+        init = init + [f"task.pretext.image_net.weights=<{stage}>"]
+        real = real + [f"task.pretext.image_net.weights={work / stage / 'pretrained.pt'}"]
     return Job(name, protocol + init, protocol + real + extra, work / name, arm="pretrain", replicate=rep,
                steps=cfg["pretrain_steps"], seeds={"pretrain": r["pretrain_seed"]})
 
@@ -277,10 +283,13 @@ def plan(cfg: dict, studies: list[str], budgets: dict[str, dict[float, int]], wo
     pres: dict[str, Job] = {}
     fines: list[Job] = []
     init = cfg.get("camera_init")
-    if init and any(cfg["studies"][s][k] in CAMERA_KINDS for s in studies for k in ("kind", "pretrain")):
-        for stage in dict.fromkeys((init["pretrain"], init["scratch"])):  # the 2D stages first
+    for study in studies if init else []:  # the 2D stages the studies read, first
+        st = cfg["studies"][study]
+        stages = ([init["pretrain"]] if st["pretrain"] in CAMERA_KINDS else []) + (
+            [init["scratch"]] if st["kind"] in CAMERA_KINDS or "contrast" in st.get("pretext_arms", []) else [])
+        for stage in stages:
             job = init_job(cfg, stage, work, extra)
-            pres[job.name] = job
+            pres.setdefault(job.name, job)
     for study in studies:
         for rep in range(len(cfg["replicates"])):
             kind = cfg["studies"][study]["pretrain"]

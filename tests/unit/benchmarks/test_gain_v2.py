@@ -228,10 +228,26 @@ def test_pretext_arms_add_their_own_pretraining_and_rows_against_scratch_and_uni
     assert set(s["label_efficiency"]) == {"scratch", "unipad", "scratch_cm", "occupancy", "mae"}
 
 
-@pytest.mark.parametrize("arm, message", [("depth", r"'depth': expected one of \['occupancy', 'mae'\] for pretrain_lidar"),
-                                          ("contrast", "contrast: its 2D network stage is not a job")])
+def test_the_contrast_arm_reads_the_supervised_2d_stage(tmp_path):
+    """PPKT's frozen 2D network is camera_init's supervised stand-in: its job runs first, and the contrast
+    pre-training differs from the rendering one only in the objective and that network."""
+    cfg = study(tmp_path, fractions=[0.05], budgets={0.05: 400})
+    cfg["studies"] = {"seg": {**cfg["studies"]["seg"], "pretext_arms": ["contrast"]}}
+    gain_v2.check_study(cfg, "test")
+    jobs = gain_v2.plan(cfg, ["seg"], {"seg": {0.05: 400}}, tmp_path, [])
+    assert [j.name for j in jobs if j.arm == "init2d"] == ["init2d/semantic2d"] == [jobs[0].name]
+    pres = {j.name: j for j in jobs if j.arm == "pretrain"}
+    render, con = pres["pretrain/pretrain_lidar_r0"], pres["pretrain/pretrain_lidar_contrast_r0"]
+    assert con.protocol == render.protocol + ["pretext=contrast", "task.pretext.image_net.weights=<init2d/semantic2d>"]
+    assert value(con.overrides, "task.pretext.image_net.weights") == str(tmp_path / "init2d/semantic2d/pretrained.pt")
+
+
+@pytest.mark.parametrize("arm, message", [
+    ("depth", r"'depth': expected one of \['occupancy', 'mae', 'contrast'\] for pretrain_lidar"),
+    ("contrast", "contrast: its frozen 2D network is camera_init's supervised stage")])
 def test_a_pretext_arm_must_fit_the_studys_pretraining(tmp_path, arm, message):
     cfg = study(tmp_path)
+    cfg.pop("camera_init")
     cfg["studies"]["seg"]["pretext_arms"] = [arm]
     with pytest.raises(ValueError, match=message):
         gain_v2.check_study(cfg, "test")

@@ -5,6 +5,9 @@
         [--out docs/results/camera.json]
     python benchmarks/camera.py --collect-ablation NAME RUN_DIR   # one-variable runs, see below
 
+The fine-tune protocol is v2: 32 labelled scenes, 1664 steps (``FINETUNE_DATA``, ``FINETUNE_EPOCHS``); the v1
+protocol's results (4 scenes, 400 steps) are in ``docs/results/camera/v1_4scenes/`` and not collated.
+
 Jobs (each a real ``python train.py`` run in ``<work-dir>/<name>``, reused when its export exists; an interrupted
 one resumes from its last checkpoint):
   spark2d      SparK masked image modelling of the ConvNeXt on the image pool (world seed 1000)
@@ -37,11 +40,17 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "docs" / "results" / "camera"
 BACKBONE = ["encoder=convnext_nano"]
-# the schedules (steps = epochs x 16 at preset=cpu: 4 scenes x 8 frames, batch 2): pre-training until the
-# validation render loss flattens, fine-tunes chosen from their validation curves (docs/benchmarks.md)
+# the schedules: pre-training until the validation render loss flattens (epochs x 16 steps at preset=cpu: 4 scenes x
+# 8 frames, batch 2). The fine-tunes (protocol v2) read 32 labelled scenes of the synthetic nuScenes export (v1's 4
+# scenes were memorised: train NDS 0.540 vs validation 0.154), 13 epochs = 1664 steps, validated every 2 epochs on
+# 4 scenes; the v1 results (4 scenes, 25 epochs) are kept in <results>/v1_4scenes/ (docs/benchmarks.md)
 PRETRAIN_EPOCHS = 40
-FINETUNE_EPOCHS = 25
-TEST_SCENES = {"pretrain": ["data.val_scenes=4", "data.val_frames_per_scene=4"], "detection": []}
+FINETUNE_EPOCHS = 13
+FINETUNE_DATA = ["data.version=v1.0-trainval", "data.train_scenes=32", "data.val_scenes=4",
+                 "trainer.check_val_every_n_epoch=2"]
+# the test world's scenes (--test-seed): pre-trainings on 4 validation scenes of 4 frames, detectors on 8 scenes
+TEST_SCENES = {"pretrain": ["data.val_scenes=4", "data.val_frames_per_scene=4"],
+               "detection": ["data.version=v1.0-trainval", "data.train_scenes=1", "data.val_scenes=8"]}
 
 
 def job_overrides(name: str, work: Path) -> list[str]:
@@ -58,8 +67,7 @@ def job_overrides(name: str, work: Path) -> list[str]:
                 f"trainer.max_epochs={PRETRAIN_EPOCHS}", "callbacks.render_maps.every_n_epochs=10", f"seed={seed}"]
     fraction = float(rest.partition("_")[0].removeprefix("f"))
     common = ["task=detection", "modality=camera", "data=synthetic_nuscenes", *BACKBONE, f"seed={seed}",
-              f"data.label_fraction={fraction}", f"trainer.max_epochs={FINETUNE_EPOCHS}",
-              "trainer.check_val_every_n_epoch=5"]
+              f"data.label_fraction={fraction}", *FINETUNE_DATA, f"trainer.max_epochs={FINETUNE_EPOCHS}"]
     if kind == "scratch":
         return [*common, "encoder.init=stage", f"encoder.weights={work / 'semantic2d' / 'pretrained.pt'}"]
     if kind == "unipad":

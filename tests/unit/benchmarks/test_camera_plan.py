@@ -23,6 +23,9 @@ def test_every_job_composes_and_passes_the_checks(name, tmp_path):
     if name.startswith("scratch"):  # the scratch baseline from the supervised stand-in
         assert cfg.encoder.weights.endswith("semantic2d/pretrained.pt") and cfg.pretrained is None
         assert cfg.data.label_fraction == 0.05
+    if name.startswith(("scratch", "unipad")):  # protocol v2: 32 labelled scenes, 1664 steps, both arms alike
+        assert cfg.data.train_scenes == 32 and cfg.data.val_scenes == 4 and cfg.trainer.max_epochs == 13
+        assert cfg.data.version == "v1.0-trainval" and cfg.trainer.check_val_every_n_epoch == 2
     if name.startswith("unipad"):
         assert cfg.pretrained.endswith("pretrain_s2/pretrained.pt") and cfg.encoder.init == "random"
     assert camera.depends_on(name) == {"spark2d": [], "semantic2d": [], "pretrain_s1": ["spark2d"],

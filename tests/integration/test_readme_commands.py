@@ -21,8 +21,8 @@ import pytest
 from tests.conftest import ROOT
 
 pytestmark = pytest.mark.slow
-# the README gives no size: a tiny world, 6 frames per scene (predict.py frames=0,5 needs six), one thread
-TEST_ARGS = "preset=test threads=1 data.frames_per_scene=6 logger=none"
+# the README gives no size: a tiny world, 3 frames per scene (predict.py frames=0,2 needs three), one thread
+TEST_ARGS = "preset=test threads=1 data.frames_per_scene=3 logger=none"
 SCRIPTS = ("train.py", "eval.py", "predict.py", "convert.py", "prepare_data.py", "conf")
 SKIPPED = {  # line prefix -> why the test cannot run it
     ". .venv/bin/activate": "the test runs in the suite's own interpreter",

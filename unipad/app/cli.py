@@ -108,4 +108,4 @@ def run_tool(tool: str, argv: Sequence[str], job: Callable[[dict, list[str]], No
     return 0
 
 
-__all__ = ["compose_train", "split_args", "run_tool", "parse_bool", "parse_float"]
+__all__ = ["compose_train", "parse_bool", "parse_float", "run_tool", "split_args"]

@@ -14,7 +14,7 @@ from unipad.data.synthetic import sensors as S
 from unipad.data.synthetic.world import SyntheticWorld
 
 # the render-path tests' world and scene states (every texture in view)
-from .test_render_path import H, W, states, world  # noqa: F401
+from .conftest import H, W  # the fixtures `world` and `states` are the folder's (conftest.py)
 
 pytestmark = pytest.mark.skipif(not S.KERNELS.available(), reason="no C compiler for the camera kernels")
 

@@ -14,19 +14,7 @@ from unipad.data.synthetic.dataset import SyntheticDataset
 from unipad.data.synthetic.world import SyntheticWorld
 
 from . import reference_shading as ref
-
-H, W = 48, 80
-
-
-@pytest.fixture(scope="module")
-def world() -> SyntheticWorld:
-    return SyntheticWorld(image_size=(H, W), lidar_azimuth_steps=256, n_objects=60)
-
-
-@pytest.fixture(scope="module")
-def states(world):
-    """Scene states with roads, buildings, vegetation and objects in view (seed 0)."""
-    return [world.frame_state(0, s, f) for s, f in ((0, 0), (1, 3), (2, 5), (3, 1))]
+from .conftest import H, W  # the fixtures `world` and `states` are the folder's (conftest.py)
 
 
 def _textures_seen(world, states) -> set[int]:

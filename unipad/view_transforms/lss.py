@@ -3,9 +3,11 @@
 Lift: a depth net predicts, per pixel of one FPN level, D depth logits and C context channels;
 the frustum feature at (pixel, bin k) is softmax(depth)_k * context. Splat: every frustum
 point (pixel centre u, v at camera depth d_k) is un-projected with the inverse of lidar2img
-to the LiDAR frame and its feature is summed into the voxel that contains it (a torch-native
-``voxel_pool`` with ``index_add_``; points outside the grid are dropped). Sum pooling conserves
-mass: the volume's total equals the total of the in-grid frustum features.
+to the LiDAR frame and its feature is summed into the voxel that contains it (points outside the grid
+are dropped). Sum pooling conserves mass: the volume's total equals the total of the in-grid frustum
+features. The pooling is ``unipad.ops.lift.splat``, which never stores the whole [B, N, D, h, w, C] outer
+product (on CPU two C kernels; elsewhere torch ops over chunks of it), over the frustum points' voxel rows,
+which are kept while the cameras stay the same (``frustum_index``).
 
 The frustum has one point column per cell of the lifted feature map (cell = image size /
 feature size, e.g. 32 px for stride-32 stage-4 features), at the cell's centre or, as the official
@@ -17,12 +19,14 @@ e.g. ``unipad.view_transforms.aspp_depth.ASPPDepthNet`` (the paper's lifting:
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 
 import torch
 from torch import nn
 
 from unipad.geometry import VolumeGrid
+from unipad.ops import lift as lift_ops
 from unipad.view_transforms.common import (
     FRUSTUM_ANCHORS,
     ViewTransformOutput,
@@ -52,15 +56,14 @@ def voxel_pool(points: torch.Tensor, feats: torch.Tensor, grid: VolumeGrid) -> t
             f"got {list(points.shape)} and {list(feats.shape)}"
         )
     B, C = points.shape[0], feats.shape[-1]
-    Z, Y, X = grid.shape_zyx
-    pts = points.reshape(B, -1, 3)
-    f = feats.reshape(-1, C)
-    zyx, inside = grid.voxel_coords(pts)  # [B, P, 3], [B, P]
-    b = torch.arange(B, device=pts.device)[:, None].expand_as(inside)
-    lin = ((b * Z + zyx[..., 0]) * Y + zyx[..., 1]) * X + zyx[..., 2]
-    keep = inside.reshape(-1)
-    out = f.new_zeros(B * Z * Y * X, C).index_add_(0, lin.reshape(-1)[keep], f[keep])
-    return out.view(B, Z, Y, X, C).permute(0, 4, 1, 2, 3).contiguous()
+    index = lift_ops.voxel_index(points.reshape(B, -1, 3), grid)  # [B, P] rows of [B * Z * Y * X], -1 outside
+    out = lift_ops.pool_rows(index.reshape(-1), feats.reshape(-1, C), B * math.prod(grid.shape_zyx))
+    return _channels_first(out, B, grid)
+
+
+def _channels_first(rows: torch.Tensor, B: int, grid: VolumeGrid) -> torch.Tensor:
+    """[B * Z * Y * X, C] voxel rows -> [B, C, Z, Y, X] (contiguous)."""
+    return rows.view(B, *grid.shape_zyx, rows.shape[-1]).permute(0, 4, 1, 2, 3).contiguous()
 
 
 class LSSViewTransform(nn.Module):
@@ -111,6 +114,7 @@ class LSSViewTransform(nn.Module):
         else:
             self.depth_net = depth_net(in_channels=int(in_channels), depth_channels=D, context_channels=self.out_channels)
         self.convs = conv3d_stack(self.out_channels, num_convs)
+        self._index_cache: tuple | None = None  # frustum_index's last (key, lidar2img, index)
 
     @staticmethod
     def _make_depth_net(in_channels: int, mid: int, out: int) -> nn.Module:
@@ -137,18 +141,43 @@ class LSSViewTransform(nn.Module):
     def lift_splat(
         self, depth_logits: torch.Tensor, context: torch.Tensor, lidar2img: torch.Tensor, image_hw: tuple[int, int]
     ) -> torch.Tensor:
-        """Softmax depth x context at the frustum points, sum-pooled into [B, C, Z, Y, X]."""
-        h, w = depth_logits.shape[-2:]
+        """Softmax depth x context at the frustum points, sum-pooled into [B, C, Z, Y, X].
+
+        depth_logits [B, N, D, h, w], context [B, N, C, h, w], lidar2img [B, N, 4, 4]. The pooling
+        (``unipad.ops.lift.splat``) never forms the whole [B, N, D, h, w, C] outer product.
+        """
+        B, N, D, h, w = depth_logits.shape
         prob = depth_logits.softmax(dim=2)
-        lifted = prob[:, :, :, None] * context[:, :, None]  # [B, N, D, C, h, w]
-        lifted = lifted.permute(0, 1, 2, 4, 5, 3)  # [B, N, D, h, w, C]
+        index = self.frustum_index(lidar2img, (h, w), image_hw)  # [B * N, D, h * w]
+        out = lift_ops.splat(prob.reshape(B * N, D, h * w), context.reshape(B * N, -1, h * w), index,
+                             B * math.prod(self.grid.shape_zyx))
+        return _channels_first(out, B, self.grid)
+
+    def frustum_index(
+        self, lidar2img: torch.Tensor, feature_hw: tuple[int, int], image_hw: tuple[int, int]
+    ) -> torch.Tensor:
+        """Voxel row of every frustum point: [B * N, D, h * w] int64 rows of the [B * Z * Y * X] volume, -1 outside.
+
+        Fixed by the cameras: the last result is kept (not in the state dict) and reused while ``lidar2img``,
+        the feature and image sizes, device, dtype and inference mode are equal (a rig without augmentation,
+        validation). Inference mode is part of the key: a tensor made under it cannot be saved for a backward.
+        """
         # geometry in at least float32 with autocast off: bf16 would misplace points by decimetres
         geo = torch.promote_types(lidar2img.dtype, torch.float32)
-        with torch.autocast(depth_logits.device.type, enabled=False):
-            frustum = make_frustum((h, w), image_hw, self.bins.to(device=depth_logits.device, dtype=geo),
+        key = (tuple(feature_hw), tuple(int(v) for v in image_hw), lidar2img.device, geo,
+               torch.is_inference_mode_enabled())
+        cached = self._index_cache
+        if cached is not None and cached[0] == key and torch.equal(cached[1], lidar2img.to(geo)):
+            return cached[2]
+        B, N = lidar2img.shape[:2]
+        with torch.autocast(lidar2img.device.type, enabled=False):
+            frustum = make_frustum(feature_hw, image_hw, self.bins.to(device=lidar2img.device, dtype=geo),
                                    self.frustum_anchor)
             points = unproject_frustum(frustum, lidar2img.to(geo))  # [B, N, D, h, w, 3]
-        return voxel_pool(points, lifted, self.grid)
+            index = lift_ops.voxel_index(points.reshape(B, -1, 3), self.grid)
+        index = index.view(B * N, frustum.shape[0], -1)
+        self._index_cache = (key, lidar2img.to(geo).clone(), index)
+        return index
 
     def forward(
         self, features: list[torch.Tensor], lidar2img: torch.Tensor, image_hw: tuple[int, int]

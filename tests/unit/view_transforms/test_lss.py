@@ -135,3 +135,40 @@ def test_geometry_stays_float32_under_bf16_autocast():
         amp = vt.lift_splat(logits.bfloat16(), ctx.bfloat16(), l2i.float(), (H, W))
     assert torch.equal((amp > 0), (ref > 0))  # the same voxels receive mass
     assert torch.allclose(amp.float(), ref, rtol=1e-2, atol=1e-3)
+
+
+def _outer_product_lift(vt, logits, ctx, l2i):
+    """The lift as the outer product [B, N, D, h, w, C] at the unprojected frustum, pooled by ``voxel_pool``."""
+    h, w = logits.shape[-2:]
+    lifted = (logits.softmax(2)[:, :, :, None] * ctx[:, :, None]).permute(0, 1, 2, 4, 5, 3)
+    points = unproject_frustum(make_frustum((h, w), (H, W), vt.bins.double(), vt.frustum_anchor), l2i)
+    return voxel_pool(points, lifted, vt.grid)
+
+
+def test_lift_splat_equals_the_outer_product_and_keeps_the_frustum_rows_per_rig():
+    big = VolumeGrid([-4.0, -3.0, -2.0, 4.0, 3.0, 2.0], [1.0, 1.0, 1.0])  # most frustum points in, some out
+    l2i, _, _ = rig([(-3.0, True), (3.0, False)], batch=2)
+    vt = LSSViewTransform(big, 4, 3, depth_bins=BINS).double()
+    g = torch.Generator().manual_seed(3)
+    logits = torch.randn(2, 2, D, 4, 4, generator=g, dtype=torch.float64, requires_grad=True)
+    ctx = torch.randn(2, 2, 3, 4, 4, generator=g, dtype=torch.float64, requires_grad=True)
+    gout = torch.randn(2, 3, *big.shape_zyx, generator=g, dtype=torch.float64)
+    results = []
+    for fn in (vt.lift_splat, lambda a, b, m, _hw: _outer_product_lift(vt, a, b, m)):
+        vol = fn(logits, ctx, l2i, (H, W))
+        results.append((vol, *torch.autograd.grad(vol, (logits, ctx), gout)))
+    assert 0 < results[1][0].abs().sum() and (results[1][0] == 0).any()
+    for a, b in zip(*results):
+        assert torch.allclose(a, b, rtol=1e-12, atol=1e-12)
+    # the frustum rows are reused for the same cameras and rebuilt for others (here: cameras moved by 0.4 m)
+    index = vt.frustum_index(l2i, (4, 4), (H, W))
+    assert vt.frustum_index(l2i.clone(), (4, 4), (H, W)) is index
+    moved, _, _ = rig([(-2.6, True), (3.4, False)], batch=2)
+    vol = vt.lift_splat(logits, ctx, moved, (H, W))
+    assert vt.frustum_index(moved, (4, 4), (H, W)) is not index
+    assert torch.allclose(vol, _outer_product_lift(vt, logits, ctx, moved), rtol=1e-12, atol=1e-12)
+    assert list(vt.state_dict()) == list(LSSViewTransform(big, 4, 3, depth_bins=BINS).state_dict())  # no cache
+    # rows made under inference mode (validation) are not reused by a training step (autograd cannot save them)
+    with torch.inference_mode():
+        vt.lift_splat(logits, ctx, l2i, (H, W))  # rows rebuilt (the cache held the moved rig's)
+    torch.autograd.grad(vt.lift_splat(logits, ctx, l2i, (H, W)).sum(), logits)

@@ -240,11 +240,14 @@ class ResumeState(L.Callback):
       the first training batch after a resume, so a mid-epoch resume continues the same streams.
       unipad's own masks and rays do not use them (they are step-seeded,
       :mod:`unipad.tasks.seeding`); this covers anything else that does (e.g. dropout).
+    * An epoch-end ``last.ckpt``: its finished epoch is closed (:func:`close_finished_epoch`) and the next epoch
+      started as a new one (:func:`start_epoch_afresh`), so steps, epochs and logging steps continue exactly.
     """
 
     def __init__(self) -> None:
         self._rng: dict[str, Any] | None = None
         self._loader_states: list[dict[str, Any]] | None = None
+        self._closed_epoch = False
 
     def state_dict(self) -> dict[str, Any]:
         return {"rng": _collect_rng_states(include_cuda=True)}
@@ -255,10 +258,12 @@ class ResumeState(L.Callback):
     def on_load_checkpoint(self, trainer: L.Trainer, pl_module: L.LightningModule, checkpoint: dict[str, Any]) -> None:
         fit = (checkpoint.get("loops") or {}).get("fit_loop") or {}
         self._loader_states = (fit.get("state_dict") or {}).get("combined_loader") or None
-        close_finished_epoch(fit)  # runs before Lightning restores the loops from the same dict
-
+        self._closed_epoch = close_finished_epoch(fit)  # before Lightning restores the loops from the same dict
 
     def on_train_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        if self._closed_epoch:  # the state is the next epoch's start: the epoch loop starts it as a new one
+            self._closed_epoch = False
+            start_epoch_afresh(trainer)
         states, self._loader_states = self._loader_states, None
         combined = trainer.fit_loop._combined_loader
         if not states or combined is None:
@@ -283,6 +288,23 @@ class ResumeState(L.Callback):
             _set_rng_states(states)
         except (RuntimeError, ValueError) as e:  # e.g. a CUDA checkpoint resumed with another GPU count
             log.warning("resume: could not restore the RNG states (%s); continuing with fresh ones", e)
+
+
+def start_epoch_afresh(trainer: L.Trainer) -> None:
+    """Make the epoch loop of a fit restored at an epoch boundary start its epoch as a new one (not restarting).
+
+    With a step budget Lightning 2.6 restores every checkpoint as "restarting" (``_FitLoop.restarting`` is
+    forced for iteration-based training), and an epoch loop whose batch counters are all equal as restarted
+    "on last": its first iteration then skips the validation it takes as already run and trains nothing, but
+    still adds 1 to ``_batches_that_stepped`` (the logging step). That iteration exists for a checkpoint of
+    ``on_validation_end``, written before the step's increment; ``last.ckpt`` of an epoch end
+    (:func:`close_finished_epoch`) is written after it, so every later row would be logged one step late.
+    Called at ``on_train_start`` (after the loops' restart stage is set, before the epoch loop's reset); with
+    ``max_steps=-1`` the loop is not restarting already and this changes nothing.
+    """
+    epoch_loop = trainer.fit_loop.epoch_loop
+    epoch_loop.restarting = False  # (also its validation loop)
+    epoch_loop.reset_restart_stage()
 
 
 def close_finished_epoch(fit_loop: dict[str, Any]) -> bool:

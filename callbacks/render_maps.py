@@ -30,6 +30,7 @@ from lightning.pytorch.utilities import rank_zero_only
 from unipad.callbacks.pictures import log_image, picture_due
 from unipad.geometry import inside_box
 from unipad.masking.image_patches import upsample_mask
+from unipad.plotting.image_file import write_image
 from unipad.plotting.render_panels import depth_row, rgb_row, smooth_fill
 from unipad.rays.full_image import full_image_rays
 from unipad.tasks.seeding import step_generator
@@ -107,7 +108,7 @@ class RenderMaps(L.Callback):
         out_dir.mkdir(parents=True, exist_ok=True)
         for name, img in panels.items():
             path = out_dir / f"{name}_epoch{trainer.current_epoch:03d}_step{trainer.global_step:06d}.png"
-            cv2.imwrite(str(path), img[..., ::-1], [cv2.IMWRITE_PNG_COMPRESSION, 3])
+            write_image(path, img, [cv2.IMWRITE_PNG_COMPRESSION, 3])  # atomic; a full disk raises naming it
             self.written.append(path)
             log_image(trainer, f"render/{name}", img)
         self.seconds.append(time.perf_counter() - start)

@@ -43,7 +43,8 @@ COMMON = [
     "trainer.deterministic=true", "threads=1", "trainer.enable_progress_bar=false", "resume=auto",
 ]
 # the atomic writes of a resume of the killed copy, in order (target file, relative to the run folder)
-END_WRITES = ["config.yaml", "metrics.json", "checkpoints/last.ckpt", "pretrained.pt", "summary.json"]
+END_WRITES = ["config.yaml", "csv/metrics.csv", "metrics.json", "checkpoints/last.ckpt", "pretrained.pt",
+              "summary.json"]
 _real_follow_umask = checkpoint.follow_umask
 
 
@@ -156,8 +157,8 @@ def chain(tmp_path_factory) -> dict:
 
 def test_the_writes_of_a_run_and_of_its_resume_are_the_ones_injected_into(chain):
     """A new atomic writer at the end of a run must join END_WRITES (and so get its full-disk case)."""
-    assert chain["reference_writes"] == ["config.yaml", "csv/metrics.csv", "metrics.json", "checkpoints/last.ckpt",
-                                         *END_WRITES[1:]]
+    epoch = ["csv/metrics.csv", "csv/metrics.csv", "metrics.json", "checkpoints/last.ckpt"]  # (train, then val rows)
+    assert chain["reference_writes"] == ["config.yaml", *epoch, *epoch, "pretrained.pt", "summary.json"]
     assert [f["writes"][-1] for f in chain["failures"].values()] == END_WRITES  # each failed where it was meant to
 
 
@@ -193,9 +194,6 @@ def test_resume_after_the_full_disks_ends_with_the_files_of_the_uninterrupted_ru
     assert _problems(run) == []
 
 
-@pytest.mark.xfail(strict=True, reason="a resume from an epoch-end last.ckpt logs one step late (Lightning adds 1 to "
-                   "_batches_that_stepped on restart, but LatestCheckpoint saved after its increment): metrics.csv "
-                   "numbers the resumed rows step + 1 and keeps the killed part's rows of that step")
 def test_metrics_csv_after_the_resumes_has_the_rows_of_the_uninterrupted_run(chain):
     def rows(run: Path) -> list[str]:
         with open(run / "csv" / "metrics.csv", newline="") as f:

@@ -95,27 +95,28 @@ def test_an_unreadable_run_config_is_named(tmp_path):
         resume_argv(["resume=auto", f"paths.run_dir={run}"], Path("conf"), _compose([]))
 
 
-def _trainer(step, epoch, ready, batches, max_epochs=3, max_steps=-1):
+def _trainer(step, epoch, batches, max_epochs=3, max_steps=-1):
     return SimpleNamespace(
         global_step=step, current_epoch=epoch, num_training_batches=batches, max_epochs=max_epochs,
-        max_steps=max_steps, accumulate_grad_batches=1, estimated_stepping_batches=batches * max_epochs,
-        fit_loop=SimpleNamespace(epoch_loop=SimpleNamespace(
-            batch_progress=SimpleNamespace(current=SimpleNamespace(ready=ready)))))
+        max_steps=max_steps, accumulate_grad_batches=1, estimated_stepping_batches=batches * max_epochs)
 
 
 @pytest.mark.parametrize("case, total", [
-    # (global step, epoch, batches of it done, batches per epoch now) -> steps Lightning runs to the end (measured
-    # on preset=test runs resumed with another data.frames_per_scene, max_epochs=3)
-    ((0, 0, 0, 4), 12),   # a fresh run: the estimate
-    ((5, 1, 1, 2), 8),    # 4 -> 2 batches per epoch, mid-epoch: 1 left in it, then 1 epoch
-    ((7, 1, 3, 2), 11),   # the position is past the new epoch's end: Lightning runs that epoch again
-    ((4, 1, 4, 2), 8),    # an epoch-end checkpoint
-    ((2, 1, 2, 4), 8),    # 2 -> 4 batches per epoch at an epoch end
+    # (global step, epoch and index of the first batch the resumed fit trains, batches per epoch now) -> steps
+    # Lightning runs to the end (measured on preset=test runs resumed with another data.frames_per_scene or at an
+    # epoch end, max_epochs=3)
+    ((0, 0, None, 4), 12),  # a fresh run: the estimate
+    ((5, 1, 1, 2), 8),      # 4 -> 2 batches per epoch, mid-epoch: 1 left in it, then 1 epoch
+    ((7, 1, 0, 2), 11),     # the position was past the new epoch's end: Lightning runs that epoch again
+    ((4, 1, 0, 2), 8),      # an epoch-end checkpoint Lightning trains again (its epoch not closed)
+    ((6, 2, 0, 3), 9),      # the end of an epoch that validated (every 2 epochs): Lightning goes on with the next
+    ((2, 1, 2, 4), 8),      # 2 -> 4 batches per epoch at an epoch end
     ((6, 1, 2, 3), 10),
 ])
 def test_planned_total_steps_after_a_resume_with_other_data(case, total):
-    assert planned_total_steps(_trainer(*case)) == total
-    assert planned_total_steps(_trainer(*case, max_steps=7)) == min(total, 7)
+    step, epoch, batch_idx, batches = case
+    assert planned_total_steps(_trainer(step, epoch, batches), batch_idx) == total
+    assert planned_total_steps(_trainer(step, epoch, batches, max_steps=7), batch_idx) == min(total, 7)
 
 
 def _stepped(sched, n):
@@ -179,6 +180,29 @@ def test_a_run_folder_that_cannot_be_made_is_refused_before_hydra(tmp_path, monk
     assert not (tmp_path / "new").exists()  # nothing is created by the check
     monkeypatch.undo()
     assert resume_args.run_dir_argv([f"paths.run_dir={tmp_path / 'ok'}"])[-1] == f"hydra.run.dir={tmp_path / 'ok'}"
+
+
+def test_a_place_whose_mkdir_refuses_is_one_line_naming_the_key(tmp_path, monkeypatch):
+    """Root on /sys: os.access says writable but mkdir answers EPERM (Hydra's traceback before); the check's probe
+    folder is removed when the place takes it."""
+    import errno
+    import os
+
+    import pytest
+
+    from unipad.app import resume_args
+
+    resume_args.run_dir_argv([f"hydra.run.dir={tmp_path / 'a' / 'run'}"])
+    assert list(tmp_path.iterdir()) == []  # the probe left nothing
+
+    def refuse(path, *args, **kwargs):
+        raise PermissionError(errno.EPERM, os.strerror(errno.EPERM), str(path))
+
+    monkeypatch.setattr(os, "mkdir", refuse)
+    with pytest.raises(ValueError) as e:
+        resume_args.run_dir_argv(["preset=test", f"hydra.run.dir={tmp_path / 'a' / 'run'}"])
+    assert str(e.value) == (f"hydra.run.dir={tmp_path / 'a' / 'run'}: {tmp_path} refuses new folders (Operation not "
+                            "permitted); expected a writable folder")
 
 
 def test_a_storage_error_is_one_line_naming_the_file():

@@ -32,7 +32,6 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-import cv2
 import numpy as np
 import torch
 
@@ -41,6 +40,7 @@ from unipad.artifacts.checkpoint import atomic_path, write_json
 from unipad.data.collate import collate_frames
 from unipad.eval.nuscenes_detection import sample_results
 from unipad.plotting.detection import bev_plot
+from unipad.plotting.image_file import write_image
 from unipad.plotting.segmentation import segmentation_picture
 from unipad.tasks.detection import DetectionTask
 from unipad.tasks.pretrain import PretrainTask
@@ -202,10 +202,7 @@ def predict_render(task: PretrainTask, batch: SensorBatch, name: str, out: Path)
     paths = [out / f"{name}_render.npz"]
     _save_npz(paths[0], **arrays)
     for kind, img in maps.panels(arrays, caption=f"{name}, camera 0").items():
-        paths.append(out / f"{name}_{kind}.png")
-        with atomic_path(paths[-1]) as tmp:
-            if not cv2.imwrite(str(tmp), img[..., ::-1]):
-                raise OSError(f"could not write {paths[-1]}")
+        paths.append(write_image(out / f"{name}_{kind}.png", img))
     return paths
 
 

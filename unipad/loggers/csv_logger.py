@@ -5,12 +5,14 @@ the rows logged after the resume. Here the writer starts from the existing file'
 column rewrites the file with the union of the columns, old rows kept). A run killed after its last checkpoint
 had already logged the steps it trains again after ``resume=auto``: the first save of a resumed writer drops the
 old rows of those steps (step > the first step logged again; at that step, the rows that share a metric with the
-new ones), so each step is in the file once. Every rewrite is atomic.
+new ones), so each step is in the file once. Every write of the file is atomic (the old rows and the new ones
+go to a temp file renamed over it): a full disk or a kill mid-save leaves the previous file whole.
 """
 from __future__ import annotations
 
 import csv
 import logging
+import shutil
 
 from lightning.pytorch.loggers import CSVLogger
 from lightning.pytorch.loggers.csv_logs import ExperimentWriter
@@ -36,17 +38,41 @@ class _AppendingWriter(ExperimentWriter):
                 self.metrics_keys = list(next(csv.reader(f), []))
 
     def save(self) -> None:
-        if self.metrics and getattr(self, "_resumed", False):
-            self._resumed = False
-            self._drop_rows_logged_again()
-        super().save()
+        """Write the pending rows after the file's: one atomic write (Lightning's appends in place, so a full disk
+        could leave a partial row). The old rows are copied as they are, or parsed and written again when the
+        header changes or a resumed writer drops the rows it logs again."""
+        if not self.metrics:
+            return
+        path = self.metrics_file_path
+        exists = self._fs.isfile(path)
+        resumed = getattr(self, "_resumed", False) and exists
+        file_keys = list(self.metrics_keys)  # the header of the file on disk
+        self._record_new_keys()  # (sorted, as Lightning's writer keeps them)
+        old_rows = None  # None: the old file's bytes are kept as they are
+        try:
+            if exists and (resumed or self.metrics_keys != file_keys):  # (a new column or another order)
+                with self._fs.open(path, "r", newline="") as f:
+                    old_rows = list(csv.DictReader(f))
+                if resumed:
+                    old_rows = self._without_rows_logged_again(old_rows)
+            with atomic_path(path) as tmp:
+                if exists and old_rows is None:
+                    shutil.copyfile(path, tmp)
+                with open(tmp, "a" if exists and old_rows is None else "w", newline="") as f:
+                    writer = csv.DictWriter(f, fieldnames=self.metrics_keys)
+                    if old_rows is not None or not exists:
+                        writer.writeheader()
+                        writer.writerows(old_rows or [])
+                    writer.writerows(self.metrics)
+        except BaseException:  # the file is the old one: the pending rows and its header stay for the next save
+            self.metrics_keys = file_keys
+            raise
+        self.metrics, self._resumed = [], False
 
-    def _drop_rows_logged_again(self) -> None:
-        """Remove the old rows of the steps this resumed run logs again (the pending rows say from which step)."""
+    def _without_rows_logged_again(self, rows: list[dict]) -> list[dict]:
+        """``rows`` less the old rows of the steps this resumed run logs again (the pending rows say from which)."""
         first = min(float(m["step"]) for m in self.metrics)
         again = {k for m in self.metrics if float(m["step"]) == first for k, v in m.items() if k != "step"}
-        with self._fs.open(self.metrics_file_path, "r", newline="") as f:
-            rows = list(csv.DictReader(f))
 
         def stale(row: dict) -> bool:
             step = _step(row)
@@ -58,18 +84,7 @@ class _AppendingWriter(ExperimentWriter):
         if len(kept) < len(rows):
             log.info("metrics.csv: dropped %d row(s) of steps >= %d logged before the resume (trained again)",
                      len(rows) - len(kept), int(first))
-            self._write_rows(kept, self.metrics_keys)
-
-    def _rewrite_with_new_header(self, fieldnames: list[str]) -> None:
-        with self._fs.open(self.metrics_file_path, "r", newline="") as f:
-            rows = list(csv.DictReader(f))
-        self._write_rows(rows, fieldnames)
-
-    def _write_rows(self, rows: list[dict], fieldnames: list[str]) -> None:
-        with atomic_path(self.metrics_file_path) as tmp, open(tmp, "w", newline="") as f:
-            writer = csv.DictWriter(f, fieldnames=fieldnames)
-            writer.writeheader()
-            writer.writerows(rows)
+        return kept
 
 
 class AppendingCSVLogger(CSVLogger):

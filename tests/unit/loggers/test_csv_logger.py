@@ -35,3 +35,35 @@ def test_a_resume_after_the_last_step_drops_nothing(tmp_path):
     again.log_metrics({"train/loss": 0.25}, step=2)
     again.save()
     assert [r["step"] for r in rows(tmp_path / "metrics.csv")] == ["0", "1", "2"]
+
+
+def test_a_save_on_a_full_disk_leaves_the_old_file_whole_and_the_next_save_writes_the_rows(tmp_path, monkeypatch):
+    import errno
+    import os
+
+    import pytest
+
+    from unipad.artifacts import checkpoint
+
+    w = _AppendingWriter(str(tmp_path))
+    w.log_metrics({"train/loss": 1.0}, step=0)
+    w.save()
+    path = tmp_path / "metrics.csv"
+    before = path.read_bytes()
+    real = checkpoint.follow_umask
+
+    def full(tmp):  # half the temp file written, then no space (as write() / fsync() raise: no file name)
+        os.truncate(tmp, os.path.getsize(tmp) // 2)
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    for new in ({"train/loss": 0.5}, {"val/loss": 0.7}):  # an append, then a new column (a rewrite)
+        w.log_metrics(new, step=1)
+        monkeypatch.setattr(checkpoint, "follow_umask", full)
+        with pytest.raises(OSError, match="No space left on device") as e:
+            w.save()
+        assert e.value.filename == str(path)
+        assert path.read_bytes() == before and [p.name for p in tmp_path.iterdir()] == ["metrics.csv"]
+        monkeypatch.setattr(checkpoint, "follow_umask", real)
+    w.save()  # space again: the rows kept pending are written
+    assert rows(path) == [{"train/loss": "1.0", "step": "0"}, {"train/loss": "0.5", "step": "1"},
+                          {"val/loss": "0.7", "step": "1"}]

@@ -278,9 +278,20 @@ class CopyAt(L.Callback):
             self.target.write_bytes(self.source.read_bytes())
 
 
+class LoggingStep(L.Callback):
+    """Test helper: (global step, Lightning's logging step) at the start of every training batch."""
+
+    def __init__(self):
+        self.seen: list[tuple[int, int]] = []
+
+    def on_train_batch_start(self, trainer, pl_module, batch, batch_idx):
+        self.seen.append((trainer.global_step, trainer.fit_loop.epoch_loop._batches_that_stepped))
+
+
 def test_resume_from_an_epoch_end_checkpoint_with_a_step_budget_is_exact(tmp_path, monkeypatch):
     """last.ckpt written at an epoch end, resumed with max_steps set: the next epoch is trained (Lightning alone
-    counted the finished epoch twice and skipped one), and the weights equal those of the uninterrupted run."""
+    counted the finished epoch twice and skipped one), the weights equal those of the uninterrupted run and rows
+    are logged at their own step (Lightning alone logged every later row one step late)."""
     from tests.conftest import add_trainer_callback, compose_config
     from unipad.app import run
 
@@ -294,7 +305,10 @@ def test_resume_from_an_epoch_end_checkpoint_with_a_step_budget_is_exact(tmp_pat
     assert saved["global_step"] == 3 and saved["loops"]["fit_loop"]["epoch_progress"]["total"]["completed"] == 0
     (second / "checkpoints").mkdir(parents=True)
     (second / "checkpoints" / "last.ckpt").write_bytes(epoch_end.read_bytes())
+    steps = LoggingStep()
+    add_trainer_callback(monkeypatch, steps)
     run.train(compose_config([*over, "resume=auto"], run_dir=second))
+    assert steps.seen == [(3, 3), (4, 4)]
     a = torch.load(first / "checkpoints" / "last.ckpt", weights_only=False)
     b = torch.load(second / "checkpoints" / "last.ckpt", weights_only=False)
     assert (a["global_step"], a["epoch"]) == (b["global_step"], b["epoch"]) == (5, 1)
@@ -342,3 +356,30 @@ def test_close_finished_epoch_marks_only_an_epoch_end_state():
     for other in (state(0, 0, 2, False), state(1, 1, 3, True), state(0, 0, 3, True)):  # mid-epoch, closed, at last
         before = json.dumps(other)
         assert not close_finished_epoch(other) and json.dumps(other) == before
+
+
+@pytest.mark.slow
+def test_resume_from_an_epoch_end_checkpoint_with_an_epoch_budget_is_exact(tmp_path, monkeypatch, caplog):
+    """The same with an epoch budget (max_steps=-1, as the camera fine-tunes run): the schedule is planned for the
+    steps the resumed fit really makes (the finished epoch is not trained again), so the weights equal those of the
+    uninterrupted run. Validation every 2 epochs, the checkpoint at the end of a validated epoch (step 6 of 12)."""
+    from tests.conftest import add_trainer_callback, compose_config
+    from unipad.app import run
+
+    over = [o for o in COMMON if not o.startswith(("checkpoint_every_n_steps", "trainer.max_"))] + [
+        "checkpoint_every_n_steps=0", "trainer.max_steps=-1", "trainer.max_epochs=4", "trainer.check_val_every_n_epoch=2"]
+    first, second = tmp_path / "first", tmp_path / "second"
+    epoch_end = tmp_path / "epoch_end.ckpt"
+    add_trainer_callback(monkeypatch, CopyAt(first / "checkpoints" / "last.ckpt", epoch_end, step=6))
+    run.train(compose_config(over, run_dir=first))
+    monkeypatch.undo()
+    (second / "checkpoints").mkdir(parents=True)
+    (second / "checkpoints" / "last.ckpt").write_bytes(epoch_end.read_bytes())
+    with caplog.at_level("INFO", logger="unipad"):
+        run.train(compose_config([*over, "resume=auto"], run_dir=second))
+    assert "the lr schedule was built for" not in caplog.text  # the same 12 steps: nothing to rebuild
+    a = torch.load(first / "checkpoints" / "last.ckpt", weights_only=False)
+    b = torch.load(second / "checkpoints" / "last.ckpt", weights_only=False)
+    assert (a["global_step"], a["epoch"]) == (b["global_step"], b["epoch"]) == (12, 3)
+    for k, v in a["state_dict"].items():
+        assert torch.equal(v, b["state_dict"][k]), k

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Callable, Mapping
+from typing import Any
 
 import lightning as L
 import torch
@@ -74,17 +75,25 @@ class TaskBase(L.LightningModule):
         checkpoint["unipad_config"] = self.run_config
 
     def on_train_start(self) -> None:
-        """A resumed run: rebuild the restored schedule for the steps this fit will really have made at its end.
+        self._schedule_to_check = self.trainer.global_step > 0  # a resumed fit: checked at its first batch
+
+    def on_train_batch_start(self, batch: Any, batch_idx: int) -> None:
+        """A resumed run, at its first batch: rebuild the restored schedule for the steps this fit will really have
+        made at its end.
 
         The schedules keep their total in their state, so the restored one would end (``OneCycleLR`` raises
         "Tried to step N times") at the old total when the step budget or the data size changed since the
         checkpoint (``data.frames_per_scene``: each epoch has another number of steps). The step count is kept:
-        the rate continues from that step of the schedule for the new total.
+        the rate continues from that step of the schedule for the new total. Not at ``on_train_start``: only the
+        first batch's epoch and index say whether Lightning trains the checkpoint's epoch again.
         """
+        if not getattr(self, "_schedule_to_check", False):
+            return
+        self._schedule_to_check = False
         if self.scheduler_factory is None or not self.trainer.lr_scheduler_configs:
             return
         sched = self.trainer.lr_scheduler_configs[0].scheduler
-        total, old = planned_total_steps(self.trainer), schedule_total(sched)
+        total, old = planned_total_steps(self.trainer, batch_idx), schedule_total(sched)
         if isinstance(sched, torch.optim.lr_scheduler.OneCycleLR):
             total = max(2, total)  # one_cycle's own minimum
         if old is None or old == total:

@@ -93,21 +93,22 @@ def retarget(sched: LRScheduler, factory: Callable[..., LRScheduler], total: int
         raise TypeError(f"retarget: {type(sched).__name__} is not a schedule of unipad.tasks.schedules")
 
 
-def planned_total_steps(trainer) -> int:
-    """The optimizer steps the fit will have made when it ends (at ``on_train_start``: after a resume's restore).
+def planned_total_steps(trainer, batch_idx: int | None = None) -> int:
+    """The optimizer steps the fit will have made when it ends.
 
-    A fresh run: Lightning's ``estimated_stepping_batches``. A resumed one: the restored ``global_step`` plus what
-    Lightning will still run with this run's data, which may have changed size since the checkpoint: the rest of the
-    current epoch (a whole epoch again when the checkpoint's position in it is at or past this epoch's end: Lightning
-    runs that epoch again then), the later epochs up to ``max_epochs``, all capped by ``max_steps``.
+    A fresh run (``batch_idx`` None): Lightning's ``estimated_stepping_batches``. A resumed one, asked at its first
+    training batch (``batch_idx``: that batch's index in ``trainer.current_epoch``): the restored ``global_step`` plus
+    the rest of this epoch and the later epochs up to ``max_epochs`` with this run's data (which may have changed size
+    since the checkpoint), all capped by ``max_steps``. Asked at the first batch, not at the fit's start: only then is
+    it known whether Lightning trains the checkpoint's epoch again or goes on with the next one (a checkpoint at the
+    end of an epoch that validated, with validation every N > 1 epochs, goes on; the restored counters look alike).
     """
     estimate = trainer.estimated_stepping_batches
     batches = trainer.num_training_batches
-    if trainer.global_step == 0 or math.isinf(batches) or trainer.max_epochs in (None, -1):
+    if batch_idx is None or math.isinf(batches) or trainer.max_epochs in (None, -1):
         return max(1, int(min(estimate, trainer.max_steps if trainer.max_steps != -1 else estimate)))
     accumulate = max(1, int(trainer.accumulate_grad_batches))
     per_epoch = math.ceil(batches / accumulate)
-    done = math.ceil(trainer.fit_loop.epoch_loop.batch_progress.current.ready / accumulate)
-    left = per_epoch - done if done < per_epoch else per_epoch
+    left = math.ceil(max(0, batches - int(batch_idx)) / accumulate)
     total = trainer.global_step + left + max(0, trainer.max_epochs - trainer.current_epoch - 1) * per_epoch
     return int(min(total, trainer.max_steps)) if trainer.max_steps != -1 else int(total)

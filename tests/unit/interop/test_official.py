@@ -15,6 +15,7 @@ from unipad.artifacts.export import read_pretrained
 from unipad.interop.official import from_official, target_shapes, to_official
 
 PROJ_BIAS, PROJ_MEAN = "pts_bbox_head.render_conv.0.bias", "pts_bbox_head.render_conv.1.running_mean"
+REDUCE_BIAS, REDUCE_MEAN = "depth_net.reduce_conv.0.bias", "depth_net.reduce_conv.1.running_mean"
 
 
 @pytest.fixture(scope="module")
@@ -30,8 +31,9 @@ def test_paper_preset_matches_official_key_for_key(paper, modality):
     state = official_state(modality)
     parts, report = from_official(state, targets, modality)
     want = {"lidar": {"lidar_encoder", "lidar_dense_encoder", "projection"},
-            "camera": {"camera_encoder", "fpn", "projection"}}.get(modality)
-    assert set(parts) == (want or {"lidar_encoder", "lidar_dense_encoder", "camera_encoder", "fpn", "projection"})
+            "camera": {"camera_encoder", "fpn", "view_transform", "projection"}}.get(modality)
+    assert set(parts) == (want or {"lidar_encoder", "lidar_dense_encoder", "camera_encoder", "fpn", "view_transform",
+                                   "projection"})
     assert not report.mismatched and not report.defaulted
     for name, sd in parts.items():
         assert not report.unfilled[name], (name, report.unfilled[name][:3])
@@ -44,8 +46,9 @@ def test_paper_preset_matches_official_key_for_key(paper, modality):
     unused = {k for keys in report.unused.values() for k in keys}
     assert "pts_bbox_head.render_model.sdf_network.0.weight" in unused
     assert PROJ_BIAS not in unused and report.folded  # the conv bias is folded, not dropped
-    if modality != "lidar":
-        assert {"input_proj.weight", "depth_net.reduce_conv.0.weight"} <= unused
+    if modality != "lidar":  # every official view-transform key is copied or folded (depth_net_shapes: 83 keys)
+        assert not [k for k in unused if k.startswith(("input_proj.", "depth_net."))]
+        assert len(parts["view_transform"]) == len(targets["view_transform"]) == 78
 
 
 def test_round_trip_every_tensor(paper):
@@ -53,17 +56,19 @@ def test_round_trip_every_tensor(paper):
     state = official_state("fusion", seed=1)
     parts, _ = from_official(state, targets, "fusion")
     back = to_official(parts)
-    assert set(back) == set(state) - {k for k in state
-                                      if k.startswith(("input_proj.", "depth_net.", "pts_bbox_head.render_model."))}
+    assert set(back) == set(state) - {k for k in state if k.startswith("pts_bbox_head.render_model.")}
+    folded = {PROJ_BIAS, PROJ_MEAN, REDUCE_BIAS, REDUCE_MEAN} | {k for k in state if ".global_avg_pool." in k}
     for k, v in back.items():
-        if k in (PROJ_BIAS, PROJ_MEAN):
+        if k in folded:
             continue
         assert v.dtype == state[k].dtype and torch.equal(v, state[k]), k
     # the fold keeps running_mean - bias (the BN's input offset), so outputs are unchanged
     assert torch.allclose(back[PROJ_MEAN] - back[PROJ_BIAS], state[PROJ_MEAN] - state[PROJ_BIAS])
-    again, _ = from_official(back, targets, "fusion")  # ours -> official -> ours is exact
+    assert torch.allclose(back[REDUCE_MEAN] - back[REDUCE_BIAS], state[REDUCE_MEAN] - state[REDUCE_BIAS])
+    again, _ = from_official(back, targets, "fusion")  # ours -> official -> ours is exact (the pool: to rounding)
     for name, sd in parts.items():
-        assert all(torch.equal(sd[k], again[name][k]) for k in sd), name
+        assert all(torch.allclose(sd[k], again[name][k], rtol=1e-6, atol=0) if ".pool." in k
+                   else torch.equal(sd[k], again[name][k]) for k in sd), name
 
 
 def test_known_answer_sparse_kernel_layout(paper):
@@ -109,7 +114,7 @@ def test_missing_and_mismatched_keys_are_reported(paper):
 
 def test_cli_writes_pretrained_and_refuses_partial(paper, tmp_path, monkeypatch, capsys):
     config, modules, _ = paper
-    monkeypatch.setattr(convert, "paper_preset_modules", lambda modality: (config, modules))
+    monkeypatch.setattr(convert, "paper_preset_modules", lambda modality, experiment=None: (config, modules))
     src = tmp_path / "official.pth"
     state = official_state("lidar")
     torch.save({"meta": {"epoch": 12}, "state_dict": state}, src)
@@ -142,13 +147,13 @@ def _small_lidar_state() -> dict[str, torch.Tensor]:
     """The official sparse encoder and render_conv only (2.9 M values; the dense stage alone has 20 M)."""
     from tests.unit.interop.official_keys import head_shapes, lidar_shapes, make_state
 
-    return make_state(lidar_shapes() | head_shapes(False))
+    return make_state(lidar_shapes() | head_shapes())
 
 
 def test_cli_refuses_a_modality_whose_encoders_the_checkpoint_lacks(paper, tmp_path, monkeypatch, capsys):
     """A LiDAR checkpoint converted as --modality camera filled only the projection and exited 0."""
     config, modules, targets = paper
-    monkeypatch.setattr(convert, "paper_preset_modules", lambda modality: (config, modules))
+    monkeypatch.setattr(convert, "paper_preset_modules", lambda modality, experiment=None: (config, modules))
     src, out = tmp_path / "official.pth", tmp_path / "pretrained.pt"
     torch.save({"state_dict": _small_lidar_state()}, src)
     n_cam = len(targets["camera_encoder"])

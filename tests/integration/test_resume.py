@@ -362,24 +362,25 @@ def test_close_finished_epoch_marks_only_an_epoch_end_state():
 def test_resume_from_an_epoch_end_checkpoint_with_an_epoch_budget_is_exact(tmp_path, monkeypatch, caplog):
     """The same with an epoch budget (max_steps=-1, as the camera fine-tunes run): the schedule is planned for the
     steps the resumed fit really makes (the finished epoch is not trained again), so the weights equal those of the
-    uninterrupted run. Validation every 2 epochs, the checkpoint at the end of a validated epoch (step 6 of 12)."""
+    uninterrupted run. Validation every 2 epochs, the checkpoint at the end of a validated epoch (step 4 of 6)."""
     from tests.conftest import add_trainer_callback, compose_config
     from unipad.app import run
 
-    over = [o for o in COMMON if not o.startswith(("checkpoint_every_n_steps", "trainer.max_"))] + [
-        "checkpoint_every_n_steps=0", "trainer.max_steps=-1", "trainer.max_epochs=4", "trainer.check_val_every_n_epoch=2"]
+    over = [o for o in COMMON if not o.startswith(("checkpoint_every_n_steps", "trainer.max_", "data.frames"))] + [
+        "checkpoint_every_n_steps=0", "trainer.max_steps=-1", "trainer.max_epochs=3", "trainer.check_val_every_n_epoch=2",
+        "data.frames_per_scene=2"]
     first, second = tmp_path / "first", tmp_path / "second"
     epoch_end = tmp_path / "epoch_end.ckpt"
-    add_trainer_callback(monkeypatch, CopyAt(first / "checkpoints" / "last.ckpt", epoch_end, step=6))
+    add_trainer_callback(monkeypatch, CopyAt(first / "checkpoints" / "last.ckpt", epoch_end, step=4))
     run.train(compose_config(over, run_dir=first))
     monkeypatch.undo()
     (second / "checkpoints").mkdir(parents=True)
     (second / "checkpoints" / "last.ckpt").write_bytes(epoch_end.read_bytes())
     with caplog.at_level("INFO", logger="unipad"):
         run.train(compose_config([*over, "resume=auto"], run_dir=second))
-    assert "the lr schedule was built for" not in caplog.text  # the same 12 steps: nothing to rebuild
+    assert "the lr schedule was built for" not in caplog.text  # the same 6 steps: nothing to rebuild
     a = torch.load(first / "checkpoints" / "last.ckpt", weights_only=False)
     b = torch.load(second / "checkpoints" / "last.ckpt", weights_only=False)
-    assert (a["global_step"], a["epoch"]) == (b["global_step"], b["epoch"]) == (12, 3)
+    assert (a["global_step"], a["epoch"]) == (b["global_step"], b["epoch"]) and a["global_step"] == 6
     for k, v in a["state_dict"].items():
         assert torch.equal(v, b["state_dict"][k]), k

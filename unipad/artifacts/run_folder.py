@@ -172,12 +172,39 @@ _NODES = {  # the nodes an old config gets: today's config-file values, the move
 }
 
 
+# modules that moved (2026-12-24, the package grouped by layer): a stored ``_target_`` in one of them names today's
+_MOVED_MODULES = {
+    "unipad.checkpoint_io": "unipad.callbacks.checkpointing",
+    "unipad.artifacts.checkpoint_io": "unipad.callbacks.checkpointing",
+    "unipad.csv_logger": "unipad.loggers.csv_logger", "unipad.wandb_logger": "unipad.loggers.wandb_logger",
+    "unipad.run": "unipad.app.run", "unipad.multirun_summary": "unipad.sweeps.multirun_summary",
+    "unipad.sweep_job": "unipad.sweeps.sweep_job", "unipad.dense_conv": "unipad.ops.dense_conv",
+}
+
+
+def _moved_targets(node):
+    """``node`` with every ``_target_`` of a moved module renamed (the same object when none is)."""
+    if isinstance(node, dict):
+        out = {k: _moved_targets(v) for k, v in node.items()}
+        target = out.get("_target_")
+        if isinstance(target, str) and target.rpartition(".")[0] in _MOVED_MODULES:
+            module, _, name = target.rpartition(".")
+            out["_target_"] = f"{_MOVED_MODULES[module]}.{name}"
+        return node if all(out[k] is node[k] for k in node) else out
+    if isinstance(node, list):
+        out = [_moved_targets(v) for v in node]
+        return node if all(a is b for a, b in zip(out, node)) else out
+    return node
+
+
 def upgrade_run_config(config: dict) -> dict:
-    """A resolved run config as today's code builds it: a config stored before the tasks were handed their
-    evaluator, pictures and U-Net (its task node has ``attribute_rule``, ``decoder_channels``, ...) gets those
-    nodes from its own values; any other config is returned as it is. Returns a new dict (``config`` unchanged)."""
+    """A resolved run config as today's code builds it: ``_target_`` s in modules that moved name today's modules,
+    and a config stored before the tasks were handed their evaluator, pictures and U-Net (its task node has
+    ``attribute_rule``, ``decoder_channels``, ...) gets those nodes from its own values; any other config is
+    returned as it is (the same object). Returns a new dict (``config`` unchanged)."""
     import copy
 
+    config = _moved_targets(config)
     task = config.get("task")
     kind = str(task.get("_target_", "")).rpartition(".")[2] if isinstance(task, dict) else ""
     if kind not in _NODES or all(node in task for node in _NODES[kind]):

@@ -93,3 +93,27 @@ def test_a_run_config_stored_before_the_evaluators_reads_as_today(tmp_path):
         assert up["task"] == now["task"], overrides
         assert old["task"] == _old_form(now["task"], moved)  # the input is left as it was
         assert upgrade_run_config(now) is now and model_config_diff(old, now) == []  # a resume accepts it
+
+
+def test_a_run_config_naming_moved_modules_reads_as_today(tmp_path):
+    """A run stored before the package was grouped by layer names its checkpoint plugin, callbacks and logger by
+    their old modules: read today, each ``_target_`` names the module that holds the class now (it imports)."""
+    import importlib
+
+    from unipad.artifacts.run_folder import upgrade_run_config
+
+    old = {"trainer": {"plugins": [{"_target_": "unipad.checkpoint_io.AtomicCheckpointIO"}], "max_epochs": 2},
+           "callbacks": {"last": {"_target_": "unipad.artifacts.checkpoint_io.LatestCheckpoint", "every": 1},
+                         "best": {"_target_": "unipad.run.best_checkpoint", "monitor": None}},
+           "logger": {"csv": {"_target_": "unipad.csv_logger.AppendingCSVLogger"}},
+           "task": {"_target_": "unipad.tasks.pretrain.PretrainTask", "evaluator": {"_target_": "x.Y"}}}
+    up = upgrade_run_config(old)
+    targets = [up["trainer"]["plugins"][0]["_target_"], up["callbacks"]["last"]["_target_"],
+               up["callbacks"]["best"]["_target_"], up["logger"]["csv"]["_target_"]]
+    assert targets == ["unipad.callbacks.checkpointing.AtomicCheckpointIO", "unipad.callbacks.checkpointing.LatestCheckpoint",
+                       "unipad.app.run.best_checkpoint", "unipad.loggers.csv_logger.AppendingCSVLogger"]
+    for t in targets:
+        module, _, name = t.rpartition(".")
+        assert hasattr(importlib.import_module(module), name), t
+    assert old["trainer"]["plugins"][0]["_target_"] == "unipad.checkpoint_io.AtomicCheckpointIO"  # input unchanged
+    assert up["callbacks"]["last"]["every"] == 1 and up["task"] is old["task"]

@@ -21,21 +21,14 @@ DOCS = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
 
 
 def bash_lines(path: Path) -> list[tuple[int, str]]:
-    """(line number, command) of every command in the ``bash`` fences of ``path``."""
-    out, block, start, buf = [], False, 0, ""
-    for i, line in enumerate(path.read_text().splitlines(), 1):
-        if line.strip().startswith("```"):
-            block = line.strip() == "```bash" if not block else False
-            continue
-        if not block:
-            continue
-        if not buf:
-            start = i
-        buf += line.rstrip().removesuffix("\\") + " "
-        if not line.rstrip().endswith("\\"):
-            out.append((start, buf.strip()))
-            buf = ""
-    return out
+    """(line number, command) of every command in the ``bash`` fences of ``path`` (benchmarks/doc_commands.py's
+    extraction, which runs them)."""
+    import sys
+
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import doc_commands
+
+    return doc_commands.bash_lines(path.read_text())
 
 
 def train_commands() -> list[tuple[str, list[str]]]:

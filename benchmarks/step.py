@@ -51,6 +51,7 @@ FINETUNE_CASES = {
     "finetune: camera detection (center, gain cam_det)": ["experiment=gain/default/cam_det"],
     "finetune: fusion detection (center, gain fusion_det)": ["experiment=gain/default/fusion_det"],
     "finetune: lidar segmentation (gain seg)": ["experiment=gain/default/seg"],
+    "finetune: lidar segmentation (spunet_v1m1)": ["experiment=segmentation_lidar_spunet"],
 }
 
 

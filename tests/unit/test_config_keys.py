@@ -22,6 +22,8 @@ RUNS = ([[f"task={p.split('_')[0]}", f"modality={p.split('_')[1]}"] for p in PAI
         + [[f"experiment=paper_{p}"] for p in PAIRS]
         + [[f"experiment=paper_abl_{p}"] for p in ("pretrain_camera", "detection_camera", "detection_lidar",
                                                     "detection_fusion")]
+        + [["experiment=segmentation_lidar_spunet"], ["experiment=paper_segmentation_lidar_spunet"],
+           ["experiment=paper_pretrain_lidar_spunet"]]
         + [["experiment=pretrain2d_spark"], ["experiment=pretrain2d_semantic"]]
         + [["task=detection", f"modality={m}", "head=uvtr"] for m in ("lidar", "camera", "fusion")])
 PRESETS = ["test", "cpu", "paper"]
@@ -58,6 +60,11 @@ ALLOWED = {
     "head.": "experiment/paper_abl_detection_camera: the UVTR head without denoising or IoU branch, 128 wide",
     "rays.far_radius": "rays/depth_aware_rgb_abl over depth_aware",
     "data.label_fraction": "experiment/paper_abl_detection_*: the official load_interval",
+    # SpUNet-v1m1 (encoder=spunet_v1m1): its sizes over the LiDAR presets' VoxelNet sizes, its U-Net, Pointcept's wd
+    **{f"encoder.{k}": "experiment/paper_*_spunet: SpUNet-v1m1's sizes over the LiDAR presets' VoxelNet sizes"
+       for k in ("channels", "blocks_per_stage", "neck_scales", "out_channels", "in_channels", "input_stride")},
+    "task.unet.": "experiment/*_spunet: the U-Net of encoder=spunet_v1m1",
+    "task.optimizer.weight_decay": "experiment/paper_segmentation_lidar_spunet: Pointcept's 5e-3",
 }
 
 

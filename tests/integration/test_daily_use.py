@@ -172,7 +172,8 @@ def _sweep_task(path: Path) -> str:
     texts = [path.read_text()]
     for group in re.findall(r"^\s*-\s*(\w+_variant):", texts[0], re.MULTILINE):
         texts += [p.read_text() for p in sorted((path.parent / group).glob("*.yaml"))]
-    return "detection" if any("task=detection" in t for t in texts) else "segmentation"
+    detection = ("task=detection", "experiment=paper_abl_detection_")  # the ablation sweeps name their experiment
+    return "detection" if any(d in t for t in texts for d in detection) else "segmentation"
 
 
 def _fake_sweep(root: Path, metrics: Path | None) -> Path:

@@ -5,8 +5,11 @@
         [--out docs/results/camera.json]
     python benchmarks/camera.py --collect-ablation NAME RUN_DIR   # one-variable runs, see below
 
-The fine-tune protocol is v2: 32 labelled scenes, 1664 steps (``FINETUNE_DATA``, ``FINETUNE_EPOCHS``); the v1
-protocol's results (4 scenes, 400 steps) are in ``docs/results/camera/v1_4scenes/`` and not collated.
+The protocol is v3: the fine-tunes read 32 labelled scenes for 1664 steps (``FINETUNE_DATA``, ``FINETUNE_EPOCHS``;
+v2), and the UniPAD pre-training reads the same 32 scenes without labels for 640 steps (``PRETRAIN_DATA``,
+``PRETRAIN_EPOCHS``; v3: v2 pre-trained on 4 scenes). Earlier protocols' results are in
+``docs/results/camera/v1_4scenes/`` (4 labelled scenes, 400 steps) and ``v2_pool4/`` (the 4-scene pre-training and
+the fine-tune from it) and are not collated.
 
 Jobs (each a real ``python train.py`` run in ``<work-dir>/<name>``, reused when its export exists; an interrupted
 one resumes from its last checkpoint):
@@ -40,11 +43,14 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "docs" / "results" / "camera"
 BACKBONE = ["encoder=convnext_nano"]
-# the schedules: pre-training until the validation render loss flattens (epochs x 16 steps at preset=cpu: 4 scenes x
-# 8 frames, batch 2). The fine-tunes (protocol v2) read 32 labelled scenes of the synthetic nuScenes export (v1's 4
+# the schedules: pre-training 640 steps (chosen in v1/v2 where the validation render loss flattened, 40 epochs x 16
+# steps at preset=cpu: 4 scenes x 8 frames, batch 2). The fine-tunes (protocol v2) read 32 labelled scenes of the synthetic nuScenes export (v1's 4
 # scenes were memorised: train NDS 0.540 vs validation 0.154), 13 epochs = 1664 steps, validated every 2 epochs on
 # 4 scenes; the v1 results (4 scenes, 25 epochs) are kept in <results>/v1_4scenes/ (docs/benchmarks.md)
-PRETRAIN_EPOCHS = 40
+# v3: the pre-training pool is the fine-tunes' 32 scenes (unlabelled; data=synthetic renders exactly the frames of the
+# nuScenes export, docs/data.md), 5 epochs of 128 steps = the 640 steps v2's 40 epochs over 4 scenes gave
+PRETRAIN_DATA = ["data.train_scenes=32"]
+PRETRAIN_EPOCHS = 5
 FINETUNE_EPOCHS = 13
 FINETUNE_DATA = ["data.version=v1.0-trainval", "data.train_scenes=32", "data.val_scenes=4",
                  "trainer.check_val_every_n_epoch=2"]
@@ -63,8 +69,8 @@ def job_overrides(name: str, work: Path) -> list[str]:
     seed = int(rest.rpartition("s")[2])
     if kind == "pretrain":
         spark = work / "spark2d" / "pretrained.pt"
-        return ["modality=camera", *BACKBONE, "encoder.init=stage", f"encoder.weights={spark}",
-                f"trainer.max_epochs={PRETRAIN_EPOCHS}", "callbacks.render_maps.every_n_epochs=10", f"seed={seed}"]
+        return ["modality=camera", *BACKBONE, "encoder.init=stage", f"encoder.weights={spark}", *PRETRAIN_DATA,
+                f"trainer.max_epochs={PRETRAIN_EPOCHS}", "callbacks.render_maps.every_n_epochs=5", f"seed={seed}"]
     fraction = float(rest.partition("_")[0].removeprefix("f"))
     common = ["task=detection", "modality=camera", "data=synthetic_nuscenes", *BACKBONE, f"seed={seed}",
               f"data.label_fraction={fraction}", *FINETUNE_DATA, f"trainer.max_epochs={FINETUNE_EPOCHS}"]
@@ -118,8 +124,11 @@ def run_job(name: str, work: Path, test_seed: int, extra: list[str] = ()) -> dic
         result["test"] = scored.get("metrics", scored)
         result["test_step"] = scored.get("step")
         result["test_seed"] = test_seed
+    from unipad.artifacts.checkpoint import atomic_path
+
     RESULTS.mkdir(parents=True, exist_ok=True)
-    (RESULTS / f"{name}.json").write_text(json.dumps(result, indent=1, sort_keys=True))
+    with atomic_path(RESULTS / f"{name}.json") as tmp:
+        Path(tmp).write_text(json.dumps(result, indent=1, sort_keys=True))
     return result
 
 

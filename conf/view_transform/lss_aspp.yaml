@@ -10,6 +10,7 @@ out_channels: ${fpn.out_channels}
 depth_bins: [1.0, 60.0, 0.5]   # [min, max, step] metres (camera z-depth)
 level: 0                       # the FPN level lifted
 frustum_anchor: centre         # frustum columns at the feature cells' centres; corner = top-left corners (official)
+voxel_rounding: floor          # frustum point -> voxel: floor((p - min) / size); trunc = the official .int() (keeps points < 1 voxel below the grid)
 num_convs: 0                   # no learnable 3D convs in pre-training (official); fine-tuning sets 3
 depth_net:
   _target_: unipad.view_transforms.aspp_depth.ASPPDepthNet

@@ -5,5 +5,6 @@ defaults:
   - lss_aspp
   - _self_
 frustum_anchor: corner
+voxel_rounding: trunc
 depth_net:
   context_from: input_proj

@@ -114,6 +114,8 @@ LIFT = [
                                                  "(arange(0, 1600, 32))")),
     ("view_transform.depth_net.context_from", "input_proj", ("detectors/uvtr_ssl.py UVTRSSL.input_proj, "
                                                              "DepthNet(out_channels, out_channels, depth_dim)")),
+    ("view_transform.voxel_rounding", "trunc", ("utils/uni3d_voxelpooldepth.py Uni3DVoxelPoolDepth.coord_preparing "
+                                                "(((p - pc_range[:3]) / voxel_size).int())")),
 ]
 VOXEL_CAPS = [
     ("branches.lidar.max_points_per_voxel", 10, "unipad/uvtr_lidar_vs0.075_pretrain.py pts_voxel_layer max_num_points"),
@@ -191,7 +193,7 @@ def test_cpu_defaults_keep_the_project_choices(tmp_path):
     """The official render / lift details are opt-in outside preset=paper (other studies use these defaults)."""
     cfg = compose_config(["task=pretrain", "modality=fusion"], run_dir=tmp_path)
     got = [_get(cfg, k) for k, _, _ in RENDER + LIFT] + [cfg.trainer.get("accumulate_grad_batches", 1)]
-    assert got == ["sdf_diff", "mid", "mid", "ray", "centre", "reduce", 1]
+    assert got == ["sdf_diff", "mid", "mid", "ray", "centre", "reduce", "floor", 1]
 
 
 @pytest.mark.parametrize("modality", ["lidar", "camera", "fusion"])

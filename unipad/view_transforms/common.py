@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-from unipad.geometry import project_points
+from unipad.geometry import VolumeGrid, project_points
 from unipad.ops.dense_conv import Conv3d
 
 
@@ -127,6 +127,21 @@ def make_frustum(
     vv = v.view(1, h, 1).expand(D, h, w)
     dd = depths.view(D, 1, 1).expand(D, h, w)
     return torch.stack([uu, vv, dd], dim=-1)
+
+
+VOXEL_ROUNDINGS = ("floor", "trunc")
+
+
+def truncate_below_grid(points: torch.Tensor, grid: VolumeGrid) -> torch.Tensor:
+    """Points [..., 3] (metres) less than one voxel below the grid's lower bound on an axis moved onto that bound.
+
+    The floor-based voxel index (``unipad.ops.lift.voxel_index``) of the result is the official truncating index
+    ``((p - min) / size).int()`` (``Uni3DVoxelPoolDepth.coord_preparing``): t = (p - min) / size in (-1, 0)
+    truncates to 0, where floor gives -1 (outside). Every other point is returned unchanged.
+    """
+    lower = points.new_tensor(grid.pc_range[:3])
+    t = (points - lower) / points.new_tensor(grid.voxel_size)
+    return torch.where((t > -1.0) & (t < 0.0), lower.expand_as(points), points)
 
 
 def unproject_frustum(frustum: torch.Tensor, lidar2img: torch.Tensor) -> torch.Tensor:

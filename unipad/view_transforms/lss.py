@@ -11,7 +11,10 @@ which are kept while the cameras stay the same (``frustum_index``).
 
 The frustum has one point column per cell of the lifted feature map (cell = image size /
 feature size, e.g. 32 px for stride-32 stage-4 features), at the cell's centre or, as the official
-code, its top-left corner (``frustum_anchor``), and one point per depth bin. The depth
+code, its top-left corner (``frustum_anchor``), and one point per depth bin. A frustum point's voxel is the
+floor of (p - pc_range min) / voxel_size per axis, or, as the official code (``.int()``), its truncation toward
+zero (``voxel_rounding="trunc"``): a point less than one voxel below the grid's lower bound on an axis then
+lands in that axis' first voxel instead of being dropped. The depth
 net is replaceable: by default a small conv-BN-ReLU-conv head; ``depth_net`` takes a builder,
 e.g. ``unipad.view_transforms.aspp_depth.ASPPDepthNet`` (the paper's lifting:
 ``view_transform=lss_aspp``).
@@ -29,12 +32,14 @@ from unipad.geometry import VolumeGrid
 from unipad.ops import lift as lift_ops
 from unipad.view_transforms.common import (
     FRUSTUM_ANCHORS,
+    VOXEL_ROUNDINGS,
     ViewTransformOutput,
     check_inputs,
     check_levels,
     conv3d_stack,
     depth_bin_values,
     make_frustum,
+    truncate_below_grid,
     unproject_frustum,
 )
 
@@ -82,6 +87,9 @@ class LSSViewTransform(nn.Module):
             [BN, D + C, h, w] (depth logits first, then context). None: the default head.
         frustum_anchor: "centre" (default) = frustum columns at the feature cells' centres; "corner" = at
             their top-left corners (the official ``Uni3DVoxelPoolDepth`` frustum, ``arange(0, W, 32)``).
+        voxel_rounding: "floor" (default) = a frustum point's voxel is floor((p - min) / size); "trunc" = its
+            truncation toward zero, as the official ``Uni3DVoxelPoolDepth.coord_preparing`` (``.int()``): points
+            less than one voxel below the grid's lower bound on an axis count in the first voxel of that axis.
     """
 
     # keys a pre-training hand-off may lack: the volume convs are new at fine-tuning (pre-training has none)
@@ -98,11 +106,15 @@ class LSSViewTransform(nn.Module):
         num_convs: int = 0,
         depth_net: Callable[..., nn.Module] | None = None,
         frustum_anchor: str = "centre",
+        voxel_rounding: str = "floor",
     ):
         super().__init__()
         if frustum_anchor not in FRUSTUM_ANCHORS:
             raise ValueError(f"frustum_anchor={frustum_anchor!r}: expected one of {FRUSTUM_ANCHORS}")
+        if voxel_rounding not in VOXEL_ROUNDINGS:
+            raise ValueError(f"voxel_rounding={voxel_rounding!r}: expected one of {VOXEL_ROUNDINGS}")
         self.frustum_anchor = frustum_anchor
+        self.voxel_rounding = voxel_rounding
         self.grid = grid
         self.level = int(level)
         self.out_channels = int(out_channels)
@@ -174,6 +186,8 @@ class LSSViewTransform(nn.Module):
             frustum = make_frustum(feature_hw, image_hw, self.bins.to(device=lidar2img.device, dtype=geo),
                                    self.frustum_anchor)
             points = unproject_frustum(frustum, lidar2img.to(geo))  # [B, N, D, h, w, 3]
+            if self.voxel_rounding == "trunc":
+                points = truncate_below_grid(points, self.grid)
             index = lift_ops.voxel_index(points.reshape(B, -1, 3), self.grid)
         index = index.view(B * N, frustum.shape[0], -1)
         self._index_cache = (key, lidar2img.to(geo).clone(), index)

@@ -19,7 +19,12 @@ Steps, each resumable job by job (a job is finished when its result JSON exists 
      ``pretext_arms`` (the competing objectives of the paper's Tables 3-4: occupancy, mae, depth) add, per replicate,
      one pre-training with ``pretext=<arm>`` (same seed, data and steps as the rendering one; contrast's frozen 2D
      network is camera_init's supervised 2D stage) and its fine-tunes,
-     compared with scratch and with unipad as secondary rows.
+     compared with scratch and with unipad as secondary rows. A ``fusion_merged`` study (``merge: {camera: <cam_det
+     study>, lidar: <lidar_det study>}``) is the official fusion fine-tune: per fraction, replicate and arm, that arm's
+     two detectors merged (``merge/...``: ``unipad.artifacts.merge_exports CAM LIDAR --prefer last``), then the
+     fusion detector fine-tuned from all of the merge (``pretrained_parts=all``); its detector studies' jobs run first
+     (``--only`` adds them). ``kind_overrides`` gives every job of a kind the same sizes (one camera width, so the
+     camera and LiDAR detectors merge into one fusion model).
   3. ``--score-test``: refuses unless every job of the selected studies is finished; then scores each fine-tune on
      the test world (``eval.py`` with the test export) and per test scene (DetectionEval / LidarSegEval run on
      each scene's samples), ``<results>/<study>/test/<job>.json``.
@@ -54,7 +59,10 @@ STUDY_DIR = ROOT / "benchmarks" / "studies"
 
 # per-scene metric name -> (the fine-tune's validation key, higher is better)
 METRICS = {"NDS": ("val/NDS", True), "mAP": ("val/mAP", True), "miou": ("val/miou_devkit", True)}
-DETECTION_KINDS = ("lidar_det", "cam_det", "fusion_det")
+DETECTION_KINDS = ("lidar_det", "cam_det", "fusion_det", "fusion_merged")
+# fusion_merged: the official fusion fine-tune, from the merge of a study's fine-tuned camera and LiDAR detectors
+# (``merge: {camera: <cam_det study>, lidar: <lidar_det study>}``) instead of a pre-training
+MERGED_KIND, MERGE_SOURCES = "fusion_merged", {"camera": "cam_det", "lidar": "lidar_det"}
 KIND_METRICS = {"seg": ("miou",), **{k: ("NDS", "mAP") for k in DETECTION_KINDS}}
 PRETRAIN_KINDS = ("pretrain_lidar", "pretrain_camera", "pretrain_fusion")
 ARMS = ("scratch", "unipad", "scratch_cm")
@@ -63,7 +71,7 @@ PRETEXT_ARMS = {"occupancy": ("pretrain_lidar",), "mae": ("pretrain_lidar",), "c
                 "depth": ("pretrain_camera",)}
 SECONDARY = ("mAP", "per_class_AP")
 # the job kinds with a ConvNeXt image encoder (``encoder``), which ``camera_init`` starts from a 2D stage
-CAMERA_KINDS = ("pretrain_camera", "pretrain_fusion", "cam_det", "fusion_det")
+CAMERA_KINDS = ("pretrain_camera", "pretrain_fusion", "cam_det", "fusion_det")  # not fusion_merged: from the merge
 STAGES_2D = ("spark2d", "semantic2d")  # benchmarks/camera.py's 2D stand-ins of the official ImageNet checkpoints
 MIN_REPLICATES, MIN_TEST_SCENES = 3, 20
 
@@ -143,12 +151,20 @@ def check_study(cfg: dict, where: str) -> None:
                  "overrides: [...]}}")
         if not isinstance(init.get("overrides", []), list):
             fail("camera_init.overrides", f"{init.get('overrides')!r}: expected a list of overrides")
+    kinds = [*PRETRAIN_KINDS, *KIND_METRICS]
+    per_kind = cfg.get("kind_overrides", {})
+    if not isinstance(per_kind, dict) or not all(k in kinds and isinstance(v, list) for k, v in per_kind.items()):
+        fail("kind_overrides", f"{per_kind!r}: expected a map {{job kind: [overrides]}} with kinds among {kinds}")
     if not cfg["studies"]:
         fail("studies", "empty")
+    seen: list[str] = []
     for name, st in cfg["studies"].items():
+        seen.append(name)
         if st.get("kind") not in KIND_METRICS:
             fail(f"studies.{name}.kind", f"{st.get('kind')!r}: expected one of {sorted(KIND_METRICS)}")
-        if st.get("pretrain") not in PRETRAIN_KINDS:
+        if st["kind"] == MERGED_KIND:
+            check_merged(cfg, name, seen[:-1], fail)
+        elif st.get("pretrain") not in PRETRAIN_KINDS:
             fail(f"studies.{name}.pretrain", f"{st.get('pretrain')!r}: expected one of {list(PRETRAIN_KINDS)}")
         prim = st.get("primary") or {}
         if prim.get("metric") not in KIND_METRICS[st["kind"]]:
@@ -167,6 +183,31 @@ def check_study(cfg: dict, where: str) -> None:
             fail(f"studies.{name}.secondary", f"{bad}: expected detection metrics among {list(SECONDARY)}")
 
 
+def head_overrides(overrides: list[str]) -> list[str]:
+    """The overrides that choose or change the detection head (``head=uvtr``, ``~head.tasks``, ``head.x=...``)."""
+    return [o for o in overrides if o.lstrip("~+").split("=", 1)[0].split(".", 1)[0] == "head"]
+
+
+def check_merged(cfg: dict, name: str, earlier: list[str], fail) -> None:
+    """A ``fusion_merged`` study: ``merge`` names a camera and a LiDAR detection study declared before it, its head
+    is the LiDAR detector's (the merge keeps the LiDAR head: the same head overrides), no pre-training of its own."""
+    st = cfg["studies"][name]
+    src = st.get("merge")
+    if not isinstance(src, dict) or set(src) != set(MERGE_SOURCES):
+        fail(f"studies.{name}.merge", f"{src!r}: expected {{camera: <a cam_det study>, lidar: <a lidar_det study>}}")
+    for side, kind in MERGE_SOURCES.items():
+        if src[side] not in earlier or cfg["studies"][src[side]]["kind"] != kind:
+            fail(f"studies.{name}.merge.{side}", f"{src[side]!r}: expected a {kind} study declared before {name} "
+                 f"(have {earlier})")
+    for key in ("pretrain", "pretext_arms"):
+        if key in st:
+            fail(f"studies.{name}.{key}", "a fusion_merged study starts from its detectors' merge: no pre-training")
+    mine, lidar = head_overrides(st.get("overrides", [])), head_overrides(cfg["studies"][src["lidar"]].get("overrides", []))
+    if mine != lidar:
+        fail(f"studies.{name}.overrides", f"head overrides {mine}: expected the LiDAR detector's {lidar} (study "
+             f"{src['lidar']}; the merge keeps its head)")
+
+
 # ----------------------------------------------------------------------------- jobs
 
 
@@ -175,7 +216,7 @@ class Job:
     """One train.py run. ``protocol``: the overrides that define it (hashed; paths replaced by job names);
     ``overrides``: what train.py gets (the protocol with real paths and the run's thread count)."""
 
-    name: str  # "<study>/<arm>_f5_r0", "<study>/budget_f5_b100" or "pretrain/<kind>_r0"
+    name: str  # "<study>/<arm>_f5_r0", "<study>/budget_f5_b100", "pretrain/<kind>_r0" or "merge/<cam>_<lidar>_<arm>_f5_r0"
     protocol: list[str]
     overrides: list[str]
     run_dir: Path
@@ -185,7 +226,8 @@ class Job:
     replicate: int = 0
     steps: int = 0
     seeds: dict = field(default_factory=dict)
-    after: str | None = None
+    after: str | None = None  # the job whose export this one loads
+    merged_from: tuple[str, ...] = ()  # a merge job: the (camera, LiDAR) detector jobs it merges, in that order
 
     @property
     def config_hash(self) -> str:
@@ -204,8 +246,25 @@ def world_overrides(cfg: dict, which: str = "dev") -> list[str]:
 
 
 def study_arms(cfg: dict, study: str) -> list[str]:
-    """The arms of ``study``: the study config's ``arms``, then the study's ``pretext_arms``."""
-    return [*cfg["arms"], *cfg["studies"][study].get("pretext_arms", [])]
+    """The arms of ``study``: the study config's ``arms``, then the study's ``pretext_arms``; a merged study's: the
+    arms both of its detector studies have (each arm's fusion starts from that arm's two detectors)."""
+    st = cfg["studies"][study]
+    if st["kind"] == MERGED_KIND:
+        cam, lidar = (study_arms(cfg, st["merge"][side]) for side in MERGE_SOURCES)
+        return [a for a in cam if a in lidar]
+    return [*cfg["arms"], *st.get("pretext_arms", [])]
+
+
+def with_sources(cfg: dict, studies: list[str]) -> list[str]:
+    """``studies`` and the detector studies their merged studies merge, sources first, in config order."""
+    need = set(studies) | {cfg["studies"][s]["merge"][side] for s in studies
+                           if cfg["studies"][s]["kind"] == MERGED_KIND for side in MERGE_SOURCES}
+    return [s for s in cfg["studies"] if s in need]
+
+
+def kind_overrides(cfg: dict, kind: str) -> list[str]:
+    """The study config's ``kind_overrides`` of a job kind: on every job of that kind (e.g. one camera width)."""
+    return list(cfg.get("kind_overrides", {}).get(kind, []))
 
 
 def init_name(stage: str) -> str:
@@ -239,7 +298,8 @@ def pretrain_job(cfg: dict, kind: str, rep: int, work: Path, extra: list[str], p
     """The pre-training of ``kind`` for replicate ``rep``: rendering, or the competing objective ``pretext``."""
     r = cfg["replicates"][rep]
     name = pretrain_name(kind, rep, pretext)
-    protocol = [experiment(cfg["preset"], kind), f"seed={r['pretrain_seed']}", *world_overrides(cfg),
+    protocol = [experiment(cfg["preset"], kind), *kind_overrides(cfg, kind), f"seed={r['pretrain_seed']}",
+                *world_overrides(cfg),
                 f"trainer.max_steps={cfg['pretrain_steps']}", *([f"pretext={pretext}"] if pretext else [])]
     init, real = camera_init(cfg, kind, "pretrain", work)
     if pretext == "contrast":  # PPKT's frozen 2D network: the supervised 2D stand-in (as PPKT's ImageNet one)
@@ -250,21 +310,52 @@ def pretrain_job(cfg: dict, kind: str, rep: int, work: Path, extra: list[str], p
                steps=cfg["pretrain_steps"], seeds={"pretrain": r["pretrain_seed"]})
 
 
+def finetune_name(study: str, arm: str, fraction: float, rep: int) -> str:
+    return f"{study}/{arm}{fraction_tag(fraction)}_r{rep}"
+
+
+def merge_name(cfg: dict, study: str, arm: str, fraction: float, rep: int) -> str:
+    """The merge a merged study's ``arm`` starts from; shared by the merged studies of the same two detectors."""
+    src = cfg["studies"][study]["merge"]
+    return f"merge/{src['camera']}_{src['lidar']}_{arm}{fraction_tag(fraction)}_r{rep}"
+
+
+def merge_job(cfg: dict, study: str, arm: str, fraction: float, rep: int, work: Path) -> Job:
+    """The official fusion start of a merged study's ``arm``: the camera and the LiDAR detector of that arm, seed
+    and fraction merged, camera first, the LiDAR one winning the parts both have (its projection and head):
+    ``python -m unipad.artifacts.merge_exports CAM/finetuned.pt LIDAR/finetuned.pt --prefer last --out merged.pt``."""
+    src = [finetune_name(cfg["studies"][study]["merge"][side], arm, fraction, rep) for side in MERGE_SOURCES]
+    name = merge_name(cfg, study, arm, fraction, rep)
+    protocol = ["merge_exports", *(f"<{s}>" for s in src), "--prefer", "last"]
+    real = [*(str(work / s / "finetuned.pt") for s in src), "--prefer", "last", "--out", str(work / name / "merged.pt")]
+    r = cfg["replicates"][rep]
+    return Job(name, protocol, real, work / name, arm="merge", fraction=fraction, replicate=rep,
+               seeds={"finetune": r["finetune_seed"], "subset": r["subset_seed"], "pretrain": r["pretrain_seed"]},
+               merged_from=tuple(src))
+
+
 def finetune_job(cfg: dict, study: str, arm: str, fraction: float, rep: int, steps: int, work: Path,
                  extra: list[str], name: str | None = None) -> Job:
     """A fine-tune of ``study`` (arm scratch / unipad / scratch_cm, or a pretext arm: from that objective's
     pre-training) at ``fraction`` for replicate ``rep``: seed, subset and augmentation of the replicate, ``steps``
-    fine-tune steps (scratch_cm: plus the pre-training's)."""
+    fine-tune steps (scratch_cm: plus the pre-training's). A merged study's fine-tune, in every arm, loads all of
+    that arm's merge (``pretrained_parts=all``) and runs ``steps``: its scratch_cm detectors already ran the
+    pre-trainings' steps."""
     st, r = cfg["studies"][study], cfg["replicates"][rep]
-    pretrained = arm == "unipad" or arm in PRETEXT_ARMS
-    pre = pretrain_name(st["pretrain"], rep, arm if arm in PRETEXT_ARMS else None)
-    total = steps + (cfg["pretrain_steps"] if arm == "scratch_cm" else 0)
+    merged = st["kind"] == MERGED_KIND
+    pretrained = merged or arm == "unipad" or arm in PRETEXT_ARMS
+    total = steps + (cfg["pretrain_steps"] if arm == "scratch_cm" and not merged else 0)
     aug = [f"augment_lidar={st['augment_lidar']}"] if st.get("augment_lidar") else []
-    base = [experiment(cfg["preset"], st["kind"]), f"seed={r['finetune_seed']}", *world_overrides(cfg),
-            f"data.subset_seed={r['subset_seed']}", f"data.label_fraction={fraction:g}", *aug,
+    base = [experiment(cfg["preset"], st["kind"]), *kind_overrides(cfg, st["kind"]), f"seed={r['finetune_seed']}",
+            *world_overrides(cfg), f"data.subset_seed={r['subset_seed']}", f"data.label_fraction={fraction:g}", *aug,
             *st.get("overrides", []), f"trainer.max_steps={total}"]
-    name = name or f"{study}/{arm}{fraction_tag(fraction)}_r{rep}"
-    if pretrained:
+    name = name or finetune_name(study, arm, fraction, rep)
+    if merged:
+        pre = merge_name(cfg, study, arm, fraction, rep)
+        protocol = base + [f"pretrained=<{pre}>", "pretrained_parts=all"]
+        real = base + [f"pretrained={work / pre / 'merged.pt'}", "pretrained_parts=all"]
+    elif pretrained:
+        pre = pretrain_name(st["pretrain"], rep, arm if arm in PRETEXT_ARMS else None)
         protocol = base + [f"pretrained=<{pre}>"]
         real = base + [f"pretrained={work / pre / 'pretrained.pt'}"]
     else:  # from scratch: random, or the 2D stage of camera_init for an image encoder
@@ -279,7 +370,12 @@ def plan(cfg: dict, studies: list[str], budgets: dict[str, dict[float, int]], wo
          extra: list[str]) -> list[Job]:
     """Every job of the study: the pre-trainings its studies need (one per kind and replicate, shared by the
     studies of a kind; before them the 2D stages of ``camera_init`` when a study has an image encoder), then per
-    study, fraction, replicate and arm one fine-tune."""
+    study, fraction, replicate and arm one fine-tune; last the merged studies (with the detector studies they
+    merge, whose ``budgets`` must be given too): per fraction, replicate and arm the merge of that arm's two
+    detectors, then the fusion fine-tune from it."""
+    studies = with_sources(cfg, studies)
+    merged = [s for s in studies if cfg["studies"][s]["kind"] == MERGED_KIND]
+    studies = [s for s in studies if s not in merged]
     pres: dict[str, Job] = {}
     fines: list[Job] = []
     init = cfg.get("camera_init")
@@ -298,6 +394,16 @@ def plan(cfg: dict, studies: list[str], budgets: dict[str, dict[float, int]], wo
                 pres.setdefault(job.name, job)
             for f in cfg["fractions"]:
                 for arm in study_arms(cfg, study):
+                    fines.append(finetune_job(cfg, study, arm, f, rep, budgets[study][f], work, extra))
+    merges: dict[str, Job] = {}
+    for study in merged:
+        for rep in range(len(cfg["replicates"])):
+            for f in cfg["fractions"]:
+                for arm in study_arms(cfg, study):
+                    name = merge_name(cfg, study, arm, f, rep)
+                    if name not in merges:  # two merged studies of the same detectors share their merges
+                        merges[name] = merge_job(cfg, study, arm, f, rep, work)
+                        fines.append(merges[name])
                     fines.append(finetune_job(cfg, study, arm, f, rep, budgets[study][f], work, extra))
     return list(pres.values()) + fines
 
@@ -346,6 +452,24 @@ def write_result(cfg: dict, job: Job, metrics: dict, wall: float | None) -> dict
     return res
 
 
+def run_merge(job: Job, log) -> tuple[dict, float]:
+    """A merge job: ``unipad.artifacts.merge_exports`` on its two detectors' exports (``job.overrides`` is its
+    argv); ({}, wall seconds). Seconds: it only copies tensors, so an interrupted one is simply redone."""
+    from unipad.artifacts import merge_exports
+
+    missing = [p for p in job.overrides[:len(job.merged_from)] if not Path(p).is_file()]
+    if missing:
+        raise SystemExit(f"error: merge {job.name}: {missing[0]} not found (detector jobs {list(job.merged_from)} "
+                         "must have finished with their export)")
+    job.run_dir.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    if merge_exports.main(job.overrides) != 0:
+        raise SystemExit(f"error: merge {job.name} failed: python -m unipad.artifacts.merge_exports "
+                         + " ".join(job.overrides))
+    log(f"  done {job.name}")
+    return {}, time.perf_counter() - t0
+
+
 def run_jobs(cfg: dict, jobs: list[Job], log) -> dict[str, dict]:
     """Runs the unfinished jobs one at a time in order (pre-trainings first) and writes each one's result JSON
     as it finishes; returns every job's result. An interrupted job resumes from its last checkpoint (v1's
@@ -353,7 +477,9 @@ def run_jobs(cfg: dict, jobs: list[Job], log) -> dict[str, dict]:
     out = {}
     for i, job in enumerate(jobs):
         res = read_result(cfg, job)
-        if res is None:
+        if res is None and job.arm == "merge":
+            res = write_result(cfg, job, *run_merge(job, log))
+        elif res is None:
             earlier = previous_result(job.run_dir)
             if earlier is None:
                 log(f"[{i + 1}/{len(jobs)}] start {job.name}")
@@ -396,6 +522,8 @@ def select_budgets(cfg: dict, studies: list[str], work: Path, extra: list[str], 
         val_key = METRICS[metric][0]
         table = {}
         for f in cfg["fractions"]:
+            if cfg["studies"][study]["kind"] == MERGED_KIND:  # its start: replicate 0's scratch detectors, merged
+                run_jobs(cfg, merge_start(cfg, study, f, work, extra), log)
             curve: dict[int, float] = {}
             budget, converged = None, False
             b = s["start"]
@@ -404,7 +532,7 @@ def select_budgets(cfg: dict, studies: list[str], work: Path, extra: list[str], 
                     if steps not in curve:
                         job = finetune_job(cfg, study, "scratch", f, 0, steps, work, extra,
                                            name=f"{study}/budget{fraction_tag(f)}_b{steps}")
-                        got = run_jobs(cfg, [job], log)[job.name]["metrics"]
+                        got = run_jobs(cfg, [*stages_read(cfg, [job], work, extra), job], log)[job.name]["metrics"]
                         if val_key not in got:
                             raise SystemExit(f"error: budget run {job.name}: no {val_key} in its metrics "
                                              f"({sorted(got)[:6]}...): it must validate at its last step")
@@ -417,6 +545,23 @@ def select_budgets(cfg: dict, studies: list[str], work: Path, extra: list[str], 
         write_json(budgets_file(cfg, study), table)
         chosen[study] = table
     return chosen
+
+
+def merge_start(cfg: dict, study: str, fraction: float, work: Path, extra: list[str]) -> list[Job]:
+    """The jobs a merged study's budget runs at ``fraction`` start from: the scratch arm of replicate 0 of both
+    detector studies at their budgets (and the 2D stages they read), then their merge; the study's own jobs."""
+    sources = [cfg["studies"][study]["merge"][side] for side in MERGE_SOURCES]
+    steps, _ = budgets_of(cfg, sources)  # the detector studies' budgets are chosen first (config order)
+    want = {finetune_name(src, "scratch", fraction, 0) for src in sources}
+    jobs = [j for j in plan(cfg, sources, steps, work, extra) if j.name in want]
+    return stages_read(cfg, jobs, work, extra) + jobs + [merge_job(cfg, study, "scratch", fraction, 0, work)]
+
+
+def stages_read(cfg: dict, jobs: list[Job], work: Path, extra: list[str]) -> list[Job]:
+    """The 2D stages of ``camera_init`` that ``jobs`` read (``encoder.weights=<init2d/...>``), to run before them."""
+    stages = STAGES_2D if cfg.get("camera_init") else ()
+    return [init_job(cfg, s, work, extra) for s in stages
+            if any(f"=<{init_name(s)}>" in o for j in jobs for o in j.protocol)]
 
 
 def budgets_of(cfg: dict, studies: list[str]) -> tuple[dict[str, dict[float, int]], dict[str, dict | None]]:
@@ -598,7 +743,9 @@ def study_summary(cfg: dict, study: str, jobs: list[Job], record: dict | None) -
     complete = {k: v for k, v in test.items() if len(v) == n_reps}
     metrics = [prim_metric] + [m for m in st.get("secondary", []) if m in METRICS]
     endpoint = f"{prim_metric} at {100 * prim_f:g} % labels (unipad - scratch, test scenes)"
-    lines = [f"### {study}: {st['kind']}, pre-training {st['pretrain']}, primary endpoint {endpoint}", "",
+    start = (f"from the merged {st['merge']['camera']} + {st['merge']['lidar']} detectors" if "merge" in st
+             else f"pre-training {st['pretrain']}")
+    lines = [f"### {study}: {st['kind']}, {start}, primary endpoint {endpoint}", "",
              "validation scenes (development), mean ± std over replicates:", "",
              "| labels | arm | steps | " + " | ".join(metrics) + " | replicates |", "|---|---|---|" + "---|" * len(metrics) + "---|"]
     arms_here = study_arms(cfg, study)
@@ -751,6 +898,7 @@ def main(argv: list[str] | None = None) -> int:
     unknown = [s for s in studies if s not in cfg["studies"]]
     if unknown:
         raise SystemExit(f"error: --only {unknown}: not studies of {cfg['path']} ({', '.join(cfg['studies'])})")
+    studies = [s for s in cfg["studies"] if s in studies]  # config order: a merged study after its detectors
     work = ROOT / cfg["work_dir"]
     extra = [f"threads={args.threads}"] if args.threads else []
 
@@ -763,7 +911,7 @@ def main(argv: list[str] | None = None) -> int:
                              "only for budgets: select")
         select_budgets(cfg, studies, work, extra, log)
         return 0
-    budgets, records = budgets_of(cfg, studies)
+    budgets, records = budgets_of(cfg, with_sources(cfg, studies))  # a merged study needs its detectors' jobs
     jobs = plan(cfg, studies, budgets, work, extra)
     if args.list:
         for j in jobs:

@@ -35,12 +35,24 @@ camera_init:                          # every image encoder starts from a 2D sta
   pretrain: spark2d                   # ImageNet: camera / fusion pre-trainings from the SparK stand-in (self-supervised),
   scratch: semantic2d                 # scratch and scratch_cm camera / fusion fine-tunes from the supervised stand-in
   overrides: []                       # (benchmarks/camera.py's jobs spark2d / semantic2d, one each, on their own pool)
+kind_overrides:                       # per job kind, on every job of that kind (pre-trainings and fine-tunes)
+  # One volume width for every model: the camera lift (fpn.out_channels = view_transform.out_channels, preset=cpu: 32)
+  # at the LiDAR dense stage's (preset=cpu dense3d.out_channels: 64), as the official models share 256. A fusion
+  # model sums the two volumes, so only then do a camera and a LiDAR detector merge into one (fusion_merged).
+  pretrain_camera: &lidar_width [fpn.out_channels=64]
+  cam_det: *lidar_width
+  pretrain_fusion: *lidar_width       # fusion: lidar_dense.out_channels follows the lift's width
+  fusion_det: *lidar_width
+  fusion_merged: *lidar_width
 bootstrap: {n: 10000, seed: 0}        # two-level bootstrap (replicates, then test scenes) of benchmarks/stats.py
 alpha: 0.05                           # Holm over the secondary rows
 
 # Per study: the fine-tune kind (v1 experiment file), its pre-training kind, the global LiDAR augmentation of the
 # fine-tunes in both arms (conf/augment_lidar/<name>: augment_lidar=<name>, read by data.train_transforms; null =
 # the recipe's own), extra overrides, the primary endpoint and the secondary metrics (per scene, test world).
+# A fusion_merged study has no pre-training: `merge` names the camera and LiDAR detection studies (declared before
+# it) whose fine-tuned detectors, per arm, seed and fraction, are merged into its start; its head overrides are the
+# LiDAR study's (the merge keeps the LiDAR detector's projection and head).
 studies:
   seg:
     kind: seg
@@ -75,5 +87,12 @@ studies:
     pretrain: pretrain_fusion
     augment_lidar: official_finetune
     overrides: []
+    primary: {metric: NDS, fraction: 0.05}
+    secondary: [mAP, per_class_AP]
+  fusion_merged:                      # the official fusion fine-tune: from the merged fine-tuned detectors
+    kind: fusion_merged
+    merge: {camera: cam_det, lidar: lidar_det_uvtr}
+    augment_lidar: official_finetune
+    overrides: [head=uvtr, "~head.tasks"]   # the paper's detector (lidar_det_uvtr), whose head the merge keeps
     primary: {metric: NDS, fraction: 0.05}
     secondary: [mAP, per_class_AP]

@@ -21,6 +21,12 @@ pretrain_steps: 2
 budgets: {0.05: 2}
 budget_search: {start: 1, max: 4, tolerance: 0.10}
 arms: [scratch, unipad, scratch_cm]
+kind_overrides:                       # the camera lift at the LiDAR dense stage's width (preset=test: 16, not 8)
+  pretrain_camera: &lidar_width [fpn.out_channels=16]
+  cam_det: *lidar_width
+  pretrain_fusion: *lidar_width
+  fusion_det: *lidar_width
+  fusion_merged: *lidar_width
 bootstrap: {n: 1000, seed: 0}
 alpha: 0.05
 
@@ -39,3 +45,17 @@ studies:
     overrides: []
     primary: {metric: miou, fraction: 0.05}
     secondary: []
+  cam_det:
+    kind: cam_det
+    pretrain: pretrain_camera
+    augment_lidar: null
+    overrides: []
+    primary: {metric: NDS, fraction: 0.05}
+    secondary: [mAP]
+  fusion_merged:                      # --only fusion_merged: its camera and LiDAR detectors, merges and fusions
+    kind: fusion_merged
+    merge: {camera: cam_det, lidar: lidar_det_centre}
+    augment_lidar: official_finetune
+    overrides: []
+    primary: {metric: NDS, fraction: 0.05}
+    secondary: [mAP]

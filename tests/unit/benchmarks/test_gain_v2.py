@@ -36,7 +36,9 @@ def test_plan_pairs_the_arms_of_each_replicate(tmp_path):
     pres = [j for j in jobs if j.arm == "pretrain"]
     assert len(pres) == 3 * n_rep  # one per pre-training kind and replicate, shared by the LiDAR studies
     assert [j.name for j in jobs[:2]] == ["init2d/spark2d", "init2d/semantic2d"]  # camera_init: the 2D stages first
-    assert len(jobs) == 2 + len(pres) + len(cfg["studies"]) * n_frac * n_rep * 3
+    merges = [j for j in jobs if j.arm == "merge"]  # the merged fusion study: one merge per fine-tune of it
+    assert len(merges) == n_frac * n_rep * 3
+    assert len(jobs) == 2 + len(pres) + len(merges) + len(cfg["studies"]) * n_frac * n_rep * 3
     assert len({value(j.overrides, "seed") for j in pres}) == n_rep
     for j in pres:  # camera and fusion pre-trainings start from SparK; the LiDAR one has no image encoder
         want = "<init2d/spark2d>" if "lidar" not in j.name else None
@@ -46,6 +48,8 @@ def test_plan_pairs_the_arms_of_each_replicate(tmp_path):
     by = {(j.study, j.arm, j.fraction, j.replicate): j for j in jobs if j.study is not None}
     dev_seed = cfg["world"]["dev"]["seed"]
     for (name, arm, f, rep), j in by.items():
+        if cfg["studies"][name]["kind"] == "fusion_merged":
+            continue  # from its merges, not a pre-training: test_a_merged_fusion_study_...
         r = cfg["replicates"][rep]
         scratch = by[(name, "scratch", f, rep)]
         assert value(j.overrides, "seed") == str(r["finetune_seed"])
@@ -57,6 +61,8 @@ def test_plan_pairs_the_arms_of_each_replicate(tmp_path):
         same = [o for o in j.protocol if not o.startswith(init)]
         assert same == [o for o in scratch.protocol if not o.startswith(init)]
         camera = cfg["studies"][name]["kind"] in ("cam_det", "fusion_det")
+        # one volume width: the camera lift at the LiDAR dense stage's (kind_overrides), so the detectors merge
+        assert ("fpn.out_channels=64" in j.protocol) == camera
         if arm != "unipad" and camera:  # scratch arms start their image encoder from the supervised 2D stand-in
             assert value(j.protocol, "encoder.weights") == "<init2d/semantic2d>"
             assert value(j.overrides, "encoder.init") == "stage"
@@ -209,7 +215,7 @@ def test_pretext_arms_add_their_own_pretraining_and_rows_against_scratch_and_uni
     fine = {(j.arm, j.replicate): j for j in jobs if j.arm != "pretrain"}
     assert fine[("mae", 1)].after == "pretrain/pretrain_lidar_mae_r1"
     assert value(fine[("mae", 1)].overrides, "pretrained") == str(tmp_path / "pretrain/pretrain_lidar_mae_r1/pretrained.pt")
-    same = lambda j: [o for o in j.protocol if not o.startswith("pretrained=")]  # noqa: E731
+    same = lambda j: [o for o in j.protocol if not o.startswith("pretrained=")]
     assert same(fine[("mae", 1)]) == same(fine[("unipad", 1)]) == same(fine[("scratch", 1)])
     # the report: each objective against scratch and against rendering (unipad)
     monkeypatch.setattr(gain_v2, "run_job", lambda n, o, d, log: ({"val/miou_devkit": 0.3}, 1.0))
@@ -251,3 +257,131 @@ def test_a_pretext_arm_must_fit_the_studys_pretraining(tmp_path, arm, message):
     cfg["studies"]["seg"]["pretext_arms"] = [arm]
     with pytest.raises(ValueError, match=message):
         gain_v2.check_study(cfg, "test")
+
+
+def test_a_merged_fusion_study_merges_each_arms_detectors_then_fine_tunes_from_all_of_it(tmp_path):
+    """fusion_merged (the official fusion recipe): per fraction, replicate and arm, the merge of that arm's camera
+    and LiDAR detectors of the same seeds and fraction (after both), then the fusion fine-tune from all of it."""
+    cfg = study(tmp_path, fractions=[0.05, 1.0], budgets={0.05: 400, 1.0: 800})
+    budgets, _ = gain_v2.budgets_of(cfg, gain_v2.with_sources(cfg, ["fusion_merged"]))
+    assert set(budgets) == {"cam_det", "lidar_det_uvtr", "fusion_merged"}
+    jobs = gain_v2.plan(cfg, ["fusion_merged"], budgets, tmp_path, ["threads=1"])  # its detectors' jobs come along
+    at = {j.name: i for i, j in enumerate(jobs)}
+    assert {j.study for j in jobs} == {None, "cam_det", "lidar_det_uvtr", "fusion_merged"}
+    assert {j.name for j in jobs if j.arm == "pretrain"} == {f"pretrain/pretrain_{k}_r{r}" for k in ("camera", "lidar")
+                                                            for r in range(3)}
+    fusion = [j for j in jobs if j.study == "fusion_merged"]
+    assert len(fusion) == 2 * 3 * 3 and {j.arm for j in fusion} == {"scratch", "unipad", "scratch_cm"}
+    for j in fusion:
+        tag = f"{j.arm}{gain_v2.fraction_tag(j.fraction)}_r{j.replicate}"
+        cam, lidar = jobs[at[f"cam_det/{tag}"]], jobs[at[f"lidar_det_uvtr/{tag}"]]
+        merge = jobs[at[f"merge/cam_det_lidar_det_uvtr_{tag}"]]
+        assert at[cam.name] < at[merge.name] and at[lidar.name] < at[merge.name] < at[j.name]
+        assert merge.arm == "merge" and merge.study is None and merge.merged_from == (cam.name, lidar.name)
+        assert merge.protocol == ["merge_exports", f"<{cam.name}>", f"<{lidar.name}>", "--prefer", "last"]
+        assert merge.overrides == [str(tmp_path / cam.name / "finetuned.pt"), str(tmp_path / lidar.name / "finetuned.pt"),
+                                   "--prefer", "last", "--out", str(tmp_path / merge.name / "merged.pt")]
+        assert j.after == merge.name and j.protocol[0] == "experiment=gain/default/fusion_merged"
+        assert value(j.overrides, "pretrained") == str(tmp_path / merge.name / "merged.pt")
+        assert value(j.protocol, "pretrained") == f"<{merge.name}>" and value(j.overrides, "pretrained_parts") == "all"
+        assert not any(o.startswith("encoder.") for o in j.protocol)  # the image encoder is the merge's
+        for key in ("seed", "data.subset_seed", "data.label_fraction"):  # the detectors' seeds and labelled subset
+            assert value(j.overrides, key) == value(cam.overrides, key) == value(lidar.overrides, key)
+        assert value(j.overrides, "fpn.out_channels") == value(cam.overrides, "fpn.out_channels") == "64"
+        assert value(j.overrides, "head") == "uvtr" and "~head.tasks" in j.overrides  # the LiDAR detector's head
+        assert value(j.overrides, "trainer.max_steps") == str(budgets["fusion_merged"][j.fraction]) == str(j.steps)
+        if j.arm == "scratch_cm":  # its detectors ran the pre-trainings' steps already
+            assert cam.steps == budgets["cam_det"][j.fraction] + cfg["pretrain_steps"]
+    assert not any(o.startswith("fpn.") for j in jobs if j.study == "lidar_det_uvtr" for o in j.protocol)
+    # a merge is shared by the merged studies of the same detectors
+    cfg["studies"]["fusion_merged_b"] = dict(cfg["studies"]["fusion_merged"])
+    both = gain_v2.plan(cfg, ["fusion_merged", "fusion_merged_b"], {**budgets, "fusion_merged_b": budgets["fusion_merged"]},
+                        tmp_path, [])
+    assert sum(j.arm == "merge" for j in both) == 2 * 3 * 3 and sum(j.study == "fusion_merged_b" for j in both) == 18
+
+
+def test_merge_jobs_run_the_official_merge_and_resume_job_by_job(tmp_path, monkeypatch):
+    import torch
+
+    from unipad.artifacts.export import read_pretrained, write_export
+
+    cfg = study(tmp_path, fractions=[0.05], budgets={0.05: 400}, replicates=study(tmp_path)["replicates"][:1],
+                smoke=True, arms=["scratch", "unipad"])
+    cfg["studies"] = {k: cfg["studies"][k] for k in ("lidar_det_uvtr", "cam_det", "fusion_merged")}
+    jobs = gain_v2.plan(cfg, ["fusion_merged"], {k: {0.05: 400} for k in cfg["studies"]}, tmp_path / "work", [])
+    ran = []
+
+    def fake(name, overrides, run_dir, log):  # a detector writes its export (camera: 1.0, LiDAR: 2.0)
+        ran.append(name)
+        fill = 2.0 if name.startswith("lidar") else 1.0
+        parts = {"head": {"w": torch.full((2,), fill)}, **({"lidar_encoder": {"w": torch.ones(1)}} if fill == 2 else
+                                                          {"fpn": {"w": torch.ones(1)}})}
+        if name.startswith(("lidar", "cam")):
+            write_export(run_dir / "finetuned.pt", parts, {})
+        return {"val/NDS": 0.3}, 1.0
+
+    monkeypatch.setattr(gain_v2, "run_job", fake)
+    merge = next(j for j in jobs if j.arm == "merge" and j.name.endswith("unipad_f5_r0"))
+    with pytest.raises(SystemExit, match="not found"):  # a merge before its detectors
+        gain_v2.run_jobs(cfg, [merge], lambda m: None)
+    gain_v2.run_jobs(cfg, jobs, lambda m: None)
+    assert [n for n in ran if n.startswith("fusion")] == ["fusion_merged/scratch_f5_r0", "fusion_merged/unipad_f5_r0"]
+    payload = read_pretrained(merge.run_dir / "merged.pt")
+    assert set(payload["parts"]) == {"head", "lidar_encoder", "fpn"}
+    assert torch.equal(payload["parts"]["head"]["w"], torch.full((2,), 2.0))  # --prefer last: the LiDAR head
+    assert payload["sources"]["fpn"].endswith("cam_det/unipad_f5_r0/finetuned.pt")
+    res = json.loads(gain_v2.result_path(cfg, merge).read_text())
+    assert res["config_hash"] == merge.config_hash and res["arm"] == "merge" and res["study"] is None
+    ran.clear()
+    stamp = (merge.run_dir / "merged.pt").stat().st_mtime_ns
+    gain_v2.run_jobs(cfg, jobs, lambda m: None)
+    assert ran == [] and (merge.run_dir / "merged.pt").stat().st_mtime_ns == stamp  # nothing rerun or re-merged
+
+
+def test_select_budgets_of_a_merged_study_start_from_its_scratch_detectors_merged(tmp_path, monkeypatch):
+    import torch
+
+    from unipad.artifacts.export import write_export
+
+    cfg = study(tmp_path, budgets="select", fractions=[0.05], budget_search={"start": 100, "max": 400, "tolerance": 0.1})
+    cfg["studies"] = {k: cfg["studies"][k] for k in ("lidar_det_uvtr", "cam_det", "fusion_merged")}
+    ran = []
+
+    def fake(name, overrides, run_dir, log):
+        ran.append(name)
+        write_export(run_dir / ("pretrained.pt" if name.startswith("init2d") else "finetuned.pt"),
+                     {"head": {"w": torch.ones(1)}}, {})
+        steps = [int(o.split("=")[1]) for o in overrides if o.startswith("trainer.max_steps=")]
+        return {"val/NDS": {100: 0.2, 200: 0.21, 400: 0.22, 800: 0.23}[steps[0]] if steps else 0.0}, 1.0
+
+    monkeypatch.setattr(gain_v2, "run_job", fake)
+    with pytest.raises(SystemExit, match="no budgets for study cam_det"):  # its detectors' budgets first
+        gain_v2.select_budgets(cfg, ["fusion_merged"], tmp_path / "work", [], lambda m: None)
+    assert ran == []
+    rec = gain_v2.select_budgets(cfg, list(cfg["studies"]), tmp_path / "work", [], lambda m: None)
+    assert rec["fusion_merged"]["0.05"]["selected"] == 100
+    assert ran == ["lidar_det_uvtr/budget_f5_b100", "lidar_det_uvtr/budget_f5_b200", "init2d/semantic2d",
+                   "cam_det/budget_f5_b100", "cam_det/budget_f5_b200",  # the camera scratch arm reads the 2D stage
+                   "lidar_det_uvtr/scratch_f5_r0", "cam_det/scratch_f5_r0",  # replicate 0 at the chosen budgets
+                   "fusion_merged/budget_f5_b100", "fusion_merged/budget_f5_b200"]
+    merged = gain_v2.merge_name(cfg, "fusion_merged", "scratch", 0.05, 0)
+    assert (tmp_path / "work" / merged / "merged.pt").is_file()
+
+
+@pytest.mark.parametrize("change, message", [
+    (lambda s: s["fusion_merged"].update(merge={"camera": "lidar_det_uvtr", "lidar": "lidar_det_uvtr"}),
+     "merge.camera: 'lidar_det_uvtr': expected a cam_det study"),
+    (lambda s: s["fusion_merged"].update(merge={"camera": "cam_det"}), "merge: .*expected {camera"),
+    (lambda s: s["fusion_merged"].update(overrides=[]), r"head overrides \[\]: expected the LiDAR detector's"),
+    (lambda s: s["fusion_merged"].update(pretrain="pretrain_fusion"), "pretrain: a fusion_merged study starts"),
+    (lambda s: s.update({"cam_det": s.pop("cam_det")}),
+     "merge.camera: 'cam_det': expected a cam_det study declared before fusion_merged")])
+def test_a_merged_study_must_name_its_detectors_and_keep_the_lidar_head(tmp_path, change, message):
+    cfg = study(tmp_path)
+    change(cfg["studies"])
+    with pytest.raises(ValueError, match=message):
+        gain_v2.check_study(cfg, "test")
+    bad = study(tmp_path)
+    bad["kind_overrides"] = {"cam_dett": ["fpn.out_channels=64"]}
+    with pytest.raises(ValueError, match="kind_overrides: .*expected a map"):
+        gain_v2.check_study(bad, "test")

@@ -61,8 +61,8 @@ def test_the_default_study_declares_the_protocol():
     assert cfg["world"]["test"]["val_scenes"] >= 20 and len(cfg["replicates"]) >= 3
     assert all(st["primary"]["fraction"] == 0.05 for st in cfg["studies"].values())
     assert {st["primary"]["metric"] for st in cfg["studies"].values()} == {"NDS", "miou"}
-    assert {"seg", "lidar_det", "cam_det", "fusion_det"} == {st["kind"] for st in cfg["studies"].values()}
-    lidar = [st for st in cfg["studies"].values() if st["pretrain"] != "pretrain_camera"]
+    assert {"seg", "lidar_det", "cam_det", "fusion_det", "fusion_merged"} == {st["kind"] for st in cfg["studies"].values()}
+    lidar = [st for st in cfg["studies"].values() if st.get("pretrain") != "pretrain_camera"]
     assert all(st["augment_lidar"] == "official_finetune" for st in lidar)  # both arms: one job builder
     assert (ROOT / "conf" / "augment_lidar" / "official_finetune.yaml").is_file()
 

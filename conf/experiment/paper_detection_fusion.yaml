@@ -12,7 +12,9 @@ defaults:
   - override /modality: fusion
   - override /fpn: stage4                      # stage 4 only, one output (official)
   - override /view_transform: lss_aspp_official   # the official lift details
-  - override /augment_lidar: official_finetune   # as the official fusion fine-tune (its image-crop GT-paste: not available)
+  - override /augment_lidar: official_finetune   # as the official fusion fine-tune
+  - override /gt_paste: official_fusion          # its GT-paste with image crops (sample_2d, depth order), off in the
+                                                 # last 5 epochs (data=nuscenes / synthetic_nuscenes with images)
   - override /preset: paper
   - override /head: uvtr
   - override /scheduler: one_cycle               # official lr_config policy=cyclic, target_ratio (10, 1e-4), step_ratio_up 0.4
@@ -20,6 +22,8 @@ defaults:
 
 neck:
   out_channels: 256      # the official head reads a volume of its own width (256); no 32-channel projection
+  num_layers: 3          # the merged LiDAR detector's 3 projection convs all load (official: the 3 extra convs of
+                         # pts_neck run on the LiDAR volume before the sum with the camera's; here after it)
 recipe: {name: detection_fusion, schedule: official}   # the task and modality these rates are for
 task:
   optimizer:

@@ -6,7 +6,8 @@ defaults:
   - override /task: detection
   - override /modality: lidar
   - override /augment_lidar: official_finetune   # rot +-0.785, scale 0.9..1.1, shift std 0.5 m, flips (data=nuscenes)
-  - override /gt_paste: official                 # GT-paste of final_uvtr_lidar_vs0.075_finetune.py (data=nuscenes)
+  - override /gt_paste: official_final           # GT-paste of final_uvtr_lidar_vs0.075_finetune.py, off in the last 5
+                                                 # epochs ("comment this for the last 5 epoch"; data=nuscenes)
   - override /preset: paper
   - override /head: uvtr
   - _self_

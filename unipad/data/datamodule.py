@@ -10,7 +10,9 @@ Train-loader options shared by every source, accepted as keyword arguments by ev
 * ``cbgs`` (default False): class-balanced grouping and sampling (``samplers.CBGSDataset``), as the official
   LiDAR fine-tunes;
 * GT-paste needs no option here: an ``ObjectPaste`` step in the training set's transform gets its object
-  database (built once from the training set) when the train loader is made.
+  database (built once from the training set) when the train loader is made; with items ``(index, epoch)``
+  each step with ``set_epoch`` (GT-paste off in the last epochs) is told the epoch of the item it transforms
+  (:class:`EpochSteps`).
 """
 from __future__ import annotations
 
@@ -26,6 +28,34 @@ from unipad.data.points import POINT_COLUMNS
 from unipad.data.samplers import CBGSDataset, ResumableDataLoader
 from unipad.data.transforms import attach_steps
 from unipad.types import DevkitData
+
+
+class EpochSteps(Dataset):
+    """A train set whose items ``(index, epoch)`` first tell its transform steps with ``set_epoch`` their epoch.
+
+    It runs where the item is loaded (the DataLoader worker, persistent or not), and the epoch is the sampler's,
+    which resume restores, so a resumed run switches in the same epoch as an uninterrupted one.
+    """
+
+    def __init__(self, dataset: Dataset, steps: list) -> None:
+        self.dataset, self.steps = dataset, steps
+
+    def __len__(self) -> int:
+        return len(self.dataset)  # type: ignore[arg-type]
+
+    def __getitem__(self, item: tuple[int, int]):
+        for step in self.steps:
+            step.set_epoch(int(item[1]))
+        return self.dataset[item]
+
+
+def epoch_steps(dataset: Dataset) -> list:
+    """The steps with ``set_epoch`` of the transform behind ``dataset`` (through ``Subset`` / balancing wrappers)."""
+    base = dataset
+    while (inner := getattr(base, "dataset", None) or getattr(base, "balanced_dataset", None)) is not None:
+        base = inner
+    t = getattr(base, "transform", None)
+    return [s for s in getattr(t, "transforms", [t]) if hasattr(s, "set_epoch")]
 
 
 def _check_bool(key: str, value: object) -> bool:
@@ -97,8 +127,11 @@ class SensorDataModule(pl.LightningDataModule):
             attach_steps(dataset)  # GT-paste's database, before the workers start: they inherit it
             if self.cbgs:
                 dataset = CBGSDataset(dataset, len(self.detection_classes), seed)
+            steps = epoch_steps(dataset)
+            if steps and with_epoch:
+                dataset = EpochSteps(dataset, steps)
             return ResumableDataLoader(dataset, shuffle=True, seed=seed, with_epoch=with_epoch, **common)
         return DataLoader(dataset, shuffle=False, **common)
 
 
-__all__ = ["SensorDataModule"]
+__all__ = ["EpochSteps", "SensorDataModule", "epoch_steps"]

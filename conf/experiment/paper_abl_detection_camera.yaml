@@ -21,6 +21,8 @@ grid:                        # point_cloud_range, unified_voxel_size (unified_vo
   voxel_size: [0.8, 0.8, 1.6]
 fpn:
   out_channels: 128          # img_neck out_channels = view_cfg embed_dim = head in_channels
+view_transform:
+  sampling_geometry: official  # Uni3DViewTrans.coord_preparing / feat_sampling: min corners, align_corners=True
 neck:
   out_channels: 128          # the head reads a 128-channel volume
 data:

@@ -9,6 +9,7 @@ defaults:
   - override /modality: fusion
   - override /preset: paper
   - override /head: uvtr
+  - override /gt_paste: null                    # no UnifiedObjectSample in abl_uvtr_fusion_vs0.075_finetune.py
   - _self_
 
 data:

@@ -18,6 +18,8 @@ defaults:
 
 fpn:
   out_channels: 128          # img_neck out_channels = RenderHead in_channels (vs0.075: 256)
+view_transform:
+  sampling_geometry: official  # Uni3DViewTrans.coord_preparing / feat_sampling: min corners, align_corners=True
 grid:                        # point_cloud_range, unified_voxel_size (unified_voxel_shape 128 x 128 x 5)
   pc_range: [-51.2, -51.2, -5.0, 51.2, 51.2, 3.0]
   voxel_size: [0.8, 0.8, 1.6]

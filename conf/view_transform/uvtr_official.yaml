@@ -10,3 +10,6 @@ levels: null                   # every FPN level (4 with fpn=stages234_extra)
 depth_bins: [0.0, 64.0, 1.0]   # [min, max, step] metres: 64 bins
 num_convs: 0                   # no learnable 3D convs in pre-training (official); fine-tuning sets 3
 camera_reduce: sum
+sampling_geometry: project     # project: voxel centres, align_corners=False (the project's pixel model, as every
+                               # lift); official: Uni3DViewTrans as written (min corners, align_corners=True, bins
+                               # over [min, max]; experiment=paper_abl_* sets it, so converted checkpoints match)

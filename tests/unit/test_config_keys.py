@@ -35,6 +35,7 @@ ALLOWED = {
     "renderer.": "renderer/neus_official over neus",
     "view_transform.frustum_anchor": "view_transform/lss_aspp_official over lss_aspp",
     "view_transform.voxel_rounding": "view_transform/lss_aspp_official over lss_aspp",
+    "view_transform.sampling_geometry": "experiment/paper_abl_*_camera: the official Uni3DViewTrans geometry",
     "view_transform.depth_net.context_from": "view_transform/lss_aspp_official over lss_aspp",
     "rays.fill_pixels": "rays/depth_aware_rgb over depth_aware",
     "recipe.": "experiment/paper_<recipe> over its base <recipe>",

@@ -40,6 +40,8 @@ VS01 = [
     ("view_transform.depth_bins", [0.0, 64.0, 1.0], "frustum_range [.., 0.0, .., 64.0], frustum_size [.., 1.0]"),
     ("view_transform.levels", None, "Uni3DViewTrans.feat_sampling: every FPN level, summed"),
     ("view_transform.out_channels", 128, "RenderHead in_channels / view_cfg embed_dim"),
+    ("view_transform.sampling_geometry", "official",
+     "utils/uni3d_viewtrans.py Uni3DViewTrans: voxel min corners, padded img_shape, align_corners=True"),
     ("task.optimizer.lr", 2.0e-4, "optimizer lr"), ("task.optimizer.weight_decay", 0.01, "optimizer weight_decay"),
     ("task.lr_mult", {"branches.camera.backbone": 0.1}, "paramwise_cfg img_backbone lr_mult"),
     ("scheduler.warmup_steps", 500, "lr_config warmup_iters"), ("scheduler.min_lr_ratio", 1.0e-3, "lr_config min_lr_ratio"),
@@ -95,7 +97,8 @@ FUSION = [
     ("grid.pc_range", [-54.0, -54.0, -5.0, 54.0, 54.0, 3.0], "abl_uvtr_fusion_vs0.075_finetune.py point_cloud_range"),
 ]
 # keys the official ablation config has no counterpart of (absent from the composed config)
-ABSENT = {"detection_lidar": [("augment.object_paste", "abl_uvtr_lidar_vs0.075_finetune.py: no UnifiedObjectSample")]}
+ABSENT = {"detection_lidar": [("augment.object_paste", "abl_uvtr_lidar_vs0.075_finetune.py: no UnifiedObjectSample")],
+          "detection_fusion": [("augment.object_paste", "abl_uvtr_fusion_vs0.075_finetune.py: no UnifiedObjectSample")]}
 TABLES = {"pretrain_camera": VS01 + PRETRAIN, "detection_camera": VS01 + DETECTION,
           "detection_lidar": LIDAR, "detection_fusion": FUSION}
 
@@ -186,6 +189,7 @@ def test_the_ablation_camera_experiments_build_and_train_a_step(tmp_path, one_th
     task = instantiate(pre.task, run_config=None)
     vt = task.branches["camera"].view_transform
     assert isinstance(vt, UVTROfficialViewTransform) and len(task.branches["camera"].fpn.fpn_convs) == 4
+    assert vt.sampling_geometry == "official"  # Uni3DViewTrans's (utils/uni3d_viewtrans.py), trained through below
     task.train()
     total, terms, *_ = task.shared_step(batch, "train", 0)
     assert torch.isfinite(total) and {"depth", "rgb"} <= set(terms)

@@ -22,10 +22,12 @@ import torch.nn.functional as F
 
 from tests.unit.interop.official_keys import depth_net_shapes, make_state, simple_depth_shapes
 from tests.unit.interop.test_official_view_transform import official_forward
+from unipad.encoders.camera_branch import CameraBranch
 from unipad.encoders.lidar_branch import LidarBranch
 from unipad.geometry import VolumeGrid, voxelize
 from unipad.interop.official import from_official, target_shapes
 from unipad.ops.lift import voxel_index
+from unipad.types import SensorBatch
 from unipad.view_transforms.aspp_depth import ASPPDepthNet
 from unipad.view_transforms.common import truncate_below_grid
 from unipad.view_transforms.lss import LSSViewTransform
@@ -173,9 +175,10 @@ def test_voxel_rounding_trunc_is_the_official_integer_cast():
 def official_uvtr_volume(state, levels, lidar2img, img_hw, pc_range, voxel_size, frustum_range, frustum_size,
                          geometry: str = "official") -> torch.Tensor:
     """UVTRSSL (input_proj on every level, SimpleDepth, softmax) + Uni3DViewTrans (one sweep, sweep_sum, no convs).
-    levels: [B, N, C_IN, h_l, w_l] each -> [B, C, Z, Y, X]. ``geometry="unipad"`` swaps in the project's documented
-    sampling geometry (uvtr_official.py: voxel centres, align_corners=False with border padding, bin k at
-    min + k * step, z > 0.1 m, u in [0, W)); "official" is Uni3DViewTrans as written."""
+    levels: [B, N, C_IN, h_l, w_l] each -> [B, C, Z, Y, X]. "official" is Uni3DViewTrans as written (img_hw: its
+    img_shape, the padded size); ``geometry="unipad"`` swaps in the project's sampling geometry (uvtr_official.py
+    ``sampling_geometry=project``: voxel centres, align_corners=False with border padding, bin k at min + k * step,
+    z > 0.1 m, u in [0, W))."""
     B, N = lidar2img.shape[:2]
     proj = [F.conv2d(f.flatten(0, 1), state["input_proj.weight"], state["input_proj.bias"]) for f in levels]
     depth = [F.conv2d(p, state["depth_net.weight"], state["depth_net.bias"]).softmax(dim=1) for p in proj]
@@ -211,26 +214,84 @@ def official_uvtr_volume(state, levels, lidar2img, img_hw, pc_range, voxel_size,
     return total.sum(1).view(B, -1, *shape).permute(0, 1, 4, 3, 2)          # [B, C, Z, Y, X]
 
 
-def test_converted_simple_depth_gives_the_uvtr_volume_with_the_documented_geometry():
-    """vs0.1: input_proj + SimpleDepth converted into view_transform=uvtr_official, two FPN levels, 2 x 2 cameras.
-    Exact against the official structure with the project's documented sampling geometry; the official geometry
-    (min corners, align_corners=True, [min, max] spread over the D bins) gives another volume (measured)."""
-    pc, vs, fr, fs = [-4.0, -4.0, -2.0, 4.0, 4.0, 2.0], [1.0, 1.0, 1.0], [0.0, 0.0, 0.0, 48, 32, 8.0], [8, 8, 1.0]
+UVTR_CASE = ([-4.0, -4.0, -2.0, 4.0, 4.0, 2.0], [1.0, 1.0, 1.0], [0.0, 0.0, 0.0, 48, 32, 8.0], [8, 8, 1.0])
+
+
+def _uvtr_case():
+    """(state, levels, pc, vs, fr, fs): official-shaped input_proj + SimpleDepth (8 bins over [0, 8] m), two FPN
+    levels [2, 2, C_IN, h, w] at strides 8 and 16 of a 32 x 48 image, an 8 x 8 x 4 grid."""
+    pc, vs, fr, fs = UVTR_CASE
     D = round((fr[5] - fr[2]) / fs[2])
     state = _scaled(make_state(simple_depth_shapes(C_IN, C_OUT, depth=D), seed=7))
     g = torch.Generator().manual_seed(8)
     levels = [torch.randn(2, 2, C_IN, h, w, dtype=f64, generator=g) for h, w in ((4, 6), (2, 3))]
-    vt = UVTROfficialViewTransform(VolumeGrid(pc, vs), C_IN, C_OUT, levels=None, depth_bins=(fr[2], fr[5], fs[2]))
-    vt = _converted(vt.double(), state)
+    return state, levels, pc, vs, fr, fs
+
+
+def uvtr_official(state, geometry: str) -> UVTROfficialViewTransform:
+    pc, vs, fr, fs = UVTR_CASE
+    vt = UVTROfficialViewTransform(VolumeGrid(pc, vs), C_IN, C_OUT, levels=None, depth_bins=(fr[2], fr[5], fs[2]),
+                                   sampling_geometry=geometry)
+    return _converted(vt.double(), state)
+
+
+def test_converted_simple_depth_gives_the_official_uvtr_volume():
+    """vs0.1: input_proj + SimpleDepth converted into view_transform=uvtr_official, two FPN levels, 2 x 2 cameras.
+    ``sampling_geometry=official`` (experiment=paper_abl_*): exact against Uni3DViewTrans as written (min corners,
+    align_corners=True, [min, max] spread over the D bins); ``project`` (the default): exact against the same
+    structure with the project's geometry, and another volume than the official one (measured)."""
+    state, levels, pc, vs, fr, fs = _uvtr_case()
     l2i = rig()
-    with torch.no_grad():
-        got = vt(levels, l2i, IMG_HW).volume
-    want = official_uvtr_volume(state, levels, l2i, IMG_HW, pc, vs, fr, fs, geometry="unipad")
-    assert got.shape == want.shape == (2, C_OUT, 4, 8, 8)
-    err, rel = _rel(got, want)
-    assert rel < 1e-12, (err, rel)
     official = official_uvtr_volume(state, levels, l2i, IMG_HW, pc, vs, fr, fs, geometry="official")
-    assert _rel(got, official)[1] > 1e-2  # the documented geometry difference (docs/interop.md)
+    project = official_uvtr_volume(state, levels, l2i, IMG_HW, pc, vs, fr, fs, geometry="unipad")
+    with torch.no_grad():
+        out = uvtr_official(state, "official")(levels, l2i, IMG_HW)
+        got_project = uvtr_official(state, "project")(levels, l2i, IMG_HW).volume
+    assert out.volume.shape == official.shape == (2, C_OUT, 4, 8, 8)
+    assert (official != 0).sum() > 3000  # seen by some camera: 3872 of the 2 x 8 x 256 entries
+    err, rel = _rel(out.volume, official)
+    assert rel < 1e-12, (err, rel)
+    err, rel = _rel(got_project, project)
+    assert rel < 1e-12, (err, rel)
+    assert _rel(got_project, official)[1] > 1e-2 and _rel(out.volume, project)[1] > 1e-2  # the geometries differ
+    with torch.no_grad():  # float32, as the official model runs: rounding only
+        f32 = uvtr_official(state, "official").float()([lv.float() for lv in levels], l2i.float(), IMG_HW).volume
+    assert _rel(f32.double(), official)[1] < 1e-5
+    # the depth each bin is read at: [0, 8] m over 8 bins (official), k m (project)
+    assert torch.allclose(out.depth_bins, torch.linspace(0.0, 8.0, 8, dtype=f64), rtol=0, atol=1e-6)
+    with pytest.raises(ValueError, match=r"^sampling_geometry='centre': expected one of \('project', 'official'\)$"):
+        UVTROfficialViewTransform(VolumeGrid(pc, vs), C_IN, C_OUT, sampling_geometry="centre")
+
+
+class _GivenLevels(torch.nn.Module):  # a backbone returning fixed levels [BN, C, h, w]; keeps its input's size
+    def __init__(self, levels):
+        super().__init__()
+        self.levels = levels
+
+    def forward(self, images, visible=None):
+        self.seen_hw = tuple(images.shape[-2:])
+        return [lv.flatten(0, 1) for lv in self.levels]
+
+
+def test_official_uvtr_normalises_by_the_padded_image_size():
+    """The official ``img_shape`` is the padded shape (datasets/pipelines/transform_3d.py ``PadMultiViewImage``:
+    ``results["img_shape"] = [img.shape for img in padded_img]``; the unpadded one is ``pad_before_shape``), and
+    the camera branch gives the view transform the padded size: 30 x 44 px images padded to 32 x 48 give the
+    official volume at img_shape 32 x 48, not at 30 x 44."""
+    state, levels, pc, vs, fr, fs = _uvtr_case()
+    l2i = rig()
+    vt = uvtr_official(state, "official")
+    branch = CameraBranch(VolumeGrid(pc, vs), _GivenLevels(levels), torch.nn.Identity(), vt, pad_divisor=16)
+    batch = SensorBatch(points=torch.zeros(0, 3), points_batch=torch.zeros(0, dtype=torch.long),
+                        images=torch.rand(2, 2, 3, 30, 44), lidar2img=l2i)
+    with torch.no_grad():
+        got = branch.eval()(batch).volume.features
+    assert branch.backbone.seen_hw == IMG_HW
+    padded = official_uvtr_volume(state, levels, l2i, IMG_HW, pc, vs, fr, fs, geometry="official")
+    err, rel = _rel(got, padded)
+    assert rel < 1e-12, (err, rel)
+    unpadded = official_uvtr_volume(state, levels, l2i, (30, 44), pc, vs, fr, fs, geometry="official")
+    assert _rel(got, unpadded)[1] > 1e-2
 
 
 # ------------------------------------------------------------------------------------------- LiDAR

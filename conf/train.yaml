@@ -26,7 +26,7 @@ defaults:
   - debug: null
   - augment_lidar: null    # global LiDAR augmentation on nuScenes-format data: official_pretrain | official_finetune | none
   - gt_paste: null         # GT-paste (object database sampling): official
-  - pretext2d: null       # the 2D stage's pretext (task=pretrain2d: spark | semantic)
+  - pretext2d: null       # the 2D stage's pretext (task=pretrain2d: spark | semantic | mono3d)
   - decoder_depth: null   # (D_SDF, D_RGB) pairs of the ablation, e.g. decoder_depth=sdf4_rgb3
   # The recipe: one file conf/experiment/<name>.yaml holding every value of it (lrs, schedule, loss weights,
   # parts); by default the one of the task and modality, else a named run, e.g. experiment=paper_pretrain_lidar.

@@ -36,7 +36,8 @@ TWO_D = {("task", "pretrain2d"): ["experiment=pretrain2d_spark"],
          ("experiment", "pretrain2d_camera"): ["experiment=pretrain2d_spark"],
          ("data", "image_pool"): ["experiment=pretrain2d_spark"],
          ("pretext2d", "spark"): ["experiment=pretrain2d_spark"],
-         ("pretext2d", "semantic"): ["experiment=pretrain2d_semantic"]}
+         ("pretext2d", "semantic"): ["experiment=pretrain2d_semantic"],
+         ("pretext2d", "mono3d"): ["experiment=pretrain2d_mono3d"]}
 
 
 def _overrides_for(group: str, option: str, tmp_path: Path) -> list[str]:

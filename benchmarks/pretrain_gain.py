@@ -44,6 +44,8 @@ from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
 from dataclasses import dataclass
 from pathlib import Path
 
+from unipad.artifacts.run_folder import read_summary
+
 ROOT = Path(__file__).resolve().parents[1]
 
 # name -> (pre-training job, label, [(metric, higher is better)]): the first metric is the study's score
@@ -90,9 +92,10 @@ def experiment(preset: str, kind: str) -> str:
 
 
 def previous_result(run_dir: Path) -> tuple[dict, float | None] | None:
-    """(last metrics, wall seconds or None if not recorded) of a job that finished in an earlier invocation
-    (``summary.json`` is written at the very end), else None."""
-    if not ((run_dir / "summary.json").is_file() and (run_dir / "metrics.json").is_file()):
+    """(last metrics, wall seconds or None if not recorded) of a job that finished in an earlier invocation, else
+    None. Finished = ``summary.json`` holds end metrics (it is rewritten with them at the very end; with
+    ``validate_before_fit`` it is first written before the first step with an empty ``end``)."""
+    if not (read_summary(run_dir).get("end") and (run_dir / "metrics.json").is_file()):
         return None
     info = run_dir.parent / f"{run_dir.name}.json"
     wall = json.loads(info.read_text())["wall_s"] if info.is_file() else None

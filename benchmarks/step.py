@@ -1,16 +1,23 @@
 """Step time of every job kind at a preset, and where it goes (one batch, forward + backward + optimizer).
 
-Pre-training per modality (the cases of ``CASES``) and the gain study's fine-tunes (``FINETUNE_CASES``: LiDAR,
-camera and fusion detection with the centre head, LiDAR detection with the UVTR head, segmentation).
+Pre-training per modality (the cases of ``CASES``), the gain study's fine-tunes (``FINETUNE_CASES``: LiDAR,
+camera and fusion detection with the centre head, LiDAR detection with the UVTR head, segmentation) and the
+competing pre-training objectives (``PRETEXT_CASES``: occupancy, mae, contrast on the LiDAR case's encoder, depth on
+the camera preset's default one; docs/pretexts.md).
 
     python benchmarks/step.py [--preset cpu] [--repeats 3] [--device cpu|cuda] [--only CASE ...] [--no-data]
+        [--finetunes] [--pretexts] [--one-process]
+
+Each case runs in a fresh (spawned) process, so its peak RSS is its own (``--one-process``: all in this one, the
+peak then cumulative).
 
 Prints tables last and writes benchmarks/results/step.json (``--out docs/results/step.json``: the committed rows
 that docs/results.md shows). Uses the real composed config (`conf/`, the preset's
 own data settings: workers, on-disk cache) and one real batch of the synthetic world. Breakdown, on the best of
 the repeats: forward time per stage from module hooks (LiDAR sparse encoder and dense 3D stage, image backbone,
 FPN, view transform, projection, render head without its field = sampling and compositing, the field = trilinear
-lookup + SDF / RGB MLPs, ray selection, the rest = voxelisation, masks, loss); backward time per stage from the
+lookup + SDF / RGB MLPs, ray selection, a pretext's head (its decoder and loss; contrast's frozen 2D network
+apart), the rest = voxelisation, masks, loss); backward time per stage from the
 moments the gradient first reaches each stage's outputs (:class:`StageClock`); the optimizer step; and, beside
 the step, the train loader's time per batch with the preset's workers (cache warm after a first run).
 """
@@ -52,6 +59,17 @@ FINETUNE_CASES = {
     "finetune: fusion detection (center, gain fusion_det)": ["experiment=gain/default/fusion_det"],
     "finetune: lidar segmentation (gain seg)": ["experiment=gain/default/seg"],
     "finetune: lidar segmentation (spunet_v1m1)": ["experiment=segmentation_lidar_spunet"],
+}
+# the competing pre-training objectives (conf/pretext/): the "lidar" case's encoder and the camera preset's default
+# one ("camera (convnext_nano, lss_aspp, stride 8: ...)"). Contrast's frozen 2D network must hold a 2D stage's
+# weights (init=random is refused); the step time does not depend on their values, so STAGE_2D stands for a
+# random-weight export made once per process (:func:`timing_stage_export`): timing only, not a study arm.
+STAGE_2D = "<random 2D stage export>"
+PRETEXT_CASES = {
+    "pretext: lidar occupancy": ["modality=lidar", "pretext=occupancy"],
+    "pretext: lidar mae": ["modality=lidar", "pretext=mae"],
+    "pretext: lidar contrast": ["modality=lidar", "pretext=contrast", f"task.pretext.image_net.weights={STAGE_2D}"],
+    "pretext: camera depth (convnext_nano, lss_aspp)": ["modality=camera", "encoder=convnext_nano", "pretext=depth"],
 }
 
 
@@ -164,13 +182,50 @@ def step_loss(task, batch, i: int) -> torch.Tensor:
     raise ValueError(f"step.py: no training loss for {type(task).__name__}")
 
 
+def _compose(overrides: list[str]):
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        return compose("train", overrides=["paths.run_dir=/tmp/unipad-bench", *overrides])
+
+
+_STAGE_EXPORTS: dict[str, str] = {}
+
+
+def timing_stage_export(overrides: list[str]) -> str:
+    """A 2D stage export (``camera_encoder`` part) of the composed ``task.pretext.image_net`` with random weights,
+    written once per process (and architecture) into a temp dir removed at exit: contrast's 2D network for a
+    timing-only case (its path)."""
+    import atexit
+    import shutil
+    import tempfile
+
+    from omegaconf import OmegaConf
+
+    from unipad.artifacts.export import export_pretrained
+
+    cfg = _compose([*overrides, "task.pretext.image_net.init=random", "task.pretext.image_net.weights=null"])
+    key = OmegaConf.to_yaml(cfg.task.pretext.image_net, resolve=True)
+    if key not in _STAGE_EXPORTS:
+        folder = Path(tempfile.mkdtemp(prefix="unipad-step-2d-"))
+        atexit.register(shutil.rmtree, folder, ignore_errors=True)
+        net = instantiate(cfg.task.pretext.image_net)
+        _STAGE_EXPORTS[key] = str(export_pretrained(folder / "pretrained.pt", {"camera_encoder": net}, None))
+    return _STAGE_EXPORTS[key]
+
+
+def resolve(overrides: list[str], preset: str) -> list[str]:
+    """``overrides`` with :data:`STAGE_2D` replaced by :func:`timing_stage_export`'s path at ``preset``."""
+    if not any(STAGE_2D in o for o in overrides):
+        return list(overrides)
+    path = timing_stage_export([f"preset={preset}", *(o for o in overrides if STAGE_2D not in o)])
+    return [o.replace(STAGE_2D, path) for o in overrides]
+
+
 def measure(overrides: list[str], preset: str, repeats: int, device: str = "cpu", data: bool = True) -> dict:
     """Best-of-``repeats`` step time of the composed task on one real batch, and its breakdown."""
     from lightning.fabric.utilities.apply_func import move_data_to_device
 
-    GlobalHydra.instance().clear()
-    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
-        cfg = compose("train", overrides=[f"preset={preset}", "paths.run_dir=/tmp/unipad-bench", *overrides])
+    cfg = _compose([f"preset={preset}", *resolve(overrides, preset)])
     dm = instantiate(cfg.data)
     dm.setup("fit")
     data_s = data_seconds(dm) if data else None
@@ -190,6 +245,11 @@ def measure(overrides: list[str], preset: str, repeats: int, device: str = "cpu"
     if renderer is not None:
         clock.watch(renderer, "render head")
         clock.wrap(renderer.field, "query", "render head: field (lookup + MLPs)")
+    pretext = getattr(task, "pretext", None)
+    if isinstance(pretext, torch.nn.Module):  # a competing objective's decoder + loss in place of the render head
+        clock.watch(pretext, "pretext head")
+        if isinstance(getattr(pretext, "image_net", None), torch.nn.Module):  # contrast: frozen, no backward
+            clock.watch(pretext.image_net, "pretext head: frozen 2D network")
     if isinstance(getattr(task, "unet", None), torch.nn.Module):  # segmentation: the U-Net (it calls the encoder's
         clock.watch(task.unet, "unet (encoder + decoder)")       # layers itself, so the two are not apart)
     if isinstance(getattr(task, "head", None), torch.nn.Module):
@@ -225,6 +285,8 @@ def measure(overrides: list[str], preset: str, repeats: int, device: str = "cpu"
             field = fwd.pop("render head: field (lookup + MLPs)")
             fwd["render head"] -= field  # the field's calls happen inside the render head's forward
             fwd["render head: field (lookup + MLPs)"] = field
+        if "pretext head: frozen 2D network" in fwd:  # called inside the pretext head's forward
+            fwd["pretext head"] -= fwd["pretext head: frozen 2D network"]
         for key in [k for k in fwd if k.endswith(".view_transform: depth net")]:  # called inside the transform
             fwd[key.removesuffix(": depth net")] -= fwd[key]
         if sampler is not None:
@@ -244,27 +306,47 @@ def measure(overrides: list[str], preset: str, repeats: int, device: str = "cpu"
     return res
 
 
+def measure_apart(*args) -> dict:
+    """:func:`measure` in a fresh (spawned) process: its peak RSS is that case's alone."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn")) as pool:
+        return pool.submit(measure, *args).result()
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--preset", default="cpu")
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--only", nargs="*", help="case names to run (default: all)")
     p.add_argument("--finetunes", action="store_true", help="also the gain study's fine-tune kinds (FINETUNE_CASES)")
+    p.add_argument("--pretexts", action="store_true", help="also the competing pre-training objectives (PRETEXT_CASES)")
     p.add_argument("--device", default="cpu", help="cpu or cuda[:i]")
     p.add_argument("--no-data", action="store_true", help="skip timing the train loader")
+    p.add_argument("--one-process", action="store_true",
+                   help="every case in this process (peak RSS then cumulative); default: each in a fresh process, "
+                        "so peak RSS is the case's own")
     p.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "step.json",
                    help="JSON of the rows (docs/results/step.json: the committed one docs/results.md shows)")
     args = p.parse_args(argv)
     rows = {}
-    cases = {**CASES, **(FINETUNE_CASES if args.finetunes or args.only else {})}
+    cases = {**CASES, **(FINETUNE_CASES if args.finetunes or args.only else {}),
+             **(PRETEXT_CASES if args.pretexts or args.only else {})}
+    unknown = sorted(set(args.only or []) - set(cases))
+    if unknown:
+        p.error(f"--only {unknown}: unknown case(s); expected names of CASES, FINETUNE_CASES or PRETEXT_CASES")
     for name, overrides in cases.items():
         if args.only and name not in args.only:
             continue
-        rows[name] = measure(overrides, args.preset, args.repeats, args.device, data=not args.no_data)
+        # the 2D export made here, not in the case's process (whose exit skips atexit): removed when this one ends
+        job = (resolve(overrides, args.preset), args.preset, args.repeats, args.device, not args.no_data)
+        rows[name] = measure(*job) if args.one_process else measure_apart(*job)
         print(f"done {name}: {rows[name]['step_s']:.2f} s", file=sys.stderr)
     out = args.out
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps({"preset": args.preset, "threads": torch.get_num_threads(), "rows": rows}, indent=2))
+    out.write_text(json.dumps({"preset": args.preset, "threads": torch.get_num_threads(), "rows": rows,
+                               "peak_rss": "cumulative" if args.one_process else "per case"}, indent=2))
     print(f"\ntraining step (forward + backward + optimizer), preset={args.preset}, {torch.get_num_threads()} threads")
     print(f"{'case':42s} {'batch':>5s} {'step s':>8s} {'params M':>9s} {'peak RSS GiB':>13s}")
     for name, r in rows.items():

@@ -231,9 +231,13 @@ def test_run_job_reuses_a_finished_job_and_resumes_an_unfinished_one(tmp_path, m
     metrics, wall = pretrain_gain.run_job("job", ["seed=1"], tmp_path / "job", lambda m: None)
     assert metrics == {"val/x": 2.0} and wall is not None
     assert calls[0][-1] == "resume=auto" and "seed=1" in calls[0]
-    (tmp_path / "job" / "summary.json").write_text("{}")
+    # validate_before_fit writes summary.json before the first step, with no end metrics: not finished, so resumed
+    (tmp_path / "job" / "summary.json").write_text('{"start": {"val/x": 9.0}, "end": {}}')
+    pretrain_gain.run_job("job", ["seed=1"], tmp_path / "job", lambda m: None)
+    assert len(calls) == 2
+    (tmp_path / "job" / "summary.json").write_text('{"start": {}, "end": {"val/x": 2.0}}')
     assert pretrain_gain.run_job("job", ["seed=1"], tmp_path / "job", lambda m: None) == ({"val/x": 2.0}, None)
-    assert len(calls) == 1  # finished: not run again
+    assert len(calls) == 2  # finished: not run again
 
 
 def test_report_collates_finished_groups_only(tmp_path, capsys):
@@ -241,7 +245,7 @@ def test_report_collates_finished_groups_only(tmp_path, capsys):
     for name, miou in (("pretrain_lidar_s0", None), ("seg_scratch_f5_s0", 0.30), ("seg_pretrained_f5_s0", 0.35),
                        ("seg_scratch_f10_s0", 0.31)):  # f10's pre-trained arm never finished
         (tmp_path / name).mkdir()
-        (tmp_path / name / "summary.json").write_text("{}")
+        (tmp_path / name / "summary.json").write_text('{"start": {}, "end": {"val/loss": 1.0}}')
         last = {"val/depth_l1": 1.0} if miou is None else {"val/miou_devkit": miou, "val/loss": 1.0}
         (tmp_path / name / "metrics.json").write_text(json.dumps({"last": last}))
     (tmp_path / "seg_scratch_f5_s0.json").write_text('{"wall_s": 12.5}')

@@ -15,6 +15,7 @@ Jobs (each a real ``python train.py`` run in ``<work-dir>/<name>``, reused when 
 one resumes from its last checkpoint):
   spark2d      SparK masked image modelling of the ConvNeXt on the image pool (world seed 1000)
   semantic2d   the supervised per-pixel stand-in on the same pool
+  mono3d2d     FCOS3D-style monocular 3D detection on its own labelled pool (world seed 1001; gain_v2's init arm)
   pretrain_s{S}   UniPAD camera pre-training from spark2d (``encoder.init=stage``), seed S
   scratch_f{F}_s{S}  camera detection from semantic2d (the official scratch baseline's supervised init), label
                fraction F, seed S; unipad_f{F}_s{S}: the same from pretrain_s{S}'s export (``pretrained=``)
@@ -59,12 +60,16 @@ TEST_SCENES = {"pretrain": ["data.val_scenes=4", "data.val_frames_per_scene=4"],
                "detection": ["data.version=v1.0-trainval", "data.train_scenes=1", "data.val_scenes=8"]}
 
 
+# the 2D stages: job name -> experiment (each on its own image pool; docs/pretexts.md "mono3d" for the last)
+STAGE_EXPERIMENTS = {"spark2d": "pretrain2d_spark", "semantic2d": "pretrain2d_semantic",
+                     "mono3d2d": "pretrain2d_mono3d"}
+
+
 def job_overrides(name: str, work: Path) -> list[str]:
-    """train.py overrides of job ``name`` (spark2d, semantic2d, pretrain_s0, scratch_f1.0_s0, unipad_f0.05_s1)."""
-    if name == "spark2d":
-        return ["experiment=pretrain2d_spark", *BACKBONE]
-    if name == "semantic2d":
-        return ["experiment=pretrain2d_semantic", *BACKBONE]
+    """train.py overrides of job ``name`` (a 2D stage: spark2d, semantic2d, mono3d2d; pretrain_s0, scratch_f1.0_s0,
+    unipad_f0.05_s1)."""
+    if name in STAGE_EXPERIMENTS:
+        return [f"experiment={STAGE_EXPERIMENTS[name]}", *BACKBONE]
     kind, _, rest = name.partition("_")
     seed = int(rest.rpartition("s")[2])
     if kind == "pretrain":

@@ -1,13 +1,14 @@
 """Gain study v2: does UniPAD pre-training buy label efficiency? Replicated, converged, scored on untouched scenes.
 
-    python benchmarks/gain_v2.py [--study default|quick|PATH.yaml] [--only seg lidar_det_uvtr ...] [--threads N]
-        (run the study)  |  --select-budgets  |  --score-test  |  --report  |  --list
+    python benchmarks/gain_v2.py [--study default|quick|tables_3_4|PATH.yaml] [--only seg lidar_det_uvtr ...]
+        [--threads N] (run the study)  |  --select-budgets  |  --score-test  |  --report  |  --list
 
 The protocol (docs/gain_study.md) is declared in a study config, benchmarks/studies/gain_v2_<name>.yaml, before anything
 runs: the development world (train pool + validation scenes), the test world (a world seed no other config uses,
 >= 20 scenes), the label fractions, the replicates (pre-training seed, fine-tune seed, label-subset seed: each
 replicate its own pre-training and its own nested subset, ``data.subset_seed``), the fine-tune budgets, the arms
-and, per study, the fine-tune kind, its augmentation and the primary endpoint.
+and, per study, the fine-tune kind, its augmentation and the primary endpoint. A config may ``extends: <study>``:
+that study's config with this file's top-level keys replacing its own (``tables_3_4`` extends ``default``).
 
 Steps, each resumable job by job (a job is finished when its result JSON exists with the same config hash):
   1. ``--select-budgets``: per study and fraction, the scratch arm of replicate 0 at B = start, 2 start, ... on the
@@ -19,18 +20,23 @@ Steps, each resumable job by job (a job is finished when its result JSON exists 
      ``pretext_arms`` (the competing objectives of the paper's Tables 3-4: occupancy, mae, depth) add, per replicate,
      one pre-training with ``pretext=<arm>`` (same seed, data and steps as the rendering one; contrast's frozen 2D
      network is camera_init's supervised 2D stage) and its fine-tunes,
-     compared with scratch and with unipad as secondary rows. A ``fusion_merged`` study (``merge: {camera: <cam_det
-     study>, lidar: <lidar_det study>}``) is the official fusion fine-tune: per fraction, replicate and arm, that arm's
-     two detectors merged (``merge/...``: ``unipad.artifacts.merge_exports CAM LIDAR --prefer last``), then the
-     fusion detector fine-tuned from all of the merge (``pretrained_parts=all``); its detector studies' jobs run first
-     (``--only`` adds them). ``kind_overrides`` gives every job of a kind the same sizes (one camera width, so the
-     camera and LiDAR detectors merge into one fusion model).
+     compared with scratch and with unipad as secondary rows; a camera study's ``init_arms`` (``{mono3d:
+     mono3d2d}``: Table 3's detector inits) add, per replicate, a fine-tune arm that is scratch with the image
+     encoder from that 2D stage (``init2d/<stage>``, run once), with the same rows. A ``fusion_merged`` study
+     (``merge: {camera: <cam_det study>, lidar: <lidar_det study>}``) is the official fusion fine-tune: per
+     fraction, replicate and arm, that arm's two detectors merged (``merge/...``: ``unipad.artifacts.merge_exports
+     CAM LIDAR --prefer last``), then the fusion detector fine-tuned from all of the merge
+     (``pretrained_parts=all``); its detector studies' jobs run first (``--only`` adds them). ``kind_overrides``
+     gives every job of a kind the same sizes (one camera width, so the camera and LiDAR detectors merge into one
+     fusion model). ``--list`` prints the plan and its job counts (before ``--select-budgets`` too).
   3. ``--score-test``: refuses unless every job of the selected studies is finished; then scores each fine-tune on
      the test world (``eval.py`` with the test export) and per test scene (DetectionEval / LidarSegEval run on
      each scene's samples), ``<results>/<study>/test/<job>.json``.
-  4. ``--report``: collates whatever results exist: tables (``<results>/report.md``), the label-efficiency plot
-     with 95 % intervals (``label_efficiency.png``) and ``summary.json`` (per study: ``primary.endpoint``,
-     ``primary.mean_diff``, ``primary.ci95``, ``primary.n_replicates``, ``scratch_converged``, ...).
+  4. ``--report``: collates whatever results exist: tables (``<results>/report.md``; per study also each arm's
+     test mean and interval, its paired differences to scratch and unipad, and a study's ``paper`` rows beside
+     them, for direction only), the label-efficiency plot with 95 % intervals (``label_efficiency.png``) and
+     ``summary.json`` (per study: ``primary.endpoint``, ``primary.mean_diff``, ``primary.ci95``,
+     ``primary.n_replicates``, ``scratch_converged``, ``arms``, ...).
 
 Job kinds are the v1 study's experiment files (conf/experiment/gain/<preset>/<kind>.yaml, benchmarks/pretrain_gain.py);
 the world, seeds, fractions, steps and augmentation are overrides from the study config.
@@ -51,6 +57,7 @@ import yaml
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import stats
+from camera import STAGE_EXPERIMENTS
 from camera import job_overrides as camera_job_overrides
 from pretrain_gain import experiment, fraction_tag, previous_result, run_job
 
@@ -72,7 +79,10 @@ PRETEXT_ARMS = {"occupancy": ("pretrain_lidar",), "mae": ("pretrain_lidar",), "c
 SECONDARY = ("mAP", "per_class_AP")
 # the job kinds with a ConvNeXt image encoder (``encoder``), which ``camera_init`` starts from a 2D stage
 CAMERA_KINDS = ("pretrain_camera", "pretrain_fusion", "cam_det", "fusion_det")  # not fusion_merged: from the merge
-STAGES_2D = ("spark2d", "semantic2d")  # benchmarks/camera.py's 2D stand-ins of the official ImageNet checkpoints
+# benchmarks/camera.py's 2D stages: the stand-ins of the official ImageNet checkpoints (spark2d, semantic2d) and of
+# Table 3's monocular 3D detector init (mono3d2d, FCOS3D-style, docs/pretexts.md "mono3d")
+STAGES_2D = tuple(STAGE_EXPERIMENTS)
+RESERVED_ARMS = ("pretrain", "init2d", "merge", "budget")  # the runner's own job tags: not an init arm's name
 MIN_REPLICATES, MIN_TEST_SCENES = 3, 20
 
 
@@ -91,10 +101,37 @@ def load_study(name: str) -> dict:
     if not path.is_file():
         have = sorted(p.stem.removeprefix("gain_v2_") for p in STUDY_DIR.glob("gain_v2_*.yaml"))
         raise ValueError(f"--study {name}: {path} not found (have: {', '.join(have)})")
-    cfg = yaml.safe_load(path.read_text())
+    cfg = read_study(path)
     check_study(cfg, str(path))
     cfg["path"] = str(path)
     return cfg
+
+
+def read_study(path: Path, chain: tuple[Path, ...] = ()) -> dict:
+    """A study file's YAML, with ``extends: <study name or .yaml path>`` resolved: the named study's config, each
+    top-level key of this file replacing that key whole (``studies`` too: the extending file lists its own).
+    An extending file must name its own ``name``, ``results_dir`` and ``work_dir`` (its jobs' results and run
+    folders are its own); ``cfg["extends"]`` keeps the chain of files it read, base first."""
+    raw = yaml.safe_load(path.read_text())
+    if not isinstance(raw, dict):
+        raise ValueError(f"{path}: expected a mapping of study keys, got {type(raw).__name__}")  # noqa: TRY004
+    base = raw.pop("extends", None)
+    if base is None:
+        return raw
+    bpath = study_path(str(base))
+    if Path(str(base)).suffix in (".yaml", ".yml") and not bpath.is_absolute():
+        bpath = path.parent / bpath  # a path: relative to the extending file
+    if not bpath.is_file():
+        raise ValueError(f"{path}: extends: {base!r}: {bpath} not found")
+    if bpath.resolve() in {p.resolve() for p in (*chain, path)}:
+        raise ValueError(f"{path}: extends: {base!r}: a cycle ({' -> '.join(str(p) for p in (*chain, path, bpath))})")
+    cfg = read_study(bpath, (*chain, path))
+    for key in ("name", "results_dir", "work_dir"):
+        if key not in raw or raw[key] == cfg.get(key):
+            raise ValueError(f"{path}: {key}: {raw.get(key)!r}: a study that extends {bpath.name} needs its own "
+                             f"{key} (not {cfg.get(key)!r})")
+    chain_read = [*cfg.pop("extends", []), str(bpath)]
+    return {**cfg, **raw, "extends": chain_read}
 
 
 def check_study(cfg: dict, where: str) -> None:
@@ -147,8 +184,8 @@ def check_study(cfg: dict, where: str) -> None:
     if init is not None:
         if not isinstance(init, dict) or set(init) - {"pretrain", "scratch", "overrides"} or not all(
                 init.get(k) in STAGES_2D for k in ("pretrain", "scratch")):
-            fail("camera_init", f"{init!r}: expected {{pretrain: spark2d|semantic2d, scratch: spark2d|semantic2d, "
-                 "overrides: [...]}}")
+            stages = "|".join(STAGES_2D)
+            fail("camera_init", f"{init!r}: expected {{pretrain: {stages}, scratch: {stages}, overrides: [...]}}")
         if not isinstance(init.get("overrides", []), list):
             fail("camera_init.overrides", f"{init.get('overrides')!r}: expected a list of overrides")
     kinds = [*PRETRAIN_KINDS, *KIND_METRICS]
@@ -178,9 +215,62 @@ def check_study(cfg: dict, where: str) -> None:
             if st["pretrain"] not in PRETEXT_ARMS.get(arm, ()):
                 fail(f"studies.{name}.pretext_arms", f"{arm!r}: expected one of "
                      f"{[a for a, kinds in PRETEXT_ARMS.items() if st['pretrain'] in kinds]} for {st['pretrain']}")
+        check_init_arms(cfg, name, fail)
         bad = [m for m in st.get("secondary", []) if m not in SECONDARY or st["kind"] == "seg"]
         if bad:
             fail(f"studies.{name}.secondary", f"{bad}: expected detection metrics among {list(SECONDARY)}")
+        check_paper(cfg, name, fail)
+
+
+def check_init_arms(cfg: dict, name: str, fail) -> None:
+    """``init_arms: {arm: stage}`` (Table 3's detector inits): a study whose fine-tune has an image encoder, arm
+    names of their own, stages among STAGES_2D and none the scratch arm's own start (that arm would be scratch)."""
+    st = cfg["studies"][name]
+    arms = st.get("init_arms")
+    if arms is None:
+        return
+    key = f"studies.{name}.init_arms"
+    if not isinstance(arms, dict) or not arms:
+        fail(key, f"{arms!r}: expected a map {{arm: 2D stage}}, stages among {list(STAGES_2D)}")
+    if st["kind"] not in CAMERA_KINDS:
+        fail(key, f"{arms!r}: a 2D stage starts an image encoder; {st['kind']} has none (expected a cam_det or "
+             "fusion_det study)")
+    taken = {*ARMS, *PRETEXT_ARMS, *st.get("pretext_arms", []), *RESERVED_ARMS}
+    for arm, stage in arms.items():
+        if not (isinstance(arm, str) and arm.isidentifier() and arm.islower()) or arm in taken:
+            fail(key, f"arm {arm!r}: expected a lower-case name that is not {sorted(taken)}")
+        if stage not in STAGES_2D:
+            fail(key, f"{arm}: {stage!r}: unknown 2D stage; expected one of {list(STAGES_2D)}")
+        if stage == (cfg.get("camera_init") or {}).get("scratch"):
+            fail(key, f"{arm}: {stage!r} is camera_init.scratch, the scratch arm's own start: the arm would be "
+                 "the scratch arm")
+
+
+def check_paper(cfg: dict, name: str, fail) -> None:
+    """``paper`` (optional, printed beside the report's arm table for direction only): ``table`` (where the numbers
+    are from), ``rows: {arm: {row: <the paper's row>, <metric>: number}}`` over the study's arms and metrics, and
+    ``without_arm: [{row, <metric>: number, note}]``, the paper's rows that no arm of the study stands for."""
+    paper = cfg["studies"][name].get("paper")
+    if paper is None:
+        return
+    key, metrics = f"studies.{name}.paper", KIND_METRICS[cfg["studies"][name]["kind"]]
+    if not isinstance(paper, dict) or set(paper) - {"table", "rows", "without_arm"} or not isinstance(
+            paper.get("table"), str) or not isinstance(paper.get("rows"), dict):
+        fail(key, f"{paper!r}: expected {{table: str, rows: {{arm: {{row, metric: number}}}}, without_arm: [...]}}")
+
+    def row_ok(r: dict, extra: set) -> bool:
+        return (isinstance(r, dict) and isinstance(r.get("row"), str) and set(r) - {"row"} - extra <= set(metrics)
+                and all(isinstance(r[m], (int, float)) for m in metrics if m in r))
+
+    arms = study_arms(cfg, name)
+    for arm, r in paper["rows"].items():
+        if arm not in arms:
+            fail(f"{key}.rows", f"{arm!r}: not an arm of the study ({arms})")
+        if not row_ok(r, set()):
+            fail(f"{key}.rows.{arm}", f"{r!r}: expected {{row: str, <one of {list(metrics)}>: number}}")
+    for r in paper.get("without_arm", []):
+        if not row_ok(r, {"note"}) or not isinstance(r.get("note"), str):
+            fail(f"{key}.without_arm", f"{r!r}: expected {{row: str, <metric>: number, note: why no arm}}")
 
 
 def head_overrides(overrides: list[str]) -> list[str]:
@@ -246,13 +336,20 @@ def world_overrides(cfg: dict, which: str = "dev") -> list[str]:
 
 
 def study_arms(cfg: dict, study: str) -> list[str]:
-    """The arms of ``study``: the study config's ``arms``, then the study's ``pretext_arms``; a merged study's: the
-    arms both of its detector studies have (each arm's fusion starts from that arm's two detectors)."""
+    """The arms of ``study``: the study config's ``arms``, then the study's ``pretext_arms`` and ``init_arms``; a
+    merged study's: the arms both of its detector studies have (each arm's fusion starts from that arm's two
+    detectors)."""
     st = cfg["studies"][study]
     if st["kind"] == MERGED_KIND:
         cam, lidar = (study_arms(cfg, st["merge"][side]) for side in MERGE_SOURCES)
         return [a for a in cam if a in lidar]
-    return [*cfg["arms"], *st.get("pretext_arms", [])]
+    return [*cfg["arms"], *compared_arms(st)]
+
+
+def compared_arms(st: dict) -> list[str]:
+    """A study's competing arms (the paper's Tables 3-4 rows): its ``pretext_arms`` (other pre-training objectives),
+    then its ``init_arms`` (other 2D starts of the image encoder); each gets rows against scratch and unipad."""
+    return [*st.get("pretext_arms", []), *st.get("init_arms", {})]
 
 
 def with_sources(cfg: dict, studies: list[str]) -> list[str]:
@@ -272,11 +369,18 @@ def init_name(stage: str) -> str:
 
 
 def init_job(cfg: dict, stage: str, work: Path, extra: list[str]) -> Job:
-    """A 2D stage (``spark2d`` / ``semantic2d``: benchmarks/camera.py's jobs on its own image pool), the start of
-    every camera encoder of the study (``camera_init``); one per study config, shared by its replicates as the
-    official ImageNet checkpoints are."""
-    protocol = [*camera_job_overrides(stage, work), *cfg["camera_init"].get("overrides", [])]
+    """A 2D stage (``spark2d`` / ``semantic2d`` / ``mono3d2d``: benchmarks/camera.py's jobs, each on its own image
+    pool), the start of the study's camera encoders (``camera_init``, a study's ``init_arms``); one per study
+    config, shared by its replicates as the official ImageNet checkpoints are."""
+    protocol = [*camera_job_overrides(stage, work), *(cfg.get("camera_init") or {}).get("overrides", [])]
     return Job(init_name(stage), protocol, protocol + extra, work / init_name(stage), arm="init2d")
+
+
+def stage_init(stage: str, work: Path) -> tuple[list[str], list[str]]:
+    """(protocol, real) overrides that start an image encoder from the export of the 2D stage ``stage``."""
+    name = init_name(stage)
+    return (["encoder.init=stage", f"encoder.weights=<{name}>"],
+            ["encoder.init=stage", f"encoder.weights={work / name / 'pretrained.pt'}"])
 
 
 def camera_init(cfg: dict, kind: str, start: str, work: Path) -> tuple[list[str], list[str]]:
@@ -285,9 +389,7 @@ def camera_init(cfg: dict, kind: str, start: str, work: Path) -> tuple[list[str]
     init = cfg.get("camera_init")
     if not init or kind not in CAMERA_KINDS:
         return [], []
-    name = init_name(init[start])
-    return (["encoder.init=stage", f"encoder.weights=<{name}>"],
-            ["encoder.init=stage", f"encoder.weights={work / name / 'pretrained.pt'}"])
+    return stage_init(init[start], work)
 
 
 def pretrain_name(kind: str, rep: int, pretext: str | None = None) -> str:
@@ -336,11 +438,11 @@ def merge_job(cfg: dict, study: str, arm: str, fraction: float, rep: int, work: 
 
 def finetune_job(cfg: dict, study: str, arm: str, fraction: float, rep: int, steps: int, work: Path,
                  extra: list[str], name: str | None = None) -> Job:
-    """A fine-tune of ``study`` (arm scratch / unipad / scratch_cm, or a pretext arm: from that objective's
-    pre-training) at ``fraction`` for replicate ``rep``: seed, subset and augmentation of the replicate, ``steps``
-    fine-tune steps (scratch_cm: plus the pre-training's). A merged study's fine-tune, in every arm, loads all of
-    that arm's merge (``pretrained_parts=all``) and runs ``steps``: its scratch_cm detectors already ran the
-    pre-trainings' steps."""
+    """A fine-tune of ``study`` (arm scratch / unipad / scratch_cm, a pretext arm: from that objective's
+    pre-training, or an init arm: scratch with the image encoder from that arm's 2D stage) at ``fraction`` for
+    replicate ``rep``: seed, subset and augmentation of the replicate, ``steps`` fine-tune steps (scratch_cm: plus
+    the pre-training's). A merged study's fine-tune, in every arm, loads all of that arm's merge
+    (``pretrained_parts=all``) and runs ``steps``: its scratch_cm detectors already ran the pre-trainings' steps."""
     st, r = cfg["studies"][study], cfg["replicates"][rep]
     merged = st["kind"] == MERGED_KIND
     pretrained = merged or arm == "unipad" or arm in PRETEXT_ARMS
@@ -358,31 +460,34 @@ def finetune_job(cfg: dict, study: str, arm: str, fraction: float, rep: int, ste
         pre = pretrain_name(st["pretrain"], rep, arm if arm in PRETEXT_ARMS else None)
         protocol = base + [f"pretrained=<{pre}>"]
         real = base + [f"pretrained={work / pre / 'pretrained.pt'}"]
-    else:  # from scratch: random, or the 2D stage of camera_init for an image encoder
-        init, init_real = camera_init(cfg, st["kind"], "scratch", work)
+    else:  # from scratch: random, or a 2D stage for an image encoder (camera_init's scratch one, an init arm's)
+        stage = st.get("init_arms", {}).get(arm)
+        init, init_real = stage_init(stage, work) if stage else camera_init(cfg, st["kind"], "scratch", work)
         protocol, real = base + ["pretrained=null", *init], base + ["pretrained=null", *init_real]
+        pre = init_name(stage) if stage else None
     return Job(name, protocol, real + extra, work / name, study, arm, fraction, rep, total,
-               {"finetune": r["finetune_seed"], "subset": r["subset_seed"], "pretrain": r["pretrain_seed"]},
-               pre if pretrained else None)
+               {"finetune": r["finetune_seed"], "subset": r["subset_seed"], "pretrain": r["pretrain_seed"]}, pre)
 
 
 def plan(cfg: dict, studies: list[str], budgets: dict[str, dict[float, int]], work: Path,
          extra: list[str]) -> list[Job]:
     """Every job of the study: the pre-trainings its studies need (one per kind and replicate, shared by the
-    studies of a kind; before them the 2D stages of ``camera_init`` when a study has an image encoder), then per
-    study, fraction, replicate and arm one fine-tune; last the merged studies (with the detector studies they
-    merge, whose ``budgets`` must be given too): per fraction, replicate and arm the merge of that arm's two
-    detectors, then the fusion fine-tune from it."""
+    studies of a kind; before them the 2D stages of ``camera_init`` when a study has an image encoder, and of its
+    ``init_arms``), then per study, fraction, replicate and arm one fine-tune; last the merged studies (with the
+    detector studies they merge, whose ``budgets`` must be given too): per fraction, replicate and arm the merge
+    of that arm's two detectors, then the fusion fine-tune from it."""
     studies = with_sources(cfg, studies)
     merged = [s for s in studies if cfg["studies"][s]["kind"] == MERGED_KIND]
     studies = [s for s in studies if s not in merged]
     pres: dict[str, Job] = {}
     fines: list[Job] = []
-    init = cfg.get("camera_init")
-    for study in studies if init else []:  # the 2D stages the studies read, first
+    init = cfg.get("camera_init") or {}
+    for study in studies:  # the 2D stages the studies read, first
         st = cfg["studies"][study]
-        stages = ([init["pretrain"]] if st["pretrain"] in CAMERA_KINDS else []) + (
-            [init["scratch"]] if st["kind"] in CAMERA_KINDS or "contrast" in st.get("pretext_arms", []) else [])
+        stages = [*([init["pretrain"]] if init and st["pretrain"] in CAMERA_KINDS else []),
+                  *([init["scratch"]] if init and (st["kind"] in CAMERA_KINDS or "contrast" in st.get("pretext_arms", []))
+                    else []),
+                  *st.get("init_arms", {}).values()]
         for stage in stages:
             job = init_job(cfg, stage, work, extra)
             pres.setdefault(job.name, job)
@@ -558,15 +663,16 @@ def merge_start(cfg: dict, study: str, fraction: float, work: Path, extra: list[
 
 
 def stages_read(cfg: dict, jobs: list[Job], work: Path, extra: list[str]) -> list[Job]:
-    """The 2D stages of ``camera_init`` that ``jobs`` read (``encoder.weights=<init2d/...>``), to run before them."""
-    stages = STAGES_2D if cfg.get("camera_init") else ()
-    return [init_job(cfg, s, work, extra) for s in stages
+    """The 2D stages that ``jobs`` read (``encoder.weights=<init2d/...>``), to run before them."""
+    return [init_job(cfg, s, work, extra) for s in STAGES_2D
             if any(f"=<{init_name(s)}>" in o for j in jobs for o in j.protocol)]
 
 
-def budgets_of(cfg: dict, studies: list[str]) -> tuple[dict[str, dict[float, int]], dict[str, dict | None]]:
+def budgets_of(cfg: dict, studies: list[str], missing_ok: bool = False
+               ) -> tuple[dict[str, dict[float, int] | None], dict[str, dict | None]]:
     """Fine-tune steps per study and fraction, and per study the budget selection's record (None where the config
-    declares the budgets). ``budgets: select`` needs ``--select-budgets`` to have run."""
+    declares the budgets). ``budgets: select`` needs ``--select-budgets`` to have run (``missing_ok``: a study
+    without its budgets.json gets None steps, for ``--list``)."""
     steps, records = {}, {}
     for study in studies:
         if cfg["budgets"] != "select":
@@ -574,6 +680,9 @@ def budgets_of(cfg: dict, studies: list[str]) -> tuple[dict[str, dict[float, int
             records[study] = None
             continue
         path = budgets_file(cfg, study)
+        if not path.is_file() and missing_ok:
+            steps[study], records[study] = None, None
+            continue
         if not path.is_file():
             raise SystemExit(f"error: {path}: no budgets for study {study} (budgets: select): run --select-budgets "
                              "first")
@@ -787,7 +896,7 @@ def study_summary(cfg: dict, study: str, jobs: list[Job], record: dict | None) -
     wanted = [("scratch", "unipad", f, m) for f in cfg["fractions"] for m in metrics if (f, m) != (prim_f, prim_metric)]
     if "scratch_cm" in cfg["arms"]:
         wanted += [("scratch_cm", "unipad", f, prim_metric) for f in cfg["fractions"]]
-    for arm in st.get("pretext_arms", []):  # does the objective help, and does rendering beat it (Tables 3-4)
+    for arm in compared_arms(st):  # does the objective / init help, and does rendering beat it (Tables 3-4)
         wanted += [("scratch", arm, f, prim_metric) for f in cfg["fractions"]]
         wanted += [(arm, "unipad", f, prim_metric) for f in cfg["fractions"]]
     if "per_class_AP" in st.get("secondary", []) and ("unipad", prim_f) in complete:
@@ -815,11 +924,61 @@ def study_summary(cfg: dict, study: str, jobs: list[Job], record: dict | None) -
                          f"{r['control']} {r['control_mean']:.4f} | {r['treated']} {r['treated_mean']:.4f} | "
                          f"{r['mean_diff']:+.4f} | [{r['ci95'][0]:+.4f}, {r['ci95'][1]:+.4f}] | {r['p']:.3f} | {holm} | "
                          f"{r['replicates_favouring']}/{r['n_replicates']} |")
+    summary["arms"], more = arm_table(cfg, study, metrics, complete, compared)
+    lines += more
     if record is not None:
         lines += ["", "budget selection (scratch, replicate 0, validation scenes): steps -> metric", ""]
         lines += [f"- {100 * float(k):g} % labels: " + ", ".join(f"{b}: {m:.4f}" for b, m in v["curve"])
                   + f" -> {v['selected']} ({'converged' if v['converged'] else 'not converged'})" for k, v in record.items()]
     return summary, lines
+
+
+def arm_table(cfg: dict, study: str, metrics: list[str], complete: dict, compared) -> tuple[dict, list[str]]:
+    """Per fraction and arm on the test scenes: each metric's mean with its 95 % two-level bootstrap interval and
+    the arm's paired difference to scratch and to unipad (arm minus control, descriptive: the tested rows are
+    above), beside the paper's row of that arm where the study has ``paper`` (for direction only). Every fraction
+    with a scored arm has its rows; the primary fraction has them before anything is scored (the paper's numbers
+    beside empty cells). Returns (summary.json's ``arms``: {fraction: {arm: ...}}, markdown lines)."""
+    st, boot = cfg["studies"][study], cfg["bootstrap"]
+    paper, prim_f = st.get("paper"), float(st["primary"]["fraction"])
+
+    def ci(v: dict, key: str, signed: bool) -> str:
+        sign = "+" if signed else ""
+        return f"{v[key]:{sign}.4f} [{v['ci95'][0]:{sign}.4f}, {v['ci95'][1]:{sign}.4f}]"
+
+    controls = [c for c in ("scratch", "unipad") if c in study_arms(cfg, study)]
+    head = [f"{m} (95 % CI)" for m in metrics] + [f"{m} − {c}" for m in metrics for c in controls]
+    lines = ["", "test scenes, per arm: mean and 95 % interval; paired difference arm − control (descriptive)", ""]
+    if paper:
+        lines[1] += f"; paper: {paper['table']}, for direction only (its sizes and settings are not these)"
+        head.append("paper: row, " + " / ".join(metrics))
+    lines += ["| labels | arm | " + " | ".join(head) + " |", "|---|---|" + "---|" * len(head)]
+    out: dict = {}
+    for f in cfg["fractions"]:
+        if f != prim_f and not any((arm, f) in complete for arm in study_arms(cfg, study)):
+            continue
+        for arm in study_arms(cfg, study):
+            row: dict = {}
+            if (arm, f) in complete:
+                row = {m: stats.arm_interval(scene_table(complete[(arm, f)], m), boot["n"], boot["seed"])
+                       for m in metrics}
+                for c in controls:
+                    got = {m: compared(c, arm, f, m) for m in metrics} if c != arm else {}
+                    row[f"vs_{c}"] = {m: {"mean_diff": r["mean_diff"], "ci95": r["ci95"]} for m, r in got.items()
+                                      if r is not None}
+                out.setdefault(f"{f:g}", {})[arm] = row
+            cells = [ci(row[m], "mean", False) if m in row else "–" for m in metrics]
+            cells += [ci(row[f"vs_{c}"][m], "mean_diff", True) if m in row.get(f"vs_{c}", {}) else "–"
+                      for m in metrics for c in controls]
+            if paper:
+                r = paper["rows"].get(arm)
+                cells.append(f"{r['row']}: " + " / ".join(f"{r[m]:.1f}" if m in r else "–" for m in metrics) if r else "–")
+            lines.append(f"| {100 * f:g} % | {arm} | " + " | ".join(cells) + " |")
+    lines += [""] if (paper or {}).get("without_arm") else []
+    for r in (paper or {}).get("without_arm", []):
+        lines.append(f"- paper row without an arm here: {r['row']}: "
+                     + " / ".join(f"{r[m]:.1f}" if m in r else "–" for m in metrics) + f" ({r['note']})")
+    return out, lines
 
 
 def plot_label_efficiency(summary: dict, path: Path) -> None:
@@ -879,6 +1038,31 @@ def report(cfg: dict, studies: list[str], jobs: list[Job], records: dict[str, di
 # ----------------------------------------------------------------------------- command line
 
 
+def plan_listing(cfg: dict, studies: list[str], work: Path) -> list[str]:
+    """``--list``: one line per job (name, steps, finished or not), then the job counts. Before
+    ``--select-budgets`` a study of ``budgets: select`` lists its fine-tunes as ``budget not selected``
+    (the count is the same; the budget runs come on top, 2 to log2(max / start) + 1 per study and fraction)."""
+    budgets, _ = budgets_of(cfg, with_sources(cfg, studies), missing_ok=True)
+    unselected = {s for s, b in budgets.items() if b is None}
+    jobs = plan(cfg, studies, {s: b or dict.fromkeys(cfg["fractions"], 0) for s, b in budgets.items()}, work, [])
+    lines, counts = [], {}
+    for j in jobs:
+        if j.study in unselected:
+            lines.append(f"{j.name}\tbudget not selected\tto run")
+        else:
+            steps = "its recipe's steps" if j.arm == "init2d" else f"{j.steps} steps"
+            lines.append(f"{j.name}\t{steps}\t{'finished' if read_result(cfg, j) else 'to run'}")
+        what = {"init2d": "2D stages", "pretrain": "pre-trainings", "merge": "merges"}.get(j.arm, "fine-tunes")
+        counts[what] = counts.get(what, 0) + 1
+    lines.append(f"# {len(jobs)} jobs: " + ", ".join(f"{n} {k}" for k, n in counts.items()))
+    if unselected:
+        s = cfg["budget_search"]
+        most = (s["max"] // s["start"]).bit_length()  # runs at start, 2 start, ... up to max
+        lines.append(f"# budgets not selected yet for {sorted(unselected)}: --select-budgets adds 2 to {most} "
+                     f"scratch runs per study and fraction ({len(cfg['fractions'])} fractions)")
+    return lines
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--study", default="default", help="benchmarks/studies/gain_v2_<name>.yaml, or a path to a study config")
@@ -911,12 +1095,11 @@ def main(argv: list[str] | None = None) -> int:
                              "only for budgets: select")
         select_budgets(cfg, studies, work, extra, log)
         return 0
+    if args.list:
+        print("\n".join(plan_listing(cfg, studies, work)))
+        return 0
     budgets, records = budgets_of(cfg, with_sources(cfg, studies))  # a merged study needs its detectors' jobs
     jobs = plan(cfg, studies, budgets, work, extra)
-    if args.list:
-        for j in jobs:
-            print(f"{j.name}\t{j.steps} steps\t{'finished' if read_result(cfg, j) else 'to run'}")
-        return 0
     if args.score_test:
         score_test(cfg, jobs, args.threads, log)
     elif not args.report:

@@ -12,11 +12,15 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 import camera
 
 
-@pytest.mark.parametrize("name", ["spark2d", "semantic2d", "pretrain_s1", "scratch_f0.05_s1", "unipad_f1.0_s2"])
+@pytest.mark.parametrize("name", ["spark2d", "semantic2d", "mono3d2d", "pretrain_s1", "scratch_f0.05_s1",
+                                  "unipad_f1.0_s2"])
 def test_every_job_composes_and_passes_the_checks(name, tmp_path):
     overrides = camera.job_overrides(name, tmp_path)
     cfg = compose_with_init(overrides, run_dir=tmp_path)
     check_config(cfg)
+    if name == "mono3d2d":  # Table 3's FCOS3D-style init: monocular 3D boxes on its own pool (world seed 1001)
+        assert cfg.task._target_ == "unipad.tasks.pretrain2d_mono3d.Mono3DImagePretrainTask"
+        assert cfg.data.seed == 1001 and cfg.encoder.init == "random" and cfg.pretrained is None
     if name.startswith("pretrain"):  # UniPAD pre-training starts from the SparK stage at 0.1 x backbone lr
         assert cfg.encoder.init == "stage" and cfg.encoder.weights.endswith("spark2d/pretrained.pt")
         assert cfg.task.lr_mult["branches.camera.backbone"] == 0.1 and cfg.seed == 1
@@ -30,7 +34,7 @@ def test_every_job_composes_and_passes_the_checks(name, tmp_path):
         assert cfg.data.version == "v1.0-trainval" and cfg.trainer.check_val_every_n_epoch == 2
     if name.startswith("unipad"):
         assert cfg.pretrained.endswith("pretrain_s2/pretrained.pt") and cfg.encoder.init == "random"
-    assert camera.depends_on(name) == {"spark2d": [], "semantic2d": [], "pretrain_s1": ["spark2d"],
+    assert camera.depends_on(name) == {"spark2d": [], "semantic2d": [], "mono3d2d": [], "pretrain_s1": ["spark2d"],
                                        "scratch_f0.05_s1": ["semantic2d"], "unipad_f1.0_s2": ["pretrain_s2"]}[name]
 
 

@@ -3,6 +3,7 @@ study config's rules (separate worlds, >= 20 test scenes, >= 3 replicates with d
 import copy
 import re
 import sys
+from pathlib import Path
 
 import pytest
 import yaml
@@ -42,14 +43,18 @@ def test_no_other_config_or_benchmark_default_points_at_a_test_world():
     loader = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
     texts = {p: p.read_text() for p in [*CONFIG_FILES, *BENCHMARK_FILES]}
     seeds = {p: [v for doc in yaml.load_all(texts[p], Loader=loader) for v in seed_values(doc)] for p in CONFIG_FILES}
-    dev_seeds = {yaml.safe_load(texts[s])["world"]["dev"]["seed"] for s in STUDIES}
+    resolved = {s: gain_v2.load_study(str(s)) for s in STUDIES}  # `extends` resolved
+    dev_seeds = {c["world"]["dev"]["seed"] for c in resolved.values()}
     for study in STUDIES:
-        test_seed = yaml.safe_load(texts[study])["world"]["test"]["seed"]
+        test_seed = resolved[study]["world"]["test"]["seed"]
         token = re.compile(rf"(?<![\w.]){test_seed}(?![\w.])")
         # a world seed of its own: the test scenes (that export's val scenes) are in no development world
         assert test_seed not in dev_seeds
+        # the file that declares the worlds: the study's own, or (extends) the last one of its chain that does
+        chain = [*map(Path, resolved[study].get("extends", [])), study]
+        owner = [p for p in chain if "world" in yaml.safe_load(p.read_text())][-1]
         for path, text in texts.items():
-            if path == study:
+            if path == owner:
                 assert len(token.findall(text)) == 1, f"{path}: the test seed must appear once, in world.test"
                 continue
             assert not token.search(text), f"{path} mentions the test world seed {test_seed} of {study.name}"
@@ -65,6 +70,23 @@ def test_the_default_study_declares_the_protocol():
     lidar = [st for st in cfg["studies"].values() if st.get("pretrain") != "pretrain_camera"]
     assert all(st["augment_lidar"] == "official_finetune" for st in lidar)  # both arms: one job builder
     assert (ROOT / "conf" / "augment_lidar" / "official_finetune.yaml").is_file()
+
+
+def test_the_tables_3_4_study_is_the_default_protocol_with_the_papers_arms():
+    """Tables 3-4 run on the default study's worlds (the same test scenes), replicates, budgets rule, arms and
+    statistics; its studies are the default's lidar_det_uvtr and cam_det plus the competing arms."""
+    base, t34 = gain_v2.load_study("default"), gain_v2.load_study("tables_3_4")
+    assert t34["extends"] == [str(gain_v2.study_path("default"))]
+    for key in ("preset", "world", "fractions", "replicates", "pretrain_steps", "budgets", "budget_search", "arms",
+                "camera_init", "kind_overrides", "bootstrap", "alpha"):
+        assert t34[key] == base[key], key
+    assert {t34[k] for k in ("name", "results_dir", "work_dir")}.isdisjoint({base[k] for k in ("results_dir", "work_dir")})
+    added = ("pretext_arms", "init_arms", "paper")
+    for name, st in t34["studies"].items():
+        assert {k: v for k, v in st.items() if k not in added} == base["studies"][name], name
+    assert t34["studies"]["lidar_det_uvtr"]["pretext_arms"] == ["occupancy", "mae", "contrast"]
+    assert t34["studies"]["cam_det"]["pretext_arms"] == ["depth"]
+    assert t34["studies"]["cam_det"]["init_arms"] == {"mono3d": "mono3d2d"}
 
 
 @pytest.mark.parametrize("change, message", [

@@ -6,8 +6,8 @@
     python benchmarks/camera.py --collect-ablation NAME RUN_DIR   # one-variable runs, see below
 
 The protocol is v3: the fine-tunes read 32 labelled scenes for 1664 steps (``FINETUNE_DATA``, ``FINETUNE_EPOCHS``;
-v2), and the UniPAD pre-training reads the same 32 scenes without labels for 640 steps (``PRETRAIN_DATA``,
-``PRETRAIN_EPOCHS``; v3: v2 pre-trained on 4 scenes). Earlier protocols' results are in
+v2), and the UniPAD pre-training reads the same 32 scenes without labels for 1280 steps (``PRETRAIN_DATA``,
+``PRETRAIN_EPOCHS``; v3: v2 pre-trained on 4 scenes for 640 steps). Earlier protocols' results are in
 ``docs/results/camera/v1_4scenes/`` (4 labelled scenes, 400 steps) and ``v2_pool4/`` (the 4-scene pre-training and
 the fine-tune from it) and are not collated.
 
@@ -44,14 +44,15 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "docs" / "results" / "camera"
 BACKBONE = ["encoder=convnext_nano"]
-# the schedules: pre-training 640 steps (chosen in v1/v2 where the validation render loss flattened, 40 epochs x 16
-# steps at preset=cpu: 4 scenes x 8 frames, batch 2). The fine-tunes (protocol v2) read 32 labelled scenes of the synthetic nuScenes export (v1's 4
+# the schedules: pre-training until the validation render loss flattens (v1/v2: 40 epochs x 16 steps at preset=cpu,
+# 4 scenes x 8 frames, batch 2; v3 below). The fine-tunes (protocol v2) read 32 labelled scenes of the synthetic nuScenes export (v1's 4
 # scenes were memorised: train NDS 0.540 vs validation 0.154), 13 epochs = 1664 steps, validated every 2 epochs on
 # 4 scenes; the v1 results (4 scenes, 25 epochs) are kept in <results>/v1_4scenes/ (docs/benchmarks.md)
 # v3: the pre-training pool is the fine-tunes' 32 scenes (unlabelled; data=synthetic renders exactly the frames of the
-# nuScenes export, docs/data.md), 5 epochs of 128 steps = the 640 steps v2's 40 epochs over 4 scenes gave
+# nuScenes export, docs/data.md), 10 epochs of 128 steps: on this pool the validation render loss still fell at 640
+# steps (1.356 -> 1.327 over the last 128) and flattened by 1280 (1.2052 -> 1.2049; docs/benchmarks.md, protocol v3)
 PRETRAIN_DATA = ["data.train_scenes=32"]
-PRETRAIN_EPOCHS = 5
+PRETRAIN_EPOCHS = 10
 FINETUNE_EPOCHS = 13
 FINETUNE_DATA = ["data.version=v1.0-trainval", "data.train_scenes=32", "data.val_scenes=4",
                  "trainer.check_val_every_n_epoch=2"]

@@ -24,8 +24,8 @@ def test_every_job_composes_and_passes_the_checks(name, tmp_path):
     if name.startswith("pretrain"):  # UniPAD pre-training starts from the SparK stage at 0.1 x backbone lr
         assert cfg.encoder.init == "stage" and cfg.encoder.weights.endswith("spark2d/pretrained.pt")
         assert cfg.task.lr_mult["branches.camera.backbone"] == 0.1 and cfg.seed == 1
-        # protocol v3: the pool is the fine-tunes' 32 scenes, 5 epochs x 128 steps = v2's 640 steps
-        assert cfg.data.train_scenes == 32 and cfg.trainer.max_epochs == 5
+        # protocol v3: the pool is the fine-tunes' 32 scenes, 10 epochs x 128 steps
+        assert cfg.data.train_scenes == 32 and cfg.trainer.max_epochs == 10
     if name.startswith("scratch"):  # the scratch baseline from the supervised stand-in
         assert cfg.encoder.weights.endswith("semantic2d/pretrained.pt") and cfg.pretrained is None
         assert cfg.data.label_fraction == 0.05

@@ -72,7 +72,7 @@ from unipad.artifacts.filelock import exclusive_lock
 from unipad.boxes.coder import box_corners_bev
 from unipad.boxes.iou import convex_intersection_area
 from unipad.data.classes import DETECTION_CLASSES
-from unipad.data.transforms import Compose, box_corners, points_in_boxes
+from unipad.data.transforms import box_corners, points_in_boxes, transform_steps
 
 log = logging.getLogger("unipad")
 
@@ -644,10 +644,7 @@ class ObjectPaste:
 
 def object_paste_transforms(dataset: Any) -> list[ObjectPaste]:
     """The :class:`ObjectPaste` steps of a training set's transform (``Compose`` or a single transform)."""
-    base, _ = _unwrap(dataset)
-    t = getattr(base, "transform", None)
-    steps = t.transforms if isinstance(t, Compose) else [t]
-    return [s for s in steps if isinstance(s, ObjectPaste)]
+    return [s for s in transform_steps(dataset) if isinstance(s, ObjectPaste)]
 
 
 def attach_object_paste(dataset: Any) -> list[GTDatabase]:

@@ -26,7 +26,7 @@ from unipad.data.classes import DETECTION_CLASSES, LIDARSEG_CLASSES
 from unipad.data.collate import collate_frames
 from unipad.data.points import POINT_COLUMNS
 from unipad.data.samplers import CBGSDataset, ResumableDataLoader
-from unipad.data.transforms import attach_steps
+from unipad.data.transforms import attach_steps, transform_steps
 from unipad.types import DevkitData
 
 
@@ -51,11 +51,7 @@ class EpochSteps(Dataset):
 
 def epoch_steps(dataset: Dataset) -> list:
     """The steps with ``set_epoch`` of the transform behind ``dataset`` (through ``Subset`` / balancing wrappers)."""
-    base = dataset
-    while (inner := getattr(base, "dataset", None) or getattr(base, "balanced_dataset", None)) is not None:
-        base = inner
-    t = getattr(base, "transform", None)
-    return [s for s in getattr(t, "transforms", [t]) if hasattr(s, "set_epoch")]
+    return [s for s in transform_steps(dataset) if hasattr(s, "set_epoch")]
 
 
 def _check_bool(key: str, value: object) -> bool:

@@ -136,20 +136,21 @@ def _apply_pixel_map(sample: Sample, a3: np.ndarray) -> None:
         sample["lidar2img"] = (a4 @ m.astype(np.float64)).astype(m.dtype)
 
 
+def transform_steps(dataset: Any) -> list:
+    """The steps of the transform behind ``dataset`` (through ``Subset`` / class-balancing wrappers)."""
+    base = dataset
+    while (inner := getattr(base, "dataset", None) or getattr(base, "balanced_dataset", None)) is not None:
+        base = inner
+    t = getattr(base, "transform", None)
+    return list(t.transforms) if isinstance(t, Compose) else [t]
+
+
 def attach_steps(dataset: Any) -> list:
     """Call ``attach(dataset)`` on every step of the training set's transform that has one and return what they
     return: a step that needs the training set itself (GT-paste's object database, unipad/augment/gt_database.py)
     gets it here, before the loader's workers start, so the workers inherit it. ``dataset`` may be wrapped in
     ``Subset`` / class-balancing wrappers; the step receives it as given."""
-    base = dataset
-    while True:
-        inner = getattr(base, "dataset", None) or getattr(base, "balanced_dataset", None)
-        if inner is None:
-            break
-        base = inner
-    t = getattr(base, "transform", None)
-    steps = t.transforms if isinstance(t, Compose) else [t]
-    return [step.attach(dataset) for step in steps if hasattr(step, "attach")]
+    return [step.attach(dataset) for step in transform_steps(dataset) if hasattr(step, "attach")]
 
 
 class ImageResize:
@@ -560,4 +561,4 @@ class PhotoMetricDistortion:
 
 
 __all__ = ["Compose", "ImageResize", "ImageCrop", "PointRangeFilter", "GlobalRotScaleFlip", "PhotoMetricDistortion",
-           "ViewDistortion", "box_corners", "point_range_filter", "points_in_boxes", "POINT_KEYS"]
+           "ViewDistortion", "box_corners", "point_range_filter", "points_in_boxes", "transform_steps", "POINT_KEYS"]

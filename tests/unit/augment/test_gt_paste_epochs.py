@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import torch
 
+from tests.unit.data.fake_frames import FakeFrames
 from unipad.augment.gt_database import ObjectPaste
 from unipad.data.classes import DETECTION_CLASSES
 from unipad.data.datamodule import EpochSteps, SensorDataModule
@@ -22,27 +23,14 @@ def _cloud(centre, n=6, seed=0):
     return np.c_[xyz, np.full(n, 9.0), np.zeros(n), np.zeros(n)].astype(np.float32)
 
 
-class Frames(torch.utils.data.Dataset):
+class Frames(FakeFrames, torch.utils.data.Dataset):
     """nuScenes-like: items (index, epoch), transform with ``default_rng([0, epoch, index])``; frame i holds a car
     at (10 i, 0) and nothing else, so a paste adds the other frames' cars."""
 
     def __init__(self, n=4):
-        self.frames = [{"points": np.concatenate([_cloud((10.0 * i, 0, 0), seed=i), _cloud((0, -30, 0), 2)]),
-                        "boxes": np.array([[10.0 * i, 0, 0, 4, 2, 1.5, 0, 0, 0]]), "box_labels": np.array([CAR])}
-                       for i in range(n)]
-        self.transform = None
-
-    def __len__(self):
-        return len(self.frames)
-
-    def locate(self, i):
-        return 0, i
-
-    def cache_key(self, scene, frame):
-        return f"epochs-{frame}"
-
-    def load_frame(self, i):
-        return dict(self.frames[i])
+        super().__init__([{"points": np.concatenate([_cloud((10.0 * i, 0, 0), seed=i), _cloud((0, -30, 0), 2)]),
+                                    "boxes": np.array([[10.0 * i, 0, 0, 4, 2, 1.5, 0, 0, 0]]),
+                                    "box_labels": np.array([CAR])} for i in range(n)], tag="epochs")
 
     def __getitem__(self, item):
         i, epoch = item

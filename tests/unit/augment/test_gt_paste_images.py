@@ -6,6 +6,7 @@ import cv2
 import numpy as np
 import pytest
 
+from tests.unit.data.fake_frames import FakeFrames
 from unipad.augment.gt_database import ObjectPaste, build_gt_database, load_gt_database
 from unipad.data.classes import DETECTION_CLASSES
 
@@ -32,23 +33,12 @@ def _pattern(seed):
     return np.random.default_rng(seed).integers(0, 256, (1, 3, H, W), dtype=np.uint8)
 
 
-class Frames:
-    """Synthetic-like frames with one camera (``load_frame``, ``cache_key`` / ``locate``, ``cameras``)."""
+class Frames(FakeFrames):
+    """Synthetic-like frames with one camera (``cameras``, ``load_images``)."""
 
     def __init__(self, frames, load_images=True):
-        self.frames, self.transform, self.load_images, self.cameras = frames, None, load_images, ["CAM_FRONT"]
-
-    def __len__(self):
-        return len(self.frames)
-
-    def locate(self, i):
-        return 0, i
-
-    def cache_key(self, scene, frame):
-        return f"img-{frame}"
-
-    def load_frame(self, i):
-        return dict(self.frames[i])
+        super().__init__(frames, tag="img")
+        self.load_images, self.cameras = load_images, ["CAM_FRONT"]
 
 
 def frame(boxes, labels, image, l2i=None):

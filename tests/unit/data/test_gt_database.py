@@ -12,6 +12,8 @@ from unipad.data.classes import DETECTION_CLASSES
 from unipad.augment.gt_database import ObjectPaste, build_gt_database
 from unipad.data.transforms import Compose
 
+from tests.unit.data.fake_frames import FakeFrames
+
 CAR, PED = DETECTION_CLASSES.index("car"), DETECTION_CLASSES.index("pedestrian")
 
 
@@ -22,23 +24,7 @@ def _cloud(centre, n, half=(0.4, 0.4, 0.4), seed=0):
     return np.c_[xyz, np.full(n, 9.0), np.zeros(n), np.arange(n) % 32].astype(np.float32)
 
 
-class Frames:
-    """A synthetic-like data set: ``load_frame`` (raw), ``cache_key`` / ``locate`` (identity), a transform."""
-
-    def __init__(self, frames, tag="a"):
-        self.frames, self.tag, self.transform = frames, tag, None
-
-    def __len__(self):
-        return len(self.frames)
-
-    def locate(self, i):
-        return 0, i
-
-    def cache_key(self, scene, frame):
-        return f"{self.tag}-{frame}"
-
-    def load_frame(self, i):
-        return dict(self.frames[i])
+Frames = FakeFrames
 
 
 def _frames():

@@ -33,9 +33,11 @@ class ImagePoolDataset(Dataset):
     ``depth`` [H, W] float32 camera z in metres (0 = sky), ``camera`` int.
     """
 
+    needs = "load_semantics"  # the SyntheticDataset flag the items read (a subclass names its own)
+
     def __init__(self, frames: SyntheticDataset) -> None:
-        if not frames.load_semantics:
-            raise ValueError("ImagePoolDataset: the frames must be rendered with load_semantics=True")
+        if not getattr(frames, self.needs):
+            raise ValueError(f"{type(self).__name__}: the frames must be rendered with {self.needs}=True")
         self.frames = frames
         self.cameras = len(frames.world.camera_names)
 
@@ -47,12 +49,13 @@ class ImagePoolDataset(Dataset):
             raise IndexError(f"index={index}: the pool has {len(self)} images")
         frame = self.frames.load_frame(index // self.cameras)
         cam = index % self.cameras
-        return {
-            "image": torch.from_numpy(frame["images"][cam]).float().div_(255.0),
-            "semantic": torch.from_numpy(frame["semantic_maps"][cam].astype("int64")),
-            "depth": torch.from_numpy(frame["depth_maps"][cam].astype("float32")),
-            "camera": cam,
-        }
+        return {"image": torch.from_numpy(frame["images"][cam]).float().div_(255.0), **self.item(frame, cam),
+                "camera": cam}
+
+    def item(self, frame: dict[str, Any], cam: int) -> dict[str, Any]:
+        """The item's keys besides ``image`` and ``camera``, from camera ``cam`` of ``frame``."""
+        return {"semantic": torch.from_numpy(frame["semantic_maps"][cam].astype("int64")),
+                "depth": torch.from_numpy(frame["depth_maps"][cam].astype("float32"))}
 
 
 class ImagePoolDataModule(pl.LightningDataModule):

@@ -10,16 +10,16 @@ from __future__ import annotations
 from typing import Any
 
 import torch
-from torch.utils.data import Dataset, default_collate
+from torch.utils.data import default_collate
 
 from unipad.data.synthetic.dataset import SyntheticDataset
-from unipad.data.synthetic.image_pool import ImagePoolDataModule
+from unipad.data.synthetic.image_pool import ImagePoolDataModule, ImagePoolDataset
 
 MONO3D_POOL_SEED = 1001
 LIST_KEYS = ("boxes", "box_labels")  # a different number of boxes per item: collated as lists
 
 
-class Mono3DPoolDataset(Dataset):
+class Mono3DPoolDataset(ImagePoolDataset):
     """One camera image per item.
 
     Items: ``image`` [3, H, W] float32 in [0, 1], ``boxes`` [M, 9] float32 (the frame's, LiDAR frame: x, y, z, l,
@@ -27,28 +27,12 @@ class Mono3DPoolDataset(Dataset):
     camera, ``camera`` int.
     """
 
-    def __init__(self, frames: SyntheticDataset) -> None:
-        if not frames.load_images:
-            raise ValueError("Mono3DPoolDataset: the frames must be rendered with load_images=True")
-        self.frames = frames
-        self.cameras = len(frames.world.camera_names)
+    needs = "load_images"
 
-    def __len__(self) -> int:
-        return len(self.frames) * self.cameras
-
-    def __getitem__(self, index: int) -> dict[str, Any]:
-        if not 0 <= index < len(self):
-            raise IndexError(f"index={index}: the pool has {len(self)} images")
-        frame = self.frames.load_frame(index // self.cameras)
-        cam = index % self.cameras
-        return {
-            "image": torch.from_numpy(frame["images"][cam]).float().div_(255.0),
-            "boxes": torch.from_numpy(frame["boxes"]),
-            "box_labels": torch.from_numpy(frame["box_labels"]),
-            "lidar2img": torch.from_numpy(frame["lidar2img"][cam]),
-            "cam2lidar": torch.from_numpy(frame["cam2lidar"][cam]),
-            "camera": cam,
-        }
+    def item(self, frame: dict[str, Any], cam: int) -> dict[str, Any]:
+        return {"boxes": torch.from_numpy(frame["boxes"]), "box_labels": torch.from_numpy(frame["box_labels"]),
+                "lidar2img": torch.from_numpy(frame["lidar2img"][cam]),
+                "cam2lidar": torch.from_numpy(frame["cam2lidar"][cam])}
 
 
 def collate_mono3d(items: list[dict[str, Any]]) -> dict[str, Any]:

@@ -3,6 +3,8 @@
 # UniPAD / PonderV2 outdoor pre-training). Fine-tune: experiment=segmentation_lidar_spunet (task.unet on this U-Net).
 # The LiDAR preset files shrink channels / blocks_per_stage / neck_scales / out_channels / input_stride as for
 # voxelnet; the longer lists below then lose their deepest stages (preset=paper: experiment=paper_*_spunet).
+# It holds a learnable mask token (`mtoken`, [1, in_channels]) that mask=voxel_random (keep_masked) writes into the
+# masked voxels' input features; unused otherwise.
 _target_: unipad.encoders.spunet_v1m1.SpUNetV1m1Encoder
 pc_range: ${grid.pc_range}
 voxel_size: ${grid.voxel_size}   # the unified (output) voxel

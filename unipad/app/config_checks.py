@@ -62,21 +62,17 @@ def check_config(cfg: DictConfig) -> None:
     for name in ("encoder", "lidar_encoder"):  # lidar_encoder: the LiDAR backbone of modality=fusion
         enc = cfg.get(name) or {}
         if "input_stride" in enc:
-            try:
-                grid.scaled(enc.input_stride)
-            except ValueError as e:
-                _fail(f"{name}.input_stride={list(enc.input_stride)} gives an invalid input grid: {e}")
-            if any(int(s) < 1 or (int(s) & (int(s) - 1)) for s in enc.input_stride):
-                _fail(f"{name}.input_stride={list(enc.input_stride)}: expected powers of two")
+            _check_input_stride(name, enc, grid)
     for name in ("mask", "lidar_mask"):
         mask = cfg.get(name)
         if mask is not None and "ratio" in mask and not 0.0 < _number(mask.ratio) < 1.0:
             _fail(f"{name}.ratio={mask.ratio}: expected a value in (0, 1)")
     _check_machine(cfg)
-    lidar_mask = OmegaConf.select(cfg, "branches.lidar.mask")  # the LiDAR branch masks points in blocks
+    lidar_mask = OmegaConf.select(cfg, "branches.lidar.mask")  # the LiDAR branch masks points (blocks or voxels)
     if lidar_mask is not None and str(lidar_mask.get("_target_", "")).endswith("ImagePatchMask"):
-        _fail("mask=image_patches masks camera images: the LiDAR branch expects a point mask (mask=point_blocks; "
-              "modality=fusion has lidar_mask for its LiDAR side)")
+        _fail("mask=image_patches masks camera images: the LiDAR branch expects a point mask (mask=point_blocks or "
+              "voxel_random; modality=fusion has lidar_mask for its LiDAR side)")
+    _check_lidar_mask_blocks(cfg, grid)
     for key in ("rays_per_frame", "rays_per_view"):
         if key in (cfg.get("budget") or {}) and not _is_int(cfg.budget[key], 1):
             _fail(f"budget.{key}={cfg.budget[key]}: expected a positive number of rays")
@@ -103,6 +99,55 @@ def check_config(cfg: DictConfig) -> None:
     for k, v in weights.items():
         if not _number(v) >= 0:  # NaN and non-numbers fail too
             _fail(f"task.loss_weights.{k}={v}: expected a finite non-negative weight")
+
+
+# Encoders whose input_stride must be powers of two: the VoxelNet halves each axis log2(stride) times on its way to
+# the unified grid (its constructor refuses the rest; the mmdet3d export has its own rule). SpUNet-v1m1 pads its
+# input grid to a multiple of 2^stages and takes any positive ints (its neck_scales rule is checked below).
+_POW2_STRIDE = ("unipad.encoders.lidar_voxelnet.LidarVoxelEncoder",)
+_SPUNET_V1M1 = "unipad.encoders.spunet_v1m1.SpUNetV1m1Encoder"
+
+
+def _check_input_stride(name: str, enc, grid) -> None:
+    """``{name}.input_stride``: 3 positive ints giving a valid input grid; powers of two where the encoder needs
+    them; SpUNet-v1m1's neck levels must tile it (``neck_scales``)."""
+    stride = list(enc.input_stride)
+    if len(stride) != 3 or not all(_is_int(s, 1) for s in stride):
+        _fail(f"{name}.input_stride={stride}: expected 3 positive ints (x, y, z)")
+    try:
+        grid.scaled(stride)
+    except ValueError as e:
+        _fail(f"{name}.input_stride={stride} gives an invalid input grid: {e}")
+    target = str(enc.get("_target_", ""))
+    if target in _POW2_STRIDE and any(s & (s - 1) for s in stride):
+        _fail(f"{name}.input_stride={stride}: expected powers of two for {target.rsplit('.', 1)[-1]} (it halves "
+              "each axis per level; encoder=spunet_v1m1 takes any positive ints)")
+    if target == _SPUNET_V1M1 and _is_int(enc.get("neck_scales"), 0) and OmegaConf.is_list(enc.get("channels")):
+        from unipad.encoders.spunet_v1m1 import check_neck_scales
+
+        try:
+            check_neck_scales(enc.neck_scales, len(enc.channels), stride)
+        except ValueError as e:
+            _fail(f"{name}.{e}")
+
+
+def _check_lidar_mask_blocks(cfg: DictConfig, grid) -> None:
+    """The LiDAR branch's mask block (``mask`` / ``lidar_mask``.block_size) against its encoder's input stride
+    and the unified grid (the branch's own rule, named by the keys the user sets)."""
+    from unipad.encoders.lidar_branch import check_mask_block_size
+
+    enc_name = "lidar_encoder" if "lidar_encoder" in cfg else "encoder"
+    mask_name = "lidar_mask" if "lidar_encoder" in cfg else "mask"
+    mask, enc = OmegaConf.select(cfg, "branches.lidar.mask"), cfg.get(enc_name) or {}
+    if mask is None or "block_size" not in mask or "input_stride" not in enc:
+        return
+    block = list(mask.block_size)
+    if len(block) != 3 or not all(_is_int(b, 1) for b in block):
+        _fail(f"{mask_name}.block_size={block}: expected 3 positive ints (x, y, z)")
+    try:
+        check_mask_block_size(block, list(enc.input_stride), grid.shape_zyx, mask_name, f"{enc_name}.input_stride")
+    except ValueError as e:
+        _fail(str(e))
 
 
 # Peak memory of the render head (forward + backward) per ray sample, measured by benchmarks/render.py at the paper

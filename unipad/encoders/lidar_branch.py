@@ -1,7 +1,10 @@
 """The LiDAR modality branch: points -> input voxels -> block mask -> sparse encoder -> dense 3D stage -> volume.
 
 Masked voxels are dropped before the sparse encoder (the paper's "visible areas are obtained by
-removing the information within the masked regions"). The dense 3D stage (``dense``; the official
+removing the information within the masked regions"), or, with a mask that keeps them
+(``mask=voxel_random``, ``keep_masked``: :mod:`unipad.masking.voxel_random`), handed to the encoder with their
+rows marked, and the encoder replaces their features by its learnable mask token (``encoder=spunet_v1m1``;
+PonderV2's outdoor pre-training). The dense 3D stage (``dense``; the official
 model's SECOND3D + 3D FPN) then runs over the whole unified volume, so masked regions are filled from
 their context by the encoder itself, which is what fine-tuning inherits. ``zero_masked=True`` (an
 ablation; off by default, as in the official code) sets the masked blocks to zero in the branch's
@@ -19,6 +22,20 @@ from unipad.masking.point_blocks import BlockPointMask
 from unipad.types import BranchOutput, SensorBatch, VoxelVolume
 
 
+def check_mask_block_size(block_size: Sequence[int], input_stride: Sequence[int], unified_shape_zyx: Sequence[int],
+                          mask_key: str = "mask", stride_key: str = "encoder.input_stride") -> None:
+    """A LiDAR mask's block (x, y, z input voxels) covers whole unified voxels and tiles the unified grid, so the
+    masked map lands on it; else a one-line ValueError naming ``{mask_key}.block_size``."""
+    for axis, b, s, n in zip("xyz", block_size, input_stride, unified_shape_zyx[::-1]):
+        b, s = int(b), int(s)
+        if b < 1 or b % s:
+            raise ValueError(f"{mask_key}.block_size.{axis}={b}: expected a multiple of {stride_key}.{axis}={s} "
+                             "(a block must cover whole unified voxels)")
+        if n % (b // s):
+            raise ValueError(f"{mask_key}.block_size.{axis}={b}: {b // s} unified voxels per block do not divide "
+                             f"the unified grid's {n} along {axis}")
+
+
 class LidarBranch(nn.Module):
     """Masked LiDAR points to a dense volume on the unified grid.
 
@@ -26,7 +43,8 @@ class LidarBranch(nn.Module):
         grid: the unified output grid (``VolumeGrid``).
         encoder: sparse backbone + neck mapping ``Voxels`` on the input grid to [B, C, Z, Y, X].
         input_stride: input voxels per unified voxel along (x, y, z).
-        mask: block mask applied in training and validation, or None for fine-tuning.
+        mask: LiDAR mask applied in training and validation (``BlockPointMask``, or ``RandomVoxelMask``: with
+            ``keep_masked`` the encoder must have a mask token, ``mtoken``), or None for fine-tuning.
         point_features: number of point columns fed to the encoder (the first columns of ``points``:
             x, y, z, intensity = 4; + time lag = 5).
         dense: dense 3D stage on the encoder's volume ([B, C, Z, Y, X] -> [B, C', Z, Y, X], e.g.
@@ -77,13 +95,13 @@ class LidarBranch(nn.Module):
                     "choose strides that divide it"
                 )
         if mask is not None:
-            for axis, b, s in zip("xyz", mask.block_size, input_stride):
-                if b % s:
-                    raise ValueError(
-                        f"mask.block_size.{axis}={b}: expected a multiple of encoder.input_stride.{axis}={s} "
-                        "(a block must cover whole unified voxels)"
-                    )
+            check_mask_block_size(mask.block_size, input_stride, grid.shape_zyx)
             self.block_factor = [b // s for b, s in zip(mask.block_size, input_stride)]
+            if getattr(mask, "keep_masked", False) and not isinstance(getattr(encoder, "mtoken", None), nn.Parameter):
+                raise ValueError(
+                    f"mask.keep_masked=true: the LiDAR encoder {type(encoder).__name__} has no mask token for the kept "
+                    "masked voxels (encoder=spunet_v1m1 has one), or set mask.keep_masked=false to drop them"
+                )
 
     @property
     def out_channels(self) -> int:
@@ -104,15 +122,16 @@ class LidarBranch(nn.Module):
         cap = None if self.max_voxels is None else self.max_voxels[0 if self.training else 1]
         voxels = voxelize(batch.points[:, : self.point_features], batch.points_batch, self.input_grid, batch.batch_size,
                           max_points=self.max_points_per_voxel, max_voxels=cap)
-        masked = None
+        masked = token_rows = None
         if self.mask is not None:
             if generator is None:
                 raise ValueError("LidarBranch: a torch.Generator is required when masking is enabled")
             res = self.mask(voxels, generator)
             voxels = res.visible
+            token_rows = getattr(res, "token_rows", None)  # kept masked voxels (RandomVoxelMask, keep_masked)
             fx, fy, fz = self.block_factor
             masked = res.masked_blocks.repeat_interleave(fz, 1).repeat_interleave(fy, 2).repeat_interleave(fx, 3)
-        features = self.encoder(voxels)
+        features = self.encoder(voxels) if token_rows is None else self.encoder(voxels, token_rows=token_rows)
         if masked is not None and self.zero_masked:
             features = features * (~masked)[:, None].to(features.dtype)
         if self.dense is not None:

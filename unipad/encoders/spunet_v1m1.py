@@ -16,6 +16,14 @@ encoder: ``SpUNetV1m1Encoder`` pools the U-Net's full-resolution output (and, wi
 next coarser decoder levels) by the mean into the unified grid, so pre-training trains every layer the
 segmentation fine-tune uses, and the export part ``lidar_encoder`` is the whole U-Net. ``SpUNetV1m1UNet``
 is the ``task.unet`` for it (the decoder is inside the encoder; ``seg_decoder`` exports empty).
+
+Mask token: the encoder holds ``mtoken`` [1, in_channels], a learnable input feature (UniPAD's ``SpUNetBase``,
+``projects/mmdet3d_plugin/models/pts_encoder/sparse_unet.py``, registers the same parameter; PonderV2's
+``PonderOutdoor-v2`` writes its ``mtoken`` into the masked voxels' input features). When the LiDAR branch's mask
+keeps the masked voxels (``mask=voxel_random``, ``keep_masked``) it hands their rows in (``token_rows``) and they
+enter the stem with ``mtoken`` as their features, at their own sites; without it (fine-tuning, a dropping mask)
+the token is unused. It is part of the state dict, so the ``lidar_encoder`` part carries it; weights without it
+(Pointcept's, older exports) still hand off strictly (``handoff_optional_prefixes``: kept at its init).
 Frames: coords (b, z, y, x) on the encoder's input grid (unified grid / ``input_stride``).
 """
 from __future__ import annotations
@@ -37,6 +45,17 @@ from unipad.sparse.tensor import linear_keys, scatter_to_dense, unique_keys
 POINTCEPT_BASE_CHANNELS = 32
 POINTCEPT_CHANNELS = (32, 64, 128, 256, 256, 128, 96, 96)
 POINTCEPT_LAYERS = (2, 3, 4, 6, 2, 2, 2, 2)
+
+
+def check_neck_scales(neck_scales: int, num_stages: int, input_stride: Sequence[int]) -> None:
+    """The neck's rule: 1..num_stages decoder levels, and level l (2^l input voxels per axis) must tile the
+    unified voxel, i.e. 2^l divides every ``input_stride`` entry. Raises a one-line ValueError (``neck_scales=...``)."""
+    if not 1 <= neck_scales <= num_stages:
+        raise ValueError(f"neck_scales={neck_scales}: expected 1..{num_stages} (the number of stages)")
+    bad = [l for l in range(neck_scales) if any(int(s) % 2**l for s in input_stride)]
+    if bad:
+        raise ValueError(f"neck_scales={neck_scales}: decoder level {bad[0]} ({2 ** bad[0]} input voxels per "
+                         f"axis) does not divide input_stride={list(input_stride)}")
 
 
 def _bn(channels: int) -> nn.BatchNorm1d:
@@ -159,12 +178,7 @@ class SpUNetV1m1Encoder(nn.Module):
         dec_layers = _per_stage(decoder_blocks, n, "decoder_blocks", deepest_first=True)[::-1]
         if 0 in dec_layers:
             raise ValueError(f"decoder_blocks={decoder_blocks}: expected >= 1 (the first block fuses the skip)")
-        if not 1 <= neck_scales <= n:
-            raise ValueError(f"neck_scales={neck_scales}: expected 1..{n} (the number of stages)")
-        bad = [l for l in range(neck_scales) if any(s % 2**l for s in input_stride)]
-        if bad:
-            raise ValueError(f"neck_scales={neck_scales}: decoder level {bad[0]} ({2 ** bad[0]} input voxels per "
-                             f"axis) does not divide input_stride={input_stride}")
+        check_neck_scales(neck_scales, n, input_stride)
         self.grid = VolumeGrid(pc_range, voxel_size)
         self.input_grid = self.grid.scaled(input_stride)
         self.input_stride = tuple(input_stride)
@@ -190,6 +204,12 @@ class SpUNetV1m1Encoder(nn.Module):
         self.neck_bn = _bn(out_channels)
         self.apply(_init_weights)
         set_bn_momentum(self, bn_momentum)
+        # the mask token: UniPAD's SpUNetBase ``mtoken`` (trunc-normal, std 0.02, clipped to +-0.02)
+        self.mtoken = nn.Parameter(torch.zeros(1, in_channels))
+        nn.init.trunc_normal_(self.mtoken, std=0.02, a=-0.02, b=0.02)
+
+    # weights without the token (Pointcept's, exports before it) hand off strictly: it is kept at its init
+    handoff_optional_prefixes: tuple[str, ...] = ("mtoken",)
 
     @property
     def stem(self):
@@ -197,11 +217,13 @@ class SpUNetV1m1Encoder(nn.Module):
         raise ValueError("task.unet: encoder=spunet_v1m1 holds its own decoder; fine-tune it with "
                          "experiment=segmentation_lidar_spunet (task.unet = spunet_v1m1.SpUNetV1m1UNet)")
 
-    def forward_levels(self, voxels: Voxels) -> list:
+    def forward_levels(self, voxels: Voxels, token_rows: torch.Tensor | None = None) -> list:
         """The U-Net: decoder outputs, finest first.
 
         Args:
             voxels: coords [V, 4] (b, z, y, x) on ``input_grid``, features [V, in_channels].
+            token_rows: [V] bool, True = a masked voxel: its features are replaced by ``mtoken`` (its site stays);
+                None = no substitution (fine-tuning, or a mask that dropped the masked voxels).
 
         Returns:
             ``num_stages`` sparse tensors (the backend's type); entry l is decoder level l, with 2^l input voxels
@@ -212,9 +234,15 @@ class SpUNetV1m1Encoder(nn.Module):
                 f"voxels.spatial_shape={list(voxels.spatial_shape)}: expected the input grid "
                 f"(Z, Y, X) = {list(self.input_grid.shape_zyx)} (voxelize with encoder.input_grid)"
             )
+        features = voxels.features
+        if token_rows is not None:
+            if token_rows.dtype != torch.bool or tuple(token_rows.shape) != (features.shape[0],):
+                raise ValueError(f"token_rows: expected a [{features.shape[0]}] bool tensor (one per voxel), got "
+                                 f"{token_rows.dtype} {list(token_rows.shape)}")
+            features = torch.where(token_rows[:, None], self.mtoken.to(features.dtype), features)
         step = 2**self.num_stages  # pad the grid so every stride-2 conv keeps all sites
         padded = tuple(step * math.ceil(d / step) for d in voxels.spatial_shape)
-        x = self.conv_input(self.ops.from_voxels(Voxels(voxels.features, voxels.coords, padded, voxels.batch_size)))
+        x = self.conv_input(self.ops.from_voxels(Voxels(features, voxels.coords, padded, voxels.batch_size)))
         skips = [x]
         for down, enc in zip(self.down, self.enc):
             x = enc(down(x))
@@ -232,14 +260,15 @@ class SpUNetV1m1Encoder(nn.Module):
         """Voxels on ``input_grid`` -> the U-Net's output features [V, unet_channels], same rows."""
         return self.ops.features(self.forward_levels(voxels)[0])
 
-    def forward(self, voxels: Voxels) -> torch.Tensor:
+    def forward(self, voxels: Voxels, token_rows: torch.Tensor | None = None) -> torch.Tensor:
         """Encode voxels of ``input_grid`` into [B, out_channels, Z, Y, X] on the unified grid (zero where empty).
 
         Each of the ``neck_scales`` finest decoder levels is averaged over every unified voxel, projected, and the
-        levels summed on the union of their sites; then BN + ReLU on those sites.
+        levels summed on the union of their sites; then BN + ReLU on those sites. ``token_rows``: as
+        ``forward_levels`` (the LiDAR branch's masked voxels, kept).
         """
         ops = self.ops
-        levels = self.forward_levels(voxels)
+        levels = self.forward_levels(voxels, token_rows)
         unified = self.grid.shape_zyx
         B = int(voxels.batch_size)
         cells = B * math.prod(unified)

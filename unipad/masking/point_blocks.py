@@ -33,6 +33,24 @@ class PointMaskResult:
     voxel_keep: torch.Tensor
 
 
+def random_subset(frame: torch.Tensor, batch_size: int, ratio: float, generator: torch.Generator) -> torch.Tensor:
+    """[N] bool: exactly ``round(ratio * n_b)`` of the n_b items of each frame b, uniformly at random (each frame's
+    items ranked by a random score drawn from ``generator``).
+
+    Args:
+        frame: [N] long, the frame of each item.
+    """
+    device = frame.device
+    n = torch.bincount(frame, minlength=batch_size)
+    n_mask = torch.round(n.double() * ratio).long()
+    score = torch.rand(frame.numel(), generator=generator, device=generator.device, dtype=torch.float64)
+    order = torch.argsort(frame.to(score.device).double() * 2.0 + score).to(device)  # frame-major, shuffled
+    start = torch.cumsum(n, 0) - n
+    rank = torch.empty_like(order)
+    rank[order] = torch.arange(order.numel(), device=device) - start[frame[order]]
+    return rank < n_mask[frame]
+
+
 class BlockPointMask:
     """Mask random blocks of input voxels.
 
@@ -71,16 +89,7 @@ class BlockPointMask:
         blk = coords[:, 1:] // bzyx
         key = ((coords[:, 0] * Zb + blk[:, 0]) * Yb + blk[:, 1]) * Xb + blk[:, 2]
         blocks, inverse = torch.unique(key, sorted=True, return_inverse=True)  # non-empty, frame-major
-        frame = blocks // (Zb * Yb * Xb)
-        n_nonempty = torch.bincount(frame, minlength=B)
-        n_mask = torch.round(n_nonempty.double() * self.ratio).long()
-        # a uniformly random subset per frame: rank the blocks of each frame by a random score
-        score = torch.rand(blocks.numel(), generator=generator, device=generator.device, dtype=torch.float64)
-        order = torch.argsort(frame.to(score.device).double() * 2.0 + score).to(device)  # frame-major, shuffled
-        start = torch.cumsum(n_nonempty, 0) - n_nonempty
-        rank = torch.empty_like(order)
-        rank[order] = torch.arange(order.numel(), device=device) - start[frame[order]]
-        block_masked = rank < n_mask[frame]
+        block_masked = random_subset(blocks // (Zb * Yb * Xb), B, self.ratio, generator)
         keep = ~block_masked[inverse]
         masked = torch.zeros(B * Zb * Yb * Xb, dtype=torch.bool, device=device)
         masked[blocks[block_masked]] = True

@@ -50,9 +50,11 @@ def test_pointcept_defaults_layout_and_parameter_count():
     assert [m.block0.conv1.in_channels for m in enc.dec] == [96 + 32, 96 + 32, 128 + 64, 256 + 128]
     assert [m.block0.conv1.indice_key for m in enc.dec] == ["subm0", "subm1", "subm2", "subm3"]
     assert enc.unet_channels == 96
-    unet = sum(p.numel() for n, p in enc.named_parameters() if not n.startswith("neck"))
+    # Pointcept's U-Net, plus UniPAD's SpUNetBase mask token mtoken [1, in_channels] (Pointcept has none)
+    unet = sum(p.numel() for n, p in enc.named_parameters() if not n.startswith(("neck", "mtoken")))
     assert unet == _pointcept_param_count(4, 32, (32, 64, 128, 256, 256, 128, 96, 96), (2, 3, 4, 6, 2, 2, 2, 2))
     assert unet == 39_147_904
+    assert enc.mtoken.shape == (1, 4)
 
 
 def _tiny(neck_scales: int = 1, stride=(2, 2, 2)) -> SpUNetV1m1Encoder:
@@ -101,7 +103,7 @@ def test_neck_is_the_mean_of_the_unet_output_per_unified_voxel_and_backward_reac
     enc.train()
     (enc(vox) ** 2).sum().backward()
     missing = [n for n, p in enc.named_parameters() if p.grad is None or not p.grad.abs().sum() > 0]
-    assert missing == []
+    assert missing == ["mtoken"]  # the mask token only enters with masked rows (test_spunet_mask_token.py)
 
 
 def test_export_loads_strictly_into_the_segmentation_unet(tmp_path):

@@ -38,9 +38,11 @@ import os
 import platform
 import resource
 import statistics
+import sys
 import time
 from pathlib import Path
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # this checkout's unipad: an A/B from a worktree measures its tree
 RESULTS = Path(__file__).resolve().parent / "results" / "render.json"
 
 SHAPES = {

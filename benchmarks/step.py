@@ -36,6 +36,7 @@ from hydra.core.global_hydra import GlobalHydra
 from hydra.utils import instantiate
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))  # this checkout's unipad, not the installed one: an A/B from a worktree measures its tree
 CASES = {
     "lidar": ["modality=lidar"],
     "lidar (dense3d=none)": ["modality=lidar", "dense3d=none"],

@@ -100,7 +100,15 @@ class CameraBranch(nn.Module):
         """Separately loadable parts for fine-tuning (the paper's Table 16 ablates them)."""
         return {"camera_encoder": self.backbone, "fpn": self.fpn, "view_transform": self.view_transform}
 
-    def forward(self, batch: SensorBatch, generator: torch.Generator | None = None) -> CameraBranchOutput:
+    def image_levels(
+        self, batch: SensorBatch, generator: torch.Generator | None = None
+    ) -> tuple[list[torch.Tensor], torch.Tensor | None, tuple[int, int]]:
+        """Masked images -> backbone -> FPN, without the lift.
+
+        Returns:
+            the FPN levels, each [B, N, C, h_l, w_l] (fine to coarse); the patch visibility [B*N, 1, h, w] bool
+            (None when unmasked); (H, W) of the padded images.
+        """
         if batch.images is None or batch.lidar2img is None:
             raise ValueError("the camera branch (modality=camera or fusion) needs images and lidar2img in the batch: "
                              f"expected data.load_images=true and data with cameras (got images="
@@ -119,7 +127,11 @@ class CameraBranch(nn.Module):
             # normalised, padded images as the official detectors (UVTR's extract_img_feat)
             images = self.grid_mask(images, generator)
         levels = self.fpn(self.backbone(images, visible))
-        levels = [lv.view(B, N, *lv.shape[1:]) for lv in levels]
+        return [lv.view(B, N, *lv.shape[1:]) for lv in levels], visible, (Hp, Wp)
+
+    def forward(self, batch: SensorBatch, generator: torch.Generator | None = None) -> CameraBranchOutput:
+        levels, visible, (Hp, Wp) = self.image_levels(batch, generator)
+        B, N = batch.images.shape[:2]
         out = self.view_transform(levels, batch.lidar2img, (Hp, Wp))
         return CameraBranchOutput(
             volume=VoxelVolume(out.volume, self.grid),

@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 import torch
 from torch import nn
 
+from unipad.geometry import VolumeGrid
 from unipad.types import BranchOutput, SensorBatch, VoxelVolume
 
 
@@ -20,17 +21,23 @@ class PretextInput:
     """One step's encoder outputs.
 
     Attributes:
-        volume: the projected unified volume, features [B, C, Z, Y, X] float32 on its grid (LiDAR frame, metres).
+        volume: the projected unified volume, features [B, C, Z, Y, X] float32 on its grid (LiDAR frame, metres);
+            None for pretexts without ``needs_volume`` (the task does not build it).
         batch: the unmasked batch (targets come from it: points, calibrations, depth).
-        outs: each branch's output (``masked`` [B, Z, Y, X] for the LiDAR branch's block mask).
+        outs: each branch's output (``masked`` [B, Z, Y, X] for the LiDAR branch's block mask); empty without
+            ``needs_volume``.
         image_levels: the camera branch's FPN outputs, each [B*N, C, h_l, w_l] (fine to coarse, on the images padded
-            to ``outs[i].image_hw``), for pretexts with ``needs_image_features``; else None.
+            to ``image_hw``), for pretexts with ``needs_image_features``; else None.
+        image_hw: (H, W) of those padded images, with ``image_levels``; else None.
+        grid: the unified grid (its ``scene_scale`` normalises metres), always set by the task.
     """
 
-    volume: VoxelVolume
+    volume: VoxelVolume | None
     batch: SensorBatch
     outs: list[BranchOutput]
     image_levels: list[torch.Tensor] | None = None
+    image_hw: tuple[int, int] | None = None
+    grid: VolumeGrid | None = None
 
 
 @dataclass
@@ -50,6 +57,9 @@ class Pretext(nn.Module):
     """
 
     needs_image_features = False  # True: the task hands over the camera branch's FPN levels
+    # False (with needs_image_features): the task runs only the camera branch's backbone + FPN, no view transform,
+    # fuser or projection (inputs.volume None, inputs.outs empty)
+    needs_volume = True
 
     def __init__(self, loss_weights: dict[str, float], terms: tuple[str, ...]):
         super().__init__()

@@ -5,7 +5,9 @@ points projected into the images. Here a shared head (two 3x3 convs + ReLU, a 1x
 scale) reads every FPN level of the camera branch (the levels its view transform lifts), predicts camera z-depth as
 ``exp(scale_l * x + log(init_depth))`` and is compared with the LiDAR depth min-pooled to the level's stride
 (:func:`unipad.losses.depth.downsample_depth`), L1 in the normalised scene frame (metres * ``grid.scene_scale``,
-as the rendering objective's depth term). The view transform and the volume get no gradient.
+as the rendering objective's depth term). The task runs only the camera branch's backbone and FPN (no lift, no
+projection), so the exported view transform and projection stay at their initialisation, BatchNorm statistics
+included.
 """
 from __future__ import annotations
 
@@ -31,6 +33,7 @@ class ImageDepthPretext(Pretext):
     """
 
     needs_image_features = True
+    needs_volume = False  # the FPN levels only: the task skips the lift and the projection
 
     def __init__(self, in_channels: int | None, width: int = 64, init_depth: float = 10.0,
                  loss_weights: dict[str, float] | None = None):
@@ -55,13 +58,12 @@ class ImageDepthPretext(Pretext):
 
     def forward(self, inputs: PretextInput, generator: torch.Generator | None = None) -> PretextOutput:
         batch, levels = inputs.batch, inputs.image_levels
-        cam = next((o for o in inputs.outs if getattr(o, "image_hw", None) is not None), None)
-        if levels is None or cam is None or batch.lidar2img is None:
+        if levels is None or inputs.image_hw is None or batch.lidar2img is None:
             raise ValueError("pretext=depth: needs the camera branch (modality=camera or fusion)")
-        Hp, Wp = cam.image_hw
+        Hp, Wp = inputs.image_hw
         gt = lidar_depth_image(batch.points, batch.points_batch, batch.lidar2img, batch.image_hw)  # [B, N, H, W]
         gt = F.pad(gt, (0, Wp - gt.shape[-1], 0, Hp - gt.shape[-2])).float()
-        scale = inputs.volume.grid.scene_scale
+        scale = inputs.grid.scene_scale
         errs, counts, sums = [], [], {}
         for i, d in enumerate(self.predict(levels)):
             h, w = d.shape[-2:]

@@ -79,9 +79,12 @@ class PretrainTask(VolumeTask):
         self.pretext = pretext
         self._image_levels = _KeepOutput()
         if pretext is not None and pretext.needs_image_features:
-            for branch in self.branches.values():  # the camera branch's FPN output, kept for the pretext
-                if hasattr(branch, "fpn"):
-                    branch.fpn.register_forward_hook(self._image_levels)
+            cameras = [b for b in self.branches.values() if hasattr(b, "fpn")]
+            if not pretext.needs_volume and len(cameras) != 1:
+                raise ValueError(f"task.pretext={type(pretext).__name__} reads the camera branch's FPN levels: "
+                                 f"expected one camera branch (modality=camera or fusion), got {len(cameras)}")
+            for branch in cameras:  # the camera branch's FPN output, kept for the pretext
+                branch.fpn.register_forward_hook(self._image_levels)
         self.loss_weights = {k: float(v) for k, v in (loss_weights or {"depth": 10.0}).items()}
         unknown = set(self.loss_weights) - {"depth", "rgb", "depth_net"}
         if unknown:
@@ -130,12 +133,19 @@ class PretrainTask(VolumeTask):
         """(total, terms, sums) of the pretext on this batch; its draws (query points, target subsets) use the
         ``rays`` stream, which the rendering objective would spend on ray selection."""
         self._image_levels.output = None
-        volume, outs = self.encode(batch, gen("mask"))
-        with torch.autocast(volume.features.device.type, enabled=False):  # float32, as the render head
-            volume = VoxelVolume(volume.features.float(), volume.grid)
+        if self.pretext.needs_volume:
+            volume, outs = self.encode(batch, gen("mask"))
+            image_hw = next((o.image_hw for o in outs if getattr(o, "image_hw", None) is not None), None)
+        else:  # the camera branch's backbone + FPN only: no lift, fuser or projection (nothing of them is trained)
+            camera = next(b for b in self.branches.values() if hasattr(b, "fpn"))
+            volume, outs = None, []
+            _, _, image_hw = camera.image_levels(batch, gen("mask"))
+        with torch.autocast(batch.points.device.type, enabled=False):  # float32, as the render head
+            if volume is not None:
+                volume = VoxelVolume(volume.features.float(), volume.grid)
             levels = self._image_levels.output
             levels = None if levels is None else [lv.float() for lv in levels]
-            res = self.pretext(PretextInput(volume, batch, outs, levels), gen("pretext"))
+            res = self.pretext(PretextInput(volume, batch, outs, levels, image_hw, self.grid), gen("pretext"))
         self._image_levels.output = None
         return self.pretext.total(res.terms), res.terms, res.sums
 

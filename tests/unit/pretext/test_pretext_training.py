@@ -80,9 +80,7 @@ def _fixed_inputs(with_mask=False):
         masked = torch.zeros(1, *GRID.shape_zyx, dtype=torch.bool)
         masked[0, zyx[inside, 0], zyx[inside, 1], zyx[inside, 2]] = True
     levels = [torch.randn(2, 8, 32 // s, 32 // s, generator=g) for s in (4, 8)]  # 24 x 32 images padded to 32
-    out = BranchOutput(vol, masked)
-    out.image_hw = (32, 32)
-    return PretextInput(vol, batch, [out], levels)
+    return PretextInput(vol, batch, [BranchOutput(vol, masked)], levels, (32, 32), GRID)
 
 
 @pytest.mark.parametrize("make, with_mask", [
@@ -112,3 +110,20 @@ def test_mae_needs_the_lidar_mask():
 def test_unknown_loss_weight_is_refused():
     with pytest.raises(ValueError, match=r"pretext.loss_weights: unknown term\(s\) \['rgb'\]"):
         OccupancyPretext(8, loss_weights={"occupancy": 1.0, "rgb": 1.0})
+
+
+def test_the_depth_pretext_skips_the_lift_and_matches_the_full_path(tmp_path):
+    """pretext=depth reads only the FPN levels: its step runs no view transform or projection, and its loss equals
+    the one of the full path (lift + projection built, then ignored)."""
+    cfg = compose_config(["preset=test", "pretext=depth", *CAMERA], run_dir=tmp_path)
+    torch.manual_seed(0)
+    task = instantiate(cfg.task, run_config=None)
+    calls = []
+    for part in (task.branches["camera"].view_transform, task.projection):
+        part.register_forward_hook(lambda *_: calls.append(1))
+    batch = make_batch()
+    fast, terms, _ = task.shared_step(batch, "train", 0)
+    assert not calls and set(terms) == {"depth"}
+    task.pretext.needs_volume = True  # the full path, on this instance only
+    full, _, _ = task.shared_step(batch, "train", 0)
+    assert calls and torch.equal(fast, full)

@@ -23,8 +23,7 @@ def main(cfg: DictConfig) -> float | None:
     from hydra.core.hydra_config import HydraConfig
     from hydra.types import RunMode
 
-    from unipad.app.run import guarded_train
-    from unipad.app.stages import run_stages
+    from unipad.app.config_checks import check_config
     from unipad.sweeps.sweep_job import run_sweep_job
 
     hc = HydraConfig.get()
@@ -38,6 +37,10 @@ def main(cfg: DictConfig) -> float | None:
 
     def run() -> tuple[str, str, float | None]:  # (last stage, its optimized metric, the metric's last value)
         check_recipe(cfg, hc.runtime.choices, list(hc.overrides.task))
+        check_config(cfg)  # before Lightning's import (~4 s): a bad value is answered at once (train() checks again)
+        from unipad.app.run import guarded_train
+        from unipad.app.stages import run_stages
+
         metrics = run_stages(cfg, guarded_train, compose, hc.job.config_name, list(hc.overrides.task))
         metric = (stages[-1] if stages else cfg).get("optimized_metric", "val/loss")
         return ("finetune" if stages else "pretrain"), metric, metrics.get(metric)

@@ -2,7 +2,9 @@
 training run's own final validation numbers; predictions and pictures are written per frame."""
 from __future__ import annotations
 
+import importlib.util
 import json
+import re
 import subprocess
 import sys
 
@@ -96,7 +98,7 @@ def test_devkit_scored_detection_eval_matches_training(tmp_path):
     assert list((run / "eval_finetuned" / "detection").rglob("metrics_summary.json"))
 
 
-def test_cli_eval_recomposes_a_group_from_the_stored_command_line_and_refuses_bad_input(tmp_path):
+def test_cli_eval_recomposes_a_group_from_the_stored_command_line_and_refuses_bad_input(tmp_path, capsys):
     run = tmp_path / "cli"
     out = subprocess.run([sys.executable, "train.py", *QUICK, f"hydra.run.dir={run}"], cwd=ROOT,
                          capture_output=True, text=True, timeout=600, check=False)
@@ -111,16 +113,23 @@ def test_cli_eval_recomposes_a_group_from_the_stored_command_line_and_refuses_ba
     ok = cli(f"ckpt={run / 'pretrained.pt'}", f"out={tmp_path / 'e'}", "data.val_frames_per_scene=2", "threads=1")
     assert ok.returncode == 0, ok.stderr[-2000:]
     assert "val/depth_abs_rel" in json.loads((tmp_path / "e" / "metrics.json").read_text())["metrics"]
+    bad = cli("out=x")  # the real process: exit code 2, one line
+    assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1, bad.stderr
+    assert bad.stderr.startswith("error: eval: ckpt= is required"), bad.stderr
+    # the rest through eval.py's main in this process (the same run_tool; no interpreter start per case)
+    spec = importlib.util.spec_from_file_location("eval_script", ROOT / "eval.py")
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    capsys.readouterr()
     for args, message in [
         ((f"ckpt={run / 'pretrained.pt'}", "data=nuscenes"), r"^error: data\.root: a value is required"),
         ((f"ckpt={run / 'pretrained.pt'}", "encoder.channels=[1,2]"), r"^error: ckpt=.*change the model .*encoder"),
         ((f"ckpt={run / 'pretrained.pt'}", "data.nokey=1"), r"^error: data\.nokey: not a key"),
-        (("out=x",), r"^error: eval: ckpt= is required"),
         ((f"ckpt={run / 'config.yaml'}",), r"^error: ckpt=.*truncated or corrupt"),
     ]:
-        bad = cli(*args)
-        assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1, (args, bad.stderr[-1500:])
-        assert __import__("re").search(message, bad.stderr), (args, bad.stderr)
+        rc, err = script.main(list(args)), capsys.readouterr().err
+        assert rc == 2 and len(err.strip().splitlines()) == 1, (args, err[-1500:])
+        assert re.search(message, err), (args, err)
 
 
 def test_saved_run_config_redirects_the_run_folder_and_drops_the_handoff(tmp_path):

@@ -3,6 +3,7 @@ names the run reads, identical to frames generated on the fly; cached files veri
 two at once on one frame cache or one nuScenes export leave it whole, written once; bad arguments are one line."""
 from __future__ import annotations
 
+import importlib.util
 import logging
 import multiprocessing as mp
 import os
@@ -99,12 +100,22 @@ def test_synthetic_nuscenes_is_exported_and_real_data_refused(tmp_path):
         (["data.cache_dir=null"], r"^error: prepare_data: data.cache_dir=null: the synthetic frames would not be kept"),
     ],
 )
-def test_bad_arguments_are_one_line(args, message, tmp_path):
-    res = subprocess.run([sys.executable, "prepare_data.py", "preset=test", *args], cwd=ROOT, capture_output=True,
-                         text=True, timeout=300, check=False)
-    assert res.returncode == 2, res.stderr
-    lines = res.stderr.strip().splitlines()
-    assert len(lines) == 1 and re.match(message, lines[0]), res.stderr
+def test_bad_arguments_are_one_line(args, message, tmp_path, capsys):
+    """The first case as the real process (exit code 2, one stderr line); the others through the script's ``main`` in
+    this process (the same code after the interpreter's start, ~5 s of imports saved per case)."""
+    if args == ["workers=0"]:
+        res = subprocess.run([sys.executable, "prepare_data.py", "preset=test", *args], cwd=ROOT, capture_output=True,
+                             text=True, timeout=300, check=False)
+        rc, err = res.returncode, res.stderr
+    else:
+        spec = importlib.util.spec_from_file_location("prepare_data_script", ROOT / "prepare_data.py")
+        script = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(script)
+        capsys.readouterr()
+        rc, err = script.main(["preset=test", *args]), capsys.readouterr().err
+    assert rc == 2, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and re.match(message, lines[0]), err
 
 
 def _twice_at_once(args: list[str], log: Path | None = None) -> list[int]:

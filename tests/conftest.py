@@ -38,6 +38,25 @@ def one_thread():
         yield
 
 
+@pytest.fixture
+def tool_logging():
+    """For a test that calls a script's ``main`` in-process (``run_tool`` re-configures the root logger onto the
+    current ``sys.stdout``, capsys' stream, closed when the test ends): afterwards the root logger's handlers and
+    level are what they were, so later tests in the worker do not log into a closed stream."""
+    import logging
+
+    root = logging.getLogger()
+    handlers, level = root.handlers[:], root.level
+    captured = logging._warnings_showwarning is not None  # logging.captureWarnings(True) in effect
+    yield
+    for h in root.handlers:
+        if h not in handlers:
+            h.close()
+    root.handlers[:] = handlers
+    root.setLevel(level)
+    logging.captureWarnings(captured)
+
+
 def add_trainer_callback(monkeypatch, callback) -> None:
     """Make ``unipad.app.run`` put ``callback`` first on the Trainer it instantiates (to observe a real run)."""
     import lightning as L

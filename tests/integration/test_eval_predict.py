@@ -98,7 +98,7 @@ def test_devkit_scored_detection_eval_matches_training(tmp_path):
     assert list((run / "eval_finetuned" / "detection").rglob("metrics_summary.json"))
 
 
-def test_cli_eval_recomposes_a_group_from_the_stored_command_line_and_refuses_bad_input(tmp_path, capsys):
+def test_cli_eval_recomposes_a_group_from_the_stored_command_line_and_refuses_bad_input(tmp_path, capsys, tool_logging):
     run = tmp_path / "cli"
     out = subprocess.run([sys.executable, "train.py", *QUICK, f"hydra.run.dir={run}"], cwd=ROOT,
                          capture_output=True, text=True, timeout=600, check=False)

@@ -100,7 +100,7 @@ def test_synthetic_nuscenes_is_exported_and_real_data_refused(tmp_path):
         (["data.cache_dir=null"], r"^error: prepare_data: data.cache_dir=null: the synthetic frames would not be kept"),
     ],
 )
-def test_bad_arguments_are_one_line(args, message, tmp_path, capsys):
+def test_bad_arguments_are_one_line(args, message, tmp_path, capsys, tool_logging):
     """The first case as the real process (exit code 2, one stderr line); the others through the script's ``main`` in
     this process (the same code after the interpreter's start, ~5 s of imports saved per case)."""
     if args == ["workers=0"]:

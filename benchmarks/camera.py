@@ -6,10 +6,10 @@
     python benchmarks/camera.py --collect-ablation NAME RUN_DIR   # one-variable runs, see below
 
 The protocol is v3: the fine-tunes read 32 labelled scenes for 1664 steps (``FINETUNE_DATA``, ``FINETUNE_EPOCHS``;
-v2), and the UniPAD pre-training reads the same 32 scenes without labels for 1280 steps (``PRETRAIN_DATA``,
+v2; v4: below 100 % labels the same 1664 steps as a step budget, ``FINETUNE_STEPS``), and the UniPAD pre-training reads the same 32 scenes without labels for 1280 steps (``PRETRAIN_DATA``,
 ``PRETRAIN_EPOCHS``; v3: v2 pre-trained on 4 scenes for 640 steps). Earlier protocols' results are in
-``docs/results/camera/v1_4scenes/`` (4 labelled scenes, 400 steps) and ``v2_pool4/`` (the 4-scene pre-training and
-the fine-tune from it) and are not collated.
+``docs/results/camera/v1_4scenes/`` (4 labelled scenes, 400 steps), ``v2_pool4/`` (the 4-scene pre-training and
+the fine-tune from it) and ``v3_5pct_84steps/`` (the 5 % arms at 13 epochs = 84 steps) and are not collated.
 
 Jobs (each a real ``python train.py`` run in ``<work-dir>/<name>``, reused when its export exists; an interrupted
 one resumes from its last checkpoint):
@@ -54,8 +54,12 @@ BACKBONE = ["encoder=convnext_nano"]
 PRETRAIN_DATA = ["data.train_scenes=32"]
 PRETRAIN_EPOCHS = 10
 FINETUNE_EPOCHS = 13
-FINETUNE_DATA = ["data.version=v1.0-trainval", "data.train_scenes=32", "data.val_scenes=4",
-                 "trainer.check_val_every_n_epoch=2"]
+FINETUNE_DATA = ["data.version=v1.0-trainval", "data.train_scenes=32", "data.val_scenes=4"]
+# v4, fractions below 100 %: the 100 % arm's step budget (13 epochs x 128 steps) and validation spacing (every 2
+# epochs = 256 steps) as a step budget. v3 gave them the 13 epochs too: on 5 % of the 256 frames that is 84 steps, and
+# both arms stayed at the floor (test mAP 0.0003; docs/results/camera/v3_5pct_84steps/). The 100 % arm is unchanged.
+FINETUNE_STEPS = 1664
+FINETUNE_VAL_EVERY = 256
 # the test world's scenes (--test-seed): pre-trainings on 4 validation scenes of 4 frames, detectors on 8 scenes
 TEST_SCENES = {"pretrain": ["data.val_scenes=4", "data.val_frames_per_scene=4"],
                "detection": ["data.version=v1.0-trainval", "data.train_scenes=1", "data.val_scenes=8"]}
@@ -78,8 +82,13 @@ def job_overrides(name: str, work: Path) -> list[str]:
         return ["modality=camera", *BACKBONE, "encoder.init=stage", f"encoder.weights={spark}", *PRETRAIN_DATA,
                 f"trainer.max_epochs={PRETRAIN_EPOCHS}", "callbacks.render_maps.every_n_epochs=5", f"seed={seed}"]
     fraction = float(rest.partition("_")[0].removeprefix("f"))
+    if fraction < 1.0:
+        schedule = ["trainer.max_epochs=-1", f"trainer.max_steps={FINETUNE_STEPS}",
+                    "trainer.check_val_every_n_epoch=null", f"trainer.val_check_interval={FINETUNE_VAL_EVERY}"]
+    else:
+        schedule = [f"trainer.max_epochs={FINETUNE_EPOCHS}", "trainer.check_val_every_n_epoch=2"]
     common = ["task=detection", "modality=camera", "data=synthetic_nuscenes", *BACKBONE, f"seed={seed}",
-              f"data.label_fraction={fraction}", *FINETUNE_DATA, f"trainer.max_epochs={FINETUNE_EPOCHS}"]
+              f"data.label_fraction={fraction}", *FINETUNE_DATA, *schedule]
     if kind == "scratch":
         return [*common, "encoder.init=stage", f"encoder.weights={work / 'semantic2d' / 'pretrained.pt'}"]
     if kind == "unipad":

@@ -30,8 +30,12 @@ def test_every_job_composes_and_passes_the_checks(name, tmp_path):
         assert cfg.encoder.weights.endswith("semantic2d/pretrained.pt") and cfg.pretrained is None
         assert cfg.data.label_fraction == 0.05
     if name.startswith(("scratch", "unipad")):  # protocol v2: 32 labelled scenes, 1664 steps, both arms alike
-        assert cfg.data.train_scenes == 32 and cfg.data.val_scenes == 4 and cfg.trainer.max_epochs == 13
-        assert cfg.data.version == "v1.0-trainval" and cfg.trainer.check_val_every_n_epoch == 2
+        assert cfg.data.train_scenes == 32 and cfg.data.val_scenes == 4 and cfg.data.version == "v1.0-trainval"
+    if name.endswith("f1.0_s2"):  # 100 %: 13 epochs of 128 steps, validated every 2
+        assert cfg.trainer.max_epochs == 13 and cfg.trainer.check_val_every_n_epoch == 2
+    if name.endswith("f0.05_s1"):  # v4, below 100 %: the same 1664 steps as a budget, validated every 256
+        assert cfg.trainer.max_epochs == -1 and cfg.trainer.max_steps == 1664
+        assert cfg.trainer.check_val_every_n_epoch is None and cfg.trainer.val_check_interval == 256
     if name.startswith("unipad"):
         assert cfg.pretrained.endswith("pretrain_s2/pretrained.pt") and cfg.encoder.init == "random"
     assert camera.depends_on(name) == {"spark2d": [], "semantic2d": [], "mono3d2d": [], "pretrain_s1": ["spark2d"],

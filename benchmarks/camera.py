@@ -5,9 +5,10 @@
         [--out docs/results/camera.json]
     python benchmarks/camera.py --collect-ablation NAME RUN_DIR   # one-variable runs, see below
 
-The protocol is v3: the fine-tunes read 32 labelled scenes for 1664 steps (``FINETUNE_DATA``, ``FINETUNE_EPOCHS``;
-v2; v4: below 100 % labels the same 1664 steps as a step budget, ``FINETUNE_STEPS``), and the UniPAD pre-training reads the same 32 scenes without labels for 1280 steps (``PRETRAIN_DATA``,
-``PRETRAIN_EPOCHS``; v3: v2 pre-trained on 4 scenes for 640 steps). Earlier protocols' results are in
+The protocol is v4: the fine-tunes read 32 labelled scenes for 1664 steps (``FINETUNE_DATA``, ``FINETUNE_EPOCHS``;
+v2; v4: below 100 % labels the same 1664 steps as a step budget, ``FINETUNE_STEPS``), and the UniPAD pre-training
+reads the same 32 scenes without labels for 1280 steps (``PRETRAIN_DATA``, ``PRETRAIN_EPOCHS``; v3: v2 pre-trained
+on 4 scenes for 640 steps). Earlier protocols' results are in
 ``docs/results/camera/v1_4scenes/`` (4 labelled scenes, 400 steps), ``v2_pool4/`` (the 4-scene pre-training and
 the fine-tune from it) and ``v3_5pct_84steps/`` (the 5 % arms at 13 epochs = 84 steps) and are not collated.
 

@@ -51,10 +51,11 @@ def measure(tree: Path, overrides: list[str], preset: str, repeats: int) -> dict
     from hydra.utils import instantiate
 
     import unipad  # registers the config resolvers
-    from unipad.tasks.detection import DetectionTask
-    from unipad.tasks.pretrain import PretrainTask
 
     GlobalHydra.instance().clear()
+    # this tree's step.py for the per-task loss; imported after ``unipad``, so unipad's submodules still come from
+    # ``tree`` (step.py puts its own tree first on sys.path, but a package's submodules follow its __path__)
+    from step import step_loss
     with initialize_config_dir(config_dir=str(Path(tree).resolve() / "conf"), version_base="1.3"):
         cfg = compose("train", overrides=[f"preset={preset}", "paths.run_dir=/tmp/unipad-step-ab",
                                           "data.num_workers=0", "data.cache_dir=null", *overrides])
@@ -63,19 +64,11 @@ def measure(tree: Path, overrides: list[str], preset: str, repeats: int) -> dict
     batch = next(iter(dm.train_dataloader()))
     task = instantiate(cfg.task).train()
 
-    def loss(i: int) -> torch.Tensor:
-        if isinstance(task, PretrainTask):
-            return task.shared_step(batch, "train", i)[0]
-        if isinstance(task, DetectionTask):
-            return task.shared_step(batch)[0]
-        logits = task(batch.points, batch.points_batch, batch.batch_size)  # segmentation
-        return task.losses(logits, task.targets(batch))[0]
-
     opt = torch.optim.AdamW([p for p in task.parameters() if p.requires_grad], lr=1e-5)
     times = []
     for i in range(repeats + 1):  # the first step warms up
         t0 = time.perf_counter()
-        loss(i).backward()
+        step_loss(task, batch, i).backward()
         opt.step()
         opt.zero_grad(set_to_none=True)
         times.append(time.perf_counter() - t0)

@@ -79,15 +79,19 @@ class BlockPointMask:
             )
         return tuple(s // b for s, b in zip(spatial_shape, bzyx))
 
+    def block_keys(self, coords: torch.Tensor, block_shape: tuple[int, int, int]) -> torch.Tensor:
+        """[V] long: each voxel's block as a frame-major index into [B, Zb, Yb, Xb] (coords [V, 4] (b, z, y, x))."""
+        Zb, Yb, Xb = block_shape
+        coords = coords.long()
+        blk = coords[:, 1:] // torch.tensor(self.block_size[::-1], device=coords.device)
+        return ((coords[:, 0] * Zb + blk[:, 0]) * Yb + blk[:, 1]) * Xb + blk[:, 2]
+
     def __call__(self, voxels: Voxels, generator: torch.Generator) -> PointMaskResult:
         """Mask ``voxels`` (coords [V, 4] (b, z, y, x)) with randomness from ``generator``."""
         Zb, Yb, Xb = self.block_shape(voxels.spatial_shape)
         B = int(voxels.batch_size)
-        coords = voxels.coords.long()
-        device = coords.device
-        bzyx = torch.tensor(self.block_size[::-1], device=device)
-        blk = coords[:, 1:] // bzyx
-        key = ((coords[:, 0] * Zb + blk[:, 0]) * Yb + blk[:, 1]) * Xb + blk[:, 2]
+        device = voxels.coords.device
+        key = self.block_keys(voxels.coords, (Zb, Yb, Xb))
         blocks, inverse = torch.unique(key, sorted=True, return_inverse=True)  # non-empty, frame-major
         block_masked = random_subset(blocks // (Zb * Yb * Xb), B, self.ratio, generator)
         keep = ~block_masked[inverse]

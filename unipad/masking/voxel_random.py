@@ -64,18 +64,15 @@ class RandomVoxelMask(BlockPointMask):
         """Mask ``voxels`` (coords [V, 4] (b, z, y, x)) with randomness from ``generator``."""
         Zb, Yb, Xb = self.block_shape(voxels.spatial_shape)
         B = int(voxels.batch_size)
-        coords = voxels.coords.long()
-        masked = random_subset(coords[:, 0], B, self.ratio, generator)  # [V]
-        blk = coords[:, 1:] // torch.tensor(self.block_size[::-1], device=coords.device)
-        cell = ((coords[:, 0] * Zb + blk[:, 0]) * Yb + blk[:, 1]) * Xb + blk[:, 2]
-        cells = torch.zeros(B * Zb * Yb * Xb, dtype=torch.bool, device=coords.device)
+        masked = random_subset(voxels.coords[:, 0].long(), B, self.ratio, generator)  # [V]
+        cell = self.block_keys(voxels.coords, (Zb, Yb, Xb))
+        cells = torch.zeros(B * Zb * Yb * Xb, dtype=torch.bool, device=cell.device)
         cells[cell] = True  # occupied ...
         cells[cell[~masked]] = False  # ... with no visible voxel
         shape = tuple(voxels.spatial_shape)
-        if self.keep_masked:
-            keep = torch.ones_like(masked)
-            return VoxelMaskResult(Voxels(voxels.features, voxels.coords, shape, B), cells.view(B, Zb, Yb, Xb),
-                                   (Zb, Yb, Xb), keep, token_rows=masked)
-        keep = ~masked
-        return VoxelMaskResult(Voxels(voxels.features[keep], voxels.coords[keep], shape, B),
-                               cells.view(B, Zb, Yb, Xb), (Zb, Yb, Xb), keep)
+        if self.keep_masked:  # every row stays; the masked ones get the encoder's token
+            visible, keep, token_rows = Voxels(voxels.features, voxels.coords, shape, B), torch.ones_like(masked), masked
+        else:
+            keep, token_rows = ~masked, None
+            visible = Voxels(voxels.features[keep], voxels.coords[keep], shape, B)
+        return VoxelMaskResult(visible, cells.view(B, Zb, Yb, Xb), (Zb, Yb, Xb), keep, token_rows=token_rows)

@@ -78,13 +78,15 @@ class PretrainTask(VolumeTask):
         self.rays = rays
         self.pretext = pretext
         self._image_levels = _KeepOutput()
+        self._camera: str | None = None  # the camera branch's name, for pretexts without needs_volume
         if pretext is not None and pretext.needs_image_features:
-            cameras = [b for b in self.branches.values() if hasattr(b, "fpn")]
+            cameras = [name for name, b in self.branches.items() if hasattr(b, "fpn")]
             if not pretext.needs_volume and len(cameras) != 1:
                 raise ValueError(f"task.pretext={type(pretext).__name__} reads the camera branch's FPN levels: "
                                  f"expected one camera branch (modality=camera or fusion), got {len(cameras)}")
-            for branch in cameras:  # the camera branch's FPN output, kept for the pretext
-                branch.fpn.register_forward_hook(self._image_levels)
+            self._camera = cameras[0] if cameras else None  # a name: a module attribute would register it twice
+            for name in cameras:  # the camera branch's FPN output, kept for the pretext
+                self.branches[name].fpn.register_forward_hook(self._image_levels)
         self.loss_weights = {k: float(v) for k, v in (loss_weights or {"depth": 10.0}).items()}
         unknown = set(self.loss_weights) - {"depth", "rgb", "depth_net"}
         if unknown:
@@ -137,9 +139,8 @@ class PretrainTask(VolumeTask):
             volume, outs = self.encode(batch, gen("mask"))
             image_hw = next((o.image_hw for o in outs if getattr(o, "image_hw", None) is not None), None)
         else:  # the camera branch's backbone + FPN only: no lift, fuser or projection (nothing of them is trained)
-            camera = next(b for b in self.branches.values() if hasattr(b, "fpn"))
             volume, outs = None, []
-            _, _, image_hw = camera.image_levels(batch, gen("mask"))
+            _, _, image_hw = self.branches[self._camera].image_levels(batch, gen("mask"))
         with torch.autocast(batch.points.device.type, enabled=False):  # float32, as the render head
             if volume is not None:
                 volume = VoxelVolume(volume.features.float(), volume.grid)

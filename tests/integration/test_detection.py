@@ -110,11 +110,12 @@ def test_overfit_one_scene_reaches_devkit_map(tmp_path):
 
 
 def test_uvtr_head_overfits_one_scene_to_devkit_nds(tmp_path):
-    """The query head trained on one exported synthetic scene and scored on it by the devkit: NDS >= 0.8.
+    """The query head trained on one exported synthetic scene and scored on it by the devkit: mAP >= 0.8, NDS >= 0.7.
 
-    Velocity is the slowest part of the box to learn for the query head (one sweep: it is memorised per object),
-    hence a longer schedule than the center head's test."""
-    steps = 1000
+    500 steps (2026-12-25, one thread: NDS 0.774, mAP 0.867, mATE 0.15, mAVE 1.32 against 1.73 untrained). Velocity
+    is the slowest part of the box to learn for the query head (one sweep: it is memorised per object): the same
+    run needs about 1000 steps for NDS >= 0.8 (this test's schedule until then, 100 s of the suite)."""
+    steps = 500
     epochs = steps // 3
     cfg = compose_config([
         "task=detection", "modality=lidar", "preset=test", "data=synthetic_nuscenes", "logger=none", "head=uvtr",
@@ -130,5 +131,5 @@ def test_uvtr_head_overfits_one_scene_to_devkit_nds(tmp_path):
     ], run_dir=tmp_path / "overfit")
     metrics = train(cfg)
     print({k: round(v, 4) for k, v in metrics.items() if k.startswith("val/")})  # shown with pytest -s
-    assert metrics["val/NDS"] >= 0.8, {k: round(v, 3) for k, v in metrics.items() if k.startswith("val/")}
-    assert metrics["val/mAP"] > 0.8
+    assert metrics["val/NDS"] >= 0.7, {k: round(v, 3) for k, v in metrics.items() if k.startswith("val/")}
+    assert metrics["val/mAP"] >= 0.8

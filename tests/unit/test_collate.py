@@ -120,3 +120,13 @@ def test_multirun_summary_writes_table_and_plot_and_exits_1_when_a_job_failed(tm
     assert "| 0.8 | 1.0000 | 1 | - |" in (sweep / "summary.md").read_text()
     with pytest.raises(ValueError, match="multirun_summary.stage='tune'"):
         MultirunSummary(stage="tune")
+
+
+def test_the_collator_starts_without_torch():
+    """``sweeps/collate.py`` reads JSON and YAML: importing it must not import torch (about 5 s of start-up per run;
+    unipad.artifacts.checkpoint imports torch inside the functions that use it)."""
+    import subprocess
+
+    code = "import sys, unipad.sweeps.collate; print(sorted(m for m in ('torch', 'lightning') if m in sys.modules))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True)
+    assert out.stdout.strip() == "[]", out.stdout

@@ -119,21 +119,29 @@ SWEEPS = sorted((ROOT / "sweeps").glob("*.yaml"))
 
 
 def compose_sweep(sweep: Path, overrides: list[str], run_dir: Path):
-    from hydra import compose, initialize_config_dir
-    from hydra.core.global_hydra import GlobalHydra
+    """The sweep file composed with ``overrides``; Hydra must be initialised on ``sweep.parent`` (the caller's
+    ``initialize_config_dir``: once per sweep, not per job, saves a third of each composition)."""
+    from hydra import compose
 
-    GlobalHydra.instance().clear()
-    with initialize_config_dir(config_dir=str(sweep.parent), version_base="1.3"):
-        return compose(
-            config_name=sweep.stem,
-            overrides=[f"hydra.searchpath=[file://{CONF}]", f"paths.run_dir={run_dir}", *overrides],
-            return_hydra_config=True,
-        )
+    return compose(
+        config_name=sweep.stem,
+        overrides=[f"hydra.searchpath=[file://{CONF}]", f"paths.run_dir={run_dir}", *overrides],
+        return_hydra_config=True,
+    )
 
 
 @pytest.mark.parametrize("sweep", SWEEPS, ids=[p.stem for p in SWEEPS])
 def test_every_sweep_composes_and_sweeps_existing_keys(sweep, tmp_path):
     """A renamed parameter must fail here: every swept key exists in the composed config."""
+    from hydra import initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(config_dir=str(sweep.parent), version_base="1.3"):
+        _check_sweep(sweep, tmp_path)
+
+
+def _check_sweep(sweep: Path, tmp_path: Path) -> None:
     cfg = compose_sweep(sweep, [], tmp_path)
     # the ablation pipeline (experiment=paper_abl_*) freezes the ConvNeXt stem: its users give trained weights
     init = OFFICIAL_INIT if int((cfg.get("encoder") or {}).get("frozen_stages", -1)) >= 0 else []

@@ -9,6 +9,9 @@ resolved run config), with the one-line errors naming the key that gave the path
 Lightning checkpoint, validated) and :func:`peek_checkpoint` (its entries, memory-mapped, for the step and the stored
 config) use it. :func:`load_user_file` reads a foreign file the user named (ImageNet / mmcv checkpoints).
 
+``torch`` is imported inside the functions that use it: the file helpers load without it, so the sweep collator
+(``sweeps/collate.py``) starts in about a second instead of the several that importing torch takes.
+
 A Lightning checkpoint is the dict Lightning saves, with unipad's ``unipad_config`` (the resolved run config) beside
 ``state_dict``, ``global_step``, the loops and the callback states (``unipad.callbacks.checkpointing`` writes it).
 """
@@ -25,11 +28,12 @@ import shutil
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
-
-import torch
+from typing import TYPE_CHECKING, Any
 
 from unipad.errors import STORAGE_ERRNOS, reason
+
+if TYPE_CHECKING:
+    import torch
 
 log = logging.getLogger("unipad")
 
@@ -126,6 +130,8 @@ def atomic_torch_save(obj: Any, path: str | os.PathLike) -> None:
 
     A crash at any moment leaves either the old file or the new one, never a partial one.
     """
+    import torch
+
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = _temp_file(path, ".tmp")
@@ -182,6 +188,8 @@ def read_torch_file(path: str | os.PathLike, key: str, missing: str = "file not 
     ``"<key>=<path>: <corrupt>"``, ``corrupt`` formatted with ``size`` (bytes), ``reason`` (``Type: first line``) and
     ``sentence`` (``Type: first sentence``).
     """
+    import torch
+
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{key}={path}: {missing}")
@@ -220,6 +228,8 @@ def load_user_file(path: Path, name: str) -> Any:
     """``torch.load`` of a checkpoint the user named: tensors only first, the full pickle when the file also
     pickles metadata (mmcv / timm / SparK files: argparse namespaces, numpy, config objects), since the user chose
     it. A file neither can read is one ValueError ``"<name>: cannot read as a torch file (Type: message)"``."""
+    import torch
+
     try:
         return torch.load(path, map_location="cpu", weights_only=True)
     except (pickle.UnpicklingError, RuntimeError, EOFError, AttributeError, ModuleNotFoundError):
@@ -231,6 +241,8 @@ def load_user_file(path: Path, name: str) -> Any:
 
 def non_finite_tensors(state: dict[str, torch.Tensor]) -> list[str]:
     """Names of floating tensors in a state dict that hold NaN or Inf."""
+    import torch
+
     return [k for k, v in state.items() if torch.is_tensor(v) and v.is_floating_point() and not torch.isfinite(v).all()]
 
 

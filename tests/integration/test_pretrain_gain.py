@@ -10,7 +10,7 @@ def test_quick_pretrain_gain_runs_and_reports_devkit_metrics(tmp_path):
     out = subprocess.run([sys.executable, "benchmarks/pretrain_gain.py", "--preset", "quick", "--only", "lidar_det",
                           "--fractions", "0.5", "--work-dir", str(tmp_path / "jobs"),
                           "--out", str(tmp_path / "res")],
-                         cwd=ROOT, capture_output=True, text=True, timeout=600)
+                         cwd=ROOT, capture_output=True, text=True, timeout=600, check=False)
     assert out.returncode == 0, out.stderr[-3000:]
     res = json.loads((tmp_path / "res" / "results.json").read_text())
     assert res["overrides"]["lidar_det"] == ["experiment=gain/quick/lidar_det"]  # each job kind is an experiment file

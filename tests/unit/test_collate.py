@@ -8,9 +8,9 @@ from pathlib import Path
 
 import pytest
 from omegaconf import OmegaConf
-from unipad.sweeps.multirun_summary import MultirunSummary
 
 from unipad.sweeps import collate
+from unipad.sweeps.multirun_summary import MultirunSummary
 from unipad.sweeps.sweep_job import read_job_status, run_sweep_job
 
 

@@ -1,4 +1,7 @@
-"""benchmarks/detection_heads.py: one real case of each head runs in its own process and reports its numbers."""
+"""benchmarks/detection_heads.py: a real case runs in its own process and reports its numbers.
+
+One head (the paper's UVTR head): the measuring code is the same for both, and each head's training is tested in
+tests/integration/test_detection.py; a second case would add ~10 s of process start-up to the suite."""
 import sys
 
 import pytest
@@ -11,8 +14,9 @@ import detection_heads
 pytestmark = pytest.mark.slow
 
 
-@pytest.mark.parametrize("head", detection_heads.HEADS)
-def test_a_case_reports_step_head_time_and_memory(head):
+def test_a_case_reports_step_head_time_and_memory():
+    head = "uvtr"
+    assert head in detection_heads.HEADS
     row = detection_heads.run_case("lidar", head, "test", repeats=1, threads=1)
     assert f"head={head}" in row["overrides"] and "preset=test" in row["overrides"]
     assert 0 < row["head_s"] < row["step_s"] and row["peak_rss_gib"] > 0 and row["step_growth_gib"] >= 0

@@ -5,12 +5,14 @@
         [--out docs/results/camera.json]
     python benchmarks/camera.py --collect-ablation NAME RUN_DIR   # one-variable runs, see below
 
-The protocol is v4: the fine-tunes read 32 labelled scenes for 1664 steps (``FINETUNE_DATA``, ``FINETUNE_EPOCHS``;
-v2; v4: below 100 % labels the same 1664 steps as a step budget, ``FINETUNE_STEPS``), and the UniPAD pre-training
+The protocol is v5: the fine-tunes read 32 labelled scenes for 1664 steps (``FINETUNE_DATA``, ``FINETUNE_EPOCHS``;
+v2; v4: below 100 % labels the same 1664 steps as a step budget, ``FINETUNE_STEPS``; v5: below 100 % the test world
+scores the best-validation-NDS checkpoint, ``FINETUNE_SELECT``), and the UniPAD pre-training
 reads the same 32 scenes without labels for 1280 steps (``PRETRAIN_DATA``, ``PRETRAIN_EPOCHS``; v3: v2 pre-trained
 on 4 scenes for 640 steps). Earlier protocols' results are in
 ``docs/results/camera/v1_4scenes/`` (4 labelled scenes, 400 steps), ``v2_pool4/`` (the 4-scene pre-training and
-the fine-tune from it) and ``v3_5pct_84steps/`` (the 5 % arms at 13 epochs = 84 steps) and are not collated.
+the fine-tune from it), ``v3_5pct_84steps/`` (the 5 % arms at 13 epochs = 84 steps) and ``v4_5pct_last/`` (the 5 %
+arms scored at their last step) and are not collated.
 
 Jobs (each a real ``python train.py`` run in ``<work-dir>/<name>``, reused when its export exists; an interrupted
 one resumes from its last checkpoint):
@@ -61,6 +63,11 @@ FINETUNE_DATA = ["data.version=v1.0-trainval", "data.train_scenes=32", "data.val
 # both arms stayed at the floor (test mAP 0.0003; docs/results/camera/v3_5pct_84steps/). The 100 % arm is unchanged.
 FINETUNE_STEPS = 1664
 FINETUNE_VAL_EVERY = 256
+# v5, fractions below 100 %: the same budget, but the test world scores the checkpoint of the best validation NDS
+# (checkpoints/best.ckpt), not the last one. v4's 5 % arm over-fitted its 13 frames (validation NDS highest at step 768,
+# 0.152, and 0.060 at 1536; docs/results/camera/v4_5pct_last/). The rule was fixed after that run and before any
+# v5 run, from the validation curve only; both arms follow it. The 100 % arm is unchanged (last checkpoint).
+FINETUNE_SELECT = ["callbacks.best.monitor=val/NDS", "callbacks.best.mode=max"]
 # the test world's scenes (--test-seed): pre-trainings on 4 validation scenes of 4 frames, detectors on 8 scenes
 TEST_SCENES = {"pretrain": ["data.val_scenes=4", "data.val_frames_per_scene=4"],
                "detection": ["data.version=v1.0-trainval", "data.train_scenes=1", "data.val_scenes=8"]}
@@ -85,7 +92,8 @@ def job_overrides(name: str, work: Path) -> list[str]:
     fraction = float(rest.partition("_")[0].removeprefix("f"))
     if fraction < 1.0:
         schedule = ["trainer.max_epochs=-1", f"trainer.max_steps={FINETUNE_STEPS}",
-                    "trainer.check_val_every_n_epoch=null", f"trainer.val_check_interval={FINETUNE_VAL_EVERY}"]
+                    "trainer.check_val_every_n_epoch=null", f"trainer.val_check_interval={FINETUNE_VAL_EVERY}",
+                    *FINETUNE_SELECT]
     else:
         schedule = [f"trainer.max_epochs={FINETUNE_EPOCHS}", "trainer.check_val_every_n_epoch=2"]
     common = ["task=detection", "modality=camera", "data=synthetic_nuscenes", *BACKBONE, f"seed={seed}",
@@ -105,6 +113,15 @@ def depends_on(name: str) -> list[str]:
 
 def export_of(name: str) -> str:
     return "finetuned.pt" if name.startswith(("scratch", "unipad")) else "pretrained.pt"
+
+
+def scored_file(name: str) -> str:
+    """What the test world scores, relative to the job's folder: the export, or (v5, fine-tunes below 100 % labels)
+    the best-validation checkpoint."""
+    kind, _, rest = name.partition("_")
+    if kind in ("scratch", "unipad") and float(rest.partition("_")[0].removeprefix("f")) < 1.0:
+        return "checkpoints/best.ckpt"
+    return export_of(name)
 
 
 def run(cmd: list[str], log_path: Path) -> float:
@@ -134,12 +151,13 @@ def run_job(name: str, work: Path, test_seed: int, extra: list[str] = ()) -> dic
         kind = "pretrain" if name.startswith("pretrain") else "detection"
         test = folder / "test"
         if not (test / "metrics.json").is_file():
-            run(["eval.py", f"ckpt={folder / export_of(name)}", f"out={test}", f"data.seed={test_seed}",
+            run(["eval.py", f"ckpt={folder / scored_file(name)}", f"out={test}", f"data.seed={test_seed}",
                  *TEST_SCENES[kind], *extra], work / f"{name}.test.log")
         scored = json.loads((test / "metrics.json").read_text())
         result["test"] = scored.get("metrics", scored)
-        result["test_step"] = scored.get("step")
+        result["test_step"] = scored.get("step")  # the step of the scored weights
         result["test_seed"] = test_seed
+        result["scored"] = scored_file(name)
     from unipad.artifacts.checkpoint import atomic_path
 
     RESULTS.mkdir(parents=True, exist_ok=True)
@@ -217,7 +235,10 @@ def report(results: dict[str, dict], out: Path) -> dict:
     plot_curves(results, out.with_name("camera_curves.png"))
     cov = ROOT / "docs" / "results" / "lift_coverage.json"
     summary["coverage_cpu_min_0_32"] = json.loads(cov.read_text()).get("cpu_min_0_32") if cov.is_file() else None
-    out.write_text(json.dumps(summary, indent=1, sort_keys=True))
+    from unipad.artifacts.checkpoint import atomic_path
+
+    with atomic_path(out) as tmp:  # two study processes may collate at once
+        Path(tmp).write_text(json.dumps(summary, indent=1, sort_keys=True))
     return summary
 
 

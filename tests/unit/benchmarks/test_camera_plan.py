@@ -36,6 +36,11 @@ def test_every_job_composes_and_passes_the_checks(name, tmp_path):
     if name.endswith("f0.05_s1"):  # v4, below 100 %: the same 1664 steps as a budget, validated every 256
         assert cfg.trainer.max_epochs == -1 and cfg.trainer.max_steps == 1664
         assert cfg.trainer.check_val_every_n_epoch is None and cfg.trainer.val_check_interval == 256
+        # v5: the test world scores the best-validation-NDS checkpoint of both arms
+        assert cfg.callbacks.best.monitor == "val/NDS" and cfg.callbacks.best.mode == "max"
+        assert camera.scored_file(name) == "checkpoints/best.ckpt"
+    if name.endswith("f1.0_s2"):  # ... and the 100 % arm its export, as before
+        assert cfg.callbacks.best.monitor is None and camera.scored_file(name) == "finetuned.pt"
     if name.startswith("unipad"):
         assert cfg.pretrained.endswith("pretrain_s2/pretrained.pt") and cfg.encoder.init == "random"
     assert camera.depends_on(name) == {"spark2d": [], "semantic2d": [], "mono3d2d": [], "pretrain_s1": ["spark2d"],

@@ -10,9 +10,9 @@ from unipad.app.cli import compose_train, run_tool
 
 
 def main(argv: list[str]) -> int:
-    from unipad.app.evaluate import evaluate, evaluate_all
-
     def job(args: dict, overrides: list[str]) -> None:
+        from unipad.app.evaluate import evaluate, evaluate_all  # heavy (torch, Lightning): after --help and arguments
+
         score = evaluate_all if Path(args["ckpt"]).is_dir() else evaluate
         score(args["ckpt"], overrides, args.get("out"), compose_train(Path(__file__).resolve().parent / "conf"))
 

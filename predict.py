@@ -11,9 +11,9 @@ from unipad.app.cli import compose_train, parse_bool, parse_float, run_tool
 
 
 def main(argv: list[str]) -> int:
-    from unipad.app.predict import predict
-
     def job(args: dict, overrides: list[str]) -> None:
+        from unipad.app.predict import predict  # heavy (torch, Lightning): after --help and arguments
+
         predict(args["ckpt"], overrides, args.get("out"), args.get("frames"), parse_float("score", args.get("score")),
                 parse_bool("world", args.get("world", "false")), compose_train(Path(__file__).resolve().parent / "conf"))
 

@@ -9,9 +9,9 @@ from unipad.app.cli import compose_train, run_tool
 
 
 def main(argv: list[str]) -> int:
-    from unipad.app.prepare_data import prepare
-
     def job(args: dict, overrides: list[str]) -> None:
+        from unipad.app.prepare_data import prepare  # heavy (torch, Lightning): after --help and arguments
+
         workers = args.get("workers")
         if workers is not None:
             try:

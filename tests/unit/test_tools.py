@@ -2,12 +2,15 @@
 from __future__ import annotations
 
 import importlib.util
+import subprocess
+import sys
 
 import numpy as np
 import pytest
 
 from unipad.app.cli import parse_bool, parse_float, split_args
 from unipad.app.predict import frame_name, parse_frames
+from tests.conftest import ROOT
 
 
 def test_split_args_separates_own_names_from_overrides():
@@ -124,3 +127,30 @@ def test_the_tools_compose_errors_are_one_line(override, message):
 
     with pytest.raises(ValueError, match=message):
         compose_train(CONF)([override])
+
+
+def test_the_tools_answer_help_and_bad_arguments_without_torch():
+    """``--help`` and a malformed argument need neither torch nor Lightning (5-14 s of imports before)."""
+    code = ("import runpy, sys, contextlib, io\n"
+            "for tool, argv in [('eval', ['--help']), ('predict', ['--help']), ('prepare_data', ['--help']),\n"
+            "                   ('eval', ['nonsense']), ('predict', ['nonsense'])]:\n"
+            "    main = runpy.run_path(tool + '.py', run_name='tool')['main']\n"
+            "    with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):\n"
+            "        code = main(argv)\n"
+            "    assert code == (0 if argv == ['--help'] else 2), (tool, argv, code)\n"
+            "print(sorted(m for m in ('torch', 'lightning') if m in sys.modules))\n")
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "[]"
+
+
+def test_the_tools_drop_lightnings_own_console_handler():
+    """After the job's imports, Lightning's records reach only the root's handler (one format, no doubled line)."""
+    import logging
+
+    from unipad.app.cli import _one_console_format
+
+    lightning_log = logging.getLogger("lightning")
+    lightning_log.addHandler(logging.StreamHandler(sys.stderr))  # what ``import lightning`` adds
+    _one_console_format()
+    assert not [h for h in lightning_log.handlers if getattr(h, "stream", None) is sys.stderr]

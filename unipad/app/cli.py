@@ -13,7 +13,7 @@ from pathlib import Path
 
 from omegaconf import DictConfig
 
-from unipad.app.run import EXIT_BAD_INPUT, _bad_input_types, one_line_error
+from unipad.app.bad_input import EXIT_BAD_INPUT, bad_input_types, one_line_error
 from unipad.errors import storage_error
 
 LOG_FORMAT = "[%(asctime)s][%(name)s][%(levelname)s] %(message)s"
@@ -82,6 +82,16 @@ def parse_float(name: str, value: str | None) -> float | None:
     return out
 
 
+def _one_console_format() -> None:
+    """Drop the stderr handler ``import lightning`` adds to its logger (its records reach the root's stdout
+    handler in the tools' format). Imported here, after ``--help`` and the argument check, which need no Lightning."""
+    import lightning  # noqa: F401  (adds the handler)
+
+    for handler in list(logging.getLogger("lightning").handlers):
+        if isinstance(handler, logging.StreamHandler) and getattr(handler, "stream", None) is sys.stderr:
+            logging.getLogger("lightning").removeHandler(handler)
+
+
 def run_tool(tool: str, argv: Sequence[str], job: Callable[[dict, list[str]], None], required: Sequence[str] = (),
              optional: Sequence[str] = (), usage: str = "") -> int:
     """Run ``job(own args, overrides)`` with console logging; bad input = one ``error:`` line, exit code 2."""
@@ -90,13 +100,11 @@ def run_tool(tool: str, argv: Sequence[str], job: Callable[[dict, list[str]], No
         return 0
     logging.basicConfig(level=logging.INFO, format=LOG_FORMAT, stream=sys.stdout, force=True)
     logging.captureWarnings(True)
-    for handler in list(logging.getLogger("lightning").handlers):  # Lightning's own stderr handler: one format
-        if isinstance(handler, logging.StreamHandler) and getattr(handler, "stream", None) is sys.stderr:
-            logging.getLogger("lightning").removeHandler(handler)
     try:
         own, overrides = split_args(tool, argv, [*required, *optional], required)
+        _one_console_format()
         job(own, overrides)
-    except _bad_input_types() as e:
+    except bad_input_types() as e:
         print(f"error: {one_line_error(e)}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except OSError as e:  # out= on a read-only or full file system, a file on the way

@@ -298,7 +298,7 @@ def evaluate_all(folder: str | os.PathLike, overrides: Sequence[str] = (), out: 
     A checkpoint that cannot be scored (bad input: corrupt, another model) becomes a row with its one-line error and
     the others are scored; then one ``ValueError`` says how many failed. Returns the rows in step order.
     """
-    from unipad.app.run import _bad_input_types, one_line_error
+    from unipad.app.bad_input import bad_input_types, one_line_error
 
     folder = Path(folder)
     found = checkpoints_in(folder)
@@ -311,7 +311,7 @@ def evaluate_all(folder: str | os.PathLike, overrides: Sequence[str] = (), out: 
         try:
             metrics = evaluate(path, overrides, out_dir / path.stem, compose_fn)
             rows.append({"file": path.name, "step": step, "metrics": metrics})
-        except _bad_input_types() as e:
+        except bad_input_types() as e:
             log.error("%s: %s", path, one_line_error(e))
             rows.append({"file": path.name, "step": step, "error": one_line_error(e)})
     first = next((c.get("optimized_metric") for _, _, c in found if c.get("optimized_metric")), None)

@@ -34,11 +34,11 @@ from unipad.app.config_checks import check_config, model_config_diff
 from unipad.artifacts.checkpoint import peek_checkpoint, remove_stale_temps
 from unipad.callbacks.checkpointing import GracefulStop, TrainingInterrupted
 from unipad.artifacts.run_folder import lock_run_dir, read_summary, write_run_config, write_summary
+from unipad.app.bad_input import EXIT_BAD_INPUT, bad_input_types, one_line_error
 from unipad.errors import storage_error
 
 log = logging.getLogger("unipad")
 
-EXIT_BAD_INPUT = 2        # a bad config value or input file: one ``error:`` line on stderr
 EXIT_NONFINITE = 3        # training aborted by the non-finite guard
 
 
@@ -304,36 +304,6 @@ def closing_lines(cfg: DictConfig, start: dict, end: dict, wall_s: float) -> lis
     return lines
 
 
-def one_line_error(e: BaseException) -> str:
-    """The message of a bad-input exception as one line (config key first where Hydra knows it).
-
-    Unwraps Hydra's ``InstantiationException`` (prefixing its ``full_key``) and the re-raised
-    exception of a DataLoader worker (keeping the original message, dropping the traceback).
-    """
-    from hydra.errors import InstantiationException
-
-    key = None
-    while isinstance(e, InstantiationException) and e.__cause__ is not None:
-        m = re.search(r"full_key: (\S+)", str(e))
-        key = key or (m.group(1).split(".run_config")[0] if m else None)  # kwargs merged by train() add a tail
-        e = e.__cause__
-    msg = str(e)
-    if "Original Traceback (most recent call last)" in msg:  # re-raised from a DataLoader worker
-        last = [ln for ln in msg.strip().splitlines() if ln.strip()][-1]
-        msg = last.split(": ", 1)[1] if re.match(r"^[\w.]+(Error|Exception): ", last) else last
-    msg = " ".join(part.strip() for part in msg.strip().splitlines() if part.strip())
-    if key and not msg.startswith((f"{key}.", f"{key}=", f"{key}:")):
-        # "batch_size=0: ..." from the data module -> "data.batch_size=0: ..."
-        msg = f"{key}.{msg}" if re.match(r"^[A-Za-z_][\w.]*=", msg) else f"{key}: {msg}"
-    return msg
-
-
-def _bad_input_types() -> tuple[type[BaseException], ...]:
-    from hydra.errors import InstantiationException
-
-    return (ValueError, FileNotFoundError, IsADirectoryError, PermissionError, InstantiationException)
-
-
 def _logs_to_hydra() -> None:
     """Keep stderr for errors: Lightning's own console handler and Python warnings go to the configured logs.
 
@@ -382,11 +352,11 @@ def guarded_train(cfg: DictConfig) -> dict[str, float]:
             raise
         print(f"error: {line}", file=sys.stderr)
         raise SystemExit(EXIT_BAD_INPUT) from None
-    except _bad_input_types() as e:
+    except bad_input_types() as e:
         root = e
         while isinstance(root, InstantiationException) and root.__cause__ is not None:
             root = root.__cause__
-        if isinstance(root, InstantiationException) or not isinstance(root, _bad_input_types()):
+        if isinstance(root, InstantiationException) or not isinstance(root, bad_input_types()):
             raise  # an instantiation failure that is not a bad value: a bug, keep the traceback
         print(f"error: {one_line_error(e)}", file=sys.stderr)
         raise SystemExit(EXIT_BAD_INPUT) from None

@@ -138,7 +138,8 @@ def run_job(name: str, work: Path, test_seed: int, extra: list[str] = ()) -> dic
     """Train (or reuse) ``name``, score it on the test world, write and return its result JSON. ``extra``: overrides
     that do not change the job (``threads=1`` when jobs share the cores)."""
     folder = work / name
-    wall = None
+    earlier = RESULTS / f"{name}.json"  # a re-collation keeps the training wall time of the run that trained it
+    wall = json.loads(earlier.read_text()).get("train_wall_s") if earlier.is_file() else None
     if not (folder / export_of(name)).is_file():  # written at the very end of a run (summary.json is at its start)
         cmd = ["train.py", *job_overrides(name, work), *extra, f"paths.run_dir={folder}", f"hydra.run.dir={folder}",
                "resume=auto"]
@@ -158,6 +159,10 @@ def run_job(name: str, work: Path, test_seed: int, extra: list[str] = ()) -> dic
         result["test_step"] = scored.get("step")  # the step of the scored weights
         result["test_seed"] = test_seed
         result["scored"] = scored_file(name)
+        if kind == "detection":  # the devkit on each test scene alone: the report's bootstrap over scenes
+            from scene_scores import score_eval_folder
+
+            result["per_scene"] = score_eval_folder(test, "detection")[1]
     from unipad.artifacts.checkpoint import atomic_path
 
     RESULTS.mkdir(parents=True, exist_ok=True)
@@ -207,6 +212,26 @@ def _mean(values: list[float | None]) -> float | None:
     return statistics.fmean(vals) if vals else None
 
 
+def scene_bootstrap(results: dict[str, dict], f: str) -> dict:
+    """UniPAD - scratch at label fraction tag ``f`` (``f1.0``) over the seeds whose two arms both have per-scene
+    test scores: for NDS and mAP, :func:`stats.compare`'s mean, two-level bootstrap 95 % interval (seeds and test
+    scenes resampled) and p; {} when no pair has them."""
+    import stats
+
+    pairs = sorted((n.rpartition("_s")[2], results[n.replace("unipad", "scratch")], r) for n, r in results.items()
+                   if n.startswith(f"unipad_{f}_") and "per_scene" in r
+                   and "per_scene" in results.get(n.replace("unipad", "scratch"), {}))
+    if not pairs:
+        return {}
+    scenes = sorted(set.intersection(*(set(s["per_scene"]) & set(u["per_scene"]) for _, s, u in pairs)))
+    out: dict = {"bootstrap_seeds": [int(seed) for seed, _, _ in pairs], "bootstrap_scenes": len(scenes)}
+    for metric in ("NDS", "mAP"):
+        control = [[s["per_scene"][sc][metric] for sc in scenes] for _, s, _ in pairs]
+        treated = [[u["per_scene"][sc][metric] for sc in scenes] for _, _, u in pairs]
+        out[f"bootstrap_{metric}"] = stats.compare(control, treated)
+    return out
+
+
 def report(results: dict[str, dict], out: Path) -> dict:
     """docs/results/camera.json from the per-job results (means over the seeds present)."""
     pre = [r for n, r in results.items() if n.startswith("pretrain_")]
@@ -231,7 +256,8 @@ def report(results: dict[str, dict], out: Path) -> dict:
                 pairs.append((_metric(r, "val/NDS"), _metric(s, "val/NDS")))
         diffs = [a - b for a, b in pairs if a is not None and b is not None]
         if diffs:
-            summary[f"gain_{tag}"] = {"nds_diffs": diffs, "mean_nds_diff": statistics.fmean(diffs)}
+            summary[f"gain_{tag}"] = {"nds_diffs": diffs, "mean_nds_diff": statistics.fmean(diffs),
+                                      **scene_bootstrap(results, f)}
     plot_curves(results, out.with_name("camera_curves.png"))
     cov = ROOT / "docs" / "results" / "lift_coverage.json"
     summary["coverage_cpu_min_0_32"] = json.loads(cov.read_text()).get("cpu_min_0_32") if cov.is_file() else None

@@ -92,6 +92,14 @@ def camera_section(cam: dict | None, cov: dict | None) -> list[str]:
             out.append(f"| UniPAD − scratch NDS at {key[5:]} % labels (per pre-training seed) | mean "
                        f"{_f(row.get('mean_nds_diff'))} ({diffs}) | the paper: +31 % relative | "
                        f"{len(row.get('nds_diffs', []))} |")
+            for metric in ("NDS", "mAP"):
+                b = row.get(f"bootstrap_{metric}")
+                if b:  # per test scene, seeds and scenes resampled (benchmarks/stats.py)
+                    lo, hi = b["ci95"]
+                    out.append(f"| UniPAD − scratch {metric} at {key[5:]} % labels, per test scene: mean, 95 % "
+                               f"interval (seeds {', '.join(map(str, row['bootstrap_seeds']))} × "
+                               f"{row['bootstrap_scenes']} scenes) | {_f(b['mean_diff'])} [{_f(lo)}, {_f(hi)}], "
+                               f"p {_f(b['p'])} | | {b['n_replicates']} |")
     if cov is not None:
         out.append(f"| lift coverage of in-view voxels, lowest band 0-32 m | {cov['cpu_min_0_32']:.1%} | ≥ 90 % | – |")
     return out + ["", "By `python benchmarks/camera.py` (per job: `docs/results/camera/<job>.json`) and "

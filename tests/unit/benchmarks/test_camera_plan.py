@@ -66,3 +66,21 @@ def test_report_collates_means_and_paired_differences(tmp_path, monkeypatch):
 def test_test_seed_must_be_unused():
     with pytest.raises(SystemExit):
         camera.main(["--test-seed", "7", "--report-only"])
+
+
+def test_report_bootstraps_the_pairs_with_per_scene_scores(tmp_path):
+    def det(nds, scenes):
+        return {"test": {"val/NDS": nds, "val/mAP": 0.0},
+                "per_scene": {s: {"NDS": v, "mAP": 0.0} for s, v in zip(("a", "b"), scenes)}}
+
+    results = {"scratch_f1.0_s0": {"test": {"val/NDS": 0.2}}, "unipad_f1.0_s0": det(0.3, (0.3, 0.3)),  # no scenes
+               "scratch_f1.0_s1": det(0.2, (0.1, 0.3)), "unipad_f1.0_s1": det(0.3, (0.3, 0.3)),
+               "scratch_f1.0_s2": det(0.2, (0.2, 0.2)), "unipad_f1.0_s2": det(0.25, (0.2, 0.3))}
+    gain = camera.report(results, tmp_path / "camera.json")["gain_100"]
+    assert gain["nds_diffs"] == pytest.approx([0.1, 0.1, 0.05])  # pooled, every pair
+    assert gain["bootstrap_seeds"] == [1, 2] and gain["bootstrap_scenes"] == 2  # per scene: the pairs that have them
+    # scene differences: seed 1 (+0.2, 0), seed 2 (0, +0.1) -> mean +0.075
+    assert gain["bootstrap_NDS"]["mean_diff"] == pytest.approx(0.075)
+    assert gain["bootstrap_NDS"]["replicate_diffs"] == pytest.approx([0.1, 0.05])
+    lo, hi = gain["bootstrap_NDS"]["ci95"]
+    assert 0 <= lo <= 0.075 <= hi <= 0.2

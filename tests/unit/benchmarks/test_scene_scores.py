@@ -1,5 +1,5 @@
-"""benchmarks/gain_v2.py per-scene scores: the devkit's evaluators on each scene's samples, known answers on a
-two-scene export (one scene predicted perfectly, the other not at all / wrongly)."""
+"""benchmarks/scene_scores.py (gain_v2.py, camera.py): the devkit's evaluators on each scene's samples, known
+answers on a two-scene export (one scene predicted perfectly, the other not at all / wrongly)."""
 import sys
 
 import numpy as np
@@ -17,7 +17,7 @@ from unipad.eval.lidarseg import LidarsegResultsWriter, lidar_token_of, load_nus
 from unipad.eval.nuscenes_detection import NuScenesDetectionEvaluator
 
 sys.path.insert(0, str(ROOT / "benchmarks"))
-import gain_v2
+import scene_scores
 
 SPLIT = "mini_val"  # scene-0103, scene-0916: the export's val scenes 10000 and 10001
 
@@ -43,7 +43,7 @@ def test_per_scene_detection_scores_each_scene_alone(exported, tmp_path):
 
     results = {}
     for i, scene in enumerate(("scene-0103", "scene-0916")):
-        for k, token in enumerate(gain_v2.scene_samples(nusc, scene)):
+        for k, token in enumerate(scene_scores.scene_samples(nusc, scene)):
             sd = nusc.get("sample_data", nusc.get("sample", token)["data"]["LIDAR_TOP"])
             l2g = rigid(nusc.get("ego_pose", sd["ego_pose_token"])) @ rigid(nusc.get("calibrated_sensor",
                                                                                       sd["calibrated_sensor_token"]))
@@ -52,7 +52,7 @@ def test_per_scene_detection_scores_each_scene_alone(exported, tmp_path):
             boxes = f["boxes"][keep].astype(np.float64)
             results[token] = ev.results(token, boxes, np.ones(len(boxes)), f["box_labels"][keep], l2g)
     ev.write(tmp_path / "results.json", results)
-    scores = gain_v2.per_scene_detection(nusc, SPLIT, tmp_path / "results.json", "detection_cvpr_2019", tmp_path / "o")
+    scores = scene_scores.per_scene_detection(nusc, SPLIT, tmp_path / "results.json", "detection_cvpr_2019", tmp_path / "o")
     assert sorted(scores) == ["scene-0103", "scene-0916"]
     good, bad = scores["scene-0103"], scores["scene-0916"]
     present = [k for k, v in good.items() if k.startswith("AP_") and v > 0]
@@ -65,13 +65,13 @@ def test_per_scene_segmentation_scores_each_scene_alone(exported, tmp_path):
     nusc, _ = exported
     writer = LidarsegResultsWriter(tmp_path, SPLIT)
     for scene in ("scene-0103", "scene-0916"):
-        for token in gain_v2.scene_samples(nusc, scene):
+        for token in scene_scores.scene_samples(nusc, scene):
             sd = lidar_token_of(nusc, token)
             fine = np.fromfile(f"{nusc.dataroot}/{nusc.get('lidarseg', sd)['filename']}", dtype=np.uint8)
             gt = np.asarray(FINE_INDEX_TO_LIDARSEG16)[fine]
             # scene-0103 perfect (ignore points: any class), scene-0916 all "car"
             writer.write(sd, np.where(gt == 0, 4, gt) if scene == "scene-0103" else np.full_like(gt, 4))
     writer.write_submission()
-    scores = gain_v2.per_scene_segmentation(nusc, SPLIT, tmp_path)
+    scores = scene_scores.per_scene_segmentation(nusc, SPLIT, tmp_path)
     assert scores["scene-0103"]["miou"] == pytest.approx(1.0)
     assert 0 < scores["scene-0916"]["miou"] < 0.5

@@ -36,6 +36,10 @@ CASES = {
     "LiDAR detection (center, gain lidar_det)": ["experiment=gain/default/lidar_det", NO_AUG],
     "LiDAR detection (uvtr)": ["task=detection", "modality=lidar", "data=synthetic_nuscenes", "head=uvtr", NO_AUG],
     "camera detection (center, gain cam_det)": ["experiment=gain/default/cam_det", NO_AUG],
+    # the default centre head (six task groups, 36 sub-heads), as benchmarks/camera.py's fine-tunes run it
+    "camera detection (center, 6 task groups: camera.py)": ["task=detection", "modality=camera",
+                                                            "data=synthetic_nuscenes", "encoder=convnext_nano", NO_AUG],
+    "LiDAR detection (center, 6 task groups)": ["task=detection", "modality=lidar", "data=synthetic_nuscenes", NO_AUG],
     "fusion detection (center, gain fusion_det)": ["experiment=gain/default/fusion_det", NO_AUG],
     "LiDAR segmentation (gain seg)": ["experiment=gain/default/seg", NO_AUG],
 }

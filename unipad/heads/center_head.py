@@ -7,7 +7,9 @@ log size 3, yaw sin/cos 2, velocity 2; see ``unipad.boxes.coder``).
 
 All sub-heads of all groups run as one stacked first conv and grouped later convs, which is
 exactly equivalent to separate conv stacks (each group only sees its own channels) but runs
-as three convolutions instead of dozens.
+as three convolutions instead of dozens. The BEV convs run on channels-last (NHWC) activations: the
+same values (to float rounding), 1.4-1.5x faster forward + backward on CPU for the head's wide first conv
+and grouped output conv (docs/benchmarks.md, "Channels-last BEV head").
 """
 from __future__ import annotations
 
@@ -69,7 +71,7 @@ class BEVNeck(nn.Module):
         f = volume.features
         if f.shape[1] * f.shape[2] != self.in_channels:
             raise ValueError(f"bev_neck: volume has C*Z = {f.shape[1]}*{f.shape[2]}, expected {self.in_channels}")
-        return self.layers(f.flatten(1, 2))
+        return self.layers(f.flatten(1, 2).contiguous(memory_format=torch.channels_last))
 
 
 @dataclass
@@ -218,7 +220,7 @@ class CenterHead(nn.Module):
             bev = volume
         if tuple(bev.shape[-2:]) != self.coder.shape_yx:
             raise ValueError(f"head: BEV map {tuple(bev.shape[-2:])} does not match the coder's grid {self.coder.shape_yx}")
-        y = self.out(self.hidden(self.shared(bev)))
+        y = self.out(self.hidden(self.shared(bev.contiguous(memory_format=torch.channels_last))))
         B, _, H, W = y.shape
         heat = y.index_select(1, self.heat_idx)
         codes = y.index_select(1, self.code_idx).view(B, self.num_tasks, CODE_SIZE, H, W)

@@ -169,3 +169,24 @@ def test_head_loss_backpropagates_and_learns():
         opt.step()
         first = first if first is not None else loss.item()
     assert loss.item() < 0.3 * first
+
+
+def test_channels_last_bev_convs_equal_the_contiguous_ones_in_float64():
+    """The head and neck run their convs on NHWC activations (the fast CPU path): outputs and input gradients
+    equal the plain NCHW convs of the same modules to float64 rounding, in training mode (batch statistics)."""
+    torch.manual_seed(0)
+    neck = BEVNeck(GRID, volume_channels=3, out_channels=8, num_layers=2).double().train()
+    head = _head(bev_neck=neck).double().train()
+    vol = torch.randn(2, 3, 4, 32, 32, dtype=torch.float64, requires_grad=True)
+    out = head(VoxelVolume(vol, GRID))
+    (out.heatmap.square().sum() + out.codes.square().sum()).backward()
+    grad = vol.grad.clone()
+
+    ref_vol = vol.detach().clone().requires_grad_(True)
+    y = head.out(head.hidden(head.shared(neck.layers(ref_vol.flatten(1, 2)))))  # NCHW all the way
+    heat = y.index_select(1, head.heat_idx)
+    codes = y.index_select(1, head.code_idx).view(2, head.num_tasks, 10, 32, 32)
+    (heat.square().sum() + codes.square().sum()).backward()
+    assert not y.is_contiguous(memory_format=torch.channels_last)
+    assert torch.allclose(out.heatmap, heat, rtol=0, atol=1e-12) and torch.allclose(out.codes, codes, rtol=0, atol=1e-12)
+    assert torch.allclose(grad, ref_vol.grad, rtol=0, atol=1e-12)

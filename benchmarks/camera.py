@@ -1,7 +1,7 @@
 """The camera pipeline end to end at CPU sizes, as the official one runs: 2D init -> camera pre-training -> detection.
 
     python benchmarks/camera.py [--work-dir outputs/camera] [--seeds 0] [--fractions 1.0 0.05] [--test-seed 4242]
-        [--jobs spark2d semantic2d pretrain scratch unipad] [--extra threads=1] [--report-only]
+        [--jobs spark2d semantic2d pretrain scratch unipad] [--parallel 2] [--extra threads=1] [--report-only]
         [--out docs/results/camera.json]
     python benchmarks/camera.py --collect-ablation NAME RUN_DIR   # one-variable runs, see below
 
@@ -22,6 +22,9 @@ one resumes from its last checkpoint):
   pretrain_s{S}   UniPAD camera pre-training from spark2d (``encoder.init=stage``), seed S
   scratch_f{F}_s{S}  camera detection from semantic2d (the official scratch baseline's supervised init), label
                fraction F, seed S; unipad_f{F}_s{S}: the same from pretrain_s{S}'s export (``pretrained=``)
+``--parallel N`` runs up to N jobs at once (each at ``threads=1`` unless ``--extra`` sets ``threads=``), a job after
+the jobs it depends on; on the 2-core machine ``--parallel 2`` is about 1.6-1.9 x the throughput of one job at two
+threads. Each result records ``jobs_in_parallel`` beside its ``train_wall_s``.
 Every pre-training and fine-tune is then scored by ``eval.py`` on the validation scenes of a world seed no
 development run used (``--test-seed``, default 4242; ``<job>/test/metrics.json``): render depth abs-rel (all,
 masked) and RGB PSNR for the pre-training, the devkit's DetectionEval (car AP, mAP, NDS) for the detectors. Each
@@ -134,9 +137,10 @@ def run(cmd: list[str], log_path: Path) -> float:
     return time.perf_counter() - t0
 
 
-def run_job(name: str, work: Path, test_seed: int, extra: list[str] = ()) -> dict:
+def run_job(name: str, work: Path, test_seed: int, extra: list[str] = (), parallel: int = 1) -> dict:
     """Train (or reuse) ``name``, score it on the test world, write and return its result JSON. ``extra``: overrides
-    that do not change the job (``threads=1`` when jobs share the cores)."""
+    that do not change the job (``threads=1`` when jobs share the cores); ``parallel``: how many jobs shared the
+    machine (recorded beside the wall time)."""
     folder = work / name
     earlier = RESULTS / f"{name}.json"  # a re-collation keeps the training wall time of the run that trained it
     wall = json.loads(earlier.read_text()).get("train_wall_s") if earlier.is_file() else None
@@ -144,9 +148,13 @@ def run_job(name: str, work: Path, test_seed: int, extra: list[str] = ()) -> dic
         cmd = ["train.py", *job_overrides(name, work), *extra, f"paths.run_dir={folder}", f"hydra.run.dir={folder}",
                "resume=auto"]
         wall = run(cmd, work / f"{name}.log")
+        shared = parallel
+    else:
+        shared = json.loads(earlier.read_text()).get("jobs_in_parallel") if earlier.is_file() else None
     metrics = json.loads((folder / "metrics.json").read_text())
     curve_keys = ("step", "val/loss", "val/depth_abs_rel", "val/rgb_psnr", "val/NDS", "val/mAP", "val/miou")
-    result = {"job": name, "overrides": job_overrides(name, work), "train_wall_s": wall, "val": metrics.get("last", {}),
+    result = {"job": name, "overrides": job_overrides(name, work), "train_wall_s": wall, "jobs_in_parallel": shared,
+              "val": metrics.get("last", {}),
               "curve": [{k: h[k] for k in curve_keys if k in h} for h in metrics.get("history", [])]}
     if not name.endswith("2d"):  # the 2D stages are scored by their own validation (another world seed)
         kind = "pretrain" if name.startswith("pretrain") else "detection"
@@ -169,6 +177,31 @@ def run_job(name: str, work: Path, test_seed: int, extra: list[str] = ()) -> dic
     with atomic_path(RESULTS / f"{name}.json") as tmp:
         Path(tmp).write_text(json.dumps(result, indent=1, sort_keys=True))
     return result
+
+
+def run_all(names: list[str], work: Path, test_seed: int, extra: list[str], parallel: int = 1) -> None:
+    """Every job of ``names`` (in order), at most ``parallel`` at once, each after the jobs it depends on; the
+    first failure stops new starts (running jobs finish) and is raised."""
+    from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
+
+    if parallel < 1:
+        raise SystemExit(f"error: --parallel={parallel}: expected at least 1")
+    todo, running, done = list(names), {}, set()
+    with ThreadPoolExecutor(max_workers=parallel) as pool:
+        while todo or running:
+            ready = [n for n in todo if all(d in done or d not in names for d in depends_on(n))]
+            while ready and len(running) < parallel:
+                name = ready.pop(0)
+                todo.remove(name)
+                print(f"job {name}", flush=True)
+                running[pool.submit(run_job, name, work, test_seed, extra, parallel)] = name
+            if not running:  # nothing runs and nothing can start: a dependency is missing from ``names``
+                raise SystemExit(f"error: jobs {todo} wait for jobs that are not planned")
+            finished, _ = wait(running, return_when=FIRST_COMPLETED)
+            for fut in finished:
+                name = running.pop(fut)
+                fut.result()  # raises the job's failure; the pool waits for the others
+                done.add(name)
 
 
 def collect_ablation(name: str, folder: Path) -> dict:
@@ -304,6 +337,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--test-seed", type=int, default=4242)
     ap.add_argument("--jobs", nargs="+", default=["spark2d", "semantic2d", "pretrain", "scratch", "unipad"],
                     choices=["spark2d", "semantic2d", "pretrain", "scratch", "unipad"])
+    ap.add_argument("--parallel", type=int, default=1, help="jobs at once (each with threads=1 unless --extra "
+                    "sets threads=); a job starts when the jobs it depends on are done")
     ap.add_argument("--report-only", action="store_true", help="collate the committed job results only")
     ap.add_argument("--extra", nargs="*", default=[], help="overrides for every train.py / eval.py call, e.g. threads=1")
     ap.add_argument("--out", type=Path, default=ROOT / "docs" / "results" / "camera.json")
@@ -324,11 +359,12 @@ def main(argv: list[str] | None = None) -> int:
     if not args.report_only:
         args.work_dir.mkdir(parents=True, exist_ok=True)
         for name in names:
-            missing = [d for d in depends_on(name) if not (args.work_dir / d / export_of(d)).is_file()]
+            missing = [d for d in depends_on(name) if d not in names and not (args.work_dir / d / export_of(d)).is_file()]
             if missing:
                 raise SystemExit(f"error: job {name} needs {missing} first (add them to --jobs)")
-            print(f"job {name}", flush=True)
-            run_job(name, args.work_dir.resolve(), args.test_seed, args.extra)
+        extra = [*args.extra, *(["threads=1"] if args.parallel > 1 and not any(
+            e.startswith("threads=") for e in args.extra) else [])]
+        run_all(names, args.work_dir.resolve(), args.test_seed, extra, args.parallel)
     results = {p.stem: json.loads(p.read_text()) for p in sorted(RESULTS.glob("*.json"))}
     print(json.dumps(report(results, args.out), indent=1, sort_keys=True))
     if args.out.resolve() == (ROOT / "docs" / "results" / "camera.json").resolve():

@@ -84,3 +84,34 @@ def test_report_bootstraps_the_pairs_with_per_scene_scores(tmp_path):
     assert gain["bootstrap_NDS"]["replicate_diffs"] == pytest.approx([0.1, 0.05])
     lo, hi = gain["bootstrap_NDS"]["ci95"]
     assert 0 <= lo <= 0.075 <= hi <= 0.2
+
+
+def test_run_all_keeps_the_dependency_order_and_the_parallel_limit(monkeypatch, tmp_path):
+    import threading
+    import time
+
+    lock, active, log = threading.Lock(), [0], []
+
+    def fake_run_job(name, work, test_seed, extra, parallel):
+        with lock:
+            active[0] += 1
+            log.append(("start", name, active[0], tuple(extra), parallel))
+        time.sleep(0.05)
+        with lock:
+            active[0] -= 1
+            log.append(("end", name))
+        if name == "scratch_f0.05_s1":
+            raise SystemExit("error: boom")
+
+    monkeypatch.setattr(camera, "run_job", fake_run_job)
+    names = ["spark2d", "semantic2d", "pretrain_s0", "scratch_f1.0_s0", "unipad_f1.0_s0"]
+    camera.run_all(names, tmp_path, 4242, ["threads=1"], parallel=2)
+    starts = [e for e in log if e[0] == "start"]
+    assert max(e[2] for e in starts) == 2 and all(e[3] == ("threads=1",) and e[4] == 2 for e in starts)
+    order = [(e[0], e[1]) for e in log]
+    assert order.index(("end", "spark2d")) < order.index(("start", "pretrain_s0"))
+    assert order.index(("end", "pretrain_s0")) < order.index(("start", "unipad_f1.0_s0"))
+    assert order.index(("end", "semantic2d")) < order.index(("start", "scratch_f1.0_s0"))
+    # a failing job stops the run with its error, after the jobs already running finish
+    with pytest.raises(SystemExit, match="boom"):
+        camera.run_all(["scratch_f0.05_s1", "unipad_f1.0_s0"], tmp_path, 4242, [], parallel=2)

@@ -23,8 +23,8 @@ one resumes from its last checkpoint):
   scratch_f{F}_s{S}  camera detection from semantic2d (the official scratch baseline's supervised init), label
                fraction F, seed S; unipad_f{F}_s{S}: the same from pretrain_s{S}'s export (``pretrained=``)
 ``--parallel N`` runs up to N jobs at once (each at ``threads=1`` unless ``--extra`` sets ``threads=``), a job after
-the jobs it depends on; on the 2-core machine ``--parallel 2`` is about 1.6-1.9 x the throughput of one job at two
-threads. Each result records ``jobs_in_parallel`` beside its ``train_wall_s``.
+the jobs it depends on (the 2-core machine: ``--parallel 2``). Each result records ``jobs_in_parallel`` beside its
+``train_wall_s``, which then includes waiting for the shared cores.
 Every pre-training and fine-tune is then scored by ``eval.py`` on the validation scenes of a world seed no
 development run used (``--test-seed``, default 4242; ``<job>/test/metrics.json``): render depth abs-rel (all,
 masked) and RGB PSNR for the pre-training, the devkit's DetectionEval (car AP, mAP, NDS) for the detectors. Each

@@ -168,9 +168,19 @@ def run_job(name: str, work: Path, test_seed: int, extra: list[str] = (), parall
         result["test_seed"] = test_seed
         result["scored"] = scored_file(name)
         if kind == "detection":  # the devkit on each test scene alone: the report's bootstrap over scenes
+            import yaml
             from scene_scores import score_eval_folder
 
+            from unipad.eval.nuscenes_detection import grid_class_range
+
             result["per_scene"] = score_eval_folder(test, "detection")[1]
+            # the same predictions with every class range clipped to the grid (objects the volume can see; the
+            # official ranges, car 50 m, reach beyond the CPU grid's 32 m): task.evaluator.class_range=grid
+            radius = grid_class_range(yaml.safe_load((test / "config.yaml").read_text())["grid"]["pc_range"])
+            scenes = score_eval_folder(test, "detection", max_range=radius, pooled=True)[1]
+            result["test_grid_range"] = {"class_range_m": radius,
+                                         **{f"val/{k}": v for k, v in scenes.pop("<all>").items()}}
+            result["per_scene_grid_range"] = scenes
     from unipad.artifacts.checkpoint import atomic_path
 
     RESULTS.mkdir(parents=True, exist_ok=True)
@@ -231,8 +241,8 @@ def collect_ablation(name: str, folder: Path) -> dict:
     return result
 
 
-def _metric(res: dict, *keys: str) -> float | None:
-    test = res.get("test", {})
+def _metric(res: dict, *keys: str, source: str = "test") -> float | None:
+    test = res.get(source, {})
     test = test.get("metrics", test)  # eval.py's metrics.json nests them
     for k in keys:
         if k in test:
@@ -245,22 +255,22 @@ def _mean(values: list[float | None]) -> float | None:
     return statistics.fmean(vals) if vals else None
 
 
-def scene_bootstrap(results: dict[str, dict], f: str) -> dict:
+def scene_bootstrap(results: dict[str, dict], f: str, field: str = "per_scene") -> dict:
     """UniPAD - scratch at label fraction tag ``f`` (``f1.0``) over the seeds whose two arms both have per-scene
-    test scores: for NDS and mAP, :func:`stats.compare`'s mean, two-level bootstrap 95 % interval (seeds and test
-    scenes resampled) and p; {} when no pair has them."""
+    test scores (``field``): for NDS and mAP, :func:`stats.compare`'s mean, two-level bootstrap 95 % interval
+    (seeds and test scenes resampled) and p; {} when no pair has them."""
     import stats
 
     pairs = sorted((n.rpartition("_s")[2], results[n.replace("unipad", "scratch")], r) for n, r in results.items()
-                   if n.startswith(f"unipad_{f}_") and "per_scene" in r
-                   and "per_scene" in results.get(n.replace("unipad", "scratch"), {}))
+                   if n.startswith(f"unipad_{f}_") and field in r
+                   and field in results.get(n.replace("unipad", "scratch"), {}))
     if not pairs:
         return {}
-    scenes = sorted(set.intersection(*(set(s["per_scene"]) & set(u["per_scene"]) for _, s, u in pairs)))
+    scenes = sorted(set.intersection(*(set(s[field]) & set(u[field]) for _, s, u in pairs)))
     out: dict = {"bootstrap_seeds": [int(seed) for seed, _, _ in pairs], "bootstrap_scenes": len(scenes)}
     for metric in ("NDS", "mAP"):
-        control = [[s["per_scene"][sc][metric] for sc in scenes] for _, s, _ in pairs]
-        treated = [[u["per_scene"][sc][metric] for sc in scenes] for _, _, u in pairs]
+        control = [[s[field][sc][metric] for sc in scenes] for _, s, _ in pairs]
+        treated = [[u[field][sc][metric] for sc in scenes] for _, _, u in pairs]
         out[f"bootstrap_{metric}"] = stats.compare(control, treated)
     return out
 
@@ -273,24 +283,26 @@ def report(results: dict[str, dict], out: Path) -> dict:
                                   "psnr": _mean([_metric(r, "val/rgb_psnr") for r in pre]),
                                   "n_seeds": len(pre)}}
     fractions = sorted({n.split("_")[1] for n in results if n.startswith(("scratch_", "unipad_"))})
-    for f in fractions:
-        tag = f"{round(float(f[1:]) * 100):d}"
-        for arm in ("scratch", "unipad"):
-            runs = [r for n, r in results.items() if n.startswith(f"{arm}_{f}_")]
-            if runs:
-                summary[f"{arm}_{tag}"] = {
-                    "car_ap": _mean([_metric(r, "val/AP_car", "val/car_AP") for r in runs]),
-                    "map": _mean([_metric(r, "val/mAP") for r in runs]),
-                    "nds": _mean([_metric(r, "val/NDS") for r in runs]), "n_seeds": len(runs)}
-        pairs = []
-        for n, r in results.items():
-            if n.startswith(f"unipad_{f}_") and n.replace("unipad", "scratch") in results:
-                s = results[n.replace("unipad", "scratch")]
-                pairs.append((_metric(r, "val/NDS"), _metric(s, "val/NDS")))
-        diffs = [a - b for a, b in pairs if a is not None and b is not None]
-        if diffs:
-            summary[f"gain_{tag}"] = {"nds_diffs": diffs, "mean_nds_diff": statistics.fmean(diffs),
-                                      **scene_bootstrap(results, f)}
+    # the devkit's class ranges (official), then the same predictions with the ranges clipped to the grid
+    for suffix, source, field in (("", "test", "per_scene"), ("_grid_range", "test_grid_range", "per_scene_grid_range")):
+        for f in fractions:
+            tag = f"{round(float(f[1:]) * 100):d}"
+            for arm in ("scratch", "unipad"):
+                runs = [r for n, r in results.items() if n.startswith(f"{arm}_{f}_") and source in r]
+                if runs:
+                    summary[f"{arm}_{tag}{suffix}"] = {
+                        "car_ap": _mean([_metric(r, "val/AP_car", "val/car_AP", source=source) for r in runs]),
+                        "map": _mean([_metric(r, "val/mAP", source=source) for r in runs]),
+                        "nds": _mean([_metric(r, "val/NDS", source=source) for r in runs]), "n_seeds": len(runs)}
+            pairs = []
+            for n, r in results.items():
+                if n.startswith(f"unipad_{f}_") and n.replace("unipad", "scratch") in results:
+                    s = results[n.replace("unipad", "scratch")]
+                    pairs.append((_metric(r, "val/NDS", source=source), _metric(s, "val/NDS", source=source)))
+            diffs = [a - b for a, b in pairs if a is not None and b is not None]
+            if diffs:
+                summary[f"gain_{tag}{suffix}"] = {"nds_diffs": diffs, "mean_nds_diff": statistics.fmean(diffs),
+                                                  **scene_bootstrap(results, f, field)}
     plot_curves(results, out.with_name("camera_curves.png"))
     cov = ROOT / "docs" / "results" / "lift_coverage.json"
     summary["coverage_cpu_min_0_32"] = json.loads(cov.read_text()).get("cpu_min_0_32") if cov.is_file() else None

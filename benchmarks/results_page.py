@@ -88,18 +88,25 @@ def camera_section(cam: dict | None, cov: dict | None) -> list[str]:
             f"{_f(u.get('car_ap'))} | | {u.get('n_seeds', 0)} |"]
     for key, row in sorted(cam.items()):
         if key.startswith("gain_"):
+            frac, _, grid = key[5:].partition("_")
+            where = f"at {frac} % labels" + (", objects within the grid (class ranges clipped to it)" if grid else "")
             diffs = ", ".join(_f(d) for d in row.get("nds_diffs", []))
-            out.append(f"| UniPAD − scratch NDS at {key[5:]} % labels (per pre-training seed) | mean "
+            out.append(f"| UniPAD − scratch NDS {where} (per pre-training seed) | mean "
                        f"{_f(row.get('mean_nds_diff'))} ({diffs}) | the paper: +31 % relative | "
                        f"{len(row.get('nds_diffs', []))} |")
             for metric in ("NDS", "mAP"):
                 b = row.get(f"bootstrap_{metric}")
                 if b:  # per test scene, seeds and scenes resampled (benchmarks/stats.py)
                     lo, hi = b["ci95"]
-                    out.append(f"| UniPAD − scratch {metric} at {key[5:]} % labels, per test scene: mean, 95 % "
+                    out.append(f"| UniPAD − scratch {metric} {where}, per test scene: mean, 95 % "
                                f"interval (seeds {', '.join(map(str, row['bootstrap_seeds']))} × "
                                f"{row['bootstrap_scenes']} scenes) | {_f(b['mean_diff'])} [{_f(lo)}, {_f(hi)}], "
                                f"p {_f(b['p'])} | | {b['n_replicates']} |")
+    for arm, name in (("scratch", "scratch"), ("unipad", "UniPAD")):
+        g = cam.get(f"{arm}_100_grid_range")
+        if g:
+            out.append(f"| {name} detector, 100 % labels, objects within the grid: NDS / mAP / car AP | "
+                       f"{_f(g.get('nds'))} / {_f(g.get('map'))} / {_f(g.get('car_ap'))} | | {g.get('n_seeds', 0)} |")
     if cov is not None:
         out.append(f"| lift coverage of in-view voxels, lowest band 0-32 m | {cov['cpu_min_0_32']:.1%} | ≥ 90 % | – |")
     return out + ["", "By `python benchmarks/camera.py` (per job: `docs/results/camera/<job>.json`) and "

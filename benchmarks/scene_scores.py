@@ -18,22 +18,33 @@ def scene_samples(nusc, scene_name: str) -> list[str]:
     return tokens
 
 
-def per_scene_detection(nusc, eval_set: str, results_path: Path, config_name: str, tmp: Path) -> dict[str, dict]:
+def _metrics(m) -> dict:
+    return {"NDS": float(m.nd_score), "mAP": float(m.mean_ap), **{f"AP_{c}": float(v) for c, v in m.mean_dist_aps.items()},
+            **{f"m{k}": float(v) for k, v in (("ATE", m.tp_errors["trans_err"]), ("ASE", m.tp_errors["scale_err"]),
+                                              ("AOE", m.tp_errors["orient_err"]), ("AVE", m.tp_errors["vel_err"]),
+                                              ("AAE", m.tp_errors["attr_err"]))}}
+
+
+def per_scene_detection(nusc, eval_set: str, results_path: Path, config_name: str, tmp: Path,
+                        max_range: float | None = None, pooled: bool = False) -> dict[str, dict]:
     """{scene: {NDS, mAP, AP_<class>}}: the devkit's DetectionEval on each scene's samples. The split's boxes
     are loaded and range-filtered once; each scene's evaluation is the devkit's ``evaluate`` on that scene's
-    ground truth and predictions (a class absent from a scene scores the devkit's AP of no ground truth)."""
+    ground truth and predictions (a class absent from a scene scores the devkit's AP of no ground truth).
+    ``max_range``: every class range clipped to it (``unipad.eval.nuscenes_detection.detection_config``);
+    ``pooled``: also ``"<all>"``, the whole split in one evaluation (NDS, mAP, AP_<class>, mATE ... mAAE)."""
     import contextlib
     import io
 
-    from nuscenes.eval.common.config import config_factory
     from nuscenes.eval.common.data_classes import EvalBoxes
     from nuscenes.eval.detection.evaluate import DetectionEval
 
     from unipad.eval.lidarseg import split_scenes
+    from unipad.eval.nuscenes_detection import detection_config
 
     # the devkit prints tables and progress bars
     with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
-        ev = DetectionEval(nusc, config_factory(config_name), str(results_path), eval_set, str(tmp), verbose=False)
+        ev = DetectionEval(nusc, detection_config(config_name, max_range), str(results_path), eval_set, str(tmp),
+                           verbose=False)
 
     def only(boxes, tokens):
         sub = EvalBoxes()
@@ -50,6 +61,9 @@ def per_scene_detection(nusc, eval_set: str, results_path: Path, config_name: st
             metrics, _ = one.evaluate()
         out[scene] = {"NDS": float(metrics.nd_score), "mAP": float(metrics.mean_ap),
                       **{f"AP_{c}": float(v) for c, v in metrics.mean_dist_aps.items()}}
+    if pooled:
+        with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
+            out["<all>"] = _metrics(ev.evaluate()[0])
     return out
 
 
@@ -84,9 +98,11 @@ def test_data_root(eval_cfg: dict) -> Path:
                          d["frames_per_scene"], d["version"])
 
 
-def score_eval_folder(out: Path, kind: str) -> tuple[str, dict[str, dict]]:
+def score_eval_folder(out: Path, kind: str, max_range: float | None = None,
+                      pooled: bool = False) -> tuple[str, dict[str, dict]]:
     """(eval split, {scene: metrics}) of the ``eval.py`` output folder ``out``: ``kind`` ``detection`` scores its
-    results JSON per scene with DetectionEval, ``seg`` its lidarseg predictions with LidarSegEval."""
+    results JSON per scene with DetectionEval (``max_range``, ``pooled``: :func:`per_scene_detection`'s), ``seg``
+    its lidarseg predictions with LidarSegEval."""
     from unipad.eval.lidarseg import load_nuscenes
 
     eval_cfg = yaml.safe_load((out / "config.yaml").read_text())
@@ -98,5 +114,7 @@ def score_eval_folder(out: Path, kind: str) -> tuple[str, dict[str, dict]]:
     results = sorted((out / "detection").glob("results_*.json"))
     if not results:
         raise SystemExit(f"error: {out / 'detection'}: no results JSON (no box above the score threshold?)")
-    return eval_set, per_scene_detection(nusc, eval_set, results[-1],
-                                         eval_cfg["task"].get("eval_config", "detection_cvpr_2019"), out / "per_scene")
+    evaluator = eval_cfg["task"].get("evaluator") or {}
+    config_name = evaluator.get("eval_config") or eval_cfg["task"].get("eval_config", "detection_cvpr_2019")
+    return eval_set, per_scene_detection(nusc, eval_set, results[-1], config_name, out / "per_scene", max_range,
+                                         pooled)

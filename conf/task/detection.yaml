@@ -26,6 +26,9 @@ min_box_points: 1              # GT boxes with fewer LiDAR points are ignored (t
 evaluator:                     # scores validation: devkit NDS / mAP on nuScenes-format data, a quick metric always
   _target_: unipad.eval.detection_evaluator.DetectionEvaluator
   eval_config: detection_cvpr_2019
+  class_range: official        # official: the config's class ranges (car 50 m, pedestrian 40 m, ...); grid: each
+                               # clipped to the grid's inscribed radius (preset=cpu: 32 m; objects outside the volume
+                               # are not counted; the paper grid's 54 m changes nothing)
   attribute_rule: velocity     # attributes from the predicted speed; "default" = one fixed attribute per class
   quick_metric_distance: 2.0   # val/center_hit_rate: a prediction within this many metres of a GT centre
   quick_metric_score: 0.3      # ... above this score

@@ -21,7 +21,10 @@ import numpy as np
 import torch
 
 from unipad.eval.evaluator import devkit_data, trainer_datamodule
-from unipad.eval.nuscenes_detection import ATTRIBUTE_RULES, NuScenesDetectionEvaluator, score_results
+from unipad.eval.nuscenes_detection import (ATTRIBUTE_RULES, NuScenesDetectionEvaluator, grid_class_range,
+                                            score_results)
+
+CLASS_RANGES = ("official", "grid")
 
 log = logging.getLogger("unipad")
 
@@ -60,15 +63,22 @@ class DetectionEvaluator:
         attribute_rule: "velocity" (from the predicted speed) or "default" (one per class) for the results file.
         quick_metric_distance: centre distance (m) of the quick metric.
         quick_metric_score: score threshold of the quick metric.
+        class_range: ``official`` (the devkit config's class ranges: car 50 m, pedestrian 40 m, barrier 30 m ...)
+            or ``grid`` (each clipped to the grid's inscribed radius, :func:`grid_class_range`; preset=cpu: 32 m),
+            so that objects outside the volume, which no model of this grid can detect, are not counted. At the
+            paper's grid (54 m) both are the same.
 
     ``update(task, batch, dets, boxes, labels)``: ``dets`` the decoded ``Detections`` per frame (LiDAR frame),
     ``boxes`` [M, 9] / ``labels`` [M] the ground truth the task trained on per frame.
     """
 
     def __init__(self, eval_config: str = "detection_cvpr_2019", attribute_rule: str = "velocity",
-                 quick_metric_distance: float = 2.0, quick_metric_score: float = 0.3):
+                 quick_metric_distance: float = 2.0, quick_metric_score: float = 0.3, class_range: str = "official"):
         if attribute_rule not in ATTRIBUTE_RULES:
             raise ValueError(f"task.evaluator.attribute_rule={attribute_rule!r}: expected one of {ATTRIBUTE_RULES}")
+        if class_range not in CLASS_RANGES:
+            raise ValueError(f"task.evaluator.class_range={class_range!r}: expected one of {CLASS_RANGES}")
+        self.class_range = class_range
         self.eval_config = eval_config
         self.attribute_rule = attribute_rule
         self.quick_metric_distance = float(quick_metric_distance)
@@ -89,9 +99,10 @@ class DetectionEvaluator:
                 log.warning("data.val_split is a list of scenes: the devkit scores only named splits; no NDS/mAP")
             else:
                 use = set(task.branches)
+                max_range = grid_class_range(task.grid.pc_range) if self.class_range == "grid" else None
                 self._devkit = NuScenesDetectionEvaluator(
                     data.root, data.version, data.val_split, self.eval_config, self.attribute_rule,
-                    meta={"use_lidar": "lidar" in use, "use_camera": "camera" in use})
+                    meta={"use_lidar": "lidar" in use, "use_camera": "camera" in use}, max_range=max_range)
         return self._devkit
 
     def reset(self, task: Any) -> None:

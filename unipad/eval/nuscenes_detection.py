@@ -207,6 +207,33 @@ def flatten_summary(summary: Mapping[str, Any]) -> dict[str, float]:
     return out
 
 
+def grid_class_range(pc_range: Sequence[float]) -> float:
+    """The radius (m) of the largest circle about the LiDAR origin inside the grid's x / y range
+    ``[x0, y0, z0, x1, y1, z1]``: where every object the volume covers lies (``class_range: grid``)."""
+    x0, y0, _, x1, y1, _ = (float(v) for v in pc_range)
+    radius = min(-x0, x1, -y0, y1)
+    if not radius > 0:
+        raise ValueError(f"grid.pc_range={list(pc_range)}: the LiDAR origin is not inside the x / y range, so no "
+                         "class range can be clipped to it (task.evaluator.class_range=grid)")
+    return radius
+
+
+def detection_config(config_name: str, max_range: float | None = None):
+    """The devkit's ``DetectionConfig`` ``config_name``; with ``max_range`` (m), every class range clipped to it
+    (ground truth and predictions farther from the ego are not scored, as the devkit does beyond a class range)."""
+    from nuscenes.eval.common.config import config_factory
+    from nuscenes.eval.detection.data_classes import DetectionConfig
+
+    cfg = config_factory(config_name)
+    if max_range is None:
+        return cfg
+    if not float(max_range) > 0:
+        raise ValueError(f"max_range={max_range}: expected a positive distance in metres")
+    data = cfg.serialize()
+    data["class_range"] = {k: min(float(v), float(max_range)) for k, v in data["class_range"].items()}
+    return DetectionConfig.deserialize(data)
+
+
 class NuScenesDetectionEvaluator:
     """Scores detections with the nuScenes devkit's ``DetectionEval``.
 
@@ -217,11 +244,13 @@ class NuScenesDetectionEvaluator:
         config_name: devkit detection config (``detection_cvpr_2019``).
         attribute_rule: "velocity" or "default" (see the module docstring).
         meta: the results file's ``meta`` flags (``use_lidar`` etc.).
+        max_range: clip every class range of the config to this many metres (:func:`detection_config`); None =
+            the config's own ranges.
     """
 
     def __init__(self, root: str | os.PathLike, version: str, eval_set: str,
                  config_name: str = "detection_cvpr_2019", attribute_rule: str = "velocity",
-                 meta: Mapping[str, bool] | None = None):
+                 meta: Mapping[str, bool] | None = None, max_range: float | None = None):
         if attribute_rule not in ATTRIBUTE_RULES:
             raise ValueError(f"attribute_rule={attribute_rule!r}: expected one of {ATTRIBUTE_RULES}")
         if not isinstance(eval_set, str):
@@ -233,6 +262,7 @@ class NuScenesDetectionEvaluator:
         self.config_name = config_name
         self.attribute_rule = attribute_rule
         self.meta = dict(meta or {})
+        self.max_range = None if max_range is None else float(max_range)
         self._nusc = None
         self._tokens: list[str] | None = None
 
@@ -280,7 +310,6 @@ class NuScenesDetectionEvaluator:
         Raises:
             ValueError: when the file holds no box at all (the devkit cannot score that).
         """
-        from nuscenes.eval.common.config import config_factory
         from nuscenes.eval.detection.evaluate import DetectionEval
 
         data = json.loads(Path(results_path).read_text())
@@ -288,10 +317,12 @@ class NuScenesDetectionEvaluator:
             raise ValueError(f"{results_path}: no detections at all; the devkit needs at least one box")
         buf = io.StringIO()
         with contextlib.redirect_stdout(buf):
-            ev = DetectionEval(self.nusc, config_factory(self.config_name), str(results_path), self.eval_set,
-                               str(output_dir), verbose=False)
+            ev = DetectionEval(self.nusc, detection_config(self.config_name, self.max_range), str(results_path),
+                               self.eval_set, str(output_dir), verbose=False)
             summary = ev.main(plot_examples=0, render_curves=False)
-        log.info("nuScenes DetectionEval (%s, %s):\n%s", self.eval_set, self.config_name, buf.getvalue().rstrip())
+        ranges = "" if self.max_range is None else f", class ranges clipped to {self.max_range:g} m"
+        log.info("nuScenes DetectionEval (%s, %s%s):\n%s", self.eval_set, self.config_name, ranges,
+                 buf.getvalue().rstrip())
         return flatten_summary(summary)
 
 

@@ -115,3 +115,18 @@ def test_run_all_keeps_the_dependency_order_and_the_parallel_limit(monkeypatch, 
     # a failing job stops the run with its error, after the jobs already running finish
     with pytest.raises(SystemExit, match="boom"):
         camera.run_all(["scratch_f0.05_s1", "unipad_f1.0_s0"], tmp_path, 4242, [], parallel=2)
+
+
+def test_report_has_the_grid_range_rows_beside_the_official_ones(tmp_path):
+    def det(nds, nds_grid):
+        return {"test": {"val/NDS": nds, "val/mAP": 0.1, "val/AP_car": 0.1},
+                "test_grid_range": {"class_range_m": 32.0, "val/NDS": nds_grid, "val/mAP": 0.2, "val/AP_car": 0.3},
+                "per_scene_grid_range": {"a": {"NDS": nds_grid, "mAP": 0.2}}}
+
+    results = {"scratch_f1.0_s0": det(0.2, 0.25), "unipad_f1.0_s0": det(0.3, 0.4), "scratch_f1.0_s1": det(0.2, 0.3),
+               "unipad_f1.0_s1": {"test": {"val/NDS": 0.25}}}  # scored before the grid rows existed
+    out = camera.report(results, tmp_path / "camera.json")
+    assert out["gain_100"]["nds_diffs"] == pytest.approx([0.1, 0.05])
+    assert out["gain_100_grid_range"]["nds_diffs"] == pytest.approx([0.15])  # only the pair that has them
+    assert out["gain_100_grid_range"]["bootstrap_seeds"] == [0]
+    assert out["scratch_100_grid_range"]["car_ap"] == pytest.approx(0.3) and out["unipad_100_grid_range"]["n_seeds"] == 1

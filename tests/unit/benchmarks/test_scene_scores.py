@@ -75,3 +75,22 @@ def test_per_scene_segmentation_scores_each_scene_alone(exported, tmp_path):
     scores = scene_scores.per_scene_segmentation(nusc, SPLIT, tmp_path)
     assert scores["scene-0103"]["miou"] == pytest.approx(1.0)
     assert 0 < scores["scene-0916"]["miou"] < 0.5
+
+
+def test_gt_range_counts_the_scored_boxes_within_the_grid(exported, tmp_path, monkeypatch):
+    import yaml
+
+    import gt_range
+
+    nusc, _ = exported
+    monkeypatch.setattr(scene_scores, "test_data_root", lambda cfg: nusc.dataroot)
+    counts = {}
+    for half in (200.0, 0.5):
+        cfg = {"data": {"val_split": SPLIT, "version": "v1.0-mini", "splits": {}}, "grid": {"pc_range": [
+            -half, -half, -3, half, half, 3]}, "task": {"evaluator": {"eval_config": "detection_cvpr_2019"}}}
+        (tmp_path / "config.yaml").write_text(yaml.safe_dump(cfg))
+        counts[half] = gt_range.gt_range(tmp_path)
+    wide, narrow = counts[200.0], counts[0.5]
+    assert wide["scored"] > 0 and wide["within_grid"] == wide["scored"] and narrow["within_grid"] == 0
+    assert wide["scored"] == narrow["scored"] == sum(c["scored"] for c in wide["classes"].values())
+    assert wide["classes"]["car"]["class_range_m"] == 50 and wide["grid_radius_m"] == 200.0

@@ -54,6 +54,14 @@ def test_detection_devkit_is_off_on_plain_data_and_on_a_scene_list(caplog):
         DetectionEvaluator(attribute_rule="fast")
 
 
+def test_detection_class_range_grid_clips_to_the_tasks_grid():
+    task = _task(_nuscenes_like("/r", "v1.0-mini", "mini_val"))  # grid x / y: +-10 m
+    assert DetectionEvaluator().devkit(task).max_range is None  # official: the config's own ranges
+    assert DetectionEvaluator(class_range="grid").devkit(task).max_range == 10.0
+    with pytest.raises(ValueError, match="task.evaluator.class_range='near'"):
+        DetectionEvaluator(class_range="near")
+
+
 def test_quick_metric_known_answer():
     """GT 0 (car at the origin) is hit by the car 1 m away; GT 1 (outside the grid) is not counted; the
     pedestrian prediction at GT 2's centre has another class; the score-0.1 car is below the threshold."""

@@ -206,3 +206,52 @@ def test_a_failed_devkit_evaluation_leaves_nothing_behind(tmp_path):
     assert not path.exists() and not out.exists()
     assert score_results(Evaluator(3, False), path, {}, out) == ({"boxes": 3}, {"NDS": 0.5}) and path.exists()
     assert score_results(Evaluator(0, False), tmp_path / "none.json", {}, tmp_path / "e2") == ({"boxes": 0}, None)
+
+
+def test_grid_class_range_and_the_clipped_config():
+    from unipad.eval.nuscenes_detection import detection_config, grid_class_range
+
+    assert grid_class_range([-32, -32, -3, 32, 32, 3]) == 32.0
+    assert grid_class_range([-54, -50, -5, 60, 54, 3]) == 50.0  # the nearest side
+    with pytest.raises(ValueError, match="LiDAR origin"):
+        grid_class_range([1, -5, -3, 10, 5, 3])
+    pytest.importorskip("nuscenes")
+    official = detection_config("detection_cvpr_2019")
+    clipped = detection_config("detection_cvpr_2019", 32.0)
+    assert official.class_range["car"] == 50 and official.class_range["barrier"] == 30
+    assert clipped.class_range == {k: min(v, 32.0) for k, v in official.class_range.items()}
+    assert clipped.dist_ths == official.dist_ths and clipped.min_recall == official.min_recall
+
+
+def test_clipped_class_ranges_do_not_count_ground_truth_beyond_them(exported, tmp_path):
+    """Predicting exactly the ground truth within R of the ego: every class present there scores AP 1 with the
+    ranges clipped to R, and less where the official ranges also count the boxes beyond R."""
+    root, world = exported
+    ev = NuScenesDetectionEvaluator(root, "v1.0-mini", "mini_val")
+    nusc = ev.nusc
+    frames = []  # (token, lidar2global, boxes, labels, ego distance of each box)
+    for token, l2g, f in _world_frames(ev, world):
+        sd = nusc.get("sample_data", nusc.get("sample", token)["data"]["LIDAR_TOP"])
+        ego_xy = np.asarray(nusc.get("ego_pose", sd["ego_pose_token"])["translation"][:2])
+        b = f["boxes"][f["num_lidar_pts"] > 0].astype(np.float64)
+        centres = (l2g[:3, :3] @ b[:, :3].T).T + l2g[:3, 3]
+        frames.append((token, l2g, b, f["box_labels"][f["num_lidar_pts"] > 0],
+                       np.linalg.norm(centres[:, :2] - ego_xy, axis=1)))
+    # R: the middle of the widest gap between box distances in 8-24 m (no box near the edge)
+    dist = np.sort(np.concatenate([[8.0, 24.0], *(d[(d > 8) & (d < 24)] for *_, d in frames)]))
+    k = int(np.argmax(np.diff(dist)))
+    radius = float(dist[k] + dist[k + 1]) / 2
+    results, near_classes = {}, set()
+    for token, l2g, b, labels, d in frames:
+        near = d < radius
+        near_classes |= {int(c) for c in labels[near]}
+        results[token] = ev.results(token, b[near], np.ones(int(near.sum())), labels[near], l2g)
+    ev.write(tmp_path / "near.json", results)
+    full = ev.evaluate(tmp_path / "near.json", tmp_path / "full")
+    clipped = NuScenesDetectionEvaluator(root, "v1.0-mini", "mini_val", max_range=radius).evaluate(
+        tmp_path / "near.json", tmp_path / "clipped")
+    from unipad.data.classes import DETECTION_CLASSES
+
+    present = [DETECTION_CLASSES[c] for c in sorted(near_classes)]
+    assert present and all(clipped[f"AP/{c}"] == pytest.approx(1.0, abs=1e-9) for c in present)
+    assert any(full[f"AP/{c}"] < 1.0 - 1e-6 for c in present)  # the official ranges count the far boxes too

@@ -101,8 +101,8 @@ def test_data_root(eval_cfg: dict) -> Path:
 def score_eval_folder(out: Path, kind: str, max_range: float | None = None,
                       pooled: bool = False) -> tuple[str, dict[str, dict]]:
     """(eval split, {scene: metrics}) of the ``eval.py`` output folder ``out``: ``kind`` ``detection`` scores its
-    results JSON per scene with DetectionEval (``max_range``, ``pooled``: :func:`per_scene_detection`'s), ``seg``
-    its lidarseg predictions with LidarSegEval."""
+    results JSON per scene with DetectionEval (``max_range``, ``pooled``: :func:`per_scene_detection`'s; no
+    ``max_range`` = the run's own ``task.evaluator.class_range``), ``seg`` its lidarseg predictions with LidarSegEval."""
     from unipad.eval.lidarseg import load_nuscenes
 
     eval_cfg = yaml.safe_load((out / "config.yaml").read_text())
@@ -116,5 +116,9 @@ def score_eval_folder(out: Path, kind: str, max_range: float | None = None,
         raise SystemExit(f"error: {out / 'detection'}: no results JSON (no box above the score threshold?)")
     evaluator = eval_cfg["task"].get("evaluator") or {}
     config_name = evaluator.get("eval_config") or eval_cfg["task"].get("eval_config", "detection_cvpr_2019")
+    if max_range is None and evaluator.get("class_range") == "grid":  # the pooled score's ranges, per scene too
+        from unipad.eval.nuscenes_detection import grid_class_range
+
+        max_range = grid_class_range(eval_cfg["grid"]["pc_range"])
     return eval_set, per_scene_detection(nusc, eval_set, results[-1], config_name, out / "per_scene", max_range,
                                          pooled)

@@ -39,11 +39,15 @@ kind_overrides:                       # per job kind, on every job of that kind 
   # One volume width for every model: the camera lift (fpn.out_channels = view_transform.out_channels, preset=cpu: 32)
   # at the LiDAR dense stage's (preset=cpu dense3d.out_channels: 64), as the official models share 256. A fusion
   # model sums the two volumes, so only then do a camera and a LiDAR detector merge into one (fusion_merged).
+  # Every detection fine-tune scores only what the grid can see: the devkit's class ranges (car 50 m, pedestrian
+  # 40 m, ...) clipped to the CPU grid's 32 m (task.evaluator.class_range=grid; docs/gain_study.md "Scoring range"),
+  # in validation (budgets) and on the test scenes alike. Declared before any job of the study ran.
   pretrain_camera: &lidar_width [fpn.out_channels=64]
-  cam_det: *lidar_width
+  cam_det: [fpn.out_channels=64, task.evaluator.class_range=grid]
   pretrain_fusion: *lidar_width       # fusion: lidar_dense.out_channels follows the lift's width
-  fusion_det: *lidar_width
-  fusion_merged: *lidar_width
+  fusion_det: [fpn.out_channels=64, task.evaluator.class_range=grid]
+  fusion_merged: [fpn.out_channels=64, task.evaluator.class_range=grid]
+  lidar_det: [task.evaluator.class_range=grid]
 bootstrap: {n: 10000, seed: 0}        # two-level bootstrap (replicates, then test scenes) of benchmarks/stats.py
 alpha: 0.05                           # Holm over the secondary rows
 

@@ -89,7 +89,7 @@ def camera_section(cam: dict | None, cov: dict | None) -> list[str]:
     for key, row in sorted(cam.items()):
         if key.startswith("gain_"):
             frac, _, grid = key[5:].partition("_")
-            where = f"at {frac} % labels" + (", objects within the grid (class ranges clipped to it)" if grid else "")
+            where = f"at {frac} % labels" + (", objects within the grid" if grid else "")
             diffs = ", ".join(_f(d) for d in row.get("nds_diffs", []))
             out.append(f"| UniPAD − scratch NDS {where} (per pre-training seed) | mean "
                        f"{_f(row.get('mean_nds_diff'))} ({diffs}) | the paper: +31 % relative | "
@@ -111,7 +111,10 @@ def camera_section(cam: dict | None, cov: dict | None) -> list[str]:
         out.append(f"| lift coverage of in-view voxels, lowest band 0-32 m | {cov['cpu_min_0_32']:.1%} | ≥ 90 % | – |")
     return out + ["", "By `python benchmarks/camera.py` (per job: `docs/results/camera/<job>.json`) and "
                   "`python benchmarks/lift_coverage.py`. One pre-training seed is no evidence for or against a "
-                  "gain: the replicate count is in the last column.", ""]
+                  "gain: the replicate count is in the last column. \"Objects within the grid\": the same "
+                  "predictions scored with the devkit's class ranges clipped to the grid's inscribed radius (32 m; "
+                  "`task.evaluator.class_range=grid`), since a third of the scored cars lie beyond the CPU grid "
+                  "(`python benchmarks/gt_range.py`).", ""]
 
 
 def step_section(step: dict | None) -> list[str]:

@@ -10,7 +10,6 @@ e.g. a camera study job's ``<run>/test``. Distances as the devkit measures them:
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 

@@ -15,7 +15,6 @@ scatter). Prints one row per layer and the totals.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
@@ -41,9 +40,9 @@ def gemm_gflops(m: int, k: int, n: int, repeats: int = 5) -> float:
 
 
 def measure(experiment: str, preset: str, repeats: int) -> dict:
+    import step
     from hydra.utils import instantiate
 
-    import step
     import unipad.sparse.functional as sparse_fn
 
     cfg = step._compose([f"preset={preset}", f"experiment={experiment}"])

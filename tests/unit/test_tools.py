@@ -8,9 +8,9 @@ import sys
 import numpy as np
 import pytest
 
+from tests.conftest import ROOT
 from unipad.app.cli import parse_bool, parse_float, split_args
 from unipad.app.predict import frame_name, parse_frames
-from tests.conftest import ROOT
 
 
 def test_split_args_separates_own_names_from_overrides():
@@ -139,7 +139,8 @@ def test_the_tools_answer_help_and_bad_arguments_without_torch():
             "        code = main(argv)\n"
             "    assert code == (0 if argv == ['--help'] else 2), (tool, argv, code)\n"
             "print(sorted(m for m in ('torch', 'lightning') if m in sys.modules))\n")
-    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120,
+                         check=False)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "[]"
 

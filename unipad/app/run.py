@@ -30,11 +30,11 @@ from hydra.utils import instantiate
 from lightning.pytorch.utilities import rank_zero_only
 from omegaconf import DictConfig, OmegaConf
 
+from unipad.app.bad_input import EXIT_BAD_INPUT, bad_input_types, one_line_error
 from unipad.app.config_checks import check_config, model_config_diff
 from unipad.artifacts.checkpoint import peek_checkpoint, remove_stale_temps
-from unipad.callbacks.checkpointing import GracefulStop, TrainingInterrupted
 from unipad.artifacts.run_folder import lock_run_dir, read_summary, write_run_config, write_summary
-from unipad.app.bad_input import EXIT_BAD_INPUT, bad_input_types, one_line_error
+from unipad.callbacks.checkpointing import GracefulStop, TrainingInterrupted
 from unipad.errors import storage_error
 
 log = logging.getLogger("unipad")

@@ -21,8 +21,7 @@ import numpy as np
 import torch
 
 from unipad.eval.evaluator import devkit_data, trainer_datamodule
-from unipad.eval.nuscenes_detection import (ATTRIBUTE_RULES, NuScenesDetectionEvaluator, grid_class_range,
-                                            score_results)
+from unipad.eval.nuscenes_detection import ATTRIBUTE_RULES, NuScenesDetectionEvaluator, grid_class_range, score_results
 
 CLASS_RANGES = ("official", "grid")
 

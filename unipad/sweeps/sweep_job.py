@@ -76,8 +76,8 @@ def run_sweep_job(job_dir: Path, run: Callable[[], tuple[str, str, float | None]
     other exception (a bug). A failure is printed as one line on stderr, recorded in ``job_status.json`` and
     returned as None, so the sweep goes on. A run stopped by a signal (exit code 128 + N) is recorded as
     ``interrupted`` and its SystemExit re-raised: SIGTERM / Ctrl-C stop the whole sweep."""
-    from unipad.app.run import _logs_to_hydra
     from unipad.app.bad_input import one_line_error
+    from unipad.app.run import _logs_to_hydra
 
     (Path(job_dir) / STATUS_FILE).unlink(missing_ok=True)  # a job run again in its folder: running, not done
     _logs_to_hydra()  # while sys.stderr is still itself: it drops Lightning's stderr handler by identity

@@ -78,9 +78,8 @@ def test_per_scene_segmentation_scores_each_scene_alone(exported, tmp_path):
 
 
 def test_gt_range_counts_the_scored_boxes_within_the_grid(exported, tmp_path, monkeypatch):
-    import yaml
-
     import gt_range
+    import yaml
 
     nusc, _ = exported
     monkeypatch.setattr(scene_scores, "test_data_root", lambda cfg: nusc.dataroot)

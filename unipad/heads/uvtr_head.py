@@ -344,7 +344,7 @@ class UVTRHead(nn.Module):
             query = layer(query, query_pos, ref_logits, feats, attn_mask)
             delta = self.reg_branches[i](query)
             centre = delta[..., CENTRE] + ref_logits  # refined reference points, logits
-            code = delta.clone()
+            code = delta.to(centre.dtype, copy=True)  # float32 under bf16 autocast (the reference points' dtype)
             code[..., CENTRE] = self.coder.from_unit(centre.sigmoid())
             logits.append(self.cls_branches[i](query))
             codes.append(code)

@@ -223,3 +223,19 @@ def test_boxes_outside_the_volume_are_left_out_of_matching_and_denoising():
     assert all(float(t_in[k]) == pytest.approx(float(t_all[k])) for k in t_in)
     _, dn = head.train().denoising(*head.in_range([allb], [alll]))
     assert dn.boxes.shape[0] % 2 == 0 and torch.all(dn.boxes[:, 0] < 8)
+
+
+def test_training_forward_and_loss_under_bf16_autocast():
+    """trainer.precision=bf16-mixed: the linear layers run in bf16, the box codes stay float32 (the reference
+    points' dtype), and the loss backpropagates."""
+    head = _head().train()
+    boxes, labels = _gt()
+    vol = VoxelVolume(torch.randn(2, 4, *GRID.shape_zyx), GRID)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        out = head(vol, [boxes, boxes[:1]], [labels, labels[:1]])
+        terms = head.loss(out, [boxes, boxes[:1]], [labels, labels[:1]])
+    assert out.codes.dtype == torch.float32 and out.logits.dtype == torch.bfloat16
+    total = sum(terms.values())
+    assert torch.isfinite(total)
+    total.backward()
+    assert head.reference_points.weight.grad is not None and torch.isfinite(head.reference_points.weight.grad).all()

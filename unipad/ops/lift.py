@@ -198,12 +198,18 @@ def _kept(index: torch.Tensor, rows: torch.Tensor) -> tuple[torch.Tensor, torch.
 
 def splat(prob: torch.Tensor, ctx: torch.Tensor, index: torch.Tensor, n_cells: int) -> torch.Tensor:
     """:func:`splat_reference` (same arguments and result) without the whole outer product: the C kernels on CPU
-    (prob and ctx of one dtype, float32 or float64), else the chunked torch path (CUDA, bf16, no compiler)."""
+    (prob and ctx of one dtype, float32 or float64; bf16 / fp16 inputs computed in float32, a float32 result), else
+    the chunked torch path (CUDA, no compiler)."""
     if prob.dim() != 3 or ctx.dim() != 3 or index.shape != prob.shape or ctx.shape[::2] != prob.shape[::2]:
         raise ValueError(
             f"lift.splat: expected prob [BN, D, HW], ctx [BN, C, HW] and index [BN, D, HW], got "
             f"{list(prob.shape)}, {list(ctx.shape)} and {list(index.shape)}"
         )
+    up = torch.promote_types(torch.promote_types(prob.dtype, ctx.dtype), torch.float32)
+    if {prob.dtype, ctx.dtype} & {torch.bfloat16, torch.float16} and usable(prob.new_empty(0, dtype=up)):
+        # bf16 autocast on CPU: the kernels in float32 (the torch path's bf16 products, gathers and index_add_ are
+        # several times slower there: docs/benchmarks.md, "bf16 mixed precision on CPU"); a float32 volume
+        prob, ctx = prob.to(up), ctx.to(up)
     if prob.dtype == ctx.dtype and usable(prob, ctx):
         return _SplatFn.apply(prob, ctx, index, n_cells)
     return _ChunkedSplatFn.apply(prob, ctx, index, n_cells)

@@ -96,3 +96,16 @@ def test_voxel_index_equals_the_reference_on_faces_outside_and_strided_rows(dtyp
     # known answers: the low corner is voxel 0; a point on a high face is outside; batch 1 starts at 32 rows
     assert index[0, :8].tolist() == [0, -1, -1, -1, 11, -1, 31, -1]
     assert ((index[1] == -1) | (index[1] >= 32)).all() and (index[1] >= 32).any()
+
+
+@needs_kernels
+def test_bf16_inputs_on_cpu_run_the_kernels_in_float32():
+    """bf16 autocast: prob / ctx in bf16 are splatted by the kernels in float32 (a float32 volume, equal to the
+    reference on the same values in float32), and their gradients come back in bf16."""
+    prob, ctx, index, cells = _inputs(torch.float32, BN=2, D=9, HW=30, C=40, cells=6)
+    p16, c16 = prob.bfloat16().requires_grad_(True), ctx.bfloat16().requires_grad_(True)
+    out = lift.splat(p16, c16, index, cells)
+    assert out.dtype == torch.float32
+    assert torch.equal(out, lift.splat_reference(p16.detach().float(), c16.detach().float(), index, cells))
+    out.sum().backward()
+    assert p16.grad.dtype == torch.bfloat16 and c16.grad.dtype == torch.bfloat16

@@ -57,3 +57,13 @@ def test_bf16_mixed_camera_pretraining(test_cfg, dtypes):
 def test_bf16_mixed_lidar_pretraining(test_cfg, dtypes):
     metrics = train(test_cfg(*FAST))
     _check(metrics, dtypes)
+
+
+def test_bf16_mixed_fusion_detection_with_the_uvtr_head(test_cfg):
+    """The fine-tunes under bf16: the LSS lift (its float32 kernels), the sparse encoder, the UVTR head's float32
+    codes and the depth-net loss in one two-step run."""
+    metrics = train(test_cfg("task=detection", "modality=fusion", "encoder=convnext_pico", "head=uvtr",
+                             "logger=none", "validate_before_fit=false", "trainer.enable_progress_bar=false",
+                             "trainer.precision=bf16-mixed", "trainer.max_steps=2"))
+    for key in ("train/loss", "val/loss"):
+        assert math.isfinite(metrics[key]), key

@@ -284,7 +284,8 @@ def report(results: dict[str, dict], out: Path) -> dict:
                                   "n_seeds": len(pre)}}
     fractions = sorted({n.split("_")[1] for n in results if n.startswith(("scratch_", "unipad_"))})
     # the devkit's class ranges (official), then the same predictions with the ranges clipped to the grid
-    for suffix, source, field in (("", "test", "per_scene"), ("_grid_range", "test_grid_range", "per_scene_grid_range")):
+    for suffix, source, field in (("", "test", "per_scene"),
+                                  ("_grid_range", "test_grid_range", "per_scene_grid_range")):
         for f in fractions:
             tag = f"{round(float(f[1:]) * 100):d}"
             for arm in ("scratch", "unipad"):
@@ -371,7 +372,8 @@ def main(argv: list[str] | None = None) -> int:
     if not args.report_only:
         args.work_dir.mkdir(parents=True, exist_ok=True)
         for name in names:
-            missing = [d for d in depends_on(name) if d not in names and not (args.work_dir / d / export_of(d)).is_file()]
+            missing = [d for d in depends_on(name)
+                       if d not in names and not (args.work_dir / d / export_of(d)).is_file()]
             if missing:
                 raise SystemExit(f"error: job {name} needs {missing} first (add them to --jobs)")
         extra = [*args.extra, *(["threads=1"] if args.parallel > 1 and not any(

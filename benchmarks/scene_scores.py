@@ -19,7 +19,8 @@ def scene_samples(nusc, scene_name: str) -> list[str]:
 
 
 def _metrics(m) -> dict:
-    return {"NDS": float(m.nd_score), "mAP": float(m.mean_ap), **{f"AP_{c}": float(v) for c, v in m.mean_dist_aps.items()},
+    return {"NDS": float(m.nd_score), "mAP": float(m.mean_ap),
+            **{f"AP_{c}": float(v) for c, v in m.mean_dist_aps.items()},
             **{f"m{k}": float(v) for k, v in (("ATE", m.tp_errors["trans_err"]), ("ASE", m.tp_errors["scale_err"]),
                                               ("AOE", m.tp_errors["orient_err"]), ("AVE", m.tp_errors["vel_err"]),
                                               ("AAE", m.tp_errors["attr_err"]))}}

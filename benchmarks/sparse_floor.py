@@ -121,7 +121,8 @@ def main(argv: list[str] | None = None) -> int:
     f, b = res["forward"], res["backward"]
     print(f"\nsparse convs: forward {f['s']:.3f} s for {f['gflop']:.2f} GFLOP ({f['gflops']:.1f} GFLOP/s), backward "
           f"{b['s']:.3f} s for {b['gflop']:.2f} GFLOP ({b['gflops']:.1f} GFLOP/s); square 1024^3 GEMM "
-          f"{res['square_gemm_gflops']:.1f} GFLOP/s ({args.threads} thread(s), {args.experiment}, preset={args.preset})")
+          f"{res['square_gemm_gflops']:.1f} GFLOP/s ({args.threads} thread(s), {args.experiment}, "
+          f"preset={args.preset})")
     from unipad.artifacts.checkpoint import write_json
 
     write_json(args.out, res)

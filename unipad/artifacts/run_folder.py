@@ -160,7 +160,7 @@ _MOVED = {
 }
 _NODES = {  # the nodes an old config gets: today's config-file values, the moved keys written over them
     "DetectionTask": {
-        "evaluator": {"_target_": "unipad.eval.detection_evaluator.DetectionEvaluator"},
+        "evaluator": {"_target_": "unipad.eval.detection_evaluator.DetectionEvaluator", "class_range": "official"},
         "pictures": {"bev": {"_target_": "unipad.callbacks.pictures.DetectionPicture", "every_n_epochs": 1,
                              "score_threshold": 0.3}}},
     "SegmentationTask": {

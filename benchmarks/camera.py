@@ -142,15 +142,13 @@ def run_job(name: str, work: Path, test_seed: int, extra: list[str] = (), parall
     that do not change the job (``threads=1`` when jobs share the cores); ``parallel``: how many jobs shared the
     machine (recorded beside the wall time)."""
     folder = work / name
-    earlier = RESULTS / f"{name}.json"  # a re-collation keeps the training wall time of the run that trained it
-    wall = json.loads(earlier.read_text()).get("train_wall_s") if earlier.is_file() else None
+    earlier = RESULTS / f"{name}.json"  # a re-collation keeps the wall time of the run that trained it
+    before = json.loads(earlier.read_text()) if earlier.is_file() else {}
+    wall, shared = before.get("train_wall_s"), before.get("jobs_in_parallel")
     if not (folder / export_of(name)).is_file():  # written at the very end of a run (summary.json is at its start)
         cmd = ["train.py", *job_overrides(name, work), *extra, f"paths.run_dir={folder}", f"hydra.run.dir={folder}",
                "resume=auto"]
-        wall = run(cmd, work / f"{name}.log")
-        shared = parallel
-    else:
-        shared = json.loads(earlier.read_text()).get("jobs_in_parallel") if earlier.is_file() else None
+        wall, shared = run(cmd, work / f"{name}.log"), parallel
     metrics = json.loads((folder / "metrics.json").read_text())
     curve_keys = ("step", "val/loss", "val/depth_abs_rel", "val/rgb_psnr", "val/NDS", "val/mAP", "val/miou")
     result = {"job": name, "overrides": job_overrides(name, work), "train_wall_s": wall, "jobs_in_parallel": shared,

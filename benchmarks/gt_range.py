@@ -14,7 +14,6 @@ import sys
 from pathlib import Path
 
 import numpy as np
-import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
@@ -22,16 +21,12 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 
 def gt_range(eval_dir: Path) -> dict:
     from nuscenes.eval.detection.utils import category_to_detection_name
-    from scene_scores import scene_samples, test_data_root
+    from scene_scores import read_eval_folder, scene_samples
 
-    from unipad.eval.lidarseg import load_nuscenes, split_scenes
+    from unipad.eval.lidarseg import split_scenes
     from unipad.eval.nuscenes_detection import detection_config, grid_class_range
 
-    cfg = yaml.safe_load((eval_dir / "config.yaml").read_text())
-    d = cfg["data"]
-    eval_set = d["val_split"] or d["splits"][d["version"]]["val"]
-    nusc = load_nuscenes(test_data_root(cfg), d["version"])
-    config_name = (cfg["task"].get("evaluator") or {}).get("eval_config", "detection_cvpr_2019")
+    cfg, eval_set, nusc, config_name = read_eval_folder(eval_dir)
     ranges = detection_config(config_name).class_range
     radius = grid_class_range(cfg["grid"]["pc_range"])
     dists: dict[str, list[float]] = {c: [] for c in ranges}

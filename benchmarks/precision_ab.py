@@ -2,7 +2,7 @@
 
     python benchmarks/precision_ab.py [--preset cpu] [--rounds 4] [--only NAME ...] [--out benchmarks/results/precision_ab.json]
 
-Per case (``CASES``): one process builds the task from the composed config at ``--preset``, takes one real batch
+Per case (``step_ab.CASES``: the fine-tunes without augmentation): one process builds the task from the composed config at ``--preset``, takes one real batch
 of the synthetic world and alternates training steps without and with ``torch.autocast("cpu", torch.bfloat16)``
 around the forward, as Lightning's ``bf16-mixed`` does (loss as each task's ``training_step`` computes it,
 backward, the recipe's optimizer step), ``--rounds`` of each after one warm-up step of each; best per precision
@@ -23,24 +23,12 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-NO_AUG = "data.train_transforms=[]"
-CASES = {
-    "LiDAR pre-training": ["modality=lidar"],
-    "camera pre-training (convnext_nano)": ["modality=camera", "encoder=convnext_nano"],
-    "LiDAR detection (center, gain lidar_det)": ["experiment=gain/default/lidar_det", NO_AUG],
-    "LiDAR detection (uvtr)": ["task=detection", "modality=lidar", "data=synthetic_nuscenes", "head=uvtr", NO_AUG],
-    "camera detection (center, gain cam_det)": ["experiment=gain/default/cam_det", NO_AUG],
-    "camera detection (center, 6 task groups: camera.py)": ["task=detection", "modality=camera",
-                                                            "data=synthetic_nuscenes", "encoder=convnext_nano", NO_AUG],
-    "fusion detection (center, gain fusion_det)": ["experiment=gain/default/fusion_det", NO_AUG],
-    "LiDAR segmentation (gain seg)": ["experiment=gain/default/seg", NO_AUG],
-}
+from step_ab import CASES  # the same job kinds as the A/B against an older tree
 
 
 def measure(overrides: list[str], preset: str, rounds: int) -> dict:
-    from hydra.utils import instantiate
-
     import step
+    from hydra.utils import instantiate
 
     cfg = step._compose([f"preset={preset}", *overrides])
     dm = instantiate(cfg.data)

@@ -18,14 +18,6 @@ def scene_samples(nusc, scene_name: str) -> list[str]:
     return tokens
 
 
-def _metrics(m) -> dict:
-    return {"NDS": float(m.nd_score), "mAP": float(m.mean_ap),
-            **{f"AP_{c}": float(v) for c, v in m.mean_dist_aps.items()},
-            **{f"m{k}": float(v) for k, v in (("ATE", m.tp_errors["trans_err"]), ("ASE", m.tp_errors["scale_err"]),
-                                              ("AOE", m.tp_errors["orient_err"]), ("AVE", m.tp_errors["vel_err"]),
-                                              ("AAE", m.tp_errors["attr_err"]))}}
-
-
 def per_scene_detection(nusc, eval_set: str, results_path: Path, config_name: str, tmp: Path,
                         max_range: float | None = None, pooled: bool = False) -> dict[str, dict]:
     """{scene: {NDS, mAP, AP_<class>}}: the devkit's DetectionEval on each scene's samples. The split's boxes
@@ -40,7 +32,7 @@ def per_scene_detection(nusc, eval_set: str, results_path: Path, config_name: st
     from nuscenes.eval.detection.evaluate import DetectionEval
 
     from unipad.eval.lidarseg import split_scenes
-    from unipad.eval.nuscenes_detection import detection_config
+    from unipad.eval.nuscenes_detection import detection_config, flatten_summary
 
     # the devkit prints tables and progress bars
     with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
@@ -64,7 +56,8 @@ def per_scene_detection(nusc, eval_set: str, results_path: Path, config_name: st
                       **{f"AP_{c}": float(v) for c, v in metrics.mean_dist_aps.items()}}
     if pooled:
         with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
-            out["<all>"] = _metrics(ev.evaluate()[0])
+            flat = flatten_summary(ev.evaluate()[0].serialize())  # the keys eval.py logs (without "val/")
+        out["<all>"] = {k.replace("AP/", "AP_"): v for k, v in flat.items()}
     return out
 
 
@@ -99,26 +92,31 @@ def test_data_root(eval_cfg: dict) -> Path:
                          d["frames_per_scene"], d["version"])
 
 
-def score_eval_folder(out: Path, kind: str, max_range: float | None = None,
-                      pooled: bool = False) -> tuple[str, dict[str, dict]]:
-    """(eval split, {scene: metrics}) of the ``eval.py`` output folder ``out``: ``kind`` ``detection`` scores its
-    results JSON per scene with DetectionEval (``max_range``, ``pooled``: :func:`per_scene_detection`'s; no
-    ``max_range`` = the run's own ``task.evaluator.class_range``), ``seg`` its lidarseg predictions with LidarSegEval."""
+def read_eval_folder(out: Path):
+    """(run config, eval split, devkit tables, devkit detection config name) of the ``eval.py`` output folder."""
     from unipad.eval.lidarseg import load_nuscenes
 
     eval_cfg = yaml.safe_load((out / "config.yaml").read_text())
     d = eval_cfg["data"]
     eval_set = d["val_split"] or d["splits"][d["version"]]["val"]
-    nusc = load_nuscenes(test_data_root(eval_cfg), d["version"])
+    evaluator = eval_cfg["task"].get("evaluator") or {}
+    config_name = evaluator.get("eval_config") or eval_cfg["task"].get("eval_config", "detection_cvpr_2019")
+    return eval_cfg, eval_set, load_nuscenes(test_data_root(eval_cfg), d["version"]), config_name
+
+
+def score_eval_folder(out: Path, kind: str, max_range: float | None = None,
+                      pooled: bool = False) -> tuple[str, dict[str, dict]]:
+    """(eval split, {scene: metrics}) of the ``eval.py`` output folder ``out``: ``kind`` ``detection`` scores its
+    results JSON per scene with DetectionEval (``max_range``, ``pooled``: :func:`per_scene_detection`'s; no
+    ``max_range`` = the run's own ``task.evaluator.class_range``), ``seg`` its lidarseg predictions with LidarSegEval."""
+    eval_cfg, eval_set, nusc, config_name = read_eval_folder(out)
     if kind == "seg":
         return eval_set, per_scene_segmentation(nusc, eval_set, out / "lidarseg_results")
     results = sorted((out / "detection").glob("results_*.json"))
     if not results:
         raise SystemExit(f"error: {out / 'detection'}: no results JSON (no box above the score threshold?)")
-    evaluator = eval_cfg["task"].get("evaluator") or {}
-    config_name = evaluator.get("eval_config") or eval_cfg["task"].get("eval_config", "detection_cvpr_2019")
-    if max_range is None and evaluator.get("class_range") == "grid":  # the pooled score's ranges, per scene too
-        from unipad.eval.nuscenes_detection import grid_class_range
+    if max_range is None and (eval_cfg["task"].get("evaluator") or {}).get("class_range") == "grid":
+        from unipad.eval.nuscenes_detection import grid_class_range  # the pooled score's ranges, per scene too
 
         max_range = grid_class_range(eval_cfg["grid"]["pc_range"])
     return eval_set, per_scene_detection(nusc, eval_set, results[-1], config_name, out / "per_scene", max_range,

@@ -190,26 +190,10 @@ def run_job(name: str, work: Path, test_seed: int, extra: list[str] = (), parall
 def run_all(names: list[str], work: Path, test_seed: int, extra: list[str], parallel: int = 1) -> None:
     """Every job of ``names`` (in order), at most ``parallel`` at once, each after the jobs it depends on; the
     first failure stops new starts (running jobs finish) and is raised."""
-    from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
+    from scheduler import run_in_order
 
-    if parallel < 1:
-        raise SystemExit(f"error: --parallel={parallel}: expected at least 1")
-    todo, running, done = list(names), {}, set()
-    with ThreadPoolExecutor(max_workers=parallel) as pool:
-        while todo or running:
-            ready = [n for n in todo if all(d in done or d not in names for d in depends_on(n))]
-            while ready and len(running) < parallel:
-                name = ready.pop(0)
-                todo.remove(name)
-                print(f"job {name}", flush=True)
-                running[pool.submit(run_job, name, work, test_seed, extra, parallel)] = name
-            if not running:  # nothing runs and nothing can start: a dependency is missing from ``names``
-                raise SystemExit(f"error: jobs {todo} wait for jobs that are not planned")
-            finished, _ = wait(running, return_when=FIRST_COMPLETED)
-            for fut in finished:
-                name = running.pop(fut)
-                fut.result()  # raises the job's failure; the pool waits for the others
-                done.add(name)
+    run_in_order(names, depends_on, lambda n: run_job(n, work, test_seed, extra, parallel), parallel,
+                 on_start=lambda n: print(f"job {n}", flush=True))
 
 
 def collect_ablation(name: str, folder: Path) -> dict:

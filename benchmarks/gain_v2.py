@@ -1,7 +1,7 @@
 """Gain study v2: does UniPAD pre-training buy label efficiency? Replicated, converged, scored on untouched scenes.
 
     python benchmarks/gain_v2.py [--study default|quick|tables_3_4|PATH.yaml] [--only seg lidar_det_uvtr ...]
-        [--threads N] (run the study)  |  --select-budgets  |  --score-test  |  --report  |  --list
+        [--threads N] [--parallel N] (run the study)  |  --select-budgets  |  --score-test  |  --report  |  --list
 
 The protocol (docs/gain_study.md) is declared in a study config, benchmarks/studies/gain_v2_<name>.yaml, before anything
 runs: the development world (train pool + validation scenes), the test world (a world seed no other config uses,
@@ -60,6 +60,7 @@ from camera import STAGE_EXPERIMENTS
 from camera import job_overrides as camera_job_overrides
 from pretrain_gain import experiment, fraction_tag, previous_result, run_job
 from scene_scores import score_eval_folder
+from scheduler import run_in_order
 
 ROOT = Path(__file__).resolve().parents[1]
 STUDY_DIR = ROOT / "benchmarks" / "studies"
@@ -546,12 +547,14 @@ def read_result(cfg: dict, job: Job, test: bool = False) -> dict | None:
     return res
 
 
-def write_result(cfg: dict, job: Job, metrics: dict, wall: float | None) -> dict:
+def write_result(cfg: dict, job: Job, metrics: dict, wall: float | None, parallel: int | None = None) -> dict:
+    """``parallel``: how many jobs shared the machine while this one ran (its wall time depends on it; None: not
+    known, a job that finished in an earlier invocation)."""
     from unipad.artifacts.checkpoint import write_json
 
     res = {"job": job.name, "study": job.study, "arm": job.arm, "fraction": job.fraction, "replicate": job.replicate,
            "seeds": job.seeds, "steps": job.steps, "config_hash": job.config_hash, "overrides": job.protocol,
-           "wall_s": wall, "finished_at": time.strftime("%Y-%m-%dT%H:%M:%S"),
+           "wall_s": wall, "jobs_in_parallel": parallel, "finished_at": time.strftime("%Y-%m-%dT%H:%M:%S"),
            "metrics": {k: float(v) for k, v in metrics.items() if isinstance(v, (int, float))}}
     write_json(result_path(cfg, job), res)
     return res
@@ -575,22 +578,38 @@ def run_merge(job: Job, log) -> tuple[dict, float]:
     return {}, time.perf_counter() - t0
 
 
-def run_jobs(cfg: dict, jobs: list[Job], log) -> dict[str, dict]:
-    """Runs the unfinished jobs one at a time in order (pre-trainings first) and writes each one's result JSON
-    as it finishes; returns every job's result. An interrupted job resumes from its last checkpoint (v1's
-    ``run_job``); a run folder that finished without publishing its result is published, not rerun."""
-    out = {}
-    for i, job in enumerate(jobs):
-        res = read_result(cfg, job)
-        if res is None and job.arm == "merge":
-            res = write_result(cfg, job, *run_merge(job, log))
-        elif res is None:
-            earlier = previous_result(job.run_dir)
-            if earlier is None:
-                log(f"[{i + 1}/{len(jobs)}] start {job.name}")
-                earlier = run_job(job.name, job.overrides, job.run_dir, log)
-            res = write_result(cfg, job, *earlier)
-        out[job.name] = res
+def job_inputs(job: Job) -> list[str]:
+    """The jobs whose outputs ``job`` reads: the ``<name>`` placeholders of its protocol (a pre-training's or a
+    merge's export, a 2D stage's, the detectors a merge reads)."""
+    return [tok[1:-1] for o in job.protocol for tok in [o.partition("=")[2] or o] if tok.startswith("<")
+            and tok.endswith(">")]
+
+
+def run_jobs(cfg: dict, jobs: list[Job], log, parallel: int = 1) -> dict[str, dict]:
+    """Runs the unfinished jobs, at most ``parallel`` at once, each after the jobs it reads (in plan order:
+    pre-trainings first), and writes each one's result JSON as it finishes; returns every job's result. An
+    interrupted job resumes from its last checkpoint (v1's ``run_job``); a run folder that finished without
+    publishing its result is published, not rerun."""
+    out = {j.name: read_result(cfg, j) for j in jobs}
+    todo = {j.name: j for j in jobs if out[j.name] is None}
+    count = [len(jobs) - len(todo)]
+
+    def run(name: str) -> dict:
+        job = todo[name]
+        if job.arm == "merge":
+            return write_result(cfg, job, *run_merge(job, log), parallel)
+        earlier = previous_result(job.run_dir)
+        if earlier is None:
+            earlier = run_job(job.name, job.overrides, job.run_dir, log)
+            return write_result(cfg, job, *earlier, parallel)
+        return write_result(cfg, job, *earlier)  # finished earlier: its wall time was recorded then (or is None)
+
+    def started(name: str) -> None:
+        count[0] += 1
+        if previous_result(todo[name].run_dir) is None and todo[name].arm != "merge":
+            log(f"[{count[0]}/{len(jobs)}] start {name}")
+
+    out.update(run_in_order(todo, lambda n: job_inputs(todo[n]), run, parallel, on_start=started))
     return out
 
 
@@ -615,40 +634,57 @@ def select_budget(curve: dict[int, float], start: int, maximum: int, tolerance: 
     return b, False
 
 
-def select_budgets(cfg: dict, studies: list[str], work: Path, extra: list[str], log) -> dict:
+def select_budgets(cfg: dict, studies: list[str], work: Path, extra: list[str], log, parallel: int = 1) -> dict:
     """Runs the scratch arm of replicate 0 at growing budgets on the validation scenes until
-    :func:`select_budget` decides, per study and fraction; writes ``<results>/<study>/budgets.json``."""
+    :func:`select_budget` decides, per study and fraction; writes ``<results>/<study>/budgets.json``. Round by
+    round, every undecided (study, fraction) adds its next budget runs (B and 2 B), run ``parallel`` at once; a
+    merged study's rounds come after the studies it merges (its start is their scratch detectors at their
+    budgets), the other studies' together."""
     from unipad.artifacts.checkpoint import write_json
 
     s = cfg["budget_search"]
+    tolerance = float(s["tolerance"])
     chosen = {}
-    for study in studies:
-        metric = cfg["studies"][study]["primary"]["metric"]
-        val_key = METRICS[metric][0]
-        table = {}
-        for f in cfg["fractions"]:
-            if cfg["studies"][study]["kind"] == MERGED_KIND:  # its start: replicate 0's scratch detectors, merged
-                run_jobs(cfg, merge_start(cfg, study, f, work, extra), log)
-            curve: dict[int, float] = {}
-            budget, converged = None, False
-            b = s["start"]
-            while budget is None:
-                for steps in (b, 2 * b):
-                    if steps not in curve:
+    plain = [st for st in studies if cfg["studies"][st]["kind"] != MERGED_KIND]
+    merged = [st for st in studies if st not in plain]
+    for group in [plain] + [[m] for m in merged]:
+        start = [j for m in group if m in merged for f in cfg["fractions"] for j in merge_start(cfg, m, f, work, extra)]
+        if start:
+            run_jobs(cfg, start, log, parallel)
+        keys = [(study, f) for study in group for f in cfg["fractions"]]
+        curve: dict = {k: {} for k in keys}
+        b = dict.fromkeys(keys, s["start"])
+        decided: dict = {}
+        while len(decided) < len(keys):
+            wanted = {}
+            for study, f in (k for k in keys if k not in decided):
+                for steps in (b[study, f], 2 * b[study, f]):
+                    if steps not in curve[study, f]:
                         job = finetune_job(cfg, study, "scratch", f, 0, steps, work, extra,
                                            name=f"{study}/budget{fraction_tag(f)}_b{steps}")
-                        got = run_jobs(cfg, [*stages_read(cfg, [job], work, extra), job], log)[job.name]["metrics"]
-                        if val_key not in got:
-                            raise SystemExit(f"error: budget run {job.name}: no {val_key} in its metrics "
-                                             f"({sorted(got)[:6]}...): it must validate at its last step")
-                        curve[steps] = got[val_key]
-                budget, converged = select_budget(curve, s["start"], s["max"], float(s["tolerance"]))
-                b *= 2
-            table[f"{f:g}"] = {"metric": val_key, "curve": [[k, curve[k]] for k in sorted(curve)],
-                               "selected": budget, "converged": converged, "tolerance": s["tolerance"]}
-            log(f"{study} {100 * f:g} % labels: budget {budget} ({'converged' if converged else 'NOT converged'})")
-        write_json(budgets_file(cfg, study), table)
-        chosen[study] = table
+                        wanted[job.name] = (study, f, steps, job)
+            jobs = [j for _, _, _, j in wanted.values()]
+            got = run_jobs(cfg, [*stages_read(cfg, jobs, work, extra), *jobs], log, parallel)
+            for name, (study, f, steps, _) in wanted.items():
+                val_key = METRICS[cfg["studies"][study]["primary"]["metric"]][0]
+                if val_key not in got[name]["metrics"]:
+                    raise SystemExit(f"error: budget run {name}: no {val_key} in its metrics "
+                                     f"({sorted(got[name]['metrics'])[:6]}...): it must validate at its last step")
+                curve[study, f][steps] = got[name]["metrics"][val_key]
+            for k in (k for k in keys if k not in decided):
+                budget, converged = select_budget(curve[k], s["start"], s["max"], tolerance)
+                if budget is None:
+                    b[k] *= 2
+                    continue
+                decided[k] = (budget, converged)
+                log(f"{k[0]} {100 * k[1]:g} % labels: budget {budget} ({'converged' if converged else 'NOT converged'})")
+        for study in group:
+            val_key = METRICS[cfg["studies"][study]["primary"]["metric"]][0]
+            table = {f"{f:g}": {"metric": val_key, "curve": [[k, curve[study, f][k]] for k in sorted(curve[study, f])],
+                                "selected": decided[study, f][0], "converged": decided[study, f][1],
+                                "tolerance": s["tolerance"]} for f in cfg["fractions"]}
+            write_json(budgets_file(cfg, study), table)
+            chosen[study] = table
     return chosen
 
 
@@ -722,15 +758,16 @@ def score_test_job(cfg: dict, job: Job, kind: str, threads: int | None, log) -> 
     return res
 
 
-def score_test(cfg: dict, jobs: list[Job], threads: int | None, log) -> None:
-    """Scores every fine-tune on the test scenes; refuses while any job of the study is unfinished."""
+def score_test(cfg: dict, jobs: list[Job], threads: int | None, log, parallel: int = 1) -> None:
+    """Scores every fine-tune on the test scenes (``parallel`` at once); refuses while any job of the study is
+    unfinished."""
     missing = [j.name for j in jobs if read_result(cfg, j) is None]
     if missing:
         raise SystemExit(f"error: --score-test: {len(missing)} of {len(jobs)} jobs of the study are not finished "
                          f"(e.g. {', '.join(missing[:3])}): the test scenes are scored only by the finished study")
-    for job in jobs:
-        if job.study is not None and read_result(cfg, job, test=True) is None:
-            score_test_job(cfg, job, cfg["studies"][job.study]["kind"], threads, log)
+    todo = {j.name: j for j in jobs if j.study is not None and read_result(cfg, j, test=True) is None}
+    run_in_order(todo, lambda n: [], lambda n: score_test_job(cfg, todo[n], cfg["studies"][todo[n].study]["kind"],
+                                                             threads, log), parallel)
 
 
 # ----------------------------------------------------------------------------- report
@@ -980,6 +1017,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--study", default="default", help="benchmarks/studies/gain_v2_<name>.yaml, or a path to a study config")
     p.add_argument("--only", nargs="+", default=None, help="studies of the config to run (default: all)")
     p.add_argument("--threads", type=int, default=None, help="torch threads per job (threads=N)")
+    p.add_argument("--parallel", type=int, default=1, help="jobs at once, each after the jobs it reads (the 2-core "
+                   "machine: --parallel 2 --threads 1); results record jobs_in_parallel")
     mode = p.add_mutually_exclusive_group()
     mode.add_argument("--select-budgets", action="store_true", help="choose the fine-tune budgets on validation")
     mode.add_argument("--score-test", action="store_true", help="score the finished study on the test scenes")
@@ -1005,7 +1044,7 @@ def main(argv: list[str] | None = None) -> int:
         if cfg["budgets"] != "select":
             raise SystemExit(f"error: {cfg['path']}: budgets are declared ({cfg['budgets']}); --select-budgets runs "
                              "only for budgets: select")
-        select_budgets(cfg, studies, work, extra, log)
+        select_budgets(cfg, studies, work, extra, log, args.parallel)
         return 0
     if args.list:
         print("\n".join(plan_listing(cfg, studies, work)))
@@ -1013,9 +1052,9 @@ def main(argv: list[str] | None = None) -> int:
     budgets, records = budgets_of(cfg, with_sources(cfg, studies))  # a merged study needs its detectors' jobs
     jobs = plan(cfg, studies, budgets, work, extra)
     if args.score_test:
-        score_test(cfg, jobs, args.threads, log)
+        score_test(cfg, jobs, args.threads, log, args.parallel)
     elif not args.report:
-        run_jobs(cfg, jobs, log)
+        run_jobs(cfg, jobs, log, args.parallel)
     report(cfg, studies, jobs, records)
     return 0
 

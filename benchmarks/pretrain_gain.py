@@ -40,11 +40,13 @@ import statistics
 import subprocess
 import sys
 import time
-from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
 from dataclasses import dataclass
 from pathlib import Path
 
 from unipad.artifacts.run_folder import read_summary
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from scheduler import run_in_order  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -214,23 +216,12 @@ def plan(preset: str, seeds: list[int], studies: list[str], work: Path, extra: l
 
 
 def run_all(jobs: list[Job], n_parallel: int, log) -> dict[str, tuple[dict, float]]:
-    """Runs ``jobs`` with up to ``n_parallel`` at once, each after the job it loads; first failure stops all."""
-    done: dict[str, tuple[dict, float]] = {}
-    pending = list(jobs)
-    running = {}
-    with ThreadPoolExecutor(max_workers=n_parallel) as pool:
-        while pending or running:
-            for job in [j for j in pending if j.after is None or j.after in done]:
-                if len(running) >= n_parallel:
-                    break
-                pending.remove(job)
-                log(f"start {job.name}")
-                running[pool.submit(run_job, job.name, job.overrides, job.run_dir, log)] = job
-            finished, _ = wait(running, return_when=FIRST_COMPLETED)
-            for fut in finished:
-                job = running.pop(fut)
-                done[job.name] = fut.result()  # re-raises the job's SystemExit
-    return done
+    """Runs ``jobs`` with up to ``n_parallel`` at once, each after the job it loads; the first failure starts
+    nothing new and is raised once the running jobs have finished."""
+    by_name = {j.name: j for j in jobs}
+    return run_in_order(by_name, lambda n: [by_name[n].after] if by_name[n].after else [],
+                        lambda n: run_job(n, by_name[n].overrides, by_name[n].run_dir, log), n_parallel,
+                        on_start=lambda n: log(f"start {n}"))
 
 
 def summarise(values: list[float]) -> tuple[float, float]:

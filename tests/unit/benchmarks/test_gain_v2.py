@@ -361,8 +361,9 @@ def test_select_budgets_of_a_merged_study_start_from_its_scratch_detectors_merge
     assert ran == []
     rec = gain_v2.select_budgets(cfg, list(cfg["studies"]), tmp_path / "work", [], lambda m: None)
     assert rec["fusion_merged"]["0.05"]["selected"] == 100
-    assert ran == ["lidar_det_uvtr/budget_f5_b100", "lidar_det_uvtr/budget_f5_b200", "init2d/semantic2d",
-                   "cam_det/budget_f5_b100", "cam_det/budget_f5_b200",  # the camera scratch arm reads the 2D stage
+    # one round of both detector studies (the 2D stage the camera scratch arm reads first), then their starts
+    assert ran == ["init2d/semantic2d", "lidar_det_uvtr/budget_f5_b100", "lidar_det_uvtr/budget_f5_b200",
+                   "cam_det/budget_f5_b100", "cam_det/budget_f5_b200",
                    "lidar_det_uvtr/scratch_f5_r0", "cam_det/scratch_f5_r0",  # replicate 0 at the chosen budgets
                    "fusion_merged/budget_f5_b100", "fusion_merged/budget_f5_b200"]
     merged = gain_v2.merge_name(cfg, "fusion_merged", "scratch", 0.05, 0)
@@ -536,3 +537,52 @@ def test_the_init_arm_and_depth_jobs_compose_and_pass_the_config_checks(tmp_path
     depth = compose_with_init(jobs["pretrain/pretrain_camera_depth_r0"].overrides, run_dir=tmp_path / "depth")
     check_config(depth)
     assert depth.encoder.weights == str(tmp_path / "init2d/spark2d/pretrained.pt") and depth.task.renderer is None
+
+
+def test_parallel_jobs_wait_for_the_export_they_read_and_record_how_many_shared_the_machine(tmp_path, monkeypatch):
+    import threading
+    import time
+
+    cfg = study(tmp_path, fractions=[0.05], budgets={0.05: 400})
+    jobs = gain_v2.plan(cfg, ["seg"], {"seg": {0.05: 400}}, tmp_path / "work", [])
+    lock, active, peak, done, started = threading.Lock(), [0], [0], set(), {}
+
+    def fake(name, overrides, run_dir, log):
+        with lock:
+            started[name] = set(done)
+            active[0] += 1
+            peak[0] = max(peak[0], active[0])
+        time.sleep(0.02)
+        with lock:
+            active[0] -= 1
+            done.add(name)
+        return {"val/miou_devkit": 0.5}, 2.0
+
+    monkeypatch.setattr(gain_v2, "run_job", fake)
+    gain_v2.run_jobs(cfg, jobs, lambda m: None, parallel=2)
+    assert peak[0] == 2
+    for j in jobs:
+        reads = gain_v2.job_inputs(j)
+        assert reads == ([j.after] if j.after else []) and set(reads) <= started[j.name], (j.name, reads)
+        assert json.loads(gain_v2.result_path(cfg, j).read_text())["jobs_in_parallel"] == 2
+
+
+def test_budget_rounds_run_in_parallel_and_choose_what_one_at_a_time_chooses(tmp_path, monkeypatch):
+    curves = {0.05: {100: 0.2, 200: 0.3, 400: 0.31}, 1.0: {100: 0.4, 200: 0.41, 400: 0.5}}
+    chosen = []
+    for parallel in (1, 2):
+        cfg = study(tmp_path / str(parallel), budgets="select", fractions=[0.05, 1.0],
+                    budget_search={"start": 100, "max": 800, "tolerance": 0.1})
+        ran = []
+
+        def fake(name, overrides, run_dir, log, ran=ran):
+            ran.append(name)
+            frac = float(value(overrides, "data.label_fraction"))
+            return {"val/miou_devkit": curves[frac][int(value(overrides, "trainer.max_steps"))]}, 1.0
+
+        monkeypatch.setattr(gain_v2, "run_job", fake)
+        rec = gain_v2.select_budgets(cfg, ["seg"], tmp_path / str(parallel) / "work", [], lambda m: None, parallel)
+        chosen.append({f: (r["selected"], r["converged"], r["curve"]) for f, r in rec["seg"].items()})
+        assert sorted(ran) == ["seg/budget_f100_b100", "seg/budget_f100_b200", "seg/budget_f5_b100",
+                               "seg/budget_f5_b200", "seg/budget_f5_b400"]
+    assert chosen[0] == chosen[1] and chosen[0]["0.05"][:2] == (200, True) and chosen[0]["1"][:2] == (100, True)

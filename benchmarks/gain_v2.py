@@ -13,7 +13,8 @@ that study's config with this file's top-level keys replacing its own (``tables_
 Steps, each resumable job by job (a job is finished when its result JSON exists with the same config hash):
   1. ``--select-budgets``: per study and fraction, the scratch arm of replicate 0 at B = start, 2 start, ... on the
      validation scenes; the budget is the smallest B where doubling it moves the primary metric < tolerance
-     (``<results>/<study>/budgets.json``, the curve). Skipped where the config declares the budgets.
+     (``<results>/<study>/budgets.json``, the curve). Skipped where the config declares the budgets. With
+     ``--parallel N`` the (study, fraction) chains run N at once and the pre-trainings fill the free slots.
   2. the study (no flag): per replicate one pre-training per kind, then per study, fraction and replicate the arms
      ``scratch``, ``unipad`` (from that replicate's export) and ``scratch_cm`` (scratch with the pre-training's
      steps added: compute-matched), all three with the same seeds, subset and augmentation; a study's
@@ -480,24 +481,9 @@ def plan(cfg: dict, studies: list[str], budgets: dict[str, dict[float, int]], wo
     studies = with_sources(cfg, studies)
     merged = [s for s in studies if cfg["studies"][s]["kind"] == MERGED_KIND]
     studies = [s for s in studies if s not in merged]
-    pres: dict[str, Job] = {}
     fines: list[Job] = []
-    init = cfg.get("camera_init") or {}
-    for study in studies:  # the 2D stages the studies read, first
-        st = cfg["studies"][study]
-        stages = [*([init["pretrain"]] if init and st["pretrain"] in CAMERA_KINDS else []),
-                  *([init["scratch"]] if init and (st["kind"] in CAMERA_KINDS or "contrast" in st.get("pretext_arms", []))
-                    else []),
-                  *st.get("init_arms", {}).values()]
-        for stage in stages:
-            job = init_job(cfg, stage, work, extra)
-            pres.setdefault(job.name, job)
     for study in studies:
         for rep in range(len(cfg["replicates"])):
-            kind = cfg["studies"][study]["pretrain"]
-            for pretext in [None, *cfg["studies"][study].get("pretext_arms", [])]:
-                job = pretrain_job(cfg, kind, rep, work, extra, pretext)
-                pres.setdefault(job.name, job)
             for f in cfg["fractions"]:
                 for arm in study_arms(cfg, study):
                     fines.append(finetune_job(cfg, study, arm, f, rep, budgets[study][f], work, extra))
@@ -511,7 +497,35 @@ def plan(cfg: dict, studies: list[str], budgets: dict[str, dict[float, int]], wo
                         merges[name] = merge_job(cfg, study, arm, f, rep, work)
                         fines.append(merges[name])
                     fines.append(finetune_job(cfg, study, arm, f, rep, budgets[study][f], work, extra))
-    return list(pres.values()) + fines
+    return pretrainings(cfg, studies, work, extra) + fines
+
+
+def pretrainings(cfg: dict, studies: list[str], work: Path, extra: list[str]) -> list[Job]:
+    """The jobs before any fine-tune of ``studies`` (merged studies excluded: they start from merges): the 2D
+    stages they read (``camera_init`` where a study has an image encoder, its ``init_arms``), then one
+    pre-training per kind, replicate and objective, shared by the studies of a kind. None needs the budgets."""
+    pres: dict[str, Job] = {}
+    init = cfg.get("camera_init") or {}
+    for study in studies:  # the 2D stages the studies read, first
+        st = cfg["studies"][study]
+        if st["kind"] == MERGED_KIND:
+            continue
+        stages = [*([init["pretrain"]] if init and st["pretrain"] in CAMERA_KINDS else []),
+                  *([init["scratch"]] if init and (st["kind"] in CAMERA_KINDS or "contrast" in st.get("pretext_arms", []))
+                    else []),
+                  *st.get("init_arms", {}).values()]
+        for stage in stages:
+            job = init_job(cfg, stage, work, extra)
+            pres.setdefault(job.name, job)
+    for study in studies:
+        if cfg["studies"][study]["kind"] == MERGED_KIND:
+            continue
+        for rep in range(len(cfg["replicates"])):
+            kind = cfg["studies"][study]["pretrain"]
+            for pretext in [None, *cfg["studies"][study].get("pretext_arms", [])]:
+                job = pretrain_job(cfg, kind, rep, work, extra, pretext)
+                pres.setdefault(job.name, job)
+    return list(pres.values())
 
 
 # ----------------------------------------------------------------------------- results on disk
@@ -636,53 +650,59 @@ def select_budget(curve: dict[int, float], start: int, maximum: int, tolerance: 
 
 def select_budgets(cfg: dict, studies: list[str], work: Path, extra: list[str], log, parallel: int = 1) -> dict:
     """Runs the scratch arm of replicate 0 at growing budgets on the validation scenes until
-    :func:`select_budget` decides, per study and fraction; writes ``<results>/<study>/budgets.json``. Round by
-    round, every undecided (study, fraction) adds its next budget runs (B and 2 B), run ``parallel`` at once; a
-    merged study's rounds come after the studies it merges (its start is their scratch detectors at their
-    budgets), the other studies' together."""
+    :func:`select_budget` decides, per study and fraction; writes ``<results>/<study>/budgets.json``. Each (study,
+    fraction) is a chain of budget runs, one after another (B, 2 B, then 4 B while undecided); ``parallel`` chains
+    run at once, and with ``parallel`` > 1 the studies' pre-trainings (which need no budget) run after the chains
+    in the same slots, so no core idles while the last chain runs. The 2D stages the runs read run first; a merged
+    study's chains come after the studies it merges (its start is their scratch detectors at their budgets)."""
     from unipad.artifacts.checkpoint import write_json
 
     s = cfg["budget_search"]
     tolerance = float(s["tolerance"])
+
+    def budget_job(study: str, f: float, steps: int) -> Job:
+        return finetune_job(cfg, study, "scratch", f, 0, steps, work, extra,
+                            name=f"{study}/budget{fraction_tag(f)}_b{steps}")
+
+    def chain(study: str, f: float) -> tuple[dict[int, float], int, bool]:
+        val_key = METRICS[cfg["studies"][study]["primary"]["metric"]][0]
+        curve: dict[int, float] = {}
+        b = s["start"]
+        while True:
+            for steps in (b, 2 * b):
+                if steps not in curve:
+                    job = budget_job(study, f, steps)
+                    got = run_jobs(cfg, [job], log, parallel)[job.name]["metrics"]
+                    if val_key not in got:
+                        raise SystemExit(f"error: budget run {job.name}: no {val_key} in its metrics "
+                                         f"({sorted(got)[:6]}...): it must validate at its last step")
+                    curve[steps] = got[val_key]
+            budget, converged = select_budget(curve, s["start"], s["max"], tolerance)
+            if budget is not None:
+                log(f"{study} {100 * f:g} % labels: budget {budget} ({'converged' if converged else 'NOT converged'})")
+                return curve, budget, converged
+            b *= 2
+
     chosen = {}
     plain = [st for st in studies if cfg["studies"][st]["kind"] != MERGED_KIND]
     merged = [st for st in studies if st not in plain]
+    fillers = {j.name: j for j in pretrainings(cfg, plain, work, extra) if j.arm == "pretrain"} if parallel > 1 else {}
     for group in [plain] + [[m] for m in merged]:
-        start = [j for m in group if m in merged for f in cfg["fractions"] for j in merge_start(cfg, m, f, work, extra)]
-        if start:
-            run_jobs(cfg, start, log, parallel)
         keys = [(study, f) for study in group for f in cfg["fractions"]]
-        curve: dict = {k: {} for k in keys}
-        b = dict.fromkeys(keys, s["start"])
-        decided: dict = {}
-        while len(decided) < len(keys):
-            wanted = {}
-            for study, f in (k for k in keys if k not in decided):
-                for steps in (b[study, f], 2 * b[study, f]):
-                    if steps not in curve[study, f]:
-                        job = finetune_job(cfg, study, "scratch", f, 0, steps, work, extra,
-                                           name=f"{study}/budget{fraction_tag(f)}_b{steps}")
-                        wanted[job.name] = (study, f, steps, job)
-            jobs = [j for _, _, _, j in wanted.values()]
-            got = run_jobs(cfg, [*stages_read(cfg, jobs, work, extra), *jobs], log, parallel)
-            for name, (study, f, steps, _) in wanted.items():
-                val_key = METRICS[cfg["studies"][study]["primary"]["metric"]][0]
-                if val_key not in got[name]["metrics"]:
-                    raise SystemExit(f"error: budget run {name}: no {val_key} in its metrics "
-                                     f"({sorted(got[name]['metrics'])[:6]}...): it must validate at its last step")
-                curve[study, f][steps] = got[name]["metrics"][val_key]
-            for k in (k for k in keys if k not in decided):
-                budget, converged = select_budget(curve[k], s["start"], s["max"], tolerance)
-                if budget is None:
-                    b[k] *= 2
-                    continue
-                decided[k] = (budget, converged)
-                log(f"{k[0]} {100 * k[1]:g} % labels: budget {budget} ({'converged' if converged else 'NOT converged'})")
+        starts = [j for m in group if m in merged for f in cfg["fractions"] for j in merge_start(cfg, m, f, work, extra)]
+        probes = [budget_job(study, f, s["start"]) for study, f in keys]
+        run_jobs(cfg, starts + stages_read(cfg, probes + list(fillers.values()), work, extra), log, parallel)
+        tasks = {**{k: None for k in keys}, **dict.fromkeys(fillers)}  # the chains first, then the fillers
+        done = run_in_order(tasks, lambda t: [], lambda t: chain(*t) if t in keys
+                            else run_jobs(cfg, [fillers[t]], log, parallel), parallel)
+        fillers = {}
         for study in group:
             val_key = METRICS[cfg["studies"][study]["primary"]["metric"]][0]
-            table = {f"{f:g}": {"metric": val_key, "curve": [[k, curve[study, f][k]] for k in sorted(curve[study, f])],
-                                "selected": decided[study, f][0], "converged": decided[study, f][1],
-                                "tolerance": s["tolerance"]} for f in cfg["fractions"]}
+            table = {}
+            for f in cfg["fractions"]:
+                curve, budget, converged = done[study, f]
+                table[f"{f:g}"] = {"metric": val_key, "curve": [[k, curve[k]] for k in sorted(curve)],
+                                   "selected": budget, "converged": converged, "tolerance": s["tolerance"]}
             write_json(budgets_file(cfg, study), table)
             chosen[study] = table
     return chosen

@@ -3,6 +3,7 @@ configs, one sitting.
 
     git worktree add --detach ../old COMMIT
     python benchmarks/step_ab.py --old ../old [--rounds 2] [--repeats 5] [--preset cpu] [--only NAME ...]
+        [--new-precision bf16-mixed]
 
 For each round, for each case of ``CASES``, the old tree then this one: a fresh process (``cwd`` and ``PYTHONPATH``
 the tree, so it imports that tree's ``unipad`` and composes its ``conf/``) builds the task at ``--preset``, takes one
@@ -14,7 +15,10 @@ the best over rounds. Needs only that both trees compose the case's overrides an
 
 The cases run each tree's own preset: where a preset changed between the trees (the camera preset's 96 x 176 -> 192
 x 352 images), the row compares different work, and the table says so only through the configs (compare them with
-``python train.py ... --cfg job`` in both trees). Prints a markdown table; ``--out`` writes the rows as JSON.
+``python train.py ... --cfg job`` in both trees). ``--new-precision bf16-mixed`` runs this tree's steps under
+``torch.autocast("cpu", torch.bfloat16)`` around the loss, as Lightning's ``trainer.precision=bf16-mixed`` does
+(the old tree stays float32): the opt-in's speed against the old default. Prints a markdown table; ``--out`` writes
+the rows as JSON.
 """
 from __future__ import annotations
 
@@ -45,8 +49,9 @@ CASES = {
 }
 
 
-def measure(tree: Path, overrides: list[str], preset: str, repeats: int) -> dict:
-    """In this process, with ``tree``'s ``unipad`` imported: best / median step seconds and peak RSS of one case."""
+def measure(tree: Path, overrides: list[str], preset: str, repeats: int, bf16: bool = False) -> dict:
+    """In this process, with ``tree``'s ``unipad`` imported: best / median step seconds and peak RSS of one case
+    (``bf16``: the loss under bf16 autocast, backward and optimizer outside it)."""
     import resource
 
     import torch
@@ -72,21 +77,24 @@ def measure(tree: Path, overrides: list[str], preset: str, repeats: int) -> dict
     times = []
     for i in range(repeats + 1):  # the first step warms up
         t0 = time.perf_counter()
-        step_loss(task, batch, i).backward()
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+            loss = step_loss(task, batch, i)
+        loss.backward()
         opt.step()
         opt.zero_grad(set_to_none=True)
         times.append(time.perf_counter() - t0)
     timed = sorted(times[1:])
     return {"best_s": timed[0], "median_s": timed[len(timed) // 2], "threads": torch.get_num_threads(),
             "peak_rss_gib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20,
-            "unipad": str(Path(unipad.__file__).resolve().parent)}
+            "unipad": str(Path(unipad.__file__).resolve().parent), "bf16": bf16}
 
 
-def run_case(tree: Path, overrides: list[str], preset: str, repeats: int) -> dict:
+def run_case(tree: Path, overrides: list[str], preset: str, repeats: int, bf16: bool = False) -> dict:
     """``measure`` in a fresh process that imports ``tree``'s code (the script itself is this tree's)."""
     env = {**os.environ, "PYTHONPATH": str(tree)}
     out = subprocess.run([sys.executable, str(Path(__file__).resolve()), "--child", str(tree), json.dumps(overrides),
-                          preset, str(repeats)], cwd=tree, env=env, capture_output=True, text=True, check=False)
+                          preset, str(repeats), str(int(bf16))], cwd=tree, env=env, capture_output=True, text=True,
+                         check=False)
     if out.returncode != 0:
         raise SystemExit(f"error: step_ab: {tree} {overrides}: {(out.stderr.strip().splitlines() or [''])[-1]}")
     row = json.loads(out.stdout.strip().splitlines()[-1])
@@ -98,9 +106,9 @@ def run_case(tree: Path, overrides: list[str], preset: str, repeats: int) -> dic
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if argv[:1] == ["--child"]:
-        tree, overrides, preset, repeats = argv[1:5]
+        tree, overrides, preset, repeats, bf16 = argv[1:6]
         sys.path.insert(0, tree)
-        print(json.dumps(measure(Path(tree), json.loads(overrides), preset, int(repeats))))
+        print(json.dumps(measure(Path(tree), json.loads(overrides), preset, int(repeats), bool(int(bf16)))))
         return 0
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--old", type=Path, required=True, help="the older checkout (a detached worktree)")
@@ -109,7 +117,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--preset", default="cpu")
     p.add_argument("--only", nargs="*", help=f"case names (default: all): {', '.join(CASES)}")
     p.add_argument("--out", type=Path, help="write the rows as JSON")
+    p.add_argument("--new-precision", choices=("32-true", "bf16-mixed"), default="32-true",
+                   help="this tree's steps in float32 or under bf16 autocast (the old tree: float32)")
     args = p.parse_args(argv)
+    bf16 = args.new_precision == "bf16-mixed"
     old = args.old.resolve()
     if not (old / "unipad").is_dir() or not (old / "conf").is_dir():
         p.error(f"--old {args.old}: expected a checkout of this project (with unipad/ and conf/)")
@@ -121,10 +132,10 @@ def main(argv: list[str] | None = None) -> int:
     for _ in range(args.rounds):
         for name, overrides in cases.items():
             for side, tree in (("old", old), ("new", ROOT)):
-                rows[name][side].append(run_case(tree, overrides, args.preset, args.repeats))
+                rows[name][side].append(run_case(tree, overrides, args.preset, args.repeats, bf16 and side == "new"))
                 print(f"{name} {side}: {rows[name][side][-1]['best_s']:.3f} s", file=sys.stderr)
     print(f"\nstep A/B, preset={args.preset}, best of {args.repeats} per round, {args.rounds} rounds interleaved "
-          f"(old = {old}, new = {ROOT})")
+          f"(old = {old}, new = {ROOT}, new precision {args.new_precision})")
     print("| case | old best s (rounds) | new best s (rounds) | old / new | old / new peak RSS GiB |\n|---|---|---|---|---|")
     for name, r in rows.items():
         ob, nb = (min(x["best_s"] for x in r[s]) for s in ("old", "new"))
@@ -134,7 +145,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps({"old": str(old), "new": str(ROOT), "preset": args.preset,
-                                        "repeats": args.repeats, "rows": rows}, indent=1))
+                                        "repeats": args.repeats, "new_precision": args.new_precision, "rows": rows},
+                                       indent=1))
     return 0
 
 

@@ -567,7 +567,7 @@ def test_parallel_jobs_wait_for_the_export_they_read_and_record_how_many_shared_
         assert json.loads(gain_v2.result_path(cfg, j).read_text())["jobs_in_parallel"] == 2
 
 
-def test_budget_rounds_run_in_parallel_and_choose_what_one_at_a_time_chooses(tmp_path, monkeypatch):
+def test_budget_chains_run_in_parallel_and_choose_what_one_at_a_time_chooses(tmp_path, monkeypatch):
     curves = {0.05: {100: 0.2, 200: 0.3, 400: 0.31}, 1.0: {100: 0.4, 200: 0.41, 400: 0.5}}
     chosen = []
     for parallel in (1, 2):
@@ -577,12 +577,18 @@ def test_budget_rounds_run_in_parallel_and_choose_what_one_at_a_time_chooses(tmp
 
         def fake(name, overrides, run_dir, log, ran=ran):
             ran.append(name)
+            if name.startswith("pretrain/"):
+                return {"val/loss": 1.0}, 1.0
             frac = float(value(overrides, "data.label_fraction"))
             return {"val/miou_devkit": curves[frac][int(value(overrides, "trainer.max_steps"))]}, 1.0
 
         monkeypatch.setattr(gain_v2, "run_job", fake)
         rec = gain_v2.select_budgets(cfg, ["seg"], tmp_path / str(parallel) / "work", [], lambda m: None, parallel)
         chosen.append({f: (r["selected"], r["converged"], r["curve"]) for f, r in rec["seg"].items()})
-        assert sorted(ran) == ["seg/budget_f100_b100", "seg/budget_f100_b200", "seg/budget_f5_b100",
-                               "seg/budget_f5_b200", "seg/budget_f5_b400"]
+        assert sorted(n for n in ran if "budget" in n) == ["seg/budget_f100_b100", "seg/budget_f100_b200",
+                                                           "seg/budget_f5_b100", "seg/budget_f5_b200",
+                                                           "seg/budget_f5_b400"]
+        # two at once: the pre-trainings (which need no budget) fill the slots after the chains
+        pres = [n for n in ran if "budget" not in n]
+        assert pres == ([] if parallel == 1 else [f"pretrain/pretrain_lidar_r{r}" for r in range(3)])
     assert chosen[0] == chosen[1] and chosen[0]["0.05"][:2] == (200, True) and chosen[0]["1"][:2] == (100, True)

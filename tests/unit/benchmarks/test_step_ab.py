@@ -25,3 +25,21 @@ def test_bad_arguments_are_refused(tmp_path, capsys):
     with pytest.raises(SystemExit) as stop:
         step_ab.main(["--old", str(ROOT), "--only", "nope"])
     assert stop.value.code == 2 and "unknown case" in capsys.readouterr().err
+
+
+def test_new_precision_bf16_runs_the_loss_under_bf16_autocast(monkeypatch):
+    import step
+    import torch
+
+    seen, real = [], step.step_loss
+
+    def recording(task, batch, i):
+        seen.append((torch.is_autocast_enabled("cpu"), torch.get_autocast_dtype("cpu")))
+        return real(task, batch, i)
+
+    monkeypatch.setattr(step, "step_loss", recording)
+    row = step_ab.measure(ROOT, ["task=segmentation"], "test", repeats=1, bf16=True)
+    assert row["bf16"] is True and seen == [(True, torch.bfloat16)] * 2
+    seen.clear()
+    assert step_ab.measure(ROOT, ["task=segmentation"], "test", repeats=1)["bf16"] is False
+    assert [on for on, _ in seen] == [False, False]

@@ -692,7 +692,7 @@ def select_budgets(cfg: dict, studies: list[str], work: Path, extra: list[str], 
         starts = [j for m in group if m in merged for f in cfg["fractions"] for j in merge_start(cfg, m, f, work, extra)]
         probes = [budget_job(study, f, s["start"]) for study, f in keys]
         run_jobs(cfg, starts + stages_read(cfg, probes + list(fillers.values()), work, extra), log, parallel)
-        tasks = {**{k: None for k in keys}, **dict.fromkeys(fillers)}  # the chains first, then the fillers
+        tasks = [*keys, *fillers]  # the chains first, then the fillers
         done = run_in_order(tasks, lambda t: [], lambda t: chain(*t) if t in keys
                             else run_jobs(cfg, [fillers[t]], log, parallel), parallel)
         fillers = {}
@@ -1038,7 +1038,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--only", nargs="+", default=None, help="studies of the config to run (default: all)")
     p.add_argument("--threads", type=int, default=None, help="torch threads per job (threads=N)")
     p.add_argument("--parallel", type=int, default=1, help="jobs at once, each after the jobs it reads (the 2-core "
-                   "machine: --parallel 2 --threads 1); results record jobs_in_parallel")
+                   "machine: --parallel 2; each job one thread unless --threads says); results record jobs_in_parallel")
     mode = p.add_mutually_exclusive_group()
     mode.add_argument("--select-budgets", action="store_true", help="choose the fine-tune budgets on validation")
     mode.add_argument("--score-test", action="store_true", help="score the finished study on the test scenes")
@@ -1055,7 +1055,8 @@ def main(argv: list[str] | None = None) -> int:
         raise SystemExit(f"error: --only {unknown}: not studies of {cfg['path']} ({', '.join(cfg['studies'])})")
     studies = [s for s in cfg["studies"] if s in studies]  # config order: a merged study after its detectors
     work = ROOT / cfg["work_dir"]
-    extra = [f"threads={args.threads}"] if args.threads else []
+    threads = args.threads or (1 if args.parallel > 1 else None)  # jobs side by side: one thread each unless told
+    extra = [f"threads={threads}"] if threads else []
 
     def log(msg: str) -> None:
         print(f"[{time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
@@ -1072,7 +1073,7 @@ def main(argv: list[str] | None = None) -> int:
     budgets, records = budgets_of(cfg, with_sources(cfg, studies))  # a merged study needs its detectors' jobs
     jobs = plan(cfg, studies, budgets, work, extra)
     if args.score_test:
-        score_test(cfg, jobs, args.threads, log, args.parallel)
+        score_test(cfg, jobs, threads, log, args.parallel)
     elif not args.report:
         run_jobs(cfg, jobs, log, args.parallel)
     report(cfg, studies, jobs, records)

@@ -24,7 +24,9 @@ one resumes from its last checkpoint):
                fraction F, seed S; unipad_f{F}_s{S}: the same from pretrain_s{S}'s export (``pretrained=``)
 ``--parallel N`` runs up to N jobs at once (each at ``threads=1`` unless ``--extra`` sets ``threads=``), a job after
 the jobs it depends on (the 2-core machine: ``--parallel 2``). Each result records ``jobs_in_parallel`` beside its
-``train_wall_s``, which then includes waiting for the shared cores.
+``train_wall_s`` (the wall time of the invocation that finished the job, so only the resumed part of an
+interrupted one), which then includes waiting for the shared cores; ``train_s`` is the run's own training time
+over all of its invocations (``metrics.json``).
 Every pre-training and fine-tune is then scored by ``eval.py`` on the validation scenes of a world seed no
 development run used (``--test-seed``, default 4242; ``<job>/test/metrics.json``): render depth abs-rel (all,
 masked) and RGB PSNR for the pre-training, the devkit's DetectionEval (car AP, mAP, NDS) for the detectors. Each
@@ -152,6 +154,7 @@ def run_job(name: str, work: Path, test_seed: int, extra: list[str] = (), parall
     metrics = json.loads((folder / "metrics.json").read_text())
     curve_keys = ("step", "val/loss", "val/depth_abs_rel", "val/rgb_psnr", "val/NDS", "val/mAP", "val/miou")
     result = {"job": name, "overrides": job_overrides(name, work), "train_wall_s": wall, "jobs_in_parallel": shared,
+              "train_s": metrics.get("train_s"),  # over every invocation of a resumed job (train_wall_s: the last)
               "val": metrics.get("last", {}),
               "curve": [{k: h[k] for k in curve_keys if k in h} for h in metrics.get("history", [])]}
     if not name.endswith("2d"):  # the 2D stages are scored by their own validation (another world seed)

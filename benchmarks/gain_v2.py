@@ -563,12 +563,16 @@ def read_result(cfg: dict, job: Job, test: bool = False) -> dict | None:
 
 def write_result(cfg: dict, job: Job, metrics: dict, wall: float | None, parallel: int | None = None) -> dict:
     """``parallel``: how many jobs shared the machine while this one ran (its wall time depends on it; None: not
-    known, a job that finished in an earlier invocation)."""
+    known, a job that finished in an earlier invocation). ``wall_s`` is the last invocation's, ``train_s`` the
+    run's training time over all its invocations (``metrics.json``; None for a merge)."""
     from unipad.artifacts.checkpoint import write_json
+    from unipad.artifacts.run_folder import read_metrics
 
+    train_s = (read_metrics(job.run_dir / "metrics.json") or {}).get("train_s")
     res = {"job": job.name, "study": job.study, "arm": job.arm, "fraction": job.fraction, "replicate": job.replicate,
            "seeds": job.seeds, "steps": job.steps, "config_hash": job.config_hash, "overrides": job.protocol,
-           "wall_s": wall, "jobs_in_parallel": parallel, "finished_at": time.strftime("%Y-%m-%dT%H:%M:%S"),
+           "wall_s": wall, "train_s": train_s, "jobs_in_parallel": parallel,
+           "finished_at": time.strftime("%Y-%m-%dT%H:%M:%S"),
            "metrics": {k: float(v) for k, v in metrics.items() if isinstance(v, (int, float))}}
     write_json(result_path(cfg, job), res)
     return res
@@ -693,8 +697,10 @@ def select_budgets(cfg: dict, studies: list[str], work: Path, extra: list[str], 
         probes = [budget_job(study, f, s["start"]) for study, f in keys]
         run_jobs(cfg, starts + stages_read(cfg, probes + list(fillers.values()), work, extra), log, parallel)
         tasks = [*keys, *fillers]  # the chains first, then the fillers
-        done = run_in_order(tasks, lambda t: [], lambda t: chain(*t) if t in keys
-                            else run_jobs(cfg, [fillers[t]], log, parallel), parallel)
+        def task(t, keys=keys, fillers=fillers):  # this group's chains and fillers (run before the loop goes on)
+            return chain(*t) if t in keys else run_jobs(cfg, [fillers[t]], log, parallel)
+
+        done = run_in_order(tasks, lambda t: [], task, parallel)
         fillers = {}
         for study in group:
             val_key = METRICS[cfg["studies"][study]["primary"]["metric"]][0]

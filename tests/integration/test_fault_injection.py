@@ -93,6 +93,11 @@ def _train(cfg, run: Path, hook=None) -> tuple[int, list[str], list[str]]:
     return code, err.getvalue().strip().splitlines(), writes.targets
 
 
+def _strip_train_s(data: object) -> object:
+    """A metrics.json without its training wall time (each run's own), any other file as it is."""
+    return {k: v for k, v in data.items() if k != "train_s"} if isinstance(data, dict) else data
+
+
 def _load(path: Path) -> object:
     """A run-folder file read whole by the reader its kind has (raises on a partial or corrupt file)."""
     if path.suffix in (".ckpt", ".pt"):
@@ -189,8 +194,10 @@ def test_resume_after_the_full_disks_ends_with_the_files_of_the_uninterrupted_ru
     for sa, sb in zip(ca["optimizer_states"][0]["state"].values(), cb["optimizer_states"][0]["state"].values(),
                       strict=True):
         assert all(torch.equal(v, sb[k]) for k, v in sa.items())
+    train_s = [_load(r / "metrics.json").pop("train_s") for r in (ref, run)]  # wall times: their own
+    assert all(t > 0 for t in train_s), train_s
     for name in ("metrics.json", "summary.json"):
-        assert _load(ref / name) == _load(run / name), name
+        assert _strip_train_s(_load(ref / name)) == _strip_train_s(_load(run / name)), name
     assert _problems(run) == []
 
 

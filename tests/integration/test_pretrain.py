@@ -114,7 +114,9 @@ def test_cli_logs_one_metrics_line_per_validation_and_real_hparams(tmp_path):
     out = _cli("preset=test", f"hydra.run.dir={run}", f"paths.run_dir={run}")
     assert out.returncode == 0, out.stderr[-2000:]
     log = (run / "train.log").read_text().splitlines()
-    history = json.loads((run / "metrics.json").read_text())["history"]
+    metrics = json.loads((run / "metrics.json").read_text())
+    history = metrics["history"]
+    assert metrics["train_s"] > 0  # the training wall time (seconds)
     lines = [ln for ln in log if "][unipad][INFO] validation at epoch" in ln]
     assert len(lines) == len(history) == 2
     for ln, row in zip(lines, history):

@@ -5,9 +5,11 @@
   (:func:`stored_command_line`).
 * ``summary.json``: ``{"start": {metric: value}, "end": {metric: value}}``, the validation before the first step
   (``validate_before_fit``) and at the end (:func:`write_summary` / :func:`read_summary`).
-* ``metrics.json``: ``{"history": [{"epoch", "step", "val/...": value}], "first": row, "last": row}``, one row per
-  validation (:func:`write_metrics`, after each validation); the sweep tables read it from every job
-  (:func:`read_metrics`).
+* ``metrics.json``: ``{"history": [{"epoch", "step", "val/...": value}], "first": row, "last": row, "train_s": s}``,
+  one row per validation (:func:`write_metrics`, after each validation and at the end of training); ``train_s`` is
+  the run's training wall time so far, summed over the invocations of a resumed run (each from its
+  ``on_train_start``; the work an interruption lost after the last checkpoint is not counted). The sweep tables
+  read it from every job (:func:`read_metrics`).
 * ``.unipad-run.lock``: the PID of the process that runs in the folder (:func:`lock_run_dir`).
 
 The checkpoints are :mod:`unipad.artifacts.checkpoint`'s, the exports :mod:`unipad.artifacts.export`'s. A run
@@ -80,11 +82,15 @@ def write_summary(run_dir: Path, start: dict, end: dict) -> None:
     write_json(Path(run_dir) / SUMMARY_NAME, {"start": start, "end": end})
 
 
-def write_metrics(path: Path, history: list[dict]) -> None:
-    """``metrics.json`` at ``path`` with the validation rows ``history`` (oldest first, not empty), atomically."""
+def write_metrics(path: Path, history: list[dict], train_s: float | None = None) -> None:
+    """``metrics.json`` at ``path`` with the validation rows ``history`` (oldest first, not empty) and, when given,
+    the training wall time ``train_s`` (seconds), atomically."""
     if not history:
         raise ValueError(f"{path}: no validation row to write; expected at least one")
-    write_json(path, {"history": history, "first": history[0], "last": history[-1]})
+    out = {"history": history, "first": history[0], "last": history[-1]}
+    if train_s is not None:
+        out["train_s"] = round(float(train_s), 1)
+    write_json(path, out)
 
 
 def read_metrics(path: Path) -> dict | None:

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from tests.conftest import ROOT
+from unipad.artifacts.run_folder import write_metrics
 
 sys.path.insert(0, str(ROOT / "benchmarks"))
 import gain_v2
@@ -129,6 +130,9 @@ def test_the_study_resumes_job_by_job_and_refuses_a_changed_protocol(tmp_path, m
         calls.append(name)
         if len(calls) == 3 and interrupt and interrupt.pop():
             raise SystemExit("error: interrupted")
+        if len(calls) == 1:  # the run's metrics.json: its training time over all invocations
+            run_dir.mkdir(parents=True)
+            write_metrics(run_dir / "metrics.json", [{"val/loss": 1.0, "epoch": 0, "step": 600}], train_s=5.0)
         return {"val/miou_devkit": 0.5, "val/loss": 1.0}, 2.0
 
     monkeypatch.setattr(gain_v2, "run_job", fake)
@@ -138,6 +142,7 @@ def test_the_study_resumes_job_by_job_and_refuses_a_changed_protocol(tmp_path, m
         gain_v2.score_test(cfg, jobs, None, lambda m: None)
     res = json.loads(gain_v2.result_path(cfg, jobs[0]).read_text())
     assert res["config_hash"] == jobs[0].config_hash and res["wall_s"] == 2.0 and res["steps"] == 600
+    assert res["train_s"] == 5.0 and json.loads(gain_v2.result_path(cfg, jobs[1]).read_text())["train_s"] is None
     assert res["metrics"]["val/miou_devkit"] == 0.5
     calls.clear()
     gain_v2.run_jobs(cfg, jobs, lambda m: None)

@@ -12,7 +12,9 @@ reads the same 32 scenes without labels for 1280 steps (``PRETRAIN_DATA``, ``PRE
 on 4 scenes for 640 steps). Earlier protocols' results are in
 ``docs/results/camera/v1_4scenes/`` (4 labelled scenes, 400 steps), ``v2_pool4/`` (the 4-scene pre-training and
 the fine-tune from it), ``v3_5pct_84steps/`` (the 5 % arms at 13 epochs = 84 steps) and ``v4_5pct_last/`` (the 5 %
-arms scored at their last step) and are not collated.
+arms scored at their last step) and are not collated. ``rerun_2d/`` holds the two 2D stages as re-run after this
+machine lost its run folders (2026-12-25): the inits of the 5 % arms of seeds 1 and 2 (the stages are not bitwise
+reproducible across runs; the collated ``spark2d.json`` / ``semantic2d.json`` are the stages of the earlier jobs).
 
 Jobs (each a real ``python train.py`` run in ``<work-dir>/<name>``, reused when its export exists; an interrupted
 one resumes from its last checkpoint):

@@ -35,5 +35,34 @@ def _quiet_third_party() -> None:
     warnings.filterwarnings("ignore", message=r".*isinstance\(treespec, LeafSpec\)` is deprecated")
 
 
+def _callbacks_of_this_checkout() -> None:
+    """Run from a source checkout, ``unipad.callbacks`` is that checkout's own top-level ``callbacks/`` folder.
+
+    An editable install maps ``unipad.callbacks`` to the checkout it was installed from, so a second checkout (a
+    git worktree running a study) used with the same environment would otherwise import its own ``unipad`` and the
+    other checkout's callbacks: code of two versions in one run. An installed package (``callbacks/`` inside it) and
+    a package not in a checkout are left to the normal import."""
+    import importlib.util
+    import sys
+    from pathlib import Path
+
+    here = Path(__file__).resolve().parent
+    folder = here.parent / "callbacks"
+    if (here / "callbacks").exists() or not (here.parent / "pyproject.toml").is_file() or not (
+            folder / "__init__.py").is_file():
+        return
+
+    class _ThisCheckout:  # a meta-path finder for the one name; its submodules are found in ``folder``
+        @staticmethod
+        def find_spec(name, path=None, target=None):
+            if name != "unipad.callbacks":
+                return None
+            return importlib.util.spec_from_file_location(name, folder / "__init__.py",
+                                                          submodule_search_locations=[str(folder)])
+
+    sys.meta_path.insert(0, _ThisCheckout())
+
+
 _register_resolvers()
 _quiet_third_party()
+_callbacks_of_this_checkout()

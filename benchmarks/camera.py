@@ -15,6 +15,8 @@ the fine-tune from it), ``v3_5pct_84steps/`` (the 5 % arms at 13 epochs = 84 ste
 arms scored at their last step) and are not collated. ``rerun_2d/`` holds the two 2D stages as re-run after this
 machine lost its run folders (2026-12-25): the inits of the 5 % arms of seeds 1 and 2 (the stages are not bitwise
 reproducible across runs; the collated ``spark2d.json`` / ``semantic2d.json`` are the stages of the earlier jobs).
+Every result records the SHA-256 of its export (``export_sha256``) and of the exports it started from
+(``init_sha256``), so which stage run a job read is in the data (results collated before 2026-12-25 lack both).
 
 Jobs (each a real ``python train.py`` run in ``<work-dir>/<name>``, reused when its export exists; an interrupted
 one resumes from its last checkpoint):
@@ -44,6 +46,7 @@ checkpoint of the run scored the same way).
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import statistics
 import subprocess
@@ -131,6 +134,15 @@ def scored_file(name: str) -> str:
     return export_of(name)
 
 
+def file_sha256(path: Path) -> str:
+    """SHA-256 of a file (an export: tens of MB, read in 1 MiB blocks)."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        while block := f.read(1 << 20):
+            digest.update(block)
+    return digest.hexdigest()
+
+
 def run(cmd: list[str], log_path: Path) -> float:
     t0 = time.perf_counter()
     out = subprocess.run([sys.executable, *cmd], cwd=ROOT, capture_output=True, text=True, check=False)
@@ -158,7 +170,11 @@ def run_job(name: str, work: Path, test_seed: int, extra: list[str] = (), parall
     result = {"job": name, "overrides": job_overrides(name, work), "train_wall_s": wall, "jobs_in_parallel": shared,
               "train_s": metrics.get("train_s"),  # over every invocation of a resumed job (train_wall_s: the last)
               "val": metrics.get("last", {}),
-              "curve": [{k: h[k] for k in curve_keys if k in h} for h in metrics.get("history", [])]}
+              "curve": [{k: h[k] for k in curve_keys if k in h} for h in metrics.get("history", [])],
+              # which weights these are and which they started from: the 2D stages are not bitwise reproducible,
+              # so a job of a re-run stage names the stage run it read (``init_sha256`` = that stage's export_sha256)
+              "export_sha256": file_sha256(folder / export_of(name)),
+              "init_sha256": {d: file_sha256(work / d / export_of(d)) for d in depends_on(name)}}
     if not name.endswith("2d"):  # the 2D stages are scored by their own validation (another world seed)
         kind = "pretrain" if name.startswith("pretrain") else "detection"
         test = folder / "test"

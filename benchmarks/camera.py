@@ -15,8 +15,9 @@ the fine-tune from it), ``v3_5pct_84steps/`` (the 5 % arms at 13 epochs = 84 ste
 arms scored at their last step) and are not collated. ``rerun_2d/`` holds the two 2D stages as re-run after this
 machine lost its run folders (2026-12-25): the inits of the 5 % arms of seeds 1 and 2 (the stages are not bitwise
 reproducible across runs; the collated ``spark2d.json`` / ``semantic2d.json`` are the stages of the earlier jobs).
-Every result records the SHA-256 of its export (``export_sha256``) and of the exports it started from
-(``init_sha256``), so which stage run a job read is in the data (results collated before 2026-12-25 lack both).
+Every result records the digest of its weights (``export_digest``: SHA-256 of the export's tensors,
+``unipad.artifacts.export.weights_digest``) and of the exports it started from (``init_digest``), so which stage run
+a job read is in the data (results collated before 2026-12-25 lack both).
 
 Jobs (each a real ``python train.py`` run in ``<work-dir>/<name>``, reused when its export exists; an interrupted
 one resumes from its last checkpoint):
@@ -46,7 +47,6 @@ checkpoint of the run scored the same way).
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
 import statistics
 import subprocess
@@ -134,15 +134,6 @@ def scored_file(name: str) -> str:
     return export_of(name)
 
 
-def file_sha256(path: Path) -> str:
-    """SHA-256 of a file (an export: tens of MB, read in 1 MiB blocks)."""
-    digest = hashlib.sha256()
-    with open(path, "rb") as f:
-        while block := f.read(1 << 20):
-            digest.update(block)
-    return digest.hexdigest()
-
-
 def run(cmd: list[str], log_path: Path) -> float:
     t0 = time.perf_counter()
     out = subprocess.run([sys.executable, *cmd], cwd=ROOT, capture_output=True, text=True, check=False)
@@ -165,6 +156,8 @@ def run_job(name: str, work: Path, test_seed: int, extra: list[str] = (), parall
         cmd = ["train.py", *job_overrides(name, work), *extra, f"paths.run_dir={folder}", f"hydra.run.dir={folder}",
                "resume=auto"]
         wall, shared = run(cmd, work / f"{name}.log"), parallel
+    from unipad.artifacts.export import weights_digest
+
     metrics = json.loads((folder / "metrics.json").read_text())
     curve_keys = ("step", "val/loss", "val/depth_abs_rel", "val/rgb_psnr", "val/NDS", "val/mAP", "val/miou")
     result = {"job": name, "overrides": job_overrides(name, work), "train_wall_s": wall, "jobs_in_parallel": shared,
@@ -172,9 +165,9 @@ def run_job(name: str, work: Path, test_seed: int, extra: list[str] = (), parall
               "val": metrics.get("last", {}),
               "curve": [{k: h[k] for k in curve_keys if k in h} for h in metrics.get("history", [])],
               # which weights these are and which they started from: the 2D stages are not bitwise reproducible,
-              # so a job of a re-run stage names the stage run it read (``init_sha256`` = that stage's export_sha256)
-              "export_sha256": file_sha256(folder / export_of(name)),
-              "init_sha256": {d: file_sha256(work / d / export_of(d)) for d in depends_on(name)}}
+              # so a job of a re-run stage names the stage run it read (``init_digest`` = that stage's export_digest)
+              "export_digest": weights_digest(folder / export_of(name)),
+              "init_digest": {d: weights_digest(work / d / export_of(d)) for d in depends_on(name)}}
     if not name.endswith("2d"):  # the 2D stages are scored by their own validation (another world seed)
         kind = "pretrain" if name.startswith("pretrain") else "detection"
         test = folder / "test"

@@ -91,5 +91,21 @@ def exported_step(path: str | os.PathLike) -> int | None:
         return None
 
 
+def weights_digest(path: str | os.PathLike) -> str:
+    """SHA-256 (hex) of an export's weights alone: every part's tensors, by part name and key, with dtype and shape.
+    Two exports of the same weights have the same digest whatever else differs (the stored config names the run
+    folder, so two identical trainings give two different files); one changed value changes it."""
+    import hashlib
+
+    digest = hashlib.sha256()
+    parts = read_torch_file(path, "export", mmap=True)["parts"]
+    for name in sorted(parts):
+        for key in sorted(parts[name]):
+            t = parts[name][key].detach().cpu()
+            digest.update(f"{name}/{key}:{t.dtype}:{tuple(t.shape)};".encode())
+            digest.update(t.contiguous().reshape(-1).view(torch.uint8).numpy().tobytes())
+    return digest.hexdigest()
+
+
 __all__ = ["FORMAT_VERSION", "check_export", "export_payload", "export_pretrained", "exported_step",
-           "read_pretrained", "write_export"]
+           "read_pretrained", "weights_digest", "write_export"]

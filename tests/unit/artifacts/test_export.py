@@ -117,3 +117,27 @@ def test_a_run_config_naming_moved_modules_reads_as_today(tmp_path):
         assert hasattr(importlib.import_module(module), name), t
     assert old["trainer"]["plugins"][0]["_target_"] == "unipad.checkpoint_io.AtomicCheckpointIO"  # input unchanged
     assert up["callbacks"]["last"]["every"] == 1 and up["task"] is old["task"]
+
+
+def test_the_weights_digest_names_the_weights_not_the_file(tmp_path):
+    """Two exports of the same weights (other config, other metrics: another file) share a digest; one changed value,
+    dtype, shape or part name changes it (a study names the pre-training a fine-tune read by it)."""
+    from unipad.artifacts.export import weights_digest, write_export
+
+    g = torch.Generator().manual_seed(0)
+    parts = {"enc": {"w": torch.randn(3, 4, generator=g), "scale": torch.tensor(2.0), "empty": torch.zeros(0)},
+             "head": {"b": torch.randn(5, generator=g).to(torch.bfloat16)}}
+
+    def digest(name, p, config=None):
+        return weights_digest(write_export(tmp_path / f"{name}.pt", p, config))
+
+    same = digest("a", parts)
+    assert digest("b", parts, {"paths": {"run_dir": "/elsewhere"}}) == same
+    assert (tmp_path / "a.pt").read_bytes() != (tmp_path / "b.pt").read_bytes()
+    nudged = {**parts, "enc": {**parts["enc"], "w": parts["enc"]["w"].clone()}}
+    nudged["enc"]["w"][2, 3] += 1e-6
+    changed = [nudged,
+               {**parts, "head": {"b": parts["head"]["b"].float()}},  # dtype
+               {**parts, "enc": {**parts["enc"], "w": parts["enc"]["w"].reshape(4, 3)}},  # shape
+               {"encoder": parts["enc"], "head": parts["head"]}]  # part name
+    assert len({same, *(digest(f"c{i}", p) for i, p in enumerate(changed))}) == 1 + len(changed)

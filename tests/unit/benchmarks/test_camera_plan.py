@@ -133,22 +133,23 @@ def test_report_has_the_grid_range_rows_beside_the_official_ones(tmp_path):
 
 
 def test_a_recollated_job_names_its_weights_and_the_stage_it_started_from(tmp_path, monkeypatch):
-    """A finished job is collated without training; its result carries the SHA-256 of its export and of the export it
-    started from (the 2D stages are not bitwise reproducible, so this is how a job names the stage run it read)."""
-    import hashlib
+    """A finished job is collated without training; its result carries the digest of its weights and of the export
+    it started from (the 2D stages are not bitwise reproducible, so this is how a job names the stage run it read)."""
+    import torch
+
+    from unipad.artifacts.export import weights_digest, write_export
 
     monkeypatch.setattr(camera, "RESULTS", tmp_path / "results")
     work = tmp_path / "work"
-    (work / "spark2d").mkdir(parents=True)
-    (work / "spark2d" / "pretrained.pt").write_bytes(b"stage weights")
+    stage = write_export(work / "spark2d" / "pretrained.pt", {"camera_encoder": {"w": torch.ones(2)}}, None)
     job = work / "pretrain_s0"
+    export = write_export(job / "pretrained.pt", {"camera_encoder": {"w": torch.zeros(2)}}, None)
     (job / "test").mkdir(parents=True)
-    (job / "pretrained.pt").write_bytes(b"x" * (3 << 20))  # more than one read block
     (job / "metrics.json").write_text(json.dumps({"train_s": 12.5, "last": {"val/loss": 1.0},
                                                   "history": [{"step": 8, "val/loss": 1.0, "lr": 0.1}]}))
     (job / "test" / "metrics.json").write_text(json.dumps({"step": 8, "metrics": {"val/depth_abs_rel": 0.2}}))
     res = camera.run_job("pretrain_s0", work, test_seed=4242)
-    assert res["export_sha256"] == hashlib.sha256(b"x" * (3 << 20)).hexdigest()
-    assert res["init_sha256"] == {"spark2d": hashlib.sha256(b"stage weights").hexdigest()}
+    assert res["export_digest"] == weights_digest(export) != weights_digest(stage)
+    assert res["init_digest"] == {"spark2d": weights_digest(stage)}
     assert res["train_s"] == 12.5 and res["curve"] == [{"step": 8, "val/loss": 1.0}] and res["test_step"] == 8
     assert json.loads((tmp_path / "results" / "pretrain_s0.json").read_text()) == res

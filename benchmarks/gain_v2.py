@@ -32,7 +32,15 @@ Steps, each resumable job by job (a job is finished when its result JSON exists 
      fusion model). ``--list`` prints the plan and its job counts (before ``--select-budgets`` too).
   3. ``--score-test``: refuses unless every job of the selected studies is finished; then scores each fine-tune on
      the test world (``eval.py`` with the test export) and per test scene (DetectionEval / LidarSegEval run on
-     each scene's samples), ``<results>/<study>/test/<job>.json``.
+     each scene's samples), ``<results>/<study>/test/<job>.json``. With ``test_scoring: on_finish`` (the default
+     study's) step 2 scores each fine-tune so as soon as it finishes, while its export exists (a study that spans
+     sessions may lose its run folders), and the report shows no test number until every job of the study is
+     finished; step 3 then only scores what was missed.
+
+A run folder lost between invocations (another machine, a purged scratch disk): a finished job whose export a job
+still to run reads is run again (its result records the digest of its weights, ``export_digest``, and every job the
+digests of the exports it read, ``input_digests``; a re-run that gives other weights keeps the earlier digests in
+``earlier_export_digests`` and the report names the jobs that read a different version).
   4. ``--report``: collates whatever results exist: tables (``<results>/report.md``; per study also each arm's
      test mean and interval, its paired differences to scratch and unipad, and a study's ``paper`` rows beside
      them, for direction only), the label-efficiency plot with 95 % intervals (``label_efficiency.png``) and
@@ -86,6 +94,9 @@ CAMERA_KINDS = ("pretrain_camera", "pretrain_fusion", "cam_det", "fusion_det")  
 STAGES_2D = tuple(STAGE_EXPERIMENTS)
 RESERVED_ARMS = ("pretrain", "init2d", "merge", "budget")  # the runner's own job tags: not an init arm's name
 MIN_REPLICATES, MIN_TEST_SCENES = 3, 20
+# when the test scenes are scored: by --score-test once the study is finished, or as each fine-tune finishes (its
+# export may not outlive the session); either way the report shows them only for a finished study
+TEST_SCORING = ("after_study", "on_finish")
 
 
 # ----------------------------------------------------------------------------- the study config
@@ -169,6 +180,8 @@ def check_study(cfg: dict, where: str) -> None:
         seeds = [r.get(k) for r in reps]
         if not all(isinstance(s, int) and s >= 0 for s in seeds) or len(set(seeds)) != len(seeds):
             fail(f"replicates[*].{k}", f"{seeds}: expected a distinct integer >= 0 per replicate")
+    if cfg.get("test_scoring", "after_study") not in TEST_SCORING:
+        fail("test_scoring", f"{cfg['test_scoring']!r}: expected one of {list(TEST_SCORING)}")
     arms = cfg["arms"]
     if not set(arms) <= set(ARMS) or not {"scratch", "unipad"} <= set(arms):
         fail("arms", f"{arms}: expected scratch, unipad and optionally scratch_cm")
@@ -561,19 +574,41 @@ def read_result(cfg: dict, job: Job, test: bool = False) -> dict | None:
     return res
 
 
-def write_result(cfg: dict, job: Job, metrics: dict, wall: float | None, parallel: int | None = None) -> dict:
+def export_file(job: Job) -> Path:
+    """The file of ``job``'s run folder that later jobs read: a merge's ``merged.pt``, a pre-training's or 2D stage's
+    ``pretrained.pt``, a fine-tune's ``finetuned.pt``."""
+    name = {"merge": "merged.pt", "pretrain": "pretrained.pt", "init2d": "pretrained.pt"}.get(job.arm, "finetuned.pt")
+    return job.run_dir / name
+
+
+def write_result(cfg: dict, job: Job, metrics: dict, wall: float | None, parallel: int | None = None,
+                 inputs: dict[str, Job] | None = None, earlier: dict | None = None) -> dict:
     """``parallel``: how many jobs shared the machine while this one ran (its wall time depends on it; None: not
     known, a job that finished in an earlier invocation). ``wall_s`` is the last invocation's, ``train_s`` the
-    run's training time over all its invocations (``metrics.json``; None for a merge)."""
+    run's training time over all its invocations (``metrics.json``; None for a merge). ``export_digest``: the
+    digest of the job's weights (``weights_digest``); ``input_digests``: of each export it read (``inputs``: the
+    jobs it reads, by name). ``earlier``: the result this one replaces (a job run again after its run folder was
+    lost): when its weights differ, its digests are kept in ``earlier_export_digests``."""
     from unipad.artifacts.checkpoint import write_json
+    from unipad.artifacts.export import weights_digest
     from unipad.artifacts.run_folder import read_metrics
+
+    def digest(j: Job) -> str | None:
+        return weights_digest(export_file(j)) if export_file(j).is_file() else None
 
     train_s = (read_metrics(job.run_dir / "metrics.json") or {}).get("train_s")
     res = {"job": job.name, "study": job.study, "arm": job.arm, "fraction": job.fraction, "replicate": job.replicate,
            "seeds": job.seeds, "steps": job.steps, "config_hash": job.config_hash, "overrides": job.protocol,
            "wall_s": wall, "train_s": train_s, "jobs_in_parallel": parallel,
            "finished_at": time.strftime("%Y-%m-%dT%H:%M:%S"),
-           "metrics": {k: float(v) for k, v in metrics.items() if isinstance(v, (int, float))}}
+           "metrics": {k: float(v) for k, v in metrics.items() if isinstance(v, (int, float))},
+           "export_digest": digest(job),
+           "input_digests": {n: digest(j) for n, j in sorted((inputs or {}).items())}}
+    if earlier is not None:
+        kept = [*earlier.get("earlier_export_digests", []), earlier.get("export_digest")]
+        kept = [d for d in kept if d is not None and d != res["export_digest"]]
+        if kept:
+            res["earlier_export_digests"] = sorted(set(kept), key=kept.index)
     write_json(result_path(cfg, job), res)
     return res
 
@@ -603,24 +638,57 @@ def job_inputs(job: Job) -> list[str]:
             and tok.endswith(">")]
 
 
-def run_jobs(cfg: dict, jobs: list[Job], log, parallel: int = 1) -> dict[str, dict]:
+def run_jobs(cfg: dict, jobs: list[Job], log, parallel: int = 1, readers: list[Job] = (), score: bool = False,
+             threads: int | None = None) -> dict[str, dict]:
     """Runs the unfinished jobs, at most ``parallel`` at once, each after the jobs it reads (in plan order:
     pre-trainings first), and writes each one's result JSON as it finishes; returns every job's result. An
     interrupted job resumes from its last checkpoint (v1's ``run_job``); a run folder that finished without
-    publishing its result is published, not rerun."""
+    publishing its result is published, not rerun. A finished job whose export is gone (its run folder was lost)
+    runs again when a job still to run, or one of ``readers`` (jobs of a later call), reads it. ``score``: each
+    fine-tune of a study is also scored on the test scenes once it finishes (``test_scoring: on_finish``; one not
+    yet scored counts as unfinished), ``threads`` per scoring."""
+    by_name = {j.name: j for j in jobs}
     out = {j.name: read_result(cfg, j) for j in jobs}
-    todo = {j.name: j for j in jobs if out[j.name] is None}
+
+    def scored(j: Job) -> bool:
+        return not score or j.study is None or read_result(cfg, j, test=True) is not None
+
+    todo = {j.name: j for j in jobs if out[j.name] is None or not scored(j)}
+    wanted = [*todo.values(), *readers]
+    while wanted:  # the finished inputs whose exports are gone, and theirs in turn
+        for name in job_inputs(wanted.pop()):
+            inp = by_name.get(name)
+            if inp is not None and name not in todo and not export_file(inp).is_file():
+                log(f"{name} finished earlier but its export {export_file(inp)} is gone: running it again")
+                todo[name] = inp
+                wanted.append(inp)
+    todo = {j.name: j for j in jobs if j.name in todo}  # plan order: a re-run input before the jobs that read it
     count = [len(jobs) - len(todo)]
+
+    def train(job: Job) -> dict:
+        inputs, before = {n: by_name[n] for n in job_inputs(job) if n in by_name}, out[job.name]
+        if job.arm == "merge":
+            res = write_result(cfg, job, *run_merge(job, log), parallel, inputs, before)
+        elif (prev := previous_result(job.run_dir)) is None:
+            res = write_result(cfg, job, *run_job(job.name, job.overrides, job.run_dir, log), parallel, inputs, before)
+        else:  # finished earlier: its wall time was recorded then (or is None)
+            res = write_result(cfg, job, *prev, inputs=inputs, earlier=before)
+        if before is not None and before.get("export_digest") not in (None, res["export_digest"]):
+            log(f"warning: {job.name} ran again and gave other weights than before (digest "
+                f"{before['export_digest'][:12]} -> {res['export_digest'][:12]}): the report names the jobs that "
+                "read the earlier version")
+        return res
 
     def run(name: str) -> dict:
         job = todo[name]
-        if job.arm == "merge":
-            return write_result(cfg, job, *run_merge(job, log), parallel)
-        earlier = previous_result(job.run_dir)
-        if earlier is None:
-            earlier = run_job(job.name, job.overrides, job.run_dir, log)
-            return write_result(cfg, job, *earlier, parallel)
-        return write_result(cfg, job, *earlier)  # finished earlier: its wall time was recorded then (or is None)
+        res = out[name]
+        if res is None or not export_file(job).is_file():  # never finished, or finished but its weights are gone
+            res = train(job)
+        if score and job.study is not None:  # scored now, or again when it ran again with other weights
+            t = read_result(cfg, job, test=True)
+            if t is None or t.get("export_digest") != res["export_digest"]:
+                score_test_job(cfg, job, cfg["studies"][job.study]["kind"], threads, log)
+        return res
 
     def started(name: str) -> None:
         count[0] += 1
@@ -695,7 +763,8 @@ def select_budgets(cfg: dict, studies: list[str], work: Path, extra: list[str], 
         keys = [(study, f) for study in group for f in cfg["fractions"]]
         starts = [j for m in group if m in merged for f in cfg["fractions"] for j in merge_start(cfg, m, f, work, extra)]
         probes = [budget_job(study, f, s["start"]) for study, f in keys]
-        run_jobs(cfg, starts + stages_read(cfg, probes + list(fillers.values()), work, extra), log, parallel)
+        run_jobs(cfg, starts + stages_read(cfg, probes + list(fillers.values()), work, extra), log, parallel,
+                 readers=probes + list(fillers.values()))
         tasks = [*keys, *fillers]  # the chains first, then the fillers
         def task(t, keys=keys, fillers=fillers):  # this group's chains and fillers (run before the loop goes on)
             return chain(*t) if t in keys else run_jobs(cfg, [fillers[t]], log, parallel)
@@ -774,10 +843,12 @@ def score_test_job(cfg: dict, job: Job, kind: str, threads: int | None, log) -> 
         if run.returncode != 0:
             raise SystemExit(f"error: test scoring of {job.name} failed (exit {run.returncode}); log: "
                              f"{out.parent / out.name}.log\n" + (run.stderr.strip().splitlines() or [""])[-1])
+    from unipad.artifacts.export import weights_digest
+
     eval_set, scenes = score_eval_folder(out, "seg" if kind == "seg" else "detection")
     pooled = json.loads((out / "metrics.json").read_text())["metrics"]
     res = {"job": job.name, "replicate": job.replicate, "config_hash": result_hash(cfg, job, test=True),
-           "test_world": cfg["world"]["test"], "eval_set": eval_set,
+           "test_world": cfg["world"]["test"], "eval_set": eval_set, "export_digest": weights_digest(export_file(job)),
            "pooled": pooled, "per_scene": scenes, "wall_s": time.perf_counter() - t0}
     write_json(result_path(cfg, job, test=True), res)
     log(f"  test {job.name}: {len(scenes)} scenes")
@@ -815,16 +886,18 @@ def study_summary(cfg: dict, study: str, jobs: list[Job], record: dict | None) -
     boot = cfg["bootstrap"]
     val: dict[tuple, list] = {}
     test: dict[tuple, dict[int, dict]] = {}  # (arm, fraction) -> {replicate: test result}
-    for job in jobs:
-        if job.study != study:
-            continue
+    own = [j for j in jobs if j.study == study]
+    for job in own:
         res = read_result(cfg, job)
         if res is not None:
             val.setdefault((job.arm, job.fraction), []).append(res)
             t = read_result(cfg, job, test=True)
             if t is not None:
                 test.setdefault((job.arm, job.fraction), {})[job.replicate] = t
-    complete = {k: v for k, v in test.items() if len(v) == n_reps}
+    finished = sum(len(v) for v in val.values())
+    # the test scenes are read only by a finished study (with test_scoring: on_finish they are scored earlier)
+    complete = {k: v for k, v in test.items() if len(v) == n_reps} if finished == len(own) else {}
+    mixed = version_mismatches(cfg, own, jobs)
     metrics = [prim_metric] + [m for m in st.get("secondary", []) if m in METRICS]
     endpoint = f"{prim_metric} at {100 * prim_f:g} % labels (unipad - scratch, test scenes)"
     start = (f"from the merged {st['merge']['camera']} + {st['merge']['lidar']} detectors" if "merge" in st
@@ -860,8 +933,11 @@ def study_summary(cfg: dict, study: str, jobs: list[Job], record: dict | None) -
         return row
 
     primary = compared("scratch", "unipad", prim_f, prim_metric)
+    status = ("test scenes not scored" if finished == len(own) else
+              f"test scenes sealed until the study is finished ({finished} of {len(own)} fine-tunes)")
     summary = {"primary": {"endpoint": endpoint, "metric": prim_metric, "fraction": prim_f,
-                           "mean_diff": None, "ci95": None, "n_replicates": 0, "status": "test scenes not scored"}}
+                           "mean_diff": None, "ci95": None, "n_replicates": 0, "status": status},
+               "version_mismatches": mixed}
     if primary is not None:
         primary["relative_gain"] = primary["mean_diff"] / primary["control_mean"] if primary["control_mean"] else None
         summary["primary"].update(primary, status="scored")
@@ -887,8 +963,9 @@ def study_summary(cfg: dict, study: str, jobs: list[Job], record: dict | None) -
     summary["label_efficiency"] = {
         arm: {f"{f:g}": stats.arm_interval(scene_table(complete[(arm, f)], prim_metric), boot["n"], boot["seed"])
               for f in cfg["fractions"] if (arm, f) in complete} for arm in arms_here}
+    lines += [f"warning: {m}" for m in mixed]
     lines += ["", "test scenes: paired differences, 95 % two-level bootstrap intervals (replicates x scenes)"
-              + ("" if complete else ": not scored yet (--score-test)"), ""]
+              + ("" if complete else f": {status}"), ""]
     rows = [r for r in [primary, *secondary] if r is not None]
     if rows:
         lines += ["| row | labels | metric | control | treated | mean diff | 95 % CI | p | Holm p | replicates favouring |",
@@ -906,6 +983,27 @@ def study_summary(cfg: dict, study: str, jobs: list[Job], record: dict | None) -
         lines += [f"- {100 * float(k):g} % labels: " + ", ".join(f"{b}: {m:.4f}" for b, m in v["curve"])
                   + f" -> {v['selected']} ({'converged' if v['converged'] else 'not converged'})" for k, v in record.items()]
     return summary, lines
+
+
+def version_mismatches(cfg: dict, own: list[Job], jobs: list[Job]) -> list[str]:
+    """The fine-tunes of ``own`` whose results mix versions of weights: one that read an export whose job has since
+    run again with other weights (a lost run folder), or whose test score is of other weights than its result."""
+    by_name = {j.name: j for j in jobs}
+    found = []
+    for job in own:
+        res = read_result(cfg, job)
+        if res is None:
+            continue
+        for name, read in (res.get("input_digests") or {}).items():
+            now = read_result(cfg, by_name[name]) if name in by_name else None
+            if read and now and now.get("export_digest") not in (None, read):
+                found.append(f"{job.name} read {name} at weights {read[:12]}, which has since run again "
+                             f"({now['export_digest'][:12]})")
+        t = read_result(cfg, job, test=True)
+        if t and t.get("export_digest") and res.get("export_digest") not in (None, t["export_digest"]):
+            found.append(f"{job.name}: its test score is of weights {t['export_digest'][:12]}, its result of "
+                         f"{res['export_digest'][:12]} (it ran again after it was scored)")
+    return found
 
 
 def arm_table(cfg: dict, study: str, metrics: list[str], complete: dict, compared) -> tuple[dict, list[str]]:
@@ -1081,7 +1179,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.score_test:
         score_test(cfg, jobs, threads, log, args.parallel)
     elif not args.report:
-        run_jobs(cfg, jobs, log, args.parallel)
+        run_jobs(cfg, jobs, log, args.parallel, score=cfg.get("test_scoring") == "on_finish", threads=threads)
     report(cfg, studies, jobs, records)
     return 0
 

@@ -14,9 +14,13 @@ world:                                # data=synthetic_nuscenes exports (version
     seed: 4242                        # world seed of the development world
     train_scenes: 40                  # scene indices 0..39: the unlabelled pool and the labelled frames
     val_scenes: 8                     # scene indices 10000..10007: every development choice (budgets)
-  test:                               # scored only by --score-test, once every job of the study is finished
+  test:                               # read only by the report of the finished study (test_scoring below)
     seed: 918273                      # no other config uses this world seed (tests/unit/benchmarks/test_gain_v2_splits.py)
     val_scenes: 24                    # scene indices 10000..10023 of that world (its export: + scene 0, unread)
+# on_finish: each fine-tune is scored on the test world as soon as it finishes, while its export exists (a study
+# that spans sessions may lose its run folders); the report shows no test number before every fine-tune of a study
+# is finished. after_study: --score-test scores them all once the study is finished (needs every export then).
+test_scoring: on_finish
 
 fractions: [0.05, 0.1, 0.2, 1.0]      # data.label_fraction of the fine-tunes (nested subsets)
 replicates:                           # one pre-training per replicate; its pair of arms shares the other two seeds

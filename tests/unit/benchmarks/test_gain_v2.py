@@ -7,6 +7,7 @@ import sys
 
 import numpy as np
 import pytest
+import torch
 
 from tests.conftest import ROOT
 from unipad.artifacts.run_folder import write_metrics
@@ -121,6 +122,14 @@ def test_select_budgets_runs_the_scratch_arm_on_validation_and_writes_the_curve(
     assert steps == {"seg": {0.05: 200}} and records["seg"]["0.05"]["converged"] is True
 
 
+def fake_export(run_dir, name, value=0.0):
+    """What a finished job leaves for the jobs that read it: its export (a pre-training's pretrained.pt)."""
+    from unipad.artifacts.export import write_export
+
+    file = "pretrained.pt" if name.startswith(("pretrain/", "init2d/")) else "finetuned.pt"
+    return write_export(run_dir / file, {"encoder": {"w": torch.full((2,), float(value))}}, None)
+
+
 def test_the_study_resumes_job_by_job_and_refuses_a_changed_protocol(tmp_path, monkeypatch):
     cfg = study(tmp_path, fractions=[0.05], budgets={0.05: 400})
     jobs = gain_v2.plan(cfg, ["seg"], {"seg": {0.05: 400}}, tmp_path / "work", [])
@@ -133,6 +142,7 @@ def test_the_study_resumes_job_by_job_and_refuses_a_changed_protocol(tmp_path, m
         if len(calls) == 1:  # the run's metrics.json: its training time over all invocations
             run_dir.mkdir(parents=True)
             write_metrics(run_dir / "metrics.json", [{"val/loss": 1.0, "epoch": 0, "step": 600}], train_s=5.0)
+        fake_export(run_dir, name)
         return {"val/miou_devkit": 0.5, "val/loss": 1.0}, 2.0
 
     monkeypatch.setattr(gain_v2, "run_job", fake)
@@ -594,6 +604,104 @@ def test_budget_chains_run_in_parallel_and_choose_what_one_at_a_time_chooses(tmp
                                                            "seg/budget_f5_b100", "seg/budget_f5_b200",
                                                            "seg/budget_f5_b400"]
         # two at once: the pre-trainings (which need no budget) fill the slots after the chains
-        pres = [n for n in ran if "budget" not in n]
+        pres = sorted(n for n in ran if "budget" not in n)  # two fillers may start at once: either order
         assert pres == ([] if parallel == 1 else [f"pretrain/pretrain_lidar_r{r}" for r in range(3)])
     assert chosen[0] == chosen[1] and chosen[0]["0.05"][:2] == (200, True) and chosen[0]["1"][:2] == (100, True)
+
+
+def test_a_lost_run_folder_reruns_the_exports_still_read_and_the_report_names_mixed_versions(tmp_path, monkeypatch):
+    """The run folders are lost between two invocations: the pre-trainings whose fine-tunes are not all finished run
+    again (not the one whose readers are all done); a re-run with other weights keeps the earlier digest, and a
+    finished fine-tune that read the earlier version is named in the report."""
+    from unipad.artifacts.export import weights_digest
+
+    cfg = study(tmp_path, fractions=[0.05, 1.0], budgets={0.05: 400, 1.0: 800})
+    work = tmp_path / "work"
+    jobs = gain_v2.plan(cfg, ["seg"], {"seg": {0.05: 400, 1.0: 800}}, work, [])
+    calls, runs = [], {}
+
+    def fake(name, overrides, run_dir, log):
+        if name == "seg/scratch_f100_r1" and not (tmp_path / "lost").exists():
+            raise SystemExit("error: interrupted")
+        calls.append(name)
+        runs[name] = runs.get(name, 0) + 1
+        # replicate 1's pre-training gives other weights when run again, replicate 2's the same (deterministic)
+        fake_export(run_dir, name, runs[name] if name == "pretrain/pretrain_lidar_r1" else 0)
+        return {"val/miou_devkit": 0.5}, 1.0
+
+    monkeypatch.setattr(gain_v2, "run_job", fake)
+    monkeypatch.setattr(gain_v2, "plot_label_efficiency", lambda summary, path: None)
+    with pytest.raises(SystemExit, match="interrupted"):
+        gain_v2.run_jobs(cfg, jobs, lambda m: None)
+    first = gain_v2.read_result(cfg, jobs[1])  # pretrain/pretrain_lidar_r1
+    unipad_f5_r1 = gain_v2.read_result(cfg, next(j for j in jobs if j.name == "seg/unipad_f5_r1"))
+    assert unipad_f5_r1["input_digests"] == {"pretrain/pretrain_lidar_r1": first["export_digest"]}
+    import shutil
+
+    shutil.rmtree(work)  # every run folder lost
+    (tmp_path / "lost").mkdir()
+    calls.clear()
+    logged = []
+    gain_v2.run_jobs(cfg, jobs, logged.append)
+    rest = [j.name for j in jobs[3:] if j.replicate == 2 or j.name.endswith(("f100_r1",))]
+    assert calls == ["pretrain/pretrain_lidar_r1", "pretrain/pretrain_lidar_r2", *rest]
+    assert any("pretrain/pretrain_lidar_r1 finished earlier but its export" in m for m in logged)
+    again = gain_v2.read_result(cfg, jobs[1])
+    assert again["export_digest"] == weights_digest(work / "pretrain" / "pretrain_lidar_r1" / "pretrained.pt")
+    assert again["earlier_export_digests"] == [first["export_digest"]] != [again["export_digest"]]
+    assert "earlier_export_digests" not in gain_v2.read_result(cfg, jobs[2])  # r2 came out the same
+    summary = gain_v2.report(cfg, ["seg"], jobs, {"seg": None})
+    assert summary["seg"]["version_mismatches"] == [
+        f"seg/unipad_f5_r1 read pretrain/pretrain_lidar_r1 at weights {first['export_digest'][:12]}, which has since "
+        f"run again ({again['export_digest'][:12]})"]
+    assert "warning: seg/unipad_f5_r1 read" in (tmp_path / "results" / "report.md").read_text()
+
+
+def test_on_finish_scores_each_fine_tune_as_it_finishes_and_the_report_keeps_them_sealed(tmp_path, monkeypatch):
+    """test_scoring: on_finish: each fine-tune is scored on the test world right after it trains; one whose scoring
+    was interrupted is scored next time without training again; no test number is reported before every fine-tune
+    of the study is finished, even where an arm's replicates are all scored."""
+    from unipad.artifacts.checkpoint import write_json
+    from unipad.artifacts.export import weights_digest
+
+    cfg = study(tmp_path, fractions=[0.05, 1.0], budgets={0.05: 400, 1.0: 800}, test_scoring="on_finish",
+                bootstrap={"n": 200, "seed": 0})
+    jobs = gain_v2.plan(cfg, ["seg"], {"seg": {0.05: 400, 1.0: 800}}, tmp_path / "work", [])
+    trained, scored, fail = [], [], {"train": "seg/scratch_cm_f100_r2", "score": "seg/unipad_f5_r0"}
+
+    def fake(name, overrides, run_dir, log):
+        if name == fail.get("train") and fail.pop("train"):
+            raise SystemExit("error: interrupted")
+        trained.append(name)
+        fake_export(run_dir, name)
+        return {"val/miou_devkit": 0.5}, 1.0
+
+    def fake_score(cfg, job, kind, threads, log):
+        if job.name == fail.get("score") and fail.pop("score"):
+            raise SystemExit("error: scoring interrupted")
+        scored.append((job.name, threads))
+        miou = 0.3 + (0.05 if job.arm == "unipad" else 0.0)
+        write_json(gain_v2.result_path(cfg, job, test=True),
+                   {"job": job.name, "config_hash": gain_v2.result_hash(cfg, job, test=True), "pooled": {},
+                    "export_digest": weights_digest(gain_v2.export_file(job)),
+                    "per_scene": {f"scene-{i}": {"miou": miou + 0.01 * i} for i in range(4)}})
+
+    monkeypatch.setattr(gain_v2, "run_job", fake)
+    monkeypatch.setattr(gain_v2, "score_test_job", fake_score)
+    monkeypatch.setattr(gain_v2, "plot_label_efficiency", lambda summary, path: None)
+    fines = [j.name for j in jobs if j.study]
+    with pytest.raises(SystemExit, match="scoring interrupted"):
+        gain_v2.run_jobs(cfg, jobs, lambda m: None, score=True, threads=1)
+    assert [n for n, _ in scored] == ["seg/scratch_f5_r0"]
+    with pytest.raises(SystemExit, match="error: interrupted"):
+        gain_v2.run_jobs(cfg, jobs, lambda m: None, score=True, threads=1)
+    assert trained.count("seg/unipad_f5_r0") == 1  # trained before its scoring was cut: now scored, not trained
+    assert [n for n, _ in scored] == fines[:-1] and {t for _, t in scored} == {1}
+    p = gain_v2.report(cfg, ["seg"], jobs, {"seg": None})["seg"]
+    # 5 % is scored for every arm and replicate, but one fine-tune of the study is unfinished: sealed
+    assert p["primary"]["mean_diff"] is None and p["secondary"] == [] and p["label_efficiency"] == {"scratch": {},
+                                                                                                "unipad": {}, "scratch_cm": {}}
+    assert p["primary"]["status"] == f"test scenes sealed until the study is finished ({len(fines) - 1} of {len(fines)} fine-tunes)"
+    gain_v2.run_jobs(cfg, jobs, lambda m: None, score=True, threads=1)
+    p = gain_v2.report(cfg, ["seg"], jobs, {"seg": None})["seg"]["primary"]
+    assert p["status"] == "scored" and p["mean_diff"] == pytest.approx(0.05) and p["n_replicates"] == 3

@@ -1124,7 +1124,10 @@ def plan_listing(cfg: dict, studies: list[str], work: Path) -> list[str]:
             lines.append(f"{j.name}\tbudget not selected\tto run")
         else:
             steps = "its recipe's steps" if j.arm == "init2d" else f"{j.steps} steps"
-            lines.append(f"{j.name}\t{steps}\t{'finished' if read_result(cfg, j) else 'to run'}")
+            state = "finished" if read_result(cfg, j) else "to run"
+            if state == "finished" and j.study is not None and cfg.get("test_scoring") == "on_finish":
+                state += ", test scored" if read_result(cfg, j, test=True) else ", test not scored yet"
+            lines.append(f"{j.name}\t{steps}\t{state}")
         what = {"init2d": "2D stages", "pretrain": "pre-trainings", "merge": "merges"}.get(j.arm, "fine-tunes")
         counts[what] = counts.get(what, 0) + 1
     lines.append(f"# {len(jobs)} jobs: " + ", ".join(f"{n} {k}" for k, n in counts.items()))

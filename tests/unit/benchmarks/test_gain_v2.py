@@ -652,8 +652,8 @@ def test_a_lost_run_folder_reruns_the_exports_still_read_and_the_report_names_mi
     assert "earlier_export_digests" not in gain_v2.read_result(cfg, jobs[2])  # r2 came out the same
     summary = gain_v2.report(cfg, ["seg"], jobs, {"seg": None})
     assert summary["seg"]["version_mismatches"] == [
-        f"seg/unipad_f5_r1 read pretrain/pretrain_lidar_r1 at weights {first['export_digest'][:12]}, which has since "
-        f"run again ({again['export_digest'][:12]})"]
+        (f"seg/unipad_f5_r1 read pretrain/pretrain_lidar_r1 at weights {first['export_digest'][:12]}, which has "
+         f"since run again ({again['export_digest'][:12]})")]
     assert "warning: seg/unipad_f5_r1 read" in (tmp_path / "results" / "report.md").read_text()
 
 
@@ -693,6 +693,9 @@ def test_on_finish_scores_each_fine_tune_as_it_finishes_and_the_report_keeps_the
     with pytest.raises(SystemExit, match="scoring interrupted"):
         gain_v2.run_jobs(cfg, jobs, lambda m: None, score=True, threads=1)
     assert [n for n, _ in scored] == ["seg/scratch_f5_r0"]
+    listing = gain_v2.plan_listing(cfg, ["seg"], tmp_path / "work")
+    assert "seg/scratch_f5_r0\t400 steps\tfinished, test scored" in listing
+    assert "seg/unipad_f5_r0\t400 steps\tfinished, test not scored yet" in listing
     with pytest.raises(SystemExit, match="error: interrupted"):
         gain_v2.run_jobs(cfg, jobs, lambda m: None, score=True, threads=1)
     assert trained.count("seg/unipad_f5_r0") == 1  # trained before its scoring was cut: now scored, not trained

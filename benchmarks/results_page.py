@@ -91,9 +91,11 @@ def camera_section(cam: dict | None, cov: dict | None) -> list[str]:
             frac, _, grid = key[5:].partition("_")
             where = f"at {frac} % labels" + (", objects within the grid" if grid else "")
             diffs = ", ".join(_f(d) for d in row.get("nds_diffs", []))
+            # the paper's camera gain is at full labels (UVTR-C 25.2 -> 32.9 NDS); it has no label-fraction rows
+            paper = ("the paper: +31 % relative (full labels)" if frac == "100" else
+                     "the paper: none at this fraction (+31 % relative at full labels)")
             out.append(f"| UniPAD − scratch NDS {where} (per pre-training seed) | mean "
-                       f"{_f(row.get('mean_nds_diff'))} ({diffs}) | the paper: +31 % relative | "
-                       f"{len(row.get('nds_diffs', []))} |")
+                       f"{_f(row.get('mean_nds_diff'))} ({diffs}) | {paper} | {len(row.get('nds_diffs', []))} |")
             for metric in ("NDS", "mAP"):
                 b = row.get(f"bootstrap_{metric}")
                 if b:  # per test scene, seeds and scenes resampled (benchmarks/stats.py)

@@ -18,3 +18,6 @@ def test_every_camera_number_on_the_page_comes_from_the_json(tmp_path, monkeypat
     page = R.render_page()
     for text in ("0.123 / 0.234", "19.9 dB", "0.311 / 0.122 / 0.333", "at 5 % labels", "mean 0.046 (0.040, 0.050, 0.047)"):
         assert text in page, text
+    # the paper's +31 % is a full-label gain: a 5 % row is not set beside it as if it were that fraction's
+    row = next(line for line in page.splitlines() if "NDS at 5 % labels (per pre-training seed)" in line)
+    assert "the paper: none at this fraction" in row

@@ -863,6 +863,11 @@ def score_test(cfg: dict, jobs: list[Job], threads: int | None, log, parallel: i
         raise SystemExit(f"error: --score-test: {len(missing)} of {len(jobs)} jobs of the study are not finished "
                          f"(e.g. {', '.join(missing[:3])}): the test scenes are scored only by the finished study")
     todo = {j.name: j for j in jobs if j.study is not None and read_result(cfg, j, test=True) is None}
+    gone = [n for n, j in todo.items() if not export_file(j).is_file()]
+    if gone:
+        raise SystemExit(f"error: --score-test: the exports of {len(gone)} finished fine-tunes are gone (e.g. "
+                         f"{export_file(todo[gone[0]])}: a lost run folder); set test_scoring: on_finish in "
+                         f"{cfg['path']} and run the study again: it trains those again and scores each as it finishes")
     run_in_order(todo, lambda n: [], lambda n: score_test_job(cfg, todo[n], cfg["studies"][todo[n].study]["kind"],
                                                              threads, log), parallel)
 

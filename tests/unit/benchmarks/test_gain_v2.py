@@ -708,3 +708,15 @@ def test_on_finish_scores_each_fine_tune_as_it_finishes_and_the_report_keeps_the
     gain_v2.run_jobs(cfg, jobs, lambda m: None, score=True, threads=1)
     p = gain_v2.report(cfg, ["seg"], jobs, {"seg": None})["seg"]["primary"]
     assert p["status"] == "scored" and p["mean_diff"] == pytest.approx(0.05) and p["n_replicates"] == 3
+
+
+def test_score_test_refuses_in_one_line_when_the_fine_tunes_exports_are_gone(tmp_path, monkeypatch):
+    cfg = study(tmp_path, fractions=[0.05], budgets={0.05: 400})
+    cfg["path"] = "benchmarks/studies/gain_v2_default.yaml"
+    jobs = gain_v2.plan(cfg, ["seg"], {"seg": {0.05: 400}}, tmp_path / "work", [])
+    monkeypatch.setattr(gain_v2, "run_job", lambda n, o, d, log: ({"val/miou_devkit": 0.5}, 1.0))  # no export left
+    gain_v2.run_jobs(cfg, jobs, lambda m: None)
+    with pytest.raises(SystemExit, match=r"^error: --score-test: the exports of 9 finished fine-tunes are gone \(e\.g\. "
+                                         r".*seg/scratch_f5_r0/finetuned\.pt: a lost run folder\); set test_scoring: "
+                                         r"on_finish in benchmarks/studies/gain_v2_default\.yaml and run the study again"):
+        gain_v2.score_test(cfg, jobs, None, lambda m: None)

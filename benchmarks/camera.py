@@ -12,12 +12,13 @@ reads the same 32 scenes without labels for 1280 steps (``PRETRAIN_DATA``, ``PRE
 on 4 scenes for 640 steps). Earlier protocols' results are in
 ``docs/results/camera/v1_4scenes/`` (4 labelled scenes, 400 steps), ``v2_pool4/`` (the 4-scene pre-training and
 the fine-tune from it), ``v3_5pct_84steps/`` (the 5 % arms at 13 epochs = 84 steps) and ``v4_5pct_last/`` (the 5 %
-arms scored at their last step) and are not collated. ``rerun_2d/`` holds the two 2D stages as re-run after this
-machine lost its run folders (2026-12-25): the inits of the 5 % arms of seeds 1 and 2 (the stages are not bitwise
-reproducible across runs; the collated ``spark2d.json`` / ``semantic2d.json`` are the stages of the earlier jobs).
+arms scored at their last step) and are not collated. ``rerun/`` holds the 2D stages and the pre-trainings of seeds 1 and 2
+as re-run after this machine lost its run folders (2026-12-25; ``--results docs/results/camera/rerun``): the starts
+of the 5 % arms of seeds 1 and 2 (the 2D stages are not bitwise reproducible across runs; the collated
+``spark2d.json``, ``semantic2d.json`` and ``pretrain_s*.json`` are the runs the 100 % arms and seed 0 read).
 Every result records the digest of its weights (``export_digest``: SHA-256 of the export's tensors,
-``unipad.artifacts.export.weights_digest``) and of the exports it started from (``init_digest``), so which stage run
-a job read is in the data (results collated before 2026-12-25 lack both).
+``unipad.artifacts.export.weights_digest``) and of the exports it started from (``init_digest``), so which run a job
+read is in the data (results collated before 2026-12-25 lack both).
 
 Jobs (each a real ``python train.py`` run in ``<work-dir>/<name>``, reused when its export exists; an interrupted
 one resumes from its last checkpoint):
@@ -351,9 +352,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--report-only", action="store_true", help="collate the committed job results only")
     ap.add_argument("--extra", nargs="*", default=[], help="overrides for every train.py / eval.py call, e.g. threads=1")
     ap.add_argument("--out", type=Path, default=ROOT / "docs" / "results" / "camera.json")
+    ap.add_argument("--results", type=Path, default=None, help="folder of the per-job result JSON (default "
+                    "docs/results/camera; e.g. docs/results/camera/rerun for re-runs kept apart from the collated ones)")
     ap.add_argument("--collect-ablation", nargs=2, metavar=("NAME", "RUN_DIR"),
                     help="write <results>/ablation_NAME.json from a finished one-variable run folder, then stop")
     args = ap.parse_args(argv)
+    if args.results is not None:
+        global RESULTS
+        RESULTS = args.results.resolve()
     if args.collect_ablation:
         name, folder = args.collect_ablation
         res = collect_ablation(name, Path(folder))

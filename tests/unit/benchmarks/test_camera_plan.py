@@ -153,3 +153,22 @@ def test_a_recollated_job_names_its_weights_and_the_stage_it_started_from(tmp_pa
     assert res["init_digest"] == {"spark2d": weights_digest(stage)}
     assert res["train_s"] == 12.5 and res["curve"] == [{"step": 8, "val/loss": 1.0}] and res["test_step"] == 8
     assert json.loads((tmp_path / "results" / "pretrain_s0.json").read_text()) == res
+
+
+def test_results_names_the_folder_a_recollation_writes(tmp_path, monkeypatch):
+    """``--results DIR``: the per-job JSON go there (re-runs kept apart from the collated ones), nowhere else."""
+    import torch
+
+    from unipad.artifacts.export import write_export
+
+    monkeypatch.setattr(camera, "RESULTS", camera.RESULTS)  # main() rebinds it: restored after the test
+    work = tmp_path / "work"
+    write_export(work / "spark2d" / "pretrained.pt", {"camera_encoder": {"w": torch.ones(2)}}, None)
+    (work / "spark2d" / "metrics.json").write_text(json.dumps({"last": {"val/loss": 0.7}, "history": []}))
+    collated = camera.RESULTS / "spark2d.json"
+    before = collated.read_text()
+    camera.main(["--work-dir", str(work), "--jobs", "spark2d", "--results", str(tmp_path / "rerun"),
+                 "--out", str(tmp_path / "camera.json")])
+    res = json.loads((tmp_path / "rerun" / "spark2d.json").read_text())
+    assert res["job"] == "spark2d" and res["val"] == {"val/loss": 0.7} and len(res["export_digest"]) == 64
+    assert collated.read_text() == before  # the collated stage's JSON is left alone

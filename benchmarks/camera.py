@@ -12,10 +12,12 @@ reads the same 32 scenes without labels for 1280 steps (``PRETRAIN_DATA``, ``PRE
 on 4 scenes for 640 steps). Earlier protocols' results are in
 ``docs/results/camera/v1_4scenes/`` (4 labelled scenes, 400 steps), ``v2_pool4/`` (the 4-scene pre-training and
 the fine-tune from it), ``v3_5pct_84steps/`` (the 5 % arms at 13 epochs = 84 steps) and ``v4_5pct_last/`` (the 5 %
-arms scored at their last step) and are not collated. ``rerun/`` holds the 2D stages and the pre-trainings of seeds 1 and 2
-as re-run after this machine lost its run folders (2026-12-25; ``--results docs/results/camera/rerun``): the starts
-of the 5 % arms of seeds 1 and 2 (the 2D stages are not bitwise reproducible across runs; the collated
-``spark2d.json``, ``semantic2d.json`` and ``pretrain_s*.json`` are the runs the 100 % arms and seed 0 read).
+arms scored at their last step) and are not collated. ``rerun/`` and ``rerun2/`` hold the 2D stages and the pre-trainings of seeds 1 and 2
+as re-run after this machine lost its run folders (2026-12-25, twice; ``--results docs/results/camera/rerun``): the
+starts of the 5 % arms of seeds 1 and 2 (``rerun/`` at the torch default thread count, ``rerun2/`` at ``threads=1``;
+the collated ``spark2d.json``, ``semantic2d.json`` and ``pretrain_s*.json`` are the runs the 100 % arms and seed 0
+read). A run repeats bit for bit only at the same intra-op thread count (``threads=``: it changes the order of float
+reductions), so a re-run is checked by its digest, not assumed.
 Every result records the digest of its weights (``export_digest``: SHA-256 of the export's tensors,
 ``unipad.artifacts.export.weights_digest``) and of the exports it started from (``init_digest``), so which run a job
 read is in the data (results collated before 2026-12-25 lack both).
@@ -165,8 +167,8 @@ def run_job(name: str, work: Path, test_seed: int, extra: list[str] = (), parall
               "train_s": metrics.get("train_s"),  # over every invocation of a resumed job (train_wall_s: the last)
               "val": metrics.get("last", {}),
               "curve": [{k: h[k] for k in curve_keys if k in h} for h in metrics.get("history", [])],
-              # which weights these are and which they started from: the 2D stages are not bitwise reproducible,
-              # so a job of a re-run stage names the stage run it read (``init_digest`` = that stage's export_digest)
+              # which weights these are and which they started from: a re-run at another thread count gives
+              # other weights, so a job names the stage run it read (``init_digest``: that stage's export_digest)
               "export_digest": weights_digest(folder / export_of(name)),
               "init_digest": {d: weights_digest(work / d / export_of(d)) for d in depends_on(name)}}
     if not name.endswith("2d"):  # the 2D stages are scored by their own validation (another world seed)

@@ -134,7 +134,7 @@ def test_report_has_the_grid_range_rows_beside_the_official_ones(tmp_path):
 
 def test_a_recollated_job_names_its_weights_and_the_stage_it_started_from(tmp_path, monkeypatch):
     """A finished job is collated without training; its result carries the digest of its weights and of the export
-    it started from (the 2D stages are not bitwise reproducible, so this is how a job names the stage run it read)."""
+    it started from (a re-run at another thread count gives other weights, so this is how a job names the stage run it read)."""
     import torch
 
     from unipad.artifacts.export import weights_digest, write_export

@@ -46,7 +46,7 @@ from pathlib import Path
 from unipad.artifacts.run_folder import read_summary
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from scheduler import run_in_order  # noqa: E402
+from scheduler import run_in_order
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -69,8 +69,8 @@ def quickstart_section(q: dict | None) -> list[str]:
         wall = "–" if r["wall_s"] is None else f"{r['wall_s'] / 60:.1f} min"
         out.append(f"| {r['step']} | `{r['command']}` | {wall} | {res} |")
     extra = f" with `{' '.join(q['extra'])}`" if q.get("extra") else ""
-    return out + ["", f"Measured {q['date']}{extra} by `python benchmarks/quickstart.py`; RUNS = its work folder. "
-                  "Wall times drift by up to 2× between days on this machine.", ""]
+    return out + ["", (f"Measured {q['date']}{extra} by `python benchmarks/quickstart.py`; RUNS = its work folder. "
+                  "Wall times drift by up to 2× between days on this machine."), ""]
 
 
 def camera_section(cam: dict | None, cov: dict | None) -> list[str]:
@@ -79,13 +79,13 @@ def camera_section(cam: dict | None, cov: dict | None) -> list[str]:
         return out + _missing("camera")
     p, s, u = cam.get("pretrain", {}), cam.get("scratch_100", {}), cam.get("unipad_100", {})
     out += ["| | value | target (issue) | replicates |", "|---|---|---|---|",
-            f"| pre-training depth abs-rel (all / masked pixels) | {_f(p.get('abs_rel'))} / "
-            f"{_f(p.get('abs_rel_masked'))} | ≤ 0.20 | {p.get('n_seeds', 0)} |",
+            (f"| pre-training depth abs-rel (all / masked pixels) | {_f(p.get('abs_rel'))} / "
+            f"{_f(p.get('abs_rel_masked'))} | ≤ 0.20 | {p.get('n_seeds', 0)} |"),
             f"| pre-training RGB PSNR | {_f(p.get('psnr'), 1)} dB | ≥ 22 dB | {p.get('n_seeds', 0)} |",
-            f"| scratch detector, 100 % labels: NDS / mAP / car AP | {_f(s.get('nds'))} / {_f(s.get('map'))} / "
-            f"{_f(s.get('car_ap'))} | 0.20 / 0.10 / 0.25 | {s.get('n_seeds', 0)} |",
-            f"| UniPAD detector, 100 % labels: NDS / mAP / car AP | {_f(u.get('nds'))} / {_f(u.get('map'))} / "
-            f"{_f(u.get('car_ap'))} | | {u.get('n_seeds', 0)} |"]
+            (f"| scratch detector, 100 % labels: NDS / mAP / car AP | {_f(s.get('nds'))} / {_f(s.get('map'))} / "
+            f"{_f(s.get('car_ap'))} | 0.20 / 0.10 / 0.25 | {s.get('n_seeds', 0)} |"),
+            (f"| UniPAD detector, 100 % labels: NDS / mAP / car AP | {_f(u.get('nds'))} / {_f(u.get('map'))} / "
+            f"{_f(u.get('car_ap'))} | | {u.get('n_seeds', 0)} |")]
     for key, row in sorted(cam.items()):
         if key.startswith("gain_"):
             frac, _, grid = key[5:].partition("_")
@@ -111,17 +111,17 @@ def camera_section(cam: dict | None, cov: dict | None) -> list[str]:
                        f"{_f(g.get('nds'))} / {_f(g.get('map'))} / {_f(g.get('car_ap'))} | | {g.get('n_seeds', 0)} |")
     if cov is not None:
         out.append(f"| lift coverage of in-view voxels, lowest band 0-32 m | {cov['cpu_min_0_32']:.1%} | ≥ 90 % | – |")
-    return out + ["", "By `python benchmarks/camera.py` (per job: `docs/results/camera/<job>.json`) and "
+    return out + ["", ("By `python benchmarks/camera.py` (per job: `docs/results/camera/<job>.json`) and "
                   "`python benchmarks/lift_coverage.py`. One pre-training seed is no evidence for or against a "
                   "gain: the replicate count is in the last column. \"Objects within the grid\": the same "
                   "predictions scored with the devkit's class ranges clipped to the grid's inscribed radius (32 m; "
                   "`task.evaluator.class_range=grid`), since a third of the scored cars lie beyond the CPU grid "
-                  "(`python benchmarks/gt_range.py`).", ""]
+                  "(`python benchmarks/gt_range.py`)."), ""]
 
 
 def step_section(step: dict | None) -> list[str]:
-    out = [f"## Step time per job kind (`python benchmarks/step.py --out docs/results/step.json`, preset="
-           f"{(step or {}).get('preset', 'cpu')})", ""]
+    out = [(f"## Step time per job kind (`python benchmarks/step.py --out docs/results/step.json`, preset="
+           f"{(step or {}).get('preset', 'cpu')})"), ""]
     if step is None:
         return out + _missing("step")
     out += ["| job | s / step | forward | backward | parameters |", "|---|---|---|---|---|"]
@@ -129,17 +129,17 @@ def step_section(step: dict | None) -> list[str]:
         b = r.get("breakdown", {})
         out.append(f"| {name} | {_f(r.get('step_s'), 2)} | {_f(b.get('forward_s'), 2)} | {_f(b.get('backward_s'), 2)} "
                    f"| {_f(r.get('params_m'), 2)} M |")
-    return out + ["", f"{step.get('threads', '?')} threads; batch of 2 frames. Compare rows within one file only "
-                  "(the machine drifts between days).", ""]
+    return out + ["", (f"{step.get('threads', '?')} threads; batch of 2 frames. Compare rows within one file only "
+                  "(the machine drifts between days)."), ""]
 
 
 def gain_section(gain: dict | None) -> list[str]:
     out = ["## Pre-training gain, study v2 (label efficiency; pre-training seeds as replicates)", ""]
     if gain is None:
-        return out + ["*Not run yet* (`docs/results/gain_v2/summary.json` does not exist). The earlier study's "
+        return out + [("*Not run yet* (`docs/results/gain_v2/summary.json` does not exist). The earlier study's "
                       "numbers (one pre-training shared by all fine-tune seeds, fixed 100-step fine-tunes) are in "
                       "docs/benchmarks.md, \"Pre-training gain\", and do not separate label efficiency from a warm "
-                      "start.", ""]
+                      "start."), ""]
     out += ["| study | primary endpoint | mean difference | 95 % interval | replicates |", "|---|---|---|---|---|"]
     for name, r in sorted(gain.items()):
         pr = r.get("primary", {})
@@ -153,8 +153,8 @@ def render_page() -> str:
     data = {k: _load(p) for k, p in SOURCES.items()}
     lines = ["# Results", "",
              "Generated by `python benchmarks/results_page.py` from the committed result files; do not edit by hand.",
-             "Every number below comes from one of those files and names the command that wrote it. The synthetic "
-             "world is not nuScenes: its numbers measure this code, not the paper's claims on real data.", ""]
+             ("Every number below comes from one of those files and names the command that wrote it. The synthetic "
+             "world is not nuScenes: its numbers measure this code, not the paper's claims on real data."), ""]
     lines += paper_section(data["paper"])
     lines += quickstart_section(data["quickstart"])
     lines += camera_section(data["camera"], data["coverage"])

@@ -10,12 +10,12 @@ import pytest
 import torch
 from hydra.utils import instantiate
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
-from unipad.plotting.render_panels import OUTLINE
 
 from tests.conftest import ROOT, compose_config
+from unipad.app.run import train
 from unipad.artifacts.export import read_pretrained
 from unipad.artifacts.handoff import load_pretrained
-from unipad.app.run import train
+from unipad.plotting.render_panels import OUTLINE
 
 pytestmark = pytest.mark.slow
 

@@ -9,7 +9,7 @@ import pytest
 from tests.conftest import ROOT
 
 sys.path.insert(0, str(ROOT / "benchmarks"))
-from scheduler import run_in_order  # noqa: E402
+from scheduler import run_in_order
 
 
 class Recorder:

@@ -12,9 +12,10 @@ reads the same 32 scenes without labels for 1280 steps (``PRETRAIN_DATA``, ``PRE
 on 4 scenes for 640 steps). Earlier protocols' results are in
 ``docs/results/camera/v1_4scenes/`` (4 labelled scenes, 400 steps), ``v2_pool4/`` (the 4-scene pre-training and
 the fine-tune from it), ``v3_5pct_84steps/`` (the 5 % arms at 13 epochs = 84 steps) and ``v4_5pct_last/`` (the 5 %
-arms scored at their last step) and are not collated. ``rerun/`` and ``rerun2/`` hold the 2D stages and the pre-trainings of seeds 1 and 2
-as re-run after this machine lost its run folders (2026-12-25, twice; ``--results docs/results/camera/rerun``): the
-starts of the 5 % arms of seeds 1 and 2 (``rerun/`` at the torch default thread count, ``rerun2/`` at ``threads=1``;
+arms scored at their last step) and are not collated. ``rerun/`` and ``rerun2/`` hold the 2D stages and the
+pre-trainings of seeds 1 and 2 as re-run after this machine lost its run folders (2026-12-25, twice;
+``--results docs/results/camera/rerun``): the starts of the 5 % arms of seeds 1 and 2 (``rerun/`` at the torch
+default thread count, ``rerun2/`` at ``threads=1``;
 the collated ``spark2d.json``, ``semantic2d.json`` and ``pretrain_s*.json`` are the runs the 100 % arms and seed 0
 read). A run repeats bit for bit only at the same intra-op thread count (``threads=``: it changes the order of float
 reductions), so a re-run is checked by its digest, not assumed.
@@ -147,12 +148,14 @@ def run(cmd: list[str], log_path: Path) -> float:
     return time.perf_counter() - t0
 
 
-def run_job(name: str, work: Path, test_seed: int, extra: list[str] = (), parallel: int = 1) -> dict:
-    """Train (or reuse) ``name``, score it on the test world, write and return its result JSON. ``extra``: overrides
-    that do not change the job (``threads=1`` when jobs share the cores); ``parallel``: how many jobs shared the
-    machine (recorded beside the wall time)."""
+def run_job(name: str, work: Path, test_seed: int, extra: list[str] = (), parallel: int = 1,
+            results: Path | None = None) -> dict:
+    """Train (or reuse) ``name``, score it on the test world, write and return its result JSON (in ``results``,
+    default ``RESULTS``). ``extra``: overrides that do not change the job (``threads=1`` when jobs share the cores);
+    ``parallel``: how many jobs shared the machine (recorded beside the wall time)."""
+    results = results or RESULTS
     folder = work / name
-    earlier = RESULTS / f"{name}.json"  # a re-collation keeps the wall time of the run that trained it
+    earlier = results / f"{name}.json"  # a re-collation keeps the wall time of the run that trained it
     before = json.loads(earlier.read_text()) if earlier.is_file() else {}
     wall, shared = before.get("train_wall_s"), before.get("jobs_in_parallel")
     if not (folder / export_of(name)).is_file():  # written at the very end of a run (summary.json is at its start)
@@ -198,23 +201,25 @@ def run_job(name: str, work: Path, test_seed: int, extra: list[str] = (), parall
             result["per_scene_grid_range"] = scenes
     from unipad.artifacts.checkpoint import atomic_path
 
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    with atomic_path(RESULTS / f"{name}.json") as tmp:
+    results.mkdir(parents=True, exist_ok=True)
+    with atomic_path(results / f"{name}.json") as tmp:
         Path(tmp).write_text(json.dumps(result, indent=1, sort_keys=True))
     return result
 
 
-def run_all(names: list[str], work: Path, test_seed: int, extra: list[str], parallel: int = 1) -> None:
+def run_all(names: list[str], work: Path, test_seed: int, extra: list[str], parallel: int = 1,
+            results: Path | None = None) -> None:
     """Every job of ``names`` (in order), at most ``parallel`` at once, each after the jobs it depends on; the
     first failure stops new starts (running jobs finish) and is raised."""
     from scheduler import run_in_order
 
-    run_in_order(names, depends_on, lambda n: run_job(n, work, test_seed, extra, parallel), parallel,
+    run_in_order(names, depends_on, lambda n: run_job(n, work, test_seed, extra, parallel, results=results), parallel,
                  on_start=lambda n: print(f"job {n}", flush=True))
 
 
-def collect_ablation(name: str, folder: Path) -> dict:
-    """``<results>/ablation_<name>.json`` from a finished run folder (see the module docstring)."""
+def collect_ablation(name: str, folder: Path, results: Path | None = None) -> dict:
+    """``<results>/ablation_<name>.json`` (default ``RESULTS``) from a finished run folder (see the module
+    docstring)."""
     from omegaconf import OmegaConf
 
     from unipad.artifacts.checkpoint import atomic_path
@@ -234,8 +239,9 @@ def collect_ablation(name: str, folder: Path) -> dict:
             data = json.loads(scored.read_text())
             result[split] = data.get("metrics", data)
             result[f"{split}_step"] = data.get("step")
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    with atomic_path(RESULTS / f"ablation_{name}.json") as tmp:
+    results = results or RESULTS
+    results.mkdir(parents=True, exist_ok=True)
+    with atomic_path(results / f"ablation_{name}.json") as tmp:
         Path(tmp).write_text(json.dumps(result, indent=1, sort_keys=True))
     return result
 
@@ -359,12 +365,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--collect-ablation", nargs=2, metavar=("NAME", "RUN_DIR"),
                     help="write <results>/ablation_NAME.json from a finished one-variable run folder, then stop")
     args = ap.parse_args(argv)
-    if args.results is not None:
-        global RESULTS
-        RESULTS = args.results.resolve()
+    results_dir = args.results.resolve() if args.results is not None else RESULTS
     if args.collect_ablation:
         name, folder = args.collect_ablation
-        res = collect_ablation(name, Path(folder))
+        res = collect_ablation(name, Path(folder), results_dir)
         print(json.dumps({k: res[k] for k in ("job", "val", "test", "train_eval") if k in res}, indent=1)[:3000])
         return 0
     if args.test_seed < 1001 or args.test_seed in args.seeds:
@@ -382,8 +386,8 @@ def main(argv: list[str] | None = None) -> int:
                 raise SystemExit(f"error: job {name} needs {missing} first (add them to --jobs)")
         extra = [*args.extra, *(["threads=1"] if args.parallel > 1 and not any(
             e.startswith("threads=") for e in args.extra) else [])]
-        run_all(names, args.work_dir.resolve(), args.test_seed, extra, args.parallel)
-    results = {p.stem: json.loads(p.read_text()) for p in sorted(RESULTS.glob("*.json"))}
+        run_all(names, args.work_dir.resolve(), args.test_seed, extra, args.parallel, results_dir)
+    results = {p.stem: json.loads(p.read_text()) for p in sorted(results_dir.glob("*.json"))}
     print(json.dumps(report(results, args.out), indent=1, sort_keys=True))
     if args.out.resolve() == (ROOT / "docs" / "results" / "camera.json").resolve():
         subprocess.run([sys.executable, str(ROOT / "benchmarks" / "results_page.py")], check=True)  # docs/results.md

@@ -92,7 +92,7 @@ def test_run_all_keeps_the_dependency_order_and_the_parallel_limit(monkeypatch, 
 
     lock, active, log = threading.Lock(), [0], []
 
-    def fake_run_job(name, work, test_seed, extra, parallel):
+    def fake_run_job(name, work, test_seed, extra, parallel, results=None):
         with lock:
             active[0] += 1
             log.append(("start", name, active[0], tuple(extra), parallel))
@@ -134,7 +134,8 @@ def test_report_has_the_grid_range_rows_beside_the_official_ones(tmp_path):
 
 def test_a_recollated_job_names_its_weights_and_the_stage_it_started_from(tmp_path, monkeypatch):
     """A finished job is collated without training; its result carries the digest of its weights and of the export
-    it started from (a re-run at another thread count gives other weights, so this is how a job names the stage run it read)."""
+    it started from (a re-run at another thread count gives other weights, so this is how a job names the stage run
+    it read)."""
     import torch
 
     from unipad.artifacts.export import weights_digest, write_export
@@ -155,13 +156,12 @@ def test_a_recollated_job_names_its_weights_and_the_stage_it_started_from(tmp_pa
     assert json.loads((tmp_path / "results" / "pretrain_s0.json").read_text()) == res
 
 
-def test_results_names_the_folder_a_recollation_writes(tmp_path, monkeypatch):
+def test_results_names_the_folder_a_recollation_writes(tmp_path):
     """``--results DIR``: the per-job JSON go there (re-runs kept apart from the collated ones), nowhere else."""
     import torch
 
     from unipad.artifacts.export import write_export
 
-    monkeypatch.setattr(camera, "RESULTS", camera.RESULTS)  # main() rebinds it: restored after the test
     work = tmp_path / "work"
     write_export(work / "spark2d" / "pretrained.pt", {"camera_encoder": {"w": torch.ones(2)}}, None)
     (work / "spark2d" / "metrics.json").write_text(json.dumps({"last": {"val/loss": 0.7}, "history": []}))

@@ -218,11 +218,14 @@ def check_study(cfg: dict, where: str) -> None:
             check_merged(cfg, name, seen[:-1], fail)
         elif st.get("pretrain") not in PRETRAIN_KINDS:
             fail(f"studies.{name}.pretrain", f"{st.get('pretrain')!r}: expected one of {list(PRETRAIN_KINDS)}")
+        own = st.get("fractions", fr)
+        if not isinstance(own, list) or not own or len(set(own)) != len(own) or not set(own) <= set(fr):
+            fail(f"studies.{name}.fractions", f"{own!r}: expected distinct label fractions among fractions {fr}")
         prim = st.get("primary") or {}
         if prim.get("metric") not in KIND_METRICS[st["kind"]]:
             fail(f"studies.{name}.primary.metric", f"{prim.get('metric')!r}: expected one of {KIND_METRICS[st['kind']]}")
-        if prim.get("fraction") not in fr:
-            fail(f"studies.{name}.primary.fraction", f"{prim.get('fraction')!r}: expected one of fractions {fr}")
+        if prim.get("fraction") not in own:
+            fail(f"studies.{name}.primary.fraction", f"{prim.get('fraction')!r}: expected one of its fractions {own}")
         for arm in st.get("pretext_arms", []):
             if arm == "contrast" and not cfg.get("camera_init"):
                 fail(f"studies.{name}.pretext_arms", "contrast: its frozen 2D network is camera_init's supervised "
@@ -304,6 +307,10 @@ def check_merged(cfg: dict, name: str, earlier: list[str], fail) -> None:
         if src[side] not in earlier or cfg["studies"][src[side]]["kind"] != kind:
             fail(f"studies.{name}.merge.{side}", f"{src[side]!r}: expected a {kind} study declared before {name} "
                  f"(have {earlier})")
+    for side in MERGE_SOURCES:
+        lacking = [f for f in study_fractions(cfg, name) if f not in study_fractions(cfg, src[side])]
+        if lacking:
+            fail(f"studies.{name}.fractions", f"{lacking}: not fractions of {src[side]}, whose detectors it merges")
     for key in ("pretrain", "pretext_arms"):
         if key in st:
             fail(f"studies.{name}.{key}", "a fusion_merged study starts from its detectors' merge: no pre-training")
@@ -359,6 +366,12 @@ def study_arms(cfg: dict, study: str) -> list[str]:
         cam, lidar = (study_arms(cfg, st["merge"][side]) for side in MERGE_SOURCES)
         return [a for a in cam if a in lidar]
     return [*cfg["arms"], *compared_arms(st)]
+
+
+def study_fractions(cfg: dict, study: str) -> list[float]:
+    """The label fractions ``study`` fine-tunes at: its own ``fractions`` (a subset of the config's: the paper's
+    Tables 3-4 fine-tune LiDAR on 20 % and cameras on 50 %), else the config's ``fractions``."""
+    return cfg["studies"][study].get("fractions", cfg["fractions"])
 
 
 def compared_arms(st: dict) -> list[str]:
@@ -497,13 +510,13 @@ def plan(cfg: dict, studies: list[str], budgets: dict[str, dict[float, int]], wo
     fines: list[Job] = []
     for study in studies:
         for rep in range(len(cfg["replicates"])):
-            for f in cfg["fractions"]:
+            for f in study_fractions(cfg, study):
                 for arm in study_arms(cfg, study):
                     fines.append(finetune_job(cfg, study, arm, f, rep, budgets[study][f], work, extra))
     merges: dict[str, Job] = {}
     for study in merged:
         for rep in range(len(cfg["replicates"])):
-            for f in cfg["fractions"]:
+            for f in study_fractions(cfg, study):
                 for arm in study_arms(cfg, study):
                     name = merge_name(cfg, study, arm, f, rep)
                     if name not in merges:  # two merged studies of the same detectors share their merges
@@ -760,8 +773,8 @@ def select_budgets(cfg: dict, studies: list[str], work: Path, extra: list[str], 
     merged = [st for st in studies if st not in plain]
     fillers = {j.name: j for j in pretrainings(cfg, plain, work, extra) if j.arm == "pretrain"} if parallel > 1 else {}
     for group in [plain] + [[m] for m in merged]:
-        keys = [(study, f) for study in group for f in cfg["fractions"]]
-        starts = [j for m in group if m in merged for f in cfg["fractions"] for j in merge_start(cfg, m, f, work, extra)]
+        keys = [(study, f) for study in group for f in study_fractions(cfg, study)]
+        starts = [j for m in group if m in merged for f in study_fractions(cfg, m) for j in merge_start(cfg, m, f, work, extra)]
         probes = [budget_job(study, f, s["start"]) for study, f in keys]
         run_jobs(cfg, starts + stages_read(cfg, probes + list(fillers.values()), work, extra), log, parallel,
                  readers=probes + list(fillers.values()))
@@ -774,7 +787,7 @@ def select_budgets(cfg: dict, studies: list[str], work: Path, extra: list[str], 
         for study in group:
             val_key = METRICS[cfg["studies"][study]["primary"]["metric"]][0]
             table = {}
-            for f in cfg["fractions"]:
+            for f in study_fractions(cfg, study):
                 curve, budget, converged = done[study, f]
                 table[f"{f:g}"] = {"metric": val_key, "curve": [[k, curve[k]] for k in sorted(curve)],
                                    "selected": budget, "converged": converged, "tolerance": s["tolerance"]}
@@ -818,10 +831,10 @@ def budgets_of(cfg: dict, studies: list[str], missing_ok: bool = False
             raise SystemExit(f"error: {path}: no budgets for study {study} (budgets: select): run --select-budgets "
                              "first")
         rec = json.loads(path.read_text())
-        missing = [f for f in cfg["fractions"] if f"{f:g}" not in rec]
+        missing = [f for f in study_fractions(cfg, study) if f"{f:g}" not in rec]
         if missing:
             raise SystemExit(f"error: {path}: no budget for fractions {missing}: run --select-budgets again")
-        steps[study] = {f: int(rec[f"{f:g}"]["selected"]) for f in cfg["fractions"]}
+        steps[study] = {f: int(rec[f"{f:g}"]["selected"]) for f in study_fractions(cfg, study)}
         records[study] = rec
     return steps, records
 
@@ -910,8 +923,8 @@ def study_summary(cfg: dict, study: str, jobs: list[Job], record: dict | None) -
     lines = [f"### {study}: {st['kind']}, {start}, primary endpoint {endpoint}", "",
              "validation scenes (development), mean ± std over replicates:", "",
              "| labels | arm | steps | " + " | ".join(metrics) + " | replicates |", "|---|---|---|" + "---|" * len(metrics) + "---|"]
-    arms_here = study_arms(cfg, study)
-    for f in cfg["fractions"]:
+    arms_here, fractions = study_arms(cfg, study), study_fractions(cfg, study)
+    for f in fractions:
         for arm in arms_here:
             rs = val.get((arm, f), [])
             if not rs:
@@ -949,12 +962,12 @@ def study_summary(cfg: dict, study: str, jobs: list[Job], record: dict | None) -
     summary["scratch_converged"] = (None if record is None else
                                     {k: v["converged"] for k, v in record.items()})
     # secondary rows: other fractions and metrics, per-class AP at the primary fraction, the compute-matched arm
-    wanted = [("scratch", "unipad", f, m) for f in cfg["fractions"] for m in metrics if (f, m) != (prim_f, prim_metric)]
+    wanted = [("scratch", "unipad", f, m) for f in fractions for m in metrics if (f, m) != (prim_f, prim_metric)]
     if "scratch_cm" in cfg["arms"]:
-        wanted += [("scratch_cm", "unipad", f, prim_metric) for f in cfg["fractions"]]
+        wanted += [("scratch_cm", "unipad", f, prim_metric) for f in fractions]
     for arm in compared_arms(st):  # does the objective / init help, and does rendering beat it (Tables 3-4)
-        wanted += [("scratch", arm, f, prim_metric) for f in cfg["fractions"]]
-        wanted += [(arm, "unipad", f, prim_metric) for f in cfg["fractions"]]
+        wanted += [("scratch", arm, f, prim_metric) for f in fractions]
+        wanted += [(arm, "unipad", f, prim_metric) for f in fractions]
     if "per_class_AP" in st.get("secondary", []) and ("unipad", prim_f) in complete:
         first = next(iter(complete[("unipad", prim_f)].values()))
         classes = sorted(k for k in next(iter(first["per_scene"].values())) if k.startswith("AP_"))
@@ -967,7 +980,7 @@ def study_summary(cfg: dict, study: str, jobs: list[Job], record: dict | None) -
     summary["secondary"] = secondary
     summary["label_efficiency"] = {
         arm: {f"{f:g}": stats.arm_interval(scene_table(complete[(arm, f)], prim_metric), boot["n"], boot["seed"])
-              for f in cfg["fractions"] if (arm, f) in complete} for arm in arms_here}
+              for f in fractions if (arm, f) in complete} for arm in arms_here}
     lines += [f"warning: {m}" for m in mixed]
     lines += ["", "test scenes: paired differences, 95 % two-level bootstrap intervals (replicates x scenes)"
               + ("" if complete else f": {status}"), ""]
@@ -1032,7 +1045,7 @@ def arm_table(cfg: dict, study: str, metrics: list[str], complete: dict, compare
         head.append("paper: row, " + " / ".join(metrics))
     lines += ["| labels | arm | " + " | ".join(head) + " |", "|---|---|" + "---|" * len(head)]
     out: dict = {}
-    for f in cfg["fractions"]:
+    for f in study_fractions(cfg, study):
         if f != prim_f and not any((arm, f) in complete for arm in study_arms(cfg, study)):
             continue
         for arm in study_arms(cfg, study):
@@ -1140,7 +1153,8 @@ def plan_listing(cfg: dict, studies: list[str], work: Path) -> list[str]:
         s = cfg["budget_search"]
         most = (s["max"] // s["start"]).bit_length()  # runs at start, 2 start, ... up to max
         lines.append(f"# budgets not selected yet for {sorted(unselected)}: --select-budgets adds 2 to {most} "
-                     f"scratch runs per study and fraction ({len(cfg['fractions'])} fractions)")
+                     f"scratch runs per study and fraction "
+                     f"({sum(len(study_fractions(cfg, st)) for st in unselected)} of them)")
     return lines
 
 

@@ -407,7 +407,7 @@ def test_a_merged_study_must_name_its_detectors_and_keep_the_lidar_head(tmp_path
 def tables_3_4(tmp_path, **changes):
     """The tables_3_4 study at declared budgets, its results under tmp_path."""
     cfg = gain_v2.load_study("tables_3_4")
-    cfg.update({"results_dir": str(tmp_path / "results"), "budgets": {0.05: 400, 0.1: 400, 0.2: 800, 1.0: 800},
+    cfg.update({"results_dir": str(tmp_path / "results"), "budgets": {0.2: 800, 0.5: 400},
                 **changes})
     gain_v2.check_study(cfg, "test")
     return cfg
@@ -418,7 +418,7 @@ def test_the_tables_3_4_plan_has_every_arm_of_both_tables_in_dependency_order(tm
     budgets, _ = gain_v2.budgets_of(cfg, list(cfg["studies"]))
     jobs = gain_v2.plan(cfg, list(cfg["studies"]), budgets, tmp_path, ["threads=1"])
     at = {j.name: i for i, j in enumerate(jobs)}
-    assert len(at) == len(jobs) == 153  # the count gain_v2_tables_3_4.yaml and docs/gain_study.md state
+    assert len(at) == len(jobs) == 54  # the count gain_v2_tables_3_4.yaml and docs/gain_study.md state
     stages = [j for j in jobs if j.arm == "init2d"]
     assert [j.name for j in stages] == [f"init2d/{s}" for s in ("semantic2d", "spark2d", "mono3d2d")] == [
         j.name for j in jobs[:3]]
@@ -434,7 +434,8 @@ def test_the_tables_3_4_plan_has_every_arm_of_both_tables_in_dependency_order(tm
     assert arms == {"lidar_det_uvtr": {"scratch", "unipad", "scratch_cm", "occupancy", "mae", "contrast"},
                     "cam_det": {"scratch", "unipad", "scratch_cm", "depth", "mono3d"}}
     by = {(j.study, j.arm, j.fraction, j.replicate): j for j in jobs if j.study}
-    assert len(by) == 4 * 3 * (6 + 5)
+    assert len(by) == 3 * (6 + 5)  # each study at its own fraction: the paper's 20 % (LiDAR) and 50 % (camera)
+    assert {(s, f) for s, _, f, _ in by} == {("lidar_det_uvtr", 0.2), ("cam_det", 0.5)}
     for (study, arm, f, rep), j in by.items():
         scratch = by[(study, "scratch", f, rep)]
         if arm == "mono3d":  # scratch with the image encoder from the FCOS3D-style stage: only the weights differ
@@ -454,17 +455,17 @@ def test_the_tables_3_4_plan_has_every_arm_of_both_tables_in_dependency_order(tm
                 assert at[o.split("=<", 1)[1].rstrip(">")] < at[j.name], (j.name, o)
     for j in pres.values():
         assert all(at[o.split("=<", 1)[1].rstrip(">")] < at[j.name] for o in j.protocol if "=<" in o)
-    assert value(by[("lidar_det_uvtr", "mae", 0.05, 0)].overrides, "head") == "uvtr"
+    assert value(by[("lidar_det_uvtr", "mae", 0.2, 0)].overrides, "head") == "uvtr"
 
 
 def test_the_plan_listing_counts_the_jobs_before_the_budgets_are_selected(tmp_path):
     cfg = gain_v2.load_study("tables_3_4")
     cfg["results_dir"] = str(tmp_path / "results")
     lines = gain_v2.plan_listing(cfg, list(cfg["studies"]), tmp_path)
-    assert "cam_det/mono3d_f5_r0\tbudget not selected\tto run" in lines
+    assert "cam_det/mono3d_f50_r0\tbudget not selected\tto run" in lines
     assert "init2d/mono3d2d\tits recipe's steps\tto run" in lines
-    assert lines[-2] == "# 153 jobs: 3 2D stages, 18 pre-trainings, 132 fine-tunes"
-    assert "2 to 5 scratch runs per study and fraction" in lines[-1]
+    assert lines[-2] == "# 54 jobs: 3 2D stages, 18 pre-trainings, 33 fine-tunes"
+    assert "2 to 5 scratch runs per study and fraction (2 of them)" in lines[-1]
 
 
 @pytest.mark.parametrize("init_arms, message", [
@@ -500,16 +501,16 @@ def test_extends_reads_the_base_study_and_needs_its_own_results(tmp_path):
 
 
 def test_the_tables_3_4_report_prints_each_arm_beside_the_papers_row(tmp_path, monkeypatch):
-    cfg = tables_3_4(tmp_path, fractions=[0.05], budgets={0.05: 400}, bootstrap={"n": 200, "seed": 0})
+    cfg = tables_3_4(tmp_path, bootstrap={"n": 200, "seed": 0})
     cfg["studies"] = {"cam_det": cfg["studies"]["cam_det"]}
-    jobs = gain_v2.plan(cfg, ["cam_det"], {"cam_det": {0.05: 400}}, tmp_path, [])
+    jobs = gain_v2.plan(cfg, ["cam_det"], {"cam_det": {0.5: 400}}, tmp_path, [])
     monkeypatch.setattr(gain_v2, "run_job", lambda n, o, d, log: ({"val/NDS": 0.1, "val/mAP": 0.01}, 1.0))
     monkeypatch.setattr(gain_v2, "plot_label_efficiency", lambda summary, path: None)
     gain_v2.run_jobs(cfg, jobs, lambda m: None)
     # before any test score: the primary fraction's rows with the paper's numbers beside empty cells
     gain_v2.report(cfg, ["cam_det"], jobs, {"cam_det": None})
     text = (tmp_path / "results" / "report.md").read_text()
-    assert "| 5 % | mono3d | – | – | – | – | – | – | + monocular 3D detector (FCOS3D): 31.7 / 29.0 |" in text
+    assert "| 50 % | mono3d | – | – | – | – | – | – | + monocular 3D detector (FCOS3D): 31.7 / 29.0 |" in text
     from unipad.artifacts.checkpoint import write_json
     gain = {"scratch": 0.0, "scratch_cm": 0.01, "unipad": 0.05, "depth": 0.02, "mono3d": 0.03}
     for j in jobs:
@@ -519,21 +520,21 @@ def test_the_tables_3_4_report_prints_each_arm_beside_the_papers_row(tmp_path, m
             write_json(gain_v2.result_path(cfg, j, test=True), {"job": j.name, "per_scene": scenes, "pooled": {},
                                                                 "config_hash": gain_v2.result_hash(cfg, j, True)})
     s = gain_v2.report(cfg, ["cam_det"], jobs, {"cam_det": None})["cam_det"]
-    mono = s["arms"]["0.05"]["mono3d"]
+    mono = s["arms"]["0.5"]["mono3d"]
     assert mono["NDS"]["mean"] == pytest.approx(0.2 + 0.03 + 0.0115)
     assert mono["vs_scratch"]["NDS"]["mean_diff"] == pytest.approx(0.03)
     assert mono["vs_unipad"]["mAP"]["mean_diff"] == pytest.approx(-0.01)
     assert mono["vs_scratch"]["NDS"]["ci95"] == pytest.approx([0.03, 0.03])
-    assert "vs_scratch" in s["arms"]["0.05"]["unipad"] and s["arms"]["0.05"]["scratch"]["vs_scratch"] == {}
+    assert "vs_scratch" in s["arms"]["0.5"]["unipad"] and s["arms"]["0.5"]["scratch"]["vs_scratch"] == {}
     rows = {(r["control"], r["treated"]): r["mean_diff"] for r in s["secondary"]}
     assert rows[("scratch", "mono3d")] == pytest.approx(0.03) and rows[("mono3d", "unipad")] == pytest.approx(0.02)
     text = (tmp_path / "results" / "report.md").read_text()
     assert "paper: Table 3 (UVTR-C" in text and "NDS − scratch | NDS − unipad | mAP − scratch" in text
     table = text.split("test scenes, per arm")[1].splitlines()  # after the validation and tested rows
-    row = next(line for line in table if line.startswith("| 5 % | mono3d |"))
-    assert row.startswith("| 5 % | mono3d | 0.2415 [") and "| +0.0300 [+0.0300, +0.0300] |" in row
+    row = next(line for line in table if line.startswith("| 50 % | mono3d |"))
+    assert row.startswith("| 50 % | mono3d | 0.2415 [") and "| +0.0300 [+0.0300, +0.0300] |" in row
     assert row.endswith("| + monocular 3D detector (FCOS3D): 31.7 / 29.0 |")
-    assert next(line for line in table if line.startswith("| 5 % | scratch_cm |")).endswith("| – |")
+    assert next(line for line in table if line.startswith("| 50 % | scratch_cm |")).endswith("| – |")
     assert "paper row without an arm here: + 2D detector (Mask R-CNN, nuImages 2D labels): 29.4 / 27.7" in text
 
 
@@ -545,10 +546,10 @@ def test_the_init_arm_and_depth_jobs_compose_and_pass_the_config_checks(tmp_path
     cfg = tables_3_4(tmp_path)
     jobs = {j.name: j for j in gain_v2.plan(cfg, ["cam_det"], {"cam_det": {f: 400 for f in cfg["fractions"]}},
                                              tmp_path, ["threads=1"])}
-    mono = compose_with_init(jobs["cam_det/mono3d_f5_r0"].overrides, run_dir=tmp_path / "mono")
+    mono = compose_with_init(jobs["cam_det/mono3d_f50_r0"].overrides, run_dir=tmp_path / "mono")
     check_config(mono)
     assert mono.encoder.init == "stage" and mono.encoder.weights == str(tmp_path / "init2d/mono3d2d/pretrained.pt")
-    assert mono.pretrained is None and mono.data.label_fraction == 0.05 and mono.fpn.out_channels == 64
+    assert mono.pretrained is None and mono.data.label_fraction == 0.5 and mono.fpn.out_channels == 64
     depth = compose_with_init(jobs["pretrain/pretrain_camera_depth_r0"].overrides, run_dir=tmp_path / "depth")
     check_config(depth)
     assert depth.encoder.weights == str(tmp_path / "init2d/spark2d/pretrained.pt") and depth.task.renderer is None

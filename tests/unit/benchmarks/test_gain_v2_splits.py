@@ -74,16 +74,22 @@ def test_the_default_study_declares_the_protocol():
 
 def test_the_tables_3_4_study_is_the_default_protocol_with_the_papers_arms():
     """Tables 3-4 run on the default study's worlds (the same test scenes), replicates, budgets rule, arms and
-    statistics; its studies are the default's lidar_det_uvtr and cam_det plus the competing arms."""
+    statistics; its studies are the default's lidar_det_uvtr and cam_det plus the competing arms, each at the
+    paper's ablation fraction (LiDAR 20 %, camera 50 %) with its primary endpoint there."""
     base, t34 = gain_v2.load_study("default"), gain_v2.load_study("tables_3_4")
     assert t34["extends"] == [str(gain_v2.study_path("default"))]
-    for key in ("preset", "world", "fractions", "replicates", "pretrain_steps", "budgets", "budget_search", "arms",
+    assert t34["fractions"] == [0.2, 0.5]
+    for key in ("preset", "world", "replicates", "pretrain_steps", "budgets", "budget_search", "arms",
                 "camera_init", "kind_overrides", "bootstrap", "alpha"):
         assert t34[key] == base[key], key
     assert {t34[k] for k in ("name", "results_dir", "work_dir")}.isdisjoint({base[k] for k in ("results_dir", "work_dir")})
-    added = ("pretext_arms", "init_arms", "paper")
+    added = ("pretext_arms", "init_arms", "paper", "fractions", "primary")
     for name, st in t34["studies"].items():
-        assert {k: v for k, v in st.items() if k not in added} == base["studies"][name], name
+        assert {k: v for k, v in st.items() if k not in added} == {
+            k: v for k, v in base["studies"][name].items() if k != "primary"}, name
+    for name, f in (("lidar_det_uvtr", 0.2), ("cam_det", 0.5)):
+        assert gain_v2.study_fractions(t34, name) == [f]
+        assert t34["studies"][name]["primary"] == {**base["studies"][name]["primary"], "fraction": f}
     assert t34["studies"]["lidar_det_uvtr"]["pretext_arms"] == ["occupancy", "mae", "contrast"]
     assert t34["studies"]["cam_det"]["pretext_arms"] == ["depth"]
     assert t34["studies"]["cam_det"]["init_arms"] == {"mono3d": "mono3d2d"}
@@ -97,6 +103,12 @@ def test_the_tables_3_4_study_is_the_default_protocol_with_the_papers_arms():
     (lambda c: c["studies"]["seg"]["primary"].update(fraction=0.3), "primary.fraction"),
     (lambda c: c["studies"]["seg"]["primary"].update(metric="NDS"), "primary.metric"),
     (lambda c: c.update(budgets={0.05: 100}), "budgets"),
+    (lambda c: c["studies"]["seg"].update(fractions=[0.3]), ("studies.seg.fractions: [0.3]: expected distinct label "
+     "fractions among fractions")),
+    (lambda c: c["studies"]["seg"].update(fractions=[0.1]), ("studies.seg.primary.fraction: 0.05: expected one of its "
+     "fractions [0.1]")),
+    (lambda c: c["studies"]["lidar_det_uvtr"].update(fractions=[0.05]), ("studies.fusion_merged.fractions: [0.1, 0.2, "
+     "1.0]: not fractions of lidar_det_uvtr")),
     (lambda c: c["camera_init"].update(scratch="imagenet"), "camera_init"),
     (lambda c: c["camera_init"].update(overrides="threads=1"), "camera_init.overrides"),
 ])

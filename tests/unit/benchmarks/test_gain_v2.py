@@ -610,6 +610,29 @@ def test_budget_chains_run_in_parallel_and_choose_what_one_at_a_time_chooses(tmp
     assert chosen[0] == chosen[1] and chosen[0]["0.05"][:2] == (200, True) and chosen[0]["1"][:2] == (100, True)
 
 
+def test_a_study_with_its_own_fractions_selects_budgets_and_fine_tunes_only_at_those(tmp_path, monkeypatch):
+    cfg = study(tmp_path, budgets="select", fractions=[0.05, 1.0],
+                budget_search={"start": 100, "max": 400, "tolerance": 0.1})
+    cfg["studies"]["seg"].update(fractions=[1.0], primary={"metric": "miou", "fraction": 1.0})
+    gain_v2.check_study(cfg, "test")
+    ran = []
+
+    def fake(name, overrides, run_dir, log):
+        ran.append(name)
+        return {"val/miou_devkit": 0.5}, 1.0
+
+    monkeypatch.setattr(gain_v2, "run_job", fake)
+    rec = gain_v2.select_budgets(cfg, ["seg"], tmp_path / "work", [], lambda m: None)
+    assert list(rec["seg"]) == ["1"] and ran == ["seg/budget_f100_b100", "seg/budget_f100_b200"]
+    steps, _ = gain_v2.budgets_of(cfg, ["seg"])
+    assert steps == {"seg": {1.0: 100}}
+    fines = [j for j in gain_v2.plan(cfg, ["seg"], steps, tmp_path / "work", []) if j.study == "seg"]
+    assert {j.fraction for j in fines} == {1.0} and len(fines) == 3 * 3  # replicates x arms, 100 % only
+    cfg["studies"]["seg"]["fractions"] = [0.05, 1.0]  # the record lacks 5 %: refused, not guessed
+    with pytest.raises(SystemExit, match=r"no budget for fractions \[0.05\]"):
+        gain_v2.budgets_of(cfg, ["seg"])
+
+
 def test_a_lost_run_folder_reruns_the_exports_still_read_and_the_report_names_mixed_versions(tmp_path, monkeypatch):
     """The run folders are lost between two invocations: the pre-trainings whose fine-tunes are not all finished run
     again (not the one whose readers are all done); a re-run with other weights keeps the earlier digest, and a

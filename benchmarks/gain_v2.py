@@ -214,13 +214,13 @@ def check_study(cfg: dict, where: str) -> None:
         seen.append(name)
         if st.get("kind") not in KIND_METRICS:
             fail(f"studies.{name}.kind", f"{st.get('kind')!r}: expected one of {sorted(KIND_METRICS)}")
+        own = st.get("fractions", fr)
+        if not isinstance(own, list) or not own or len(set(own)) != len(own) or not set(own) <= set(fr):
+            fail(f"studies.{name}.fractions", f"{own!r}: expected distinct label fractions among fractions {fr}")
         if st["kind"] == MERGED_KIND:
             check_merged(cfg, name, seen[:-1], fail)
         elif st.get("pretrain") not in PRETRAIN_KINDS:
             fail(f"studies.{name}.pretrain", f"{st.get('pretrain')!r}: expected one of {list(PRETRAIN_KINDS)}")
-        own = st.get("fractions", fr)
-        if not isinstance(own, list) or not own or len(set(own)) != len(own) or not set(own) <= set(fr):
-            fail(f"studies.{name}.fractions", f"{own!r}: expected distinct label fractions among fractions {fr}")
         prim = st.get("primary") or {}
         if prim.get("metric") not in KIND_METRICS[st["kind"]]:
             fail(f"studies.{name}.primary.metric", f"{prim.get('metric')!r}: expected one of {KIND_METRICS[st['kind']]}")

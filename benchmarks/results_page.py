@@ -8,7 +8,8 @@ Reads (each written by the benchmark named beside it; a missing file leaves its 
   docs/results/camera.json            benchmarks/camera.py: the camera pipeline (per-job files in docs/results/camera/)
   docs/results/lift_coverage.json     benchmarks/lift_coverage.py
   docs/results/step.json              benchmarks/step.py --out docs/results/step.json: step time per job kind
-  docs/results/gain_v2/summary.json   the gain study v2 (when it exists)
+  docs/results/gain_v2*/summary.json  benchmarks/gain_v2.py --report: the gain study v2, per study config (default,
+                                      lidar, tables_3_4), when it exists
 ``--check`` exits 1 when docs/results.md differs from what the files give (the test suite runs it).
 """
 from __future__ import annotations
@@ -29,7 +30,10 @@ SOURCES = {
     "coverage": ROOT / "docs" / "results" / "lift_coverage.json",
     "step": ROOT / "docs" / "results" / "step.json",
     "gain_v2": ROOT / "docs" / "results" / "gain_v2" / "summary.json",
+    "gain_v2_lidar": ROOT / "docs" / "results" / "gain_v2_lidar" / "summary.json",
+    "gain_v2_tables_3_4": ROOT / "docs" / "results" / "gain_v2_tables_3_4" / "summary.json",
 }
+GAIN_CONFIGS = {"gain_v2": "default", "gain_v2_lidar": "lidar", "gain_v2_tables_3_4": "tables_3_4"}
 
 
 def _load(path: Path) -> dict | None:
@@ -133,19 +137,24 @@ def step_section(step: dict | None) -> list[str]:
                   "(the machine drifts between days)."), ""]
 
 
-def gain_section(gain: dict | None) -> list[str]:
+def gain_section(gains: dict[str, dict | None]) -> list[str]:
+    """``gains``: per study config (``--study`` name) its summary.json, or None where it has not reported."""
     out = ["## Pre-training gain, study v2 (label efficiency; pre-training seeds as replicates)", ""]
-    if gain is None:
-        return out + [("*Not run yet* (`docs/results/gain_v2/summary.json` does not exist). The earlier study's "
+    if all(g is None for g in gains.values()):
+        return out + [("*Not run yet* (no `docs/results/gain_v2*/summary.json`). The earlier study's "
                       "numbers (one pre-training shared by all fine-tune seeds, fixed 100-step fine-tunes) are in "
                       "docs/benchmarks.md, \"Pre-training gain\", and do not separate label efficiency from a warm "
                       "start."), ""]
-    out += ["| study | primary endpoint | mean difference | 95 % interval | replicates |", "|---|---|---|---|---|"]
-    for name, r in sorted(gain.items()):
-        pr = r.get("primary", {})
-        ci = pr.get("ci95") or [None, None]
-        out.append(f"| {name} | {pr.get('endpoint', '')} | {_f(pr.get('mean_diff'))} | "
-                   f"[{_f(ci[0])}, {_f(ci[1])}] | {pr.get('n_replicates', 0)} |")
+    out += [("`python benchmarks/gain_v2.py --study <config> --report`; the test scenes stay sealed (no number) until "
+            "every fine-tune of a study has finished."), "",
+            "| config | study | primary endpoint | mean difference | 95 % interval | replicates | status |",
+            "|---|---|---|---|---|---|---|"]
+    for config, gain in gains.items():
+        for name, r in sorted((gain or {}).items()):
+            pr = r.get("primary", {})
+            ci = pr.get("ci95") or [None, None]
+            out.append(f"| {config} | {name} | {pr.get('endpoint', '')} | {_f(pr.get('mean_diff'))} | "
+                       f"[{_f(ci[0])}, {_f(ci[1])}] | {pr.get('n_replicates', 0)} | {pr.get('status', '')} |")
     return out + [""]
 
 
@@ -158,7 +167,7 @@ def render_page() -> str:
     lines += paper_section(data["paper"])
     lines += quickstart_section(data["quickstart"])
     lines += camera_section(data["camera"], data["coverage"])
-    lines += gain_section(data["gain_v2"])
+    lines += gain_section({config: data[key] for key, config in GAIN_CONFIGS.items()})
     lines += step_section(data["step"])
     return "\n".join(lines).rstrip() + "\n"
 
